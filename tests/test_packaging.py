@@ -1,0 +1,66 @@
+"""A wheel built from the repository, installed in a fresh virtual environment, finds its
+robot models and task files without the source tree."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+import venv
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def run(*cmd, **kw) -> str:
+    proc = subprocess.run([str(c) for c in cmd], capture_output=True, text=True, **kw)
+    assert proc.returncode == 0, f"{cmd[:4]} failed:\n{proc.stdout}\n{proc.stderr}"
+    return proc.stdout
+
+
+def dependency_paths() -> list[str]:
+    """The current interpreter's import roots, minus any that hold a qpdual package."""
+    roots = []
+    for entry in sys.path:
+        p = Path(entry)
+        if not entry or not p.is_dir() or (p / "qpdual" / "__init__.py").exists() or p == REPO:
+            continue
+        roots.append(str(p))
+    return roots
+
+
+
+def test_wheel_installed_in_a_fresh_venv_finds_models_and_tasks(tmp_path):
+    dist = tmp_path / "dist"
+    run(sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
+        "--quiet", "-w", dist, REPO)
+    wheels = list(dist.glob("qpdual-*.whl"))
+    assert len(wheels) == 1
+    env_dir = tmp_path / "venv"
+    venv.EnvBuilder(with_pip=False).create(env_dir)
+    python = env_dir / "bin" / "python"
+    run(sys.executable, "-m", "pip", "--python", python, "install", "--no-deps", "--quiet",
+        wheels[0])
+    site = Path(run(python, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])").strip())
+    # Reuse this environment's dependencies (not its qpdual) instead of downloading them.
+    (site / "_test_dependencies.pth").write_text("\n".join(dependency_paths()) + "\n")
+    probe = textwrap.dedent(
+        """
+        import qpdual, qpdual.resources as r
+        from pathlib import Path
+        assert "site-packages" in qpdual.__file__, qpdual.__file__
+        urdf, mjcf, tasks = r.icub_urdf(), r.icub_mjcf(), r.tasks_dir()
+        assert Path(qpdual.__file__).parent in urdf.parents, urdf
+        assert (tasks / "README.md").is_file()
+        import pinocchio, mujoco
+        m = pinocchio.buildModelFromUrdf(str(urdf))
+        mj = mujoco.MjModel.from_xml_path(str(mjcf))
+        from qpdual.robot import icub
+        icub.load_dh_table()
+        print(m.nq, mj.nq)
+        """
+    )
+    out = run(python, "-c", probe, cwd=tmp_path)
+    assert out.split() == ["17", "17"]
