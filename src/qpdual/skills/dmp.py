@@ -1,0 +1,502 @@
+r"""Position dynamic movement primitives (task dynamics, section "Skill Dynamics").
+
+Formulation
+-----------
+The paper writes the transformation system as ``eq:dmp_1_c``,
+:math:`\tau \ddot y = \alpha(\beta(g - y) - \dot y) + f`, critically damped
+with :math:`\beta = \alpha/4`, driven by the canonical system
+``eq:canonicalsystem`` :math:`\tau \dot k = -\alpha_k k`, :math:`k(0) = 1`,
+and the RBF forcing term ``eq:dmp_rbf``
+:math:`f(k) = \frac{\sum_i w_i \Psi_i(k)}{\sum_i \Psi_i(k)} k`,
+:math:`\Psi_i(k) = \exp(-h_i (k - c_i)^2)`.
+
+We implement it per degree of freedom in the time-scaled form of Pastor et
+al. 2009 ("Learning and generalization of motor skills by learning from
+demonstration"), with :math:`\tau` scaling both velocity and acceleration:
+
+.. math::
+
+    \tau^2 \ddot y = \alpha\,(\beta\,(g - y) - \tau \dot y)
+                     - \alpha\beta\,(g - y_0)\,k + f(k) + \tau^2 c ,
+
+where :math:`c` is an external coupling acceleration [m/s²] (obstacle
+avoidance, ``eq:oa_main``) added at every step.
+
+Why Pastor 2009 and not Ijspeert 2013: Ijspeert et al. 2013 multiply the
+forcing term by :math:`(g - y_0)`. Its weights are learned divided by the
+demonstration's :math:`g - y_0`, so a DMP of a motion whose start and goal
+nearly coincide in one axis (a lift that comes back down, a pick-and-raise
+with no sideways net motion) learns huge weights, and generalising to a goal
+on the other side of the start flips the whole shape (the path mirrors
+through the start), while a goal near the start flattens the shape to
+nothing. Pastor's form keeps :math:`f` in absolute units (m): the shape is
+preserved and simply blended towards the new goal, whatever the sign or size
+of :math:`g - y_0`; the :math:`-\alpha\beta(g - y_0)k` term cancels the jump of
+the spring at :math:`t = 0`. ``tests/skills/test_dmp.py`` tests exactly
+these cases.
+
+A goal changed during execution (:meth:`DMP.set_goal`) moves the attractor
+through a first-order filter :math:`\tau \dot g = \alpha_g (g_{new} - g)`
+(Ijspeert 2013, sec. 3.1.2), so position, velocity *and* acceleration stay
+continuous.
+
+Units: positions [m] (any consistent unit works), time [s], ``tau`` [s] is
+the movement duration: the canonical system reaches :math:`k = 0.01` at
+:math:`t = \tau` by default (``alpha_k = ln 100``).
+
+Hot path: :meth:`DMP.step` uses plain float arithmetic on preallocated
+Python lists, and the forcing term is read from a table of :math:`f` over
+normalised time :math:`s = t/\tau` precomputed once per fit (linear
+interpolation, grid ``1/2000``; relative error ~1e-5 of the forcing
+amplitude, checked in the tests). Beyond ``s = 3`` (:math:`k < 10^{-6}`) the
+forcing term is taken as zero.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from qpdual.skills.demonstrations import DemonstrationError
+
+DEFAULT_ALPHA = 25.0
+DEFAULT_ALPHA_K = math.log(100.0)
+TABLE_STEPS_PER_UNIT = 2000
+TABLE_S_MAX = 3.0
+
+
+class Coupling(Protocol):
+    """Anything that perturbs a DMP: ``coupling(y, yd) -> acceleration``.
+
+    ``y`` and ``yd`` are the current position [m] and velocity [m/s] as
+    sequences of floats (Python lists on the hot path); the return value is
+    a sequence of ``len(y)`` floats, the acceleration [m/s²] added to the
+    transformation system at this step. Implementations should return a
+    preallocated buffer (no allocation per step).
+    """
+
+    def coupling(self, y: Sequence[float], yd: Sequence[float]) -> Sequence[float]: ...
+
+
+# ----------------------------------------------------------------------------- pure functions
+
+
+def canonical_phase(s: np.ndarray | float, alpha_k: float = DEFAULT_ALPHA_K) -> np.ndarray | float:
+    r"""Phase :math:`k = \exp(-\alpha_k s)` solving ``eq:canonicalsystem`` at normalised time :math:`s = t/\tau`."""
+    return np.exp(-alpha_k * np.asarray(s, dtype=float))
+
+
+def basis_centres_widths(n_basis: int, alpha_k: float = DEFAULT_ALPHA_K) -> tuple[np.ndarray, np.ndarray]:
+    """Centres :math:`c_i` (equally spaced in time, so exponentially in phase) and widths :math:`h_i` of ``eq:dmp_rbf``."""
+    if n_basis < 2:
+        raise ValueError(f"n_basis: expected at least 2 basis functions; got {n_basis}")
+    centres = np.exp(-alpha_k * np.linspace(0.0, 1.0, n_basis))
+    gaps = np.abs(np.diff(centres))
+    widths = np.empty(n_basis)
+    widths[:-1] = 1.0 / gaps**2
+    widths[-1] = widths[-2]
+    return centres, widths
+
+
+def rbf_design(k: np.ndarray, centres: np.ndarray, widths: np.ndarray) -> np.ndarray:
+    r"""Design matrix of ``eq:dmp_rbf``: row :math:`t` is :math:`\Psi_i(k_t)\,k_t / \sum_j \Psi_j(k_t)`; shape (T, N)."""
+    k = np.asarray(k, dtype=float).reshape(-1, 1)
+    psi = np.exp(-widths * (k - centres) ** 2)
+    return psi * (k / np.maximum(psi.sum(axis=1, keepdims=True), 1e-300))
+
+
+def forcing_targets(
+    s: np.ndarray,
+    y: np.ndarray,
+    yd: np.ndarray,
+    ydd: np.ndarray,
+    y0: np.ndarray,
+    goal: np.ndarray,
+    tau: float,
+    alpha: float = DEFAULT_ALPHA,
+    beta: float | None = None,
+    alpha_k: float = DEFAULT_ALPHA_K,
+) -> np.ndarray:
+    r"""The forcing term that makes the transformation system follow ``(y, yd, ydd)``:
+
+    :math:`f = \tau^2 \ddot y - \alpha(\beta(g-y) - \tau\dot y) + \alpha\beta(g-y_0)k`. Shape (T, n).
+    """
+    beta = alpha / 4.0 if beta is None else beta
+    k = canonical_phase(s, alpha_k)[:, None]
+    return tau**2 * ydd - alpha * (beta * (goal - y) - tau * yd) + alpha * beta * (goal - y0) * k
+
+
+def fit_weights(design: np.ndarray, targets: np.ndarray, regularization: float = 1e-10) -> np.ndarray:
+    """Ridge least squares ("LMS" in the paper): ``W = argmin |design W - targets|² + λ|W|²``; shape (N, n)."""
+    gram = design.T @ design
+    lam = regularization * max(float(np.trace(gram)) / gram.shape[0], 1e-300)
+    gram[np.diag_indices_from(gram)] += lam
+    return np.linalg.solve(gram, design.T @ targets)
+
+
+def transformation_acceleration(
+    y: np.ndarray,
+    yd: np.ndarray,
+    goal: np.ndarray,
+    y0: np.ndarray,
+    k: np.ndarray | float,
+    forcing: np.ndarray,
+    tau: float,
+    alpha: float = DEFAULT_ALPHA,
+    beta: float | None = None,
+) -> np.ndarray:
+    """Acceleration [m/s²] of the transformation system (module doc) without coupling; vectorised over rows."""
+    beta = alpha / 4.0 if beta is None else beta
+    k = np.asarray(k, dtype=float)
+    if k.ndim == 1:
+        k = k[:, None]
+    return (alpha * (beta * (goal - y) - tau * yd) - alpha * beta * (goal - y0) * k + forcing) / tau**2
+
+
+def differentiate(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Velocity and acceleration by second-order finite differences on (possibly uneven) ``t``.
+
+    For noisy data, smooth first (:mod:`qpdual.skills.preprocessing`).
+    """
+    yd = np.gradient(y, t, axis=0, edge_order=2)
+    ydd = np.gradient(yd, t, axis=0, edge_order=2)
+    return yd, ydd
+
+
+# ----------------------------------------------------------------------------- class
+
+
+@dataclass
+class DMPParameters:
+    """Learned content of a position DMP (everything the library stores)."""
+
+    weights: np.ndarray  # (N, n) [m]
+    y0: np.ndarray  # demonstrated start (n,) [m]
+    goal: np.ndarray  # demonstrated goal (n,) [m]
+    tau: float  # demonstrated duration [s]
+    alpha: float = DEFAULT_ALPHA
+    beta: float = DEFAULT_ALPHA / 4.0
+    alpha_k: float = DEFAULT_ALPHA_K
+    alpha_g: float = DEFAULT_ALPHA / 2.0
+
+
+class DMP:
+    """A position DMP of any dimension ``n`` (module doc for the equations).
+
+    Typical use::
+
+        dmp = DMP(n_dims=3, n_basis=50).fit(t, y)
+        dmp.reset(y0=start, goal=goal, tau=2.0)
+        for _ in range(steps):
+            y, yd, ydd = dmp.step(0.002, coupling=avoidance)
+
+    :meth:`step` advances the preallocated state in place and returns the
+    arrays ``(y, yd, ydd)`` owned by the DMP (overwritten on the next step;
+    copy them to keep them). ``yd`` is the object-frame velocity command the
+    controller's absolute skill uses.
+    """
+
+    def __init__(
+        self,
+        n_dims: int,
+        n_basis: int = 50,
+        *,
+        alpha: float = DEFAULT_ALPHA,
+        alpha_k: float = DEFAULT_ALPHA_K,
+        alpha_g: float | None = None,
+        regularization: float = 1e-10,
+    ) -> None:
+        if n_dims < 1:
+            raise ValueError(f"n_dims: expected a positive dimension; got {n_dims}")
+        if n_basis < 2:
+            raise ValueError(f"n_basis: expected at least 2; got {n_basis}")
+        if alpha <= 0 or alpha_k <= 0:
+            raise ValueError("alpha, alpha_k: expected positive gains")
+        self.n_dims = int(n_dims)
+        self.n_basis = int(n_basis)
+        self.alpha = float(alpha)
+        self.beta = self.alpha / 4.0  # critically damped
+        self.alpha_k = float(alpha_k)
+        self.alpha_g = self.alpha / 2.0 if alpha_g is None else float(alpha_g)
+        self.regularization = float(regularization)
+        self.centres, self.widths = basis_centres_widths(self.n_basis, self.alpha_k)
+        self.weights = np.zeros((self.n_basis, self.n_dims))
+        self.demo_y0 = np.zeros(self.n_dims)
+        self.demo_goal = np.zeros(self.n_dims)
+        self.demo_tau = 1.0
+        self.fitted = False
+        self._table: list[float] | None = None
+        # Execution state: plain float lists for the hot path, mirrored into arrays.
+        n = self.n_dims
+        self.y = np.zeros(n)
+        self.yd = np.zeros(n)
+        self.ydd = np.zeros(n)
+        self.t = 0.0
+        self._y = [0.0] * n
+        self._yd = [0.0] * n
+        self._ydd = [0.0] * n
+        self._y0 = [0.0] * n
+        self._g = [0.0] * n
+        self._g_target = [0.0] * n
+        self._tau = 1.0
+        self._s = 0.0
+        self._coupling_buf = [0.0] * n
+
+    # -- learning -------------------------------------------------------------------------
+    def fit(
+        self,
+        t: np.ndarray,
+        y: np.ndarray,
+        yd: np.ndarray | None = None,
+        ydd: np.ndarray | None = None,
+        *,
+        source: str = "argument y",
+    ) -> DMP:
+        """Fit the weights to one demonstration by least squares.
+
+        Parameters
+        ----------
+        t : (T,) timestamps [s], strictly increasing; ``tau`` becomes ``t[-1] - t[0]``.
+        y : (T, n) positions [m].
+        yd, ydd : optional (T, n) velocities/accelerations; finite differences otherwise.
+        source : name used in error messages (the demonstration file).
+
+        Raises
+        ------
+        DemonstrationError
+            Too few samples for the basis functions, NaN/inf, bad shapes,
+            non-increasing time, or no motion.
+        """
+        t = np.asarray(t, dtype=float).reshape(-1)
+        y = np.asarray(y, dtype=float)
+        if y.ndim == 1:
+            y = y[:, None]
+        if t.size == 0:
+            raise DemonstrationError(source, "t", "a non-empty demonstration", "0 samples")
+        if y.shape != (t.size, self.n_dims):
+            raise DemonstrationError(source, "position", f"shape ({t.size}, {self.n_dims})", f"shape {y.shape}")
+        min_samples = 2 * self.n_basis
+        if t.size < min_samples:
+            raise DemonstrationError(
+                source, "t", f"at least {min_samples} samples for {self.n_basis} basis functions", f"{t.size}"
+            )
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(y))):
+            raise DemonstrationError(source, "position", "finite values", "NaN or inf")
+        if np.any(np.diff(t) <= 0):
+            raise DemonstrationError(source, "t", "strictly increasing timestamps")
+        extent = float(np.max(np.ptp(y, axis=0)))
+        if extent < 1e-6:
+            raise DemonstrationError(source, "position", "some motion (range > 1 µm in some axis)", f"range {extent:.3g} m")
+        if yd is None or ydd is None:
+            yd_fd, ydd_fd = differentiate(t, y)
+            yd = yd_fd if yd is None else np.asarray(yd, dtype=float)
+            ydd = ydd_fd if ydd is None else np.asarray(ydd, dtype=float)
+        tau = float(t[-1] - t[0])
+        s = (t - t[0]) / tau
+        y0, goal = y[0].copy(), y[-1].copy()
+        targets = forcing_targets(s, y, yd, ydd, y0, goal, tau, self.alpha, self.beta, self.alpha_k)
+        design = rbf_design(canonical_phase(s, self.alpha_k), self.centres, self.widths)
+        self.weights = fit_weights(design, targets, self.regularization)
+        self.demo_y0, self.demo_goal, self.demo_tau = y0, goal, tau
+        self.fitted = True
+        self._table = None
+        self.reset()
+        return self
+
+    @property
+    def parameters(self) -> DMPParameters:
+        """The learned parameters (copies)."""
+        return DMPParameters(
+            weights=self.weights.copy(),
+            y0=self.demo_y0.copy(),
+            goal=self.demo_goal.copy(),
+            tau=self.demo_tau,
+            alpha=self.alpha,
+            beta=self.beta,
+            alpha_k=self.alpha_k,
+            alpha_g=self.alpha_g,
+        )
+
+    @classmethod
+    def from_parameters(cls, p: DMPParameters, *, regularization: float = 1e-10) -> DMP:
+        """Rebuild a fitted DMP from stored parameters."""
+        w = np.asarray(p.weights, dtype=float)
+        dmp = cls(w.shape[1], w.shape[0], alpha=p.alpha, alpha_k=p.alpha_k, alpha_g=p.alpha_g, regularization=regularization)
+        dmp.weights = w.copy()
+        dmp.demo_y0 = np.asarray(p.y0, dtype=float).copy()
+        dmp.demo_goal = np.asarray(p.goal, dtype=float).copy()
+        dmp.demo_tau = float(p.tau)
+        dmp.fitted = True
+        dmp.reset()
+        return dmp
+
+    def forcing(self, s: np.ndarray | float) -> np.ndarray:
+        """Exact forcing term ``eq:dmp_rbf`` at normalised times ``s``; shape (len(s), n)."""
+        k = canonical_phase(np.atleast_1d(s), self.alpha_k)
+        return rbf_design(k, self.centres, self.widths) @ self.weights
+
+    def _forcing_table(self) -> list[float]:
+        if self._table is None:
+            s = np.arange(int(TABLE_S_MAX * TABLE_STEPS_PER_UNIT) + 2) / TABLE_STEPS_PER_UNIT
+            self._table = self.forcing(s).reshape(-1).tolist()
+        return self._table
+
+    # -- execution ------------------------------------------------------------------------
+    def reset(
+        self,
+        y0: Sequence[float] | np.ndarray | None = None,
+        goal: Sequence[float] | np.ndarray | None = None,
+        *,
+        tau: float | None = None,
+        yd0: Sequence[float] | np.ndarray | None = None,
+    ) -> None:
+        """Start a new execution from ``y0`` [m] (with velocity ``yd0`` [m/s], default 0) towards ``goal``.
+
+        Defaults are the demonstrated start, goal and duration ``tau`` [s]
+        (temporal scaling: a larger ``tau`` is a slower execution of the same path).
+        """
+        n = self.n_dims
+        y0 = self.demo_y0 if y0 is None else np.asarray(y0, dtype=float).reshape(-1)
+        goal = self.demo_goal if goal is None else np.asarray(goal, dtype=float).reshape(-1)
+        yd0 = np.zeros(n) if yd0 is None else np.asarray(yd0, dtype=float).reshape(-1)
+        for name, v in (("y0", y0), ("goal", goal), ("yd0", yd0)):
+            if v.shape != (n,) or not np.all(np.isfinite(v)):
+                raise ValueError(f"{name}: expected {n} finite values; got {v!r}")
+        tau = self.demo_tau if tau is None else float(tau)
+        if not (tau > 0 and math.isfinite(tau)):
+            raise ValueError(f"tau: expected a positive duration in seconds; got {tau}")
+        self._tau = tau
+        self._s = 0.0
+        self.t = 0.0
+        self._y[:] = y0.tolist()
+        self._yd[:] = yd0.tolist()
+        self._y0[:] = y0.tolist()
+        self._g[:] = goal.tolist()
+        self._g_target[:] = goal.tolist()
+        self._ydd[:] = [0.0] * n
+        self.y[:] = y0
+        self.yd[:] = yd0
+        self.ydd[:] = 0.0
+
+    def set_goal(self, goal: Sequence[float] | np.ndarray, *, immediate: bool = False) -> None:
+        """Change the goal [m] mid-run. The attractor follows the filtered goal (module doc),
+        so position, velocity and acceleration stay continuous; ``immediate=True`` moves it at once
+        (position and velocity still continuous, acceleration steps)."""
+        g = np.asarray(goal, dtype=float).reshape(-1)
+        if g.shape != (self.n_dims,) or not np.all(np.isfinite(g)):
+            raise ValueError(f"goal: expected {self.n_dims} finite values; got {goal!r}")
+        self._g_target[:] = g.tolist()
+        if immediate:
+            self._g[:] = g.tolist()
+
+    @property
+    def goal(self) -> np.ndarray:
+        """The target goal [m] (the attractor converges to it through the goal filter)."""
+        return np.array(self._g_target)
+
+    @property
+    def tau(self) -> float:
+        """Duration [s] of the current execution."""
+        return self._tau
+
+    @property
+    def phase(self) -> float:
+        """Current value of the canonical system ``k``."""
+        return math.exp(-self.alpha_k * self._s)
+
+    def step(
+        self,
+        dt: float,
+        coupling_acc: Sequence[float] | np.ndarray | None = None,
+        coupling: Coupling | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Advance one tick of ``dt`` [s] (semi-implicit Euler) in place.
+
+        ``coupling_acc``: an extra acceleration [m/s²] for this tick;
+        ``coupling``: an object of the :class:`Coupling` protocol, called with
+        the current ``(y, yd)``. Both are added to the transformation system.
+        Returns the DMP's own ``(y, yd, ydd)`` arrays.
+        """
+        n = self.n_dims
+        y, yd, ydd, g, gt, y0 = self._y, self._yd, self._ydd, self._g, self._g_target, self._y0
+        tau = self._tau
+        alpha, beta = self.alpha, self.beta
+        s = self._s
+        k = math.exp(-self.alpha_k * s)
+        table = self._table
+        if table is None and self.fitted:
+            table = self._forcing_table()  # built once per fit, on the first tick
+        pos = s * TABLE_STEPS_PER_UNIT
+        i = int(pos)
+        if table is not None and i < TABLE_S_MAX * TABLE_STEPS_PER_UNIT:
+            frac = pos - i
+            base = i * n
+        else:
+            table = None
+        extra = coupling.coupling(y, yd) if coupling is not None else None
+        inv_tau2 = 1.0 / (tau * tau)
+        ab = alpha * beta
+        gain_g = 1.0 - math.exp(-self.alpha_g * dt / tau)
+        for j in range(n):
+            f = 0.0
+            if table is not None:
+                a = table[base + j]
+                f = a + (table[base + n + j] - a) * frac
+            acc = (alpha * (beta * (g[j] - y[j]) - tau * yd[j]) - ab * (g[j] - y0[j]) * k + f) * inv_tau2
+            if extra is not None:
+                acc += extra[j]
+            if coupling_acc is not None:
+                acc += coupling_acc[j]
+            ydd[j] = acc
+            v = yd[j] + acc * dt
+            yd[j] = v
+            y[j] += v * dt
+            g[j] += (gt[j] - g[j]) * gain_g
+        self._s = s + dt / tau
+        self.t += dt
+        self.y[:] = y
+        self.yd[:] = yd
+        self.ydd[:] = ydd
+        return self.y, self.yd, self.ydd
+
+    def rollout(
+        self,
+        dt: float,
+        duration: float | None = None,
+        *,
+        y0: Sequence[float] | np.ndarray | None = None,
+        goal: Sequence[float] | np.ndarray | None = None,
+        tau: float | None = None,
+        coupling: Coupling | None = None,
+        on_step: Callable[[int, DMP], Any] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Reset and integrate for ``duration`` [s] (default ``tau``) with ticks of ``dt`` [s].
+
+        ``on_step(i, dmp)`` is called before tick ``i`` (e.g. to move obstacles or the goal).
+        Returns ``(t, y, yd, ydd)``, with ``y[0]`` the start state; shapes (S+1,), (S+1, n).
+        """
+        self.reset(y0, goal, tau=tau)
+        duration = self._tau if duration is None else float(duration)
+        steps = int(round(duration / dt))
+        out_y = np.empty((steps + 1, self.n_dims))
+        out_yd = np.empty_like(out_y)
+        out_ydd = np.empty_like(out_y)
+        out_y[0], out_yd[0], out_ydd[0] = self.y, self.yd, self.ydd
+        for i in range(steps):
+            if on_step is not None:
+                on_step(i, self)
+            self.step(dt, coupling=coupling)
+            out_y[i + 1] = self._y
+            out_yd[i + 1] = self._yd
+            out_ydd[i + 1] = self._ydd
+        out_ydd[0] = out_ydd[1]
+        return np.arange(steps + 1) * dt, out_y, out_yd, out_ydd
+
+
+def learn_dmp(demo: Any, n_basis: int = 50, **kwargs: Any) -> DMP:
+    """Fit a position DMP to a :class:`~qpdual.skills.demonstrations.Demonstration` (errors name its file)."""
+    return DMP(demo.dim, n_basis, **kwargs).fit(demo.t, demo.position, source=demo.source)
