@@ -1,0 +1,112 @@
+"""Configuration and per-tick references shared by the controller and its backends."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Every tunable of the roll-out controller, with units.
+
+    Weights are relative ([cost] per squared residual unit); only ratios matter.
+    """
+
+    #: Control period (s); the QP integrates the joint limits over it.
+    dt: float = 1e-3
+    #: Lock the three torso joints (14 controlled DoF, arms only).
+    lock_torso: bool = False
+    #: ``"pinocchio"`` (backend a: Pinocchio + QP solver) or ``"placo"`` (backend b).
+    backend: str = "pinocchio"
+    #: QP solver name for backend a (see ``qpdual.control.qp.SOLVERS``).
+    solver: str = "daqp"
+    #: Call DAQP directly on the preallocated buffers (else through qpsolvers).
+    direct: bool = True
+    #: Hand task weights: [cost]/[(m/s)^2] and [cost]/[(rad/s)^2].
+    hand_position_weight: float = 1.0
+    hand_orientation_weight: float = 0.1
+    #: Hand pose-feedback gain (1/s).
+    hand_gain: float = 50.0
+    #: Closed chain: ``"hard"`` (equality), ``"soft"`` (weighted task) or ``"off"``.
+    closed_chain: str = "hard"
+    #: Closed-chain pose-feedback gain (1/s).
+    closed_chain_gain: float = 50.0
+    #: Weight of the closed chain when softened, [cost]/[(m/s)^2].
+    closed_chain_weight: float = 1e3
+    #: Posture task weight [cost]/[(rad/s)^2] and gain (1/s).
+    posture_weight: float = 1e-4
+    posture_gain: float = 1.0
+    #: Damping weight [cost]/[(rad/s)^2] (> 0: strictly convex QP, bounded near singularities).
+    damping: float = 1e-4
+    #: Add the 6-D relative frame task as a soft task (the pink/mink comparison task set).
+    relative_task: bool = False
+    #: Enforce the iCub's additional linear joint constraints.
+    linear_constraints: bool = True
+    #: Largest change of the velocity command per second (rad/s^2): the anti-jump filter.
+    max_acceleration: float = 200.0
+    #: Time to brake to rest on a safe stop (s).
+    brake_time: float = 0.1
+    #: Rest posture of the posture task (17,) rad; ``None``: the iCub nominal pose.
+    rest_posture: tuple[float, ...] | None = None
+
+    def __post_init__(self) -> None:
+        def positive(name: str, value: float) -> None:
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"config.{name}: expected a finite value > 0, got {value!r}")
+
+        for name in ("dt", "hand_gain", "closed_chain_gain", "closed_chain_weight", "damping",
+                     "max_acceleration", "brake_time", "hand_position_weight"):
+            positive(name, getattr(self, name))
+        for name in ("hand_orientation_weight", "posture_weight", "posture_gain"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"config.{name}: expected a finite value >= 0, got {value!r}")
+        if self.closed_chain not in ("hard", "soft", "off"):
+            raise ValueError(
+                f"config.closed_chain: expected 'hard', 'soft' or 'off', got {self.closed_chain!r}")
+        if self.backend not in ("pinocchio", "placo"):
+            raise ValueError(
+                f"config.backend: expected 'pinocchio' or 'placo', got {self.backend!r}")
+        if self.rest_posture is not None and len(self.rest_posture) != 17:
+            raise ValueError(
+                f"config.rest_posture: expected 17 joint values, got {len(self.rest_posture)}")
+
+
+@dataclass
+class HandReferences:
+    """What the QP tracks this tick (all in the root frame unless stated).
+
+    ``*_position`` (3,) m and ``*_rotation`` (3x3): the hands' reference poses;
+    ``*_velocity`` (6,): the hands' eq:merge twists (linear first). ``relative_position``
+    and ``relative_rotation``: the right hand's reference pose in the left-hand frame,
+    ``relative_velocity`` (6,) its rate in the left-hand frame.
+    """
+
+    left_position: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    left_rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+    left_velocity: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    right_position: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    right_rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+    right_velocity: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    relative_position: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    relative_rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+    relative_velocity: np.ndarray = field(default_factory=lambda: np.zeros(6))
+
+    def update_relative(self) -> None:
+        """Derive the relative target (right in left) from the two hand references."""
+        RL = self.left_rotation
+        d = self.right_position - self.left_position
+        self.relative_position = RL.T @ d
+        self.relative_rotation = RL.T @ self.right_rotation
+        vl, vr = self.left_velocity, self.right_velocity
+        omega_l = vl[3:]
+        rel = np.empty(6)
+        # d/dt (R_L^T d) = R_L^T (v_R - v_L - omega_L x d)
+        cross = np.array([omega_l[1] * d[2] - omega_l[2] * d[1],
+                          omega_l[2] * d[0] - omega_l[0] * d[2],
+                          omega_l[0] * d[1] - omega_l[1] * d[0]])
+        rel[:3] = RL.T @ (vr[:3] - vl[:3] - cross)
+        rel[3:] = RL.T @ (vr[3:] - omega_l)
+        self.relative_velocity = rel

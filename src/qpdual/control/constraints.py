@@ -1,0 +1,150 @@
+"""QP constraints of the roll-out controller.
+
+Every constraint keeps :math:`\\dot q = 0` feasible by construction (the position
+bounds are computed from the configuration projected into its limits, and the linear
+rows are relaxed to include 0 when the current posture already violates them), so the
+only constraint that can make the QP infeasible is the closed chain (an equality). When
+it does, the controller says so and softens it.
+
+All velocities in rad/s, positions in rad, ``dt`` in s.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from qpdual.control.tasks import FrameState, RelativeFrameTask
+
+
+class JointPositionLimits:
+    """:math:`q_{min} \\le q + \\dot q\\,\\Delta t \\le q_{max}` (through the tick's integration).
+
+    Bounds on :math:`\\dot q`: :math:`(q_{min} - \\bar q)/\\Delta t \\le \\dot q \\le
+    (q_{max} - \\bar q)/\\Delta t` with :math:`\\bar q = \\mathrm{clip}(q, q_{min}, q_{max})`.
+    """
+
+    name = "joint_position_limits"
+
+    def __init__(self, lower: np.ndarray, upper: np.ndarray):
+        self.lower = np.array(lower, dtype=float)
+        self.upper = np.array(upper, dtype=float)
+        if self.lower.shape != self.upper.shape or np.any(self.lower >= self.upper):
+            raise ValueError("lower, upper: expected equal shapes with lower < upper")
+
+    def project(self, q: np.ndarray, out: np.ndarray) -> np.ndarray:
+        return np.clip(q, self.lower, self.upper, out=out)
+
+    def compute_bounds(self, q_projected: np.ndarray, dt: float, lower: np.ndarray,
+                       upper: np.ndarray) -> None:
+        np.subtract(self.lower, q_projected, out=lower)
+        lower /= dt
+        np.subtract(self.upper, q_projected, out=upper)
+        upper /= dt
+
+
+class VelocityLimits:
+    """:math:`|\\dot q| \\le \\dot q_{max}` (rad/s, 100 deg/s on the iCub)."""
+
+    name = "joint_velocity_limits"
+
+    def __init__(self, limit: np.ndarray):
+        self.limit = np.array(limit, dtype=float)
+        if np.any(self.limit <= 0) or not np.all(np.isfinite(self.limit)):
+            raise ValueError("limit: expected finite velocity limits > 0")
+
+    def intersect(self, lower: np.ndarray, upper: np.ndarray) -> None:
+        np.maximum(lower, -self.limit, out=lower)
+        np.minimum(upper, self.limit, out=upper)
+
+
+class LinearJointConstraints:
+    """The iCub's additional linear joint constraints, through the integration.
+
+    :math:`l \\le C (\\bar q + \\dot q\\,\\Delta t) \\le u` becomes
+    :math:`\\min((l - C\\bar q)/\\Delta t, 0) \\le C \\dot q \\le \\max((u - C\\bar q)/\\Delta t, 0)`;
+    the relaxation toward 0 only matters when the posture already violates a row
+    (then the row may not get worse). ``matrix`` is over the controlled joints.
+    ``names`` labels each row for the status.
+    """
+
+    name = "icub_linear_joint_constraints"
+
+    def __init__(self, matrix: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                 names: list[str] | None = None):
+        self.matrix = np.ascontiguousarray(matrix, dtype=float)
+        self.lower = np.array(lower, dtype=float)
+        self.upper = np.array(upper, dtype=float)
+        self.names = names or [f"row{i}" for i in range(self.matrix.shape[0])]
+        self._value = np.empty(self.matrix.shape[0])
+
+    @property
+    def size(self) -> int:
+        return self.matrix.shape[0]
+
+    def compute_bounds(self, q_projected: np.ndarray, dt: float, lower: np.ndarray,
+                       upper: np.ndarray) -> None:
+        value = np.dot(self.matrix, q_projected, out=self._value)
+        np.subtract(self.lower, value, out=lower)
+        lower /= dt
+        np.minimum(lower, 0.0, out=lower)
+        np.subtract(self.upper, value, out=upper)
+        upper /= dt
+        np.maximum(upper, 0.0, out=upper)
+
+    def violation(self, q: np.ndarray) -> float:
+        """Largest violation (rad) of :math:`l \\le C q \\le u` at ``q``."""
+        value = self.matrix @ q
+        return float(max(0.0, np.max(self.lower - value), np.max(value - self.upper)))
+
+
+class ClosedChainConstraint:
+    """The closed-chain relative-pose constraint between the two hands (equality, 5 rows).
+
+    Uses the residual of :class:`RelativeFrameTask` (right hand in the left-hand frame)
+    and keeps every component except the linear one along the grasp axis ``a`` (unit,
+    left-hand frame), which the relative skills (grasp maintenance) drive:
+
+    .. math::
+
+        S J_e \\dot q = S (\\dot e_{ff} - K e),\\qquad
+        S = \\begin{bmatrix} u_1^T & 0 \\\\ u_2^T & 0 \\\\ 0 & I_3 \\end{bmatrix},
+        \\quad u_1 \\perp u_2 \\perp a.
+    """
+
+    name = "closed_chain"
+
+    def __init__(self, relative_task: RelativeFrameTask, grasp_axis: np.ndarray):
+        axis = np.asarray(grasp_axis, dtype=float)
+        norm = np.linalg.norm(axis)
+        if axis.shape != (3,) or not np.isfinite(norm) or norm < 1e-9:
+            raise ValueError(f"grasp_axis: expected a non-zero 3-vector, got {grasp_axis!r}")
+        self.relative_task = relative_task
+        self.grasp_axis = axis / norm
+        # Orthonormal complement of the grasp axis (constant in the left-hand frame).
+        helper = np.eye(3)[np.argmin(np.abs(self.grasp_axis))]
+        u1 = np.cross(self.grasp_axis, helper)
+        u1 /= np.linalg.norm(u1)
+        u2 = np.cross(self.grasp_axis, u1)
+        self.selection = np.zeros((5, 6))
+        self.selection[0, :3] = u1
+        self.selection[1, :3] = u2
+        self.selection[2:, 3:] = np.eye(3)
+        self._lateral = np.ascontiguousarray(self.selection[:2, :3])
+
+    size = 5
+
+    def compute_error(self, state_a: FrameState, state_b: FrameState) -> np.ndarray:
+        return self.selection @ self.relative_task.compute_error(state_a, state_b)
+
+    def compute_jacobian(self, state_a: FrameState, state_b: FrameState) -> np.ndarray:
+        return self.selection @ self.relative_task.compute_jacobian(state_a, state_b)
+
+    def fill(self, rows: np.ndarray, rhs: np.ndarray) -> None:
+        """Write :math:`S J_e` (5 x n) and :math:`S\\dot e^*` (5,) from the relative task's
+        values of this tick (call ``relative_task.update`` first)."""
+        J = self.relative_task.jacobian
+        rate = self.relative_task.rate
+        np.dot(self._lateral, J[:3], out=rows[:2])
+        rows[2:] = J[3:]
+        np.dot(self._lateral, rate[:3], out=rhs[:2])
+        rhs[2:] = rate[3:]

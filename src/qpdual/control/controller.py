@@ -1,0 +1,392 @@
+"""The embedding API: a dual-arm roll-out controller any stack can drive.
+
+Data flow of one tick (paper, "Framework for Robust Dual-arm Manipulation"):
+sensors -> skills -> eq:merge -> hand references -> one QP -> joint commands.
+
+>>> controller = DualArmController(grasp=Grasp.palms_facing(center, width=0.24),
+...                                skills=[(trajectory, 1.0)], config=ControllerConfig())
+>>> command, status = controller.step(q, dq, sensors={}, t=0.0)
+>>> command.velocity, command.position   # (17,) rad/s and rad, JOINT_NAMES order
+
+No global state, no simulator import, deterministic. Twists: linear first, angular
+second, root-frame axes (:mod:`qpdual.dual_arm.grasp_matrix`).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping, NamedTuple, Sequence
+
+import numpy as np
+import pinocchio as pin
+
+from qpdual.control.config import ControllerConfig, HandReferences
+from qpdual.control.constraints import JointPositionLimits, VelocityLimits
+from qpdual.control.qp import InfeasibleQPError, QPError, project_velocity
+from qpdual.control.skill_sources import AbsoluteSkill, GraspMaintenance, RelativeSkill
+from qpdual.dual_arm.merge import merge_hand_velocities
+from qpdual.robot import icub
+
+N_JOINTS = len(icub.JOINT_NAMES)
+
+#: Palms-facing, thumbs-up two-hand grasp rotation of both hands in the root frame
+#: (FACTS.md): fingers forward, hand y down, hand z toward the robot's left.
+PALMS_FACING_ROTATION = np.array([[-1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, -1.0, 0.0]])
+
+
+class StatusCode(enum.IntEnum):
+    """Outcome of a tick, from best to worst."""
+
+    OK = 0
+    #: The anti-jump filter limited the change of the command.
+    RATE_LIMITED = 1
+    #: The closed chain was infeasible with the limits; solved as a weighted task.
+    CLOSED_CHAIN_SOFTENED = 2
+    #: A skill returned NaN/inf; its contribution was dropped this tick.
+    SKILL_OUTPUT_INVALID = 3
+    #: No usable QP solution: the command brakes smoothly toward rest.
+    SAFE_STOP = 4
+
+
+class Command(NamedTuple):
+    """Joint commands for the next tick, :data:`qpdual.robot.icub.JOINT_NAMES` order.
+
+    ``velocity`` (17,) rad/s; ``position`` (17,) rad: the position reference
+    :math:`q + \\dot q\\,\\Delta t`, always inside the joint limits.
+    """
+
+    velocity: np.ndarray
+    position: np.ndarray
+
+
+class ControlStatus(NamedTuple):
+    """What happened this tick. Errors are measured at the input ``q`` (before moving):
+    hand errors against the hand references (m, rad), relative errors of the right hand
+    in the left-hand frame against the grasp geometry (m, rad)."""
+
+    code: StatusCode
+    message: str
+    #: Constraints or tasks involved in a degradation (e.g. ``("closed_chain",
+    #: "joint_position_limits/joint_velocity_limits")``).
+    culprits: tuple[str, ...]
+    left_position_error: float
+    left_orientation_error: float
+    right_position_error: float
+    right_orientation_error: float
+    relative_position_error: float
+    relative_orientation_error: float
+
+    @property
+    def ok(self) -> bool:
+        return self.code <= StatusCode.RATE_LIMITED
+
+
+@dataclass(frozen=True)
+class Grasp:
+    """The grasp geometry: object pose at the start and each hand's pose in the object frame.
+
+    ``object_position`` (3,) m and ``object_rotation`` (3x3) in the root frame;
+    ``left_in_object`` / ``right_in_object``: 4x4 homogeneous hand poses in the object
+    frame. The grasp offsets :math:`r_i` of the grasp matrices are their translations.
+    """
+
+    object_position: np.ndarray
+    object_rotation: np.ndarray
+    left_in_object: np.ndarray
+    right_in_object: np.ndarray
+
+    @staticmethod
+    def palms_facing(center, width: float, rotation=None) -> "Grasp":
+        """Two-hand box grasp: palms facing, thumbs up, hands at ``center -/+ width/2 y``.
+
+        ``center`` (3,) m, root frame; ``width`` m between the palms; the object frame is
+        root-aligned (or ``rotation``)."""
+        center = np.asarray(center, dtype=float)
+        if center.shape != (3,) or not np.all(np.isfinite(center)):
+            raise ValueError(f"center: expected a finite 3-vector, got {center!r}")
+        if not (np.isfinite(width) and width > 0):
+            raise ValueError(f"width: expected > 0 m, got {width!r}")
+        R_o = np.eye(3) if rotation is None else np.asarray(rotation, dtype=float)
+        hands = []
+        for sign in (-1.0, 1.0):
+            T = np.eye(4)
+            T[:3, :3] = R_o.T @ PALMS_FACING_ROTATION
+            T[:3, 3] = R_o.T @ np.array([0.0, sign * 0.5 * width, 0.0])
+            hands.append(T)
+        return Grasp(center, R_o, hands[0], hands[1])
+
+    def hand_poses(self) -> tuple[np.ndarray, np.ndarray]:
+        """Both hands' 4x4 poses in the root frame at the start."""
+        T_o = np.eye(4)
+        T_o[:3, :3] = self.object_rotation
+        T_o[:3, 3] = self.object_position
+        return T_o @ self.left_in_object, T_o @ self.right_in_object
+
+
+def _check_array(name: str, value, shape: tuple[int, ...], labels: Sequence[str] | None = None):
+    try:
+        array = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected a float array of shape {shape}, got {value!r}") from None
+    if array.shape != shape:
+        raise ValueError(f"{name}: expected shape {shape}"
+                         f"{' in JOINT_NAMES order' if labels else ''}, got {array.shape}")
+    bad = ~np.isfinite(array)
+    if bad.any():
+        index = int(np.flatnonzero(bad)[0])
+        label = f" ({labels[index]})" if labels else ""
+        raise ValueError(f"{name}: NaN or inf at index {index}{label}")
+    return array
+
+
+def _check_sensors(sensors: Mapping[str, Any] | None) -> Mapping[str, Any]:
+    if sensors is None:
+        return {}
+    if not isinstance(sensors, Mapping):
+        raise ValueError(f"sensors: expected a mapping name -> value, got {type(sensors).__name__}")
+    for key, value in sensors.items():
+        if isinstance(value, (float, int, np.ndarray, np.floating, list, tuple)):
+            array = np.asarray(value, dtype=float)
+            if not np.all(np.isfinite(array)):
+                raise ValueError(f"sensors[{key!r}]: contains NaN or inf: {value!r}")
+    return sensors
+
+
+class DualArmController:
+    """Merged primitive skills (eq:merge) executed by one QP per tick.
+
+    Parameters
+    ----------
+    grasp:
+        :class:`Grasp`: the parcel's start pose and the hands' grasp poses on it.
+    skills:
+        Skill library: ``[(skill, weight), ...]``; each skill an
+        :class:`~qpdual.control.skill_sources.AbsoluteSkill` (weight :math:`w_j`) or a
+        :class:`~qpdual.control.skill_sources.RelativeSkill` (weight :math:`w_k`).
+    config:
+        :class:`~qpdual.control.config.ControllerConfig` (backend, solver, weights, dt).
+    urdf:
+        Robot model path (default: the bundled iCub upper body).
+    """
+
+    def __init__(self, *, grasp: Grasp, skills: Sequence[tuple[Any, float]] = (),
+                 config: ControllerConfig | None = None, urdf=None):
+        self.config = config or ControllerConfig()
+        self.grasp = grasp
+        self.absolute: list[tuple[AbsoluteSkill, float]] = []
+        self.relative: list[tuple[RelativeSkill, float]] = []
+        for index, entry in enumerate(skills):
+            try:
+                skill, weight = entry
+            except (TypeError, ValueError):
+                raise ValueError(f"skills[{index}]: expected a (skill, weight) pair") from None
+            if not np.isfinite(weight):
+                raise ValueError(f"skills[{index}]: weight must be finite, got {weight!r}")
+            if isinstance(skill, AbsoluteSkill):
+                self.absolute.append((skill, float(weight)))
+            elif isinstance(skill, RelativeSkill):
+                self.relative.append((skill, float(weight)))
+            else:
+                raise ValueError(f"skills[{index}]: {type(skill).__name__} has neither "
+                                 "object_motion(t, sensors) nor hand_velocities(t, sensors)")
+        # Grasp axis (left contact to right contact), object frame and left-hand frame.
+        offset = grasp.right_in_object[:3, 3] - grasp.left_in_object[:3, 3]
+        if np.linalg.norm(offset) < 1e-6:
+            raise ValueError("grasp: the two contact points coincide")
+        self._axis_object = offset / np.linalg.norm(offset)
+        axis_left = grasp.left_in_object[:3, :3].T @ self._axis_object
+        if self.config.backend == "pinocchio":
+            from qpdual.control.backends.pinocchio_qp import PinocchioQPBackend
+
+            self.backend = PinocchioQPBackend(self.config, axis_left, urdf=urdf)
+        else:
+            from qpdual.control.backends.placo_backend import PlacoBackend
+
+            self.backend = PlacoBackend(self.config, axis_left, urdf=urdf)
+        lower, upper = icub.joint_limits()
+        self._limits = JointPositionLimits(lower, upper)
+        velocity_limit = np.full(N_JOINTS, icub.VELOCITY_LIMIT)
+        if self.config.lock_torso:
+            velocity_limit[:3] = 1e-300  # locked: the box collapses to 0
+        self._velocity_limits = VelocityLimits(velocity_limit)
+        from qpdual.control.backends.pinocchio_qp import icub_linear_constraints
+
+        self._linear = icub_linear_constraints(slice(0, 17)) if self.config.linear_constraints else None
+        self._box_lower = np.empty(N_JOINTS)
+        self._box_upper = np.empty(N_JOINTS)
+        self._lin_lower = np.empty(14)
+        self._lin_upper = np.empty(14)
+        self._q_projected = np.empty(N_JOINTS)
+        self._hand_velocities = np.zeros(12)
+        self.references = HandReferences()
+        self.reset()
+
+    # -- state -------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget the reference and the previous command (start of a new roll-out)."""
+        self._t_prev: float | None = None
+        self._object_position = np.array(self.grasp.object_position, dtype=float)
+        self._object_rotation = np.array(self.grasp.object_rotation, dtype=float)
+        self._left_offset = self.grasp.left_in_object[:3, 3].copy()
+        self._right_offset = self.grasp.right_in_object[:3, 3].copy()
+        self._left_rotation = self.grasp.left_in_object[:3, :3].copy()
+        self._right_rotation = self.grasp.right_in_object[:3, :3].copy()
+        self._previous_poses: list[tuple[np.ndarray, np.ndarray] | None] = [None] * len(self.absolute)
+        self._previous_command: np.ndarray | None = None
+
+    @property
+    def object_reference(self) -> tuple[np.ndarray, np.ndarray]:
+        """The object's reference pose (position, rotation) of the last tick."""
+        return self._object_position.copy(), self._object_rotation.copy()
+
+    @property
+    def grasp_axis(self) -> np.ndarray:
+        """Unit grasp axis (left to right contact) in root axes, at the reference pose."""
+        return self._object_rotation @ self._axis_object
+
+    # -- one tick ------------------------------------------------------------------------
+    def step(self, q, dq, sensors: Mapping[str, Any] | None = None,
+             t: float = 0.0) -> tuple[Command, ControlStatus]:
+        """One control tick.
+
+        ``q``, ``dq`` (17,): measured joint positions (rad) and velocities (rad/s) in
+        :data:`qpdual.robot.icub.JOINT_NAMES` order; ``sensors``: mapping passed to the
+        skills; ``t`` (s): time, strictly increasing between calls. Returns the
+        :class:`Command` for the next tick and a :class:`ControlStatus`. Raises
+        ``ValueError`` naming the argument on malformed input.
+        """
+        q = _check_array("q", q, (N_JOINTS,), icub.JOINT_NAMES)
+        dq = _check_array("dq", dq, (N_JOINTS,), icub.JOINT_NAMES)
+        sensors = _check_sensors(sensors)
+        if not math.isfinite(t):
+            raise ValueError(f"t: expected a finite time in s, got {t!r}")
+        if self._t_prev is not None and t <= self._t_prev:
+            raise ValueError(f"t: must increase between steps (previous {self._t_prev}, got {t})")
+        code, message, culprits = StatusCode.OK, "ok", ()
+
+        skills_ok = self._update_references(t, sensors)
+        if not skills_ok:
+            code, message = StatusCode.SKILL_OUTPUT_INVALID, "a skill returned NaN/inf; dropped"
+            culprits = ("skills",)
+
+        try:
+            velocity = self.backend.solve(q, self.references)
+        except InfeasibleQPError as error:
+            try:
+                velocity = self.backend.solve(q, self.references, closed_chain_mode="soft")
+                code = max(code, StatusCode.CLOSED_CHAIN_SOFTENED)
+                message = f"closed chain softened: {error}"
+                culprits = error.constraints or ("closed_chain",)
+            except QPError as second:
+                velocity, code = None, StatusCode.SAFE_STOP
+                message, culprits = f"safe stop: {second}", ("qp",)
+        except QPError as error:
+            try:
+                velocity = self.backend.solve(q, self.references, closed_chain_mode="soft")
+                code = max(code, StatusCode.CLOSED_CHAIN_SOFTENED)
+                message, culprits = f"solver failed, closed chain softened: {error}", ("solver",)
+            except QPError as second:
+                velocity, code = None, StatusCode.SAFE_STOP
+                message, culprits = f"safe stop: {second}", ("solver",)
+
+        command, limited = self._safety_filter(q, dq, velocity)
+        if limited and code == StatusCode.OK:
+            code, message = StatusCode.RATE_LIMITED, "anti-jump filter limited the command"
+        errors = self.backend.tracking_errors()
+        return command, ControlStatus(code, message, culprits, *errors)
+
+    def _update_references(self, t: float, sensors: Mapping[str, Any]) -> bool:
+        """Advance the object reference by the weighted skill motions, then eq:merge."""
+        dt = self.config.dt if self._t_prev is None else t - self._t_prev
+        first = self._t_prev is None
+        self._t_prev = t
+        R_o = self._object_rotation
+        ok = True
+        velocities, weights = [], []
+        for index, (skill, weight) in enumerate(self.absolute):
+            motion = skill.object_motion(t, sensors)
+            velocity = np.asarray(motion.velocity, dtype=float)
+            if velocity.shape != (6,) or not np.all(np.isfinite(velocity)):
+                ok = False
+                continue
+            velocities.append(velocity)
+            weights.append(weight)
+            if motion.position is not None and motion.rotation is not None:
+                position = np.asarray(motion.position, dtype=float)
+                rotation = np.asarray(motion.rotation, dtype=float)
+                previous = self._previous_poses[index]
+                self._previous_poses[index] = (position, rotation)
+                if previous is None or first:
+                    continue
+                self._object_position += weight * (position - previous[0])
+                increment = rotation @ previous[1].T
+                if weight != 1.0:
+                    increment = pin.exp3(weight * pin.log3(increment))
+                R_o = increment @ R_o
+            elif not first:
+                self._object_position += weight * dt * velocity[:3]
+                R_o = pin.exp3(weight * dt * velocity[3:]) @ R_o
+        self._object_rotation = R_o
+        axis = R_o @ self._axis_object
+
+        relative_velocities, relative_weights = [], []
+        for skill, weight in self.relative:
+            if isinstance(skill, GraspMaintenance):
+                skill.grasp_axis = axis
+            velocity = np.asarray(skill.hand_velocities(t, sensors), dtype=float)
+            if velocity.shape != (12,) or not np.all(np.isfinite(velocity)):
+                ok = False
+                continue
+            if self.config.closed_chain != "off":
+                # The closed chain only lets the hands move along the grasp axis.
+                velocity = np.concatenate([axis * (axis @ velocity[0:3]), np.zeros(3),
+                                           axis * (axis @ velocity[6:9]), np.zeros(3)])
+            relative_velocities.append(velocity)
+            relative_weights.append(weight)
+            if not first:
+                self._left_offset += (weight * dt) * (R_o.T @ velocity[0:3])
+                self._right_offset += (weight * dt) * (R_o.T @ velocity[6:9])
+
+        left_offset = R_o @ self._left_offset
+        right_offset = R_o @ self._right_offset
+        merged = merge_hand_velocities(velocities, weights, relative_velocities,
+                                       relative_weights, left_offset, right_offset,
+                                       out=self._hand_velocities)
+        refs = self.references
+        refs.left_position = self._object_position + left_offset
+        refs.right_position = self._object_position + right_offset
+        refs.left_rotation = R_o @ self._left_rotation
+        refs.right_rotation = R_o @ self._right_rotation
+        refs.left_velocity = merged[:6]
+        refs.right_velocity = merged[6:]
+        refs.update_relative()
+        return ok
+
+    def _safety_filter(self, q: np.ndarray, dq: np.ndarray,
+                       velocity: np.ndarray | None) -> tuple[Command, bool]:
+        """Anti-jump, exact position/velocity limits, linear rows: never NaN, never a jump."""
+        dt = self.config.dt
+        q_projected = self._limits.project(q, self._q_projected)
+        lower, upper = self._box_lower, self._box_upper
+        self._limits.compute_bounds(q_projected, dt, lower, upper)
+        self._velocity_limits.intersect(lower, upper)
+        previous = self._previous_command if self._previous_command is not None else dq
+        if velocity is None:  # safe stop: brake smoothly
+            velocity = previous * max(0.0, 1.0 - dt / self.config.brake_time)
+        step = self.config.max_acceleration * dt
+        limited = bool(np.any(np.abs(velocity - previous) > step))
+        if limited:
+            velocity = np.clip(velocity, previous - step, previous + step)
+        if self._linear is not None:
+            self._linear.compute_bounds(q_projected, dt, self._lin_lower, self._lin_upper)
+            velocity = project_velocity(velocity, lower, upper, self._linear.matrix,
+                                        self._lin_lower, self._lin_upper)
+        else:
+            velocity = np.clip(velocity, lower, upper)
+        if self.config.lock_torso:
+            velocity[:3] = 0.0
+        position = np.clip(q_projected + dt * velocity, self._limits.lower, self._limits.upper)
+        self._previous_command = velocity
+        return Command(velocity, position), limited

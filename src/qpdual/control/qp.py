@@ -1,0 +1,383 @@
+"""The one function that composes the controller's QP, and the solver dispatch.
+
+Decision variable: the controlled joint velocities :math:`\\dot q` (rad/s), n = 17
+(torso + arms) or 14 (torso locked). The QP of one tick is
+
+.. math::
+
+    \\min_{\\dot q}\\; \\tfrac12 \\dot q^T H \\dot q + c^T \\dot q
+    \\quad\\text{s.t.}\\quad
+    \\underline{b} \\le \\dot q \\le \\overline{b},\\;
+    \\underline{l} \\le C \\dot q \\le \\overline{u},\\;
+    A_{eq} \\dot q = b_{eq}
+
+with :math:`H = A^T A + \\mathrm{diag}(w_{posture} + \\lambda)`,
+:math:`c = -A^T b + w_{posture} K (q - q_{rest})`, where the rows of :math:`A, b` are
+the weighted task rows (two hand :class:`~qpdual.control.tasks.FrameTask`, optionally a
+soft :class:`~qpdual.control.tasks.RelativeFrameTask` and the softened closed chain).
+The box :math:`[\\underline b, \\overline b]` merges joint position limits (through the
+integration) and velocity limits; :math:`C` holds the iCub's linear joint constraints;
+:math:`A_{eq}` is the closed chain (:class:`~qpdual.control.constraints.ClosedChainConstraint`).
+
+Buffers are laid out as DAQP wants them (simple bounds first, then the linear rows,
+then the equality rows), so DAQP is called on views without copies. Every other
+solver goes through ``qpsolvers`` by name with the tolerances of :data:`SOLVER_SETTINGS`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from qpdual.control.constraints import (
+    ClosedChainConstraint,
+    JointPositionLimits,
+    LinearJointConstraints,
+    VelocityLimits,
+)
+from qpdual.control.tasks import Damping, FrameState, FrameTask, PostureTask, RelativeFrameTask
+
+#: Solvers every backend-(a) controller accepts (all through qpsolvers, daqp also direct).
+SOLVERS: tuple[str, ...] = ("daqp", "osqp", "proxqp", "quadprog", "clarabel", "piqp")
+
+#: Per-solver settings chosen so that all solvers return the same joint velocities to
+#: 1e-6 rad/s on this problem (tests/control/test_solver_agreement.py). Defaults are not
+#: enough: OSQP's 1e-3 tolerances give ~2 cm of hand error and ProxQP's default
+#: infeasibility test misfires on a joint sitting at its limit.
+SOLVER_SETTINGS: dict[str, dict[str, Any]] = {
+    "daqp": {"primal_tol": 1e-10, "dual_tol": 1e-12},
+    "osqp": {"eps_abs": 1e-10, "eps_rel": 1e-10, "polishing": True, "max_iter": 100000,
+             "eps_prim_inf": 1e-14, "eps_dual_inf": 1e-14, "verbose": False},
+    "proxqp": {"eps_abs": 1e-10, "eps_rel": 0.0, "max_iter": 10000,
+               "eps_primal_inf": 1e-14, "eps_dual_inf": 1e-14},
+    "quadprog": {},
+    "clarabel": {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12,
+                 "verbose": False},
+    "piqp": {"eps_abs": 1e-11, "eps_rel": 1e-11, "eps_duality_gap_abs": 1e-11,
+             "eps_duality_gap_rel": 1e-11},
+}
+
+_DAQP_INF = 1e30
+
+
+class QPError(RuntimeError):
+    """Base of the controller's QP failures; carries the problem and the solver's output."""
+
+    def __init__(self, message: str, *, problem: "QPProblem", solver: str, result: Any = None):
+        super().__init__(message)
+        self.problem = problem
+        self.solver = solver
+        self.result = result
+
+
+class InfeasibleQPError(QPError):
+    """The QP has no solution; ``constraints`` names the conflicting constraints."""
+
+    def __init__(self, message: str, *, problem: "QPProblem", solver: str, result: Any = None,
+                 constraints: tuple[str, ...] = ()):
+        super().__init__(message, problem=problem, solver=solver, result=result)
+        self.constraints = constraints
+
+
+class SolverFailedError(QPError):
+    """The solver stopped without a usable solution (iteration limit, numerical error)."""
+
+
+class UnknownSolverError(ValueError):
+    """``solver`` is not one of :data:`SOLVERS` (or is not installed)."""
+
+
+def check_solver(solver: str) -> str:
+    if solver not in SOLVERS:
+        raise UnknownSolverError(f"solver: expected one of {SOLVERS}, got {solver!r}")
+    import qpsolvers
+
+    if solver not in qpsolvers.available_solvers:
+        raise UnknownSolverError(
+            f"solver: {solver!r} is not installed (qpsolvers has {qpsolvers.available_solvers})")
+    return solver
+
+
+@dataclass
+class QPProblem:
+    """Preallocated buffers of one tick's QP (DAQP layout, see module docstring)."""
+
+    n: int
+    n_linear: int
+    n_equality: int
+    n_soft_rows: int
+    task_rows: np.ndarray = field(init=False)
+    task_rhs: np.ndarray = field(init=False)
+    hessian: np.ndarray = field(init=False)
+    gradient: np.ndarray = field(init=False)
+    hessian_diagonal: np.ndarray = field(init=False)
+    constraint_matrix: np.ndarray = field(init=False)
+    lower: np.ndarray = field(init=False)
+    upper: np.ndarray = field(init=False)
+    sense: np.ndarray = field(init=False)
+    equality_active: bool = True
+    soft_rows_used: int = 0
+    row_names: list[str] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        n, m_lin, m_eq = self.n, self.n_linear, self.n_equality
+        self.task_rows = np.zeros((self.n_soft_rows, n))
+        self.task_rhs = np.zeros(self.n_soft_rows)
+        self.hessian = np.zeros((n, n))
+        self.gradient = np.zeros(n)
+        self.hessian_diagonal = np.zeros(n)
+        self.constraint_matrix = np.zeros((m_lin + m_eq, n))
+        self.lower = np.zeros(n + m_lin + m_eq)
+        self.upper = np.zeros(n + m_lin + m_eq)
+        self.sense = np.zeros(n + m_lin + m_eq, dtype=np.int32)
+        self.sense[n + m_lin:] = 5  # DAQP: equality rows
+
+    # Views (no copies) on the buffers.
+    @property
+    def bound_lower(self) -> np.ndarray:
+        return self.lower[: self.n]
+
+    @property
+    def bound_upper(self) -> np.ndarray:
+        return self.upper[: self.n]
+
+    @property
+    def linear_matrix(self) -> np.ndarray:
+        return self.constraint_matrix[: self.n_linear]
+
+    @property
+    def linear_lower(self) -> np.ndarray:
+        return self.lower[self.n: self.n + self.n_linear]
+
+    @property
+    def linear_upper(self) -> np.ndarray:
+        return self.upper[self.n: self.n + self.n_linear]
+
+    @property
+    def equality_matrix(self) -> np.ndarray:
+        return self.constraint_matrix[self.n_linear:]
+
+    @property
+    def equality_rhs(self) -> np.ndarray:
+        return self.upper[self.n + self.n_linear:]
+
+    def rows_in_use(self) -> int:
+        """Number of constraint rows (linear + equality) of the current tick."""
+        return self.n_linear + (self.n_equality if self.equality_active else 0)
+
+
+def build_qp(problem: QPProblem, *, q: np.ndarray, dt: float, left: FrameState,
+             right: FrameState, hand_tasks: tuple[FrameTask, FrameTask],
+             posture: PostureTask, damping: Damping, position_limits: JointPositionLimits,
+             velocity_limits: VelocityLimits, linear: LinearJointConstraints | None,
+             closed_chain: ClosedChainConstraint | None,
+             closed_chain_mode: str = "hard", closed_chain_weight: float = 1e3,
+             relative_task: RelativeFrameTask | None = None) -> QPProblem:
+    """Compose the tick's QP into ``problem``'s buffers (the only place that does it).
+
+    ``q`` is the configuration of the controlled joints, already projected into the
+    position limits. ``closed_chain_mode``: ``"hard"`` (equality), ``"soft"`` (the 5
+    closed-chain rows become a task of weight ``closed_chain_weight`` [cost]/[(m/s)^2],
+    the graceful-degradation fallback) or ``"off"``. ``relative_task`` adds a soft
+    6-D relative frame task (the task set pink/mink are compared on).
+    """
+    rows, rhs = problem.task_rows, problem.task_rhs
+    hand_tasks[0].fill(left, rows[0:6], rhs[0:6])
+    hand_tasks[1].fill(right, rows[6:12], rhs[6:12])
+    used = 12
+    if relative_task is not None:
+        relative_task.fill(left, right, rows[used:used + 6], rhs[used:used + 6])
+        used += 6
+    if closed_chain is not None and closed_chain_mode != "off":
+        if closed_chain.relative_task is not relative_task:
+            closed_chain.relative_task.update(left, right)
+        if closed_chain_mode == "hard":
+            closed_chain.fill(problem.equality_matrix, problem.equality_rhs)
+            problem.lower[problem.n + problem.n_linear:] = problem.equality_rhs
+            problem.equality_active = True
+        else:
+            block = rows[used:used + 5]
+            closed_chain.fill(block, rhs[used:used + 5])
+            scale = np.sqrt(closed_chain_weight)
+            block *= scale
+            rhs[used:used + 5] *= scale
+            used += 5
+            problem.equality_active = False
+    else:
+        problem.equality_active = False
+    problem.soft_rows_used = used
+
+    A = rows[:used]
+    np.dot(A.T, A, out=problem.hessian)
+    np.dot(rhs[:used], A, out=problem.gradient)
+    np.negative(problem.gradient, out=problem.gradient)
+    diagonal = problem.hessian_diagonal
+    diagonal[:] = damping.weight
+    posture.add_to(q, diagonal, problem.gradient)
+    problem.hessian.flat[:: problem.n + 1] += diagonal
+
+    position_limits.compute_bounds(q, dt, problem.bound_lower, problem.bound_upper)
+    velocity_limits.intersect(problem.bound_lower, problem.bound_upper)
+    if linear is not None:
+        linear.compute_bounds(q, dt, problem.linear_lower, problem.linear_upper)
+    return problem
+
+
+def _solve_daqp(problem: QPProblem, settings: dict[str, Any]):
+    import daqp
+
+    m = problem.rows_in_use()
+    k = problem.n + m
+    x, _, exitflag, info = daqp.solve(
+        problem.hessian, problem.gradient, problem.constraint_matrix[:m],
+        problem.upper[:k], problem.lower[:k], problem.sense[:k], **settings)
+    if exitflag == 1 or exitflag == 2:
+        return np.asarray(x), info
+    if exitflag == -1:
+        raise InfeasibleQPError("daqp: primal infeasible", problem=problem, solver="daqp",
+                                result=(exitflag, info),
+                                constraints=diagnose_infeasibility(problem))
+    raise SolverFailedError(f"daqp: exit flag {exitflag}", problem=problem, solver="daqp",
+                            result=(exitflag, info))
+
+
+def to_qpsolvers_problem(problem: QPProblem):
+    """The same QP in qpsolvers' form (finite one-sided rows only)."""
+    import qpsolvers
+
+    n = problem.n
+    C = problem.linear_matrix
+    lower, upper = problem.linear_lower, problem.linear_upper
+    finite_upper = np.isfinite(upper)
+    finite_lower = np.isfinite(lower)
+    G = np.vstack([C[finite_upper], -C[finite_lower]]) if problem.n_linear else None
+    h = np.concatenate([upper[finite_upper], -lower[finite_lower]]) if problem.n_linear else None
+    if problem.equality_active and problem.n_equality:
+        A_eq = problem.equality_matrix.copy()
+        b_eq = problem.equality_rhs.copy()
+    else:
+        A_eq = b_eq = None
+    return qpsolvers.Problem(problem.hessian.copy(), problem.gradient.copy(), G, h, A_eq, b_eq,
+                             problem.bound_lower.copy(), problem.bound_upper.copy())
+
+
+def solve_qp(problem: QPProblem, solver: str = "daqp", *, direct: bool = True,
+             settings: dict[str, Any] | None = None, exact_limits: bool = True) -> np.ndarray:
+    """Solve the composed QP and return :math:`\\dot q` (projected, see :func:`project`).
+
+    ``direct=True`` calls DAQP on the preallocated buffers (fast path); every solver of
+    :data:`SOLVERS` also runs through ``qpsolvers.solve_problem`` by name. Raises
+    :class:`InfeasibleQPError` (with the conflicting constraints named) or
+    :class:`SolverFailedError`; never returns NaN. ``exact_limits=False`` skips the
+    projection (the controller projects once in its safety filter instead).
+    """
+    options = SOLVER_SETTINGS[solver] if settings is None else settings
+    if direct and solver == "daqp":
+        x, _ = _solve_daqp(problem, options)
+    else:
+        import qpsolvers
+
+        if solver not in SOLVERS:
+            raise UnknownSolverError(f"solver: expected one of {SOLVERS}, got {solver!r}")
+        try:
+            solution = qpsolvers.solve_problem(to_qpsolvers_problem(problem), solver=solver,
+                                               **options)
+        except Exception as error:  # solver-side exceptions become typed errors
+            raise SolverFailedError(f"{solver}: {error}", problem=problem, solver=solver,
+                                    result=error) from error
+        if not solution.found or solution.x is None:
+            culprits = diagnose_infeasibility(problem)
+            if culprits:
+                raise InfeasibleQPError(f"{solver}: no solution found", problem=problem,
+                                        solver=solver, result=solution, constraints=culprits)
+            raise SolverFailedError(f"{solver}: no solution found", problem=problem,
+                                    solver=solver, result=solution)
+        x = solution.x
+    if not np.all(np.isfinite(x)):
+        raise SolverFailedError(f"{solver}: returned NaN/inf", problem=problem, solver=solver,
+                                result=x)
+    return project(problem, x) if exact_limits else x
+
+
+def project(problem: QPProblem, velocity: np.ndarray) -> np.ndarray:
+    """Make the limits hold exactly whatever the solver returned (see :func:`project_velocity`)."""
+    if problem.n_linear:
+        return project_velocity(velocity, problem.bound_lower, problem.bound_upper,
+                                problem.linear_matrix, problem.linear_lower,
+                                problem.linear_upper)
+    return np.clip(velocity, problem.bound_lower, problem.bound_upper)
+
+
+def project_velocity(velocity: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                     matrix: np.ndarray | None = None, row_lower: np.ndarray | None = None,
+                     row_upper: np.ndarray | None = None) -> np.ndarray:
+    """Return :math:`\dot q` inside the box ``[lower, upper]`` and the rows
+    ``row_lower <= matrix dq <= row_upper``, exactly.
+
+    Clips into the box; a row still violated by the solver's tolerance is corrected by
+    the minimum-norm step onto the violated rows (then clipped again, twice); should
+    anything remain violated, :math:`\dot q` is scaled toward 0, which satisfies every
+    row by construction (the bounds of :mod:`qpdual.control.constraints` contain 0).
+    """
+    dq = np.clip(velocity, lower, upper)
+    if matrix is None:
+        return dq
+    for _ in range(3):
+        value = matrix @ dq
+        target = np.clip(value, row_lower, row_upper)
+        violated = value != target
+        if not violated.any():
+            return dq
+        rows = matrix[violated]
+        correction = rows.T @ np.linalg.lstsq(rows @ rows.T, target[violated] - value[violated],
+                                              rcond=None)[0]
+        np.clip(dq + correction, lower, upper, out=dq)
+    value = matrix @ dq
+    scale = 1.0
+    over = value > row_upper
+    under = value < row_lower
+    if over.any():
+        scale = min(scale, float(np.min(row_upper[over] / value[over])))
+    if under.any():
+        scale = min(scale, float(np.min(row_lower[under] / value[under])))
+    return dq * max(0.0, scale)
+
+
+def diagnose_infeasibility(problem: QPProblem) -> tuple[str, ...]:
+    """Name the constraints that conflict with the closed chain (called on failure only).
+
+    The box and the linear rows always admit :math:`\\dot q = 0`, so an infeasible QP
+    means the closed-chain equality cannot hold together with some of them; this tests
+    the equality against each group in turn with DAQP.
+    """
+    import daqp
+
+    if not (problem.equality_active and problem.n_equality):
+        return ()
+    n, m_lin = problem.n, problem.n_linear
+    H = np.eye(n)
+    f = np.zeros(n)
+    eq = problem.equality_matrix
+    rhs = problem.equality_rhs
+    culprits = []
+    # Equality alone (rank / reach).
+    big = np.full(n, _DAQP_INF)
+    _, _, flag, _ = daqp.solve(H, f, eq, np.r_[big, rhs], np.r_[-big, rhs],
+                               np.r_[np.zeros(n, np.int32), np.full(len(rhs), 5, np.int32)])
+    if flag != 1:
+        return ("closed_chain",)
+    _, _, flag, _ = daqp.solve(H, f, eq, np.r_[problem.bound_upper, rhs],
+                               np.r_[problem.bound_lower, rhs],
+                               np.r_[np.zeros(n, np.int32), np.full(len(rhs), 5, np.int32)])
+    if flag != 1:
+        culprits.append("joint_position_limits/joint_velocity_limits")
+    if m_lin:
+        A = np.vstack([problem.linear_matrix, eq])
+        _, _, flag, _ = daqp.solve(
+            H, f, A, np.r_[big, problem.linear_upper, rhs], np.r_[-big, problem.linear_lower, rhs],
+            np.r_[np.zeros(n + m_lin, np.int32), np.full(len(rhs), 5, np.int32)])
+        if flag != 1:
+            culprits.append("icub_linear_joint_constraints")
+    return ("closed_chain",) + tuple(culprits or ["all limits together"])
