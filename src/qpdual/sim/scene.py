@@ -66,13 +66,84 @@ class TableSpec:
 
 @dataclass(frozen=True)
 class PhysicsSpec:
-    """Simulation settings: 1 ms step, elliptic friction cones, high impratio (less creep)."""
+    r"""Simulation settings: 1 ms step, elliptic cones, impratio 10 and the no-slip solver.
+
+    Why these values: a parcel held only by two palms is a friction-limited load, and
+    MuJoCo's friction is *soft*. Each friction row of the constraint solver has the
+    regulariser :math:`R_f = R_n / \text{impratio}` with :math:`R_n = A_{ii}(1-d)/d`
+    (``d`` from ``solimp``) and only a velocity reference :math:`a_{ref} = -b v` with
+    :math:`b = 2/(d_{max}\,\tau)` (``tau`` = ``solref[0]``), so a constant tangential
+    load :math:`f` settles at a steady slip velocity :math:`v \approx R_f f / b`: the
+    parcel creeps. The no-slip post-solver (``noslip_iterations``) re-solves the friction
+    rows without regularisation and removes that slip. Measured on two pads squeezing a
+    box at 5 N (0.4 kg, mu = 1, ``tests/sim/test_contact_settings.py`` builds the rig),
+    creep in mm/s after 1 s of settling:
+
+    ==============================================  =========  ===================
+    settings                                        creep      cost (wall/sim, rig)
+    ==============================================  =========  ===================
+    impratio 1                                      2.99       1.0x
+    impratio 10 (the old default)                   0.30       1.0x
+    impratio 100                                    0.030      1.0x
+    impratio 10, pad/parcel :class:`ContactSpec`    0.0042*    1.0x
+    impratio 10, noslip 5                           0.0025     1.45x
+    impratio 10, noslip 5, :class:`ContactSpec`     0.00035    1.45x
+    ==============================================  =========  ===================
+
+    (* with impratio 100.) The last row is the default: 0.35 um/s, i.e. 1 um over a
+    3 s transport, and the same at a 2 ms step (which halves the cost). In the full
+    iCub scene noslip costs about 14 % more per step. Pyramidal cones creep 2.8x more
+    than elliptic ones at the same impratio; condim 3/4/6 makes no difference to creep.
+    """
 
     timestep: float = 0.001
     impratio: float = 10.0
     cone: Literal["elliptic", "pyramidal"] = "elliptic"
-    noslip_iterations: int = 0
+    noslip_iterations: int = 5
     gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.timestep <= 0.01:
+            raise ValueError(f"physics.timestep must be in (0, 0.01] s, got {self.timestep}")
+        if not self.impratio >= 1.0:
+            raise ValueError(f"physics.impratio must be >= 1, got {self.impratio}")
+        if self.noslip_iterations < 0:
+            raise ValueError(f"physics.noslip_iterations must be >= 0, got {self.noslip_iterations}")
+
+
+@dataclass(frozen=True)
+class ContactSpec:
+    r"""Contact softness of the palm pads and the parcel (MuJoCo ``solref``/``solimp``).
+
+    ``solref = (timeconst, dampratio)``: a stiffer normal and a larger velocity gain
+    :math:`b = 2/(d_{max} \tau)` on the friction rows (see :class:`PhysicsSpec`); 5 ms
+    keeps :math:`\tau \geq 2\,\Delta t` up to a 2 ms step (MuJoCo's stability rule).
+    ``solimp = (d0, dwidth, width, midpoint, power)``: impedance 0.95 rising to 0.99
+    within 1 mm of penetration, so the regulariser :math:`(1-d)/d` is 11x smaller than
+    at MuJoCo's default 0.9. Together these cut creep 9x without noslip, and 7x on top
+    of noslip. The parcel geom also gets ``priority = 1``: its friction, solref and
+    solimp then decide every contact it has (pads, table, obstacles) instead of being
+    mixed with the other geom's (MuJoCo takes the max friction otherwise, which would
+    silently replace a low parcel friction by the pads' 1.0).
+
+    ``torsional_friction`` (m, condim 4): friction moment per unit normal force about
+    the contact normal. MuJoCo's box-box collision returns one or two points per palm
+    when the faces are not exactly parallel, so the resistance to the parcel turning in
+    the palms comes from this coefficient alone, standing for the contact patch (a
+    uniform-pressure patch of radius :math:`a` gives :math:`\tfrac{2}{3}\mu a`; the
+    iCub palm and fingers span about 10 cm). It matters because the hands hold the
+    parcel 3 cm behind its centre (:data:`qpdual.sim.placement.GRASP_OFFSET_X`), so
+    gravity turns it about the grasp axis with :math:`m g \cdot 0.03` N m. Measured in
+    the iCub scene (0.4 kg, palms squeezing at 5.6 N): 0.005 m (MuJoCo's default) drops
+    the parcel, 0.02 m lets it turn 1.7 mrad/s and sink 0.1 mm/s, 0.03 m holds it
+    (below 0.001 mm/s).
+    """
+
+    solref: tuple[float, float] = (0.005, 1.0)
+    solimp: tuple[float, float, float, float, float] = (0.95, 0.99, 0.001, 0.5, 2.0)
+    condim: int = 4
+    torsional_friction: float = 0.03
+    rolling_friction: float = 0.0001
 
 
 @dataclass
@@ -100,10 +171,12 @@ class Scene:
         physics: PhysicsSpec | None = None,
         obstacle_slots: int = 4,
         robot_mjcf: str | Path | None = None,
+        contact: ContactSpec | None = None,
     ) -> None:
         self.parcel_spec = parcel
         self.table_spec = table
         self.physics = physics or PhysicsSpec()
+        self.contact = contact or ContactSpec()
         self.n_obstacle_slots = int(obstacle_slots)
         spec = mujoco.MjSpec.from_file(str(robot_mjcf or icub_mjcf()))
         self._configure(spec)
@@ -129,6 +202,11 @@ class Scene:
         spec.option.noslip_iterations = ph.noslip_iterations
         spec.option.gravity = list(ph.gravity)
         world = spec.worldbody
+        for side in ("left", "right"):
+            pad = spec.geom(f"{icub.PREFIX[side]}palm_pad")
+            if pad is None:
+                raise ValueError(f"robot MJCF: geom {icub.PREFIX[side]}palm_pad is missing")
+            self._contact_geom(pad)
         light = world.add_light()
         light.pos = [0.0, 0.0, 1.5]
         light.dir = [0.0, 0.0, -1.0]
@@ -160,8 +238,8 @@ class Scene:
             geom.type = mujoco.mjtGeom.mjGEOM_BOX
             geom.size = [s / 2 for s in p.size]
             geom.mass = p.mass
-            geom.friction = [p.friction, 0.005, 0.0001]
-            geom.condim = 4
+            self._contact_geom(geom, p.friction)
+            geom.priority = 1  # the parcel's contact parameters win (ContactSpec)
             geom.rgba = [0.7, 0.5, 0.3, 1.0]
             self._world_geom(geom)
             site = body.add_site()
@@ -181,6 +259,14 @@ class Scene:
                 geom.rgba = [0.5, 0.5, 0.55, 0.0]
                 geom.contype = 0
                 geom.conaffinity = 0
+
+    def _contact_geom(self, geom, sliding_friction: float | None = None) -> None:
+        c = self.contact
+        geom.solref = list(c.solref)
+        geom.solimp = list(c.solimp)
+        geom.condim = c.condim
+        sliding = geom.friction[0] if sliding_friction is None else sliding_friction
+        geom.friction = [sliding, c.torsional_friction, c.rolling_friction]
 
     @staticmethod
     def _world_geom(geom) -> None:

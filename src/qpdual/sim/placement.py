@@ -1,0 +1,141 @@
+"""Place the simulated iCub in a two-hand grasp of the parcel (a small IK, for set-up only).
+
+The closed loop's QP controller moves the robot during a task; this module only puts the
+robot *at* a grasp before a run or a test, e.g. to start in the grasp phase. It solves
+
+.. math:: \\min_q \\sum_{i \\in \\{L,R\\}} \\lVert e_i(q) \\rVert^2
+
+for the palms-facing grasp of ``FACTS.md`` (both hands at the rotation
+:data:`GRASP_ROTATION`, left hand at :math:`c - h\\,y`, right hand at :math:`c + h\\,y`,
+:math:`h` = half width minus ``squeeze``), with damped least squares on MuJoCo's site
+Jacobians and clamping to the joint ranges. Each hand's error
+:math:`e_i = [p^* - p;\\ \\log(R^* R^\\top)^\\vee]` is in the world (root) frame.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import mujoco
+import numpy as np
+
+from qpdual.robot import icub
+
+if TYPE_CHECKING:
+    from qpdual.sim.scene import Scene
+
+#: Root-frame rotation of both hands in the palms-facing, thumbs-up grasp (FACTS.md).
+GRASP_ROTATION = np.array([[-1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, -1.0, 0.0]])
+
+
+class PlacementError(RuntimeError):
+    """The IK did not reach the grasp; carries the residual (m, rad) per hand."""
+
+    def __init__(self, message: str, residual: dict[str, tuple[float, float]]) -> None:
+        super().__init__(message)
+        self.residual = residual
+
+
+#: Where the hand frames sit relative to the parcel centre along root x (m): 3 cm toward
+#: the robot. With the hand frame at the centre of a 0.12 m deep parcel the wrist is
+#: only 2.5 mm behind the parcel's back face, and the forearm capsules (radius 26 mm,
+#: 0.02 mm proud of the palm plane) press on the parcel's sides harder than the palms
+#: (measured: 6 N per forearm vs 2 N per palm). The wrist must clear the back face by
+#: the forearm radius: offset >= depth/2 + 0.026 - 0.0625 (= 0.0235 m for 0.12 m).
+GRASP_OFFSET_X = 0.03
+
+
+def grasp_hand_targets(
+    centre: np.ndarray, half_width: float, offset_x: float = GRASP_OFFSET_X
+) -> dict[str, np.ndarray]:
+    r"""4x4 hand targets (root frame) of the palms-facing grasp of a box centred at ``centre``.
+
+    Left hand at :math:`c + o\,x - h\,y`, right hand at :math:`c + o\,x + h\,y`
+    (:math:`o` = ``offset_x``, see :data:`GRASP_OFFSET_X`), both at :data:`GRASP_ROTATION`.
+    """
+    out = {}
+    for side, sign in (("left", -1.0), ("right", 1.0)):
+        T = np.eye(4)
+        T[:3, :3] = GRASP_ROTATION
+        T[:3, 3] = np.asarray(centre, dtype=float) + np.array([offset_x, sign * half_width, 0.0])
+        out[side] = T
+    return out
+
+
+def _rotation_error(R_target: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Axis-angle vector of :math:`R^* R^\\top` (world frame)."""
+    quat = np.empty(4)
+    mujoco.mju_mat2Quat(quat, (R_target @ R.T).ravel())
+    err = np.empty(3)
+    mujoco.mju_quat2Vel(err, quat, 1.0)
+    return err
+
+
+def solve_hand_poses(
+    scene: "Scene",
+    targets: dict[str, np.ndarray],
+    q0: np.ndarray | None = None,
+    iterations: int = 300,
+    damping: float = 1e-3,
+    tolerance: float = 1e-5,
+) -> np.ndarray:
+    """Joint configuration (canonical order) that puts the hands at ``targets``.
+
+    Leaves the scene at that configuration (kinematics only, no physics step).
+    Raises :class:`PlacementError` if the residual stays above 1 mm / 0.01 rad.
+    """
+    m, d = scene.model, scene.data
+    q = icub.nominal_configuration() if q0 is None else np.asarray(q0, dtype=float).copy()
+    lower = m.jnt_range[scene.joint_ids, 0]
+    upper = m.jnt_range[scene.joint_ids, 1]
+    jacp = np.zeros((3, m.nv))
+    jacr = np.zeros((3, m.nv))
+    J = np.zeros((12, len(q)))
+    e = np.zeros(12)
+    residual: dict[str, tuple[float, float]] = {}
+    for _ in range(iterations):
+        d.qpos[scene.qpos_index] = q
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        for k, side in enumerate(("left", "right")):
+            site = scene.hand_site[side]
+            T = targets[side]
+            e[6 * k : 6 * k + 3] = T[:3, 3] - d.site_xpos[site]
+            e[6 * k + 3 : 6 * k + 6] = _rotation_error(T[:3, :3], d.site_xmat[site].reshape(3, 3))
+            mujoco.mj_jacSite(m, d, jacp, jacr, site)
+            J[6 * k : 6 * k + 3] = jacp[:, scene.qvel_index]
+            J[6 * k + 3 : 6 * k + 6] = jacr[:, scene.qvel_index]
+        residual = {
+            side: (float(np.linalg.norm(e[6 * k : 6 * k + 3])), float(np.linalg.norm(e[6 * k + 3 : 6 * k + 6])))
+            for k, side in enumerate(("left", "right"))
+        }
+        if np.abs(e).max() < tolerance:
+            break
+        dq = J.T @ np.linalg.solve(J @ J.T + damping * np.eye(12), e)
+        q = np.clip(q + dq, lower, upper)
+    mujoco.mj_forward(m, d)
+    if any(p > 1e-3 or r > 1e-2 for p, r in residual.values()):
+        raise PlacementError(f"grasp IK did not converge: residual (m, rad) {residual}", residual)
+    return q
+
+
+def place_in_grasp(
+    scene: "Scene", squeeze: float = 0.0, q0: np.ndarray | None = None, offset_x: float = GRASP_OFFSET_X
+) -> np.ndarray:
+    """Put the robot in a palms-facing grasp of the scene's parcel (at its current pose).
+
+    ``squeeze`` (m) moves each palm that far *into* the parcel's side: held by the
+    position servos, the resulting penetration of the servo targets sets the squeeze
+    force. The robot's joint positions are set to the contact configuration (no
+    penetration) and the servo targets to the squeezed one; returns the squeezed
+    configuration. The parcel must be axis-aligned with ``root_link``.
+    """
+    centre = scene.parcel_pose()[:3, 3]
+    half = scene.parcel_spec.size[1] / 2
+    q_contact = solve_hand_poses(scene, grasp_hand_targets(centre, half, offset_x), q0)
+    q_squeeze = solve_hand_poses(scene, grasp_hand_targets(centre, half - squeeze, offset_x), q_contact)
+    scene.data.qpos[scene.qpos_index] = q_contact
+    scene.data.qvel[:] = 0.0
+    scene.set_position_targets(q_squeeze)
+    mujoco.mj_forward(scene.model, scene.data)
+    return q_squeeze
