@@ -27,6 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="run the main demonstration")
     demo.add_argument("--steps", type=int, default=500, help="physics steps to run")
     demo.set_defaults(func=_cmd_demo)
+    __import__("qpdual.skills.cli", fromlist=["add_learn_parser"]).add_learn_parser(sub)
     return parser
 
 

@@ -67,6 +67,7 @@ DEFAULT_ALPHA = 25.0
 DEFAULT_ALPHA_K = math.log(100.0)
 TABLE_STEPS_PER_UNIT = 2000
 TABLE_S_MAX = 3.0
+REST_PAD = 0.5
 
 
 class Coupling(Protocol):
@@ -298,8 +299,17 @@ class DMP:
         tau = float(t[-1] - t[0])
         s = (t - t[0]) / tau
         y0, goal = y[0].copy(), y[-1].copy()
-        targets = forcing_targets(s, y, yd, ydd, y0, goal, tau, self.alpha, self.beta, self.alpha_k)
-        design = rbf_design(canonical_phase(s, self.alpha_k), self.centres, self.widths)
+        # Pad with a rest phase at the goal (s in (1, 1 + REST_PAD]): it pins the last basis
+        # functions, so the DMP stays at rest after t = tau instead of drifting on whatever the
+        # last (noisy) accelerations made them.
+        rest_s = 1.0 + np.linspace(0.0, REST_PAD, max(2, int(REST_PAD * t.size)) + 1)[1:]
+        s_all = np.concatenate([s, rest_s])
+        y_all = np.vstack([y, np.repeat(goal[None, :], rest_s.size, axis=0)])
+        zeros = np.zeros((rest_s.size, self.n_dims))
+        targets = forcing_targets(
+            s_all, y_all, np.vstack([yd, zeros]), np.vstack([ydd, zeros]), y0, goal, tau, self.alpha, self.beta, self.alpha_k
+        )
+        design = rbf_design(canonical_phase(s_all, self.alpha_k), self.centres, self.widths)
         self.weights = fit_weights(design, targets, self.regularization)
         self.demo_y0, self.demo_goal, self.demo_tau = y0, goal, tau
         self.fitted = True

@@ -66,8 +66,10 @@ def lowpass(t: np.ndarray, y: np.ndarray, cutoff_hz: float, *, order: int = 2) -
     y2 = y[:, None] if y.ndim == 1 else y
     yu = np.column_stack([np.interp(grid, t, y2[:, j]) for j in range(y2.shape[1])]) if uneven else y2
     sos = butter(order, cutoff_hz / nyquist, output="sos")
-    padlen = min(3 * (2 * order + 1), yu.shape[0] - 1)
-    yf = sosfiltfilt(sos, yu, axis=0, padlen=padlen)
+    # Even (mirror) padding over ~one cutoff period: a demonstration starts and ends at rest, so the
+    # filtered end points become local averages instead of being pinned to one noisy sample.
+    padlen = min(max(3 * (2 * order + 1), int(2.0 / (cutoff_hz * dt))), yu.shape[0] - 1)
+    yf = sosfiltfilt(sos, yu, axis=0, padtype="even", padlen=padlen)
     if uneven:
         yf = np.column_stack([np.interp(t, grid, yf[:, j]) for j in range(yf.shape[1])])
     return yf[:, 0] if y.ndim == 1 else yf

@@ -395,3 +395,33 @@ def learn_quaternion_dmp(demo, n_basis: int = 50, **kwargs) -> QuaternionDMP:  #
     if demo.orientation is None:
         raise DemonstrationError(demo.source, "orientation", "columns qw, qx, qy, qz for a quaternion DMP", "none")
     return QuaternionDMP(n_basis, **kwargs).fit(demo.t, demo.orientation, source=demo.source)
+
+
+class PoseDMP:
+    """A full 6-D pose skill: a 3-D position :class:`~qpdual.skills.dmp.DMP` and a :class:`QuaternionDMP`
+    sharing the canonical time (same ``tau``)."""
+
+    def __init__(self, position: "DMP", orientation: QuaternionDMP) -> None:  # noqa: F821 - forward ref
+        if position.n_dims != 3:
+            raise ValueError(f"position: expected a 3-D DMP; got {position.n_dims}-D")
+        self.position = position
+        self.orientation = orientation
+
+    def reset(self, y0=None, q0=None, goal=None, goal_q=None, *, tau: float | None = None) -> None:  # type: ignore[no-untyped-def]
+        """Start both parts; ``tau`` [s] defaults to the position DMP's demonstrated duration."""
+        tau = self.position.demo_tau if tau is None else tau
+        self.position.reset(y0, goal, tau=tau)
+        self.orientation.reset(q0, goal_q, tau=tau)
+
+    def step(self, dt: float, coupling_acc=None, coupling=None):  # type: ignore[no-untyped-def]
+        """One tick: returns ``((y, yd, ydd), (q, omega, omega_dot))``."""
+        return self.position.step(dt, coupling_acc, coupling), self.orientation.step(dt)
+
+
+def learn_pose_dmp(demo, n_basis: int = 50) -> PoseDMP:  # type: ignore[no-untyped-def]
+    """Fit a :class:`PoseDMP` to a 3-D demonstration with orientation."""
+    from qpdual.skills.dmp import learn_dmp
+
+    if demo.dim != 3:
+        raise DemonstrationError(demo.source, "position", "3-D positions (x, y, z) for a pose DMP", f"{demo.dim}-D")
+    return PoseDMP(learn_dmp(demo, n_basis), learn_quaternion_dmp(demo, n_basis))
