@@ -1,0 +1,30 @@
+# Pick-and-place to a new start and goal (0.14 m sideways, 2 cm forward), obstacle-free.
+# The task dynamics are the demonstrated ones, generalised by the DMP.
+# Positions in root_link (x backward, y right, z up; forward is x < 0), SI units.
+# Schema: qpdual.sim.tasks.
+name: pick_and_place_new_goal
+kind: pick_and_place
+description: Pick-and-place generalised to a new start and goal (the DMP's inference, the paper's blue trajectory).
+seed: 0
+control_rate: 100          # Hz (the iCub Cartesian controller's 10 ms period)
+physics_step: 0.001        # s
+force_sensing: true        # force-based grasp maintenance on the palm contact force
+skills:
+  task_dynamics: pick_and_place
+  obstacle_avoidance: avoid_conservative
+  grasp_force: hold
+  grasp_distance: hold_distance
+table: {top: -0.08}
+parcel:
+  size: [0.12, 0.24, 0.10]   # depth x, width y, height z
+  mass: 0.3
+  friction: 1.0
+  start: {position: [-0.27, -0.06, -0.03]}   # resting: z = top + 0.05
+goal: {position: [-0.29, 0.08, -0.03]}
+phases:
+  - {name: approach,  duration: 1.0, weights: {task_dynamics: 0, obstacle_avoidance: 0, grasp_maintenance: 0}}
+  - {name: grasp,     duration: 0.5, weights: {task_dynamics: 0, obstacle_avoidance: 0, grasp_maintenance: 1}}
+  - {name: transport, duration: 2.5, weights: {task_dynamics: 1, obstacle_avoidance: 1, grasp_maintenance: 1}}
+  - {name: place,     duration: 0.5, weights: {task_dynamics: 1, obstacle_avoidance: 0, grasp_maintenance: 1}}
+  - {name: release,   duration: 0.5, weights: {task_dynamics: 0, obstacle_avoidance: 0, grasp_maintenance: 0}}
+  - {name: retreat,   duration: 1.0, weights: {task_dynamics: 0, obstacle_avoidance: 0, grasp_maintenance: 0}}
