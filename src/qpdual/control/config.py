@@ -22,6 +22,8 @@ class ControllerConfig:
     backend: str = "pinocchio"
     #: QP solver name for backend a (see ``qpdual.control.qp.SOLVERS``).
     solver: str = "daqp"
+    #: Override of the solver's settings (default: ``qpdual.control.qp.SOLVER_SETTINGS``).
+    solver_settings: dict | None = None
     #: Call DAQP directly on the preallocated buffers (else through qpsolvers).
     direct: bool = True
     #: Hand task weights: [cost]/[(m/s)^2] and [cost]/[(rad/s)^2].

@@ -45,13 +45,19 @@ SOLVERS: tuple[str, ...] = ("daqp", "osqp", "proxqp", "quadprog", "clarabel", "p
 #: Per-solver settings chosen so that all solvers return the same joint velocities to
 #: 1e-6 rad/s on this problem (tests/control/test_solver_agreement.py). Defaults are not
 #: enough: OSQP's 1e-3 tolerances give ~2 cm of hand error and ProxQP's default
-#: infeasibility test misfires on a joint sitting at its limit.
+#: infeasibility test misfires on a joint sitting at its limit. OSQP needs scaling off:
+#: with its default Ruiz scaling it hits the iteration limit on ~1 problem in 500.
 SOLVER_SETTINGS: dict[str, dict[str, Any]] = {
     "daqp": {"primal_tol": 1e-10, "dual_tol": 1e-12},
-    "osqp": {"eps_abs": 1e-10, "eps_rel": 1e-10, "polishing": True, "max_iter": 100000,
+    "osqp": {"eps_abs": 1e-10, "eps_rel": 1e-10, "polishing": True, "max_iter": 100000, "scaling": 0,
              "eps_prim_inf": 1e-14, "eps_dual_inf": 1e-14, "verbose": False},
     "proxqp": {"eps_abs": 1e-10, "eps_rel": 0.0, "max_iter": 10000,
-               "eps_primal_inf": 1e-14, "eps_dual_inf": 1e-14},
+               "check_duality_gap": True, "eps_duality_gap_abs": 1e-10,
+               "eps_duality_gap_rel": 0.0,
+               # ProxQP's infeasibility test misfires on feasible problems with a joint at
+               # its limit; solve the closest feasible problem instead and check the
+               # equality residual afterwards (solve_qp does).
+               "primal_infeasibility_solving": True},
     "quadprog": {},
     "clarabel": {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12,
                  "verbose": False},
@@ -287,18 +293,39 @@ def solve_qp(problem: QPProblem, solver: str = "daqp", *, direct: bool = True,
         except Exception as error:  # solver-side exceptions become typed errors
             raise SolverFailedError(f"{solver}: {error}", problem=problem, solver=solver,
                                     result=error) from error
-        if not solution.found or solution.x is None:
+        x = solution.x
+        residual = primal_residual(problem, x) if x is not None else np.inf
+        # ProxQP flags its closest-feasible solve of a feasible problem as "not found":
+        # accept its point when it satisfies the constraints. Every point is checked.
+        accepted = solution.found or solver == "proxqp"
+        if not (accepted and residual <= 1e-7):
             culprits = diagnose_infeasibility(problem)
             if culprits:
-                raise InfeasibleQPError(f"{solver}: no solution found", problem=problem,
-                                        solver=solver, result=solution, constraints=culprits)
-            raise SolverFailedError(f"{solver}: no solution found", problem=problem,
-                                    solver=solver, result=solution)
-        x = solution.x
+                raise InfeasibleQPError(
+                    f"{solver}: no solution (constraint residual {residual:.2e})",
+                    problem=problem, solver=solver, result=solution, constraints=culprits)
+            raise SolverFailedError(f"{solver}: no solution (constraint residual {residual:.2e})",
+                                    problem=problem, solver=solver, result=solution)
     if not np.all(np.isfinite(x)):
         raise SolverFailedError(f"{solver}: returned NaN/inf", problem=problem, solver=solver,
                                 result=x)
     return project(problem, x) if exact_limits else x
+
+
+def primal_residual(problem: QPProblem, velocity: np.ndarray) -> float:
+    """Largest violation of the box, the linear rows and the equality rows at ``velocity``."""
+    if not np.all(np.isfinite(velocity)):
+        return np.inf
+    worst = max(float(np.max(problem.bound_lower - velocity)),
+                float(np.max(velocity - problem.bound_upper)), 0.0)
+    if problem.n_linear:
+        value = problem.linear_matrix @ velocity
+        worst = max(worst, float(np.max(problem.linear_lower - value)),
+                    float(np.max(value - problem.linear_upper)))
+    if problem.equality_active and problem.n_equality:
+        worst = max(worst, float(np.abs(problem.equality_matrix @ velocity
+                                        - problem.equality_rhs).max()))
+    return worst
 
 
 def project(problem: QPProblem, velocity: np.ndarray) -> np.ndarray:
@@ -313,7 +340,7 @@ def project(problem: QPProblem, velocity: np.ndarray) -> np.ndarray:
 def project_velocity(velocity: np.ndarray, lower: np.ndarray, upper: np.ndarray,
                      matrix: np.ndarray | None = None, row_lower: np.ndarray | None = None,
                      row_upper: np.ndarray | None = None) -> np.ndarray:
-    """Return :math:`\dot q` inside the box ``[lower, upper]`` and the rows
+    r"""Return :math:`\dot q` inside the box ``[lower, upper]`` and the rows
     ``row_lower <= matrix dq <= row_upper``, exactly.
 
     Clips into the box; a row still violated by the solver's tolerance is corrected by

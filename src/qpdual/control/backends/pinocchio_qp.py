@@ -125,7 +125,8 @@ class PinocchioQPBackend:
                  linear=self.linear, closed_chain=self.closed_chain, closed_chain_mode=mode,
                  closed_chain_weight=self.config.closed_chain_weight,
                  relative_task=self.relative if self.config.relative_task else None)
-        dq = solve_qp(self.problem, self.solver, direct=self.config.direct, exact_limits=False)
+        dq = solve_qp(self.problem, self.solver, direct=self.config.direct,
+                      settings=self.config.solver_settings, exact_limits=False)
         velocity = np.zeros(17)
         velocity[self.active] = dq
         return velocity

@@ -1,0 +1,113 @@
+"""Every task and constraint Jacobian against central finite differences."""
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from qpdual.control.backends.pinocchio_qp import PinocchioQPBackend, icub_linear_constraints
+from qpdual.control.config import ControllerConfig
+from qpdual.control.constraints import ClosedChainConstraint
+from qpdual.control.tasks import FrameTask, PostureTask, RelativeFrameTask
+from qpdual.robot import icub
+
+EPS = 1e-6
+
+
+@pytest.fixture(scope="module")
+def backend():
+    return PinocchioQPBackend(ControllerConfig(), grasp_axis=np.array([0.0, 0.0, -1.0]))
+
+
+def random_configurations(seed: int, count: int):
+    rng = np.random.default_rng(seed)
+    lower, upper = icub.joint_limits()
+    for _ in range(count):
+        yield icub.nominal_configuration() + rng.uniform(-0.4, 0.4, 17).clip(lower - icub.nominal_configuration(), upper - icub.nominal_configuration())
+
+
+def finite_difference(function, q):
+    columns = []
+    for i in range(q.size):
+        step = np.zeros(q.size)
+        step[i] = EPS
+        columns.append((function(q + step) - function(q - step)) / (2 * EPS))
+    return np.array(columns).T
+
+
+def random_target(rng):
+    return rng.normal(scale=0.2, size=3), pin.exp3(rng.normal(scale=0.8, size=3))
+
+
+def test_frame_task_jacobian_matches_finite_differences_of_its_error(backend):
+    rng = np.random.default_rng(10)
+    for q in random_configurations(11, 5):
+        for side in (0, 1):
+            task = FrameTask("hand")
+            task.set_target(*random_target(rng))
+            J = task.compute_jacobian(backend.compute_frames(q)[side])
+            J_fd = finite_difference(lambda x: task.compute_error(backend.compute_frames(x)[side]), q)
+            np.testing.assert_allclose(J, J_fd, atol=1e-6)
+
+
+def test_relative_frame_task_jacobian_matches_finite_differences_of_its_error(backend):
+    rng = np.random.default_rng(12)
+    for q in random_configurations(13, 5):
+        task = RelativeFrameTask("l_hand", "r_hand")
+        task.set_target(*random_target(rng))
+        J = task.compute_jacobian(*backend.compute_frames(q))
+        J_fd = finite_difference(lambda x: task.compute_error(*backend.compute_frames(x)), q)
+        np.testing.assert_allclose(J, J_fd, atol=1e-6)
+
+
+def test_closed_chain_rows_match_finite_differences_and_exclude_the_grasp_axis(backend):
+    rng = np.random.default_rng(14)
+    axis = rng.normal(size=3)
+    for q in random_configurations(15, 3):
+        task = RelativeFrameTask("l_hand", "r_hand")
+        task.set_target(*random_target(rng))
+        chain = ClosedChainConstraint(task, axis)
+        J = chain.compute_jacobian(*backend.compute_frames(q))
+        J_fd = finite_difference(lambda x: chain.compute_error(*backend.compute_frames(x)), q)
+        np.testing.assert_allclose(J, J_fd, atol=1e-6)
+        # The selection drops exactly the linear component along the grasp axis.
+        np.testing.assert_allclose(chain.selection[:, :3] @ chain.grasp_axis, 0.0, atol=1e-15)
+        assert np.linalg.matrix_rank(chain.selection) == 5
+
+
+def test_frame_task_rows_are_the_weighted_jacobian_and_feedback_rate(backend):
+    rng = np.random.default_rng(16)
+    q = next(random_configurations(17, 1))
+    state = backend.compute_frames(q)[0]
+    task = FrameTask("hand", position_weight=4.0, orientation_weight=0.25, gain=30.0)
+    twist = rng.normal(size=6)
+    task.set_target(*random_target(rng), velocity=twist)
+    rows, rhs = np.empty((6, 17)), np.empty(6)
+    task.fill(state, rows, rhs)
+    sqrt_w = np.array([2, 2, 2, 0.5, 0.5, 0.5])
+    error = task.compute_error(state)
+    E = state.rotation @ task.target_rotation.T
+    feedforward = np.r_[twist[:3], pin.Jlog3(E) @ twist[3:]]
+    np.testing.assert_allclose(rows, sqrt_w[:, None] * task.compute_jacobian(state), atol=1e-12)
+    np.testing.assert_allclose(rhs, sqrt_w * (feedforward - 30.0 * error), atol=1e-12)
+
+
+def test_posture_task_jacobian_is_identity_and_pulls_toward_rest():
+    rest = icub.nominal_configuration()
+    task = PostureTask(rest, weight=0.5, gain=2.0)
+    q = rest + 0.1
+    J_fd = finite_difference(task.compute_error, q)
+    np.testing.assert_allclose(task.compute_jacobian(q), J_fd, atol=1e-9)
+    diagonal, gradient = np.zeros(17), np.zeros(17)
+    task.add_to(q, diagonal, gradient)
+    # argmin 0.5 w dq^2 + c dq  ->  dq = -K (q - rest)
+    np.testing.assert_allclose(-gradient / diagonal, -2.0 * (q - rest), atol=1e-12)
+
+
+def test_icub_linear_constraint_rows_reproduce_the_arm_constraint_table():
+    rng = np.random.default_rng(18)
+    constraints = icub_linear_constraints(slice(0, 17))
+    C, lower, upper = icub.additional_arm_constraints()
+    q = rng.normal(size=17)
+    np.testing.assert_allclose(constraints.matrix @ q, np.r_[C @ q[3:8], C @ q[10:15]], atol=1e-14)
+    assert constraints.violation(icub.nominal_configuration()) == 0.0
+    assert constraints.violation(np.zeros(17)) > 0.0  # q = 0 has the arm inside the torso
