@@ -621,7 +621,10 @@ class RunLog:
             for name, (shape, dtype, _, _) in log._specs.items():
                 if name not in npz.files:
                     raise EvaluationError(src, name, f"an array of shape {(size, *shape)}", "missing")
-                arr = npz[name]
+                try:
+                    arr = npz[name]
+                except ValueError as exc:  # object arrays need pickle: refused
+                    raise EvaluationError(src, name, f"a numeric array of dtype {np.dtype(dtype)} (no pickled objects)", str(exc)) from None
                 if arr.shape != (size, *shape):
                     raise EvaluationError(src, name, f"shape {(size, *shape)}", f"shape {arr.shape}")
                 if not np.can_cast(arr.dtype, dtype, casting="same_kind"):

@@ -30,7 +30,8 @@ Definitions (a :class:`~qpdual.evaluation.log.RunLog` with ticks :math:`i = 0..N
   where slip is recorded; pass if :math:`\\le` 5 mm and :math:`\\le` 1 mm/s (our choice:
   the issue measured 0.2 mm/s creep in MuJoCo).
 - **similarity_kl**: :func:`qpdual.evaluation.similarity.kl_similarity` between the
-  demonstration(s) and the parcel path over the transport ticks [nats]; pass if
+  demonstration(s) and the parcel path over the transport ticks (and the first tick
+  after them, where transport ends) [nats]; pass if
   :math:`\\le 1` (about 1.4 bandwidths of mean deviation). Judged only when no obstacle was
   present during transport (an obstacle bends the path by design); not computed without a
   demonstration.
@@ -44,14 +45,13 @@ from __future__ import annotations
 import json
 import math
 import os
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 
 from qpdual.evaluation.log import (
-    PHASES,
     SIDES,
     EvaluationError,
     RunLog,
@@ -335,6 +335,9 @@ def _similarity_metric(log: RunLog, transport: np.ndarray, demonstration: Any, t
     if demonstration is None:
         return _metric(name, None, unit, desc, threshold, note="no demonstration given")
     idx = np.flatnonzero(transport)
+    if idx.size and idx[-1] + 1 < log.size:
+        # the transport segment ends where the next phase starts: include that sample
+        idx = np.append(idx, idx[-1] + 1)
     if idx.size < 3:
         return _metric(name, None, unit, desc, threshold, note="fewer than 3 transport ticks")
     t = log.t[idx]
