@@ -172,7 +172,14 @@ class Scene:
         obstacle_slots: int = 4,
         robot_mjcf: str | Path | None = None,
         contact: ContactSpec | None = None,
+        gravity_compensation: bool = False,
     ) -> None:
+        """``gravity_compensation``: compile the robot's bodies with ``gravcomp = 1`` (MuJoCo
+        applies :math:`-m_b g` at each body's centre of mass), as the iCub does in
+        kinesthetic teaching (:mod:`qpdual.sim.teaching`). It must be chosen at build
+        time: MuJoCo only evaluates gravity compensation for bodies compiled with it.
+        """
+        self.gravity_compensation = bool(gravity_compensation)
         self.parcel_spec = parcel
         self.table_spec = table
         self.physics = physics or PhysicsSpec()
@@ -202,6 +209,15 @@ class Scene:
         spec.option.noslip_iterations = ph.noslip_iterations
         spec.option.gravity = list(ph.gravity)
         world = spec.worldbody
+        if self.gravity_compensation:
+            root = spec.body(icub.ROOT_FRAME)
+            if root is None:
+                raise ValueError(f"robot MJCF: body {icub.ROOT_FRAME!r} is missing")
+            stack = [root]
+            while stack:
+                body = stack.pop()
+                body.gravcomp = 1.0
+                stack.extend(body.bodies)
         for side in ("left", "right"):
             pad = spec.geom(f"{icub.PREFIX[side]}palm_pad")
             if pad is None:
