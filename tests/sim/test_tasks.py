@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -68,8 +69,13 @@ def test_move_with_velocity_and_vanish_are_replayed():
     assert ob.state_at(4.0) == (False, None)
 
 
-def _base() -> dict:
+@functools.lru_cache(maxsize=1)
+def _base_parsed() -> dict:
     return yaml.safe_load(Path(load_task("pick_and_place").source).read_text())
+
+
+def _base() -> dict:
+    return copy.deepcopy(_base_parsed())
 
 
 def _broken(mutate) -> dict:
