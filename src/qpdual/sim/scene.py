@@ -85,12 +85,12 @@ class PhysicsSpec:
     impratio 1                                      2.99       1.0x
     impratio 10 (the old default)                   0.30       1.0x
     impratio 100                                    0.030      1.0x
-    impratio 10, pad/parcel :class:`ContactSpec`    0.0042*    1.0x
+    impratio 10, pad/parcel :class:`ContactSpec`    0.042      1.0x
     impratio 10, noslip 5                           0.0025     1.45x
     impratio 10, noslip 5, :class:`ContactSpec`     0.00035    1.45x
     ==============================================  =========  ===================
 
-    (* with impratio 100.) The last row is the default: 0.35 um/s, i.e. 1 um over a
+    The last row is the default: 0.35 um/s, i.e. 1 um over a
     3 s transport, and the same at a 2 ms step (which halves the cost). In the full
     iCub scene noslip costs about 14 % more per step. Pyramidal cones creep 2.8x more
     than elliptic ones at the same impratio; condim 3/4/6 makes no difference to creep.
