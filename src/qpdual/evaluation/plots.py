@@ -20,7 +20,7 @@ _SIDE_COLOUR = {"left": "tab:blue", "right": "tab:red"}
 
 
 def _figure(width: float, height: float) -> Figure:
-    fig = Figure(figsize=(width, height), dpi=100, layout="constrained")
+    fig = Figure(figsize=(width, height), dpi=100, layout="tight")
     FigureCanvasAgg(fig)
     return fig
 
