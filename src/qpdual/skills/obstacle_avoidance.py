@@ -261,7 +261,7 @@ def learn_obstacle_avoidance(
     *,
     n_basis: int = 50,
     refine: bool = True,
-    dt: float = 2e-3,
+    dt: float = 1e-3,
     min_deviation: float = 3e-3,
     tau: float | None = None,
     goal: np.ndarray | None = None,
