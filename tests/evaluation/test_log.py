@@ -211,3 +211,32 @@ def test_phase_mask_selects_the_synthetic_transport_ticks():
     transport = log.phase_mask("transport")
     assert transport.sum() == round(PHASE_DURATIONS[2] / DT)
     assert PHASES[log.phase[np.argmax(transport)]] == "transport"
+
+
+def test_vectorised_and_scalar_matrix_to_quaternion_agree_on_random_rotations():
+    from scipy.spatial.transform import Rotation
+
+    from qpdual.evaluation.log import quaternions_from_matrices
+
+    R = Rotation.random(200, random_state=4).as_matrix()
+    bulk = quaternions_from_matrices(R)
+    for k in range(200):
+        np.testing.assert_allclose(bulk[k], quaternion_from_matrix(R[k]), atol=1e-12)
+    xyzw = Rotation.from_matrix(R).as_quat()
+    assert np.max(quaternion_angle(bulk, np.column_stack([xyzw[:, 3], xyzw[:, :3]]))) < 1e-7
+
+
+def test_matrix_poses_recorded_across_a_growth_come_out_as_quaternions():
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.random(7, random_state=9).as_matrix()
+    log = RunLog(_meta(), capacity=2)
+    for k in range(7):
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R[k], [k, 0.0, 0.0]
+        _tick(log, float(k), hand_poses=(T, np.concatenate([[0.0, k, 0.0], [1.0, 0.0, 0.0, 0.0]])))
+    np.testing.assert_allclose(log.hand_position[:, 0, 0], np.arange(7.0))
+    np.testing.assert_allclose(log.hand_position[:, 1, 1], np.arange(7.0))
+    for k in range(7):
+        np.testing.assert_allclose(log.hand_quaternion[k, 0], quaternion_from_matrix(R[k]), atol=1e-12)
+    np.testing.assert_array_equal(log.hand_quaternion[:, 1], np.tile([1.0, 0.0, 0.0, 0.0], (7, 1)))

@@ -287,26 +287,49 @@ def quaternion_from_matrix(R: np.ndarray, out: np.ndarray | None = None) -> np.n
     allocating.
     """
     q = np.empty(4) if out is None else out
-    m00, m01, m02 = R[0, 0], R[0, 1], R[0, 2]
-    m10, m11, m12 = R[1, 0], R[1, 1], R[1, 2]
-    m20, m21, m22 = R[2, 0], R[2, 1], R[2, 2]
+    # plain Python floats: ~5x faster than indexing numpy scalars, for the per-tick path
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = (row[:3] for row in R[:3].tolist())
     trace = m00 + m11 + m22
     if trace > 0.0:
         s = 2.0 * math.sqrt(1.0 + trace)
-        q[0], q[1], q[2], q[3] = 0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s
+        w, x, y, z = 0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s
     elif m00 > m11 and m00 > m22:
         s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
-        q[0], q[1], q[2], q[3] = (m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s
+        w, x, y, z = (m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s
     elif m11 > m22:
         s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
-        q[0], q[1], q[2], q[3] = (m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s
+        w, x, y, z = (m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s
     else:
         s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
-        q[0], q[1], q[2], q[3] = (m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s
-    if q[0] < 0.0:
-        np.negative(q, out=q)
-    q /= math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+        w, x, y, z = (m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
+    if w < 0.0:
+        norm = -norm
+    q[0], q[1], q[2], q[3] = w / norm, x / norm, y / norm, z / norm
     return q
+
+
+def quaternions_from_matrices(R: np.ndarray) -> np.ndarray:
+    """Vectorised :func:`quaternion_from_matrix`: rotations (..., 3, 3) -> (..., 4), w >= 0.
+
+    Each row below is :math:`4 q_c\\, q` for one component c; the row whose diagonal term
+    :math:`4 q_c^2` is largest is the best conditioned (Shepperd), normalised.
+    """
+    R = np.asarray(R, dtype=float)
+    r00, r01, r02 = R[..., 0, 0], R[..., 0, 1], R[..., 0, 2]
+    r10, r11, r12 = R[..., 1, 0], R[..., 1, 1], R[..., 1, 2]
+    r20, r21, r22 = R[..., 2, 0], R[..., 2, 1], R[..., 2, 2]
+    rows = np.stack([
+        np.stack([1.0 + r00 + r11 + r22, r21 - r12, r02 - r20, r10 - r01], axis=-1),
+        np.stack([r21 - r12, 1.0 + r00 - r11 - r22, r01 + r10, r02 + r20], axis=-1),
+        np.stack([r02 - r20, r01 + r10, 1.0 - r00 + r11 - r22, r12 + r21], axis=-1),
+        np.stack([r10 - r01, r02 + r20, r12 + r21, 1.0 - r00 - r11 + r22], axis=-1),
+    ], axis=-2)  # (..., 4 cases, 4 components)
+    diag = np.stack([rows[..., c, c] for c in range(4)], axis=-1)
+    best = np.argmax(diag, axis=-1)
+    q = np.take_along_axis(rows, best[..., None, None], axis=-2)[..., 0, :]
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    return np.where(q[..., :1] < 0.0, -q, q)
 
 
 def quaternion_angle(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
@@ -318,17 +341,21 @@ def quaternion_angle(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
     return 2.0 * np.arccos(np.clip(dot, 0.0, 1.0))
 
 
-def _write_pose(pose: Any, pos_out: np.ndarray, quat_out: np.ndarray, name: str, tick: int) -> None:
-    """Accept a 4x4 homogeneous matrix or a 7-vector [x, y, z, w, qx, qy, qz]."""
-    a = np.asarray(pose, dtype=float)
-    if a.shape == (4, 4):
-        pos_out[:] = a[:3, 3]
-        quaternion_from_matrix(a, out=quat_out)
-    elif a.shape == (7,):
-        pos_out[:] = a[:3]
-        quat_out[:] = a[3:]
-    else:
+def _check_pose(pose: Any, name: str, tick: int) -> np.ndarray:
+    """A 4x4 homogeneous matrix or a 7-vector [x, y, z, w, qx, qy, qz], as an array."""
+    a = pose if isinstance(pose, np.ndarray) else np.asarray(pose, dtype=float)
+    if a.shape != (4, 4) and a.shape != (7,):
         raise EvaluationError("RunLog.record", name, f"a 4x4 pose matrix or [x, y, z, qw, qx, qy, qz] (tick {tick})", f"shape {a.shape}")
+    return a
+
+
+#: Pose fields: key -> (position array, quaternion array, leading shape per tick).
+_POSE_FIELDS: dict[str, tuple[str, str, tuple[int, ...]]] = {
+    "parcel": ("parcel_position", "parcel_quaternion", ()),
+    "desired": ("desired_position", "desired_quaternion", ()),
+    "hand": ("hand_position", "hand_quaternion", (2,)),
+}
+_POSE_ARRAYS = frozenset(n for pos, quat, _ in _POSE_FIELDS.values() for n in (pos, quat))
 
 
 # --------------------------------------------------------------------------- the log
@@ -389,6 +416,11 @@ class RunLog:
             name: np.full((capacity, *shape), fill, dtype=dtype)
             for name, (shape, dtype, fill, _) in self._specs.items()
         }
+        # 4x4 poses are stored raw and converted to quaternions in bulk, vectorised, when
+        # read (``_flush``): a per-tick conversion in Python would cost more than the rest
+        self._raw_pose = {k: np.zeros((capacity, *lead, 4, 4)) for k, (_, _, lead) in _POSE_FIELDS.items()}
+        self._raw_pending = {k: np.zeros((capacity, *lead), dtype=bool) for k, (_, _, lead) in _POSE_FIELDS.items()}
+        self._n_pending = 0
         self._lower = np.asarray(metadata.joint_lower, dtype=float)
         self._upper = np.asarray(metadata.joint_upper, dtype=float)
         self._margin_tmp = np.empty(metadata.n_joints)
@@ -414,6 +446,8 @@ class RunLog:
         # The recorded rows of a per-tick field, as a view: ``log.t``, ``log.contact_force``.
         arrays = self.__dict__.get("_arrays")
         if arrays is not None and name in arrays:
+            if name in _POSE_ARRAYS and self._n_pending:
+                self._flush()
             return arrays[name][: self.size]
         raise AttributeError(f"RunLog has no field {name!r}")
 
@@ -434,8 +468,38 @@ class RunLog:
             raise EvaluationError(where, "phase", f"one of {PHASES}", repr(phase)) from None
 
     # -------------------------------------------------------------- recording
+    def _flush(self) -> None:
+        """Convert the raw 4x4 poses recorded since the last flush (vectorised)."""
+        n = self.size
+        for key, (pos_name, quat_name, _) in _POSE_FIELDS.items():
+            pending = self._raw_pending[key][:n]
+            if np.any(pending):
+                T = self._raw_pose[key][:n][pending]
+                self._arrays[pos_name][:n][pending] = T[..., :3, 3]
+                self._arrays[quat_name][:n][pending] = quaternions_from_matrices(T[..., :3, :3])
+                pending[:] = False
+        self._n_pending = 0
+
+    def _put_pose(self, key: str, index: tuple[int, ...], pose: Any, name: str, tick: int) -> None:
+        a = _check_pose(pose, name, tick)
+        pos_name, quat_name, _ = _POSE_FIELDS[key]
+        if a.shape == (4, 4):
+            self._raw_pose[key][index] = a
+            self._raw_pending[key][index] = True
+            self._n_pending += 1
+        else:
+            self._arrays[pos_name][index] = a[:3]
+            self._arrays[quat_name][index] = a[3:]
+            self._raw_pending[key][index] = False
+
     def _grow(self) -> None:
         new_cap = 2 * self.capacity
+        for key in _POSE_FIELDS:
+            for store in (self._raw_pose, self._raw_pending):
+                old = store[key]
+                grown = np.zeros((new_cap, *old.shape[1:]), dtype=old.dtype)
+                grown[: self.size] = old[: self.size]
+                store[key] = grown
         for name, arr in self._arrays.items():
             shape, dtype, fill, _ = self._specs[name]
             grown = np.full((new_cap, *shape), fill, dtype=dtype)
@@ -479,13 +543,13 @@ class RunLog:
             raise EvaluationError("RunLog.record", "t", f"a finite time not before the previous tick {prev} (tick {i})", repr(t))
         a["t"][i] = t
         a["phase"][i] = self._phase_index(phase, "RunLog.record")
-        _write_pose(parcel_pose, a["parcel_position"][i], a["parcel_quaternion"][i], "parcel_pose", i)
+        self._put_pose("parcel", (i,), parcel_pose, "parcel_pose", i)
         if len(hand_poses) != 2:
             raise EvaluationError("RunLog.record", "hand_poses", f"(left, right) poses (tick {i})", f"{len(hand_poses)} poses")
-        for k in range(2):
-            _write_pose(hand_poses[k], a["hand_position"][i, k], a["hand_quaternion"][i, k], f"hand_poses[{k}]", i)
+        self._put_pose("hand", (i, 0), hand_poses[0], "hand_poses[0]", i)
+        self._put_pose("hand", (i, 1), hand_poses[1], "hand_poses[1]", i)
         if desired_pose is not None:
-            _write_pose(desired_pose, a["desired_position"][i], a["desired_quaternion"][i], "desired_pose", i)
+            self._put_pose("desired", (i,), desired_pose, "desired_pose", i)
         try:
             a["q"][i] = q
             if contact_force is not None:
@@ -528,8 +592,12 @@ class RunLog:
 
     def trim(self) -> "RunLog":
         """Drop the unused capacity (copies the recorded rows); validate; return ``self``."""
+        self._flush()
         for name in self._arrays:
             self._arrays[name] = self._arrays[name][: self.size].copy()
+        for key in _POSE_FIELDS:
+            self._raw_pose[key] = self._raw_pose[key][: self.size].copy()
+            self._raw_pending[key] = self._raw_pending[key][: self.size].copy()
         self.validate("RunLog.trim")
         return self
 
@@ -538,6 +606,7 @@ class RunLog:
         """Check the recorded rows: finite where required, quaternions unit, phases valid."""
         if self.size == 0:
             raise EvaluationError(source, "t", "at least one recorded tick", "an empty log")
+        self._flush()
         for name, (shape, dtype, _, finite) in self._specs.items():
             arr = self._arrays[name][: self.size]
             if finite and arr.dtype.kind == "f":

@@ -191,14 +191,15 @@ def _display(metric: Metric, value: Any) -> str:
         return f"{math.degrees(v):.2f} deg"
     if unit == "1":
         return f"{v * 100:.2f} %"
-    if unit == "s" and metric.name in _TICK_TIME:
-        return f"{v * 1e3:.3f} ms"
+    if unit == "s":
+        return f"{v * 1e3:.3f} ms" if metric.name in _TICK_TIME else f"{v:.3f} s"
     return f"{v:.3g} {unit}"
 
 
 def _result(metric: Metric) -> str:
     if metric.passed is None:
-        return "n/a" if metric.threshold is not None or metric.value is None else "info"
+        not_judged = metric.threshold is not None or metric.value is None or "not judged" in metric.note
+        return "n/a" if not_judged else "info"
     return "pass" if metric.passed else "FAIL"
 
 
