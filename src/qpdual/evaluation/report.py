@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from qpdual.evaluation.log import PHASES, SIDES, SKILL_ROLES, EvaluationError, RunLog
+from qpdual.evaluation.log import PHASES, SKILL_ROLES, EvaluationError, RunLog
 from qpdual.evaluation.metrics import Metric, Metrics, write_metrics_json
 
 #: Failed metric -> the skill role to reteach (module docstring).
