@@ -412,9 +412,17 @@ def write_mjcf(links: list[Link], joints: list[Joint]) -> str:
     for j in joints:
         if j.lower is None:
             continue
+        # A PD servo with velocity feed-forward, as two actuators: the position actuator
+        # (stiffness, ctrl = q_ref) and the velocity actuator (damping, ctrl = dq_ref). A
+        # position actuator's own kv damps toward zero velocity and lags a moving reference.
         out.append(
-            f'    <position name="{j.name}" joint="{j.name}" kp="{fmt(j.kp)}" kv="{fmt(j.kv)}" '
+            f'    <position name="{j.name}" joint="{j.name}" kp="{fmt(j.kp)}" '
             f'ctrlrange="{fmt(j.lower)} {fmt(j.upper)}" forcerange="{fmt(-j.effort)} {fmt(j.effort)}"/>'
+        )
+        out.append(
+            f'    <velocity name="{j.name}_vel" joint="{j.name}" kv="{fmt(j.kv)}" '
+            f'ctrlrange="{fmt(-icub.VELOCITY_LIMIT)} {fmt(icub.VELOCITY_LIMIT)}" '
+            f'forcerange="{fmt(-j.effort)} {fmt(j.effort)}"/>'
         )
     out.append("  </actuator>")
     out.append("</mujoco>")

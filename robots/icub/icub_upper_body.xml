@@ -112,22 +112,39 @@
     </body>
   </worldbody>
   <actuator>
-    <position name="torso_pitch" joint="torso_pitch" kp="400.0" kv="20.0" ctrlrange="-0.3839724354387525 1.4660765716752369" forcerange="-60.0 60.0"/>
-    <position name="torso_roll" joint="torso_roll" kp="400.0" kv="20.0" ctrlrange="-0.6806784082777885 0.6806784082777885" forcerange="-60.0 60.0"/>
-    <position name="torso_yaw" joint="torso_yaw" kp="400.0" kv="20.0" ctrlrange="-1.0297442586766545 1.0297442586766545" forcerange="-60.0 60.0"/>
-    <position name="l_shoulder_pitch" joint="l_shoulder_pitch" kp="200.0" kv="8.0" ctrlrange="-1.6667894356545847 0.08726646259971647" forcerange="-40.0 40.0"/>
-    <position name="l_shoulder_roll" joint="l_shoulder_roll" kp="200.0" kv="8.0" ctrlrange="0 2.8064894372068823" forcerange="-40.0 40.0"/>
-    <position name="l_shoulder_yaw" joint="l_shoulder_yaw" kp="150.0" kv="6.0" ctrlrange="-0.6457718232379019 1.7453292519943295" forcerange="-30.0 30.0"/>
-    <position name="l_elbow" joint="l_elbow" kp="150.0" kv="6.0" ctrlrange="0.09599310885968812 1.8500490071139892" forcerange="-30.0 30.0"/>
-    <position name="l_wrist_prosup" joint="l_wrist_prosup" kp="40.0" kv="1.0" ctrlrange="-0.8726646259971648 0.8726646259971648" forcerange="-10.0 10.0"/>
-    <position name="l_wrist_pitch" joint="l_wrist_pitch" kp="40.0" kv="1.0" ctrlrange="-1.1344640137963142 0.17453292519943295" forcerange="-10.0 10.0"/>
-    <position name="l_wrist_yaw" joint="l_wrist_yaw" kp="40.0" kv="1.0" ctrlrange="-0.4363323129985824 0.4363323129985824" forcerange="-10.0 10.0"/>
-    <position name="r_shoulder_pitch" joint="r_shoulder_pitch" kp="200.0" kv="8.0" ctrlrange="-1.6667894356545847 0.08726646259971647" forcerange="-40.0 40.0"/>
-    <position name="r_shoulder_roll" joint="r_shoulder_roll" kp="200.0" kv="8.0" ctrlrange="0 2.8064894372068823" forcerange="-40.0 40.0"/>
-    <position name="r_shoulder_yaw" joint="r_shoulder_yaw" kp="150.0" kv="6.0" ctrlrange="-0.6457718232379019 1.7453292519943295" forcerange="-30.0 30.0"/>
-    <position name="r_elbow" joint="r_elbow" kp="150.0" kv="6.0" ctrlrange="0.09599310885968812 1.8500490071139892" forcerange="-30.0 30.0"/>
-    <position name="r_wrist_prosup" joint="r_wrist_prosup" kp="40.0" kv="1.0" ctrlrange="-0.8726646259971648 0.8726646259971648" forcerange="-10.0 10.0"/>
-    <position name="r_wrist_pitch" joint="r_wrist_pitch" kp="40.0" kv="1.0" ctrlrange="-1.1344640137963142 0.17453292519943295" forcerange="-10.0 10.0"/>
-    <position name="r_wrist_yaw" joint="r_wrist_yaw" kp="40.0" kv="1.0" ctrlrange="-0.4363323129985824 0.4363323129985824" forcerange="-10.0 10.0"/>
+    <position name="torso_pitch" joint="torso_pitch" kp="400.0" ctrlrange="-0.3839724354387525 1.4660765716752369" forcerange="-60.0 60.0"/>
+    <velocity name="torso_pitch_vel" joint="torso_pitch" kv="20.0" ctrlrange="-1.7453292519943295 1.7453292519943295" forcerange="-60.0 60.0"/>
+    <position name="torso_roll" joint="torso_roll" kp="400.0" ctrlrange="-0.6806784082777885 0.6806784082777885" forcerange="-60.0 60.0"/>
+    <velocity name="torso_roll_vel" joint="torso_roll" kv="20.0" ctrlrange="-1.7453292519943295 1.7453292519943295" forcerange="-60.0 60.0"/>
+    <position name="torso_yaw" joint="torso_yaw" kp="400.0" ctrlrange="-1.0297442586766545 1.0297442586766545" forcerange="-60.0 60.0"/>
+    <velocity name="torso_yaw_vel" joint="torso_yaw" kv="20.0" ctrlrange="-1.7453292519943295 1.7453292519943295" forcerange="-60.0 60.0"/>
+    <position name="l_shoulder_pitch" joint="l_shoulder_pitch" kp="200.0" ctrlrange="-1.6667894356545847 0.08726646259971647" forcerange="-40.0 40.0"/>
+    <velocity name="l_shoulder_pitch_vel" joint="l_shoulder_pitch" kv="8.0" ctrlrange="-1.7453292519943295 1.7453292519943295" forcerange="-40.0 40.0"/>
+    <position name="l_shoulder_roll" joint="l_shoulder_roll" kp="200.0" ctrlrange="0 2.8064894372068823" forcerange="-40.0 40.0"/>
+    <velocity name="l_shoulder_roll_vel" joint="l_shoulder_roll" kv="8.0" ctrlrange="-1.7453292519943295 1.7453292519943295" forcerange="-40.0 40.0"/>
+    <position name="l_shoulder_yaw" joint="l_shoulder_yaw" kp="150.0" ctrlrange="-0.6457718232379019 1.7453292519943295" forcerange="-30.0 30.0"/>
+    <velocity name="l_shoulder_yaw_vel" joint="l_shoulder_yaw" kv="6.0" ctrlrange="-1.7453292519943295 1.7453292519943295" forcerange="-30.0 30.0"/>
+    <position name="l_elbow" joint="l_elbow" kp="150.0" ctrlrange="0.09599310885968812 1.8500490071139892" forcerange="-30.0 30.0"/>
+    <velocity name="l_elbow_vel" joint="l_elbow" kv="6.0" ctrlrange="-1.7453292519943295 1.7453292519943295" forcerange="-30.0 30.0"/>
+    <position name="l_wrist_prosup" joint="l_wrist_prosup" kp="40.0" ctrlrange="-0.8726646259971648 0.8726646259971648" forcerange="-10.0 10.0"/>
+    <velocity name="l_wrist_prosup_vel" joint="l_wrist_prosup" kv="1.0" ctrlrange="-1.7453292519943295 1.7453292519943295" forcerange="-10.0 10.0"/>
+    <position name="l_wrist_pitch" joint="l_wrist_pitch" kp="40.0" ctrlrange="-1.1344640137963142 0.17453292519943295" forcerange="-10.0 10.0"/>
+    <velocity name="l_wrist_pitch_vel" joint="l_wrist_pitch" kv="1.0" ctrlrange="-1.7453292519943295 1.7453292519943295" forcerange="-10.0 10.0"/>
+    <position name="l_wrist_yaw" joint="l_wrist_yaw" kp="40.0" ctrlrange="-0.4363323129985824 0.4363323129985824" forcerange="-10.0 10.0"/>
+    <velocity name="l_wrist_yaw_vel" joint="l_wrist_yaw" kv="1.0" ctrlrange="-1.7453292519943295 1.7453292519943295" forcerange="-10.0 10.0"/>
+    <position name="r_shoulder_pitch" joint="r_shoulder_pitch" kp="200.0" ctrlrange="-1.6667894356545847 0.08726646259971647" forcerange="-40.0 40.0"/>
+    <velocity name="r_shoulder_pitch_vel" joint="r_shoulder_pitch" kv="8.0" ctrlrange="-1.7453292519943295 1.7453292519943295" forcerange="-40.0 40.0"/>
+    <position name="r_shoulder_roll" joint="r_shoulder_roll" kp="200.0" ctrlrange="0 2.8064894372068823" forcerange="-40.0 40.0"/>
+    <velocity name="r_shoulder_roll_vel" joint="r_shoulder_roll" kv="8.0" ctrlrange="-1.7453292519943295 1.7453292519943295" forcerange="-40.0 40.0"/>
+    <position name="r_shoulder_yaw" joint="r_shoulder_yaw" kp="150.0" ctrlrange="-0.6457718232379019 1.7453292519943295" forcerange="-30.0 30.0"/>
+    <velocity name="r_shoulder_yaw_vel" joint="r_shoulder_yaw" kv="6.0" ctrlrange="-1.7453292519943295 1.7453292519943295" forcerange="-30.0 30.0"/>
+    <position name="r_elbow" joint="r_elbow" kp="150.0" ctrlrange="0.09599310885968812 1.8500490071139892" forcerange="-30.0 30.0"/>
+    <velocity name="r_elbow_vel" joint="r_elbow" kv="6.0" ctrlrange="-1.7453292519943295 1.7453292519943295" forcerange="-30.0 30.0"/>
+    <position name="r_wrist_prosup" joint="r_wrist_prosup" kp="40.0" ctrlrange="-0.8726646259971648 0.8726646259971648" forcerange="-10.0 10.0"/>
+    <velocity name="r_wrist_prosup_vel" joint="r_wrist_prosup" kv="1.0" ctrlrange="-1.7453292519943295 1.7453292519943295" forcerange="-10.0 10.0"/>
+    <position name="r_wrist_pitch" joint="r_wrist_pitch" kp="40.0" ctrlrange="-1.1344640137963142 0.17453292519943295" forcerange="-10.0 10.0"/>
+    <velocity name="r_wrist_pitch_vel" joint="r_wrist_pitch" kv="1.0" ctrlrange="-1.7453292519943295 1.7453292519943295" forcerange="-10.0 10.0"/>
+    <position name="r_wrist_yaw" joint="r_wrist_yaw" kp="40.0" ctrlrange="-0.4363323129985824 0.4363323129985824" forcerange="-10.0 10.0"/>
+    <velocity name="r_wrist_yaw_vel" joint="r_wrist_yaw" kv="1.0" ctrlrange="-1.7453292519943295 1.7453292519943295" forcerange="-10.0 10.0"/>
   </actuator>
 </mujoco>

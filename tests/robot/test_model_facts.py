@@ -83,9 +83,13 @@ def test_masses_follow_the_icub_models_inertials(pin_model, mj_model):
         assert moments[0] + moments[1] >= moments[2] * (1 - 1e-9)
 
 
-def test_every_joint_has_one_actuator(mj_model):
-    assert mj_model.nu == len(icub.JOINT_NAMES)
-    assert sorted(mj_model.actuator_trnid[:, 0]) == list(range(17))
+def test_every_joint_has_a_position_servo_and_a_velocity_actuator(mj_model):
+    assert mj_model.nu == 2 * len(icub.JOINT_NAMES)
+    for k, name in enumerate(icub.JOINT_NAMES):
+        pos, vel = mj_model.actuator(name), mj_model.actuator(name + "_vel")
+        assert pos.trnid[0] == vel.trnid[0] == k
+        assert pos.gainprm[0] > 0 and pos.biasprm[1] == -pos.gainprm[0] and pos.biasprm[2] == 0
+        assert vel.gainprm[0] > 0 and vel.biasprm[2] == -vel.gainprm[0]
 
 
 def test_every_moving_link_has_collision_geometry(pin_model):

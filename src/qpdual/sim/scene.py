@@ -300,13 +300,18 @@ class Scene:
         self.joint_ids = np.array(jids)
         self.qpos_index = m.jnt_qposadr[self.joint_ids].copy()
         self.qvel_index = m.jnt_dofadr[self.joint_ids].copy()
-        act = []
+        # Each joint has a position servo (ctrl = q_ref, named like the joint) and a
+        # velocity actuator (ctrl = dq_ref, named <joint>_vel): together a PD servo with
+        # velocity feed-forward.
+        act, vel = [], []
         for jid, name in zip(self.joint_ids, icub.JOINT_NAMES):
-            ids = np.flatnonzero(m.actuator_trnid[:, 0] == jid)
-            if len(ids) != 1:
-                raise ValueError(f"robot MJCF: joint {name!r} needs exactly one actuator, has {len(ids)}")
-            act.append(int(ids[0]))
+            for suffix, bucket in (("", act), ("_vel", vel)):
+                aid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, name + suffix)
+                if aid < 0 or m.actuator_trnid[aid, 0] != jid:
+                    raise ValueError(f"robot MJCF: joint {name!r} needs an actuator named {name + suffix!r}")
+                bucket.append(aid)
         self.actuator_index = np.array(act)
+        self.velocity_actuator_index = np.array(vel)
         self.hand_site = {
             side: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, frame)
             for side, frame in icub.HAND_FRAMES.items()
@@ -342,6 +347,7 @@ class Scene:
             raise ValueError(f"q must have shape ({len(icub.JOINT_NAMES)},), got {q.shape}")
         self.data.qpos[self.qpos_index] = q
         self.data.ctrl[self.actuator_index] = q
+        self.data.ctrl[self.velocity_actuator_index] = 0.0
         for k in list(self.obstacles):
             self.remove_obstacle(k)
         mujoco.mj_forward(self.model, self.data)
@@ -367,9 +373,11 @@ class Scene:
         np.take(self.data.qvel, self.qvel_index, out=out)
         return out
 
-    def set_position_targets(self, q_ref: np.ndarray) -> None:
-        """Drive the position servos of every joint (canonical order, rad)."""
+    def set_position_targets(self, q_ref: np.ndarray, dq_ref: np.ndarray | None = None) -> None:
+        """Drive every joint's servo to ``q_ref`` (rad) moving at ``dq_ref`` (rad/s; default
+        0), canonical order."""
         self.data.ctrl[self.actuator_index] = q_ref
+        self.data.ctrl[self.velocity_actuator_index] = 0.0 if dq_ref is None else dq_ref
 
     def _site_pose(self, site: int) -> np.ndarray:
         T = np.eye(4)

@@ -72,7 +72,7 @@ class KinestheticTeaching:
         self.rate = float(rate)
         self._force = PalmContactForce.from_scene(scene) if record_force else None
         m = scene.model
-        self._act = scene.actuator_index
+        self._act = np.concatenate([scene.actuator_index, scene.velocity_actuator_index])
         self._gains = (m.actuator_gainprm[self._act, 0].copy(), m.actuator_biasprm[self._act, 1:3].copy())
         self.active = False
         self._t: list[float] = []
