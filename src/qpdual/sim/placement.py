@@ -78,16 +78,26 @@ def solve_hand_poses(
     iterations: int = 300,
     damping: float = 1e-3,
     tolerance: float = 1e-5,
+    *,
+    margin: float = 0.0,
+    rotation_weight: float = 1.0,
+    max_rotation_residual: float = 1e-2,
 ) -> np.ndarray:
     """Joint configuration (canonical order) that puts the hands at ``targets``.
 
-    Leaves the scene at that configuration (kinematics only, no physics step).
-    Raises :class:`PlacementError` if the residual stays above 1 mm / 0.01 rad.
+    Damped least squares with the joints clipped to their limits shrunk by ``margin``
+    (rad). ``rotation_weight`` < 1 trades the hands' orientation for joint-limit margin
+    (the palms-facing grasp puts the iCub's wrists on their limits), accepting an
+    orientation residual up to ``max_rotation_residual`` (rad); positions must converge
+    to 1 mm. Leaves the scene at that configuration (kinematics only, no physics step).
+    Raises :class:`PlacementError` otherwise.
     """
     m, d = scene.model, scene.data
     q = icub.nominal_configuration() if q0 is None else np.asarray(q0, dtype=float).copy()
-    lower = m.jnt_range[scene.joint_ids, 0]
-    upper = m.jnt_range[scene.joint_ids, 1]
+    lower = m.jnt_range[scene.joint_ids, 0] + margin
+    upper = m.jnt_range[scene.joint_ids, 1] - margin
+    q = np.clip(q, lower, upper)
+    weights = np.tile(np.r_[np.ones(3), np.full(3, rotation_weight)], 2)
     jacp = np.zeros((3, m.nv))
     jacr = np.zeros((3, m.nv))
     J = np.zeros((12, len(q)))
@@ -111,10 +121,11 @@ def solve_hand_poses(
         }
         if np.abs(e).max() < tolerance:
             break
-        dq = J.T @ np.linalg.solve(J @ J.T + damping * np.eye(12), e)
+        Jw, ew = J * weights[:, None], e * weights
+        dq = Jw.T @ np.linalg.solve(Jw @ Jw.T + damping * np.eye(12), ew)
         q = np.clip(q + dq, lower, upper)
     mujoco.mj_forward(m, d)
-    if any(p > 1e-3 or r > 1e-2 for p, r in residual.values()):
+    if any(p > 1e-3 or r > max_rotation_residual for p, r in residual.values()):
         raise PlacementError(f"grasp IK did not converge: residual (m, rad) {residual}", residual)
     return q
 
