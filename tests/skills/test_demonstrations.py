@@ -9,7 +9,17 @@ import pytest
 
 from qpdual.skills import make_bundled_demos as bundled
 from qpdual.skills.demonstrations import DemonstrationError, load_demonstration, save_demonstration
-from qpdual.skills.demonstrator import SyntheticDemonstrator, reach_path, PICK_START, PICK_GOAL, LIFT
+from qpdual.skills.demonstrator import (
+    ICUB_DURATION,
+    ICUB_LIFT,
+    ICUB_PICK_GOAL,
+    ICUB_PICK_START,
+    LIFT,
+    PICK_GOAL,
+    PICK_START,
+    SyntheticDemonstrator,
+    reach_path,
+)
 from qpdual.skills.dmp import learn_dmp
 from qpdual.skills.preprocessing import derivatives, lowpass, preprocess, project_to_principal_plane, remove_outliers
 
@@ -123,5 +133,5 @@ def test_bundled_pick_and_place_learns_a_dmp_close_to_the_true_path():
     smooth, _ = preprocess(demo, cutoff_hz=3.0)
     dmp = learn_dmp(smooth, 50)
     _, y, _, _ = dmp.rollout(0.01)
-    clean = reach_path(demo.t, PICK_START, PICK_GOAL, 2.0, LIFT)
+    clean = reach_path(demo.t, ICUB_PICK_START, ICUB_PICK_GOAL, ICUB_DURATION, ICUB_LIFT)
     assert np.sqrt(np.mean(np.sum((y[: demo.t.size] - clean) ** 2, axis=1))) < 2e-3

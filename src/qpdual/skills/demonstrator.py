@@ -37,6 +37,17 @@ PICK_START = np.array([0.30, -0.15, 0.05])
 PICK_GOAL = np.array([0.30, 0.15, 0.05])
 LIFT = np.array([0.0, 0.0, 0.06])
 
+#: The bundled demonstrations are kinesthetic (recorded on the robot), so they live in the
+#: iCub's ``root_link`` (x backward, y right, z up) and inside its two-hand reach: a parcel
+#: centre 0.28 m in front of the waist, resting at z = -0.03 on a table at z = -0.08.
+ICUB_PICK_START = np.array([-0.28, -0.07, -0.03])
+ICUB_PICK_GOAL = np.array([-0.28, 0.07, -0.03])
+ICUB_LIFT = np.array([0.0, 0.0, 0.05])
+ICUB_RAISE_START = np.array([-0.28, 0.0, -0.03])
+ICUB_RAISE_GOAL = np.array([-0.26, 0.0, 0.04])
+ICUB_RAISE_BULGE = np.array([-0.015, 0.0, 0.0])  # the parcel swings slightly forward
+ICUB_DURATION = 2.5
+
 
 def minimum_jerk(s: np.ndarray) -> np.ndarray:
     """Minimum-jerk profile :math:`10s^3 - 15s^4 + 6s^5` for ``s`` in [0, 1]."""
@@ -56,10 +67,6 @@ def reach_path(t: np.ndarray, start: np.ndarray, goal: np.ndarray, duration: flo
 class SyntheticDemonstrator:
     """Seeded source of synthetic demonstrations (see module doc)."""
 
-    def __init__(self, seed: int) -> None:
-        self.seed = int(seed)
-        self.rng = np.random.default_rng(seed)
-
     # -- sensor model ---------------------------------------------------------------------
     def _record(self, y: np.ndarray, noise_std: float, outlier_rate: float, outlier_size: float = 0.03) -> np.ndarray:
         y = y + self.rng.normal(0.0, noise_std, size=y.shape) if noise_std > 0 else y.copy()
@@ -69,8 +76,14 @@ class SyntheticDemonstrator:
             y[hits] += self.rng.normal(0.0, outlier_size, size=(hits.size, y.shape[1]))
         return y
 
+    def __init__(self, seed: int, frame: str = "world") -> None:
+        self.seed = int(seed)
+        self.rng = np.random.default_rng(seed)
+        #: Name of the frame the positions are in (``root_link`` for the bundled files).
+        self.frame = frame
+
     def _meta(self, skill: str, **extra: object) -> dict[str, object]:
-        meta: dict[str, object] = {"skill": skill, "synthetic": True, "demonstrator_seed": self.seed, "frame": "world"}
+        meta: dict[str, object] = {"skill": skill, "synthetic": True, "demonstrator_seed": self.seed, "frame": self.frame}
         meta.update(extra)
         return meta
 
@@ -107,11 +120,14 @@ class SyntheticDemonstrator:
         y = self._record(y, noise_std, outlier_rate)
         return Demonstration(t=t, position=y, metadata=self._meta(skill, noise_std_m=noise_std), source=f"synthetic:{skill}:seed{self.seed}")
 
-    def pick_and_raise(self, *, duration: float = 2.0, rate_hz: float = 100.0, noise_std: float = 0.0, outlier_rate: float = 0.0) -> Demonstration:
-        """Lift a parcel from the table: up 0.15 m with a slight forward bulge and a level orientation tilt."""
-        start = np.array([0.30, 0.0, 0.02])
-        goal = np.array([0.25, 0.0, 0.17])
-        demo = self.reach(start, goal, duration, lift=np.array([0.03, 0.0, 0.0]), rate_hz=rate_hz, noise_std=noise_std,
+    def pick_and_raise(self, *, duration: float = 2.0, rate_hz: float = 100.0, noise_std: float = 0.0, outlier_rate: float = 0.0,
+                       start: np.ndarray | None = None, goal: np.ndarray | None = None,
+                       bulge: np.ndarray | None = None) -> Demonstration:
+        """Lift a parcel from the table (default: up 0.15 m) with a slight ``bulge`` and a level orientation tilt."""
+        start = np.array([0.30, 0.0, 0.02]) if start is None else np.asarray(start, dtype=float)
+        goal = np.array([0.25, 0.0, 0.17]) if goal is None else np.asarray(goal, dtype=float)
+        bulge = np.array([0.03, 0.0, 0.0]) if bulge is None else np.asarray(bulge, dtype=float)
+        demo = self.reach(start, goal, duration, lift=bulge, rate_hz=rate_hz, noise_std=noise_std,
                           outlier_rate=outlier_rate, skill="pick_and_raise")
         # Orientation: tilt about y by up to 20 degrees and back to 10 (minimum jerk).
         from qpdual.skills.quaternion_dmp import rotvec_to_quat

@@ -20,11 +20,23 @@ from pathlib import Path
 import numpy as np
 
 from qpdual.skills.demonstrations import save_demonstration
-from qpdual.skills.demonstrator import SyntheticDemonstrator
+from qpdual.skills.demonstrator import (
+    ICUB_DURATION,
+    ICUB_LIFT,
+    ICUB_PICK_GOAL,
+    ICUB_PICK_START,
+    ICUB_RAISE_BULGE,
+    ICUB_RAISE_GOAL,
+    ICUB_RAISE_START,
+    SyntheticDemonstrator,
+)
 
 BUNDLED_SEED = 2018
 BUNDLED_FOLDER = Path(__file__).resolve().parent.parent / "data" / "demonstrations"
-OBSTACLE = np.array([0.30, 0.0, 0.135])
+#: The obstacle of the obstacle-avoidance demonstrations (root_link, m): 2 cm in front of
+#: the obstacle-free path at its highest point. The reckless style passes it at 2.7 cm
+#: (1 cm off the obstacle-free path), the conservative one at 6.4 cm (4.9 cm off).
+OBSTACLE = np.array([-0.30, 0.0, 0.02])
 NOISE_STD = 0.002
 OUTLIER_RATE = 0.01
 FILES = ("pick_and_place.csv", "pick_and_raise.csv", "obstacle_reckless.npz", "obstacle_conservative.npz", "grasp_hold.csv")
@@ -34,18 +46,20 @@ def make_bundled_demos(folder: str | Path = BUNDLED_FOLDER, seed: int = BUNDLED_
     """Write the bundled demonstrations into ``folder``; returns the paths."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    demonstrator = SyntheticDemonstrator(seed)
+    demonstrator = SyntheticDemonstrator(seed, frame="root_link")
     out = []
-    demo = demonstrator.reach(noise_std=NOISE_STD, outlier_rate=OUTLIER_RATE, skill="pick_and_place")
+    pick = dict(start=ICUB_PICK_START, goal=ICUB_PICK_GOAL, duration=ICUB_DURATION, lift=ICUB_LIFT)
+    demo = demonstrator.reach(**pick, noise_std=NOISE_STD, outlier_rate=OUTLIER_RATE, skill="pick_and_place")
     demo.metadata["description"] = "synthetic pick-and-place, left to right, obstacle-free"
     out.append(folder / "pick_and_place.csv")
     save_demonstration(out[-1], demo)
-    demo = demonstrator.pick_and_raise(noise_std=0.001, outlier_rate=OUTLIER_RATE)
+    demo = demonstrator.pick_and_raise(noise_std=0.001, outlier_rate=OUTLIER_RATE, duration=ICUB_DURATION,
+                                       start=ICUB_RAISE_START, goal=ICUB_RAISE_GOAL, bulge=ICUB_RAISE_BULGE)
     demo.metadata["description"] = "synthetic pick-and-raise from the table, with orientation"
     out.append(folder / "pick_and_raise.csv")
     save_demonstration(out[-1], demo)
     for style in ("reckless", "conservative"):
-        demo, _, _ = demonstrator.obstacle_avoidance(style, OBSTACLE, noise_std=NOISE_STD, outlier_rate=OUTLIER_RATE)
+        demo, _, _ = demonstrator.obstacle_avoidance(style, OBSTACLE, **pick, noise_std=NOISE_STD, outlier_rate=OUTLIER_RATE)
         demo.metadata["description"] = f"synthetic pick-and-place passing an obstacle, {style} style; reference pick_and_place.csv"
         out.append(folder / f"obstacle_{style}.npz")
         save_demonstration(out[-1], demo)
