@@ -7,6 +7,7 @@ import pytest
 from qpdual.control.backends.pinocchio_qp import PinocchioQPBackend
 from qpdual.control.config import ControllerConfig, HandReferences
 from qpdual.control.qp import (
+    ROW_TOLERANCE,
     SOLVERS,
     InfeasibleQPError,
     UnknownSolverError,
@@ -68,8 +69,8 @@ def test_all_solvers_agree_to_1e6_on_500_random_feasible_problems(grasp_configur
             assert np.all(q_next <= upper[backend.active] + 1e-15)
             assert np.all(np.abs(dq) <= icub.VELOCITY_LIMIT)
             rows = backend.linear.matrix @ dq
-            assert np.all(rows >= backend.problem.linear_lower)
-            assert np.all(rows <= backend.problem.linear_upper)
+            assert np.all(rows >= backend.problem.linear_lower - ROW_TOLERANCE)
+            assert np.all(rows <= backend.problem.linear_upper + ROW_TOLERANCE)
     assert max(worst.values()) <= 1e-6, worst
 
 

@@ -59,7 +59,7 @@ def test_relative_frame_task_jacobian_matches_finite_differences_of_its_error(ba
         np.testing.assert_allclose(J, J_fd, atol=1e-6)
 
 
-def test_closed_chain_rows_match_finite_differences_and_exclude_the_grasp_axis(backend):
+def test_closed_chain_rows_match_finite_differences_in_the_grasp_axis_basis(backend):
     rng = np.random.default_rng(14)
     axis = rng.normal(size=3)
     for q in random_configurations(15, 3):
@@ -69,16 +69,17 @@ def test_closed_chain_rows_match_finite_differences_and_exclude_the_grasp_axis(b
         J = chain.compute_jacobian(*backend.compute_frames(q))
         J_fd = finite_difference(lambda x: chain.compute_error(*backend.compute_frames(x)), q)
         np.testing.assert_allclose(J, J_fd, atol=1e-6)
-        # The selection drops exactly the linear component along the grasp axis.
-        np.testing.assert_allclose(chain.selection[:, :3] @ chain.grasp_axis, 0.0, atol=1e-15)
-        assert np.linalg.matrix_rank(chain.selection) == 5
+        # Rows: two lateral directions, the grasp axis (width), three rotations.
+        np.testing.assert_allclose(chain.selection @ chain.selection.T, np.eye(6), atol=1e-15)
+        np.testing.assert_allclose(chain.selection[2, :3], chain.grasp_axis, atol=1e-15)
 
 
 def test_frame_task_rows_are_the_weighted_jacobian_and_feedback_rate(backend):
     rng = np.random.default_rng(16)
     q = next(random_configurations(17, 1))
     state = backend.compute_frames(q)[0]
-    task = FrameTask("hand", position_weight=4.0, orientation_weight=0.25, gain=30.0)
+    task = FrameTask("hand", position_weight=4.0, orientation_weight=0.25, gain=30.0,
+                     max_feedback_speed=1e9)
     twist = rng.normal(size=6)
     task.set_target(*random_target(rng), velocity=twist)
     rows, rhs = np.empty((6, 17)), np.empty(6)

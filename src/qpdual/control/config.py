@@ -31,6 +31,8 @@ class ControllerConfig:
     hand_orientation_weight: float = 0.1
     #: Hand pose-feedback gain (1/s).
     hand_gain: float = 50.0
+    #: Saturation of the hand pose feedback (m/s).
+    max_feedback_speed: float = 0.2
     #: Closed chain: ``"hard"`` (equality), ``"soft"`` (weighted task) or ``"off"``.
     closed_chain: str = "hard"
     #: Closed-chain pose-feedback gain (1/s).
@@ -41,13 +43,16 @@ class ControllerConfig:
     posture_weight: float = 1e-4
     posture_gain: float = 1.0
     #: Damping weight [cost]/[(rad/s)^2] (> 0: strictly convex QP, bounded near singularities).
-    damping: float = 1e-4
+    damping: float = 1e-3
     #: Add the 6-D relative frame task as a soft task (the pink/mink comparison task set).
     relative_task: bool = False
     #: Enforce the iCub's additional linear joint constraints.
     linear_constraints: bool = True
     #: Largest change of the velocity command per second (rad/s^2): the anti-jump filter.
     max_acceleration: float = 200.0
+    #: Hand errors above which the status reports TRACKING_DEGRADED (m, rad).
+    tracking_tolerance: float = 5e-3
+    tracking_tolerance_rotation: float = 0.05
     #: Time to brake to rest on a safe stop (s).
     brake_time: float = 0.1
     #: Rest posture of the posture task (17,) rad; ``None``: the iCub nominal pose.

@@ -19,13 +19,20 @@ from qpdual.control.tasks import FrameState, RelativeFrameTask
 class JointPositionLimits:
     """:math:`q_{min} \\le q + \\dot q\\,\\Delta t \\le q_{max}` (through the tick's integration).
 
-    Bounds on :math:`\\dot q`: :math:`(q_{min} - \\bar q)/\\Delta t \\le \\dot q \\le
-    (q_{max} - \\bar q)/\\Delta t` with :math:`\\bar q = \\mathrm{clip}(q, q_{min}, q_{max})`.
+    Bounds on :math:`\\dot q` with :math:`\\bar q = \\mathrm{clip}(q, q_{min}, q_{max})` and
+    braking distance: a joint approaching a limit must be able to stop there with the
+    deceleration ``braking`` :math:`a` (rad/s^2), so the command never jumps at a limit:
+
+    .. math::
+
+        \\dot q \\le \\min\\left(\\frac{q_{max} - \\bar q}{\\Delta t},\\;
+        \\sqrt{2 a (q_{max} - \\bar q)}\\right)\\quad\\text{(and symmetrically below)}.
     """
 
     name = "joint_position_limits"
 
-    def __init__(self, lower: np.ndarray, upper: np.ndarray):
+    def __init__(self, lower: np.ndarray, upper: np.ndarray, braking: float = np.inf):
+        self.braking = float(braking)
         self.lower = np.array(lower, dtype=float)
         self.upper = np.array(upper, dtype=float)
         if self.lower.shape != self.upper.shape or np.any(self.lower >= self.upper):
@@ -37,9 +44,18 @@ class JointPositionLimits:
     def compute_bounds(self, q_projected: np.ndarray, dt: float, lower: np.ndarray,
                        upper: np.ndarray) -> None:
         np.subtract(self.lower, q_projected, out=lower)
-        lower /= dt
         np.subtract(self.upper, q_projected, out=upper)
-        upper /= dt
+        if np.isfinite(self.braking):
+            # sqrt(2 a d) computed on the distances before scaling by 1/dt
+            stop_lower = -np.sqrt((-2.0 * self.braking) * lower)
+            stop_upper = np.sqrt((2.0 * self.braking) * upper)
+            lower /= dt
+            upper /= dt
+            np.maximum(lower, stop_lower, out=lower)
+            np.minimum(upper, stop_upper, out=upper)
+        else:
+            lower /= dt
+            upper /= dt
 
 
 class VelocityLimits:
@@ -61,7 +77,8 @@ class LinearJointConstraints:
     """The iCub's additional linear joint constraints, through the integration.
 
     :math:`l \\le C (\\bar q + \\dot q\\,\\Delta t) \\le u` becomes
-    :math:`\\min((l - C\\bar q)/\\Delta t, 0) \\le C \\dot q \\le \\max((u - C\\bar q)/\\Delta t, 0)`;
+    :math:`\\min((l - C\\bar q)/\\Delta t, 0) \\le C \\dot q \\le \\max((u - C\\bar q)/\\Delta t, 0)`
+    (tightened by the braking distance as in :class:`JointPositionLimits`);
     the relaxation toward 0 only matters when the posture already violates a row
     (then the row may not get worse). ``matrix`` is over the controlled joints.
     ``names`` labels each row for the status.
@@ -70,7 +87,8 @@ class LinearJointConstraints:
     name = "icub_linear_joint_constraints"
 
     def __init__(self, matrix: np.ndarray, lower: np.ndarray, upper: np.ndarray,
-                 names: list[str] | None = None):
+                 names: list[str] | None = None, braking: float = np.inf):
+        self.braking = float(braking)
         self.matrix = np.ascontiguousarray(matrix, dtype=float)
         self.lower = np.array(lower, dtype=float)
         self.upper = np.array(upper, dtype=float)
@@ -85,11 +103,19 @@ class LinearJointConstraints:
                        upper: np.ndarray) -> None:
         value = np.dot(self.matrix, q_projected, out=self._value)
         np.subtract(self.lower, value, out=lower)
-        lower /= dt
         np.minimum(lower, 0.0, out=lower)
         np.subtract(self.upper, value, out=upper)
-        upper /= dt
         np.maximum(upper, 0.0, out=upper)
+        if np.isfinite(self.braking):  # stop in time at the row's bound, as joint limits do
+            stop_lower = -np.sqrt((-2.0 * self.braking) * lower)
+            stop_upper = np.sqrt((2.0 * self.braking) * upper)
+            lower /= dt
+            upper /= dt
+            np.maximum(lower, stop_lower, out=lower)
+            np.minimum(upper, stop_upper, out=upper)
+        else:
+            lower /= dt
+            upper /= dt
 
     def violation(self, q: np.ndarray) -> float:
         """Largest violation (rad) of :math:`l \\le C q \\le u` at ``q``."""
@@ -98,20 +124,25 @@ class LinearJointConstraints:
 
 
 class ClosedChainConstraint:
-    """The closed-chain relative-pose constraint between the two hands (equality, 5 rows).
+    """The closed-chain relative-pose constraint between the two hands (equality, 6 rows).
 
-    Uses the residual of :class:`RelativeFrameTask` (right hand in the left-hand frame)
-    and keeps every component except the linear one along the grasp axis ``a`` (unit,
-    left-hand frame), which the relative skills (grasp maintenance) drive:
+    Uses the residual of :class:`RelativeFrameTask` (right hand in the left-hand frame),
+    written in a basis aligned with the grasp axis ``a`` (unit, left-hand frame):
 
     .. math::
 
         S J_e \\dot q = S (\\dot e_{ff} - K e),\\qquad
-        S = \\begin{bmatrix} u_1^T & 0 \\\\ u_2^T & 0 \\\\ 0 & I_3 \\end{bmatrix},
+        S = \\begin{bmatrix} u_1^T & 0 \\\\ u_2^T & 0 \\\\ a^T & 0 \\\\ 0 & I_3 \\end{bmatrix},
         \\quad u_1 \\perp u_2 \\perp a.
+
+    Rows 0, 1 (lateral offset) and 3-5 (relative orientation) hold the grasp geometry;
+    row 2 is the grasp width, whose reference and rate :math:`\\dot e_{ff}` the relative
+    skills (grasp maintenance, eq:merge) move, so the hands move along the grasp axis
+    and only along it.
     """
 
     name = "closed_chain"
+    size = 6
 
     def __init__(self, relative_task: RelativeFrameTask, grasp_axis: np.ndarray):
         axis = np.asarray(grasp_axis, dtype=float)
@@ -125,13 +156,12 @@ class ClosedChainConstraint:
         u1 = np.cross(self.grasp_axis, helper)
         u1 /= np.linalg.norm(u1)
         u2 = np.cross(self.grasp_axis, u1)
-        self.selection = np.zeros((5, 6))
+        self.selection = np.zeros((6, 6))
         self.selection[0, :3] = u1
         self.selection[1, :3] = u2
-        self.selection[2:, 3:] = np.eye(3)
-        self._lateral = np.ascontiguousarray(self.selection[:2, :3])
-
-    size = 5
+        self.selection[2, :3] = self.grasp_axis
+        self.selection[3:, 3:] = np.eye(3)
+        self._basis = np.ascontiguousarray(self.selection[:3, :3])
 
     def compute_error(self, state_a: FrameState, state_b: FrameState) -> np.ndarray:
         return self.selection @ self.relative_task.compute_error(state_a, state_b)
@@ -140,11 +170,11 @@ class ClosedChainConstraint:
         return self.selection @ self.relative_task.compute_jacobian(state_a, state_b)
 
     def fill(self, rows: np.ndarray, rhs: np.ndarray) -> None:
-        """Write :math:`S J_e` (5 x n) and :math:`S\\dot e^*` (5,) from the relative task's
+        """Write :math:`S J_e` (6 x n) and :math:`S\\dot e^*` (6,) from the relative task's
         values of this tick (call ``relative_task.update`` first)."""
         J = self.relative_task.jacobian
         rate = self.relative_task.rate
-        np.dot(self._lateral, J[:3], out=rows[:2])
-        rows[2:] = J[3:]
-        np.dot(self._lateral, rate[:3], out=rhs[:2])
-        rhs[2:] = rate[3:]
+        np.dot(self._basis, J[:3], out=rows[:3])
+        rows[3:] = J[3:]
+        np.dot(self._basis, rate[:3], out=rhs[:3])
+        rhs[3:] = rate[3:]

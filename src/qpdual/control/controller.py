@@ -42,12 +42,15 @@ class StatusCode(enum.IntEnum):
     OK = 0
     #: The anti-jump filter limited the change of the command.
     RATE_LIMITED = 1
+    #: A hand is farther from its reference than ``config.tracking_tolerance`` (target
+    #: out of reach or blocked by a limit): the hand tasks absorb it as slack.
+    TRACKING_DEGRADED = 2
     #: The closed chain was infeasible with the limits; solved as a weighted task.
-    CLOSED_CHAIN_SOFTENED = 2
+    CLOSED_CHAIN_SOFTENED = 3
     #: A skill returned NaN/inf; its contribution was dropped this tick.
-    SKILL_OUTPUT_INVALID = 3
+    SKILL_OUTPUT_INVALID = 4
     #: No usable QP solution: the command brakes smoothly toward rest.
-    SAFE_STOP = 4
+    SAFE_STOP = 5
 
 
 class Command(NamedTuple):
@@ -205,15 +208,17 @@ class DualArmController:
             from qpdual.control.backends.placo_backend import PlacoBackend
 
             self.backend = PlacoBackend(self.config, axis_left, urdf=urdf)
+        from qpdual.control.backends.pinocchio_qp import braking_deceleration, icub_linear_constraints
+
+        braking = braking_deceleration(self.config)
         lower, upper = icub.joint_limits()
-        self._limits = JointPositionLimits(lower, upper)
+        self._limits = JointPositionLimits(lower, upper, braking=braking)
         velocity_limit = np.full(N_JOINTS, icub.VELOCITY_LIMIT)
         if self.config.lock_torso:
             velocity_limit[:3] = 1e-300  # locked: the box collapses to 0
         self._velocity_limits = VelocityLimits(velocity_limit)
-        from qpdual.control.backends.pinocchio_qp import icub_linear_constraints
-
-        self._linear = icub_linear_constraints(slice(0, 17)) if self.config.linear_constraints else None
+        self._linear = (icub_linear_constraints(slice(0, 17), braking)
+                        if self.config.linear_constraints else None)
         self._box_lower = np.empty(N_JOINTS)
         self._box_upper = np.empty(N_JOINTS)
         self._lin_lower = np.empty(14)
@@ -295,6 +300,15 @@ class DualArmController:
         if limited and code == StatusCode.OK:
             code, message = StatusCode.RATE_LIMITED, "anti-jump filter limited the command"
         errors = self.backend.tracking_errors()
+        if code <= StatusCode.RATE_LIMITED:
+            config = self.config
+            late = tuple(name for name, position, rotation in (
+                ("left_hand_task", errors[0], errors[1]), ("right_hand_task", errors[2], errors[3]))
+                if position > config.tracking_tolerance
+                or rotation > config.tracking_tolerance_rotation)
+            if late:
+                code, culprits = StatusCode.TRACKING_DEGRADED, late
+                message = "hand references not reached (out of reach or at a limit)"
         return command, ControlStatus(code, message, culprits, *errors)
 
     def _update_references(self, t: float, sensors: Mapping[str, Any]) -> bool:

@@ -49,7 +49,7 @@ SOLVERS: tuple[str, ...] = ("daqp", "osqp", "proxqp", "quadprog", "clarabel", "p
 #: with its default Ruiz scaling it hits the iteration limit on ~1 problem in 500.
 SOLVER_SETTINGS: dict[str, dict[str, Any]] = {
     "daqp": {"primal_tol": 1e-10, "dual_tol": 1e-12},
-    "osqp": {"eps_abs": 1e-10, "eps_rel": 1e-10, "polishing": True, "max_iter": 100000, "scaling": 0,
+    "osqp": {"eps_abs": 1e-10, "eps_rel": 1e-10, "polishing": True, "max_iter": 1000000, "scaling": 0,
              "eps_prim_inf": 1e-14, "eps_dual_inf": 1e-14, "verbose": False},
     "proxqp": {"eps_abs": 1e-10, "eps_rel": 0.0, "max_iter": 10000,
                "check_duality_gap": True, "eps_duality_gap_abs": 1e-10,
@@ -59,8 +59,8 @@ SOLVER_SETTINGS: dict[str, dict[str, Any]] = {
                # equality residual afterwards (solve_qp does).
                "primal_infeasibility_solving": True},
     "quadprog": {},
-    "clarabel": {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12,
-                 "verbose": False},
+    "clarabel": {"tol_gap_abs": 1e-14, "tol_gap_rel": 1e-14, "tol_feas": 1e-14,
+                 "tol_ktratio": 1e-12, "verbose": False},
     "piqp": {"eps_abs": 1e-11, "eps_rel": 1e-11, "eps_duality_gap_abs": 1e-11,
              "eps_duality_gap_rel": 1e-11},
 }
@@ -204,12 +204,13 @@ def build_qp(problem: QPProblem, *, q: np.ndarray, dt: float, left: FrameState,
             problem.lower[problem.n + problem.n_linear:] = problem.equality_rhs
             problem.equality_active = True
         else:
-            block = rows[used:used + 5]
-            closed_chain.fill(block, rhs[used:used + 5])
+            size = closed_chain.size
+            block = rows[used:used + size]
+            closed_chain.fill(block, rhs[used:used + size])
             scale = np.sqrt(closed_chain_weight)
             block *= scale
-            rhs[used:used + 5] *= scale
-            used += 5
+            rhs[used:used + size] *= scale
+            used += size
             problem.equality_active = False
     else:
         problem.equality_active = False
@@ -337,31 +338,41 @@ def project(problem: QPProblem, velocity: np.ndarray) -> np.ndarray:
     return np.clip(velocity, problem.bound_lower, problem.bound_upper)
 
 
+#: Linear rows are enforced to this tolerance (rad/s): the rounding of ``C @ dq`` itself.
+ROW_TOLERANCE = 1e-12
+
+
 def project_velocity(velocity: np.ndarray, lower: np.ndarray, upper: np.ndarray,
                      matrix: np.ndarray | None = None, row_lower: np.ndarray | None = None,
                      row_upper: np.ndarray | None = None) -> np.ndarray:
-    r"""Return :math:`\dot q` inside the box ``[lower, upper]`` and the rows
-    ``row_lower <= matrix dq <= row_upper``, exactly.
+    r"""Return :math:`\dot q` inside the box ``[lower, upper]`` (exactly) and the rows
+    ``row_lower <= matrix dq <= row_upper`` (to :data:`ROW_TOLERANCE`).
 
-    Clips into the box; a row still violated by the solver's tolerance is corrected by
-    the minimum-norm step onto the violated rows (then clipped again, twice); should
-    anything remain violated, :math:`\dot q` is scaled toward 0, which satisfies every
-    row by construction (the bounds of :mod:`qpdual.control.constraints` contain 0).
+    Clips into the box; a row still violated (by the solver's tolerance) is corrected by
+    the minimum-norm step onto the violated rows, aimed just inside them, then clipped
+    again (up to three times); should anything remain violated, :math:`\dot q` is scaled
+    toward 0, which satisfies every row by construction (the bounds of
+    :mod:`qpdual.control.constraints` contain 0).
     """
     dq = np.clip(velocity, lower, upper)
     if matrix is None:
         return dq
     for _ in range(3):
         value = matrix @ dq
-        target = np.clip(value, row_lower, row_upper)
-        violated = value != target
-        if not violated.any():
+        below = row_lower - value
+        above = value - row_upper
+        if max(below.max(), above.max()) <= ROW_TOLERANCE:
             return dq
+        violated = (below > 0.0) | (above > 0.0)
         rows = matrix[violated]
-        correction = rows.T @ np.linalg.lstsq(rows @ rows.T, target[violated] - value[violated],
+        target = np.where(below[violated] > 0.0, row_lower[violated] + ROW_TOLERANCE,
+                          row_upper[violated] - ROW_TOLERANCE)
+        correction = rows.T @ np.linalg.lstsq(rows @ rows.T, target - value[violated],
                                               rcond=None)[0]
         np.clip(dq + correction, lower, upper, out=dq)
     value = matrix @ dq
+    if max((row_lower - value).max(), (value - row_upper).max()) <= ROW_TOLERANCE:
+        return dq
     scale = 1.0
     over = value > row_upper
     under = value < row_lower
@@ -389,6 +400,11 @@ def diagnose_infeasibility(problem: QPProblem) -> tuple[str, ...]:
     eq = problem.equality_matrix
     rhs = problem.equality_rhs
     culprits = []
+    k = n + problem.rows_in_use()
+    _, _, flag, _ = daqp.solve(H, f, problem.constraint_matrix[:problem.rows_in_use()],
+                               problem.upper[:k], problem.lower[:k], problem.sense[:k])
+    if flag == 1:
+        return ()  # feasible after all: the solver failed, no constraint is to blame
     # Equality alone (rank / reach).
     big = np.full(n, _DAQP_INF)
     _, _, flag, _ = daqp.solve(H, f, eq, np.r_[big, rhs], np.r_[-big, rhs],

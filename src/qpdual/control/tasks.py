@@ -89,12 +89,18 @@ class FrameTask:
         [cost]/[(rad/s)^2].
     gain:
         Pose-feedback gain K (1/s).
+    max_feedback_speed:
+        Saturation of the feedback term :math:`\\|K e_{pos}\\|` (m/s; the rotational part
+        is scaled by the same factor): a far or unreachable target asks a bounded hand
+        speed, so the arms do not chatter at the edge of the workspace.
     """
 
     def __init__(self, frame: str, *, position_weight: float = 1.0,
-                 orientation_weight: float = 1.0, gain: float = 50.0):
+                 orientation_weight: float = 1.0, gain: float = 50.0,
+                 max_feedback_speed: float = 0.2):
         self.frame = frame
         self.gain = _check_weight("gain", gain)
+        self.max_feedback_speed = _check_weight("max_feedback_speed", max_feedback_speed)
         self.sqrt_weight = np.sqrt(np.repeat([
             _check_weight("position_weight", position_weight),
             _check_weight("orientation_weight", orientation_weight)], 3))[:, None]
@@ -136,7 +142,11 @@ class FrameTask:
         rows *= self.sqrt_weight
         rhs[:3] = self.target_velocity[:3]
         np.dot(Jlog, self.target_velocity[3:], out=rhs[3:])
-        rhs -= self.gain * error
+        gain = self.gain
+        speed = gain * float(np.sqrt(error[:3] @ error[:3]))
+        if speed > self.max_feedback_speed:
+            gain *= self.max_feedback_speed / speed
+        rhs -= gain * error
         rhs *= self.sqrt_weight[:, 0]
 
 

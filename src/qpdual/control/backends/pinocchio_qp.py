@@ -26,7 +26,7 @@ from qpdual.resources import icub_urdf
 from qpdual.robot import icub
 
 
-def icub_linear_constraints(active: slice) -> LinearJointConstraints:
+def icub_linear_constraints(active: slice, braking: float = np.inf) -> LinearJointConstraints:
     """Both arms' additional constraints as rows over the controlled joints."""
     C, lower, upper = icub.additional_arm_constraints()
     n_rows = C.shape[0]
@@ -36,7 +36,13 @@ def icub_linear_constraints(active: slice) -> LinearJointConstraints:
         matrix[k * n_rows:(k + 1) * n_rows, start:start + 5] = C
         names += [f"{'left' if k == 0 else 'right'}_arm_row{i}" for i in range(n_rows)]
     return LinearJointConstraints(matrix[:, active], np.r_[lower, lower], np.r_[upper, upper],
-                                  names)
+                                  names, braking=braking)
+
+
+def braking_deceleration(config: ControllerConfig) -> float:
+    """Deceleration (rad/s^2) the limits plan with: half the anti-jump filter's bound, so
+    a joint can always stop at a limit without the filter cutting the command."""
+    return 0.5 * config.max_acceleration
 
 
 class PinocchioQPBackend:
@@ -61,12 +67,16 @@ class PinocchioQPBackend:
         self.frame_ids = (self.model.getFrameId(icub.HAND_FRAMES["left"]),
                           self.model.getFrameId(icub.HAND_FRAMES["right"]))
         lower, upper = icub.joint_limits()
-        self.position_limits = JointPositionLimits(lower[self.active], upper[self.active])
+        braking = braking_deceleration(config)
+        self.position_limits = JointPositionLimits(lower[self.active], upper[self.active],
+                                                   braking=braking)
         self.velocity_limits = VelocityLimits(np.full(self.n, icub.VELOCITY_LIMIT))
-        self.linear = icub_linear_constraints(self.active) if config.linear_constraints else None
+        self.linear = (icub_linear_constraints(self.active, braking)
+                       if config.linear_constraints else None)
         self.hand_tasks = tuple(
             FrameTask(icub.HAND_FRAMES[side], position_weight=config.hand_position_weight,
-                      orientation_weight=config.hand_orientation_weight, gain=config.hand_gain)
+                      orientation_weight=config.hand_orientation_weight, gain=config.hand_gain,
+                      max_feedback_speed=config.max_feedback_speed)
             for side in ("left", "right"))
         self.relative = RelativeFrameTask(
             "l_hand", "r_hand", position_weight=config.hand_position_weight,
@@ -78,8 +88,8 @@ class PinocchioQPBackend:
                                    gain=config.posture_gain)
         self.damping = Damping(config.damping)
         n_linear = self.linear.size if self.linear is not None else 0
-        self.problem = QPProblem(n=self.n, n_linear=n_linear, n_equality=5,
-                                 n_soft_rows=12 + 6 + 5)
+        self.problem = QPProblem(n=self.n, n_linear=n_linear, n_equality=ClosedChainConstraint.size,
+                                 n_soft_rows=12 + 6 + 6)
         if self.linear is not None:
             self.problem.linear_matrix[:] = self.linear.matrix
         self._q_projected = np.empty(self.n)
