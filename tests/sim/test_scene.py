@@ -106,3 +106,18 @@ def test_bad_obstacle_arguments_are_rejected(scene, kwargs, message):
 def test_bad_parcel_spec_is_rejected():
     with pytest.raises(ValueError, match="parcel.mass"):
         ParcelSpec(mass=0.0)
+
+
+def test_an_obstacle_appearing_leaves_every_other_contact_in_place(scene):
+    """Regression: resizing a slot once wrote another body's bounding volume, and every
+    contact of the scene (the parcel on the table, the palms on the parcel) vanished."""
+    scene.step(50)
+    table = {scene.model.geom("table").id}
+    before = len(scene.contacts_between({scene.parcel_geom}, table))
+    assert before > 0
+    for slot, (shape, size) in enumerate([("sphere", 0.2), ("box", [0.1, 0.3, 0.05])]):
+        scene.set_obstacle(slot, shape, size, [0.3, 0.5 * slot, 0.4])
+        scene.step(5)
+        assert len(scene.contacts_between({scene.parcel_geom}, table)) == before
+    bodies = [scene.model.geom_bodyid[scene.obstacle_geom(k)] for k in (0, 1)]
+    assert all(scene.model.body_bvhadr[b] >= 0 for b in bodies)

@@ -273,8 +273,10 @@ class Scene:
                 geom.type = gtype
                 geom.size = [0.05, 0.05, 0.05]
                 geom.rgba = [0.5, 0.5, 0.55, 0.0]
-                geom.contype = 0
-                geom.conaffinity = 0
+                # Compiled collidable, so MuJoCo builds the body's bounding-volume node
+                # (a body without collidable geoms gets none, and set_obstacle could not
+                # size it); disabled right after compilation (_index_model).
+                self._world_geom(geom)
 
     def _contact_geom(self, geom, sliding_friction: float | None = None) -> None:
         c = self.contact
@@ -333,6 +335,10 @@ class Scene:
             self._obstacle_bodies.append(
                 {s: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n) for s, n in names.items()}
             )
+            for shape, bid in self._obstacle_bodies[-1].items():
+                if m.body_bvhadr[bid] < 0:
+                    raise RuntimeError(f"obstacle body {bid} has no bounding-volume node")
+            self._disable_slot(k)
         if self.parcel_body >= 0:
             jnt = m.body_jntadr[self.parcel_body]
             self.parcel_qpos = int(m.jnt_qposadr[jnt])
