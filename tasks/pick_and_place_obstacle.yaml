@@ -33,4 +33,4 @@ obstacles:
     shape: sphere
     size: 0.03               # radius, m
     events:
-      - {t: 2.1, action: appear, position: [-0.28, 0.01, 0.13]}
+      - {t: 2.1, action: appear, position: [-0.37, 0.0, 0.0]}

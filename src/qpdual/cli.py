@@ -1,37 +1,182 @@
-"""The ``qpdual`` command line: one subcommand per stage."""
+"""The ``qpdual`` command line: one subcommand per stage.
+
+    qpdual learn KIND DEMO --library DIR --name NAME   teach one skill (learning)
+    qpdual run TASK.yaml [--seed N] [--out DIR] [--video] [--viewer]
+                                                    roll a task out in MuJoCo (roll-out)
+    qpdual demo                                     learn the bundled skills, run the
+                                                    pick-and-place with an unexpected
+                                                    obstacle, write the report (all three)
+    qpdual reteach NAME DEMO --library DIR          replace one skill (evaluation)
+
+Errors in files or arguments exit with status 2 and a message naming the file, the field
+and what was expected.
+"""
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+import time
 from collections.abc import Sequence
+from pathlib import Path
+
+DEFAULT_LIBRARY = Path("qpdual-skills")
+DEMO_TASK = "pick_and_place_obstacle"
+
+
+def _progress_printer(stream=sys.stderr):
+    state = {"last": None}
+
+    def progress(phase: str, t: float, duration: float) -> None:
+        if not stream.isatty() and state["last"] == phase:
+            return
+        state["last"] = phase
+        end = "\r" if stream.isatty() else "\n"
+        print(f"  simulating: {phase:<9} t = {t:4.1f} / {duration:.1f} s", end=end, file=stream, flush=True)
+
+    return progress
+
+
+def _run(task: str, library: Path, out: Path, *, seed: int | None, video: bool, viewer: bool,
+         force_sensing: bool | None, backend: str, solver: str, lock_torso: bool, quiet: bool) -> int:
+    from qpdual.sim.closed_loop import RunOptions
+    from qpdual.sim.runner import run_task
+    from qpdual.sim.tasks import TaskError, load_task
+    from qpdual.skills.demonstrations import DemonstrationError
+    from qpdual.skills.library import LibraryError
+
+    say = (lambda msg: None) if quiet else (lambda msg: print(msg, file=sys.stderr))
+    try:
+        spec = load_task(task)
+    except TaskError as exc:
+        print(f"qpdual: error: {exc}", file=sys.stderr)
+        return 2
+    say(f"task {spec.name}: {spec.description or spec.kind} ({spec.duration:.1f} s)")
+    options = RunOptions(seed=seed, force_sensing=force_sensing, backend=backend, solver=solver,
+                         lock_torso=lock_torso, progress=None if quiet else _progress_printer())
+    start = time.perf_counter()
+    try:
+        outcome = run_task(spec, library, out=out, options=options, video=video, log=say)
+    except (DemonstrationError, LibraryError, ValueError) as exc:
+        print(f"\nqpdual: error: {exc}", file=sys.stderr)
+        return 2
+    wall = time.perf_counter() - start
+    r = outcome.result
+    if not quiet:
+        print(file=sys.stderr)
+    print(outcome.report.summary)
+    print(f"simulated {r.sim_time:.1f} s in {r.wall_time:.1f} s of closed loop "
+          f"({r.real_time_factor:.1f}x real time); {wall:.1f} s in all")
+    if outcome.video is not None:
+        print(f"video: {outcome.video}")
+    if viewer:
+        from qpdual.sim.viewer import replay_in_viewer
+
+        replay_in_viewer(outcome.result, outcome.model)
+    return 0 if outcome.metrics.success else 1
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    out = args.out or Path("reports") / Path(args.task).stem
+    return _run(args.task, args.library, out, seed=args.seed, video=args.video, viewer=args.viewer,
+                force_sensing=args.force_sensing, backend=args.backend, solver=args.solver,
+                lock_torso=args.lock_torso, quiet=args.quiet)
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from qpdual.sim.scene import Scene
+    from qpdual.sim.runner import BUNDLED_SKILLS, ensure_library
 
-    scene = Scene.from_defaults()
-    scene.step(args.steps)
-    print(f"stepped the MuJoCo scene {args.steps} times ({scene.time:.3f} s simulated)")
-    for side in ("left", "right"):
-        pose = scene.hand_pose(side)
-        p = pose[:3, 3]
-        print(f"{side:>5} hand in root_link: position [{p[0]:+.4f} {p[1]:+.4f} {p[2]:+.4f}] m")
-        print("       rotation " + " ".join(f"[{r[0]:+.3f} {r[1]:+.3f} {r[2]:+.3f}]" for r in pose[:3, :3]))
+    print("qpdual demo: the paper's three stages on the iCub in MuJoCo", file=sys.stderr)
+    print(f"1/3 learning: skills from the bundled synthetic demonstrations into {args.library}/",
+          file=sys.stderr)
+    ensure_library(args.library, ["pick_and_place", "avoid_conservative", "hold", "hold_distance"],
+                   log=lambda m: print("    " + m, file=sys.stderr), force=True)
+    print(f"2/3 roll-out: {DEMO_TASK} (an obstacle appears during the transport)", file=sys.stderr)
+    code = _run(DEMO_TASK, args.library, args.out, seed=None, video=args.video, viewer=False,
+                force_sensing=None, backend="pinocchio", solver="daqp", lock_torso=False, quiet=False)
+    print(f"3/3 evaluation: metrics.json, plots and the run log are in {args.out}/; "
+          f"to reteach a skill: qpdual reteach NAME DEMO --library {args.library}", file=sys.stderr)
+    return code
+
+
+def _cmd_reteach(args: argparse.Namespace) -> int:
+    from qpdual.sim.runner import learn_args
+    from qpdual.skills.cli import learn
+    from qpdual.skills.demonstrations import DemonstrationError
+    from qpdual.skills.library import LibraryError, SkillLibrary
+
+    try:
+        library = SkillLibrary(args.library, create=False)
+        if args.name not in library:
+            raise LibraryError(f"{args.library}: no skill named {args.name!r} to reteach "
+                               f"(skills: {', '.join(library.names()) or 'none'})")
+        info = library.info(args.name)
+        kind = info["kind"]
+        extra = {}
+        if kind == "obstacle_avoidance":
+            if not args.reference:
+                raise DemonstrationError("arguments", "--reference", "the obstacle-free demonstration "
+                                         "for an obstacle_avoidance skill")
+            extra["reference"] = args.reference
+        if args.gain is not None:
+            extra["gain"] = args.gain
+        report = learn(learn_args(kind, args.demonstration, Path(args.library), args.name, role=info.get("role"),
+                                  **extra))
+    except (DemonstrationError, LibraryError) as exc:
+        print(f"qpdual reteach: error: {exc}", file=sys.stderr)
+        return 2
+    params = ", ".join(f"{k} = {v:.6g}" for k, v in report["parameters"].items() if isinstance(v, float))
+    print(f"retaught {kind} skill '{args.name}' from {args.demonstration}: {params}")
+    print("the library's other skills are untouched")
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="qpdual", description=__doc__)
+    parser = argparse.ArgumentParser(prog="qpdual", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
-    demo = sub.add_parser("demo", help="run the main demonstration")
-    demo.add_argument("--steps", type=int, default=500, help="physics steps to run")
+
+    demo = sub.add_parser("demo", help="learn, roll out and evaluate the paper's pick-and-place with an obstacle")
+    demo.add_argument("--library", type=Path, default=DEFAULT_LIBRARY, help="skill library folder")
+    demo.add_argument("--out", type=Path, default=Path("reports") / "demo", help="report folder")
+    demo.add_argument("--video", action="store_true", help="also render a video (headless)")
     demo.set_defaults(func=_cmd_demo)
+
+    run = sub.add_parser("run", help="run a task file (or a bundled task's name) in MuJoCo")
+    run.add_argument("task", help="task file (YAML) or bundled task name, e.g. pick_and_raise")
+    run.add_argument("--seed", type=int, help="override the task's seed")
+    run.add_argument("--out", type=Path, help="report folder (default reports/<task>)")
+    run.add_argument("--library", type=Path, default=DEFAULT_LIBRARY,
+                     help="skill library folder (missing bundled skills are learned)")
+    run.add_argument("--video", action="store_true", help="render a video of the run (headless)")
+    run.add_argument("--viewer", action="store_true", help="replay the run in the MuJoCo viewer (needs a display)")
+    sensing = run.add_mutually_exclusive_group()
+    sensing.add_argument("--force-sensing", dest="force_sensing", action="store_true", default=None,
+                         help="force-based grasp maintenance (eq:grasp_m)")
+    sensing.add_argument("--no-force-sensing", dest="force_sensing", action="store_false",
+                         help="distance-based grasp maintenance (eq:grasp_m_d)")
+    run.add_argument("--backend", choices=("pinocchio", "placo"), default="pinocchio")
+    run.add_argument("--solver", default="daqp", help="QP solver of the pinocchio backend")
+    run.add_argument("--lock-torso", action="store_true", help="arms only (14 DoF)")
+    run.add_argument("--quiet", action="store_true", help="no progress output")
+    run.set_defaults(func=_cmd_run)
+
+    reteach = sub.add_parser("reteach", help="replace one skill of a library from a new demonstration")
+    reteach.add_argument("name", help="the skill to replace (as the report names it)")
+    reteach.add_argument("demonstration", help="new demonstration file (.csv or .npz)")
+    reteach.add_argument("--library", type=Path, default=DEFAULT_LIBRARY, help="skill library folder")
+    reteach.add_argument("--reference", help="obstacle_avoidance: the obstacle-free demonstration")
+    reteach.add_argument("--gain", type=float, help="grasp skills: the gain K")
+    reteach.set_defaults(func=_cmd_reteach)
+
     __import__("qpdual.skills.cli", fromlist=["add_learn_parser"]).add_learn_parser(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    # Headless rendering for --video (MuJoCo reads this when it is first imported).
+    os.environ.setdefault("MUJOCO_GL", "egl")
     parser = build_parser()
     args = parser.parse_args(argv)
     return int(args.func(args))

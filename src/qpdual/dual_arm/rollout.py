@@ -1,0 +1,185 @@
+"""Roll-out: learned skills as the controller's absolute and relative skill sources.
+
+The paper's second stage ("Framework for Robust Dual-arm Manipulation"): each absolute
+skill :math:`\\mathcal{S}_a` rolls out ``eq:dmp_1_c`` and gives the object-frame velocity
+:math:`\\dot x_{o_j}`; each relative skill :math:`\\mathcal{S}_r` gives the hands'
+velocities :math:`\\dot x_{C_i,k}` in the object space; ``eq:merge``
+(:func:`qpdual.dual_arm.merge.merge_hand_velocities`, called by the controller) weights and
+merges them. This module adapts the learning module's skills to the controller's skill
+protocol (:mod:`qpdual.control.skill_sources`) without either knowing the other:
+
+- :class:`DMPObjectSkill`: the task-dynamics DMP on the object position, with the
+  obstacle-avoidance coupling (``eq:oa_main``) added to its acceleration at every tick,
+  scaled by the obstacle-avoidance weight :math:`w_{oa}`:
+  :math:`\\tau^2 \\ddot y = \\ldots + \\tau^2 w_{oa} \\sum_m R\\,\\dot y\\,\\dot\\theta_m`.
+  Obstacles can appear, move and vanish between ticks (:meth:`DMPObjectSkill.set_obstacle`).
+- :func:`force_closing_speed` / :func:`distance_closing_speed`: the grasp-maintenance
+  skills ``eq:grasp_m`` and ``eq:grasp_m_d`` as closing speeds along the grasp axis for
+  :class:`qpdual.control.skill_sources.GraspMaintenance`.
+- :class:`OpeningMotion`: a scripted change of the hands' separation (approach and release),
+  minimum-jerk in time.
+
+Everything here runs without MuJoCo; the sensors come in the ``sensors`` mapping of
+:meth:`qpdual.control.controller.DualArmController.step`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from qpdual.control.skill_sources import ObjectMotion, minimum_jerk
+
+#: Sensor keys this module reads.
+FORCE_KEY = "grasp_force"  # N, mean palm normal force; absent or NaN when not sensed
+DISTANCE_KEY = "grasp_distance"  # m, distance from {O} to each contact point (D_r)
+
+
+class DMPObjectSkill:
+    """Absolute skill: a position DMP (3-D) rolled out on the object frame's position.
+
+    ``dmp``: a fitted :class:`qpdual.skills.dmp.DMP` with 3 dimensions; ``avoidance``: an
+    :class:`qpdual.skills.obstacle_avoidance.ObstacleAvoidance` or ``None``;
+    ``max_obstacles``: obstacle slots (positions updated in place, no allocation);
+    ``rotation``: the object's constant orientation (3x3) while this skill runs.
+
+    The skill is idle (zero velocity, no pose) until :meth:`start`; it then advances the DMP
+    by the time elapsed since the previous call, so the controller's tick defines the rate.
+    """
+
+    def __init__(self, dmp: Any, avoidance: Any | None = None, *, max_obstacles: int = 4,
+                 rotation: np.ndarray | None = None) -> None:
+        if getattr(dmp, "n_dims", 3) != 3:
+            raise ValueError(f"dmp: expected a 3-D position DMP, got {dmp.n_dims} dimensions")
+        self.dmp = dmp
+        self.avoidance = avoidance
+        self.coupling = None
+        if avoidance is not None:
+            self.coupling = avoidance.coupling_for(np.zeros((max_obstacles, 3)))
+            self.coupling.active[:] = False
+        #: :math:`w_{oa}`: weight of the obstacle-avoidance coupling (set per phase).
+        self.avoidance_weight = 1.0
+        self.rotation = np.eye(3) if rotation is None else np.asarray(rotation, dtype=float)
+        self._running = False
+        self._t: float | None = None
+        self._velocity = np.zeros(6)
+        self._coupling_acc = [0.0, 0.0, 0.0]
+
+    @property
+    def running(self) -> bool:
+        return self._running
+
+    def start(self, t: float, start, goal, tau: float) -> None:
+        """Begin a roll-out at time ``t`` (s) from ``start`` to ``goal`` (3,) m over ``tau`` s."""
+        self.dmp.reset(np.asarray(start, dtype=float), np.asarray(goal, dtype=float), tau=tau)
+        self._t = float(t)
+        self._running = True
+
+    def stop(self) -> None:
+        self._running = False
+        self._velocity[:] = 0.0
+
+    def set_goal(self, goal) -> None:
+        """Move the goal mid-run (the DMP filters it: no jump)."""
+        self.dmp.set_goal(np.asarray(goal, dtype=float))
+
+    def set_obstacle(self, slot: int, position) -> None:
+        """Obstacle ``slot`` is at ``position`` (3,) m; ``None`` removes it."""
+        if self.coupling is None:
+            return
+        if position is None:
+            self.coupling.active[slot] = False
+        else:
+            self.coupling.obstacles[slot] = position
+            self.coupling.active[slot] = True
+
+    def object_motion(self, t: float, sensors: Mapping[str, Any]) -> ObjectMotion:
+        if not self._running:
+            return ObjectMotion(self._velocity.copy())
+        dt = t - self._t
+        self._t = t
+        dmp = self.dmp
+        if dt > 0.0:
+            acc = None
+            w = self.avoidance_weight
+            if self.coupling is not None and w != 0.0 and self.coupling.active.any():
+                c = self.coupling.coupling(dmp.y, dmp.yd)
+                acc = self._coupling_acc
+                acc[0], acc[1], acc[2] = w * c[0], w * c[1], w * c[2]
+            dmp.step(dt, coupling_acc=acc)
+        self._velocity[:3] = dmp.yd
+        return ObjectMotion(self._velocity.copy(), dmp.y.copy(), self.rotation)
+
+
+def force_closing_speed(skill: Any, fallback: Callable[[float, Mapping[str, Any]], float] | None = None
+                        ) -> Callable[[float, Mapping[str, Any]], float]:
+    """``eq:grasp_m`` as a closing speed (m/s): :math:`K (F_d - F_r)` on ``sensors[FORCE_KEY]``.
+
+    When the force is not sensed (key absent or NaN) ``fallback`` runs instead (the paper's
+    distance-based variant), or the hands hold still.
+    """
+
+    def closing_speed(t: float, sensors: Mapping[str, Any]) -> float:
+        force = sensors.get(FORCE_KEY)
+        if force is None or not math.isfinite(force):
+            return fallback(t, sensors) if fallback is not None else 0.0
+        return skill.velocity(float(force))
+
+    return closing_speed
+
+
+def distance_closing_speed(skill: Any) -> Callable[[float, Mapping[str, Any]], float]:
+    """``eq:grasp_m_d`` as a closing speed (m/s): :math:`2 K (D_r - D_d)` for both hands.
+
+    The hands close by twice each contact's speed (both move toward {O}).
+    """
+
+    def closing_speed(t: float, sensors: Mapping[str, Any]) -> float:
+        distance = sensors.get(DISTANCE_KEY)
+        if distance is None or not math.isfinite(distance):
+            return 0.0
+        return 2.0 * skill.velocity(float(distance))
+
+    return closing_speed
+
+
+class OpeningMotion:
+    """A scripted change ``delta`` (m, > 0 opens) of the hands' separation over ``duration`` s,
+    minimum-jerk from ``start_time``: closing speed :math:`-\\delta\\,\\dot\\sigma(s)/T`."""
+
+    def __init__(self) -> None:
+        self.delta = 0.0
+        self.duration = 1.0
+        self.start_time = 0.0
+
+    def schedule(self, start_time: float, delta: float, duration: float) -> None:
+        if not duration > 0:
+            raise ValueError(f"duration: expected > 0 s, got {duration}")
+        self.start_time, self.delta, self.duration = float(start_time), float(delta), float(duration)
+
+    def __call__(self, t: float, sensors: Mapping[str, Any]) -> float:
+        _, rate = minimum_jerk((t - self.start_time) / self.duration)
+        return -self.delta * rate / self.duration
+
+
+class LinearObjectMotion:
+    """Absolute skill: the object frame moves by ``displacement`` (3,) m over ``duration`` s
+    with minimum jerk (the retreat after release). Velocity only; the controller integrates."""
+
+    def __init__(self) -> None:
+        self.displacement = np.zeros(3)
+        self.duration = 1.0
+        self.start_time = math.inf
+        self._velocity = np.zeros(6)
+
+    def schedule(self, start_time: float, displacement, duration: float) -> None:
+        self.start_time = float(start_time)
+        self.displacement = np.asarray(displacement, dtype=float)
+        self.duration = float(duration)
+
+    def object_motion(self, t: float, sensors: Mapping[str, Any]) -> ObjectMotion:
+        _, rate = minimum_jerk((t - self.start_time) / self.duration)
+        self._velocity[:3] = (rate / self.duration) * self.displacement
+        return ObjectMotion(self._velocity.copy())

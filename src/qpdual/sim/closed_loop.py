@@ -1,0 +1,358 @@
+"""The closed loop: MuJoCo physics driving, and driven by, the embeddable controller.
+
+One control tick (``task.control_rate``, 100 Hz by default, the iCub Cartesian
+controller's period) runs the data flow of the paper's roll-out stage:
+
+    MuJoCo contacts/joints -> sensors -> skills -> eq:merge -> QP -> joint commands
+
+and then ``task.physics_steps_per_tick`` physics steps (1 ms each). The controller is the
+same :class:`qpdual.control.controller.DualArmController` another stack would embed; this
+module is only its consumer.
+
+Actuation. The iCub streams *position-direct* references to stiff joint servos, with
+gravity compensated below them; so here: every joint has a position servo (the MJCF's
+actuators), the robot's bodies are gravity compensated (``Scene(gravity_compensation=True)``;
+the parcel is not: its weight loads the palms), and the controller integrates its own
+joint reference :math:`q_{ref} \\leftarrow q_{ref} + \\dot q\\,\\Delta t`, which is what it
+plans on. Closing the grasp beyond the parcel's surface then compresses the servos: the
+squeeze force is the servo stiffness times that penetration, regulated by the
+grasp-maintenance skill on the palms' measured contact force (``eq:grasp_m``) or, without
+force sensing, on the commanded distance from the object frame to each contact
+(``eq:grasp_m_d``; the measured distance cannot fall below the parcel's half width).
+
+Phases (``task.phases``): *approach* closes the hands from the pre-grasp posture (palms
+``PREGRASP_GAP`` off the parcel's sides) onto the parcel; *grasp* lets the
+grasp-maintenance skill build the force; *transport* rolls out the task-dynamics DMP from
+the parcel's pose to the goal, with the obstacle-avoidance coupling; *place* lets the DMP
+converge; *release* opens the hands; *retreat* backs them toward the robot. The merge
+weights of each phase come from the task file.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import mujoco
+import numpy as np
+
+from qpdual.control.config import ControllerConfig
+from qpdual.control.controller import DualArmController, Grasp
+from qpdual.control.skill_sources import GraspMaintenance
+from qpdual.dual_arm.rollout import (
+    DISTANCE_KEY,
+    FORCE_KEY,
+    DMPObjectSkill,
+    LinearObjectMotion,
+    OpeningMotion,
+    distance_closing_speed,
+    force_closing_speed,
+)
+from qpdual.evaluation.log import RunLog, RunMetadata
+from qpdual.robot import icub
+from qpdual.sim.placement import GRASP_OFFSET_X, GRASP_ROTATION, grasp_hand_targets, solve_hand_poses
+from qpdual.sim.scene import Scene
+from qpdual.sim.sensing import ClearanceMonitor, FaultyForceSensor, ForceFault, PalmContactForce, SlipMonitor
+from qpdual.sim.tasks import Task
+
+#: Palms start this far (m) off the parcel's sides, and open this far on release.
+PREGRASP_GAP = 0.03
+#: The retreat moves the open hands this far (m, root frame): back toward the robot and up.
+RETREAT_DISPLACEMENT = (0.06, 0.0, 0.03)
+#: The parcel counts as dropped when it is this far (m) below the hands' midpoint track.
+DROP_DISTANCE = 0.03
+
+Progress = Callable[[str, float, float], None]
+
+
+@dataclass
+class RunOptions:
+    """How to run a task (the task file says what to do; this says how)."""
+
+    #: Override the task's seed.
+    seed: int | None = None
+    #: Override the task's force sensing (False: distance-based grasp maintenance).
+    force_sensing: bool | None = None
+    #: Controller backend and solver.
+    backend: str = "pinocchio"
+    solver: str = "daqp"
+    lock_torso: bool = False
+    #: A force-sensor fault (dropout, noise, bias) for robustness tests.
+    force_fault: ForceFault | None = None
+    #: Called as ``progress(phase, t, duration)`` once per simulated 0.1 s.
+    progress: Progress | None = None
+    #: Extra controller settings (keyword arguments of ControllerConfig).
+    controller: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class RunResult:
+    task: Task
+    log: RunLog
+    wall_time: float
+    sim_time: float
+    qpos_trace: np.ndarray  # (N, nq) MuJoCo qpos per tick, for videos
+    mocap_trace: np.ndarray  # (N, nmocap, 3) obstacle positions per tick
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.sim_time / self.wall_time if self.wall_time > 0 else math.inf
+
+
+class ClosedLoop:
+    """A task, its skills and a scene, ready to :meth:`run`.
+
+    ``skills``: the loaded skills by role: ``task_dynamics`` (a 3-D position DMP, or a pose
+    DMP whose position part is used), ``obstacle_avoidance`` (or ``None``), ``grasp_force``
+    and ``grasp_distance`` (one may be ``None``).
+    """
+
+    def __init__(self, task: Task, skills: dict[str, Any], options: RunOptions | None = None) -> None:
+        if task.kind == "object_frame_only":
+            raise ValueError(f"{task.source}: kind 'object_frame_only' has no robot; use qpdual.sim.object_frame")
+        self.task = task
+        self.options = options or RunOptions()
+        self.force_sensing = task.force_sensing if self.options.force_sensing is None else self.options.force_sensing
+        dmp = skills["task_dynamics"]
+        dmp = getattr(dmp, "position", dmp)  # a pose DMP: its position part
+        self.scene = Scene(
+            parcel=task.parcel.spec(), table=task.table, physics=task.physics(),
+            obstacle_slots=max(1, len(task.obstacles)), gravity_compensation=True,
+        )
+        scene = self.scene
+        self.dt = task.control_period
+        self.n_sub = task.physics_steps_per_tick
+        parcel = task.parcel
+        self.half_width = parcel.size[1] / 2
+        centre = np.asarray(parcel.start.position, dtype=float)
+
+        # Pre-grasp posture: palms-facing, PREGRASP_GAP off the sides (set-up IK only).
+        targets = grasp_hand_targets(centre, self.half_width + PREGRASP_GAP)
+        self.q_start = solve_hand_poses(scene, targets, icub.nominal_configuration())
+        scene.reset(self.q_start)
+
+        offset = np.array([GRASP_OFFSET_X, 0.0, 0.0])
+        hands = []
+        for sign in (-1.0, 1.0):
+            T = np.eye(4)
+            T[:3, :3] = GRASP_ROTATION
+            T[:3, 3] = offset + [0.0, sign * (self.half_width + PREGRASP_GAP), 0.0]
+            hands.append(T)
+        self.grasp = Grasp(centre, np.eye(3), hands[0], hands[1])
+
+        # Skills as controller sources (dual_arm.rollout).
+        self.transport = DMPObjectSkill(dmp, skills.get("obstacle_avoidance"),
+                                        max_obstacles=max(1, len(task.obstacles)))
+        self.retreat = LinearObjectMotion()
+        self.opening = OpeningMotion()
+        force_skill, distance_skill = skills.get("grasp_force"), skills.get("grasp_distance")
+        distance_speed = distance_closing_speed(distance_skill) if distance_skill is not None else None
+        if self.force_sensing:
+            if force_skill is None:
+                raise ValueError(f"{task.source}: force sensing is on but no grasp_force skill is loaded")
+            speed = force_closing_speed(force_skill, fallback=distance_speed)
+        else:
+            if distance_speed is None:
+                raise ValueError(f"{task.source}: force sensing is off but no grasp_distance skill is loaded")
+            speed = distance_speed
+        self.desired_force = float(force_skill.F_d) if force_skill is not None else None
+        self.grasp_skill = GraspMaintenance(speed)
+        self.scripted = GraspMaintenance(self.opening)
+        config = ControllerConfig(dt=self.dt, backend=self.options.backend, solver=self.options.solver,
+                                  lock_torso=self.options.lock_torso, **self.options.controller)
+        self.controller = DualArmController(
+            grasp=self.grasp,
+            skills=[(self.transport, 0.0), (self.retreat, 0.0), (self.grasp_skill, 0.0), (self.scripted, 0.0)],
+            config=config,
+        )
+        self.force_sensor = PalmContactForce.from_scene(scene)
+        self.faulty = (FaultyForceSensor(self.force_sensor, self.options.force_fault)
+                       if self.options.force_fault is not None else None)
+        self.slip = SlipMonitor.from_scene(scene)
+        self.clearance = ClearanceMonitor(scene)
+        self.skill_names = {
+            "task_dynamics": task.skills.task_dynamics,
+            **({"obstacle_avoidance": task.skills.obstacle_avoidance} if task.skills.obstacle_avoidance else {}),
+            "grasp_maintenance": task.grasp_skill() or "",
+        }
+
+    # ------------------------------------------------------------------ helpers
+    def _set_weights(self, transport: float, avoidance: float, retreat: float, grasp: float, scripted: float) -> None:
+        c = self.controller
+        c.absolute[0] = (self.transport, transport)
+        c.absolute[1] = (self.retreat, retreat)
+        c.relative[0] = (self.grasp_skill, grasp)
+        c.relative[1] = (self.scripted, scripted)
+        self.transport.avoidance_weight = avoidance
+
+    def _enter_phase(self, name: str, t: float) -> None:
+        task = self.task
+        phase = task.phase(name)
+        w = phase.weights
+        if name == "approach":
+            self.opening.schedule(t, -PREGRASP_GAP * 2, phase.duration)
+            self._set_weights(0.0, 0.0, 0.0, w.grasp_maintenance, 1.0)
+        elif name == "grasp":
+            self._set_weights(0.0, 0.0, 0.0, w.grasp_maintenance, 0.0)
+        elif name == "transport":
+            start, _ = self.controller.object_reference
+            tau = phase.duration
+            self.transport.start(t, start, np.asarray(task.goal.position, dtype=float), tau)
+            self.slip.capture()
+            self._set_weights(w.task_dynamics, w.obstacle_avoidance, 0.0, w.grasp_maintenance, 0.0)
+        elif name == "place":
+            self._set_weights(w.task_dynamics, w.obstacle_avoidance, 0.0, w.grasp_maintenance, 0.0)
+        elif name == "release":
+            self.transport.stop()
+            self.opening.schedule(t, PREGRASP_GAP * 2, phase.duration)
+            self._set_weights(0.0, 0.0, 0.0, w.grasp_maintenance, 1.0)
+        elif name == "retreat":
+            self.retreat.schedule(t, RETREAT_DISPLACEMENT, phase.duration)
+            self._set_weights(0.0, 0.0, 1.0, w.grasp_maintenance, 0.0)
+
+    def _update_obstacles(self, t: float, log: RunLog) -> None:
+        for slot, ob in enumerate(self.task.obstacles):
+            present, position = ob.state_at(t)
+            was = slot in self.scene.obstacles
+            if present:
+                size = ob.size[0] if ob.shape == "sphere" else ob.size
+                if not was:
+                    self.scene.set_obstacle(slot, ob.shape, size, position)
+                    log.obstacle_event(t, slot, "appear", ob.shape, ob.size, position)
+                elif np.any(self.scene.obstacles[slot].position != position):
+                    self.scene.move_obstacle(slot, position)
+                    if np.linalg.norm(position - log_last_position(log, slot)) > 0.005:
+                        log.obstacle_event(t, slot, "move", ob.shape, ob.size, position)
+                self.transport.set_obstacle(slot, position)
+            elif was:
+                last = self.scene.obstacles[slot].position
+                self.scene.remove_obstacle(slot)
+                self.transport.set_obstacle(slot, None)
+                log.obstacle_event(t, slot, "vanish", ob.shape, ob.size, last)
+
+    # ------------------------------------------------------------------ run
+    def run(self) -> RunResult:
+        task, scene, controller = self.task, self.scene, self.controller
+        seed = task.seed if self.options.seed is None else self.options.seed
+        n_ticks = int(round(task.duration / self.dt)) + 1
+        lower, upper = icub.joint_limits()
+        meta = RunMetadata(
+            task=task.name, seed=int(seed), goal_position=tuple(task.goal.position),
+            goal_quaternion=tuple(task.goal.orientation), desired_force=self.desired_force,
+            skills=self.skill_names, control_dt=self.dt, force_sensing=self.force_sensing,
+            joint_names=icub.JOINT_NAMES, joint_lower=tuple(lower), joint_upper=tuple(upper),
+            extra={"backend": self.options.backend, "solver": self.options.solver,
+                   "lock_torso": self.options.lock_torso, "pregrasp_gap_m": PREGRASP_GAP},
+        )
+        log = RunLog(meta, capacity=n_ticks)
+        qpos_trace = np.empty((n_ticks, scene.model.nq))
+        mocap_trace = np.empty((n_ticks, scene.model.nmocap, 3))
+        q_ref = self.q_start.copy()
+        dq_ref = np.zeros_like(q_ref)
+        forces = np.zeros(2)
+        q_meas = np.empty(len(icub.JOINT_NAMES))
+        sensors: dict[str, float] = {}
+        phase_name = None
+        held = False
+        grasp_relative = None
+        axial_max = 0.0
+        parcel_start_z = scene.parcel_pose()[2, 3]
+        dropped = False
+        next_progress = 0.0
+        wall_start = time.perf_counter()
+        for tick in range(n_ticks):
+            t = tick * self.dt
+            phase = task.phase_at(t)
+            if phase.name != phase_name:
+                phase_name = phase.name
+                self._enter_phase(phase_name, t)
+            self._update_obstacles(t, log)
+            if self.options.progress is not None and t >= next_progress:
+                self.options.progress(phase_name, t, task.duration)
+                next_progress += 0.1
+
+            # sensors -> controller
+            if self.faulty is not None:
+                self.faulty.read(time=t, out=forces)
+            else:
+                self.force_sensor.read(out=forces)
+            if self.force_sensing and np.all(np.isfinite(forces)):
+                sensors[FORCE_KEY] = 0.5 * (forces[0] + forces[1])
+            else:
+                sensors.pop(FORCE_KEY, None)
+            refs = controller.references
+            sensors[DISTANCE_KEY] = 0.5 * float(np.linalg.norm(refs.right_position - refs.left_position))
+            t0 = time.perf_counter()
+            command, status = controller.step(q_ref, dq_ref, sensors, t)
+            tick_time = time.perf_counter() - t0
+            q_ref[:] = command.position
+            dq_ref[:] = command.velocity
+            scene.set_position_targets(q_ref, dq_ref)
+            for _ in range(self.n_sub):
+                mujoco.mj_step(scene.model, scene.data)
+
+            # measurements for the log
+            mujoco.mj_forward(scene.model, scene.data)
+            scene.joint_positions(out=q_meas)
+            T_left, T_right = scene.hand_pose("left"), scene.hand_pose("right")
+            T_parcel = scene.parcel_pose()
+            T_rel = np.linalg.inv(T_left) @ T_right
+            in_hold = phase_name in ("grasp", "transport", "place")
+            chain = None
+            slip = None
+            if phase_name in ("transport", "place"):
+                if grasp_relative is None:
+                    grasp_relative = T_rel.copy()
+                chain, axial = chain_error(T_rel, grasp_relative)
+                axial_max = max(axial_max, axial)
+                reading = self.slip.update()
+                slip = reading.drift
+            held = in_hold
+            midpoint = 0.5 * (T_left[:3, 3] + T_right[:3, 3])
+            if held and phase_name != "grasp":
+                gap = float(np.linalg.norm(T_parcel[:3, 3] - midpoint - (T_parcel[:3, :3] @ -np.array([GRASP_OFFSET_X, 0, 0]))))
+                if gap > DROP_DISTANCE:
+                    dropped = True
+            if T_parcel[2, 3] < parcel_start_z - DROP_DISTANCE:
+                dropped = True
+            desired = np.eye(4)
+            desired[:3, 3], desired[:3, :3] = controller.object_reference
+            log.record(
+                t=t, phase=phase_name, parcel_pose=T_parcel, hand_poses=(T_left, T_right), q=q_meas,
+                desired_pose=desired, contact_force=forces if self.force_sensing or self.faulty is None else None,
+                clearance=self.clearance.minimum() if scene.obstacles else math.inf,
+                chain_error=chain, tick_time=tick_time, status=int(status.code), slip=slip, dropped=dropped,
+            )
+            qpos_trace[tick] = scene.data.qpos
+            mocap_trace[tick] = scene.data.mocap_pos
+        wall = time.perf_counter() - wall_start
+        log.metadata.extra["chain_axial_max_m"] = axial_max
+        log.trim()
+        return RunResult(task, log, wall, n_ticks * self.dt, qpos_trace[: log.size], mocap_trace[: log.size])
+
+
+def log_last_position(log: RunLog, slot: int) -> np.ndarray:
+    for ev in reversed(log.metadata.obstacle_events):
+        if ev.slot == slot and ev.position is not None:
+            return np.asarray(ev.position, dtype=float)
+    return np.full(3, np.inf)
+
+
+def chain_error(T_rel: np.ndarray, T_rel_grasp: np.ndarray) -> tuple[tuple[float, float], float]:
+    """Closed-chain relative-pose error of the right hand in the left-hand frame.
+
+    Against the relative pose when the grasp closed: the position error *across* the grasp
+    axis (m) and the full angle (rad); the component *along* the axis is the squeeze, which
+    the relative skills move on purpose and the force band measures, returned separately.
+    """
+    d = T_rel[:3, 3] - T_rel_grasp[:3, 3]
+    axis = T_rel_grasp[:3, 3] / np.linalg.norm(T_rel_grasp[:3, 3])
+    along = float(d @ axis)
+    across = float(np.linalg.norm(d - along * axis))
+    R = T_rel_grasp[:3, :3].T @ T_rel[:3, :3]
+    sin = 0.5 * math.sqrt((R[2, 1] - R[1, 2]) ** 2 + (R[0, 2] - R[2, 0]) ** 2 + (R[1, 0] - R[0, 1]) ** 2)
+    angle = math.atan2(sin, 0.5 * (np.trace(R) - 1.0))
+    return (across, angle), abs(along)

@@ -1,0 +1,146 @@
+"""Run a task end to end: skill library, closed loop, evaluation, report (and video).
+
+The three stages of the paper in one call (:func:`run_task`):
+
+1. **learning**: the task's skills come from a skill library folder; any that is missing
+   is learned from the bundled (synthetic) demonstrations first (:func:`ensure_library`),
+   with the same code path as ``qpdual learn``;
+2. **roll-out**: :class:`qpdual.sim.closed_loop.ClosedLoop` in MuJoCo;
+3. **evaluation**: metrics, the similarity to the demonstration, the report folder
+   naming the skill to reteach, and on request a headless video.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from qpdual.evaluation import Metrics, Report, compute_metrics, write_report
+from qpdual.sim.closed_loop import ClosedLoop, RunOptions, RunResult
+from qpdual.sim.tasks import Task, load_task
+from qpdual.skills.library import SkillLibrary
+from qpdual.skills.make_bundled_demos import bundled_demonstration
+
+#: How each bundled skill is learned: name -> (kind, demonstration, extra ``qpdual learn``
+#: options). The grasp-maintenance gain is set for the iCub's servo stiffness (a palm
+#: closes 1 mm for every 0.17 N of error: a force loop time constant of about 0.1 s).
+BUNDLED_SKILLS: dict[str, tuple[str, str | None, dict[str, Any]]] = {
+    "pick_and_place": ("dmp", "pick_and_place.csv", {}),
+    "pick_and_raise": ("dmp", "pick_and_raise.csv", {}),
+    "avoid_conservative": ("obstacle_avoidance", "obstacle_conservative.npz", {"reference": "pick_and_place.csv"}),
+    "avoid_reckless": ("obstacle_avoidance", "obstacle_reckless.npz", {"reference": "pick_and_place.csv"}),
+    "hold": ("force_grasp", "grasp_hold.csv", {"gain": 0.006}),
+    "hold_distance": ("distance_grasp", None, {}),
+}
+#: The demonstration each task-dynamics skill was taught from (for the similarity).
+SKILL_DEMONSTRATION = {"pick_and_place": "pick_and_place.csv", "pick_and_raise": "pick_and_raise.csv"}
+
+Log = Callable[[str], None]
+
+
+def learn_args(kind: str, demonstration: str | None, library: Path, name: str, **extra: Any) -> argparse.Namespace:
+    """The argument namespace ``qpdual learn`` would parse (defaults included)."""
+    args = argparse.Namespace(
+        kind=kind, demonstration=demonstration, library=str(library), name=name, role=None, basis=50,
+        cutoff=5.0, no_outliers=False, planar=False, reference=None, reference_skill=None, gain=None,
+        parcel_width=None, grasp_points=None, squeeze_depth=0.0, json=False,
+    )
+    for key, value in extra.items():
+        setattr(args, key, value)
+    return args
+
+
+def ensure_library(folder: str | Path, names: list[str], *, parcel_width: float = 0.24,
+                   log: Log | None = None, force: bool = False) -> SkillLibrary:
+    """Make sure the library at ``folder`` has ``names``, learning missing bundled skills.
+
+    ``force`` relearns them all. The distance grasp skill takes ``parcel_width`` (m) and
+    squeezes 2 mm inside each face.
+    """
+    from qpdual.skills.cli import learn
+
+    library = SkillLibrary(folder)
+    for name in names:
+        if name in library and not force:
+            continue
+        if name not in BUNDLED_SKILLS:
+            raise ValueError(f"skill {name!r} is not in {folder} and no bundled demonstration teaches it; "
+                             f"teach it with 'qpdual learn ... --library {folder} --name {name}'")
+        kind, demo, extra = BUNDLED_SKILLS[name]
+        extra = dict(extra)
+        if "reference" in extra:
+            extra["reference"] = str(bundled_demonstration(extra["reference"]))
+        if kind == "distance_grasp":
+            h = parcel_width / 2
+            extra.update(parcel_width=parcel_width, grasp_points=f"0,{-h},0;0,{h},0", squeeze_depth=0.002)
+        report = learn(learn_args(kind, None if demo is None else str(bundled_demonstration(demo)), library.folder,
+                                  name, **extra))
+        if log is not None:
+            params = ", ".join(f"{k}={v:.4g}" for k, v in report["parameters"].items() if isinstance(v, float))
+            log(f"learned {kind} '{name}' from {demo or 'the parcel geometry'}: {params}")
+    return library
+
+
+def task_skill_names(task: Task) -> list[str]:
+    s = task.skills
+    return [n for n in (s.task_dynamics, s.obstacle_avoidance, s.grasp_force, s.grasp_distance) if n]
+
+
+def load_skills(task: Task, library: SkillLibrary) -> dict[str, Any]:
+    s = task.skills
+    return {
+        "task_dynamics": library.load(s.task_dynamics),
+        "obstacle_avoidance": library.load(s.obstacle_avoidance) if s.obstacle_avoidance else None,
+        "grasp_force": library.load(s.grasp_force) if s.grasp_force else None,
+        "grasp_distance": library.load(s.grasp_distance) if s.grasp_distance else None,
+    }
+
+
+@dataclass
+class TaskOutcome:
+    result: RunResult
+    metrics: Metrics
+    report: Report | None
+    video: Path | None = None
+    model: Any = None  # the run's MjModel (for a replay in the viewer)
+
+
+def run_task(task: Task | str | Path, library: str | Path, *, out: str | Path | None = None,
+             options: RunOptions | None = None, video: bool = False, plots: bool = True,
+             log: Log | None = None) -> TaskOutcome:
+    """Run ``task`` (a :class:`Task`, a task file or a bundled task's name) with the skills
+    of ``library`` (missing bundled skills are learned first); write the report to ``out``."""
+    if not isinstance(task, Task):
+        task = load_task(task)
+    lib = ensure_library(library, task_skill_names(task), parcel_width=task.parcel.size[1], log=log)
+    loop = ClosedLoop(task, load_skills(task, lib), options)
+    result = loop.run()
+    demo = None
+    demo_name = SKILL_DEMONSTRATION.get(task.skills.task_dynamics)
+    if demo_name is not None:
+        from qpdual.skills.demonstrations import load_demonstration
+
+        demo = load_demonstration(bundled_demonstration(demo_name))
+    metrics = compute_metrics(result.log, demonstration=demo, similarity_goal=np.asarray(task.goal.position))
+    report = None
+    video_path = None
+    if out is not None:
+        report = write_report(out, result.log, metrics, plots=plots)
+        if video:
+            video_path = render_video(loop, result, Path(out) / "run")
+    return TaskOutcome(result, metrics, report, video_path, loop.scene.model)
+
+
+def render_video(loop: ClosedLoop, result: RunResult, stem: Path, fps: int = 25) -> Path:
+    """Render the run headless (``MUJOCO_GL=egl``) at ``fps`` frames per simulated second."""
+    from qpdual.evaluation.video import CameraSpec, render_qpos_frames, write_video
+
+    every = max(1, int(round(1.0 / (fps * loop.dt))))
+    snapshots = [(q, m) for q, m in zip(result.qpos_trace[::every], result.mocap_trace[::every])]
+    camera = CameraSpec(lookat=(-0.25, 0.0, 0.0), distance=1.0, azimuth=25.0, elevation=-30.0)
+    frames = render_qpos_frames(loop.scene.model, snapshots, camera=camera)
+    return write_video(frames, stem, fps=fps)
