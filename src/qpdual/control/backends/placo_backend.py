@@ -1,0 +1,170 @@
+"""Backend (b): PlaCo's ``KinematicsSolver`` with its own tasks and constraints.
+
+The same problem as backend (a), expressed with PlaCo's objects (everything per tick
+runs in C++; Python only sets targets):
+
+- hand tasks: ``add_frame_task`` (soft, weights of :class:`ControllerConfig`), target
+  = the hand reference advanced by its eq:merge twist over one tick;
+- closed chain: ``add_relative_frame_task`` (hard), target = the reference relative
+  pose, whose grasp width the relative skills move;
+- posture: ``add_joints_task`` (soft); damping: ``add_regularization_task``;
+- joint position limits (``enable_joint_limits``), velocity limits
+  (``enable_velocity_limits``, 100 deg/s), the iCub linear rows
+  (``add_joint_space_half_spaces_constraint``); torso lock: ``mask_dof``.
+
+PlaCo works on joint *displacements* per tick: ``dq = (q_new - q) / dt``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from qpdual.control.config import ControllerConfig, HandReferences
+from qpdual.control.qp import SolverFailedError
+from qpdual.resources import icub_urdf
+from qpdual.robot import icub
+
+
+class PlacoBackend:
+    """Joint-velocity step with PlaCo; same interface as
+    :class:`~qpdual.control.backends.pinocchio_qp.PinocchioQPBackend`."""
+
+    name = "placo"
+
+    def __init__(self, config: ControllerConfig, grasp_axis: np.ndarray,
+                 urdf: str | Path | None = None):
+        import placo
+
+        self.config = config
+        self.robot = placo.RobotWrapper(str(urdf or icub_urdf()), placo.Flags.ignore_collisions)
+        names = list(self.robot.joint_names())
+        if tuple(names) != icub.JOINT_NAMES:
+            raise ValueError("urdf: PlaCo's joint order differs from qpdual.robot.icub.JOINT_NAMES")
+        self.offset = self.robot.get_joint_offset(names[0])  # floating base (7) first
+        self.robot.set_velocity_limits(icub.VELOCITY_LIMIT)
+        lower, upper = self._lower, self._upper = icub.joint_limits()
+        for name, lo, hi in zip(names, lower, upper):
+            self.robot.set_joint_limits(name, lo, hi)
+        solver = self.solver = placo.KinematicsSolver(self.robot)
+        solver.mask_fbase(True)
+        solver.dt = config.dt
+        solver.enable_joint_limits(True)
+        solver.enable_velocity_limits(True)
+        if config.lock_torso:
+            for name in icub.TORSO_JOINTS:
+                solver.mask_dof(name)
+        eye = np.eye(4)
+        self.hand_tasks = []
+        for side in ("left", "right"):
+            task = solver.add_frame_task(icub.HAND_FRAMES[side], eye)
+            task.configure(f"{side}_hand", "soft", config.hand_position_weight,
+                           config.hand_orientation_weight)
+            self.hand_tasks.append(task)
+        self.relative = None
+        if config.closed_chain != "off" or config.relative_task:
+            self.relative = solver.add_relative_frame_task("l_hand", "r_hand", eye)
+            hard = config.closed_chain == "hard" and not config.relative_task
+            self.relative.configure("closed_chain", "hard" if hard else "soft",
+                                    config.closed_chain_weight if not hard else 1.0,
+                                    config.closed_chain_weight if not hard else 1.0)
+        rest = (np.asarray(config.rest_posture) if config.rest_posture is not None
+                else icub.nominal_configuration())
+        # Backend (a)'s costs written in displacements (divide by 1/dt^2) are
+        # w_h |J dx - e|^2 + lambda |dx|^2 + w_p |dx + K dt (q - q_rest)|^2; PlaCo's joints
+        # task asks dx = q_rest - q, so weight K dt w_p gives the same pull.
+        posture = solver.add_joints_task()
+        posture.set_joints({name: float(value) for name, value in zip(names, rest)})
+        posture.configure("posture", "soft",
+                          config.posture_weight * config.posture_gain * config.dt)
+        solver.add_regularization_task(config.damping)
+        if config.linear_constraints:
+            C, lb, ub = icub.additional_arm_constraints()
+            rows, bounds = [], []
+            for start in (3, 10):
+                for row, lo, hi in zip(C, lb, ub):
+                    full = np.zeros(self.robot.model.nq)
+                    full[self.offset + start:self.offset + start + 5] = row
+                    if np.isfinite(hi):
+                        rows.append(full)
+                        bounds.append(hi)
+                    if np.isfinite(lo):
+                        rows.append(-full)
+                        bounds.append(-lo)
+            self.half_spaces = solver.add_joint_space_half_spaces_constraint(
+                np.array(rows), np.array(bounds))
+            self.half_spaces.configure("icub_linear_joint_constraints", "hard", 1.0)
+        self._q = np.zeros(self.robot.model.nq)
+        self._q[6] = 1.0  # identity floating-base quaternion
+        self._target = np.eye(4)
+        self._errors = np.zeros(6)
+        self._references: HandReferences | None = None
+
+    def _pose(self, position, rotation) -> np.ndarray:
+        T = np.eye(4)
+        T[:3, :3] = rotation
+        T[:3, 3] = position
+        return T
+
+    def solve(self, q: np.ndarray, references: HandReferences,
+              closed_chain_mode: str | None = None) -> np.ndarray:
+        """Joint velocities (17,) for this tick."""
+        import pinocchio as pin
+
+        dt = self.config.dt
+        state = self._q
+        np.clip(q, self._lower, self._upper, out=state[self.offset:])
+        self.robot.state.q = state
+        self.robot.update_kinematics()
+        self._measure(references)
+        # Targets one tick ahead: the references moved by their eq:merge twists.
+        for task, position, rotation, twist in (
+                (self.hand_tasks[0], references.left_position, references.left_rotation,
+                 references.left_velocity),
+                (self.hand_tasks[1], references.right_position, references.right_rotation,
+                 references.right_velocity)):
+            task.T_world_frame = self._pose(position + dt * twist[:3],
+                                            pin.exp3(dt * twist[3:]) @ rotation)
+        if self.relative is not None:
+            rel = references.relative_velocity
+            self.relative.T_a_b = self._pose(
+                references.relative_position + dt * rel[:3],
+                pin.exp3(dt * rel[3:]) @ references.relative_rotation)
+            mode = closed_chain_mode or self.config.closed_chain
+            if mode == "soft" and self.config.closed_chain == "hard":
+                self.relative.configure("closed_chain", "soft", self.config.closed_chain_weight,
+                                        self.config.closed_chain_weight)
+        try:
+            self.solver.solve(True)
+        except RuntimeError as error:
+            raise SolverFailedError(f"placo: {error}", problem=None, solver="placo",
+                                    result=error) from error
+        finally:
+            if self.relative is not None and closed_chain_mode == "soft" \
+                    and self.config.closed_chain == "hard":
+                self.relative.configure("closed_chain", "hard", 1.0, 1.0)
+        q_new = self.robot.state.q[self.offset:]
+        velocity = (q_new - state[self.offset:]) / dt
+        if not np.all(np.isfinite(velocity)):
+            raise SolverFailedError("placo: NaN in the solution", problem=None, solver="placo",
+                                    result=velocity)
+        return velocity
+
+    def _measure(self, references: HandReferences) -> None:
+        import pinocchio as pin
+
+        TL = self.robot.get_T_world_frame("l_hand")
+        TR = self.robot.get_T_world_frame("r_hand")
+        e = self._errors
+        e[0] = np.linalg.norm(TL[:3, 3] - references.left_position)
+        e[1] = np.linalg.norm(pin.log3(TL[:3, :3] @ references.left_rotation.T))
+        e[2] = np.linalg.norm(TR[:3, 3] - references.right_position)
+        e[3] = np.linalg.norm(pin.log3(TR[:3, :3] @ references.right_rotation.T))
+        rel_p = TL[:3, :3].T @ (TR[:3, 3] - TL[:3, 3])
+        rel_R = TL[:3, :3].T @ TR[:3, :3]
+        e[4] = np.linalg.norm(rel_p - references.relative_position)
+        e[5] = np.linalg.norm(pin.log3(rel_R @ references.relative_rotation.T))
+
+    def tracking_errors(self) -> tuple[float, ...]:
+        return tuple(self._errors.tolist())
