@@ -46,8 +46,8 @@ TORSO_RADII = (0.035, 0.035, 0.0)  # the chest gets its own geometry below
 ARM_RADII = (0.03, 0.03, 0.032, 0.028, 0.026, 0.02, 0.0)  # the hand gets its own
 # Effort limits (N m) and position-servo gains (N m/rad, N m s/rad) of the actuators.
 TORSO_EFFORT, ARM_EFFORT = (60.0, 60.0, 60.0), (40.0, 40.0, 30.0, 30.0, 10.0, 10.0, 10.0)
-TORSO_KP, ARM_KP = (400.0, 400.0, 400.0), (200.0, 200.0, 150.0, 150.0, 40.0, 40.0, 40.0)
-TORSO_KV, ARM_KV = (20.0, 20.0, 20.0), (8.0, 8.0, 6.0, 6.0, 1.0, 1.0, 1.0)
+TORSO_KP, ARM_KP = (800.0, 800.0, 800.0), (400.0, 400.0, 300.0, 300.0, 80.0, 80.0, 80.0)
+TORSO_KV, ARM_KV = (30.0, 30.0, 30.0), (12.0, 12.0, 9.0, 9.0, 1.5, 1.5, 1.5)
 ARMATURE, DAMPING = 0.02, 0.5
 
 # The palm pad: half sizes along the hand's x (fingers), y, z (palm normal), in m.

@@ -62,6 +62,8 @@ from qpdual.sim.tasks import Task
 PREGRASP_GAP = 0.03
 #: The retreat moves the open hands this far (m, root frame): back toward the robot and up.
 RETREAT_DISPLACEMENT = (0.06, 0.0, 0.03)
+#: The transport ends this far (m) above a goal on the table; the place phase lowers it.
+PLACE_HEIGHT = 0.005
 #: The parcel counts as dropped when it is this far (m) below the hands' midpoint track.
 DROP_DISTANCE = 0.03
 
@@ -200,10 +202,15 @@ class ClosedLoop:
         elif name == "transport":
             start, _ = self.controller.object_reference
             tau = phase.duration
-            self.transport.start(t, start, np.asarray(task.goal.position, dtype=float), tau)
+            goal = np.asarray(task.goal.position, dtype=float)
+            if any(p.name == "place" for p in task.phases):
+                # carry to just above the goal; the place phase sets the parcel down
+                goal = goal + [0.0, 0.0, PLACE_HEIGHT]
+            self.transport.start(t, start, goal, tau)
             self.slip.capture()
             self._set_weights(w.task_dynamics, w.obstacle_avoidance, 0.0, w.grasp_maintenance, 0.0)
         elif name == "place":
+            self.transport.set_goal(np.asarray(task.goal.position, dtype=float))
             self._set_weights(w.task_dynamics, w.obstacle_avoidance, 0.0, w.grasp_maintenance, 0.0)
         elif name == "release":
             self.transport.stop()
@@ -299,14 +306,14 @@ class ClosedLoop:
             scene.joint_positions(out=q_meas)
             T_left, T_right = scene.hand_pose("left"), scene.hand_pose("right")
             T_parcel = scene.parcel_pose()
-            T_rel = np.linalg.inv(T_left) @ T_right
             in_hold = phase_name in ("grasp", "transport", "place")
             chain = None
             slip = None
             if phase_name in ("transport", "place"):
+                R_object = controller.object_reference[1]
                 if grasp_relative is None:
-                    grasp_relative = T_rel.copy()
-                chain, axial = chain_error(T_rel, grasp_relative)
+                    grasp_relative = relative_pose(T_left, T_right, R_object)
+                chain, axial = chain_error(relative_pose(T_left, T_right, R_object), grasp_relative)
                 axial_max = max(axial_max, axial)
                 reading = self.slip.update()
                 slip = reading.drift
@@ -341,18 +348,30 @@ def log_last_position(log: RunLog, slot: int) -> np.ndarray:
     return np.full(3, np.inf)
 
 
-def chain_error(T_rel: np.ndarray, T_rel_grasp: np.ndarray) -> tuple[tuple[float, float], float]:
-    """Closed-chain relative-pose error of the right hand in the left-hand frame.
+def relative_pose(T_left: np.ndarray, T_right: np.ndarray, R_object: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The closed chain's relative pose: the contact offset :math:`R_o^T (p_R - p_L)` in the
+    object frame (m) and the relative rotation :math:`R_L^T R_R`.
 
-    Against the relative pose when the grasp closed: the position error *across* the grasp
-    axis (m) and the full angle (rad); the component *along* the axis is the squeeze, which
-    the relative skills move on purpose and the force band measures, returned separately.
+    The offset is taken in the object frame, not the left hand's, so that a small hand
+    rotation is not counted twice (through the 0.24 m lever it would move the right hand
+    2.5 mm per half degree in the left-hand frame, while the hands stay put).
     """
-    d = T_rel[:3, 3] - T_rel_grasp[:3, 3]
-    axis = T_rel_grasp[:3, 3] / np.linalg.norm(T_rel_grasp[:3, 3])
+    return R_object.T @ (T_right[:3, 3] - T_left[:3, 3]), T_left[:3, :3].T @ T_right[:3, :3]
+
+
+def chain_error(relative: tuple[np.ndarray, np.ndarray], grasp: tuple[np.ndarray, np.ndarray]
+                ) -> tuple[tuple[float, float], float]:
+    """Closed-chain relative-pose error against the relative pose when the grasp closed.
+
+    Returns ``((position, angle), along)``: the offset error *across* the grasp axis (m),
+    the relative rotation's angle (rad), and the component *along* the axis (m), which is the
+    squeeze that the relative skills move on purpose and the force band measures.
+    """
+    d = relative[0] - grasp[0]
+    axis = grasp[0] / np.linalg.norm(grasp[0])
     along = float(d @ axis)
     across = float(np.linalg.norm(d - along * axis))
-    R = T_rel_grasp[:3, :3].T @ T_rel[:3, :3]
+    R = grasp[1].T @ relative[1]
     sin = 0.5 * math.sqrt((R[2, 1] - R[1, 2]) ** 2 + (R[0, 2] - R[2, 0]) ** 2 + (R[1, 0] - R[0, 1]) ** 2)
     angle = math.atan2(sin, 0.5 * (np.trace(R) - 1.0))
     return (across, angle), abs(along)

@@ -27,13 +27,14 @@ from qpdual.skills.make_bundled_demos import bundled_demonstration
 
 #: How each bundled skill is learned: name -> (kind, demonstration, extra ``qpdual learn``
 #: options). The grasp-maintenance gain is set for the iCub's servo stiffness (a palm
-#: closes 1 mm for every 0.17 N of error: a force loop time constant of about 0.1 s).
+#: squeezes about 3.5 N per mm: K = 0.003 m/(s N) gives a force loop time constant of about
+#: 0.2 s; twice that gain chatters against the table at the 100 Hz control rate).
 BUNDLED_SKILLS: dict[str, tuple[str, str | None, dict[str, Any]]] = {
     "pick_and_place": ("dmp", "pick_and_place.csv", {}),
     "pick_and_raise": ("dmp", "pick_and_raise.csv", {}),
     "avoid_conservative": ("obstacle_avoidance", "obstacle_conservative.npz", {"reference": "pick_and_place.csv"}),
     "avoid_reckless": ("obstacle_avoidance", "obstacle_reckless.npz", {"reference": "pick_and_place.csv"}),
-    "hold": ("force_grasp", "grasp_hold.csv", {"gain": 0.006}),
+    "hold": ("force_grasp", "grasp_hold.csv", {"gain": 0.003}),
     "hold_distance": ("distance_grasp", None, {}),
 }
 #: The demonstration each task-dynamics skill was taught from (for the similarity).
