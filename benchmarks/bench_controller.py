@@ -1,0 +1,290 @@
+"""Benchmark of the qpdual controller against pink and mink (and bare PlaCo).
+
+Run:  python benchmarks/bench_controller.py [--ticks 2000] [--memory-ticks 100000] [--json out.json]
+
+Tables (median / p99 in microseconds, same run, same machine):
+
+1. Full control tick (skill roll-out, eq:merge, kinematics, QP build and solve, safety
+   filter) of ``DualArmController.step`` at 17 and 14 DoF, per backend and solver.
+2. One IK step on the identical task set for every library: two hand frame tasks, a
+   relative frame task (right hand in left hand), a posture task, joint position and
+   velocity limits (no iCub linear rows, no hard closed chain: pink/mink lack them),
+   solved with DAQP; ratios = library / qpdual.
+3. The PlaCo backend's IK step vs bare PlaCo on the same tasks.
+4. Memory over many ticks (tracemalloc peak growth and RSS).
+
+Solver tolerances are those of ``qpdual.control.qp.SOLVER_SETTINGS`` (printed).
+pink and mink are imported lazily (``pip install qpdual[bench]``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import resource
+import time
+import tracemalloc
+
+import numpy as np
+
+from qpdual.control.config import ControllerConfig
+from qpdual.control.controller import DualArmController, Grasp
+from qpdual.control.qp import SOLVER_SETTINGS, SOLVERS
+from qpdual.control.skill_sources import MinimumJerkObjectTrajectory
+from qpdual.resources import icub_mjcf, icub_urdf
+from qpdual.robot import icub
+
+CENTER = np.array([-0.28, 0.0, 0.08])
+WIDTH = 0.24
+DT = 1e-3
+
+
+def stats(samples: list[float]) -> tuple[float, float]:
+    array = np.asarray(samples) * 1e6
+    return float(np.median(array)), float(np.percentile(array, 99))
+
+
+def grasp_configuration(grasp: Grasp, lock_torso: bool) -> np.ndarray:
+    controller = DualArmController(grasp=grasp, config=ControllerConfig(
+        closed_chain="off", hand_gain=20.0, lock_torso=lock_torso))
+    q, dq = icub.nominal_configuration(), np.zeros(17)
+    for k in range(3000):
+        command, _ = controller.step(q, dq, {}, k * DT)
+        q, dq = command.position, command.velocity
+    return q
+
+
+def time_full_ticks(grasp, q0, config, ticks):
+    trajectory = MinimumJerkObjectTrajectory(CENTER, CENTER + np.array([0.0, 0.12, 0.04]),
+                                             ticks * DT)
+    controller = DualArmController(grasp=grasp, skills=[(trajectory, 1.0)], config=config)
+    q, dq = q0.copy(), np.zeros(17)
+    samples = []
+    clock = time.perf_counter
+    for k in range(ticks):
+        start = clock()
+        command, status = controller.step(q, dq, {}, k * DT)
+        samples.append(clock() - start)
+        q, dq = command.position, command.velocity
+    return stats(samples[10:])
+
+
+def qpdual_ik_step(grasp, q0, ticks, lock_torso, backend="pinocchio"):
+    """backend.solve only (kinematics + QP build + solve) on the comparison task set."""
+    config = ControllerConfig(relative_task=True, closed_chain="off", linear_constraints=False,
+                              lock_torso=lock_torso, backend=backend)
+    controller = DualArmController(grasp=grasp, config=config)
+    controller.step(q0, np.zeros(17), {}, 0.0)  # references set from the grasp
+    refs = controller.references
+    solve = controller.backend.solve
+    q = q0.copy()
+    samples = []
+    clock = time.perf_counter
+    for _ in range(ticks):
+        start = clock()
+        velocity = solve(q, refs)
+        samples.append(clock() - start)
+        q = q + DT * velocity
+    return stats(samples[10:])
+
+
+def pink_ik_step(q0, ticks, lock_torso):
+    import pinocchio as pin
+    import pink
+    from pink.limits import ConfigurationLimit, VelocityLimit
+    from pink.tasks import FrameTask, PostureTask, RelativeFrameTask
+
+    model = pin.buildModelFromUrdf(str(icub_urdf()))
+    lower, upper = icub.joint_limits()
+    model.lowerPositionLimit[:] = lower
+    model.upperPositionLimit[:] = upper
+    model.velocityLimit[:] = icub.VELOCITY_LIMIT
+    if lock_torso:
+        model = pin.buildReducedModel(model, [1, 2, 3], q0)
+        q = q0[3:].copy()
+    else:
+        q = q0.copy()
+    data = model.createData()
+    configuration = pink.Configuration(model, data, q)
+    left = FrameTask("l_hand", position_cost=1.0, orientation_cost=0.1)
+    right = FrameTask("r_hand", position_cost=1.0, orientation_cost=0.1)
+    relative = RelativeFrameTask("r_hand", "l_hand", position_cost=1.0, orientation_cost=0.1)
+    posture = PostureTask(cost=1e-2)
+    for task in (left, right, relative, posture):
+        task.set_target_from_configuration(configuration)
+    limits = [ConfigurationLimit(model), VelocityLimit(model)]
+    tasks = [left, right, relative, posture]
+    samples = []
+    clock = time.perf_counter
+    for _ in range(ticks):
+        start = clock()
+        velocity = pink.solve_ik(configuration, tasks, DT, solver="daqp", damping=1e-3,
+                                 limits=limits, safety_break=False)
+        configuration.integrate_inplace(velocity, DT)
+        samples.append(clock() - start)
+    return stats(samples[10:])
+
+
+def mink_ik_step(q0, ticks, lock_torso):
+    import mink
+    import mujoco
+
+    model = mujoco.MjModel.from_xml_path(str(icub_mjcf()))
+    configuration = mink.Configuration(model)
+    q = q0.copy()
+    configuration.update(q)
+    names = list(icub.JOINT_NAMES)
+    left = mink.FrameTask("l_hand", "site", position_cost=1.0, orientation_cost=0.1)
+    right = mink.FrameTask("r_hand", "site", position_cost=1.0, orientation_cost=0.1)
+    relative = mink.RelativeFrameTask("r_hand", "site", "l_hand", "site",
+                                      position_cost=1.0, orientation_cost=0.1)
+    posture = mink.PostureTask(model, cost=1e-2)
+    for task in (left, right, relative, posture):
+        task.set_target_from_configuration(configuration)
+    velocities = {name: icub.VELOCITY_LIMIT for name in (names[3:] if lock_torso else names)}
+    limits = [mink.ConfigurationLimit(model), mink.VelocityLimit(model, velocities)]
+    tasks = [left, right, relative, posture]
+    samples = []
+    clock = time.perf_counter
+    for _ in range(ticks):
+        start = clock()
+        velocity = mink.solve_ik(configuration, tasks, DT, solver="daqp", damping=1e-3,
+                                 limits=limits)
+        if lock_torso:
+            velocity[:3] = 0.0
+        configuration.integrate_inplace(velocity, DT)
+        samples.append(clock() - start)
+    return stats(samples[10:])
+
+
+def bare_placo_ik_step(grasp, q0, ticks, lock_torso):
+    """PlaCo alone on the same tasks: set state, update kinematics, solve."""
+    import placo
+
+    robot = placo.RobotWrapper(str(icub_urdf()), placo.Flags.ignore_collisions)
+    robot.set_velocity_limits(icub.VELOCITY_LIMIT)
+    solver = placo.KinematicsSolver(robot)
+    solver.mask_fbase(True)
+    solver.dt = DT
+    solver.enable_joint_limits(True)
+    solver.enable_velocity_limits(True)
+    if lock_torso:
+        for name in icub.TORSO_JOINTS:
+            solver.mask_dof(name)
+    state = np.zeros(robot.model.nq)
+    state[6] = 1.0
+    state[7:] = q0
+    robot.state.q = state
+    robot.update_kinematics()
+    TL, TR = robot.get_T_world_frame("l_hand"), robot.get_T_world_frame("r_hand")
+    left = solver.add_frame_task("l_hand", TL)
+    left.configure("left", "soft", 1.0, 0.1)
+    right = solver.add_frame_task("r_hand", TR)
+    right.configure("right", "soft", 1.0, 0.1)
+    relative = solver.add_relative_frame_task("l_hand", "r_hand", np.linalg.inv(TL) @ TR)
+    relative.configure("relative", "soft", 1e3, 1e3)
+    posture = solver.add_joints_task()
+    posture.set_joints({n: float(v) for n, v in zip(icub.JOINT_NAMES, icub.nominal_configuration())})
+    posture.configure("posture", "soft", 1e-7)
+    solver.add_regularization_task(1e-3)
+    samples = []
+    clock = time.perf_counter
+    for _ in range(ticks):
+        start = clock()
+        robot.update_kinematics()
+        left.T_world_frame = TL
+        right.T_world_frame = TR
+        solver.solve(True)
+        samples.append(clock() - start)
+    return stats(samples[10:])
+
+
+def memory_check(grasp, q0, ticks):
+    trajectory = MinimumJerkObjectTrajectory(CENTER, CENTER + np.array([0.0, 0.1, 0.03]), 10.0)
+    controller = DualArmController(grasp=grasp, skills=[(trajectory, 1.0)])
+    q, dq = q0.copy(), np.zeros(17)
+    gc.collect()
+    tracemalloc.start()
+    checkpoints = []
+    rss = []
+    for k in range(ticks):
+        command, _ = controller.step(q, dq, {}, (k % 10000) * DT + (k // 10000) * 20.0)
+        q, dq = command.position, command.velocity
+        if k % (ticks // 10) == 0:
+            if k % 10000 == 0 and k:
+                controller.reset()
+            checkpoints.append(tracemalloc.get_traced_memory()[0])
+            rss.append(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+    tracemalloc.stop()
+    return checkpoints, rss
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--ticks", type=int, default=2000)
+    parser.add_argument("--memory-ticks", type=int, default=100_000)
+    parser.add_argument("--json", default=None)
+    args = parser.parse_args()
+    grasp = Grasp.palms_facing(CENTER, WIDTH)
+    results: dict = {"settings": SOLVER_SETTINGS}
+    print("Solver settings (qpdual.control.qp.SOLVER_SETTINGS):")
+    for name, settings in SOLVER_SETTINGS.items():
+        print(f"  {name:9s} {settings}")
+
+    print(f"\n1. Full control tick (DualArmController.step), {args.ticks} ticks, µs")
+    print(f"{'configuration':42s} {'17 DoF med':>10s} {'p99':>8s} {'14 DoF med':>10s} {'p99':>8s}")
+    q_grasp = {False: grasp_configuration(grasp, False), True: grasp_configuration(grasp, True)}
+    configurations = [("pinocchio + daqp (direct)", dict(solver="daqp", direct=True))]
+    configurations += [(f"pinocchio + {s} (qpsolvers)", dict(solver=s, direct=False)) for s in SOLVERS]
+    configurations += [("placo", dict(backend="placo"))]
+    results["full_tick"] = {}
+    for label, options in configurations:
+        row = []
+        for lock in (False, True):
+            ticks = args.ticks if options.get("solver") not in ("osqp", "clarabel", "piqp") else args.ticks // 4
+            row.append(time_full_ticks(grasp, q_grasp[lock], ControllerConfig(lock_torso=lock, **options), ticks))
+        results["full_tick"][label] = row
+        print(f"{label:42s} {row[0][0]:10.1f} {row[0][1]:8.1f} {row[1][0]:10.1f} {row[1][1]:8.1f}")
+
+    print("\n2. IK step on the identical task set (2 frame tasks, relative frame task, posture,"
+          " position + velocity limits; DAQP), µs")
+    print(f"{'library':20s} {'17 DoF med':>10s} {'p99':>8s} {'ratio':>6s} {'14 DoF med':>10s} {'p99':>8s} {'ratio':>6s}")
+    ik = {"qpdual (pinocchio+daqp)": [qpdual_ik_step(grasp, q_grasp[l], args.ticks, l) for l in (False, True)]}
+    for name, function in (("pink", pink_ik_step), ("mink", mink_ik_step)):
+        try:
+            ik[name] = [function(q_grasp[l], args.ticks, l) for l in (False, True)]
+        except ImportError as error:
+            print(f"  {name}: not installed ({error}); pip install qpdual[bench]")
+    base = ik["qpdual (pinocchio+daqp)"]
+    for name, row in ik.items():
+        print(f"{name:20s} {row[0][0]:10.1f} {row[0][1]:8.1f} {row[0][0] / base[0][0]:6.2f} "
+              f"{row[1][0]:10.1f} {row[1][1]:8.1f} {row[1][0] / base[1][0]:6.2f}")
+    results["ik_step"] = ik
+
+    print("\n3. PlaCo backend IK step vs bare PlaCo (same tasks), µs")
+    placo_rows = {
+        "qpdual placo backend": [qpdual_ik_step(grasp, q_grasp[l], args.ticks, l, backend="placo") for l in (False, True)],
+        "bare placo": [bare_placo_ik_step(grasp, q_grasp[l], args.ticks, l) for l in (False, True)],
+    }
+    bare = placo_rows["bare placo"]
+    for name, row in placo_rows.items():
+        print(f"{name:20s} {row[0][0]:10.1f} {row[0][1]:8.1f} {row[0][0] / bare[0][0]:6.2f} "
+              f"{row[1][0]:10.1f} {row[1][1]:8.1f} {row[1][0] / bare[1][0]:6.2f}")
+    results["placo"] = placo_rows
+
+    if args.memory_ticks:
+        print(f"\n4. Memory over {args.memory_ticks} ticks")
+        traced, rss = memory_check(grasp, q_grasp[False], args.memory_ticks)
+        print("  traced bytes at 10 checkpoints:", traced)
+        print("  max RSS (kB) at the same checkpoints:", rss)
+        print(f"  growth after the first checkpoint: traced {traced[-1] - traced[1]} B, "
+              f"RSS {rss[-1] - rss[1]} kB")
+        results["memory"] = {"traced": traced, "rss_kb": rss}
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as stream:
+            json.dump(results, stream, indent=1, default=str)
+
+
+if __name__ == "__main__":
+    main()
