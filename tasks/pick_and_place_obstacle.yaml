@@ -1,10 +1,11 @@
 # Pick-and-place with an unexpected obstacle: 0.6 s into the transport a sphere appears
-# above the middle of the path, 1.4 cm above the parcel top at its nominal peak.
+# 1 cm in front of the parcel's front face, at the height of its centre; the parcel is
+# 0.24 m wide along the path, so the sphere stays in front of it for the whole transport.
 # Positions in root_link (x backward, y right, z up; forward is x < 0), SI units.
 # Schema: qpdual.sim.tasks.
 name: pick_and_place_obstacle
 kind: pick_and_place
-description: Pick-and-place with an obstacle that appears above the path mid-transport (the paper's black trajectory).
+description: Pick-and-place with an obstacle that appears in front of the parcel mid-transport (the paper's black trajectory).
 seed: 0
 control_rate: 100          # Hz (the iCub Cartesian controller's 10 ms period)
 physics_step: 0.001        # s
@@ -33,4 +34,4 @@ obstacles:
     shape: sphere
     size: 0.03               # radius, m
     events:
-      - {t: 2.1, action: appear, position: [-0.37, 0.0, 0.0]}
+      - {t: 2.1, action: appear, position: [-0.38, 0.0, -0.02]}

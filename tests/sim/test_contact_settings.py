@@ -41,7 +41,7 @@ def test_soft_mujoco_defaults_creep_measurably_on_the_same_rig():
 
 def test_icub_palms_hold_the_parcel_without_creep_or_slip():
     scene = Scene(parcel=ParcelSpec(mass=0.4, position=(-0.28, 0.0, 0.0)), table=None)
-    place_in_grasp(scene, squeeze=0.002)
+    place_in_grasp(scene, squeeze=0.00095)  # about 5.5 N with the servo stiffness
     force = PalmContactForce.from_scene(scene)
     slip = SlipMonitor.from_scene(scene)
     scene.step(1000)

@@ -46,10 +46,16 @@ def test_icub_palm_forces_balance_the_parcel_weight():
     force = sensor.read()
     assert force[0] == pytest.approx(force[1], rel=0.02)  # symmetric squeeze
     assert force.min() > 3.0
-    # the parcel is at rest: what both hands exert on it cancels gravity
-    np.testing.assert_allclose(sensor.read_world().sum(axis=0), [0.0, 0.0, mass * G], atol=0.01 * mass * G)
+    # the parcel is at rest: on average what both hands exert on it cancels gravity (the
+    # soft contacts jitter by about 0.2 N tick to tick, so average over 0.5 s)
+    total = np.zeros(3)
+    for _ in range(500):
+        scene.step(1)
+        mujoco.mj_forward(scene.model, scene.data)
+        total += sensor.read_world().sum(axis=0)
+    np.testing.assert_allclose(total / 500, [0.0, 0.0, mass * G], atol=0.01 * mass * G)
     # only palm pads touch the parcel: the pad-only reading equals the whole-hand one
-    np.testing.assert_allclose(PalmContactForce.from_scene(scene, whole_hand=False).read(), force, rtol=1e-12)
+    np.testing.assert_allclose(PalmContactForce.from_scene(scene, whole_hand=False).read(), sensor.read(), rtol=1e-12)
 
 
 def test_palm_force_is_zero_without_contact():

@@ -48,7 +48,7 @@ def test_bare_names_find_bundled_tasks_and_obstacles_replay_their_events():
     ball = task.obstacles[0]
     assert ball.state_at(2.0) == (False, None)
     present, position = ball.state_at(3.0)
-    assert present and np.allclose(position, [-0.28, 0.01, 0.13])
+    assert present and np.allclose(position, [-0.38, 0.0, -0.02])
     assert task.phase_at(2.1).name == "transport"
 
 
