@@ -8,7 +8,7 @@ kind: pick_and_place
 description: Pick-and-place with an obstacle that appears in front of the parcel mid-transport (the paper's black trajectory).
 seed: 0
 control_rate: 100          # Hz (the iCub Cartesian controller's 10 ms period)
-physics_step: 0.001        # s
+physics_step: 0.002        # s (MuJoCo step; 2 ms holds the parcel as well as 1 ms, twice as fast)
 force_sensing: true        # force-based grasp maintenance on the palm contact force
 skills:
   task_dynamics: pick_and_place

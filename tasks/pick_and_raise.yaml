@@ -7,7 +7,7 @@ kind: pick_and_raise
 description: Pick the parcel from the table and raise it with the demonstrated dynamics.
 seed: 0
 control_rate: 100
-physics_step: 0.001
+physics_step: 0.002
 force_sensing: true
 skills:
   task_dynamics: pick_and_raise

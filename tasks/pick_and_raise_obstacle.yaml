@@ -7,7 +7,7 @@ kind: pick_and_raise
 description: Pick-and-raise with an obstacle that appears in front of the raise path (the paper's blue cross).
 seed: 0
 control_rate: 100
-physics_step: 0.001
+physics_step: 0.002
 force_sensing: true
 skills:
   task_dynamics: pick_and_raise

@@ -260,6 +260,8 @@ class ClosedLoop:
         q_ref = self.q_start.copy()
         dq_ref = np.zeros_like(q_ref)
         forces = np.zeros(2)
+        sensed_buffer = np.zeros(2)
+        fallback_ticks = 0
         q_meas = np.empty(len(icub.JOINT_NAMES))
         sensors: dict[str, float] = {}
         phase_name = None
@@ -281,15 +283,16 @@ class ClosedLoop:
                 self.options.progress(phase_name, t, task.duration)
                 next_progress += 0.1
 
-            # sensors -> controller
-            if self.faulty is not None:
-                self.faulty.read(time=t, out=forces)
-            else:
-                self.force_sensor.read(out=forces)
-            if self.force_sensing and np.all(np.isfinite(forces)):
-                sensors[FORCE_KEY] = 0.5 * (forces[0] + forces[1])
+            # sensors -> controller (the log records the true force; the controller gets
+            # the sensor's reading, faults included)
+            self.force_sensor.read(out=forces)
+            sensed = self.faulty.read(time=t, out=sensed_buffer) if self.faulty is not None else forces
+            if self.force_sensing and np.all(np.isfinite(sensed)):
+                sensors[FORCE_KEY] = 0.5 * (sensed[0] + sensed[1])
             else:
                 sensors.pop(FORCE_KEY, None)
+                if self.force_sensing and phase_name in ("grasp", "transport", "place"):
+                    fallback_ticks += 1
             refs = controller.references
             sensors[DISTANCE_KEY] = 0.5 * float(np.linalg.norm(refs.right_position - refs.left_position))
             t0 = time.perf_counter()
@@ -329,7 +332,7 @@ class ClosedLoop:
             desired[:3, 3], desired[:3, :3] = controller.object_reference
             log.record(
                 t=t, phase=phase_name, parcel_pose=T_parcel, hand_poses=(T_left, T_right), q=q_meas,
-                desired_pose=desired, contact_force=forces if self.force_sensing or self.faulty is None else None,
+                desired_pose=desired, contact_force=forces,
                 clearance=self.clearance.minimum() if scene.obstacles else math.inf,
                 chain_error=chain, tick_time=tick_time, status=int(status.code), slip=slip, dropped=dropped,
             )
@@ -337,6 +340,8 @@ class ClosedLoop:
             mocap_trace[tick] = scene.data.mocap_pos
         wall = time.perf_counter() - wall_start
         log.metadata.extra["chain_axial_max_m"] = axial_max
+        #: ticks of holding on which the force was not sensed and eq:grasp_m_d ran instead
+        log.metadata.extra["force_fallback_ticks"] = fallback_ticks
         log.trim()
         return RunResult(task, log, wall, n_ticks * self.dt, qpos_trace[: log.size], mocap_trace[: log.size])
 

@@ -124,8 +124,10 @@ def run_task(task: Task | str | Path, library: str | Path, *, out: str | Path | 
     demo_name = SKILL_DEMONSTRATION.get(task.skills.task_dynamics)
     if demo_name is not None:
         from qpdual.skills.demonstrations import load_demonstration
+        from qpdual.skills.preprocessing import preprocess
 
-        demo = load_demonstration(bundled_demonstration(demo_name))
+        # as the skill learned it: outliers removed, proprioception noise filtered
+        demo, _ = preprocess(load_demonstration(bundled_demonstration(demo_name)), cutoff_hz=5.0)
     metrics = compute_metrics(result.log, demonstration=demo, similarity_goal=np.asarray(task.goal.position))
     report = None
     video_path = None
