@@ -40,7 +40,7 @@ def test_every_bundled_task_loads_and_is_inside_the_conservative_workspace():
         start, goal = np.array(task.parcel.start.position), np.array(task.goal.position)
         assert -0.30 <= start[0] <= -0.26 and -0.30 <= goal[0] <= -0.26  # in front of the waist
         assert abs(goal[1] - start[1]) <= 0.16 and goal[2] - start[2] <= 0.08  # reachable
-        assert task.physics_steps_per_tick == 10
+        assert task.physics_steps_per_tick == 5  # 100 Hz control over 2 ms physics steps
 
 
 def test_bare_names_find_bundled_tasks_and_obstacles_replay_their_events():
