@@ -112,3 +112,25 @@ def test_icub_linear_constraint_rows_reproduce_the_arm_constraint_table():
     np.testing.assert_allclose(constraints.matrix @ q, np.r_[C @ q[3:8], C @ q[10:15]], atol=1e-14)
     assert constraints.violation(icub.nominal_configuration()) == 0.0
     assert constraints.violation(np.zeros(17)) > 0.0  # q = 0 has the arm inside the torso
+
+
+def test_stacked_limits_give_the_same_bounds_as_the_separate_limit_constraints():
+    from qpdual.control.constraints import JointPositionLimits, StackedLimits, VelocityLimits
+
+    rng = np.random.default_rng(19)
+    lower, upper = icub.joint_limits()
+    position = JointPositionLimits(lower, upper, braking=100.0)
+    velocity = VelocityLimits(np.full(17, icub.VELOCITY_LIMIT))
+    linear = icub_linear_constraints(slice(0, 17), braking=100.0)
+    stacked = StackedLimits(position, velocity, linear, dt=1e-3)
+    for _ in range(50):
+        q = np.clip(icub.nominal_configuration() + rng.normal(scale=0.5, size=17), lower, upper)
+        box = np.empty((2, 17))
+        rows = np.empty((2, 14))
+        position.compute_bounds(q, 1e-3, box[0], box[1])
+        velocity.intersect(box[0], box[1])
+        linear.compute_bounds(q, 1e-3, rows[0], rows[1])
+        out = stacked.compute(q, np.empty((2, 31)))
+        np.testing.assert_allclose(out[:, :17], box, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(out[:, 17:], rows, rtol=1e-12, atol=1e-12)
+        assert np.all(out[0] <= 0.0) and np.all(out[1] >= 0.0)  # dq = 0 always feasible

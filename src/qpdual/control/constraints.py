@@ -178,3 +178,52 @@ class ClosedChainConstraint:
         rows[3:] = J[3:]
         np.dot(self._basis, rate[:3], out=rhs[:3])
         rhs[3:] = rate[3:]
+
+
+class StackedLimits:
+    """All inequality bounds of a tick in one pass: position limits (with braking),
+    velocity limits and the linear rows, stacked as ``M = [I; C]``.
+
+    Gives exactly the bounds of :class:`JointPositionLimits` + :class:`VelocityLimits` +
+    :class:`LinearJointConstraints` (tested), with ~10 vector operations instead of ~30:
+    with :math:`\\sigma = (-1, +1)` for (lower, upper) and :math:`b` the stacked bounds,
+
+    .. math::
+
+        D = \\max(\\sigma (b - M\\bar q), 0),\\quad
+        \\text{bound} = \\sigma \\min\\left(D/\\Delta t,\\; \\dot q_{max},\\; \\sqrt{2 a D}\\right).
+    """
+
+    def __init__(self, position: JointPositionLimits, velocity: VelocityLimits,
+                 linear: LinearJointConstraints | None, dt: float):
+        n = position.lower.size
+        blocks = [np.eye(n)] + ([linear.matrix] if linear is not None else [])
+        self.matrix = np.ascontiguousarray(np.vstack(blocks))
+        m = self.matrix.shape[0]
+        lower = np.concatenate([position.lower] + ([linear.lower] if linear is not None else []))
+        upper = np.concatenate([position.upper] + ([linear.upper] if linear is not None else []))
+        self.bounds = np.array([lower, upper])
+        self.sign = np.array([[-1.0], [1.0]])
+        self.speed = np.concatenate([velocity.limit, np.full(m - n, np.inf)])
+        self.inv_dt = 1.0 / dt
+        braking = min(position.braking, linear.braking if linear is not None else np.inf)
+        self.two_braking = 2.0 * braking
+        self.size = m
+        self._distance = np.empty((2, m))
+        self._magnitude = np.empty((2, m))
+        self._stop = np.empty((2, m))
+
+    def compute(self, q_projected: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """Write ``out[0]`` = lower, ``out[1]`` = upper bounds of ``M dq`` (shape (2, m))."""
+        D, F = self._distance, self._magnitude
+        np.subtract(self.bounds, self.matrix @ q_projected, out=D)
+        np.multiply(D, self.sign, out=D)
+        np.maximum(D, 0.0, out=D)
+        np.multiply(D, self.inv_dt, out=F)
+        np.minimum(F, self.speed, out=F)
+        if np.isfinite(self.two_braking):
+            np.multiply(D, self.two_braking, out=self._stop)
+            np.sqrt(self._stop, out=self._stop)
+            np.minimum(F, self._stop, out=F)
+        np.multiply(F, self.sign, out=out)
+        return out

@@ -23,7 +23,7 @@ import numpy as np
 import pinocchio as pin
 
 from qpdual.control.config import ControllerConfig, HandReferences
-from qpdual.control.constraints import JointPositionLimits, VelocityLimits
+from qpdual.control.constraints import JointPositionLimits, StackedLimits, VelocityLimits
 from qpdual.control.qp import InfeasibleQPError, QPError, project_velocity
 from qpdual.control.skill_sources import AbsoluteSkill, GraspMaintenance, RelativeSkill
 from qpdual.dual_arm.merge import merge_hand_velocities
@@ -129,6 +129,9 @@ class Grasp:
 
 
 def _check_array(name: str, value, shape: tuple[int, ...], labels: Sequence[str] | None = None):
+    if (type(value) is np.ndarray and value.shape == shape and value.dtype == np.float64
+            and math.isfinite(value @ value)):
+        return value  # fast path: one dot product tells NaN/inf apart
     try:
         array = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
@@ -145,8 +148,9 @@ def _check_array(name: str, value, shape: tuple[int, ...], labels: Sequence[str]
 
 
 def _check_sensors(sensors: Mapping[str, Any] | None) -> Mapping[str, Any]:
-    if sensors is None:
-        return {}
+    if not sensors:
+        if sensors is None or isinstance(sensors, Mapping):
+            return {} if sensors is None else sensors
     if not isinstance(sensors, Mapping):
         raise ValueError(f"sensors: expected a mapping name -> value, got {type(sensors).__name__}")
     for key, value in sensors.items():
@@ -219,10 +223,9 @@ class DualArmController:
         self._velocity_limits = VelocityLimits(velocity_limit)
         self._linear = (icub_linear_constraints(slice(0, 17), braking)
                         if self.config.linear_constraints else None)
-        self._box_lower = np.empty(N_JOINTS)
-        self._box_upper = np.empty(N_JOINTS)
-        self._lin_lower = np.empty(14)
-        self._lin_upper = np.empty(14)
+        self._stacked = StackedLimits(self._limits, self._velocity_limits, self._linear,
+                                      self.config.dt)
+        self._bounds = np.empty((2, self._stacked.size))
         self._q_projected = np.empty(N_JOINTS)
         self._hand_velocities = np.zeros(12)
         self.references = HandReferences()
@@ -382,25 +385,25 @@ class DualArmController:
                        velocity: np.ndarray | None) -> tuple[Command, bool]:
         """Anti-jump, exact position/velocity limits, linear rows: never NaN, never a jump."""
         dt = self.config.dt
-        q_projected = self._limits.project(q, self._q_projected)
-        lower, upper = self._box_lower, self._box_upper
-        self._limits.compute_bounds(q_projected, dt, lower, upper)
-        self._velocity_limits.intersect(lower, upper)
+        limits = self._limits
+        q_projected = np.minimum(np.maximum(q, limits.lower), limits.upper, out=self._q_projected)
+        bounds = self._stacked.compute(q_projected, self._bounds)
         previous = self._previous_command if self._previous_command is not None else dq
         if velocity is None:  # safe stop: brake smoothly
             velocity = previous * max(0.0, 1.0 - dt / self.config.brake_time)
         step = self.config.max_acceleration * dt
-        limited = bool(np.any(np.abs(velocity - previous) > step))
+        limited = bool(np.abs(velocity - previous).max() > step)
         if limited:
-            velocity = np.clip(velocity, previous - step, previous + step)
+            velocity = np.minimum(np.maximum(velocity, previous - step), previous + step)
         if self._linear is not None:
-            self._linear.compute_bounds(q_projected, dt, self._lin_lower, self._lin_upper)
-            velocity = project_velocity(velocity, lower, upper, self._linear.matrix,
-                                        self._lin_lower, self._lin_upper)
+            velocity = project_velocity(velocity, bounds[0, :N_JOINTS], bounds[1, :N_JOINTS],
+                                        self._linear.matrix, bounds[0, N_JOINTS:],
+                                        bounds[1, N_JOINTS:])
         else:
-            velocity = np.clip(velocity, lower, upper)
+            velocity = np.minimum(np.maximum(velocity, bounds[0]), bounds[1])
         if self.config.lock_torso:
             velocity[:3] = 0.0
-        position = np.clip(q_projected + dt * velocity, self._limits.lower, self._limits.upper)
+        position = q_projected + dt * velocity
+        np.minimum(np.maximum(position, limits.lower, out=position), limits.upper, out=position)
         self._previous_command = velocity
         return Command(velocity, position), limited

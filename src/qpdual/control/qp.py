@@ -35,6 +35,7 @@ from qpdual.control.constraints import (
     ClosedChainConstraint,
     JointPositionLimits,
     LinearJointConstraints,
+    StackedLimits,
     VelocityLimits,
 )
 from qpdual.control.tasks import Damping, FrameState, FrameTask, PostureTask, RelativeFrameTask
@@ -120,6 +121,7 @@ class QPProblem:
     gradient: np.ndarray = field(init=False)
     hessian_diagonal: np.ndarray = field(init=False)
     constraint_matrix: np.ndarray = field(init=False)
+    bounds: np.ndarray = field(init=False)
     lower: np.ndarray = field(init=False)
     upper: np.ndarray = field(init=False)
     sense: np.ndarray = field(init=False)
@@ -135,8 +137,9 @@ class QPProblem:
         self.gradient = np.zeros(n)
         self.hessian_diagonal = np.zeros(n)
         self.constraint_matrix = np.zeros((m_lin + m_eq, n))
-        self.lower = np.zeros(n + m_lin + m_eq)
-        self.upper = np.zeros(n + m_lin + m_eq)
+        self.bounds = np.zeros((2, n + m_lin + m_eq))
+        self.lower = self.bounds[0]
+        self.upper = self.bounds[1]
         self.sense = np.zeros(n + m_lin + m_eq, dtype=np.int32)
         self.sense[n + m_lin:] = 5  # DAQP: equality rows
 
@@ -180,7 +183,8 @@ def build_qp(problem: QPProblem, *, q: np.ndarray, dt: float, left: FrameState,
              velocity_limits: VelocityLimits, linear: LinearJointConstraints | None,
              closed_chain: ClosedChainConstraint | None,
              closed_chain_mode: str = "hard", closed_chain_weight: float = 1e3,
-             relative_task: RelativeFrameTask | None = None) -> QPProblem:
+             relative_task: RelativeFrameTask | None = None,
+             stacked_limits: StackedLimits | None = None) -> QPProblem:
     """Compose the tick's QP into ``problem``'s buffers (the only place that does it).
 
     ``q`` is the configuration of the controlled joints, already projected into the
@@ -225,6 +229,9 @@ def build_qp(problem: QPProblem, *, q: np.ndarray, dt: float, left: FrameState,
     posture.add_to(q, diagonal, problem.gradient)
     problem.hessian.flat[:: problem.n + 1] += diagonal
 
+    if stacked_limits is not None:
+        stacked_limits.compute(q, problem.bounds[:, :stacked_limits.size])
+        return problem
     position_limits.compute_bounds(q, dt, problem.bound_lower, problem.bound_upper)
     velocity_limits.intersect(problem.bound_lower, problem.bound_upper)
     if linear is not None:
@@ -354,9 +361,12 @@ def project_velocity(velocity: np.ndarray, lower: np.ndarray, upper: np.ndarray,
     toward 0, which satisfies every row by construction (the bounds of
     :mod:`qpdual.control.constraints` contain 0).
     """
-    dq = np.clip(velocity, lower, upper)
+    dq = np.minimum(np.maximum(velocity, lower), upper)
     if matrix is None:
         return dq
+    value = matrix @ dq
+    if np.maximum(row_lower - value, value - row_upper).max() <= ROW_TOLERANCE:
+        return dq  # the common case: one check
     for _ in range(3):
         value = matrix @ dq
         below = row_lower - value

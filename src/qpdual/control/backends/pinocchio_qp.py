@@ -18,6 +18,7 @@ from qpdual.control.constraints import (
     ClosedChainConstraint,
     JointPositionLimits,
     LinearJointConstraints,
+    StackedLimits,
     VelocityLimits,
 )
 from qpdual.control.qp import QPProblem, build_qp, check_solver, solve_qp
@@ -92,6 +93,8 @@ class PinocchioQPBackend:
                                  n_soft_rows=12 + 6 + 6)
         if self.linear is not None:
             self.problem.linear_matrix[:] = self.linear.matrix
+        self.stacked_limits = StackedLimits(self.position_limits, self.velocity_limits,
+                                            self.linear, config.dt)
         self._q_projected = np.empty(self.n)
         self._velocity = np.zeros(17)
         self.states: tuple[FrameState, FrameState] | None = None
@@ -128,13 +131,15 @@ class PinocchioQPBackend:
         mode = closed_chain_mode or self.config.closed_chain
         self.set_references(references)
         left, right = self.states = self.compute_frames(q)
-        q_active = self.position_limits.project(q[self.active], self._q_projected)
+        q_active = np.minimum(np.maximum(q[self.active], self.position_limits.lower),
+                              self.position_limits.upper, out=self._q_projected)
         build_qp(self.problem, q=q_active, dt=self.config.dt, left=left, right=right,
                  hand_tasks=self.hand_tasks, posture=self.posture, damping=self.damping,
                  position_limits=self.position_limits, velocity_limits=self.velocity_limits,
                  linear=self.linear, closed_chain=self.closed_chain, closed_chain_mode=mode,
                  closed_chain_weight=self.config.closed_chain_weight,
-                 relative_task=self.relative if self.config.relative_task else None)
+                 relative_task=self.relative if self.config.relative_task else None,
+                 stacked_limits=self.stacked_limits)
         dq = solve_qp(self.problem, self.solver, direct=self.config.direct,
                       settings=self.config.solver_settings, exact_limits=False)
         velocity = np.zeros(17)

@@ -117,7 +117,9 @@ class PlacoBackend:
         np.clip(q, self._lower, self._upper, out=state[self.offset:])
         self.robot.state.q = state
         self.robot.update_kinematics()
-        self._measure(references)
+        # Hand poses at the input q, for the status (errors computed on demand).
+        self._measured = (self.robot.get_T_world_frame("l_hand"),
+                          self.robot.get_T_world_frame("r_hand"), references)
         # Targets one tick ahead: the references moved by their eq:merge twists.
         for task, position, rotation, twist in (
                 (self.hand_tasks[0], references.left_position, references.left_rotation,
@@ -151,11 +153,10 @@ class PlacoBackend:
                                     result=velocity)
         return velocity
 
-    def _measure(self, references: HandReferences) -> None:
+    def _measure(self) -> None:
         import pinocchio as pin
 
-        TL = self.robot.get_T_world_frame("l_hand")
-        TR = self.robot.get_T_world_frame("r_hand")
+        TL, TR, references = self._measured
         e = self._errors
         e[0] = np.linalg.norm(TL[:3, 3] - references.left_position)
         e[1] = np.linalg.norm(pin.log3(TL[:3, :3] @ references.left_rotation.T))
@@ -167,4 +168,6 @@ class PlacoBackend:
         e[5] = np.linalg.norm(pin.log3(rel_R @ references.relative_rotation.T))
 
     def tracking_errors(self) -> tuple[float, ...]:
+        """Norms of this tick's errors: left (m, rad), right (m, rad), relative (m, rad)."""
+        self._measure()
         return tuple(self._errors.tolist())
