@@ -7,6 +7,7 @@
                                                     pick-and-place with an unexpected
                                                     obstacle, write the report (all three)
     qpdual reteach NAME DEMO --library DIR          replace one skill (evaluation)
+    qpdual reachability --width 0.24                map where a parcel can be held
 
 Errors in files or arguments exit with status 2 and a message naming the file, the field
 and what was expected.
@@ -53,6 +54,11 @@ def _run(task: str, library: Path, out: Path, *, seed: int | None, video: bool, 
         print(f"qpdual: error: {exc}", file=sys.stderr)
         return 2
     say(f"task {spec.name}: {spec.description or spec.kind} ({spec.duration:.1f} s)")
+    if spec.kind == "object_frame_only":
+        from qpdual.sim.runner import run_object_frame
+
+        print(run_object_frame(spec, library, out, log=say))
+        return 0
     options = RunOptions(seed=seed, force_sensing=force_sensing, backend=backend, solver=solver,
                          lock_torso=lock_torso, progress=None if quiet else _progress_printer())
     start = time.perf_counter()
@@ -132,6 +138,35 @@ def _cmd_reteach(args: argparse.Namespace) -> int:
     return 0
 
 
+def _grid(text: str, name: str) -> list[float]:
+    try:
+        start, stop, step = (float(v) for v in text.split(":"))
+    except ValueError:
+        raise SystemExit(f"qpdual reachability: error: {name}: expected START:STOP:STEP in m, got {text!r}")
+    if step <= 0 or stop < start:
+        raise SystemExit(f"qpdual reachability: error: {name}: expected STOP >= START and STEP > 0, got {text!r}")
+    import numpy as np
+
+    return list(np.arange(start, stop + step / 2, step))
+
+
+def _cmd_reachability(args: argparse.Namespace) -> int:
+    from qpdual.dual_arm.reachability import plot_map, reachability_map
+
+    if not args.width > 0:
+        print(f"qpdual reachability: error: --width: expected a parcel width > 0 m, got {args.width}", file=sys.stderr)
+        return 2
+    ys, zs = _grid(args.y, "--y"), _grid(args.z, "--z")
+    print(f"mapping {len(ys) * len(zs)} parcel positions ...", file=sys.stderr)
+    m = reachability_map(args.width, args.x, ys, zs, lock_torso=args.lock_torso)
+    path = plot_map(m, args.out)
+    for i in range(len(zs) - 1, -1, -1):
+        print(f"z = {zs[i]:+.3f}  " + " ".join("o" if r else "x" for r in m.reachable[i]))
+    print("          " + " ".join("|" for _ in ys) + f"   y from {ys[0]:+.3f} to {ys[-1]:+.3f} m")
+    print(f"{int(m.reachable.sum())} of {m.reachable.size} reachable; map: {path}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="qpdual", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -169,6 +204,15 @@ def build_parser() -> argparse.ArgumentParser:
     reteach.add_argument("--reference", help="obstacle_avoidance: the obstacle-free demonstration")
     reteach.add_argument("--gain", type=float, help="grasp skills: the gain K")
     reteach.set_defaults(func=_cmd_reteach)
+
+    reach = sub.add_parser("reachability", help="map where the two-hand grasp of a parcel is reachable")
+    reach.add_argument("--width", type=float, default=0.24, help="parcel width between the palms [m]")
+    reach.add_argument("--x", type=float, default=-0.28, help="parcel centre depth in root_link [m] (forward < 0)")
+    reach.add_argument("--y", default="-0.16:0.16:0.04", help="sideways grid START:STOP:STEP [m]")
+    reach.add_argument("--z", default="-0.06:0.14:0.04", help="height grid START:STOP:STEP [m]")
+    reach.add_argument("--lock-torso", action="store_true", help="arms only (14 DoF)")
+    reach.add_argument("--out", type=Path, default=Path("reachability.png"), help="figure path (PNG)")
+    reach.set_defaults(func=_cmd_reachability)
 
     __import__("qpdual.skills.cli", fromlist=["add_learn_parser"]).add_learn_parser(sub)
     return parser

@@ -78,3 +78,13 @@ def test_grasp_matrix_rejects_malformed_offsets_naming_the_argument():
         grasp_matrix([0.0, 1.0])
     with pytest.raises(ValueError, match="left_offset"):
         dual_grasp_matrix([np.nan, 0, 0], [0, 0, 0])
+
+
+def test_merge_into_a_preallocated_buffer_gives_the_same_hand_velocities():
+    rng = np.random.default_rng(3)
+    rL, rR = rng.normal(size=3), rng.normal(size=3)
+    twist = rng.normal(size=6)
+    out = np.full(12, np.nan)
+    merged = merge_hand_velocities([twist], [1.0], [], [], rL, rR, out=out)
+    assert merged is out
+    np.testing.assert_allclose(out, dual_grasp_matrix(rL, rR).T @ twist, atol=1e-14)

@@ -243,6 +243,7 @@ class DualArmController:
         self._right_rotation = self.grasp.right_in_object[:3, :3].copy()
         self._previous_poses: list[tuple[np.ndarray, np.ndarray] | None] = [None] * len(self.absolute)
         self._previous_command: np.ndarray | None = None
+        self._frame_cache: tuple | None = None
 
     @property
     def object_reference(self) -> tuple[np.ndarray, np.ndarray]:
@@ -324,27 +325,34 @@ class DualArmController:
         velocities, weights = [], []
         for index, (skill, weight) in enumerate(self.absolute):
             motion = skill.object_motion(t, sensors)
-            velocity = np.asarray(motion.velocity, dtype=float)
-            if velocity.shape != (6,) or not np.all(np.isfinite(velocity)):
-                ok = False
-                continue
+            velocity = motion.velocity
+            if (type(velocity) is not np.ndarray or velocity.shape != (6,)
+                    or not math.isfinite(velocity @ velocity)):
+                velocity = np.asarray(velocity, dtype=float)
+                if velocity.shape != (6,) or not np.all(np.isfinite(velocity)):
+                    ok = False
+                    continue
             velocities.append(velocity)
             weights.append(weight)
             if motion.position is not None and motion.rotation is not None:
-                position = np.asarray(motion.position, dtype=float)
-                rotation = np.asarray(motion.rotation, dtype=float)
+                position, rotation = motion.position, motion.rotation
                 previous = self._previous_poses[index]
                 self._previous_poses[index] = (position, rotation)
                 if previous is None or first:
                     continue
-                self._object_position += weight * (position - previous[0])
-                increment = rotation @ previous[1].T
-                if weight != 1.0:
-                    increment = pin.exp3(weight * pin.log3(increment))
-                R_o = increment @ R_o
+                if weight == 1.0:
+                    self._object_position += position - previous[0]
+                else:
+                    self._object_position += weight * (position - previous[0])
+                if rotation is not previous[1]:  # a constant rotation is the same object
+                    increment = rotation @ previous[1].T
+                    if weight != 1.0:
+                        increment = pin.exp3(weight * pin.log3(increment))
+                    R_o = increment @ R_o
             elif not first:
                 self._object_position += weight * dt * velocity[:3]
-                R_o = pin.exp3(weight * dt * velocity[3:]) @ R_o
+                if velocity[3:].any():
+                    R_o = pin.exp3(weight * dt * velocity[3:]) @ R_o
         self._object_rotation = R_o
         axis = R_o @ self._axis_object
 
@@ -366,16 +374,21 @@ class DualArmController:
                 self._left_offset += (weight * dt) * (R_o.T @ velocity[0:3])
                 self._right_offset += (weight * dt) * (R_o.T @ velocity[6:9])
 
-        left_offset = R_o @ self._left_offset
-        right_offset = R_o @ self._right_offset
+        cache = self._frame_cache
+        if cache is None or cache[0] is not R_o or relative_velocities:
+            # Object-frame grasp data in root axes; recomputed only when R_o or the
+            # offsets change (a pure translation reuses them).
+            cache = self._frame_cache = (R_o, R_o @ self._left_offset, R_o @ self._right_offset,
+                                         R_o @ self._left_rotation, R_o @ self._right_rotation)
+        _, left_offset, right_offset, left_rotation, right_rotation = cache
         merged = merge_hand_velocities(velocities, weights, relative_velocities,
                                        relative_weights, left_offset, right_offset,
                                        out=self._hand_velocities)
         refs = self.references
         refs.left_position = self._object_position + left_offset
         refs.right_position = self._object_position + right_offset
-        refs.left_rotation = R_o @ self._left_rotation
-        refs.right_rotation = R_o @ self._right_rotation
+        refs.left_rotation = left_rotation
+        refs.right_rotation = right_rotation
         refs.left_velocity = merged[:6]
         refs.right_velocity = merged[6:]
         refs.update_relative()

@@ -72,10 +72,8 @@ def contact_velocity(object_velocity: np.ndarray, contact_offset: np.ndarray,
     """
     if out is None:
         out = np.empty(6)
-    w = object_velocity[3:]
-    r = contact_offset
-    out[0] = object_velocity[0] + w[1] * r[2] - w[2] * r[1]
-    out[1] = object_velocity[1] + w[2] * r[0] - w[0] * r[2]
-    out[2] = object_velocity[2] + w[0] * r[1] - w[1] * r[0]
-    out[3:] = w
+    vx, vy, vz, wx, wy, wz = object_velocity.tolist()  # scalar math: cheaper than ufuncs
+    rx, ry, rz = contact_offset.tolist()
+    out[:] = (vx + wy * rz - wz * ry, vy + wz * rx - wx * rz, vz + wx * ry - wy * rx,
+              wx, wy, wz)
     return out

@@ -39,8 +39,10 @@ def merge_object_velocities(object_velocities: Sequence[np.ndarray], weights: Se
         )
     if out is None:
         out = np.zeros(6)
-    else:
-        out[:] = 0.0
+    if len(object_velocities) == 1 and weights[0] == 1.0:  # the common case, no arithmetic
+        out[:] = object_velocities[0]
+        return out
+    out[:] = 0.0
     for velocity, weight in zip(object_velocities, weights):
         out += weight * velocity
     return out

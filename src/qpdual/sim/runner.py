@@ -110,6 +110,25 @@ class TaskOutcome:
     model: Any = None  # the run's MjModel (for a replay in the viewer)
 
 
+def run_object_frame(task: Task, library: str | Path, out: str | Path, *, log: Log | None = None) -> str:
+    """The object-frame-only task (no robot): roll-outs, figure and data in ``out``;
+    returns a summary table."""
+    from qpdual.dual_arm.object_frame import object_frame_rollouts, write_rollouts
+
+    lib = ensure_library(library, task_skill_names(task), log=log)
+    skills = load_skills(task, lib)
+    dmp = getattr(skills["task_dynamics"], "position", skills["task_dynamics"])
+    rollouts = object_frame_rollouts(task, dmp, skills["obstacle_avoidance"])
+    files = write_rollouts(rollouts, out, title=f"{task.name}: object frame roll-outs")
+    lines = [f"qpdual run '{task.name}': {len(rollouts)} object-frame roll-outs (no robot)", "",
+             f"{'roll-out':<20}{'final error':>12}{'closest to obstacle':>21}"]
+    for r in rollouts:
+        clearance = "-" if not np.isfinite(r.min_clearance) else f"{1e3 * r.min_clearance:.1f} mm"
+        lines.append(f"{r.name:<20}{1e3 * np.linalg.norm(r.position[-1] - r.goal):>9.2f} mm{clearance:>21}")
+    lines += ["", f"figure: {files['figure']}", f"data:   {files['data']}"]
+    return "\n".join(lines)
+
+
 def run_task(task: Task | str | Path, library: str | Path, *, out: str | Path | None = None,
              options: RunOptions | None = None, video: bool = False, plots: bool = True,
              log: Log | None = None) -> TaskOutcome:
