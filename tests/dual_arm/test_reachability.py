@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
-
 from qpdual.dual_arm.reachability import plot_map, reachability_map
 
 
@@ -15,8 +13,8 @@ def test_a_parcel_in_front_of_the_waist_is_reachable_and_one_far_to_the_side_is_
     assert plot_map(m, tmp_path / "map.png").stat().st_size > 10_000
 
 
-def test_locking_the_torso_shrinks_the_reachable_lift():
-    free = reachability_map(0.24, -0.28, [0.0], [0.2], ticks=250)
-    locked = reachability_map(0.24, -0.28, [0.0], [0.2], ticks=250, lock_torso=True)
-    assert locked.position_error[0, 0] >= free.position_error[0, 0]
-    assert np.isfinite(locked.position_error).all()
+def test_a_lift_reachable_with_the_torso_free_is_not_with_it_locked():
+    free = reachability_map(0.24, -0.28, [0.0], [0.14], ticks=250)
+    locked = reachability_map(0.24, -0.28, [0.0], [0.14], ticks=250, lock_torso=True)
+    assert free.reachable[0, 0] and not locked.reachable[0, 0]
+    assert locked.position_error[0, 0] > 0.01  # 2 cm short, measured
