@@ -62,15 +62,19 @@ def object_trajectory_references(grasp, trajectory):
 
 
 @pytest.mark.parametrize(
-    "lock_torso, move",
-    [(False, (0.0, 0.12, 0.04)), (True, (0.0, 0.08, 0.02))],
-    ids=["17dof_12cm_sideways_4cm_lift", "14dof_torso_locked_8cm_sideways_2cm_lift"],
+    "lock_torso, move, yaw_deg",
+    [(False, (0.0, 0.12, 0.04), 0.0), (False, (0.0, 0.08, 0.03), 15.0),
+     (True, (0.0, 0.08, 0.02), 0.0)],
+    ids=["17dof_12cm_sideways_4cm_lift", "17dof_8cm_sideways_3cm_lift_15deg_yaw",
+         "14dof_torso_locked_8cm_sideways_2cm_lift"],
 )
 def test_hands_track_a_10s_object_trajectory_within_1mm_and_half_a_degree(
-        request, grasp, lock_torso, move):
+        request, grasp, lock_torso, move, yaw_deg):
     q0 = request.getfixturevalue(
         "grasp_configuration_torso_locked" if lock_torso else "grasp_configuration")
-    trajectory = MinimumJerkObjectTrajectory(PARCEL_CENTER, PARCEL_CENTER + np.array(move), 10.0)
+    trajectory = MinimumJerkObjectTrajectory(
+        PARCEL_CENTER, PARCEL_CENTER + np.array(move), 10.0, start_rotation=np.eye(3),
+        goal_rotation=pin.exp3(np.array([0.0, 0.0, np.deg2rad(yaw_deg)])))
     worst, _, _ = run(grasp, q0, [(trajectory, 1.0)], ControllerConfig(lock_torso=lock_torso),
                       check=object_trajectory_references(grasp, trajectory))
     assert worst["hand_position"] <= 1e-3, worst
