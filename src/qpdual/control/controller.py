@@ -400,7 +400,9 @@ class DualArmController:
         dt = self.config.dt
         limits = self._limits
         q_projected = np.minimum(np.maximum(q, limits.lower), limits.upper, out=self._q_projected)
-        bounds = self._stacked.compute(q_projected, self._bounds)
+        bounds = getattr(self.backend, "full_bounds", None)
+        if bounds is None or velocity is None or not self.config.linear_constraints:
+            bounds = self._stacked.compute(q_projected, self._bounds)
         previous = self._previous_command if self._previous_command is not None else dq
         if velocity is None:  # safe stop: brake smoothly
             velocity = previous * max(0.0, 1.0 - dt / self.config.brake_time)

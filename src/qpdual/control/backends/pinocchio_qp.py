@@ -96,6 +96,9 @@ class PinocchioQPBackend:
         self.stacked_limits = StackedLimits(self.position_limits, self.velocity_limits,
                                             self.linear, config.dt)
         self._q_projected = np.empty(self.n)
+        #: This tick's bounds over all 17 joints + linear rows (2, 31), when the backend
+        #: controls all joints: the controller's safety filter reuses them.
+        self.full_bounds: np.ndarray | None = None
         self._velocity = np.zeros(17)
         self.states: tuple[FrameState, FrameState] | None = None
         self._errors = np.zeros((3, 6))
@@ -140,6 +143,8 @@ class PinocchioQPBackend:
                  closed_chain_weight=self.config.closed_chain_weight,
                  relative_task=self.relative if self.config.relative_task else None,
                  stacked_limits=self.stacked_limits)
+        self.full_bounds = (self.problem.bounds[:, :self.stacked_limits.size]
+                            if self.n == 17 else None)
         dq = solve_qp(self.problem, self.solver, direct=self.config.direct,
                       settings=self.config.solver_settings, exact_limits=False)
         velocity = np.zeros(17)
