@@ -91,7 +91,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from qpdual.sim.runner import BUNDLED_SKILLS, ensure_library
+    from qpdual.skills.bundled import ensure_library
 
     print("qpdual demo: the paper's three stages on the iCub in MuJoCo", file=sys.stderr)
     print(f"1/3 learning: skills from the bundled synthetic demonstrations into {args.library}/",
@@ -107,7 +107,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _cmd_reteach(args: argparse.Namespace) -> int:
-    from qpdual.sim.runner import learn_args
+    from qpdual.skills.bundled import learn_args
     from qpdual.skills.cli import learn
     from qpdual.skills.demonstrations import DemonstrationError
     from qpdual.skills.library import LibraryError, SkillLibrary

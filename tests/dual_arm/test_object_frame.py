@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from qpdual.dual_arm.object_frame import object_frame_rollouts, write_rollouts
-from qpdual.sim.runner import ensure_library, load_skills
+from qpdual.sim.runner import load_skills
+from qpdual.skills.bundled import ensure_library
 from qpdual.sim.tasks import load_task
 
 

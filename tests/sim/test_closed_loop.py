@@ -12,7 +12,8 @@ import pytest
 
 from qpdual.evaluation import compute_metrics
 from qpdual.sim.closed_loop import ClosedLoop, RunOptions
-from qpdual.sim.runner import ensure_library, load_skills, run_task, task_skill_names
+from qpdual.sim.runner import load_skills, run_task, task_skill_names
+from qpdual.skills.bundled import ensure_library
 from qpdual.sim.sensing import ForceFault
 from qpdual.sim.tasks import bundled_tasks, load_task
 
