@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from qpdual.control.controller import StatusCode
 from qpdual.evaluation import compute_metrics
 from qpdual.sim.closed_loop import ClosedLoop, RunOptions
 from qpdual.sim.runner import load_skills, run_task, task_skill_names
@@ -53,7 +54,8 @@ def assert_issue_targets(task, result, metrics, *, force_band: bool = True) -> N
     # joint limits never violated, no NaN, the controller never gave up
     assert np.all(log.joint_margin >= 0.0), log.joint_margin.min()
     assert np.all(np.isfinite(log.q))
-    assert np.all(log.status < 4)
+    assert np.all(log.status < StatusCode.SKILL_OUTPUT_INVALID)
+    assert log.metadata.extra["safe_stop"] is None
 
 
 def test_pick_and_place_with_an_obstacle_appearing_mid_motion_succeeds(library):

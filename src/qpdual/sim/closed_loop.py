@@ -40,7 +40,7 @@ import mujoco
 import numpy as np
 
 from qpdual.control.config import ControllerConfig
-from qpdual.control.controller import DualArmController, Grasp
+from qpdual.control.controller import DualArmController, Grasp, StatusCode
 from qpdual.control.skill_sources import GraspMaintenance
 from qpdual.dual_arm.rollout import (
     DISTANCE_KEY,
@@ -88,6 +88,13 @@ class RunOptions:
     progress: Progress | None = None
     #: Extra controller settings (keyword arguments of ControllerConfig).
     controller: dict[str, Any] = field(default_factory=dict)
+    #: Called as ``on_tick(loop, t)`` every tick before the physics steps (disturbances,
+    #: scripted pushes, instrumentation); ``loop.scene`` is the MuJoCo scene.
+    on_tick: Callable[["ClosedLoop", float], None] | None = None
+    #: Safe stop when the parcel slips this far (m) relative to a palm while held.
+    stop_on_slip: float = 0.01
+    #: Safe stop when a hand stays out of reach of its reference this long (s).
+    stop_on_unreachable: float = 0.3
 
 
 @dataclass
@@ -175,6 +182,8 @@ class ClosedLoop:
                        if self.options.force_fault is not None else None)
         self.slip = SlipMonitor.from_scene(scene)
         self.clearance = ClearanceMonitor(scene)
+        #: ``None`` while running; ``{"t": s, "reason": ...}`` after a safe stop.
+        self.stopped: dict[str, Any] | None = None
         self.skill_names = {
             "task_dynamics": task.skills.task_dynamics,
             **({"obstacle_avoidance": task.skills.obstacle_avoidance} if task.skills.obstacle_avoidance else {}),
@@ -219,6 +228,16 @@ class ClosedLoop:
         elif name == "retreat":
             self.retreat.schedule(t, RETREAT_DISPLACEMENT, phase.duration)
             self._set_weights(0.0, 0.0, 1.0, w.grasp_maintenance, 0.0)
+
+    def safe_stop(self, t: float, reason: str) -> None:
+        """Stop where the robot is: the absolute skills halt, the grasp keeps squeezing,
+        the hands hold their references. Recorded in the run's metadata."""
+        if self.stopped is not None:
+            return
+        self.stopped = {"t": float(t), "reason": reason}
+        self.transport.stop()
+        grasp_weight = self.controller.relative[0][1]
+        self._set_weights(0.0, 0.0, 0.0, grasp_weight, 0.0)
 
     def _update_obstacles(self, t: float, log: RunLog) -> None:
         for slot, ob in enumerate(self.task.obstacles):
@@ -270,12 +289,13 @@ class ClosedLoop:
         axial_max = 0.0
         parcel_start_z = scene.parcel_pose()[2, 3]
         dropped = False
+        degraded_ticks = 0
         next_progress = 0.0
         wall_start = time.perf_counter()
         for tick in range(n_ticks):
             t = tick * self.dt
             phase = task.phase_at(t)
-            if phase.name != phase_name:
+            if phase.name != phase_name and self.stopped is None:
                 phase_name = phase.name
                 self._enter_phase(phase_name, t)
             self._update_obstacles(t, log)
@@ -301,6 +321,8 @@ class ClosedLoop:
             q_ref[:] = command.position
             dq_ref[:] = command.velocity
             scene.set_position_targets(q_ref, dq_ref)
+            if self.options.on_tick is not None:
+                self.options.on_tick(self, t)
             for _ in range(self.n_sub):
                 mujoco.mj_step(scene.model, scene.data)
 
@@ -328,6 +350,15 @@ class ClosedLoop:
                     dropped = True
             if T_parcel[2, 3] < parcel_start_z - DROP_DISTANCE:
                 dropped = True
+            # safety: stop on slip, on a drop, on a target out of reach
+            if self.stopped is None:
+                if slip is not None and np.max(slip) > self.options.stop_on_slip:
+                    self.safe_stop(t, "slip")
+                elif dropped:
+                    self.safe_stop(t, "dropped")
+                degraded_ticks = degraded_ticks + 1 if status.code == StatusCode.TRACKING_DEGRADED else 0
+                if degraded_ticks * self.dt >= self.options.stop_on_unreachable:
+                    self.safe_stop(t, "unreachable")
             desired = np.eye(4)
             desired[:3, 3], desired[:3, :3] = controller.object_reference
             log.record(
@@ -342,6 +373,7 @@ class ClosedLoop:
         log.metadata.extra["chain_axial_max_m"] = axial_max
         #: ticks of holding on which the force was not sensed and eq:grasp_m_d ran instead
         log.metadata.extra["force_fallback_ticks"] = fallback_ticks
+        log.metadata.extra["safe_stop"] = self.stopped
         log.trim()
         return RunResult(task, log, wall, n_ticks * self.dt, qpos_trace[: log.size], mocap_trace[: log.size])
 
