@@ -8,6 +8,7 @@
                                                     obstacle, write the report (all three)
     qpdual reteach NAME DEMO --library DIR          replace one skill (evaluation)
     qpdual reachability --width 0.24                map where a parcel can be held
+    qpdual campaign TASK.yaml --scenes N --seed S   randomized scenes in parallel, summarized
 
 Errors in files or arguments exit with status 2 and a message naming the file, the field
 and what was expected.
@@ -167,6 +168,37 @@ def _cmd_reachability(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_campaign(args: argparse.Namespace) -> int:
+    from qpdual.sim.campaign import CampaignError, run_campaign
+    from qpdual.sim.tasks import TaskError
+    from qpdual.skills.library import LibraryError
+
+    out = args.out or Path("reports") / f"campaign_{Path(args.task).stem}_seed{args.seed}"
+    seeds = args.scene_seed or None
+
+    def progress(done: int, total: int, row: dict) -> None:
+        if args.quiet:
+            return
+        verdict = ("CRASH " + row["error"]) if row.get("error") else (
+            ("ok" if row["success"] else "FAIL") if row["feasible"] else
+            ("infeasible, stopped" if row["handled"] else "infeasible, NOT stopped"))
+        stop = f" safe stop: {row['safe_stop']}" if row.get("safe_stop") else ""
+        print(f"  [{done:>4}/{total}] scene {row['seed']:>10}: {verdict}{stop}", file=sys.stderr, flush=True)
+
+    try:
+        result = run_campaign(args.task, scenes=args.scenes, seed=args.seed, library=args.library, out=out,
+                              backend=args.backend, workers=args.workers,
+                              infeasible_fraction=args.infeasible_fraction, scene_seeds_override=seeds,
+                              progress=progress)
+    except (CampaignError, TaskError, LibraryError) as exc:
+        print(f"qpdual campaign: error: {exc}", file=sys.stderr)
+        return 2
+    print(result.text)
+    print(f"per-scene table: {result.files['scenes']}; summary: {result.files['summary_json']}")
+    summary = result.summary
+    return 0 if summary["crashes"] == 0 and summary["nan_commands"] == 0 else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="qpdual", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -213,6 +245,23 @@ def build_parser() -> argparse.ArgumentParser:
     reach.add_argument("--lock-torso", action="store_true", help="arms only (14 DoF)")
     reach.add_argument("--out", type=Path, default=Path("reachability.png"), help="figure path (PNG)")
     reach.set_defaults(func=_cmd_reachability)
+
+    campaign = sub.add_parser("campaign", help="run many randomized scenes of a task in parallel and summarize them")
+    campaign.add_argument("task", help="pick_and_place task file (YAML) or bundled task name")
+    campaign.add_argument("--scenes", type=int, default=200, help="number of scenes")
+    campaign.add_argument("--seed", type=int, default=0, help="campaign seed (per-scene seeds via SeedSequence)")
+    campaign.add_argument("--scene-seed", type=int, action="append",
+                          help="rerun only this scene seed (from scenes.csv); repeatable")
+    campaign.add_argument("--workers", type=int, default=2, help="parallel workers (processes)")
+    campaign.add_argument("--backend", choices=("process", "serial", "ray"), default="process",
+                          help="parallel back end (ray: optional extra)")
+    campaign.add_argument("--infeasible-fraction", type=float, default=0.0,
+                          help="fraction of scenes whose goal is moved out of reach on purpose")
+    campaign.add_argument("--library", type=Path, default=DEFAULT_LIBRARY,
+                          help="skill library folder (missing bundled skills are learned)")
+    campaign.add_argument("--out", type=Path, help="output folder (default reports/campaign_<task>_seed<S>)")
+    campaign.add_argument("--quiet", action="store_true", help="no per-scene progress")
+    campaign.set_defaults(func=_cmd_campaign)
 
     __import__("qpdual.skills.cli", fromlist=["add_learn_parser"]).add_learn_parser(sub)
     return parser
