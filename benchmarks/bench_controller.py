@@ -201,23 +201,24 @@ def bare_placo_ik_step(grasp, q0, ticks, lock_torso):
 
 
 def memory_check(grasp, q0, ticks):
-    trajectory = MinimumJerkObjectTrajectory(CENTER, CENTER + np.array([0.0, 0.1, 0.03]), 10.0)
-    controller = DualArmController(grasp=grasp, skills=[(trajectory, 1.0)])
+    """Traced Python memory and max RSS at 11 checkpoints over ``ticks`` control ticks
+    (the object shuttles back and forth; t keeps increasing)."""
+    out = MinimumJerkObjectTrajectory(CENTER, CENTER + np.array([0.0, 0.1, 0.03]), 5.0)
+    controller = DualArmController(grasp=grasp, skills=[(out, 1.0)])
     q, dq = q0.copy(), np.zeros(17)
+    traced = np.zeros(11, dtype=np.int64)  # preallocated: the check itself must not grow
+    rss = np.zeros(11, dtype=np.int64)
+    every = max(1, ticks // 10)
     gc.collect()
     tracemalloc.start()
-    checkpoints = []
-    rss = []
-    for k in range(ticks):
-        command, _ = controller.step(q, dq, {}, (k % 10000) * DT + (k // 10000) * 20.0)
+    for k in range(ticks + 1):
+        command, _ = controller.step(q, dq, {}, k * DT)
         q, dq = command.position, command.velocity
-        if k % (ticks // 10) == 0:
-            if k % 10000 == 0 and k:
-                controller.reset()
-            checkpoints.append(tracemalloc.get_traced_memory()[0])
-            rss.append(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+        if k % every == 0 and k // every < 11:
+            traced[k // every] = tracemalloc.get_traced_memory()[0]
+            rss[k // every] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     tracemalloc.stop()
-    return checkpoints, rss
+    return traced.tolist(), rss.tolist()
 
 
 def main() -> None:

@@ -224,10 +224,9 @@ def build_qp(problem: QPProblem, *, q: np.ndarray, dt: float, left: FrameState,
     np.dot(A.T, A, out=problem.hessian)
     np.dot(rhs[:used], A, out=problem.gradient)
     np.negative(problem.gradient, out=problem.gradient)
-    diagonal = problem.hessian_diagonal
-    diagonal[:] = damping.weight
-    posture.add_to(q, diagonal, problem.gradient)
-    problem.hessian.flat[:: problem.n + 1] += diagonal
+    # Posture and damping add the constant diagonal (w_posture + lambda) I.
+    problem.hessian.flat[:: problem.n + 1] += posture.weight + damping.weight
+    posture.add_gradient(q, problem.gradient)
 
     if stacked_limits is not None:
         stacked_limits.compute(q, problem.bounds[:, :stacked_limits.size])

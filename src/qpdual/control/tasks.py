@@ -251,6 +251,10 @@ class PostureTask:
     def add_to(self, q: np.ndarray, hessian_diagonal: np.ndarray, gradient: np.ndarray) -> None:
         """:math:`H \\mathrel{+}= w I`, :math:`c \\mathrel{+}= w K (q - q_{rest})`."""
         hessian_diagonal += self.weight
+        self.add_gradient(q, gradient)
+
+    def add_gradient(self, q: np.ndarray, gradient: np.ndarray) -> None:
+        """:math:`c \\mathrel{+}= w K (q - q_{rest})` (the Hessian part is the constant w I)."""
         gradient += (self.weight * self.gain) * (q - self.rest)
 
 

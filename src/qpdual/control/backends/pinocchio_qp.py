@@ -109,11 +109,12 @@ class PinocchioQPBackend:
         model, data = self.model, self.data
         pin.computeJointJacobians(model, data, q)
         states = []
+        full = self.n == 17
         for fid in self.frame_ids:
             placement = pin.updateFramePlacement(model, data, fid)
             jacobian = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)
             states.append(FrameState(placement.translation, placement.rotation,
-                                     jacobian[:, self.active]))
+                                     jacobian if full else jacobian[:, self.active]))
         return states[0], states[1]
 
     def set_references(self, references: HandReferences) -> None:
@@ -147,6 +148,8 @@ class PinocchioQPBackend:
                             if self.n == 17 else None)
         dq = solve_qp(self.problem, self.solver, direct=self.config.direct,
                       settings=self.config.solver_settings, exact_limits=False)
+        if self.n == 17:
+            return dq
         velocity = np.zeros(17)
         velocity[self.active] = dq
         return velocity

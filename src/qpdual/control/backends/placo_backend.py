@@ -17,6 +17,7 @@ PlaCo works on joint *displacements* per tick: ``dq = (q_new - q) / dt``.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -97,44 +98,51 @@ class PlacoBackend:
             self.half_spaces.configure("icub_linear_joint_constraints", "hard", 1.0)
         self._q = np.zeros(self.robot.model.nq)
         self._q[6] = 1.0  # identity floating-base quaternion
-        self._target = np.eye(4)
+        self._state_slice = slice(self.offset, self.offset + 17)
+        self._targets = [np.eye(4) for _ in range(3)]
+        self._inv_dt = 1.0 / config.dt
         self._errors = np.zeros(6)
         self._references: HandReferences | None = None
 
-    def _pose(self, position, rotation) -> np.ndarray:
-        T = np.eye(4)
-        T[:3, :3] = rotation
-        T[:3, 3] = position
-        return T
+    def _advance(self, target: np.ndarray, position: np.ndarray, rotation: np.ndarray,
+                 twist: np.ndarray) -> np.ndarray:
+        """Write the pose one tick ahead along ``twist`` into the 4x4 ``target``."""
+        import pinocchio as pin
+
+        dt = self.config.dt
+        np.multiply(twist[:3], dt, out=target[:3, 3])
+        target[:3, 3] += position
+        if twist[3:].any():
+            np.dot(pin.exp3(dt * twist[3:]), rotation, out=target[:3, :3])
+        else:
+            target[:3, :3] = rotation
+        return target
 
     def solve(self, q: np.ndarray, references: HandReferences,
               closed_chain_mode: str | None = None) -> np.ndarray:
         """Joint velocities (17,) for this tick."""
-        import pinocchio as pin
-
-        dt = self.config.dt
         state = self._q
-        np.clip(q, self._lower, self._upper, out=state[self.offset:])
-        self.robot.state.q = state
-        self.robot.update_kinematics()
+        start = self._state_slice
+        np.minimum(np.maximum(q, self._lower), self._upper, out=state[start])
+        robot = self.robot
+        robot.state.q = state
+        robot.update_kinematics()
         # Hand poses at the input q, for the status (errors computed on demand).
-        self._measured = (self.robot.get_T_world_frame("l_hand"),
-                          self.robot.get_T_world_frame("r_hand"), references)
+        self._measured = (robot.get_T_world_frame("l_hand"), robot.get_T_world_frame("r_hand"),
+                          references)
         # Targets one tick ahead: the references moved by their eq:merge twists.
-        for task, position, rotation, twist in (
-                (self.hand_tasks[0], references.left_position, references.left_rotation,
-                 references.left_velocity),
-                (self.hand_tasks[1], references.right_position, references.right_rotation,
-                 references.right_velocity)):
-            task.T_world_frame = self._pose(position + dt * twist[:3],
-                                            pin.exp3(dt * twist[3:]) @ rotation)
+        left, right = self.hand_tasks
+        left.T_world_frame = self._advance(self._targets[0], references.left_position,
+                                           references.left_rotation, references.left_velocity)
+        right.T_world_frame = self._advance(self._targets[1], references.right_position,
+                                            references.right_rotation, references.right_velocity)
+        soften = False
         if self.relative is not None:
-            rel = references.relative_velocity
-            self.relative.T_a_b = self._pose(
-                references.relative_position + dt * rel[:3],
-                pin.exp3(dt * rel[3:]) @ references.relative_rotation)
-            mode = closed_chain_mode or self.config.closed_chain
-            if mode == "soft" and self.config.closed_chain == "hard":
+            self.relative.T_a_b = self._advance(self._targets[2], references.relative_position,
+                                                references.relative_rotation,
+                                                references.relative_velocity)
+            soften = closed_chain_mode == "soft" and self.config.closed_chain == "hard"
+            if soften:
                 self.relative.configure("closed_chain", "soft", self.config.closed_chain_weight,
                                         self.config.closed_chain_weight)
         try:
@@ -143,12 +151,11 @@ class PlacoBackend:
             raise SolverFailedError(f"placo: {error}", problem=None, solver="placo",
                                     result=error) from error
         finally:
-            if self.relative is not None and closed_chain_mode == "soft" \
-                    and self.config.closed_chain == "hard":
+            if soften:
                 self.relative.configure("closed_chain", "hard", 1.0, 1.0)
-        q_new = self.robot.state.q[self.offset:]
-        velocity = (q_new - state[self.offset:]) / dt
-        if not np.all(np.isfinite(velocity)):
+        velocity = robot.state.q[start] - state[start]  # new array: never touch PlaCo's state
+        velocity *= self._inv_dt
+        if not math.isfinite(velocity @ velocity):
             raise SolverFailedError("placo: NaN in the solution", problem=None, solver="placo",
                                     result=velocity)
         return velocity
