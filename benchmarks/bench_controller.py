@@ -277,7 +277,7 @@ def main() -> None:
     if args.memory_ticks:
         print(f"\n4. Memory over {args.memory_ticks} ticks")
         traced, rss = memory_check(grasp, q_grasp[False], args.memory_ticks)
-        print("  traced bytes at 10 checkpoints:", traced)
+        print("  traced bytes at 11 checkpoints:", traced)
         print("  max RSS (kB) at the same checkpoints:", rss)
         print(f"  growth after the first checkpoint: traced {traced[-1] - traced[1]} B, "
               f"RSS {rss[-1] - rss[1]} kB")
