@@ -63,6 +63,10 @@ PHASES = ("approach", "grasp", "transport", "place", "release", "retreat")
 WEIGHT_NAMES = ("task_dynamics", "obstacle_avoidance", "grasp_maintenance")
 SKILL_ROLES = ("task_dynamics", "obstacle_avoidance", "grasp_force", "grasp_distance")
 ACTIONS = ("appear", "move", "vanish")
+#: Bounds that keep a run's size sane (a run allocates its log for the whole duration).
+MIN_PHYSICS_STEP = 1e-5
+MIN_CONTROL_RATE, MAX_CONTROL_RATE = 1.0, 10000.0
+MAX_DURATION = 3600.0
 #: Resting tolerance (m): a parcel "on the table" has its bottom face this close to the top.
 RESTING_TOLERANCE = 0.005
 
@@ -398,6 +402,8 @@ def _parse_phases(r: _Reader, value: Any) -> tuple[Phase, ...]:
         duration = r.number(r.require(obj, "duration", f, "a positive number in s"), f"{f}.duration", "", positive=True, unit="s")
         w = r.mapping(r.require(obj, "weights", f, f"a mapping of merge weights {list(WEIGHT_NAMES)}"), f"{f}.weights", set(WEIGHT_NAMES))
         weights = MergeWeights(**{k: r.number(w.get(k, 0.0), f"{f}.weights.{k}", "merge weight", nonneg=True) for k in WEIGHT_NAMES})
+        if t + duration > MAX_DURATION:
+            raise r.error(f"{f}.duration", f"phases lasting at most {MAX_DURATION:g} s in all", obj["duration"])
         phases.append(Phase(name=name, duration=duration, weights=weights, start=t))
         t += duration
     return tuple(phases)
@@ -477,6 +483,8 @@ def _parse_rollouts(r: _Reader, value: Any, obstacle_names: set[str]) -> tuple[R
         start = r.vector(r.require(obj, "start", f, "a position [x, y, z] in m"), f"{f}.start", 3)
         goal = r.vector(r.require(obj, "goal", f, "a position [x, y, z] in m"), f"{f}.goal", 3)
         duration = r.number(r.require(obj, "duration", f, "a positive number in s"), f"{f}.duration", "", positive=True, unit="s")
+        if duration > MAX_DURATION:
+            raise r.error(f"{f}.duration", f"at most {MAX_DURATION:g} s", obj["duration"])
         used = obj.get("obstacles") or []
         if not isinstance(used, list):
             raise r.error(f"{f}.obstacles", "a list of obstacle names", used)
@@ -501,8 +509,10 @@ def parse_task(raw: Any, source: str = "<task>") -> Task:
     seed = r.integer(obj.get("seed", 0), "seed")
     rate = r.number(obj.get("control_rate", 100), "control_rate", "controller ticks per second", positive=True, unit="Hz")
     step = r.number(obj.get("physics_step", 0.001), "physics_step", "", positive=True, unit="s")
-    if step > 0.01:
-        raise r.error("physics_step", "at most 0.01 s", obj["physics_step"])
+    if step > 0.01 or step < MIN_PHYSICS_STEP:
+        raise r.error("physics_step", f"between {MIN_PHYSICS_STEP} and 0.01 s", obj["physics_step"])
+    if not MIN_CONTROL_RATE <= rate <= MAX_CONTROL_RATE:
+        raise r.error("control_rate", f"between {MIN_CONTROL_RATE:g} and {MAX_CONTROL_RATE:g} Hz", obj.get("control_rate", 100))
     ratio = (1.0 / rate) / step
     if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-6:
         raise r.error("control_rate", f"a control period (1/control_rate) that is a whole multiple of physics_step = {step} s", obj.get("control_rate", 100))
@@ -558,16 +568,23 @@ def load_task(path: str | os.PathLike[str]) -> Task:
     A bare name (``pick_and_place``) is looked up among the bundled tasks.
     """
     p = Path(path)
-    if not p.exists() and p.suffix == "" and len(p.parts) == 1:
+    if not _exists(p) and p.suffix == "" and len(p.parts) == 1:
         p = tasks_dir() / f"{p.name}.yaml"
-    source = str(path) if Path(path).exists() else str(p)
-    if not p.is_file():
+    source = str(path) if _exists(Path(path)) else str(p)
+    if not _exists(p) or not p.is_file():
         raise TaskError(source, "(file)", "an existing task file (YAML)", str(path))
     try:
         text = p.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise TaskError(source, "(file)", "a readable UTF-8 text file", type(exc).__name__) from None
     return loads_task(text, source)
+
+
+def _exists(p: Path) -> bool:
+    try:
+        return p.exists()
+    except (OSError, ValueError):  # a name too long for the file system, a NUL byte
+        return False
 
 
 def loads_task(text: str, source: str = "<task>") -> Task:

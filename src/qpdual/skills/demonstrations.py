@@ -195,7 +195,7 @@ def _finite(src: str, name: str, a: np.ndarray) -> None:
 
 def _scale(src: str, units: dict[str, Any], key: str, table: dict[str, float], default: str) -> float:
     unit = units.get(key, default)
-    if unit not in table:
+    if not isinstance(unit, str) or unit not in table:
         raise DemonstrationError(src, f"units.{key}", f"one of {sorted(table)}", repr(unit))
     return table[unit]
 
@@ -234,6 +234,10 @@ def _assemble(src: str, t: Any, position: Any, orientation: Any, force: Any, met
     ps = _scale(src, units, "position", _POSITION_UNITS, "m")
     fs = _scale(src, units, "force", _FORCE_UNITS, "N")
     obstacles = meta.get("obstacles")
+    for name, value in (("t", t), ("position", position), ("orientation", orientation), ("force", force)):
+        kind = np.asarray(value).dtype.kind if value is not None else "f"
+        if kind not in "iuf":  # bool, complex, text, bytes, objects: not a measurement
+            raise DemonstrationError(src, name, "real numbers (an integer or float array)", f"dtype {np.asarray(value).dtype}")
     try:
         t = np.asarray(t, dtype=float) * ts
         position = np.asarray(position, dtype=float) * ps
@@ -258,7 +262,11 @@ def load_demonstration(path: str | os.PathLike[str]) -> Demonstration:
     """
     p = Path(path)
     src = str(p)
-    if not p.is_file():
+    try:
+        is_file = p.is_file()
+    except (OSError, ValueError):  # a name too long for the file system, a NUL byte
+        is_file = False
+    if not is_file:
         raise DemonstrationError(src, "file", "an existing demonstration file")
     if p.suffix.lower() == ".npz":
         return _load_npz(p)
@@ -269,7 +277,12 @@ def load_demonstration(path: str | os.PathLike[str]) -> Demonstration:
 
 def _load_csv(p: Path) -> Demonstration:
     src = str(p)
-    text = p.read_text(encoding="utf-8")
+    try:
+        text = p.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise DemonstrationError(src, "file", "a UTF-8 text file", f"byte {exc.start}: {exc.reason}") from None
+    except OSError as exc:
+        raise DemonstrationError(src, "file", "a readable file", type(exc).__name__) from None
     meta: dict[str, Any] = {}
     body: list[str] = []
     for lineno, line in enumerate(text.splitlines(), start=1):

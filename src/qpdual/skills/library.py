@@ -168,9 +168,9 @@ class SkillLibrary:
         if marker.exists():
             try:
                 head = json.loads(marker.read_text(encoding="utf-8"))
-            except json.JSONDecodeError:
+            except (json.JSONDecodeError, UnicodeDecodeError):
                 raise LibraryError(f"{marker}: field 'format': expected JSON {{\"format\": \"{LIBRARY_FORMAT}\"}}") from None
-            if head.get("format") != LIBRARY_FORMAT or head.get("version") != FORMAT_VERSION:
+            if not isinstance(head, dict) or head.get("format") != LIBRARY_FORMAT or head.get("version") != FORMAT_VERSION:
                 raise LibraryError(f"{marker}: field 'format'/'version': expected {LIBRARY_FORMAT!r} version {FORMAT_VERSION}; got {head!r}")
         elif create:
             if self.folder.exists() and not self.folder.is_dir():
@@ -234,12 +234,20 @@ class SkillLibrary:
             raise LibraryError(f"{path}: expected a saved skill {name!r}; the library has {self.names()}")
         try:
             record = json.loads(path.read_text(encoding="utf-8"))
-        except json.JSONDecodeError as exc:
-            raise LibraryError(f"{path}: expected valid JSON ({exc})") from None
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise LibraryError(f"{path}: expected valid UTF-8 JSON ({exc})") from None
+        if not isinstance(record, dict):
+            raise LibraryError(f"{path}: expected a JSON object (a skill record); got {type(record).__name__}")
         if record.get("format") != SKILL_FORMAT or record.get("version") != FORMAT_VERSION:
             raise LibraryError(f"{path}: field 'format'/'version': expected {SKILL_FORMAT!r} version {FORMAT_VERSION}")
         if record.get("kind") not in KINDS:
             raise LibraryError(f"{path}: field 'kind': expected one of {KINDS}; got {record.get('kind')!r}")
+        if not isinstance(record.get("parameters"), dict):
+            raise LibraryError(f"{path}: field 'parameters': expected a JSON object of numbers")
+        arrays = record.get("arrays")
+        # the arrays file is the skill's own, in this folder: <name>.<sha12>.npz (no other path)
+        if arrays is not None and not (isinstance(arrays, str) and re.fullmatch(re.escape(name) + r"\.[0-9a-f]{12}\.npz", arrays)):
+            raise LibraryError(f"{path}: field 'arrays': expected null or '{name}.<12 hex digits>.npz' in the library folder; got {arrays!r}")
         return record
 
     def role(self, name: str) -> str:
@@ -257,9 +265,43 @@ class SkillLibrary:
                 raise LibraryError(f"{apath}: expected the arrays of skill {name!r}") from None
             if hashlib.sha256(data).hexdigest() != record.get("arrays_sha256"):
                 raise LibraryError(f"{apath}: field 'arrays_sha256': expected the checksum recorded in {name}.skill.json")
-            with np.load(io.BytesIO(data), allow_pickle=False) as z:
-                arrays = {k: z[k] for k in z.files}
+            try:
+                with np.load(io.BytesIO(data), allow_pickle=False) as z:
+                    arrays = {k: z[k] for k in z.files}
+            except Exception as exc:  # noqa: BLE001 - a corrupt archive (zip, header, pickled objects)
+                raise LibraryError(f"{apath}: expected an NPZ of plain float arrays ({type(exc).__name__})") from None
+        source = self._json_path(name)
+        for key, value in record["parameters"].items():
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+                raise LibraryError(f"{source}: field 'parameters.{key}': expected a finite number; got {value!r}")
+        for key, value in arrays.items():
+            if not isinstance(value, np.ndarray) or value.dtype.kind not in "iuf" or not np.all(np.isfinite(value)):
+                raise LibraryError(f"{source}: arrays field {key!r}: expected finite real numbers")
+        _check_shapes(source, record["kind"], arrays)
         try:
             return from_record(record["kind"], record["parameters"], arrays)
         except KeyError as exc:
-            raise LibraryError(f"{self._json_path(name)}: field {exc.args[0]!r}: expected it for kind {record['kind']!r}") from None
+            raise LibraryError(f"{source}: field {exc.args[0]!r}: expected it for kind {record['kind']!r}") from None
+        except (TypeError, ValueError, IndexError) as exc:
+            raise LibraryError(f"{source}: expected valid {record['kind']} parameters ({exc})") from None
+
+
+def _check_shapes(source: Path, kind: str, arrays: dict[str, np.ndarray]) -> None:
+    """Array shapes of a stored DMP: ``weights`` (N, n) with N >= 1, start and goal (n,)
+    (quaternion DMPs: weights (N, 3), q0 and goal (4,))."""
+    prefixes = {"dmp": [("", "y0")], "quaternion_dmp": [("", "q0")],
+                "pose_dmp": [("position_", "y0"), ("orientation_", "q0")]}.get(kind, [])
+    for prefix, start in prefixes:
+        names = (f"{prefix}weights", f"{prefix}{start}", f"{prefix}goal")
+        missing = [n for n in names if n not in arrays]
+        if missing:
+            raise LibraryError(f"{source}: arrays field {missing[0]!r}: expected it for kind {kind!r}")
+        weights = arrays[names[0]]
+        n = 3 if start == "q0" else (weights.shape[1] if weights.ndim == 2 else -1)
+        width = 4 if start == "q0" else n
+        if weights.ndim != 2 or weights.shape[0] < 1 or weights.shape[1] != n or n < 1:
+            raise LibraryError(f"{source}: arrays field {names[0]!r}: expected shape (N, {n if n > 0 else 'n'}), "
+                               f"N >= 1; got {weights.shape}")
+        for key in names[1:]:
+            if arrays[key].shape != (width,):
+                raise LibraryError(f"{source}: arrays field {key!r}: expected shape ({width},); got {arrays[key].shape}")
