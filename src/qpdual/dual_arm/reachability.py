@@ -57,10 +57,15 @@ class ReachabilityMap:
     orientation_error: np.ndarray
 
 
-def converge(grasp: Grasp, q0: np.ndarray, *, lock_torso: bool, ticks: int, dt: float = 0.01
-             ) -> tuple[np.ndarray, float, float]:
-    """Run the controller kinematically toward ``grasp``; return (q, position, angle error)."""
-    controller = DualArmController(grasp=grasp, config=ControllerConfig(dt=dt, lock_torso=lock_torso))
+def converge(grasp: Grasp, q0: np.ndarray, *, lock_torso: bool, ticks: int, dt: float = 0.01,
+             config: ControllerConfig | None = None) -> tuple[np.ndarray, float, float]:
+    """Run the controller kinematically toward ``grasp``; return (q, position, angle error).
+
+    ``config`` (default: the defaults at ``dt``, ``lock_torso``) sets the limits, margins and
+    gains, so the posture found respects exactly what the controller will enforce."""
+    config = config or ControllerConfig(dt=dt, lock_torso=lock_torso)
+    dt = config.dt
+    controller = DualArmController(grasp=grasp, config=config)
     q, dq = q0.copy(), np.zeros_like(q0)
     status = None
     for k in range(ticks):

@@ -53,7 +53,8 @@ from qpdual.dual_arm.rollout import (
 )
 from qpdual.evaluation.log import RunLog, RunMetadata
 from qpdual.robot import icub
-from qpdual.sim.placement import GRASP_OFFSET_X, GRASP_ROTATION, grasp_hand_targets, solve_hand_poses
+from qpdual.dual_arm.reachability import converge, grasp_for
+from qpdual.sim.placement import GRASP_OFFSET_X
 from qpdual.sim.scene import Scene
 from qpdual.sim.sensing import ClearanceMonitor, FaultyForceSensor, ForceFault, PalmContactForce, SlipMonitor
 from qpdual.sim.tasks import Task
@@ -61,13 +62,17 @@ from qpdual.sim.tasks import Task
 #: Palms start this far (m) off the parcel's sides, and open this far on release.
 PREGRASP_GAP = 0.03
 #: The retreat moves the open hands this far (m, root frame): back toward the robot and up.
-RETREAT_DISPLACEMENT = (0.06, 0.0, 0.03)
+RETREAT_DISPLACEMENT = (0.04, 0.0, 0.02)
 #: The transport ends this far (m) above a goal on the table; the place phase lowers it.
 PLACE_HEIGHT = 0.005
 #: The parcel counts as dropped when it is this far (m) below the hands' midpoint track.
 DROP_DISTANCE = 0.03
 
 Progress = Callable[[str, float, float], None]
+
+
+class UnreachableStart(ValueError):
+    """The parcel's start is outside the two-hand grasp's reachable workspace."""
 
 
 @dataclass
@@ -138,19 +143,18 @@ class ClosedLoop:
         self.half_width = parcel.size[1] / 2
         centre = np.asarray(parcel.start.position, dtype=float)
 
-        # Pre-grasp posture: palms-facing, PREGRASP_GAP off the sides (set-up IK only).
-        targets = grasp_hand_targets(centre, self.half_width + PREGRASP_GAP)
-        self.q_start = solve_hand_poses(scene, targets, icub.nominal_configuration())
+        config = ControllerConfig(dt=self.dt, backend=self.options.backend, solver=self.options.solver,
+                                  lock_torso=self.options.lock_torso, **self.options.controller)
+        # Pre-grasp posture: palms facing, PREGRASP_GAP off the parcel's sides, found by the
+        # controller itself from the nominal pose (so it respects its limits and margins).
+        self.grasp = grasp_for(centre, 2.0 * (self.half_width + PREGRASP_GAP))
+        self.q_start, position_error, _ = converge(self.grasp, icub.nominal_configuration(),
+                                                   lock_torso=config.lock_torso, ticks=400, config=config)
+        if position_error > 1e-3:
+            raise UnreachableStart(
+                f"{task.source}: field 'parcel.start': the pre-grasp of a parcel at {tuple(centre)} is out of the "
+                f"iCub's reach (hands {1e3 * position_error:.1f} mm short); see 'qpdual reachability'")
         scene.reset(self.q_start)
-
-        offset = np.array([GRASP_OFFSET_X, 0.0, 0.0])
-        hands = []
-        for sign in (-1.0, 1.0):
-            T = np.eye(4)
-            T[:3, :3] = GRASP_ROTATION
-            T[:3, 3] = offset + [0.0, sign * (self.half_width + PREGRASP_GAP), 0.0]
-            hands.append(T)
-        self.grasp = Grasp(centre, np.eye(3), hands[0], hands[1])
 
         # Skills as controller sources (dual_arm.rollout).
         self.transport = DMPObjectSkill(dmp, skills.get("obstacle_avoidance"),
@@ -170,8 +174,6 @@ class ClosedLoop:
         self.desired_force = float(force_skill.F_d) if force_skill is not None else None
         self.grasp_skill = GraspMaintenance(speed)
         self.scripted = GraspMaintenance(self.opening)
-        config = ControllerConfig(dt=self.dt, backend=self.options.backend, solver=self.options.solver,
-                                  lock_torso=self.options.lock_torso, **self.options.controller)
         self.controller = DualArmController(
             grasp=self.grasp,
             skills=[(self.transport, 0.0), (self.retreat, 0.0), (self.grasp_skill, 0.0), (self.scripted, 0.0)],
