@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 
-.PHONY: demo test bench models clean
+.PHONY: demo test bench soak models clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -22,8 +22,15 @@ demo: $(VENV)/.installed
 test: $(VENV)/.installed
 	MUJOCO_GL=egl $(PY) -m pytest -q
 
+# The speed benchmarks, side by side with the peers (pink, mink, movement_primitives).
+# The 30-minute soak is separate: make soak.
 bench: $(VENV)/.bench-installed
-	for b in benchmarks/bench_*.py; do $(PY) $$b || exit 1; done
+	$(PY) benchmarks/bench_skills.py
+	$(PY) benchmarks/bench_controller.py
+	$(PY) benchmarks/bench_closed_loop.py
+
+soak: $(VENV)/.installed
+	$(PY) benchmarks/bench_long_run.py --minutes 30
 
 models: $(VENV)/.installed
 	$(PY) robots/icub/generate.py
