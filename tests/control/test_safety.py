@@ -152,3 +152,52 @@ def test_controller_is_deterministic_and_has_no_shared_state(grasp, grasp_config
         q, _ = roll_out(controller, grasp_configuration, 200)
         runs.append(q)
     np.testing.assert_array_equal(runs[0], runs[1])
+
+
+def test_commands_stay_inside_the_limits_shrunk_by_the_margin_when_pushed_against_them(
+        grasp, grasp_configuration):
+    # Out-of-reach targets drive joints (a wrist, the shoulder pitch) onto their limits.
+    lower, upper = icub.joint_limits()
+    margin = ControllerConfig().position_limit_margin
+    assert margin == pytest.approx(np.deg2rad(2.0), abs=1e-4)
+    for target in ([-0.5, 0.4, 0.4], [0.2, 0.0, -0.3]):
+        far = MinimumJerkObjectTrajectory(PARCEL_CENTER, PARCEL_CENTER + np.array(target), 1.0)
+        controller = DualArmController(grasp=grasp, skills=[(far, 1.0)])
+        q, dq = grasp_configuration.copy(), np.zeros(17)
+        closest = -np.inf  # > 0: a command outside the shrunk limits
+        for k in range(2000):
+            command, _ = controller.step(q, dq, {}, k * DT)
+            q, dq = command.position, command.velocity
+            closest = max(closest, float(np.max(np.maximum(lower + margin - q, q - upper + margin))))
+        assert -1e-6 < closest <= 1e-12, (target, closest)  # reached the shrunk limit, not past it
+
+
+def test_joint_inside_the_margin_moves_back_smoothly_and_never_further_out(
+        grasp, grasp_configuration):
+    lower, _ = icub.joint_limits()
+    config = ControllerConfig(closed_chain="off")
+    margin = config.position_limit_margin
+    q = grasp_configuration.copy()
+    q[0] = lower[0] + 0.5 * margin  # torso pitch between the true and the shrunk limit
+    controller = DualArmController(grasp=grasp, config=config)
+    dq = previous = np.zeros(17)
+    pitch = []
+    for k in range(1000):
+        command, _ = controller.step(q, dq, {}, k * DT)
+        assert np.abs(command.velocity - previous).max() <= config.max_acceleration * DT + 1e-12
+        previous = command.velocity
+        q, dq = command.position, command.velocity
+        pitch.append(q[0])
+    pitch = np.array(pitch)
+    assert pitch.min() >= lower[0] + 0.5 * margin - 1e-15  # never further out
+    assert pitch[100] > lower[0] + margin  # back inside the shrunk limits within 0.1 s
+    assert np.all(pitch[100:] > lower[0] + margin)
+
+
+def test_linear_rows_are_shrunk_by_the_margin_on_the_row_value():
+    from qpdual.control.backends.pinocchio_qp import icub_linear_constraints
+
+    _, lb, ub = icub.additional_arm_constraints()
+    rows = icub_linear_constraints(slice(0, 17), margin=0.01)
+    np.testing.assert_array_equal(rows.lower, np.r_[lb, lb] + 0.01)
+    np.testing.assert_array_equal(rows.upper, np.r_[ub, ub] - 0.01)

@@ -63,9 +63,11 @@ def object_trajectory_references(grasp, trajectory):
 
 @pytest.mark.parametrize(
     "lock_torso, move, yaw_deg",
-    [(False, (0.0, 0.12, 0.04), 0.0), (False, (0.0, 0.08, 0.03), 15.0),
+    # 12 deg of yaw: at 15 deg the right wrist pitch reaches its URDF limit, inside the
+    # controller's 2 deg position-limit margin (ControllerConfig.position_limit_margin).
+    [(False, (0.0, 0.12, 0.04), 0.0), (False, (0.0, 0.08, 0.03), 12.0),
      (True, (0.0, 0.08, 0.02), 0.0)],
-    ids=["17dof_12cm_sideways_4cm_lift", "17dof_8cm_sideways_3cm_lift_15deg_yaw",
+    ids=["17dof_12cm_sideways_4cm_lift", "17dof_8cm_sideways_3cm_lift_12deg_yaw",
          "14dof_torso_locked_8cm_sideways_2cm_lift"],
 )
 def test_hands_track_a_10s_object_trajectory_within_1mm_and_half_a_degree(

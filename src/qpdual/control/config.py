@@ -48,6 +48,13 @@ class ControllerConfig:
     relative_task: bool = False
     #: Enforce the iCub's additional linear joint constraints.
     linear_constraints: bool = True
+    #: Margin (rad) by which the QP's and the safety filter's joint position limits, and
+    #: the bounds of the iCub's linear rows (on the row value, rad), are shrunk inside the
+    #: URDF/DH limits. The simulated (or real) joints overshoot a position reference by up
+    #: to ~0.5 deg (soft joint limits, servo dynamics); 2 deg keeps them inside the true
+    #: limits. A configuration already inside the margin may stay there or move back
+    #: inside, never further out (no jump).
+    position_limit_margin: float = 0.0349
     #: Largest change of the velocity command per second (rad/s^2): the anti-jump filter.
     max_acceleration: float = 200.0
     #: Hand errors above which the status reports TRACKING_DEGRADED (m, rad).
@@ -66,7 +73,8 @@ class ControllerConfig:
         for name in ("dt", "hand_gain", "closed_chain_gain", "closed_chain_weight", "damping",
                      "max_acceleration", "brake_time", "hand_position_weight"):
             positive(name, getattr(self, name))
-        for name in ("hand_orientation_weight", "posture_weight", "posture_gain"):
+        for name in ("hand_orientation_weight", "posture_weight", "posture_gain",
+                     "position_limit_margin"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"config.{name}: expected a finite value >= 0, got {value!r}")

@@ -19,7 +19,10 @@ from qpdual.control.tasks import FrameState, RelativeFrameTask
 class JointPositionLimits:
     """:math:`q_{min} \\le q + \\dot q\\,\\Delta t \\le q_{max}` (through the tick's integration).
 
-    Bounds on :math:`\\dot q` with :math:`\\bar q = \\mathrm{clip}(q, q_{min}, q_{max})` and
+    Bounds on :math:`\\dot q` with :math:`\\bar q` the configuration projected into the true
+    limits (``q_min``, ``q_max`` are the shrunk ones, see
+    :attr:`~qpdual.control.config.ControllerConfig.position_limit_margin`; distances are
+    clamped at 0, so a joint already past them may only move back) and
     braking distance: a joint approaching a limit must be able to stop there with the
     deceleration ``braking`` :math:`a` (rad/s^2), so the command never jumps at a limit:
 
@@ -44,7 +47,9 @@ class JointPositionLimits:
     def compute_bounds(self, q_projected: np.ndarray, dt: float, lower: np.ndarray,
                        upper: np.ndarray) -> None:
         np.subtract(self.lower, q_projected, out=lower)
+        np.minimum(lower, 0.0, out=lower)  # inside a margin: may not get worse
         np.subtract(self.upper, q_projected, out=upper)
+        np.maximum(upper, 0.0, out=upper)
         if np.isfinite(self.braking):
             # sqrt(2 a d) computed on the distances before scaling by 1/dt
             stop_lower = -np.sqrt((-2.0 * self.braking) * lower)

@@ -57,7 +57,9 @@ class Command(NamedTuple):
     """Joint commands for the next tick, :data:`qpdual.robot.icub.JOINT_NAMES` order.
 
     ``velocity`` (17,) rad/s; ``position`` (17,) rad: the position reference
-    :math:`q + \\dot q\\,\\Delta t`, always inside the joint limits.
+    :math:`q + \\dot q\\,\\Delta t`, always inside the joint limits shrunk by
+    ``config.position_limit_margin`` (or, for a joint that starts inside that margin, no
+    farther out than it was).
     """
 
     velocity: np.ndarray
@@ -212,21 +214,29 @@ class DualArmController:
             from qpdual.control.backends.placo_backend import PlacoBackend
 
             self.backend = PlacoBackend(self.config, axis_left, urdf=urdf)
-        from qpdual.control.backends.pinocchio_qp import braking_deceleration, icub_linear_constraints
+        from qpdual.control.backends.pinocchio_qp import (
+            braking_deceleration,
+            controller_joint_limits,
+            icub_linear_constraints,
+        )
 
         braking = braking_deceleration(self.config)
-        lower, upper = icub.joint_limits()
+        margin = self.config.position_limit_margin
+        self._true_lower, self._true_upper = icub.joint_limits()
+        lower, upper = controller_joint_limits(margin)
         self._limits = JointPositionLimits(lower, upper, braking=braking)
         velocity_limit = np.full(N_JOINTS, icub.VELOCITY_LIMIT)
         if self.config.lock_torso:
             velocity_limit[:3] = 1e-300  # locked: the box collapses to 0
         self._velocity_limits = VelocityLimits(velocity_limit)
-        self._linear = (icub_linear_constraints(slice(0, 17), braking)
+        self._linear = (icub_linear_constraints(slice(0, 17), braking, margin)
                         if self.config.linear_constraints else None)
         self._stacked = StackedLimits(self._limits, self._velocity_limits, self._linear,
                                       self.config.dt)
         self._bounds = np.empty((2, self._stacked.size))
         self._q_projected = np.empty(N_JOINTS)
+        self._position_lower = np.empty(N_JOINTS)
+        self._position_upper = np.empty(N_JOINTS)
         self._hand_velocities = np.zeros(12)
         self.references = HandReferences()
         self.reset()
@@ -399,7 +409,10 @@ class DualArmController:
         """Anti-jump, exact position/velocity limits, linear rows: never NaN, never a jump."""
         dt = self.config.dt
         limits = self._limits
-        q_projected = np.minimum(np.maximum(q, limits.lower), limits.upper, out=self._q_projected)
+        # Project into the true limits; the bounds use the shrunk ones with distances
+        # clamped at 0, so a joint inside the margin may stay or move back, not go out.
+        q_projected = np.minimum(np.maximum(q, self._true_lower), self._true_upper,
+                                 out=self._q_projected)
         bounds = getattr(self.backend, "full_bounds", None)
         if bounds is None or velocity is None or not self.config.linear_constraints:
             bounds = self._stacked.compute(q_projected, self._bounds)
@@ -419,6 +432,8 @@ class DualArmController:
         if self.config.lock_torso:
             velocity[:3] = 0.0
         position = q_projected + dt * velocity
-        np.minimum(np.maximum(position, limits.lower, out=position), limits.upper, out=position)
+        lower = np.minimum(limits.lower, q_projected, out=self._position_lower)
+        upper = np.maximum(limits.upper, q_projected, out=self._position_upper)
+        np.minimum(np.maximum(position, lower, out=position), upper, out=position)
         self._previous_command = velocity
         return Command(velocity, position), limited

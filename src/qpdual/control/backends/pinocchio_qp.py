@@ -27,9 +27,22 @@ from qpdual.resources import icub_urdf
 from qpdual.robot import icub
 
 
-def icub_linear_constraints(active: slice, braking: float = np.inf) -> LinearJointConstraints:
-    """Both arms' additional constraints as rows over the controlled joints."""
+def controller_joint_limits(margin: float) -> tuple[np.ndarray, np.ndarray]:
+    """The position limits the controller plans with (rad, :data:`JOINT_NAMES` order): the
+    URDF/DH limits shrunk by ``margin`` rad on each side
+    (:attr:`ControllerConfig.position_limit_margin`)."""
+    lower, upper = icub.joint_limits()
+    if np.any(upper - lower <= 2.0 * margin):
+        raise ValueError(f"config.position_limit_margin: {margin} rad leaves an empty joint range")
+    return lower + margin, upper - margin
+
+
+def icub_linear_constraints(active: slice, braking: float = np.inf,
+                            margin: float = 0.0) -> LinearJointConstraints:
+    """Both arms' additional constraints as rows over the controlled joints; finite row
+    bounds are shrunk by ``margin`` (rad on the row value) as the joint limits are."""
     C, lower, upper = icub.additional_arm_constraints()
+    lower, upper = lower + margin, upper - margin  # inf stays inf
     n_rows = C.shape[0]
     matrix = np.zeros((2 * n_rows, 17))
     names = []
@@ -67,12 +80,18 @@ class PinocchioQPBackend:
         self.n = 14 if config.lock_torso else 17
         self.frame_ids = (self.model.getFrameId(icub.HAND_FRAMES["left"]),
                           self.model.getFrameId(icub.HAND_FRAMES["right"]))
-        lower, upper = icub.joint_limits()
+        # q is projected into the true limits; the bounds use the shrunk ones (their
+        # distances are clamped at 0, so a joint inside the margin may not go further out).
+        true_lower, true_upper = icub.joint_limits()
+        self._true_lower = true_lower[self.active].copy()
+        self._true_upper = true_upper[self.active].copy()
+        lower, upper = controller_joint_limits(config.position_limit_margin)
         braking = braking_deceleration(config)
         self.position_limits = JointPositionLimits(lower[self.active], upper[self.active],
                                                    braking=braking)
         self.velocity_limits = VelocityLimits(np.full(self.n, icub.VELOCITY_LIMIT))
-        self.linear = (icub_linear_constraints(self.active, braking)
+        self.linear = (icub_linear_constraints(self.active, braking,
+                                               config.position_limit_margin)
                        if config.linear_constraints else None)
         self.hand_tasks = tuple(
             FrameTask(icub.HAND_FRAMES[side], position_weight=config.hand_position_weight,
@@ -135,8 +154,8 @@ class PinocchioQPBackend:
         mode = closed_chain_mode or self.config.closed_chain
         self.set_references(references)
         left, right = self.states = self.compute_frames(q)
-        q_active = np.minimum(np.maximum(q[self.active], self.position_limits.lower),
-                              self.position_limits.upper, out=self._q_projected)
+        q_active = np.minimum(np.maximum(q[self.active], self._true_lower),
+                              self._true_upper, out=self._q_projected)
         build_qp(self.problem, q=q_active, dt=self.config.dt, left=left, right=right,
                  hand_tasks=self.hand_tasks, posture=self.posture, damping=self.damping,
                  position_limits=self.position_limits, velocity_limits=self.velocity_limits,

@@ -45,7 +45,12 @@ class PlacoBackend:
             raise ValueError("urdf: PlaCo's joint order differs from qpdual.robot.icub.JOINT_NAMES")
         self.offset = self.robot.get_joint_offset(names[0])  # floating base (7) first
         self.robot.set_velocity_limits(icub.VELOCITY_LIMIT)
-        lower, upper = self._lower, self._upper = icub.joint_limits()
+        from qpdual.control.backends.pinocchio_qp import controller_joint_limits
+
+        # PlaCo plans with the shrunk limits and starts from q projected into them; the
+        # controller's safety filter applies the velocity from the true q.
+        lower, upper = controller_joint_limits(config.position_limit_margin)
+        self._lower, self._upper = lower, upper
         for name, lo, hi in zip(names, lower, upper):
             self.robot.set_joint_limits(name, lo, hi)
         solver = self.solver = placo.KinematicsSolver(self.robot)
@@ -82,6 +87,7 @@ class PlacoBackend:
         solver.add_regularization_task(config.damping)
         if config.linear_constraints:
             C, lb, ub = icub.additional_arm_constraints()
+            lb, ub = lb + config.position_limit_margin, ub - config.position_limit_margin
             rows, bounds = [], []
             for start in (3, 10):
                 for row, lo, hi in zip(C, lb, ub):
