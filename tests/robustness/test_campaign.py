@@ -71,7 +71,7 @@ def test_wilson_interval_matches_the_closed_form():
     # 194/200, z = 1.96, by hand: (0.979604 -/+ 0.025519) / 1.019208
     low, high = wilson_interval(194, 200)
     assert low == pytest.approx(0.93611, abs=2e-5) and high == pytest.approx(0.98618, abs=2e-5)
-    assert wilson_interval(0, 10)[0] == 0.0 and wilson_interval(10, 10)[1] == 1.0
+    assert wilson_interval(0, 10)[0] == 0.0 and wilson_interval(10, 10)[1] == pytest.approx(1.0, abs=1e-12)
     assert all(math.isnan(v) for v in wilson_interval(0, 0))
 
 
