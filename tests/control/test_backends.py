@@ -9,7 +9,7 @@ from qpdual.control.skill_sources import MinimumJerkObjectTrajectory
 from qpdual.resources import icub_urdf
 from qpdual.robot import icub
 
-from conftest import PARCEL_CENTER
+from control_fixtures import PARCEL_CENTER
 
 DT = 1e-3
 

@@ -1,11 +1,12 @@
 """The embedding API as another stack would use it (no simulator)."""
 
 import numpy as np
+import pytest
 
 import qpdual.control as control
 from qpdual.robot import icub
 
-from conftest import PARCEL_CENTER, PARCEL_WIDTH
+from control_fixtures import PARCEL_CENTER, PARCEL_WIDTH
 
 
 def test_embedding_example_drives_the_controller_with_skills_and_sensors(grasp_configuration):
@@ -40,3 +41,54 @@ def test_locked_torso_never_moves_the_torso(grasp_configuration_torso_locked):
     np.testing.assert_array_equal(q[:3], grasp_configuration_torso_locked[:3])
     assert np.abs(dq[3:]).max() > 0.0 and status.ok
     assert len(icub.JOINT_NAMES) == 17
+
+
+class CountingPoseSkill:
+    """An absolute skill that reports a pose moving at 0.1 m/s along y and counts its calls."""
+
+    def __init__(self):
+        self.calls = 0
+
+    def object_motion(self, t, sensors):
+        self.calls += 1
+        return control.ObjectMotion(np.array([0.0, 0.1, 0.0, 0.0, 0.0, 0.0]),
+                                    PARCEL_CENTER + np.array([0.0, 0.1 * t, 0.0]), np.eye(3))
+
+
+def test_set_weights_skips_zero_weight_skills_and_reactivation_does_not_jump(grasp_configuration):
+    grasp = control.Grasp.palms_facing(PARCEL_CENTER, width=PARCEL_WIDTH)
+    mover = CountingPoseSkill()
+    squeeze_calls = []
+    squeeze = control.GraspMaintenance(lambda t, sensors: squeeze_calls.append(t) or 0.0)
+    controller = control.DualArmController(grasp=grasp, skills=[(mover, 1.0), (squeeze, 1.0)])
+    q, dq = grasp_configuration.copy(), np.zeros(17)
+    positions = []
+    for k in range(300):
+        if k == 100:
+            controller.set_weights(absolute=[0.0], relative=[0.0])
+        if k == 200:
+            controller.set_weights(absolute=[1.0], relative=[1.0])
+        command, status = controller.step(q, dq, {}, k * 1e-3)
+        q, dq = command.position, command.velocity
+        positions.append(controller.object_reference[0])
+    assert mover.calls == 200 and len(squeeze_calls) == 200  # not evaluated at weight 0
+    steps = np.linalg.norm(np.diff(positions, axis=0), axis=1)
+    # 0.1 mm per tick while active, frozen while off, and no jump when it comes back
+    # (the first pose after re-activation only re-anchors: one tick without motion).
+    np.testing.assert_allclose(steps[:99], 1e-4, rtol=1e-9)
+    np.testing.assert_array_equal(steps[99:200], 0.0)
+    np.testing.assert_allclose(steps[200:], 1e-4, rtol=1e-9)
+    assert controller.absolute[0] == (mover, 1.0) and controller.relative[0] == (squeeze, 1.0)
+
+
+def test_set_weights_rejects_wrong_lengths_and_non_finite_weights():
+    grasp = control.Grasp.palms_facing(PARCEL_CENTER, width=PARCEL_WIDTH)
+    controller = control.DualArmController(grasp=grasp, skills=[(CountingPoseSkill(), 1.0)])
+    with pytest.raises(ValueError, match=r"absolute: expected 1 weights"):
+        controller.set_weights(absolute=[1.0, 0.0])
+    with pytest.raises(ValueError, match=r"absolute\[0\]: weight must be finite"):
+        controller.set_weights(absolute=[np.nan])
+    with pytest.raises(ValueError, match=r"relative: expected 0 weights"):
+        controller.set_weights(relative=[1.0])
+    controller.set_weights(absolute=(0.5,))
+    assert controller.absolute[0][1] == 0.5

@@ -8,7 +8,7 @@ from qpdual.control.controller import DualArmController, Grasp, StatusCode
 from qpdual.control.skill_sources import MinimumJerkObjectTrajectory, ObjectMotion
 from qpdual.robot import icub
 
-from conftest import PARCEL_CENTER, PARCEL_WIDTH
+from control_fixtures import PARCEL_CENTER, PARCEL_WIDTH
 
 DT = 1e-3
 

@@ -265,6 +265,35 @@ class DualArmController:
         """Unit grasp axis (left to right contact) in root axes, at the reference pose."""
         return self._object_rotation @ self._axis_object
 
+    def set_weights(self, absolute: Sequence[float] | None = None,
+                    relative: Sequence[float] | None = None) -> None:
+        """Set the eq:merge weights: :math:`w_j` of the absolute skills and :math:`w_k` of
+        the relative skills, one per skill in the order the library gave them (``None``
+        keeps that group's weights). Dimensionless, finite; e.g. per task phase.
+
+        A skill of weight exactly 0 is not evaluated (it contributes nothing to eq:merge).
+        When its weight becomes non-zero again, its first pose only re-anchors the
+        position-difference integration of the object reference (no jump); a stateful
+        skill that advances on its own clock (a DMP) sees the time elapsed since its
+        previous call then. Raises ``ValueError`` naming the argument on a wrong length or
+        a non-finite weight.
+        """
+        for name, group, weights in (("absolute", self.absolute, absolute),
+                                     ("relative", self.relative, relative)):
+            if weights is None:
+                continue
+            try:
+                values = [float(w) for w in weights]
+            except (TypeError, ValueError):
+                raise ValueError(f"{name}: expected a sequence of floats, got {weights!r}") from None
+            if len(values) != len(group):
+                raise ValueError(f"{name}: expected {len(group)} weights (one per {name} skill), "
+                                 f"got {len(values)}")
+            for index, value in enumerate(values):
+                if not math.isfinite(value):
+                    raise ValueError(f"{name}[{index}]: weight must be finite, got {value!r}")
+            group[:] = [(skill, value) for (skill, _), value in zip(group, values)]
+
     # -- one tick ------------------------------------------------------------------------
     def step(self, q, dq, sensors: Mapping[str, Any] | None = None,
              t: float = 0.0) -> tuple[Command, ControlStatus]:
@@ -334,6 +363,9 @@ class DualArmController:
         ok = True
         velocities, weights = [], []
         for index, (skill, weight) in enumerate(self.absolute):
+            if weight == 0.0:  # not evaluated; re-anchored when it comes back
+                self._previous_poses[index] = None
+                continue
             motion = skill.object_motion(t, sensors)
             velocity = motion.velocity
             if (type(velocity) is not np.ndarray or velocity.shape != (6,)
@@ -360,6 +392,7 @@ class DualArmController:
                         increment = pin.exp3(weight * pin.log3(increment))
                     R_o = increment @ R_o
             elif not first:
+                self._previous_poses[index] = None  # a pose later re-anchors, no jump
                 self._object_position += weight * dt * velocity[:3]
                 if velocity[3:].any():
                     R_o = pin.exp3(weight * dt * velocity[3:]) @ R_o
@@ -368,6 +401,8 @@ class DualArmController:
 
         relative_velocities, relative_weights = [], []
         for skill, weight in self.relative:
+            if weight == 0.0:
+                continue
             if isinstance(skill, GraspMaintenance):
                 skill.grasp_axis = axis
             velocity = np.asarray(skill.hand_velocities(t, sensors), dtype=float)

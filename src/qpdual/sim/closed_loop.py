@@ -194,11 +194,8 @@ class ClosedLoop:
 
     # ------------------------------------------------------------------ helpers
     def _set_weights(self, transport: float, avoidance: float, retreat: float, grasp: float, scripted: float) -> None:
-        c = self.controller
-        c.absolute[0] = (self.transport, transport)
-        c.absolute[1] = (self.retreat, retreat)
-        c.relative[0] = (self.grasp_skill, grasp)
-        c.relative[1] = (self.scripted, scripted)
+        # skills in the order given to the controller: (transport, retreat), (grasp, scripted)
+        self.controller.set_weights(absolute=(transport, retreat), relative=(grasp, scripted))
         self.transport.avoidance_weight = avoidance
 
     def _enter_phase(self, name: str, t: float) -> None:
