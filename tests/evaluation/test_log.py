@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from conftest import DT, F_D, PHASE_DURATIONS, make_log
+from runlog_fixtures import DT, F_D, PHASE_DURATIONS, make_log
 from qpdual.evaluation.log import (
     FORMAT_VERSION,
     PHASES,

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from conftest import DT, F_D, GOAL, PHASE_DURATIONS, make_log, planned_path, transport_window
+from runlog_fixtures import DT, F_D, GOAL, PHASE_DURATIONS, make_log, planned_path, transport_window
 from qpdual.evaluation.log import EvaluationError
 from qpdual.evaluation.metrics import Thresholds, compute_metrics, read_metrics_json, tick_durations, write_metrics_json
 from qpdual.evaluation.similarity import Trajectory

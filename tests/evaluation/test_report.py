@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from conftest import DT, F_D, GOAL, SKILLS, make_log
+from runlog_fixtures import DT, F_D, GOAL, SKILLS, make_log
 from qpdual.evaluation.log import EvaluationError, RunLog
 from qpdual.evaluation.metrics import compute_metrics, read_metrics_json
 from qpdual.evaluation.report import reteach_advice, summary_table, write_report

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from qpdual.dual_arm.rollout import DMPObjectSkill
+from qpdual.files import atomic_write_text
 
 COLOURS = {"demonstration": "tab:red", "new_goal": "tab:blue", "new_goal_obstacle": "black"}
 
@@ -125,7 +126,5 @@ def write_rollouts(rollouts: list[ObjectRollout], folder: str | os.PathLike[str]
                     "goal": r.goal.tolist(), "final_error_m": float(np.linalg.norm(r.position[-1] - r.goal)),
                     "min_clearance_to_obstacle_centre_m": r.min_clearance} for r in rollouts}
     target = folder / "rollouts.json"
-    tmp = target.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(doc), encoding="utf-8")
-    tmp.replace(target)
+    atomic_write_text(target, json.dumps(doc))
     return {"figure": figure, "data": target}

@@ -47,6 +47,7 @@ that fields that must be finite are; errors name the file, the field and the exp
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import os
@@ -55,6 +56,9 @@ from pathlib import Path
 from typing import Any, Literal, Sequence
 
 import numpy as np
+
+from qpdual.errors import InputError
+from qpdual.files import atomic_write_bytes, atomic_write_text
 
 FORMAT_NAME = "qpdual-runlog"
 FORMAT_VERSION = 1
@@ -70,7 +74,7 @@ SKILL_ROLES: tuple[str, ...] = ("task_dynamics", "obstacle_avoidance", "grasp_ma
 ObstacleEventKind = Literal["appear", "move", "vanish"]
 
 
-class EvaluationError(ValueError):
+class EvaluationError(InputError):
     """Unusable evaluation input: names the source (file or argument), field and expectation.
 
     Attributes
@@ -84,16 +88,6 @@ class EvaluationError(ValueError):
     found : str or None
         What was found instead.
     """
-
-    def __init__(self, source: str, field: str, expected: str, found: str | None = None) -> None:
-        self.source = source
-        self.field = field
-        self.expected = expected
-        self.found = found
-        message = f"{source}: field '{field}': expected {expected}"
-        if found is not None:
-            message += f"; found {found}"
-        super().__init__(message)
 
 
 # --------------------------------------------------------------------------- metadata
@@ -643,9 +637,9 @@ class RunLog:
         npz_path.parent.mkdir(parents=True, exist_ok=True)
         arrays = {name: arr[: self.size] for name, arr in self._arrays.items()}
         arrays["format_version"] = np.array(FORMAT_VERSION, dtype=np.int64)
-        tmp = npz_path.with_name(npz_path.name + ".tmp.npz")
-        np.savez_compressed(tmp, **arrays)
-        os.replace(tmp, npz_path)
+        buffer = io.BytesIO()
+        np.savez_compressed(buffer, **arrays)
+        atomic_write_bytes(npz_path, buffer.getvalue())
         doc = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "size": self.size,
                "phases": list(PHASES), "metadata": self.metadata.to_json()}
         _atomic_write_text(json_path, json.dumps(doc, indent=2, allow_nan=False) + "\n")
@@ -704,12 +698,5 @@ class RunLog:
         return log
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to a temporary file next to ``path``, then rename it over ``path``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "w", encoding="utf-8") as stream:
-        stream.write(text)
-        stream.flush()
-        os.fsync(stream.fileno())
-    os.replace(tmp, path)
+#: The name metrics.py imports.
+_atomic_write_text = atomic_write_text

@@ -55,6 +55,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from qpdual.errors import InputError
 from qpdual.resources import tasks_dir
 from qpdual.sim.scene import ParcelSpec, PhysicsSpec, TableSpec
 
@@ -76,18 +77,15 @@ _TOP_LEVEL = {
 }
 
 
-class TaskError(ValueError):
+class TaskError(InputError):
     """A task file (or dict) is unusable; names the ``source``, the ``field``, what was expected."""
 
     def __init__(self, source: str, field: str, expected: str, got: Any = None, *, show_got: bool = True) -> None:
-        self.source = source
-        self.field = field
-        self.expected = expected
         self.got = got
-        message = f"{source}: field '{field}': expected {expected}"
-        if show_got:
-            message += f", got {_short(got)}"
-        super().__init__(message)
+        super().__init__(source, field, expected)
+        if show_got:  # the task files' wording: "..., got <value>"
+            self.found = _short(got)
+            self.args = (f"{self.args[0]}, got {self.found}",)
 
 
 def _short(value: Any) -> str:

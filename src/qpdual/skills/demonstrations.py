@@ -42,6 +42,8 @@ from typing import Any
 
 import numpy as np
 
+from qpdual.errors import InputError
+
 FORMAT_NAME = "qpdual-demonstration"
 FORMAT_VERSION = 1
 
@@ -52,7 +54,7 @@ _QUATERNION_COLUMNS = ("qw", "qx", "qy", "qz")
 _XYZ = ("x", "y", "z")
 
 
-class DemonstrationError(ValueError):
+class DemonstrationError(InputError):
     """A demonstration (or an argument standing for one) is unusable.
 
     Attributes
@@ -64,16 +66,6 @@ class DemonstrationError(ValueError):
     expected : str
         What was expected instead.
     """
-
-    def __init__(self, source: str, field: str, expected: str, found: str | None = None) -> None:
-        self.source = source
-        self.field = field
-        self.expected = expected
-        self.found = found
-        message = f"{source}: field '{field}': expected {expected}"
-        if found is not None:
-            message += f"; found {found}"
-        super().__init__(message)
 
 
 @dataclass
@@ -360,7 +352,7 @@ def save_demonstration(path: str | os.PathLike[str], demo: Demonstration, *, dec
 
     ``decimals`` sets the number of decimals of CSV cells (1 µm at the default for metres).
     """
-    from qpdual.skills.library import atomic_write_bytes
+    from qpdual.files import atomic_write_bytes
 
     p = Path(path)
     meta = {"format": FORMAT_NAME, "version": FORMAT_VERSION}

@@ -33,12 +33,12 @@ import io
 import json
 import os
 import re
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from qpdual.files import atomic_write_bytes  # noqa: F401 (also part of this module's API)
 from qpdual.skills.dmp import DMP, DMPParameters
 from qpdual.skills.grasp_maintenance import DistanceGraspSkill, ForceGraspSkill
 from qpdual.skills.obstacle_avoidance import ObstacleAvoidance
@@ -58,25 +58,6 @@ _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_\-]{0,63}$")
 
 class LibraryError(ValueError):
     """A library folder or skill file is unusable (names the file, the field and what was expected)."""
-
-
-def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (temporary file in the same folder, fsync, rename)."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600; library files are ordinary data
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
 
 
 def skill_kind(skill: Any) -> str:
