@@ -8,6 +8,7 @@
                                                     obstacle, write the report (all three)
     qpdual reteach NAME DEMO --library DIR          replace one skill (evaluation)
     qpdual reachability --width 0.24                map where a parcel can be held
+    qpdual teach DEMO.csv                           drag the hand in the viewer, record it
     qpdual campaign TASK.yaml --scenes N --seed S   randomized scenes in parallel, summarized
 
 Errors in files or arguments exit with status 2 and a message naming the file, the field
@@ -139,13 +140,16 @@ def _cmd_reteach(args: argparse.Namespace) -> int:
     return 0
 
 
-def _grid(text: str, name: str) -> list[float]:
+def _grid(text: str, name: str) -> list[float] | None:
+    """``START:STOP:STEP`` (m) as a list, or ``None`` after saying what is wrong."""
     try:
         start, stop, step = (float(v) for v in text.split(":"))
     except ValueError:
-        raise SystemExit(f"qpdual reachability: error: {name}: expected START:STOP:STEP in m, got {text!r}")
-    if step <= 0 or stop < start:
-        raise SystemExit(f"qpdual reachability: error: {name}: expected STOP >= START and STEP > 0, got {text!r}")
+        print(f"qpdual reachability: error: {name}: expected START:STOP:STEP in m, got {text!r}", file=sys.stderr)
+        return None
+    if not (step > 0 and stop >= start):
+        print(f"qpdual reachability: error: {name}: expected STOP >= START and STEP > 0, got {text!r}", file=sys.stderr)
+        return None
     import numpy as np
 
     return list(np.arange(start, stop + step / 2, step))
@@ -158,6 +162,8 @@ def _cmd_reachability(args: argparse.Namespace) -> int:
         print(f"qpdual reachability: error: --width: expected a parcel width > 0 m, got {args.width}", file=sys.stderr)
         return 2
     ys, zs = _grid(args.y, "--y"), _grid(args.z, "--z")
+    if ys is None or zs is None:
+        return 2
     print(f"mapping {len(ys) * len(zs)} parcel positions ...", file=sys.stderr)
     m = reachability_map(args.width, args.x, ys, zs, lock_torso=args.lock_torso)
     path = plot_map(m, args.out)
@@ -197,6 +203,21 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     print(f"per-scene table: {result.files['scenes']}; summary: {result.files['summary_json']}")
     summary = result.summary
     return 0 if summary["crashes"] == 0 and summary["nan_commands"] == 0 else 1
+
+
+def _cmd_teach(args: argparse.Namespace) -> int:
+    from qpdual.sim.scene import ParcelSpec, Scene
+    from qpdual.sim.teaching import teach_in_viewer
+
+    if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
+        print("qpdual teach: error: the MuJoCo viewer needs a display (DISPLAY is not set); "
+              "headless teaching is the qpdual.sim.teaching.KinestheticTeaching API", file=sys.stderr)
+        return 2
+    scene = Scene(parcel=ParcelSpec() if args.frame in ("object", "parcel") else None, gravity_compensation=True)
+    demo = teach_in_viewer(scene, args.out, frame=args.frame, rate=args.rate, duration=args.duration)
+    print(f"recorded {len(demo.t)} samples ({demo.t[-1]:.1f} s) of the {args.frame} into {args.out}; "
+          f"teach it with: qpdual learn dmp {args.out} --library {DEFAULT_LIBRARY} --name NAME")
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -262,6 +283,14 @@ def build_parser() -> argparse.ArgumentParser:
     campaign.add_argument("--out", type=Path, help="output folder (default reports/campaign_<task>_seed<S>)")
     campaign.add_argument("--quiet", action="store_true", help="no per-scene progress")
     campaign.set_defaults(func=_cmd_campaign)
+
+    teach = sub.add_parser("teach", help="kinesthetic teaching: drag the hand in the MuJoCo viewer, record a demonstration")
+    teach.add_argument("out", type=Path, help="demonstration file to write (.csv or .npz)")
+    teach.add_argument("--frame", choices=("right_hand", "left_hand", "object", "parcel"), default="right_hand",
+                       help="what to record (default: the right hand)")
+    teach.add_argument("--rate", type=float, default=100.0, help="recording rate [Hz]")
+    teach.add_argument("--duration", type=float, help="stop after this many seconds (default: when the viewer closes)")
+    teach.set_defaults(func=_cmd_teach)
 
     __import__("qpdual.skills.cli", fromlist=["add_learn_parser"]).add_learn_parser(sub)
     return parser

@@ -1,0 +1,63 @@
+"""The qpdual command line: demo, run, reteach, teach, as a newcomer types them."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from qpdual.cli import main
+from qpdual.skills.make_bundled_demos import bundled_demonstration
+
+
+def test_demo_learns_runs_and_reports_in_one_command(tmp_path, capsys):
+    code = main(["demo", "--library", str(tmp_path / "skills"), "--out", str(tmp_path / "report")])
+    out = capsys.readouterr()
+    assert code == 0, out.err
+    assert "qpdual run 'pick_and_place_obstacle' (seed 0): SUCCESS" in out.out
+    assert "report:" in out.out and "x real time" in out.out
+    metrics = json.loads((tmp_path / "report" / "metrics.json").read_text())
+    assert metrics["success"] is True and metrics["metrics"]["dropped"]["value"] is False
+    for png in ("paths_3d.png", "force.png", "clearance.png", "chain_error.png"):
+        assert (tmp_path / "report" / png).stat().st_size > 10_000
+    assert "1/3 learning" in out.err and "2/3 roll-out" in out.err and "3/3 evaluation" in out.err
+
+
+def test_run_a_bad_task_file_exits_2_naming_the_file_and_field(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: x\nkind: pick_and_fly\n")
+    assert main(["run", str(bad), "--library", str(tmp_path / "skills"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert str(bad) in err and "kind" in err
+    assert not (tmp_path / "skills").exists()  # nothing learned, nothing written
+
+
+def test_reteach_replaces_that_skill_alone(tmp_path, capsys):
+    library = tmp_path / "skills"
+    hold = str(bundled_demonstration("grasp_hold.csv"))
+    for name, kind, demo in (("pick_and_place", "dmp", "pick_and_place.csv"), ("hold", "force_grasp", "grasp_hold.csv")):
+        assert main(["learn", kind, str(bundled_demonstration(demo)), "--library", str(library), "--name", name]) == 0
+    before = {p.name: p.read_bytes() for p in library.iterdir()}
+    assert main(["reteach", "hold", hold, "--library", str(library), "--gain", "0.004"]) == 0
+    after = {p.name: p.read_bytes() for p in library.iterdir()}
+    changed = {name for name in before if before[name] != after.get(name)}
+    assert changed and all(name.startswith("hold.") for name in changed)
+    assert "retaught force_grasp skill 'hold'" in capsys.readouterr().out
+    # a skill that is not there: a clear error, nothing written
+    assert main(["reteach", "nope", hold, "--library", str(library)]) == 2
+    assert {p.name for p in library.iterdir()} == set(after)
+
+
+def test_teach_without_a_display_says_so(tmp_path, capsys, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert main(["teach", str(tmp_path / "demo.csv")]) == 2
+    assert "display" in capsys.readouterr().err
+    assert not (tmp_path / "demo.csv").exists()
+
+
+@pytest.mark.parametrize("args, message", [(["--width", "-1"], "--width"), (["--y", "0:1"], "--y"),
+                                           (["--z", "1:0:0.1"], "--z")])
+def test_reachability_rejects_bad_arguments(args, message, capsys):
+    assert main(["reachability", *args]) == 2
+    assert message in capsys.readouterr().err
