@@ -113,3 +113,28 @@ def test_run_task_writes_the_report_folder(library, tmp_path):
     # without an obstacle the similarity to the demonstration is judged, and it is close
     similarity = outcome.metrics["similarity_kl"]
     assert similarity.passed is True
+
+
+def test_an_obstacle_that_appears_moves_and_vanishes_mid_transport_is_avoided(library):
+    import dataclasses
+
+    from qpdual.sim.tasks import ObstacleEvent
+
+    task = load_task("pick_and_place_obstacle")
+    ball = task.obstacles[0]
+    events = (
+        ObstacleEvent(t=1.8, action="appear", position=(-0.39, -0.05, -0.02)),
+        ObstacleEvent(t=2.2, action="move", velocity=(0.0, 0.1, 0.0)),  # drifts along the path
+        ObstacleEvent(t=3.2, action="vanish"),
+    )
+    task = dataclasses.replace(task, obstacles=(dataclasses.replace(ball, events=events),))
+    loop = ClosedLoop(task, load_skills(task, library), RunOptions())
+    result = loop.run()
+    metrics = compute_metrics(result.log)
+    kinds = [e.kind for e in result.log.metadata.obstacle_events]
+    assert kinds[0] == "appear" and "move" in kinds and kinds[-1] == "vanish"
+    assert_issue_targets(task, result, metrics)
+    # while it moved, it was tracked: the log's clearance is finite from appear to vanish
+    t = result.log.t
+    assert np.isfinite(result.log.clearance[(t >= 1.8) & (t < 3.2)]).all()
+    assert np.isinf(result.log.clearance[t >= 3.25]).all()
