@@ -222,7 +222,9 @@ def run_scene(config: CampaignConfig, index: int, seed: int) -> dict[str, Any]:
     """Sample and run the scene of ``seed``; a row of ``scenes.csv`` plus ``tick_times``.
 
     An exception inside the closed loop is caught and reported in ``error`` (a crash),
-    never raised: one bad scene does not end a campaign.
+    never raised: one bad scene does not end a campaign. A start the closed loop refuses
+    before moving (``UnreachableStart``: no pre-grasp posture) is a safe stop
+    ``unreachable_start`` in phase ``setup``, not a crash.
     """
     from qpdual.evaluation import compute_metrics
     from qpdual.sim.closed_loop import ClosedLoop, RunOptions
@@ -249,6 +251,17 @@ def run_scene(config: CampaignConfig, index: int, seed: int) -> dict[str, Any]:
         result = loop.run()
         log = result.log
         metrics = compute_metrics(log)
+    except ValueError as exc:
+        if type(exc).__name__ != "UnreachableStart":
+            raise_crash = exc
+        else:  # the closed loop refused the scene before moving: reported, not a crash
+            row.update(error="", success=False, handled=not scene.feasible, safe_stop="unreachable_start",
+                       safe_stop_phase="setup", safe_stop_t=0.0, refused=str(exc)[:300],
+                       wall_s=time.perf_counter() - start, nan_command=False, tick_times=[])
+            return row
+        row.update(error=f"{type(raise_crash).__name__}: {raise_crash}"[:300], success=False, handled=False,
+                   wall_s=time.perf_counter() - start, nan_command=nan_ticks[0] > 0, tick_times=[])
+        return row
     except Exception as exc:  # noqa: BLE001 - reported per scene as a crash
         row.update(error=f"{type(exc).__name__}: {exc}"[:300], success=False, handled=False,
                    wall_s=time.perf_counter() - start, nan_command=nan_ticks[0] > 0, tick_times=[])
@@ -474,7 +487,7 @@ def summarize(rows: Sequence[dict[str, Any]], base: Task | None = None, *, contr
     feasible = [r for r in rows if r["feasible"]]
     infeasible = [r for r in rows if not r["feasible"]]
     crashed = [r for r in rows if r.get("error")]
-    ran = [r for r in rows if not r.get("error")]
+    ran = [r for r in rows if not r.get("error") and "joint_margin_min_rad" in r]  # ran closed loop
     ok = sum(bool(r["success"]) for r in feasible)
     low, high = wilson_interval(ok, len(feasible))
     ticks = np.concatenate([np.asarray(r["tick_times"], dtype=float) for r in rows if r.get("tick_times")]
