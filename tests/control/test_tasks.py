@@ -134,3 +134,63 @@ def test_stacked_limits_give_the_same_bounds_as_the_separate_limit_constraints()
         np.testing.assert_allclose(out[:, :17], box, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(out[:, 17:], rows, rtol=1e-12, atol=1e-12)
         assert np.all(out[0] <= 0.0) and np.all(out[1] >= 0.0)  # dq = 0 always feasible
+
+
+def test_float_so3_log_jlog_exp_match_pinocchio_to_1e12():
+    from qpdual.control import so3
+
+    rng = np.random.default_rng(7)
+    for scale in (1e-7, 1e-3, 0.5, 3.0, np.pi - 1e-4):
+        for _ in range(50):
+            axis = rng.normal(size=3)
+            w = scale * axis / np.linalg.norm(axis)
+            R = pin.exp3(w)
+            log, jlog = so3.log3_jlog3(R.tolist())
+            np.testing.assert_allclose(log, pin.log3(R), atol=1e-12)
+            # pinocchio's own closed form loses ~1e-16 / theta^2 near theta = 1e-3
+            np.testing.assert_allclose(jlog, pin.Jlog3(R), atol=1e-10)
+            np.testing.assert_allclose(so3.exp3(w.tolist()), R, atol=1e-14)
+
+
+@pytest.mark.parametrize("options", [
+    dict(), dict(lock_torso=True), dict(closed_chain="off"),
+    dict(relative_task=True, closed_chain="off", linear_constraints=False)],
+    ids=["17dof_hard_chain", "14dof", "chain_off", "pink_mink_task_set"])
+def test_fused_qp_composition_equals_the_task_by_task_build(options):
+    from qpdual.control.config import ControllerConfig, HandReferences
+
+    backend = PinocchioQPBackend(ControllerConfig(**options), grasp_axis=np.array([0.0, 0.0, -1.0]))
+    rng = np.random.default_rng(3)
+    for q in random_configurations(11, 20):
+        (pL, RL), (pR, RR) = [(T.translation, T.rotation) for T in backend.hand_poses(q)]
+        refs = HandReferences(
+            left_position=pL + rng.normal(scale=0.01, size=3),
+            left_rotation=RL @ pin.exp3(rng.normal(scale=0.05, size=3)),
+            left_velocity=rng.normal(scale=0.05, size=6),
+            right_position=pR + rng.normal(scale=0.01, size=3),
+            right_rotation=RR @ pin.exp3(rng.normal(scale=0.05, size=3)),
+            right_velocity=rng.normal(scale=0.05, size=6))
+        refs.update_relative()
+        for mode in (None, "soft"):
+            problem = backend.problem
+            try:
+                backend.solve(q, refs, mode)
+            except Exception:
+                pass
+            fused = (problem.hessian.copy(), problem.gradient.copy(),
+                     problem.constraint_matrix.copy(), problem.bounds.copy())
+            errors = np.array(backend.tracking_errors())
+            try:
+                backend.solve_reference(q, refs, mode)
+            except Exception:
+                pass
+            for a, b in zip(fused, backend.reference_problem):
+                finite = np.isfinite(b)
+                np.testing.assert_array_equal(a[~finite], b[~finite])
+                np.testing.assert_allclose(a[finite], b[finite], rtol=1e-12, atol=1e-10)
+            backend.relative.update(*backend.states)
+            reference_errors = [np.linalg.norm(e) for e in (
+                backend.hand_tasks[0].error[:3], backend.hand_tasks[0].error[3:],
+                backend.hand_tasks[1].error[:3], backend.hand_tasks[1].error[3:],
+                backend.relative.error[:3], backend.relative.error[3:])]
+            np.testing.assert_allclose(errors, reference_errors, atol=1e-13)

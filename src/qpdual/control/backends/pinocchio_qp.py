@@ -8,6 +8,7 @@ limits hold exactly.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +23,7 @@ from qpdual.control.constraints import (
     VelocityLimits,
 )
 from qpdual.control.qp import QPProblem, build_qp, check_solver, solve_qp
+from qpdual.control import so3
 from qpdual.control.tasks import Damping, FrameState, FrameTask, PostureTask, RelativeFrameTask
 from qpdual.resources import icub_urdf
 from qpdual.robot import icub
@@ -35,6 +37,9 @@ def controller_joint_limits(margin: float) -> tuple[np.ndarray, np.ndarray]:
     if np.any(upper - lower <= 2.0 * margin):
         raise ValueError(f"config.position_limit_margin: {margin} rad leaves an empty joint range")
     return lower + margin, upper - margin
+
+
+_LWA = pin.LOCAL_WORLD_ALIGNED
 
 
 def icub_linear_constraints(active: slice, braking: float = np.inf,
@@ -120,8 +125,7 @@ class PinocchioQPBackend:
         self.full_bounds: np.ndarray | None = None
         self._velocity = np.zeros(17)
         self.states: tuple[FrameState, FrameState] | None = None
-        self._errors = np.zeros((3, 6))
-        self._errors_3 = self._errors.reshape(6, 3)
+        self._setup_fused()
 
     def compute_frames(self, q: np.ndarray) -> tuple[FrameState, FrameState]:
         """Both hands' poses and Jacobians at ``q`` (17,), from one kinematics pass."""
@@ -148,21 +152,189 @@ class PinocchioQPBackend:
         self.relative.target_rotation = references.relative_rotation
         self.relative.target_velocity = references.relative_velocity
 
+    # -- the fused composition ------------------------------------------------------------
+    def _setup_fused(self) -> None:
+        """Buffers of :meth:`compose`: every task row is a small block matrix ``B`` times
+        the stacked hand Jacobians :math:`J = [J_L; J_R]` (12 x n), so the rows of a tick
+        are one product :math:`B J`.
+
+        Row layout of ``self._rows`` (and ``self._rhs``): the iCub linear rows (constant),
+        the closed chain (6), the two hand tasks (12), the soft relative task (6, when
+        ``config.relative_task``), and :math:`\\sqrt{w_p + \\lambda}\\,I` (n, constant),
+        whose right-hand side carries the posture pull. Then
+        :math:`H = A^T A` and :math:`c = -A^T b` over the task rows :math:`A` are the QP of
+        :func:`~qpdual.control.qp.build_qp` (tested equal), and the closed chain and the
+        linear rows are already the DAQP constraint matrix.
+        """
+        config, n, problem = self.config, self.n, self.problem
+        m_lin = problem.n_linear
+        r = 6 if config.relative_task else 0
+        self._r = r
+        k_b = 18 + r  # rows of B
+        self._rows = np.zeros((m_lin + k_b + n, n))
+        self._rhs = np.zeros(m_lin + k_b + n)
+        if m_lin:
+            self._rows[:m_lin] = self.linear.matrix
+        diagonal = math.sqrt(self.posture.weight + self.damping.weight)
+        self._rows[m_lin + k_b:] = diagonal * np.eye(n)
+        self._posture_scale = -self.posture.weight * self.posture.gain / diagonal
+        problem.constraint_matrix = self._rows[:m_lin + 6]
+        self._task_hard = self._rows[m_lin + 6:]
+        self._task_soft = self._rows[m_lin:]
+        self._rhs_hard = self._rhs[m_lin + 6:]
+        self._rhs_soft = self._rhs[m_lin:]
+        self._rhs_posture = self._rhs[m_lin + k_b:]
+        self._product = self._rows[m_lin:m_lin + k_b]
+        B = self._B = np.zeros((k_b, 12))
+        wp, wo = self.hand_tasks[0].sqrt_weight[0, 0], self.hand_tasks[0].sqrt_weight[3, 0]
+        self._hand_weights = (float(wp), float(wo))
+        B[6:9, 0:3] = wp * np.eye(3)
+        B[12:15, 6:9] = wp * np.eye(3)
+        rwp, rwo = self.relative.sqrt_weight[0, 0], self.relative.sqrt_weight[3, 0]
+        self._relative_weights = (float(rwp), float(rwo))
+        # Flat indices of B's varying entries, in the order compose() lists them.
+        index = np.arange(B.size).reshape(B.shape)
+        blocks = [index[9:12, 3:6], index[15:18, 9:12],  # hands' rotation rows
+                  index[0:3, 0:3], index[0:3, 3:6], index[0:3, 6:9],  # closed chain
+                  index[3:6, 3:6], index[3:6, 9:12]]
+        if r:
+            blocks += [index[18:21, 0:3], index[18:21, 3:6], index[18:21, 6:9],
+                       index[21:24, 3:6], index[21:24, 9:12]]
+        self._B_index = np.concatenate([b.ravel() for b in blocks])
+        self._B_flat = B.reshape(-1)
+        self._jacobians = np.zeros((12, 17))
+        self._basis = self.closed_chain._basis.tolist()
+        self._rest = self.posture.rest
+        self._hand_gain = self.hand_tasks[0].gain
+        self._max_feedback = self.hand_tasks[0].max_feedback_speed
+        self._chain_gain = self.relative.gain
+        self._chain_scale = math.sqrt(config.closed_chain_weight)
+        self._posture_delta = np.zeros(n)
+        self._error_norms = (0.0,) * 6
+
+    def compose(self, q: np.ndarray, q_active: np.ndarray, references: HandReferences,
+                mode: str) -> None:
+        """Kinematics and the QP of this tick into ``self.problem`` (see :meth:`_setup_fused`).
+
+        3x3 algebra runs on Python floats (:mod:`qpdual.control.so3`); numpy only for the
+        kinematics, one :math:`B J` product, :math:`A^T A`, :math:`A^T b` and the bounds.
+        """
+        model, data = self.model, self.data
+        pin.computeJointJacobians(model, data, q)
+        fl, fr = self.frame_ids
+        TL = pin.updateFramePlacement(model, data, fl).homogeneous.tolist()
+        TR = pin.updateFramePlacement(model, data, fr).homogeneous.tolist()
+        np.concatenate((pin.getFrameJacobian(model, data, fl, _LWA),
+                        pin.getFrameJacobian(model, data, fr, _LWA)), out=self._jacobians)
+        RL = [TL[0][:3], TL[1][:3], TL[2][:3]]
+        RR = [TR[0][:3], TR[1][:3], TR[2][:3]]
+        pL = [TL[0][3], TL[1][3], TL[2][3]]
+        pR = [TR[0][3], TR[1][3], TR[2][3]]
+        wp, wo = self._hand_weights
+        gain, vmax = self._hand_gain, self._max_feedback
+        values = []
+        rhs = []
+        norms = []
+        for p, R, p_d, R_d, v_d in (
+                (pL, RL, references.left_position, references.left_rotation,
+                 references.left_velocity),
+                (pR, RR, references.right_position, references.right_rotation,
+                 references.right_velocity)):
+            p_d = p_d.tolist()
+            v_d = v_d.tolist()
+            E = so3.matmul_bt(R, R_d.tolist())
+            w, jlog = so3.log3_jlog3(E)
+            M = so3.matmul_bt(jlog, E)  # Jlog(E) E^T
+            for row in M:
+                values += (wo * row[0], wo * row[1], wo * row[2])
+            ex, ey, ez = p[0] - p_d[0], p[1] - p_d[1], p[2] - p_d[2]
+            norm = math.sqrt(ex * ex + ey * ey + ez * ez)
+            g = gain if gain * norm <= vmax else vmax / norm
+            wd = so3.matvec(jlog, v_d[3:])
+            # negated rhs: the gradient is then one product
+            rhs += (wp * (g * ex - v_d[0]), wp * (g * ey - v_d[1]), wp * (g * ez - v_d[2]),
+                    wo * (g * w[0] - wd[0]), wo * (g * w[1] - wd[1]), wo * (g * w[2] - wd[2]))
+            norms += (norm, math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]))
+        # Relative task (right hand in the left-hand frame) and the closed chain.
+        d = [pR[0] - pL[0], pR[1] - pL[1], pR[2] - pL[2]]
+        RaT = [[RL[0][0], RL[1][0], RL[2][0]], [RL[0][1], RL[1][1], RL[2][1]],
+               [RL[0][2], RL[1][2], RL[2][2]]]
+        target_p = references.relative_position.tolist()
+        target_v = references.relative_velocity.tolist()
+        E = so3.matmul_bt(so3.matmul(RaT, RR), references.relative_rotation.tolist())
+        w, jlog = so3.log3_jlog3(E)
+        local = so3.matvec(RaT, d)
+        ep = [local[0] - target_p[0], local[1] - target_p[1], local[2] - target_p[2]]
+        norms += (math.sqrt(ep[0] * ep[0] + ep[1] * ep[1] + ep[2] * ep[2]),
+                  math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]))
+        self._error_norms = tuple(norms)
+        cg = self._chain_gain
+        wd = so3.matvec(jlog, target_v[3:])
+        rate = [target_v[0] - cg * ep[0], target_v[1] - cg * ep[1], target_v[2] - cg * ep[2],
+                wd[0] - cg * w[0], wd[1] - cg * w[1], wd[2] - cg * w[2]]
+        # S(d) = [d]x ; position rows R_a^T [-I, [d]x, I, 0], rotation rows M [0, -I, 0, I]
+        dx, dy, dz = d
+        Sd = [[0.0, -dz, dy], [dz, 0.0, -dx], [-dy, dx, 0.0]]
+        Mr = so3.matmul(so3.matmul_bt(jlog, E), RaT)
+        P = so3.matmul(self._basis, RaT)
+        PS = so3.matmul(P, Sd)
+        chain_p = so3.matvec(self._basis, rate[:3])
+        for block in (P, PS, P):
+            for row in block:
+                values += row
+        values[18:27] = [-x for x in values[18:27]]  # the -P block
+        for row in Mr:
+            values += (-row[0], -row[1], -row[2])
+        for row in Mr:
+            values += row
+        if self._r:
+            rwp, rwo = self._relative_weights
+            RS = so3.matmul(RaT, Sd)
+            for block, scale in ((RaT, -rwp), (RS, rwp), (RaT, rwp), (Mr, -rwo), (Mr, rwo)):
+                for row in block:
+                    values += (scale * row[0], scale * row[1], scale * row[2])
+            rel_rhs = [-rwp * rate[0], -rwp * rate[1], -rwp * rate[2],
+                       -rwo * rate[3], -rwo * rate[4], -rwo * rate[5]]
+        else:
+            rel_rhs = []
+        self._B_flat[self._B_index] = values
+        chain_rhs = chain_p + rate[3:]
+        problem = self.problem
+        rows_rhs = self._rhs
+        m_lin = problem.n_linear
+        rows_rhs[m_lin:m_lin + 18 + self._r] = [-x for x in chain_rhs] + rhs + rel_rhs
+        J = self._jacobians if self.n == 17 else self._jacobians[:, self.active]
+        np.dot(self._B, J, out=self._product)
+        # posture: rhs of the diagonal rows, -(w_p K / sqrt(w_p + lambda)) (q - q_rest)
+        np.subtract(q_active, self._rest, out=self._posture_delta)
+        np.multiply(self._posture_delta, -self._posture_scale, out=self._rhs_posture)
+        if mode == "hard":
+            A, b = self._task_hard, self._rhs_hard
+            offset = problem.n + m_lin
+            problem.upper[offset:] = chain_rhs
+            problem.lower[offset:] = chain_rhs
+            problem.equality_active = True
+        else:
+            if mode == "soft":
+                scale = self._chain_scale
+                self._rows[m_lin:m_lin + 6] *= scale
+                rows_rhs[m_lin:m_lin + 6] *= scale
+                A, b = self._task_soft, self._rhs_soft
+            else:
+                A, b = self._task_hard, self._rhs_hard
+            problem.equality_active = False
+        np.dot(A.T, A, out=problem.hessian)
+        np.dot(b, A, out=problem.gradient)
+        self.stacked_limits.compute(q_active, problem.bounds[:, :self.stacked_limits.size])
+
     def solve(self, q: np.ndarray, references: HandReferences,
               closed_chain_mode: str | None = None) -> np.ndarray:
         """Joint velocities (17,) for this tick; raises :class:`~qpdual.control.qp.QPError`."""
         mode = closed_chain_mode or self.config.closed_chain
-        self.set_references(references)
-        left, right = self.states = self.compute_frames(q)
-        q_active = np.minimum(np.maximum(q[self.active], self._true_lower),
-                              self._true_upper, out=self._q_projected)
-        build_qp(self.problem, q=q_active, dt=self.config.dt, left=left, right=right,
-                 hand_tasks=self.hand_tasks, posture=self.posture, damping=self.damping,
-                 position_limits=self.position_limits, velocity_limits=self.velocity_limits,
-                 linear=self.linear, closed_chain=self.closed_chain, closed_chain_mode=mode,
-                 closed_chain_weight=self.config.closed_chain_weight,
-                 relative_task=self.relative if self.config.relative_task else None,
-                 stacked_limits=self.stacked_limits)
+        q_active = np.minimum(np.maximum(q[self.active] if self.n != 17 else q,
+                                         self._true_lower), self._true_upper,
+                              out=self._q_projected)
+        self.compose(q, q_active, references, mode)
         self.full_bounds = (self.problem.bounds[:, :self.stacked_limits.size]
                             if self.n == 17 else None)
         dq = solve_qp(self.problem, self.solver, direct=self.config.direct,
@@ -173,15 +345,39 @@ class PinocchioQPBackend:
         velocity[self.active] = dq
         return velocity
 
+    def solve_reference(self, q: np.ndarray, references: HandReferences,
+                        closed_chain_mode: str | None = None) -> np.ndarray:
+        """The same tick through the readable :func:`~qpdual.control.qp.build_qp` (task
+        objects, one per block); for tests and as the specification of :meth:`compose`."""
+        mode = closed_chain_mode or self.config.closed_chain
+        self.set_references(references)
+        left, right = self.states = self.compute_frames(q)
+        q_active = np.minimum(np.maximum(q[self.active], self._true_lower),
+                              self._true_upper, out=self._q_projected)
+        problem = self.problem
+        saved = problem.constraint_matrix
+        problem.constraint_matrix = np.array(saved)
+        try:
+            build_qp(problem, q=q_active, dt=self.config.dt, left=left, right=right,
+                     hand_tasks=self.hand_tasks, posture=self.posture, damping=self.damping,
+                     position_limits=self.position_limits, velocity_limits=self.velocity_limits,
+                     linear=self.linear, closed_chain=self.closed_chain, closed_chain_mode=mode,
+                     closed_chain_weight=self.config.closed_chain_weight,
+                     relative_task=self.relative if self.config.relative_task else None,
+                     stacked_limits=self.stacked_limits)
+            dq = solve_qp(problem, self.solver, direct=self.config.direct,
+                          settings=self.config.solver_settings, exact_limits=False)
+        finally:
+            self.reference_problem = (problem.hessian.copy(), problem.gradient.copy(),
+                                      problem.constraint_matrix.copy(), problem.bounds.copy())
+            problem.constraint_matrix = saved
+        velocity = np.zeros(17)
+        velocity[self.active] = dq
+        return velocity
+
     def tracking_errors(self) -> tuple[float, ...]:
         """Norms of this tick's errors: left (m, rad), right (m, rad), relative (m, rad)."""
-        if self.config.closed_chain == "off" and not self.config.relative_task:
-            self.relative.update(*self.states)
-        errors = self._errors
-        errors[0] = self.hand_tasks[0].error
-        errors[1] = self.hand_tasks[1].error
-        errors[2] = self.relative.error
-        return tuple(np.sqrt(np.einsum("ij,ij->i", self._errors_3, self._errors_3)).tolist())
+        return self._error_norms
 
     def hand_poses(self, q: np.ndarray) -> tuple[pin.SE3, pin.SE3]:
         """Forward kinematics of both hands at ``q`` (17,) (for tests and tools)."""
