@@ -30,7 +30,7 @@ bench: $(VENV)/.bench-installed
 	$(PY) benchmarks/bench_closed_loop.py
 
 soak: $(VENV)/.installed
-	$(PY) benchmarks/bench_long_run.py --minutes 30
+	$(PY) benchmarks/bench_long_run.py --minutes 30 --block 30 --no-heap
 
 models: $(VENV)/.installed
 	$(PY) robots/icub/generate.py

@@ -1,6 +1,6 @@
 """Long run: repeated pick-and-place for a given simulated duration (default 30 min).
 
-    python benchmarks/bench_long_run.py [--minutes 30] [--block 10] [--task pick_and_place] [--json out.json]
+    python benchmarks/bench_long_run.py [--minutes 30] [--block 10] [--task pick_and_place] [--json out.json] [--no-heap]
 
 Each run is the full task (approach .. retreat) on a fresh closed loop in the same
 process, with the same skill library. Per block of runs it prints the closed-chain error
@@ -48,7 +48,7 @@ def one_run(task, library):
 
 
 def long_run(minutes: float, block: int, task_name: str = "pick_and_place", library_folder: str | None = None,
-             out=sys.stdout) -> dict:
+             out=sys.stdout, heap: bool = True) -> dict:
     from qpdual.sim.runner import task_skill_names
     from qpdual.sim.tasks import load_task
     from qpdual.skills.bundled import ensure_library
@@ -57,7 +57,8 @@ def long_run(minutes: float, block: int, task_name: str = "pick_and_place", libr
     folder = library_folder or tempfile.mkdtemp(prefix="qpdual_long_run_")
     library = ensure_library(folder, task_skill_names(task))
     n_runs = max(1, int(np.ceil(minutes * 60.0 / task.duration)))
-    tracemalloc.start()
+    if heap:  # tracing every allocation slows the loop about 8x: optional for long runs
+        tracemalloc.start()
     runs, blocks = [], []
     print(f"long run: {n_runs} x {task.name} ({task.duration:.1f} s each, {n_runs * task.duration / 60:.1f} min "
           f"simulated), blocks of {block}", file=out)
@@ -67,7 +68,7 @@ def long_run(minutes: float, block: int, task_name: str = "pick_and_place", libr
     for i in range(n_runs):
         r = one_run(task, library)
         gc.collect()
-        r["heap_bytes"], r["heap_peak_bytes"] = tracemalloc.get_traced_memory()
+        r["heap_bytes"], r["heap_peak_bytes"] = tracemalloc.get_traced_memory() if heap else (0, 0)
         r["rss_bytes"] = rss_bytes()
         runs.append(r)
         if (i + 1) % block == 0 or i + 1 == n_runs:
@@ -85,7 +86,8 @@ def long_run(minutes: float, block: int, task_name: str = "pick_and_place", libr
                   f"{row['heap_bytes'] / 2**20:6.2f} MB {row['heap_peak_bytes'] / 2**20:7.2f} MB {row['rss_bytes'] / 2**20:6.0f} MB "
                   f"{1e3 * row['tick_median_s']:6.3f} ms {1e3 * row['tick_p99_s']:6.3f} ms {row['failures']:>6}",
                   file=out, flush=True)
-    tracemalloc.stop()
+    if heap:
+        tracemalloc.stop()
     hours = np.cumsum([x["sim_s"] for x in runs]) / 3600.0
     trends = {key: trend(hours, [x[key] for x in runs]) for key in
               ("chain_max_m", "chain_rms_m", "heap_bytes", "rss_bytes", "tick_median_s")}
@@ -110,10 +112,12 @@ def main(argv=None) -> int:
     parser.add_argument("--task", default="pick_and_place", help="task file or bundled task name")
     parser.add_argument("--library", help="skill library folder (default: a fresh temporary one)")
     parser.add_argument("--json", help="write the per-run and per-block figures here")
+    parser.add_argument("--no-heap", action="store_true",
+                        help="skip tracemalloc (RSS only; the loop runs at full speed)")
     args = parser.parse_args(argv)
     if not args.minutes > 0 or args.block < 1:
         parser.error("--minutes must be > 0 and --block >= 1")
-    result = long_run(args.minutes, args.block, args.task, args.library)
+    result = long_run(args.minutes, args.block, args.task, args.library, heap=not args.no_heap)
     if args.json:
         with open(args.json, "w", encoding="utf-8") as f:
             json.dump(result, f, indent=1, default=str)
