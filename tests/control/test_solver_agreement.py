@@ -68,7 +68,7 @@ def test_all_solvers_agree_to_1e6_on_500_random_feasible_problems(grasp_configur
             assert np.all(q_next >= lower[backend.active] - 1e-15)
             assert np.all(q_next <= upper[backend.active] + 1e-15)
             assert np.all(np.abs(dq) <= icub.VELOCITY_LIMIT)
-            rows = backend.linear.matrix @ dq
+            rows = backend.problem.linear_matrix @ dq  # iCub rows, then obstacle rows
             assert np.all(rows >= backend.problem.linear_lower - ROW_TOLERANCE)
             assert np.all(rows <= backend.problem.linear_upper + ROW_TOLERANCE)
     assert max(worst.values()) <= 1e-6, worst

@@ -57,6 +57,18 @@ class ControllerConfig:
     position_limit_margin: float = 0.0349
     #: Largest change of the velocity command per second (rad/s^2): the anti-jump filter.
     max_acceleration: float = 200.0
+    #: Keep the arms' links and the held parcel clear of the obstacles of
+    #: ``sensors["obstacles"]`` (velocity dampers, :class:`~qpdual.control.constraints.ObstacleClearance`;
+    #: backend "pinocchio" only).
+    obstacle_clearance: bool = True
+    #: Influence distance d_i (m): pairs farther apart add no row.
+    obstacle_influence_distance: float = 0.08
+    #: Safety distance d_s (m) the surfaces keep.
+    obstacle_safety_distance: float = 0.01
+    #: Damper xi (dimensionless): fraction of the clearance d - d_s closable per tick.
+    obstacle_damping: float = 0.1
+    #: Rows reserved for the closest obstacle-body pairs.
+    max_obstacle_rows: int = 8
     #: Hand errors above which the status reports TRACKING_DEGRADED (m, rad).
     tracking_tolerance: float = 5e-3
     tracking_tolerance_rotation: float = 0.05
@@ -70,11 +82,16 @@ class ControllerConfig:
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"config.{name}: expected a finite value > 0, got {value!r}")
 
+        for name in ("obstacle_influence_distance", "obstacle_damping", "max_obstacle_rows"):
+            positive(name, getattr(self, name))
+        if self.obstacle_safety_distance >= self.obstacle_influence_distance:
+            raise ValueError("config.obstacle_safety_distance: must be below "
+                             "config.obstacle_influence_distance")
         for name in ("dt", "hand_gain", "closed_chain_gain", "closed_chain_weight", "damping",
                      "max_acceleration", "brake_time", "hand_position_weight"):
             positive(name, getattr(self, name))
         for name in ("hand_orientation_weight", "posture_weight", "posture_gain",
-                     "position_limit_margin"):
+                     "position_limit_margin", "obstacle_safety_distance"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"config.{name}: expected a finite value >= 0, got {value!r}")

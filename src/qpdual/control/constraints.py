@@ -11,6 +11,8 @@ All velocities in rad/s, positions in rad, ``dt`` in s.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from qpdual.control.tasks import FrameState, RelativeFrameTask
@@ -232,3 +234,201 @@ class StackedLimits:
             np.minimum(F, self._stop, out=F)
         np.multiply(F, self.sign, out=out)
         return out
+
+
+class ObstacleClearance:
+    """Velocity dampers that keep the arms' links and the held parcel clear of obstacles.
+
+    Beyond the paper (issue 5, item 4); Faverjon & Tournassoud's velocity damper. For every
+    pair (obstacle sphere :math:`(s, r_o)`, robot body) closer than the influence distance
+    :math:`d_i`, with :math:`d` the distance between their surfaces, :math:`c` the body's
+    point closest to :math:`s` and :math:`n = (c - s)/\\|c - s\\|`:
+
+    .. math::
+
+        \\dot d = n^T J_c(q)\\,\\dot q \\;\\ge\\; \\min\\left(0,\\; -\\xi\\,\\frac{d - d_s}{\\Delta t}\\right),
+        \\qquad J_c = J_v + [c - o]_\\times^T J_\\omega
+
+    (:math:`J_v, J_\\omega` the ``LOCAL_WORLD_ALIGNED`` Jacobian of the body's joint frame at
+    :math:`o`; by the envelope theorem the closest point may be held fixed on the body).
+    :math:`\\xi` (dimensionless, per tick) is the fraction of the remaining clearance
+    :math:`d - d_s` the robot may close in one tick, so :math:`d` approaches :math:`d_s`
+    geometrically and never crosses it (to first order). The ``min(0, .)`` keeps
+    :math:`\\dot q = 0` feasible: a body already inside :math:`d_s` (an obstacle that
+    appeared there) may not get closer, it is not pushed out.
+
+    Bodies: the arm links' capsules, read from the URDF collision geometry (each cylinder
+    with its two cap spheres is one capsule; a lone sphere a zero-length capsule; the palm
+    pad box a capsule covering it), and the parcel, a box attached to the left hand
+    (:meth:`set_parcel`). Boxes as obstacles are bounded by their circumscribed sphere.
+    At most ``capacity`` rows (the closest pairs) per tick.
+    """
+
+    name = "obstacle_clearance"
+
+    def __init__(self, model, urdf: str, *, capacity: int, influence: float, safety: float,
+                 damping: float, left_hand_frame: int):
+        import pinocchio as pin
+
+        if not 0.0 <= safety < influence:
+            raise ValueError(f"obstacle distances: expected 0 <= d_s < d_i, got {safety}, {influence}")
+        self.capacity = int(capacity)
+        self.influence = float(influence)
+        self.safety = float(safety)
+        self.damping = float(damping)
+        self.left_hand_frame = left_hand_frame
+        geometry = pin.buildGeomFromUrdf(model, urdf, pin.GeometryType.COLLISION)
+        capsules = []  # (joint id, a (3,) and b (3,) in the joint frame, radius, name)
+        ends = {}
+        for obj in geometry.geometryObjects:
+            name = model.names[obj.parentJoint]
+            if not (name.startswith("l_") or name.startswith("r_")):
+                continue  # torso and chest barely move; the arms and hands do
+            shape, M = obj.geometry, obj.placement
+            kind = type(shape).__name__
+            if kind == "Cylinder":
+                axis = M.rotation[:, 2] * shape.halfLength
+                a, b = M.translation - axis, M.translation + axis
+                capsules.append((obj.parentJoint, a, b, float(shape.radius), obj.name))
+                ends.setdefault(obj.parentJoint, []).extend([a, b])
+            elif kind == "Box":
+                half = np.asarray(shape.halfSide, dtype=float)
+                long_axis = int(np.argmax(half))
+                others = [i for i in range(3) if i != long_axis]
+                radius = float(np.linalg.norm(half[others]))
+                axis = M.rotation[:, long_axis] * max(half[long_axis] - radius, 0.0)
+                capsules.append((obj.parentJoint, M.translation - axis, M.translation + axis,
+                                 radius, obj.name))
+        for obj in geometry.geometryObjects:
+            name = model.names[obj.parentJoint]
+            if type(obj.geometry).__name__ != "Sphere" or not (name[:2] in ("l_", "r_")):
+                continue
+            centre = obj.placement.translation
+            if any(np.linalg.norm(centre - e) < 1e-9 for e in ends.get(obj.parentJoint, [])):
+                continue  # a cylinder's cap
+            capsules.append((obj.parentJoint, centre, centre, float(obj.geometry.radius), obj.name))
+        self.capsules = [(j, a.tolist(), b.tolist(), r, n) for j, a, b, r, n in capsules]
+        self.joints = sorted({c[0] for c in capsules})
+        self.parcel_half: list[float] | None = None
+        self.parcel_in_hand = None
+        self.rows_used = 0
+        #: This tick's pairs within the influence distance: (distance m, body name), closest first.
+        self.pairs: list[tuple[float, str]] = []
+
+    def set_parcel(self, size, parcel_in_left_hand) -> None:
+        """The held parcel: ``size`` (3,) edge lengths (m), ``parcel_in_left_hand`` its 4x4
+        pose in the left-hand frame; ``size=None`` removes it."""
+        if size is None:
+            self.parcel_half = self.parcel_in_hand = None
+            return
+        size = np.asarray(size, dtype=float)
+        T = np.asarray(parcel_in_left_hand, dtype=float)
+        if size.shape != (3,) or not np.all(size > 0) or T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise ValueError("set_parcel: expected size (3,) > 0 m and a finite 4x4 pose")
+        self.parcel_half = (0.5 * size).tolist()
+        self.parcel_in_hand = T
+
+    @staticmethod
+    def segment_distance(a, b, s) -> tuple[float, list[float]]:
+        """Distance from ``s`` to the segment [a, b] and the closest point (floats)."""
+        ux, uy, uz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+        length2 = ux * ux + uy * uy + uz * uz
+        t = 0.0
+        if length2 > 0.0:
+            t = ((s[0] - a[0]) * ux + (s[1] - a[1]) * uy + (s[2] - a[2]) * uz) / length2
+            t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+        c = [a[0] + t * ux, a[1] + t * uy, a[2] + t * uz]
+        dx, dy, dz = c[0] - s[0], c[1] - s[1], c[2] - s[2]
+        return math.sqrt(dx * dx + dy * dy + dz * dz), c
+
+    def pairs_in_range(self, data, obstacles, hand_pose) -> list[tuple]:
+        """Every (distance, closest point c, obstacle centre s, joint id or -1 for the parcel,
+        joint origin o, body name) within the influence distance, closest first."""
+        found = []
+        placements = {}
+        for row in obstacles:
+            s = row[:3]
+            r_o = row[3]
+            for joint, a_local, b_local, radius, name in self.capsules:
+                M = placements.get(joint)
+                if M is None:
+                    oMi = data.oMi[joint]
+                    M = placements[joint] = (oMi.rotation.tolist(), oMi.translation.tolist())
+                R, o = M
+                a = [o[i] + R[i][0] * a_local[0] + R[i][1] * a_local[1] + R[i][2] * a_local[2]
+                     for i in range(3)]
+                b = [o[i] + R[i][0] * b_local[0] + R[i][1] * b_local[1] + R[i][2] * b_local[2]
+                     for i in range(3)]
+                distance, c = self.segment_distance(a, b, s)
+                d = distance - r_o - radius
+                if d < self.influence and distance > 0.0:
+                    found.append((d, c, s, joint, o, name, distance))
+            if self.parcel_half is not None:
+                T = hand_pose @ self.parcel_in_hand  # the parcel box in the root frame
+                R, centre = T[:3, :3], T[:3, 3]
+                half = np.asarray(self.parcel_half)
+                local = R.T @ (np.asarray(s) - centre)
+                clamped = np.clip(local, -half, half)
+                inside = bool(np.all(clamped == local))
+                if inside:  # centre inside the box: the nearest face, negative distance
+                    axis = int(np.argmin(half - np.abs(local)))
+                    clamped[axis] = half[axis] if local[axis] >= 0.0 else -half[axis]
+                c = (centre + R @ clamped).tolist()
+                distance = float(np.linalg.norm(np.asarray(c) - s))
+                # inside, n = (c - s)/|c - s| points out through the face: -distance is
+                # the signed distance and -n its gradient direction (distance < 0 flags it)
+                d = (-distance if inside else distance) - r_o
+                if d < self.influence and distance > 0.0:
+                    found.append((d, c, s, -1, hand_pose[:3, 3].tolist(), "parcel",
+                                  -distance if inside else distance))
+        found.sort(key=lambda pair: pair[0])
+        return found[: self.capacity]
+
+    def fill(self, model, data, obstacles, hand_pose: np.ndarray, dt: float,
+             rows: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+             columns: slice) -> int:
+        """Write this tick's rows (after ``computeJointJacobians`` at q); returns how many.
+        Unused rows become the harmless :math:`-\\infty \\le \\dot q_0 \\le \\infty`."""
+        import pinocchio as pin
+
+        pairs = self.pairs_in_range(data, obstacles, hand_pose) if len(obstacles) else []
+        self.pairs = [(p[0], p[5]) for p in pairs]
+        count = len(pairs)
+        jacobians = {}
+        for k, (d, c, s, joint, o, _, distance) in enumerate(pairs):
+            J = jacobians.get(joint)
+            if J is None:
+                J = jacobians[joint] = (
+                    pin.getFrameJacobian(model, data, self.left_hand_frame,
+                                         pin.LOCAL_WORLD_ALIGNED) if joint < 0 else
+                    pin.getJointJacobian(model, data, joint, pin.LOCAL_WORLD_ALIGNED))
+            inv = 1.0 / distance  # a negative distance (inside the parcel) flips n
+            n = [(c[0] - s[0]) * inv, (c[1] - s[1]) * inv, (c[2] - s[2]) * inv]
+            r = [c[0] - o[0], c[1] - o[1], c[2] - o[2]]
+            rxn = [r[1] * n[2] - r[2] * n[1], r[2] * n[0] - r[0] * n[2], r[0] * n[1] - r[1] * n[0]]
+            row = np.dot(n + rxn, J)  # n^T J_v + (r x n)^T J_w
+            rows[k] = row[columns]
+            lower[k] = min(0.0, -self.damping * (d - self.safety) / dt)
+            upper[k] = np.inf
+        if count < self.rows_used:  # clear the rows of the previous tick
+            rows[count:self.rows_used] = 0.0
+            rows[count:self.rows_used, 0] = 1.0
+            lower[count:self.rows_used] = -np.inf
+            upper[count:self.rows_used] = np.inf
+        self.rows_used = count
+        return count
+
+    def distance_jacobian(self, model, data, obstacle, hand_pose: np.ndarray,
+                          pair_index: int = 0) -> tuple[float, np.ndarray, str]:
+        """Distance (m), its gradient row :math:`n^T J_c` (nv,) and the body name of the
+        ``pair_index``-th closest pair with ``obstacle`` (4,) at the current kinematics
+        (after ``computeJointJacobians``); for tests and tools."""
+        import pinocchio as pin
+
+        pairs = self.pairs_in_range(data, np.asarray([obstacle], dtype=float), hand_pose)
+        d, c, s, joint, o, name, distance = pairs[pair_index]
+        J = (pin.getFrameJacobian(model, data, self.left_hand_frame, pin.LOCAL_WORLD_ALIGNED)
+             if joint < 0 else pin.getJointJacobian(model, data, joint, pin.LOCAL_WORLD_ALIGNED))
+        n = (np.asarray(c) - s) / distance
+        r = np.asarray(c) - np.asarray(o)
+        return d, n @ J[:3] + np.cross(r, n) @ J[3:], name

@@ -149,6 +149,40 @@ def _check_array(name: str, value, shape: tuple[int, ...], labels: Sequence[str]
     return array
 
 
+#: Sensor key of the obstacles the QP keeps the robot clear of: an (m, 4) array, each row
+#: ``[x, y, z, radius]`` (m, root_link) of a sphere (bound a box by its circumscribed
+#: sphere); an all-NaN row is an empty slot; an absent key or ``None``: no obstacle.
+OBSTACLES_KEY = "obstacles"
+
+
+def _obstacle_rows(value) -> np.ndarray | None:
+    """The finite rows of ``sensors["obstacles"]`` (validated by :func:`_check_sensors`)."""
+    if value is None:
+        return None
+    rows = np.asarray(value, dtype=float).reshape(-1, 4)
+    finite = ~np.isnan(rows[:, 0])
+    return rows if finite.all() else rows[finite]
+
+
+def _check_obstacles(value) -> None:
+    if value is None:
+        return
+    try:
+        rows = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"sensors[{OBSTACLES_KEY!r}]: expected an (m, 4) float array") from None
+    if rows.ndim != 2 or rows.shape[1] != 4:
+        raise ValueError(f"sensors[{OBSTACLES_KEY!r}]: expected shape (m, 4) rows [x, y, z, "
+                         f"radius], got {rows.shape}")
+    empty = np.isnan(rows).all(axis=1)
+    used = rows[~empty]
+    if not np.all(np.isfinite(used)):
+        raise ValueError(f"sensors[{OBSTACLES_KEY!r}]: a row is partly NaN or inf (a row is "
+                         "either all NaN, an empty slot, or finite)")
+    if np.any(used[:, 3] < 0):
+        raise ValueError(f"sensors[{OBSTACLES_KEY!r}]: negative radius")
+
+
 def _check_sensors(sensors: Mapping[str, Any] | None) -> Mapping[str, Any]:
     if not sensors:
         if sensors is None or isinstance(sensors, Mapping):
@@ -156,7 +190,9 @@ def _check_sensors(sensors: Mapping[str, Any] | None) -> Mapping[str, Any]:
     if not isinstance(sensors, Mapping):
         raise ValueError(f"sensors: expected a mapping name -> value, got {type(sensors).__name__}")
     for key, value in sensors.items():
-        if isinstance(value, (float, int, np.ndarray, np.floating, list, tuple)):
+        if key == OBSTACLES_KEY:
+            _check_obstacles(value)
+        elif isinstance(value, (float, int, np.ndarray, np.floating, list, tuple)):
             array = np.asarray(value, dtype=float)
             if not np.all(np.isfinite(array)):
                 raise ValueError(f"sensors[{key!r}]: contains NaN or inf: {value!r}")
@@ -265,6 +301,18 @@ class DualArmController:
         """Unit grasp axis (left to right contact) in root axes, at the reference pose."""
         return self._object_rotation @ self._axis_object
 
+    def set_parcel(self, size, parcel_in_left_hand=None) -> None:
+        """Declare the held parcel for obstacle clearance: a box of edge lengths ``size``
+        (3,) m whose centre pose in the left-hand frame is the 4x4 ``parcel_in_left_hand``
+        (default: the grasp's, the object frame seen from the left hand); ``size=None``
+        removes it. The box moves rigidly with the left hand (backend "pinocchio")."""
+        clearance = getattr(self.backend, "clearance", None)
+        if clearance is None:
+            return
+        if size is not None and parcel_in_left_hand is None:
+            parcel_in_left_hand = np.linalg.inv(self.grasp.left_in_object)
+        clearance.set_parcel(size, parcel_in_left_hand)
+
     def set_weights(self, absolute: Sequence[float] | None = None,
                     relative: Sequence[float] | None = None) -> None:
         """Set the eq:merge weights: :math:`w_j` of the absolute skills and :math:`w_k` of
@@ -308,6 +356,7 @@ class DualArmController:
         q = _check_array("q", q, (N_JOINTS,), icub.JOINT_NAMES)
         dq = _check_array("dq", dq, (N_JOINTS,), icub.JOINT_NAMES)
         sensors = _check_sensors(sensors)
+        obstacles = _obstacle_rows(sensors.get(OBSTACLES_KEY)) if sensors else None
         if not math.isfinite(t):
             raise ValueError(f"t: expected a finite time in s, got {t!r}")
         if self._t_prev is not None and t <= self._t_prev:
@@ -320,10 +369,11 @@ class DualArmController:
             culprits = ("skills",)
 
         try:
-            velocity = self.backend.solve(q, self.references)
+            velocity = self.backend.solve(q, self.references, obstacles=obstacles)
         except InfeasibleQPError as error:
             try:
-                velocity = self.backend.solve(q, self.references, closed_chain_mode="soft")
+                velocity = self.backend.solve(q, self.references, closed_chain_mode="soft",
+                                              obstacles=obstacles)
                 code = max(code, StatusCode.CLOSED_CHAIN_SOFTENED)
                 message = f"closed chain softened: {error}"
                 culprits = error.constraints or ("closed_chain",)
@@ -332,7 +382,8 @@ class DualArmController:
                 message, culprits = f"safe stop: {second}", ("qp",)
         except QPError as error:
             try:
-                velocity = self.backend.solve(q, self.references, closed_chain_mode="soft")
+                velocity = self.backend.solve(q, self.references, closed_chain_mode="soft",
+                                              obstacles=obstacles)
                 code = max(code, StatusCode.CLOSED_CHAIN_SOFTENED)
                 message, culprits = f"solver failed, closed chain softened: {error}", ("solver",)
             except QPError as second:
@@ -448,9 +499,12 @@ class DualArmController:
         # clamped at 0, so a joint inside the margin may stay or move back, not go out.
         q_projected = np.minimum(np.maximum(q, self._true_lower), self._true_upper,
                                  out=self._q_projected)
+        # The backend's bounds of this tick (box, iCub rows, obstacle rows) when it has them.
         bounds = getattr(self.backend, "full_bounds", None)
-        if bounds is None or velocity is None or not self.config.linear_constraints:
+        matrix = getattr(self.backend, "safety_rows", None)
+        if bounds is None or velocity is None or matrix is None:
             bounds = self._stacked.compute(q_projected, self._bounds)
+            matrix = self._linear.matrix if self._linear is not None else None
         previous = self._previous_command if self._previous_command is not None else dq
         if velocity is None:  # safe stop: brake smoothly
             velocity = previous * max(0.0, 1.0 - dt / self.config.brake_time)
@@ -458,10 +512,9 @@ class DualArmController:
         limited = bool(np.abs(velocity - previous).max() > step)
         if limited:
             velocity = np.minimum(np.maximum(velocity, previous - step), previous + step)
-        if self._linear is not None:
+        if matrix is not None and matrix.shape[0]:
             velocity = project_velocity(velocity, bounds[0, :N_JOINTS], bounds[1, :N_JOINTS],
-                                        self._linear.matrix, bounds[0, N_JOINTS:],
-                                        bounds[1, N_JOINTS:])
+                                        matrix, bounds[0, N_JOINTS:], bounds[1, N_JOINTS:])
         else:
             velocity = np.minimum(np.maximum(velocity, bounds[0]), bounds[1])
         if self.config.lock_torso:

@@ -128,6 +128,8 @@ class QPProblem:
     equality_active: bool = True
     soft_rows_used: int = 0
     row_names: list[str] = field(default_factory=list)
+    #: Named groups of the linear rows, for the infeasibility diagnosis.
+    linear_groups: list[tuple[str, slice]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         n, m_lin, m_eq = self.n, self.n_linear, self.n_equality
@@ -425,11 +427,15 @@ def diagnose_infeasibility(problem: QPProblem) -> tuple[str, ...]:
                                np.r_[np.zeros(n, np.int32), np.full(len(rhs), 5, np.int32)])
     if flag != 1:
         culprits.append("joint_position_limits/joint_velocity_limits")
-    if m_lin:
-        A = np.vstack([problem.linear_matrix, eq])
+    groups = problem.linear_groups or [("icub_linear_joint_constraints", slice(0, m_lin))]
+    for name, rows in (groups if m_lin else []):
+        C = problem.linear_matrix[rows]
+        A = np.vstack([C, eq])
+        k = C.shape[0]
         _, _, flag, _ = daqp.solve(
-            H, f, A, np.r_[big, problem.linear_upper, rhs], np.r_[-big, problem.linear_lower, rhs],
-            np.r_[np.zeros(n + m_lin, np.int32), np.full(len(rhs), 5, np.int32)])
+            H, f, A, np.r_[big, problem.linear_upper[rows], rhs],
+            np.r_[-big, problem.linear_lower[rows], rhs],
+            np.r_[np.zeros(n + k, np.int32), np.full(len(rhs), 5, np.int32)])
         if flag != 1:
-            culprits.append("icub_linear_joint_constraints")
+            culprits.append(name)
     return ("closed_chain",) + tuple(culprits or ["all limits together"])

@@ -25,37 +25,54 @@ _NEAR_PI = 1e-3
 
 def matmul(a: Mat3, b: Mat3) -> Mat3:
     """:math:`A B`."""
-    a0, a1, a2 = a
-    b0, b1, b2 = b
-    return [[a0[0] * b0[j] + a0[1] * b1[j] + a0[2] * b2[j] for j in range(3)],
-            [a1[0] * b0[j] + a1[1] * b1[j] + a1[2] * b2[j] for j in range(3)],
-            [a2[0] * b0[j] + a2[1] * b1[j] + a2[2] * b2[j] for j in range(3)]]
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = a
+    (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = b
+    return [[a00 * b00 + a01 * b10 + a02 * b20, a00 * b01 + a01 * b11 + a02 * b21,
+             a00 * b02 + a01 * b12 + a02 * b22],
+            [a10 * b00 + a11 * b10 + a12 * b20, a10 * b01 + a11 * b11 + a12 * b21,
+             a10 * b02 + a11 * b12 + a12 * b22],
+            [a20 * b00 + a21 * b10 + a22 * b20, a20 * b01 + a21 * b11 + a22 * b21,
+             a20 * b02 + a21 * b12 + a22 * b22]]
 
 
 def matmul_bt(a: Mat3, b: Mat3) -> Mat3:
     """:math:`A B^T`."""
-    return [[ai[0] * bj[0] + ai[1] * bj[1] + ai[2] * bj[2] for bj in b] for ai in a]
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = a
+    (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = b
+    return [[a00 * b00 + a01 * b01 + a02 * b02, a00 * b10 + a01 * b11 + a02 * b12,
+             a00 * b20 + a01 * b21 + a02 * b22],
+            [a10 * b00 + a11 * b01 + a12 * b02, a10 * b10 + a11 * b11 + a12 * b12,
+             a10 * b20 + a11 * b21 + a12 * b22],
+            [a20 * b00 + a21 * b01 + a22 * b02, a20 * b10 + a21 * b11 + a22 * b12,
+             a20 * b20 + a21 * b21 + a22 * b22]]
 
 
 def matmul_at(a: Mat3, b: Mat3) -> Mat3:
     """:math:`A^T B`."""
-    a0, a1, a2 = a
-    b0, b1, b2 = b
-    return [[a0[i] * b0[j] + a1[i] * b1[j] + a2[i] * b2[j] for j in range(3)] for i in range(3)]
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = a
+    (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = b
+    return [[a00 * b00 + a10 * b10 + a20 * b20, a00 * b01 + a10 * b11 + a20 * b21,
+             a00 * b02 + a10 * b12 + a20 * b22],
+            [a01 * b00 + a11 * b10 + a21 * b20, a01 * b01 + a11 * b11 + a21 * b21,
+             a01 * b02 + a11 * b12 + a21 * b22],
+            [a02 * b00 + a12 * b10 + a22 * b20, a02 * b01 + a12 * b11 + a22 * b21,
+             a02 * b02 + a12 * b12 + a22 * b22]]
 
 
 def matvec(a: Mat3, v: Vec3) -> Vec3:
     """:math:`A v`."""
     x, y, z = v
-    return [r[0] * x + r[1] * y + r[2] * z for r in a]
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = a
+    return [a00 * x + a01 * y + a02 * z, a10 * x + a11 * y + a12 * z,
+            a20 * x + a21 * y + a22 * z]
 
 
 def matvec_t(a: Mat3, v: Vec3) -> Vec3:
     """:math:`A^T v`."""
     x, y, z = v
-    a0, a1, a2 = a
-    return [a0[0] * x + a1[0] * y + a2[0] * z, a0[1] * x + a1[1] * y + a2[1] * z,
-            a0[2] * x + a1[2] * y + a2[2] * z]
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = a
+    return [a00 * x + a10 * y + a20 * z, a01 * x + a11 * y + a21 * z,
+            a02 * x + a12 * y + a22 * z]
 
 
 def log3_jlog3(R: Mat3) -> tuple[Vec3, Mat3]:

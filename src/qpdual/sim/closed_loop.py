@@ -179,6 +179,10 @@ class ClosedLoop:
             skills=[(self.transport, 0.0), (self.retreat, 0.0), (self.grasp_skill, 0.0), (self.scripted, 0.0)],
             config=config,
         )
+        # The parcel for the QP's obstacle clearance: held with the left palm on its side.
+        palm_on_parcel = self.grasp.left_in_object.copy()
+        palm_on_parcel[1, 3] = -self.half_width
+        self.controller.set_parcel(parcel.size, np.linalg.inv(palm_on_parcel))
         self.force_sensor = PalmContactForce.from_scene(scene)
         self.faulty = (FaultyForceSensor(self.force_sensor, self.options.force_fault)
                        if self.options.force_fault is not None else None)
@@ -298,6 +302,11 @@ class ClosedLoop:
                 phase_name = phase.name
                 self._enter_phase(phase_name, t)
             self._update_obstacles(t, log)
+            if scene.obstacles:  # spheres [x, y, z, r] in root_link; a box by its bounding sphere
+                sensors["obstacles"] = np.array([[*ob.position, ob.size[0] if ob.shape == "sphere" else
+                                                  float(np.linalg.norm(ob.size))] for ob in scene.obstacles.values()])
+            else:
+                sensors.pop("obstacles", None)
             if self.options.progress is not None and t >= next_progress:
                 self.options.progress(phase_name, t, task.duration)
                 next_progress += 0.1

@@ -17,6 +17,7 @@ import pinocchio as pin
 from qpdual.control.config import ControllerConfig, HandReferences
 from qpdual.control.constraints import (
     ClosedChainConstraint,
+    ObstacleClearance,
     JointPositionLimits,
     LinearJointConstraints,
     StackedLimits,
@@ -112,11 +113,21 @@ class PinocchioQPBackend:
         self.posture = PostureTask(rest[self.active], weight=config.posture_weight,
                                    gain=config.posture_gain)
         self.damping = Damping(config.damping)
-        n_linear = self.linear.size if self.linear is not None else 0
+        m_icub = self.linear.size if self.linear is not None else 0
+        self.clearance = (ObstacleClearance(
+            self.model, str(urdf or icub_urdf()), capacity=config.max_obstacle_rows,
+            influence=config.obstacle_influence_distance,
+            safety=config.obstacle_safety_distance, damping=config.obstacle_damping,
+            left_hand_frame=self.frame_ids[0]) if config.obstacle_clearance else None)
+        m_obstacle = config.max_obstacle_rows if self.clearance is not None else 0
+        self._m_icub = m_icub
+        n_linear = m_icub + m_obstacle
         self.problem = QPProblem(n=self.n, n_linear=n_linear, n_equality=ClosedChainConstraint.size,
                                  n_soft_rows=12 + 6 + 6)
+        self.problem.linear_groups = [("icub_linear_joint_constraints", slice(0, m_icub)),
+                                      ("obstacle_clearance", slice(m_icub, n_linear))]
         if self.linear is not None:
-            self.problem.linear_matrix[:] = self.linear.matrix
+            self.problem.linear_matrix[:m_icub] = self.linear.matrix
         self.stacked_limits = StackedLimits(self.position_limits, self.velocity_limits,
                                             self.linear, config.dt)
         self._q_projected = np.empty(self.n)
@@ -173,8 +184,19 @@ class PinocchioQPBackend:
         k_b = 18 + r  # rows of B
         self._rows = np.zeros((m_lin + k_b + n, n))
         self._rhs = np.zeros(m_lin + k_b + n)
-        if m_lin:
-            self._rows[:m_lin] = self.linear.matrix
+        m_icub = self._m_icub
+        if m_icub:
+            self._rows[:m_icub] = self.linear.matrix
+        # Obstacle rows start unused: the harmless -inf <= dq_0 <= inf.
+        self._rows[m_icub:m_lin, 0] = 1.0
+        problem.lower[n + m_icub:n + m_lin] = -np.inf
+        problem.upper[n + m_icub:n + m_lin] = np.inf
+        self._obstacle_rows = self._rows[m_icub:m_lin]
+        self._obstacle_lower = problem.lower[n + m_icub:n + m_lin]
+        self._obstacle_upper = problem.upper[n + m_icub:n + m_lin]
+        self._no_obstacles = np.zeros((0, 4))
+        #: The linear rows (iCub rows, then obstacle rows) the safety filter projects on.
+        self.safety_rows = self._rows[:m_lin]
         diagonal = math.sqrt(self.posture.weight + self.damping.weight)
         self._rows[m_lin + k_b:] = diagonal * np.eye(n)
         self._posture_scale = -self.posture.weight * self.posture.gain / diagonal
@@ -213,7 +235,7 @@ class PinocchioQPBackend:
         self._error_norms = (0.0,) * 6
 
     def compose(self, q: np.ndarray, q_active: np.ndarray, references: HandReferences,
-                mode: str) -> None:
+                mode: str, obstacles: np.ndarray | None = None) -> None:
         """Kinematics and the QP of this tick into ``self.problem`` (see :meth:`_setup_fused`).
 
         3x3 algebra runs on Python floats (:mod:`qpdual.control.so3`); numpy only for the
@@ -326,16 +348,23 @@ class PinocchioQPBackend:
         np.dot(A.T, A, out=problem.hessian)
         np.dot(b, A, out=problem.gradient)
         self.stacked_limits.compute(q_active, problem.bounds[:, :self.stacked_limits.size])
+        clearance = self.clearance
+        if clearance is not None and (obstacles is not None or clearance.rows_used):
+            clearance.fill(model, data, self._no_obstacles if obstacles is None else obstacles,
+                           np.array(TL), self.config.dt, self._obstacle_rows,
+                           self._obstacle_lower, self._obstacle_upper, self.active)
 
     def solve(self, q: np.ndarray, references: HandReferences,
-              closed_chain_mode: str | None = None) -> np.ndarray:
-        """Joint velocities (17,) for this tick; raises :class:`~qpdual.control.qp.QPError`."""
+              closed_chain_mode: str | None = None,
+              obstacles: np.ndarray | None = None) -> np.ndarray:
+        """Joint velocities (17,) for this tick; raises :class:`~qpdual.control.qp.QPError`.
+        ``obstacles``: (m, 4) finite rows ``[x, y, z, radius]`` (m, root frame) or ``None``."""
         mode = closed_chain_mode or self.config.closed_chain
         q_active = np.minimum(np.maximum(q[self.active] if self.n != 17 else q,
                                          self._true_lower), self._true_upper,
                               out=self._q_projected)
-        self.compose(q, q_active, references, mode)
-        self.full_bounds = (self.problem.bounds[:, :self.stacked_limits.size]
+        self.compose(q, q_active, references, mode, obstacles)
+        self.full_bounds = (self.problem.bounds[:, :self.n + self.problem.n_linear]
                             if self.n == 17 else None)
         dq = solve_qp(self.problem, self.solver, direct=self.config.direct,
                       settings=self.config.solver_settings, exact_limits=False)

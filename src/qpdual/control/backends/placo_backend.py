@@ -125,8 +125,10 @@ class PlacoBackend:
         return target
 
     def solve(self, q: np.ndarray, references: HandReferences,
-              closed_chain_mode: str | None = None) -> np.ndarray:
-        """Joint velocities (17,) for this tick."""
+              closed_chain_mode: str | None = None,
+              obstacles: np.ndarray | None = None) -> np.ndarray:
+        """Joint velocities (17,) for this tick. ``obstacles`` are not supported by this
+        backend (ignored; use backend "pinocchio" for obstacle clearance)."""
         state = self._q
         start = self._state_slice
         np.minimum(np.maximum(q, self._lower), self._upper, out=state[start])

@@ -1,0 +1,105 @@
+"""Obstacle clearance inside the QP: the distance Jacobian and the velocity damper."""
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from qpdual.control.backends.pinocchio_qp import PinocchioQPBackend
+from qpdual.control.config import ControllerConfig
+from qpdual.control.controller import DualArmController, StatusCode
+from qpdual.control.skill_sources import MinimumJerkObjectTrajectory
+from qpdual.robot import icub
+
+from conftest import PARCEL_CENTER
+
+DT = 1e-3
+PARCEL_SIZE = (0.12, 0.24, 0.12)
+
+
+def pair_distance(backend, q, obstacle, name):
+    """Distance (m) of ``obstacle`` to the body ``name`` at q."""
+    model, data, clearance = backend.model, backend.data, backend.clearance
+    pin.computeJointJacobians(model, data, q)
+    hand = pin.updateFramePlacement(model, data, backend.frame_ids[0]).homogeneous
+    saved, clearance.influence, clearance.capacity = (clearance.influence, clearance.capacity), 10.0, 10_000
+    try:
+        pairs = clearance.pairs_in_range(data, np.asarray([obstacle]), hand)
+    finally:
+        clearance.influence, clearance.capacity = saved
+    return next(p[0] for p in pairs if p[5] == name)
+
+
+@pytest.mark.parametrize("body_index", [0, 1, 2], ids=["closest", "second", "third"])
+def test_distance_jacobian_matches_finite_differences(grasp, grasp_configuration, body_index):
+    backend = PinocchioQPBackend(ControllerConfig(obstacle_influence_distance=0.3),
+                                 grasp_axis=np.array([0.0, 0.0, -1.0]))
+    backend.clearance.set_parcel(PARCEL_SIZE, np.linalg.inv(grasp.left_in_object))
+    rng = np.random.default_rng(5 + body_index)
+    model, data = backend.model, backend.data
+    for trial in range(6):
+        q = grasp_configuration + rng.normal(scale=0.05, size=17)
+        pin.computeJointJacobians(model, data, q)
+        hand = pin.updateFramePlacement(model, data, backend.frame_ids[0]).homogeneous
+        # an obstacle a few cm outside the left palm (near the forearm, the palm or the
+        # parcel's left end), or above the parcel
+        offset = [0.0, -0.08, 0.0] if trial % 2 else [0.0, 0.1, 0.12]
+        anchor = hand[:3, 3] + offset + rng.normal(scale=0.02, size=3)
+        obstacle = np.r_[anchor, 0.03]
+        d, row, name = backend.clearance.distance_jacobian(model, data, obstacle, hand, body_index)
+        step = 1e-6
+        numeric = np.array([
+            (pair_distance(backend, q + step * e, obstacle, name)
+             - pair_distance(backend, q - step * e, obstacle, name)) / (2 * step)
+            for e in np.eye(17)])
+        np.testing.assert_allclose(row, numeric, atol=1e-6), name
+        assert d == pytest.approx(pair_distance(backend, q, obstacle, name), abs=1e-12)
+
+
+def run(grasp, q0, obstacle, clearance_on, ticks=2000):
+    carry = MinimumJerkObjectTrajectory(PARCEL_CENTER, PARCEL_CENTER + np.array([0.0, 0.12, 0.04]), 1.5)
+    controller = DualArmController(grasp=grasp, skills=[(carry, 1.0)],
+                                   config=ControllerConfig(obstacle_clearance=clearance_on))
+    controller.set_parcel(PARCEL_SIZE)
+    probe = PinocchioQPBackend(ControllerConfig(), grasp_axis=np.array([0.0, 0.0, -1.0]))
+    probe.clearance.set_parcel(PARCEL_SIZE, np.linalg.inv(grasp.left_in_object))
+    q, dq = q0.copy(), np.zeros(17)
+    sensors = {"obstacles": np.array([obstacle, [np.nan] * 4])}  # one empty slot
+    closest = np.inf
+    codes = set()
+    for k in range(ticks):
+        command, status = controller.step(q, dq, sensors, k * DT)
+        assert np.all(np.isfinite(command.velocity))
+        codes.add(status.code)
+        q, dq = command.position, command.velocity
+        names = [c[4] for c in probe.clearance.capsules] + ["parcel"]
+        closest = min(closest, min(pair_distance(probe, q, obstacle, n) for n in names)) \
+            if k % 10 == 0 or closest < 0.05 else closest
+    return closest, codes
+
+
+def test_obstacle_on_the_path_of_the_parcel_is_never_penetrated(grasp, grasp_configuration):
+    backend = PinocchioQPBackend(ControllerConfig(), grasp_axis=np.array([0.0, 0.0, -1.0]))
+    _, TR = backend.hand_poses(grasp_configuration)
+    # 8 cm beside the right hand, on the carried parcel's path (it moves 12 cm along +y)
+    obstacle = np.r_[TR.translation + [0.0, 0.08, 0.04], 0.03]
+    safety = ControllerConfig().obstacle_safety_distance
+    without, _ = run(grasp, grasp_configuration, obstacle, clearance_on=False)
+    assert without < 0.0  # without the constraint the hand or the parcel goes through it
+    with_clearance, codes = run(grasp, grasp_configuration, obstacle, clearance_on=True)
+    assert with_clearance >= safety - 1e-4, with_clearance
+    assert StatusCode.SAFE_STOP not in codes
+
+
+def test_obstacle_sensor_format_is_validated(grasp, grasp_configuration):
+    controller = DualArmController(grasp=grasp)
+    for bad, message in ((np.zeros((2, 3)), r"shape \(m, 4\)"),
+                         (np.array([[0.0, np.nan, 0.0, 0.1]]), "partly NaN"),
+                         (np.array([[0.0, 0.0, 0.0, -0.1]]), "negative radius")):
+        with pytest.raises(ValueError, match=message):
+            controller.step(grasp_configuration, np.zeros(17), {"obstacles": bad}, 0.0)
+    with pytest.raises(ValueError, match=r"sensors\['force'\]"):
+        controller.step(grasp_configuration, np.zeros(17), {"force": np.nan}, 0.0)
+    # all-NaN rows and no rows mean no obstacle
+    command, status = controller.step(grasp_configuration, np.zeros(17),
+                                      {"obstacles": np.full((3, 4), np.nan)}, 0.0)
+    assert status.ok and controller.backend.clearance.rows_used == 0
