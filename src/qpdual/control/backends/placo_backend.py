@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from qpdual.control import so3
 from qpdual.control.config import ControllerConfig, HandReferences
 from qpdual.control.qp import SolverFailedError
 from qpdual.resources import icub_urdf
@@ -112,14 +113,14 @@ class PlacoBackend:
 
     def _advance(self, target: np.ndarray, position: np.ndarray, rotation: np.ndarray,
                  twist: np.ndarray) -> np.ndarray:
-        """Write the pose one tick ahead along ``twist`` into the 4x4 ``target``."""
-        import pinocchio as pin
-
+        """Write the pose one tick ahead along ``twist`` into the 4x4 ``target``:
+        :math:`p + \\Delta t\\, v`, :math:`\\exp_3(\\Delta t\\,\\omega) R` (float math)."""
         dt = self.config.dt
-        np.multiply(twist[:3], dt, out=target[:3, 3])
-        target[:3, 3] += position
-        if twist[3:].any():
-            np.dot(pin.exp3(dt * twist[3:]), rotation, out=target[:3, :3])
+        vx, vy, vz, wx, wy, wz = twist.tolist()
+        px, py, pz = position.tolist()
+        target[:3, 3] = (px + dt * vx, py + dt * vy, pz + dt * vz)
+        if wx or wy or wz:
+            target[:3, :3] = so3.matmul(so3.exp3([dt * wx, dt * wy, dt * wz]), rotation.tolist())
         else:
             target[:3, :3] = rotation
         return target
