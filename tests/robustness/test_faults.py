@@ -194,25 +194,26 @@ def test_obstacle_appearing_1cm_in_front_of_the_parcel_mid_transport_is_avoided(
     assert metrics["min_clearance"].value > 0.0
 
 
-def test_obstacle_appearing_1cm_in_front_at_transport_start_is_touched_then_stopped_safely(library):
+def test_obstacle_appearing_1cm_in_front_at_transport_start_is_never_touched_and_the_robot_stops_safely(library):
     """The same sphere 1 cm in front, but 0.2 s into the transport, where the parcel is
-    still at its start: the parcel touches it (clearance < 0, measured -1.4 mm), the
-    contact slips the parcel in the palms and the robot stops safely (``slip``), parcel
-    held, not placed. (Measured outcome: avoidance alone does not clear an obstacle that
-    sits on the path this early.)"""
+    still at its start: the obstacle-avoidance skill alone would let the parcel touch it
+    (measured -1.4 mm before the QP's clearance constraint existed); with the parcel kept
+    clear inside the QP the obstacle is never touched (measured 8.5 mm), the hands cannot
+    follow the skill, and the robot stops safely (``unreachable``) with the parcel held."""
     base = load_task("pick_and_place_obstacle")
     ball = Obstacle("ball", "sphere", (0.03,), (ObstacleEvent(1.7, "appear", (-0.38, -0.07, -0.02)),))
     _, result, metrics, _ = run(library, dataclasses.replace(base, obstacles=(ball,)))
     stop = result.log.metadata.extra["safe_stop"]
-    assert stop is not None and stop["reason"] == "slip"
-    assert metrics["min_clearance"].value < 0.0
+    assert stop is not None and stop["reason"] == "unreachable"
+    assert metrics["min_clearance"].value > 0.0
     assert not result.log.dropped.any()
 
 
 def test_obstacle_sitting_on_the_goal_stops_the_robot_safely_before_the_goal(library):
     """A 3 cm sphere resting on the table at the goal (the parcel travels 0.2 m, the ball
-    is clear of it at the start): the parcel is pushed against it, slips, and the robot
-    stops safely (``slip``) short of the goal; the parcel is still held."""
+    is clear of it at the start): the QP keeps the parcel off it (measured 1.5 mm at the
+    closest), the parcel cannot reach the goal, and the robot stops safely
+    (``unreachable``) short of it, the parcel still held."""
     base = load_task("pick_and_place_obstacle")
     task = dataclasses.replace(base, parcel=dataclasses.replace(base.parcel, start=Pose((-0.28, -0.10, -0.03))),
                                goal=Pose((-0.28, 0.10, -0.03)),
@@ -220,9 +221,10 @@ def test_obstacle_sitting_on_the_goal_stops_the_robot_safely_before_the_goal(lib
                                                    (ObstacleEvent(0.5, "appear", (-0.28, 0.10, -0.05)),)),))
     _, result, metrics, _ = run(library, task)
     stop = result.log.metadata.extra["safe_stop"]
-    assert stop is not None and stop["reason"] == "slip"
+    assert stop is not None and stop["reason"] == "unreachable"
     assert task.phase("transport").start < stop["t"] < task.phase("place").end
     assert metrics["goal_position_error"].value > 0.03
+    assert metrics["min_clearance"].value > 0.0
     assert not result.log.dropped.any()
 
 
