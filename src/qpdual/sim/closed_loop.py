@@ -291,6 +291,8 @@ class ClosedLoop:
         grasp_relative = None
         axial_max = 0.0
         parcel_start_z = scene.parcel_pose()[2, 3]
+        T_left, T_right, T_parcel = np.eye(4), np.eye(4), np.eye(4)
+        left_site, right_site = scene.hand_site["left"], scene.hand_site["right"]
         dropped = False
         degraded_ticks = 0
         next_progress = 0.0
@@ -334,11 +336,14 @@ class ClosedLoop:
             for _ in range(self.n_sub):
                 mujoco.mj_step(scene.model, scene.data)
 
-            # measurements for the log
-            mujoco.mj_forward(scene.model, scene.data)
+            # measurements for the log: kinematics of the state the physics reached (the
+            # contact forces are those of the last physics step)
+            mujoco.mj_kinematics(scene.model, scene.data)
             scene.joint_positions(out=q_meas)
-            T_left, T_right = scene.hand_pose("left"), scene.hand_pose("right")
-            T_parcel = scene.parcel_pose()
+            d = scene.data
+            scene.fill_pose_in_root(T_left, d.site_xpos[left_site], d.site_xmat[left_site])
+            scene.fill_pose_in_root(T_right, d.site_xpos[right_site], d.site_xmat[right_site])
+            scene.fill_pose_in_root(T_parcel, d.xpos[scene.parcel_body], d.xmat[scene.parcel_body])
             in_hold = phase_name in ("grasp", "transport", "place")
             chain = None
             slip = None

@@ -191,6 +191,7 @@ class Scene:
         self.data = mujoco.MjData(self.model)
         self._index_model()
         self.obstacles: dict[int, Obstacle] = {}
+        self._offset = np.empty(3)
         self.reset()
 
     @classmethod
@@ -402,6 +403,18 @@ class Scene:
     def hand_pose(self, side: icub.Side) -> np.ndarray:
         """4x4 pose of ``l_hand``/``r_hand`` in ``root_link`` (current ``mj_forward`` state)."""
         return self.pose_in_root(self._site_pose(self.hand_site[side]))
+
+    def fill_pose_in_root(self, out: np.ndarray, xpos: np.ndarray, xmat: np.ndarray) -> np.ndarray:
+        """Write the 4x4 root_link pose of a frame at world ``xpos`` (3,), ``xmat`` (9,) into
+        ``out`` without allocating (the per-tick path of the closed loop)."""
+        root = self.root_site
+        R_root = self.data.site_xmat[root].reshape(3, 3)
+        R = xmat.reshape(3, 3)
+        np.matmul(R_root.T, R, out=out[:3, :3])
+        np.subtract(xpos, self.data.site_xpos[root], out=self._offset)
+        np.matmul(R_root.T, self._offset, out=out[:3, 3])
+        out[3] = (0.0, 0.0, 0.0, 1.0)
+        return out
 
     def parcel_pose(self) -> np.ndarray:
         """4x4 pose of the parcel's centre in ``root_link``."""
