@@ -127,18 +127,35 @@ class HandReferences:
     relative_velocity: np.ndarray = field(default_factory=lambda: np.zeros(6))
 
     def update_relative(self) -> None:
-        """Derive the relative target (right in left) from the two hand references."""
-        RL = self.left_rotation
-        d = self.right_position - self.left_position
-        self.relative_position = RL.T @ d
-        self.relative_rotation = RL.T @ self.right_rotation
-        vl, vr = self.left_velocity, self.right_velocity
-        omega_l = vl[3:]
-        rel = np.empty(6)
-        # d/dt (R_L^T d) = R_L^T (v_R - v_L - omega_L x d)
-        cross = np.array([omega_l[1] * d[2] - omega_l[2] * d[1],
-                          omega_l[2] * d[0] - omega_l[0] * d[2],
-                          omega_l[0] * d[1] - omega_l[1] * d[0]])
-        rel[:3] = RL.T @ (vr[:3] - vl[:3] - cross)
-        rel[3:] = RL.T @ (vr[3:] - omega_l)
-        self.relative_velocity = rel
+        """Derive the relative target (right in left) from the two hand references.
+
+        :math:`p_{rel} = R_L^T d`, :math:`R_{rel} = R_L^T R_R`, and with
+        :math:`d = p_R - p_L`, :math:`\frac{d}{dt}(R_L^T d) = R_L^T (v_R - v_L - \omega_L
+        \times d)`, :math:`\omega_{rel} = R_L^T (\omega_R - \omega_L)` (left-hand frame).
+        Float arithmetic: numpy's dispatch costs more than these 3x3 products.
+        """
+        (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = self.left_rotation.tolist()
+        lx, ly, lz = self.left_position.tolist()
+        rx, ry, rz = self.right_position.tolist()
+        dx, dy, dz = rx - lx, ry - ly, rz - lz
+        self.relative_position = np.array([a00 * dx + a10 * dy + a20 * dz,
+                                           a01 * dx + a11 * dy + a21 * dz,
+                                           a02 * dx + a12 * dy + a22 * dz])
+        (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = self.right_rotation.tolist()
+        self.relative_rotation = np.array([
+            [a00 * b00 + a10 * b10 + a20 * b20, a00 * b01 + a10 * b11 + a20 * b21,
+             a00 * b02 + a10 * b12 + a20 * b22],
+            [a01 * b00 + a11 * b10 + a21 * b20, a01 * b01 + a11 * b11 + a21 * b21,
+             a01 * b02 + a11 * b12 + a21 * b22],
+            [a02 * b00 + a12 * b10 + a22 * b20, a02 * b01 + a12 * b11 + a22 * b21,
+             a02 * b02 + a12 * b12 + a22 * b22]])
+        vlx, vly, vlz, wx, wy, wz = self.left_velocity.tolist()
+        vrx, vry, vrz, wrx, wry, wrz = self.right_velocity.tolist()
+        ux = vrx - vlx - (wy * dz - wz * dy)
+        uy = vry - vly - (wz * dx - wx * dz)
+        uz = vrz - vlz - (wx * dy - wy * dx)
+        ox, oy, oz = wrx - wx, wry - wy, wrz - wz
+        self.relative_velocity = np.array([
+            a00 * ux + a10 * uy + a20 * uz, a01 * ux + a11 * uy + a21 * uz,
+            a02 * ux + a12 * uy + a22 * uz, a00 * ox + a10 * oy + a20 * oz,
+            a01 * ox + a11 * oy + a21 * oz, a02 * ox + a12 * oy + a22 * oz])

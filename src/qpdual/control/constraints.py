@@ -309,6 +309,7 @@ class ObstacleClearance:
             capsules.append((obj.parentJoint, centre, centre, float(obj.geometry.radius), obj.name))
         self.capsules = [(j, a.tolist(), b.tolist(), r, n) for j, a, b, r, n in capsules]
         self.joints = sorted({c[0] for c in capsules})
+        self._setup_culling(model)
         self.parcel_half: list[float] | None = None
         self.parcel_in_hand = None
         self.rows_used = 0
@@ -327,6 +328,47 @@ class ObstacleClearance:
             raise ValueError("set_parcel: expected size (3,) > 0 m and a finite 4x4 pose")
         self.parcel_half = (0.5 * size).tolist()
         self.parcel_in_hand = T
+        # early exit: the box lies within its half-diagonal of its centre
+        self._parcel_centre_in_hand = T[:3, 3].tolist()
+        self._parcel_bound = math.sqrt(sum(h * h for h in self.parcel_half)) + 1e-9
+
+    def _setup_culling(self, model) -> None:
+        """Bounding spheres for the early exit of :meth:`pairs_in_range`, two levels.
+
+        Per arm (joint subtree below the first ``l_``/``r_`` joint, origin :math:`o_A`):
+        a revolute chain keeps each joint origin at a constant distance from its parent's,
+        so every capsule point lies within :math:`B_A = \\max_j (\\ell_j + \\max(|a_j|, |b_j|)
+        + r_j)` of :math:`o_A` whatever q (:math:`\\ell_j` the summed link offsets from A to
+        the capsule's joint). Per joint: the sphere around the midpoint of its capsules'
+        end points (joint frame) covering them. A pair is skipped when the surface distance
+        bound :math:`\\|s - c\\| - B - r_o` is at least the influence distance, so the kept
+        pairs are exactly those of the full check (the capsules themselves bound nothing
+        finer: their distance is exact).
+        """
+        slack = 1e-9  # m: the bounds stay conservative under float rounding
+        by_joint: dict[int, list] = {}
+        for capsule in self.capsules:
+            by_joint.setdefault(capsule[0], []).append(capsule)
+        joints = []  # (joint id, centre (3,) in the joint frame, bound radius, capsules)
+        for joint, group in by_joint.items():
+            points = np.array([p for c in group for p in (c[1], c[2])])
+            centre = 0.5 * (points.min(axis=0) + points.max(axis=0))
+            radius = max(max(math.dist(c[1], centre), math.dist(c[2], centre)) + c[3]
+                         for c in group)
+            joints.append((joint, centre.tolist(), radius + slack, group))
+        arms: dict[int, list] = {}
+        for joint, group in by_joint.items():
+            root, length = joint, 0.0
+            prefix = model.names[joint][:2]
+            while model.names[model.parents[root]][:2] == prefix:
+                length += float(np.linalg.norm(model.jointPlacements[root].translation))
+                root = model.parents[root]
+            reach = max(length + max(math.hypot(*c[1]), math.hypot(*c[2])) + c[3] for c in group)
+            arm = arms.setdefault(root, [0.0, []])
+            arm[0] = max(arm[0], reach)
+            arm[1].append(joint)
+        self._arms = [(root, reach + slack, [j for j in joints if j[0] in members])
+                      for root, (reach, members) in arms.items()]
 
     @staticmethod
     def segment_distance(a, b, s) -> tuple[float, list[float]]:
@@ -343,30 +385,67 @@ class ObstacleClearance:
 
     def pairs_in_range(self, data, obstacles, hand_pose) -> list[tuple]:
         """Every (distance, closest point c, obstacle centre s, joint id or -1 for the parcel,
-        joint origin o, body name) within the influence distance, closest first."""
+        joint origin o, body name) within the influence distance, closest first.
+
+        Arms, then links, whose bounding sphere (:meth:`_setup_culling`) is beyond the
+        influence distance of an obstacle are skipped: a far obstacle costs two sphere
+        tests."""
         found = []
         placements = {}
+        influence = self.influence
+        roots = {}
+        parcel = None
         for row in obstacles:
             s = row[:3]
             r_o = row[3]
-            for joint, a_local, b_local, radius, name in self.capsules:
-                M = placements.get(joint)
-                if M is None:
-                    oMi = data.oMi[joint]
-                    M = placements[joint] = (oMi.rotation.tolist(), oMi.translation.tolist())
-                R, o = M
-                a = [o[i] + R[i][0] * a_local[0] + R[i][1] * a_local[1] + R[i][2] * a_local[2]
-                     for i in range(3)]
-                b = [o[i] + R[i][0] * b_local[0] + R[i][1] * b_local[1] + R[i][2] * b_local[2]
-                     for i in range(3)]
-                distance, c = self.segment_distance(a, b, s)
-                d = distance - r_o - radius
-                if d < self.influence and distance > 0.0:
-                    found.append((d, c, s, joint, o, name, distance))
+            sx, sy, sz, r_f = row.tolist()
+            alive = None
+            for root, reach, entries in self._arms:
+                o = roots.get(root)
+                if o is None:
+                    o = roots[root] = data.oMi[root].translation.tolist()
+                if math.dist(o, (sx, sy, sz)) - reach - r_f >= influence:
+                    continue  # the whole arm is out of range
+                for joint, centre, radius, _ in entries:
+                    M = placements.get(joint)
+                    if M is None:
+                        oMi = data.oMi[joint]
+                        M = placements[joint] = (oMi.rotation.tolist(), oMi.translation.tolist())
+                    R, o = M
+                    cx, cy, cz = centre
+                    dx = o[0] + R[0][0] * cx + R[0][1] * cy + R[0][2] * cz - sx
+                    dy = o[1] + R[1][0] * cx + R[1][1] * cy + R[1][2] * cz - sy
+                    dz = o[2] + R[2][0] * cx + R[2][1] * cy + R[2][2] * cz - sz
+                    if math.sqrt(dx * dx + dy * dy + dz * dz) - radius - r_f < influence:
+                        if alive is None:
+                            alive = set()
+                        alive.add(joint)
+            if alive is not None:
+                for joint, a_local, b_local, radius, name in self.capsules:
+                    if joint not in alive:
+                        continue
+                    R, o = placements[joint]
+                    a = [o[i] + R[i][0] * a_local[0] + R[i][1] * a_local[1] + R[i][2] * a_local[2]
+                         for i in range(3)]
+                    b = [o[i] + R[i][0] * b_local[0] + R[i][1] * b_local[1] + R[i][2] * b_local[2]
+                         for i in range(3)]
+                    distance, c = self.segment_distance(a, b, s)
+                    d = distance - r_o - radius
+                    if d < influence and distance > 0.0:
+                        found.append((d, c, s, joint, o, name, distance))
             if self.parcel_half is not None:
-                T = hand_pose @ self.parcel_in_hand  # the parcel box in the root frame
+                if parcel is None:
+                    (h0, h1, h2, hx), (h3, h4, h5, hy), (h6, h7, h8, hz), _ = hand_pose.tolist()
+                    px, py, pz = self._parcel_centre_in_hand
+                    parcel = [(hx + h0 * px + h1 * py + h2 * pz, hy + h3 * px + h4 * py + h5 * pz,
+                               hz + h6 * px + h7 * py + h8 * pz), None]
+                if math.dist(parcel[0], (sx, sy, sz)) - self._parcel_bound - r_f >= influence:
+                    continue  # the whole box is out of range
+                if parcel[1] is None:
+                    parcel[1] = (hand_pose @ self.parcel_in_hand,  # the parcel box, root frame
+                                 np.asarray(self.parcel_half))
+                T, half = parcel[1]
                 R, centre = T[:3, :3], T[:3, 3]
-                half = np.asarray(self.parcel_half)
                 local = R.T @ (np.asarray(s) - centre)
                 clamped = np.clip(local, -half, half)
                 inside = bool(np.all(clamped == local))
@@ -378,7 +457,7 @@ class ObstacleClearance:
                 # inside, n = (c - s)/|c - s| points out through the face: -distance is
                 # the signed distance and -n its gradient direction (distance < 0 flags it)
                 d = (-distance if inside else distance) - r_o
-                if d < self.influence and distance > 0.0:
+                if d < influence and distance > 0.0:
                     found.append((d, c, s, -1, hand_pose[:3, 3].tolist(), "parcel",
                                   -distance if inside else distance))
         found.sort(key=lambda pair: pair[0])

@@ -22,6 +22,7 @@ from typing import Any, Mapping, NamedTuple, Sequence
 import numpy as np
 import pinocchio as pin
 
+from qpdual.control import so3
 from qpdual.control.config import ControllerConfig, HandReferences
 from qpdual.control.constraints import JointPositionLimits, StackedLimits, VelocityLimits
 from qpdual.control.qp import InfeasibleQPError, QPError, project_velocity
@@ -159,13 +160,22 @@ def _obstacle_rows(value) -> np.ndarray | None:
     """The finite rows of ``sensors["obstacles"]`` (validated by :func:`_check_sensors`)."""
     if value is None:
         return None
+    if _all_finite_rows(value):
+        return value
     rows = np.asarray(value, dtype=float).reshape(-1, 4)
     finite = ~np.isnan(rows[:, 0])
     return rows if finite.all() else rows[finite]
 
 
+def _all_finite_rows(value) -> bool:
+    """Fast path: a float (m, 4) array without NaN/inf (one sum tells) and radii >= 0."""
+    return (type(value) is np.ndarray and value.dtype == np.float64 and value.ndim == 2
+            and value.shape[1] == 4 and value.shape[0] > 0
+            and math.isfinite(float(value.sum())) and float(value[:, 3].min()) >= 0.0)
+
+
 def _check_obstacles(value) -> None:
-    if value is None:
+    if value is None or _all_finite_rows(value):
         return
     try:
         rows = np.asarray(value, dtype=float)
@@ -241,6 +251,7 @@ class DualArmController:
         if np.linalg.norm(offset) < 1e-6:
             raise ValueError("grasp: the two contact points coincide")
         self._axis_object = offset / np.linalg.norm(offset)
+        self._axis_object_list = self._axis_object.tolist()
         axis_left = grasp.left_in_object[:3, :3].T @ self._axis_object
         if self.config.backend == "pinocchio":
             from qpdual.control.backends.pinocchio_qp import PinocchioQPBackend
@@ -287,6 +298,8 @@ class DualArmController:
         self._right_offset = self.grasp.right_in_object[:3, 3].copy()
         self._left_rotation = self.grasp.left_in_object[:3, :3].copy()
         self._right_rotation = self.grasp.right_in_object[:3, :3].copy()
+        self._left_rotation_list = self._left_rotation.tolist()
+        self._right_rotation_list = self._right_rotation.tolist()
         self._previous_poses: list[tuple[np.ndarray, np.ndarray] | None] = [None] * len(self.absolute)
         self._previous_command: np.ndarray | None = None
         self._frame_cache: tuple | None = None
@@ -448,41 +461,67 @@ class DualArmController:
                 if velocity[3:].any():
                     R_o = pin.exp3(weight * dt * velocity[3:]) @ R_o
         self._object_rotation = R_o
-        axis = R_o @ self._axis_object
+        R = R_o.tolist()
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
+        ax, ay, az = self._axis_object_list
+        axis_list = [r00 * ax + r01 * ay + r02 * az, r10 * ax + r11 * ay + r12 * az,
+                     r20 * ax + r21 * ay + r22 * az]
+        axis = None
 
         relative_velocities, relative_weights = [], []
+        project = self.config.closed_chain != "off"
         for skill, weight in self.relative:
             if weight == 0.0:
                 continue
             if isinstance(skill, GraspMaintenance):
+                if axis is None:
+                    axis = np.array(axis_list)
                 skill.grasp_axis = axis
-            velocity = np.asarray(skill.hand_velocities(t, sensors), dtype=float)
-            if velocity.shape != (12,) or not np.all(np.isfinite(velocity)):
-                ok = False
-                continue
-            if self.config.closed_chain != "off":
+            velocity = skill.hand_velocities(t, sensors)
+            if (type(velocity) is not np.ndarray or velocity.dtype != np.float64
+                    or velocity.shape != (12,) or not math.isfinite(velocity @ velocity)):
+                velocity = np.asarray(velocity, dtype=float)
+                if velocity.shape != (12,) or not np.all(np.isfinite(velocity)):
+                    ok = False
+                    continue
+            v = velocity.tolist()
+            if project:
                 # The closed chain only lets the hands move along the grasp axis.
-                velocity = np.concatenate([axis * (axis @ velocity[0:3]), np.zeros(3),
-                                           axis * (axis @ velocity[6:9]), np.zeros(3)])
+                x, y, z = axis_list
+                left = x * v[0] + y * v[1] + z * v[2]
+                right = x * v[6] + y * v[7] + z * v[8]
+                v = [x * left, y * left, z * left, 0.0, 0.0, 0.0,
+                     x * right, y * right, z * right, 0.0, 0.0, 0.0]
+                velocity = np.array(v)
             relative_velocities.append(velocity)
             relative_weights.append(weight)
             if not first:
-                self._left_offset += (weight * dt) * (R_o.T @ velocity[0:3])
-                self._right_offset += (weight * dt) * (R_o.T @ velocity[6:9])
+                scale = weight * dt
+                for offset, (x, y, z) in ((self._left_offset, v[0:3]),
+                                          (self._right_offset, v[6:9])):
+                    offset += [scale * (r00 * x + r10 * y + r20 * z),
+                               scale * (r01 * x + r11 * y + r21 * z),
+                               scale * (r02 * x + r12 * y + r22 * z)]
 
         cache = self._frame_cache
         if cache is None or cache[0] is not R_o or relative_velocities:
             # Object-frame grasp data in root axes; recomputed only when R_o or the
             # offsets change (a pure translation reuses them).
-            cache = self._frame_cache = (R_o, R_o @ self._left_offset, R_o @ self._right_offset,
-                                         R_o @ self._left_rotation, R_o @ self._right_rotation)
+            cache = self._frame_cache = (
+                R_o, np.array(so3.matvec(R, self._left_offset.tolist())),
+                np.array(so3.matvec(R, self._right_offset.tolist())),
+                np.array(so3.matmul(R, self._left_rotation_list)),
+                np.array(so3.matmul(R, self._right_rotation_list)))
         _, left_offset, right_offset, left_rotation, right_rotation = cache
         merged = merge_hand_velocities(velocities, weights, relative_velocities,
                                        relative_weights, left_offset, right_offset,
                                        out=self._hand_velocities)
         refs = self.references
-        refs.left_position = self._object_position + left_offset
-        refs.right_position = self._object_position + right_offset
+        px, py, pz = self._object_position.tolist()
+        lx, ly, lz = left_offset.tolist()
+        rx, ry, rz = right_offset.tolist()
+        refs.left_position = np.array([px + lx, py + ly, pz + lz])
+        refs.right_position = np.array([px + rx, py + ry, pz + rz])
         refs.left_rotation = left_rotation
         refs.right_rotation = right_rotation
         refs.left_velocity = merged[:6]
