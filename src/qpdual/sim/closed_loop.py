@@ -144,7 +144,8 @@ class ClosedLoop:
         centre = np.asarray(parcel.start.position, dtype=float)
 
         config = ControllerConfig(dt=self.dt, backend=self.options.backend, solver=self.options.solver,
-                                  lock_torso=self.options.lock_torso, **self.options.controller)
+                                  lock_torso=self.options.lock_torso,
+                                  **{"max_obstacle_rows": 16, **self.options.controller})  # 8 spheres a box
         # Pre-grasp posture: palms facing, PREGRASP_GAP off the parcel's sides, found by the
         # controller itself from the nominal pose (so it respects its limits and margins).
         self.grasp = grasp_for(centre, 2.0 * (self.half_width + PREGRASP_GAP))
@@ -304,9 +305,8 @@ class ClosedLoop:
                 phase_name = phase.name
                 self._enter_phase(phase_name, t)
             self._update_obstacles(t, log)
-            if scene.obstacles:  # spheres [x, y, z, r] in root_link; a box by its bounding sphere
-                sensors["obstacles"] = np.array([[*ob.position, ob.size[0] if ob.shape == "sphere" else
-                                                  float(np.linalg.norm(ob.size))] for ob in scene.obstacles.values()])
+            if scene.obstacles:  # spheres [x, y, z, r] in root_link (boxes: covering spheres)
+                sensors["obstacles"] = obstacle_spheres(scene.obstacles.values())
             else:
                 sensors.pop("obstacles", None)
             if self.options.progress is not None and t >= next_progress:
@@ -336,9 +336,11 @@ class ClosedLoop:
             for _ in range(self.n_sub):
                 mujoco.mj_step(scene.model, scene.data)
 
-            # measurements for the log: kinematics of the state the physics reached (the
-            # contact forces are those of the last physics step)
-            mujoco.mj_kinematics(scene.model, scene.data)
+            # measurements: a full forward pass at the state the physics reached, so the next
+            # tick's contact forces are those of this state (with only mj_kinematics here, the
+            # forces lag a step and the warm start differs: a 5 N push on the parcel then slid
+            # it 34 mm instead of 5 mm, measured)
+            mujoco.mj_forward(scene.model, scene.data)
             scene.joint_positions(out=q_meas)
             d = scene.data
             scene.fill_pose_in_root(T_left, d.site_xpos[left_site], d.site_xmat[left_site])
@@ -389,6 +391,28 @@ class ClosedLoop:
         log.metadata.extra["safe_stop"] = self.stopped
         log.trim()
         return RunResult(task, log, wall, n_ticks * self.dt, qpos_trace[: log.size], mocap_trace[: log.size])
+
+
+#: The eight octants of a box, each covered by one sphere (see obstacle_spheres).
+_OCTANTS = np.array([[sx, sy, sz] for sx in (-0.5, 0.5) for sy in (-0.5, 0.5) for sz in (-0.5, 0.5)])
+
+
+def obstacle_spheres(obstacles) -> np.ndarray:
+    """The controller's obstacle spheres ``[x, y, z, r]`` (root_link, m) for the scene's
+    obstacles: a sphere as it is; a box (half extents ``h``) as the eight spheres that
+    cover its octants, centred at :math:`\pm h/2` with radius :math:`\lVert h \rVert / 2`.
+    One bounding sphere of radius :math:`\lVert h \rVert` bulges about 1.7 cm past the faces
+    of a 6 cm box and kept the parcel from goals beside it; the octant spheres bulge about
+    half as much and still cover the whole box. (Boxes are axis-aligned with root_link.)"""
+    rows = []
+    for ob in obstacles:
+        if ob.shape == "sphere":
+            rows.append([*ob.position, float(ob.size[0])])
+        else:
+            h = np.asarray(ob.size, dtype=float)
+            radius = 0.5 * float(np.linalg.norm(h))
+            rows.extend([*(ob.position + octant * h), radius] for octant in _OCTANTS)
+    return np.array(rows)
 
 
 def log_last_position(log: RunLog, slot: int) -> np.ndarray:
