@@ -130,8 +130,8 @@ class HandReferences:
         """Derive the relative target (right in left) from the two hand references.
 
         :math:`p_{rel} = R_L^T d`, :math:`R_{rel} = R_L^T R_R`, and with
-        :math:`d = p_R - p_L`, :math:`\frac{d}{dt}(R_L^T d) = R_L^T (v_R - v_L - \omega_L
-        \times d)`, :math:`\omega_{rel} = R_L^T (\omega_R - \omega_L)` (left-hand frame).
+        :math:`d = p_R - p_L`, :math:`\\frac{d}{dt}(R_L^T d) = R_L^T (v_R - v_L - \\omega_L
+        \\times d)`, :math:`\\omega_{rel} = R_L^T (\\omega_R - \\omega_L)` (left-hand frame).
         Float arithmetic: numpy's dispatch costs more than these 3x3 products.
         """
         (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = self.left_rotation.tolist()

@@ -421,15 +421,19 @@ class ObstacleClearance:
                             alive = set()
                         alive.add(joint)
             if alive is not None:
+                point = (sx, sy, sz)  # floats: numpy scalars would slow the arithmetic
                 for joint, a_local, b_local, radius, name in self.capsules:
                     if joint not in alive:
                         continue
                     R, o = placements[joint]
-                    a = [o[i] + R[i][0] * a_local[0] + R[i][1] * a_local[1] + R[i][2] * a_local[2]
-                         for i in range(3)]
-                    b = [o[i] + R[i][0] * b_local[0] + R[i][1] * b_local[1] + R[i][2] * b_local[2]
-                         for i in range(3)]
-                    distance, c = self.segment_distance(a, b, s)
+                    (R00, R01, R02), (R10, R11, R12), (R20, R21, R22) = R
+                    ax, ay, az = a_local
+                    bx, by, bz = b_local
+                    a = [o[0] + R00 * ax + R01 * ay + R02 * az, o[1] + R10 * ax + R11 * ay + R12 * az,
+                         o[2] + R20 * ax + R21 * ay + R22 * az]
+                    b = [o[0] + R00 * bx + R01 * by + R02 * bz, o[1] + R10 * bx + R11 * by + R12 * bz,
+                         o[2] + R20 * bx + R21 * by + R22 * bz]
+                    distance, c = self.segment_distance(a, b, point)
                     d = distance - r_o - radius
                     if d < influence and distance > 0.0:
                         found.append((d, c, s, joint, o, name, distance))

@@ -294,8 +294,9 @@ class DualArmController:
         self._t_prev: float | None = None
         self._object_position = np.array(self.grasp.object_position, dtype=float)
         self._object_rotation = np.array(self.grasp.object_rotation, dtype=float)
-        self._left_offset = self.grasp.left_in_object[:3, 3].copy()
-        self._right_offset = self.grasp.right_in_object[:3, 3].copy()
+        # grasp offsets r_L, r_R (object frame, m) as float lists: updated per tick
+        self._left_offset = self.grasp.left_in_object[:3, 3].tolist()
+        self._right_offset = self.grasp.right_in_object[:3, 3].tolist()
         self._left_rotation = self.grasp.left_in_object[:3, :3].copy()
         self._right_rotation = self.grasp.right_in_object[:3, :3].copy()
         self._left_rotation_list = self._left_rotation.tolist()
@@ -499,19 +500,23 @@ class DualArmController:
                 scale = weight * dt
                 for offset, (x, y, z) in ((self._left_offset, v[0:3]),
                                           (self._right_offset, v[6:9])):
-                    offset += [scale * (r00 * x + r10 * y + r20 * z),
-                               scale * (r01 * x + r11 * y + r21 * z),
-                               scale * (r02 * x + r12 * y + r22 * z)]
+                    offset[0] += scale * (r00 * x + r10 * y + r20 * z)
+                    offset[1] += scale * (r01 * x + r11 * y + r21 * z)
+                    offset[2] += scale * (r02 * x + r12 * y + r22 * z)
 
         cache = self._frame_cache
-        if cache is None or cache[0] is not R_o or relative_velocities:
-            # Object-frame grasp data in root axes; recomputed only when R_o or the
-            # offsets change (a pure translation reuses them).
+        # Object-frame grasp data in root axes; the hand rotations are recomputed only
+        # when R_o changes, the offsets also when a relative skill moved them.
+        if cache is None or cache[0] is not R_o:
             cache = self._frame_cache = (
-                R_o, np.array(so3.matvec(R, self._left_offset.tolist())),
-                np.array(so3.matvec(R, self._right_offset.tolist())),
+                R_o, np.array(so3.matvec(R, self._left_offset)),
+                np.array(so3.matvec(R, self._right_offset)),
                 np.array(so3.matmul(R, self._left_rotation_list)),
                 np.array(so3.matmul(R, self._right_rotation_list)))
+        elif relative_velocities:
+            cache = self._frame_cache = (
+                R_o, np.array(so3.matvec(R, self._left_offset)),
+                np.array(so3.matvec(R, self._right_offset)), cache[3], cache[4])
         _, left_offset, right_offset, left_rotation, right_rotation = cache
         merged = merge_hand_velocities(velocities, weights, relative_velocities,
                                        relative_weights, left_offset, right_offset,

@@ -74,6 +74,11 @@ class MinimumJerkObjectTrajectory:
         self.theta = pin.log3(self.R0.T @ R1)
         self.duration = float(duration)
         self.start_time = float(start_time)
+        # per-tick constants on floats (same arithmetic as the array form, element-wise)
+        self._p0 = self.p0.tolist()
+        self._dp = (self.p1 - self.p0).tolist()
+        self._R0_theta = (self.R0 @ self.theta).tolist()
+        self._rotates = bool(self.theta.any())
 
     def pose(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         sigma, _ = minimum_jerk((t - self.start_time) / self.duration)
@@ -82,11 +87,11 @@ class MinimumJerkObjectTrajectory:
     def object_motion(self, t: float, sensors: Mapping[str, Any] | None = None) -> ObjectMotion:
         sigma, dsigma = minimum_jerk((t - self.start_time) / self.duration)
         rate = dsigma / self.duration
-        velocity = np.empty(6)
-        velocity[:3] = rate * (self.p1 - self.p0)
-        velocity[3:] = rate * (self.R0 @ self.theta)
-        rotation = self.R0 @ pin.exp3(sigma * self.theta) if self.theta.any() else self.R0
-        return ObjectMotion(velocity, self.p0 + sigma * (self.p1 - self.p0), rotation)
+        (dx, dy, dz), (wx, wy, wz), (x, y, z) = self._dp, self._R0_theta, self._p0
+        velocity = np.array([rate * dx, rate * dy, rate * dz, rate * wx, rate * wy, rate * wz])
+        rotation = self.R0 @ pin.exp3(sigma * self.theta) if self._rotates else self.R0
+        return ObjectMotion(velocity, np.array([x + sigma * dx, y + sigma * dy, z + sigma * dz]),
+                            rotation)
 
 
 class GraspMaintenance:
@@ -102,11 +107,9 @@ class GraspMaintenance:
                  grasp_axis: np.ndarray | None = None):
         self.closing_speed = closing_speed
         self.grasp_axis = None if grasp_axis is None else np.asarray(grasp_axis, float)
-        self._out = np.zeros(12)
 
     def hand_velocities(self, t: float, sensors: Mapping[str, Any]) -> np.ndarray:
         half = 0.5 * float(self.closing_speed(t, sensors))
-        out = self._out
-        out[0:3] = half * self.grasp_axis
-        out[6:9] = -half * self.grasp_axis
-        return out.copy()
+        x, y, z = self.grasp_axis.tolist()
+        return np.array([half * x, half * y, half * z, 0.0, 0.0, 0.0,
+                         -half * x, -half * y, -half * z, 0.0, 0.0, 0.0])
