@@ -216,23 +216,33 @@ class StackedLimits:
         braking = min(position.braking, linear.braking if linear is not None else np.inf)
         self.two_braking = 2.0 * braking
         self.size = m
-        self._distance = np.empty((2, m))
-        self._magnitude = np.empty((2, m))
-        self._stop = np.empty((2, m))
+        self._braking_finite = bool(np.isfinite(self.two_braking))
+        # Signed, flat forms (one product, no broadcasting per tick):
+        # sigma (b - M q) = [-l; u] - [-M; M] q, negation being exact.
+        self._signed_matrix = np.ascontiguousarray(np.vstack([-self.matrix, self.matrix]))
+        self._signed_bounds = np.concatenate([-lower, upper])
+        self._speed2 = np.concatenate([self.speed, self.speed])
+        self._value = np.empty(2 * m)
+        self._distance = np.empty(2 * m)
+        self._magnitude = np.empty(2 * m)
+        self._stop = np.empty(2 * m)
+        self._lower_magnitude = self._magnitude[:m]
+        self._upper_magnitude = self._magnitude[m:]
 
     def compute(self, q_projected: np.ndarray, out: np.ndarray) -> np.ndarray:
         """Write ``out[0]`` = lower, ``out[1]`` = upper bounds of ``M dq`` (shape (2, m))."""
         D, F = self._distance, self._magnitude
-        np.subtract(self.bounds, self.matrix @ q_projected, out=D)
-        np.multiply(D, self.sign, out=D)
+        np.dot(self._signed_matrix, q_projected, out=self._value)
+        np.subtract(self._signed_bounds, self._value, out=D)
         np.maximum(D, 0.0, out=D)
         np.multiply(D, self.inv_dt, out=F)
-        np.minimum(F, self.speed, out=F)
-        if np.isfinite(self.two_braking):
+        np.minimum(F, self._speed2, out=F)
+        if self._braking_finite:
             np.multiply(D, self.two_braking, out=self._stop)
             np.sqrt(self._stop, out=self._stop)
             np.minimum(F, self._stop, out=F)
-        np.multiply(F, self.sign, out=out)
+        np.negative(self._lower_magnitude, out=out[0])
+        out[1] = self._upper_magnitude
         return out
 
 

@@ -29,6 +29,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+import math
+
 import numpy as np
 
 from qpdual.control.constraints import (
@@ -315,7 +317,8 @@ def solve_qp(problem: QPProblem, solver: str = "daqp", *, direct: bool = True,
                     problem=problem, solver=solver, result=solution, constraints=culprits)
             raise SolverFailedError(f"{solver}: no solution (constraint residual {residual:.2e})",
                                     problem=problem, solver=solver, result=solution)
-    if not np.all(np.isfinite(x)):
+    # a finite sum proves every entry finite; only otherwise look element-wise
+    if not math.isfinite(float(x.sum())) and not np.all(np.isfinite(x)):
         raise SolverFailedError(f"{solver}: returned NaN/inf", problem=problem, solver=solver,
                                 result=x)
     return project(problem, x) if exact_limits else x
