@@ -349,8 +349,8 @@ class ObstacleClearance:
         a revolute chain keeps each joint origin at a constant distance from its parent's,
         so every capsule point lies within :math:`B_A = \\max_j (\\ell_j + \\max(|a_j|, |b_j|)
         + r_j)` of :math:`o_A` whatever q (:math:`\\ell_j` the summed link offsets from A to
-        the capsule's joint). Per joint: the sphere around the midpoint of its capsules'
-        end points (joint frame) covering them. A pair is skipped when the surface distance
+        the capsule's joint). Per joint: the sphere about the joint origin covering its
+        capsules. A pair is skipped when the surface distance
         bound :math:`\\|s - c\\| - B - r_o` is at least the influence distance, so the kept
         pairs are exactly those of the full check (the capsules themselves bound nothing
         finer: their distance is exact).
@@ -359,13 +359,9 @@ class ObstacleClearance:
         by_joint: dict[int, list] = {}
         for capsule in self.capsules:
             by_joint.setdefault(capsule[0], []).append(capsule)
-        joints = []  # (joint id, centre (3,) in the joint frame, bound radius, capsules)
-        for joint, group in by_joint.items():
-            points = np.array([p for c in group for p in (c[1], c[2])])
-            centre = 0.5 * (points.min(axis=0) + points.max(axis=0))
-            radius = max(max(math.dist(c[1], centre), math.dist(c[2], centre)) + c[3]
-                         for c in group)
-            joints.append((joint, centre.tolist(), radius + slack, group))
+        # (joint id, bound radius about the joint origin): only its translation is needed
+        joints = [(joint, max(max(math.hypot(*c[1]), math.hypot(*c[2])) + c[3] for c in group)
+                   + slack) for joint, group in by_joint.items()]
         arms: dict[int, list] = {}
         for joint, group in by_joint.items():
             root, length = joint, 0.0
@@ -402,40 +398,38 @@ class ObstacleClearance:
         tests."""
         found = []
         placements = {}
+        origins = {}
+        oMi = data.oMi
         influence = self.influence
-        roots = {}
         parcel = None
         for row in obstacles:
             s = row[:3]
             r_o = row[3]
             sx, sy, sz, r_f = row.tolist()
+            point = (sx, sy, sz)  # floats: numpy scalars would slow the arithmetic
             alive = None
             for root, reach, entries in self._arms:
-                o = roots.get(root)
+                o = origins.get(root)
                 if o is None:
-                    o = roots[root] = data.oMi[root].translation.tolist()
-                if math.dist(o, (sx, sy, sz)) - reach - r_f >= influence:
+                    o = origins[root] = oMi[root].translation.tolist()
+                if math.dist(o, point) - reach - r_f >= influence:
                     continue  # the whole arm is out of range
-                for joint, centre, radius, _ in entries:
-                    M = placements.get(joint)
-                    if M is None:
-                        oMi = data.oMi[joint]
-                        M = placements[joint] = (oMi.rotation.tolist(), oMi.translation.tolist())
-                    R, o = M
-                    cx, cy, cz = centre
-                    dx = o[0] + R[0][0] * cx + R[0][1] * cy + R[0][2] * cz - sx
-                    dy = o[1] + R[1][0] * cx + R[1][1] * cy + R[1][2] * cz - sy
-                    dz = o[2] + R[2][0] * cx + R[2][1] * cy + R[2][2] * cz - sz
-                    if math.sqrt(dx * dx + dy * dy + dz * dz) - radius - r_f < influence:
+                for joint, radius in entries:
+                    o = origins.get(joint)
+                    if o is None:
+                        o = origins[joint] = oMi[joint].translation.tolist()
+                    if math.dist(o, point) - radius - r_f < influence:
                         if alive is None:
                             alive = set()
                         alive.add(joint)
             if alive is not None:
-                point = (sx, sy, sz)  # floats: numpy scalars would slow the arithmetic
                 for joint, a_local, b_local, radius, name in self.capsules:
                     if joint not in alive:
                         continue
-                    R, o = placements[joint]
+                    M = placements.get(joint)
+                    if M is None:
+                        M = placements[joint] = (oMi[joint].rotation.tolist(), origins[joint])
+                    R, o = M
                     (R00, R01, R02), (R10, R11, R12), (R20, R21, R22) = R
                     ax, ay, az = a_local
                     bx, by, bz = b_local
@@ -453,21 +447,25 @@ class ObstacleClearance:
                     px, py, pz = self._parcel_centre_in_hand
                     parcel = [(hx + h0 * px + h1 * py + h2 * pz, hy + h3 * px + h4 * py + h5 * pz,
                                hz + h6 * px + h7 * py + h8 * pz), None]
-                if math.dist(parcel[0], (sx, sy, sz)) - self._parcel_bound - r_f >= influence:
+                if math.dist(parcel[0], point) - self._parcel_bound - r_f >= influence:
                     continue  # the whole box is out of range
-                if parcel[1] is None:
-                    parcel[1] = (hand_pose @ self.parcel_in_hand,  # the parcel box, root frame
-                                 np.asarray(self.parcel_half))
-                T, half = parcel[1]
-                R, centre = T[:3, :3], T[:3, 3]
-                local = R.T @ (np.asarray(s) - centre)
-                clamped = np.clip(local, -half, half)
-                inside = bool(np.all(clamped == local))
+                if parcel[1] is None:  # the parcel box in the root frame, float rows
+                    parcel[1] = (hand_pose @ self.parcel_in_hand).tolist()
+                (R00, R01, R02, cx), (R10, R11, R12, cy), (R20, R21, R22, cz), _ = parcel[1]
+                half = self.parcel_half
+                vx, vy, vz = sx - cx, sy - cy, sz - cz
+                local = [R00 * vx + R10 * vy + R20 * vz, R01 * vx + R11 * vy + R21 * vz,
+                         R02 * vx + R12 * vy + R22 * vz]  # R^T (s - centre)
+                clamped = [min(max(v, -h), h) for v, h in zip(local, half)]
+                inside = clamped == local
                 if inside:  # centre inside the box: the nearest face, negative distance
-                    axis = int(np.argmin(half - np.abs(local)))
+                    gaps = [h - abs(v) for v, h in zip(local, half)]
+                    axis = gaps.index(min(gaps))
                     clamped[axis] = half[axis] if local[axis] >= 0.0 else -half[axis]
-                c = (centre + R @ clamped).tolist()
-                distance = float(np.linalg.norm(np.asarray(c) - s))
+                kx, ky, kz = clamped
+                c = [cx + R00 * kx + R01 * ky + R02 * kz, cy + R10 * kx + R11 * ky + R12 * kz,
+                     cz + R20 * kx + R21 * ky + R22 * kz]
+                distance = math.dist(c, point)
                 # inside, n = (c - s)/|c - s| points out through the face: -distance is
                 # the signed distance and -n its gradient direction (distance < 0 flags it)
                 d = (-distance if inside else distance) - r_o
