@@ -202,6 +202,12 @@ def _check_sensors(sensors: Mapping[str, Any] | None) -> Mapping[str, Any]:
     for key, value in sensors.items():
         if key == OBSTACLES_KEY:
             _check_obstacles(value)
+        elif isinstance(value, float):  # float and np.float64
+            if not math.isfinite(value):
+                raise ValueError(f"sensors[{key!r}]: contains NaN or inf: {value!r}")
+        elif (type(value) is np.ndarray and value.dtype == np.float64
+              and math.isfinite(float(value.sum()))):
+            continue  # a finite sum: every entry is finite
         elif isinstance(value, (float, int, np.ndarray, np.floating, list, tuple)):
             array = np.asarray(value, dtype=float)
             if not np.all(np.isfinite(array)):
