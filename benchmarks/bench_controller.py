@@ -1,6 +1,7 @@
 """Benchmark of the qpdual controller against pink and mink (and bare PlaCo).
 
 Run:  python benchmarks/bench_controller.py [--ticks 2000] [--memory-ticks 100000] [--json out.json]
+      python benchmarks/bench_controller.py --memory-only --memory-ticks 1000000   (RSS over 10^6 ticks)
 
 Tables (median / p99 in microseconds, same run, same machine):
 
@@ -200,9 +201,10 @@ def bare_placo_ik_step(grasp, q0, ticks, lock_torso):
     return stats(samples[10:])
 
 
-def memory_check(grasp, q0, ticks):
+def memory_check(grasp, q0, ticks, trace: bool = True):
     """Traced Python memory and max RSS at 11 checkpoints over ``ticks`` control ticks
-    (the object shuttles back and forth; t keeps increasing)."""
+    (the object shuttles back and forth; t keeps increasing). ``trace=False`` skips
+    tracemalloc, which slows every tick about 8x: RSS only, for 10^6 ticks."""
     out = MinimumJerkObjectTrajectory(CENTER, CENTER + np.array([0.0, 0.1, 0.03]), 5.0)
     controller = DualArmController(grasp=grasp, skills=[(out, 1.0)])
     q, dq = q0.copy(), np.zeros(17)
@@ -210,14 +212,16 @@ def memory_check(grasp, q0, ticks):
     rss = np.zeros(11, dtype=np.int64)
     every = max(1, ticks // 10)
     gc.collect()
-    tracemalloc.start()
+    if trace:
+        tracemalloc.start()
     for k in range(ticks + 1):
         command, _ = controller.step(q, dq, {}, k * DT)
         q, dq = command.position, command.velocity
         if k % every == 0 and k // every < 11:
-            traced[k // every] = tracemalloc.get_traced_memory()[0]
+            traced[k // every] = tracemalloc.get_traced_memory()[0] if trace else 0
             rss[k // every] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    tracemalloc.stop()
+    if trace:
+        tracemalloc.stop()
     return traced.tolist(), rss.tolist()
 
 
@@ -226,9 +230,17 @@ def main() -> None:
     parser.add_argument("--ticks", type=int, default=2000)
     parser.add_argument("--memory-ticks", type=int, default=100_000)
     parser.add_argument("--json", default=None)
+    parser.add_argument("--memory-only", action="store_true",
+                        help="only the memory check, RSS only (no tracemalloc): e.g. --memory-ticks 1000000")
     args = parser.parse_args()
     grasp = Grasp.palms_facing(CENTER, WIDTH)
     results: dict = {"settings": SOLVER_SETTINGS}
+    if args.memory_only:
+        print(f"Memory over {args.memory_ticks} ticks (RSS only)")
+        _, rss = memory_check(grasp, grasp_configuration(grasp, False), args.memory_ticks, trace=False)
+        print("  max RSS (kB) at 11 checkpoints:", rss)
+        print(f"  growth after the first checkpoint: RSS {rss[-1] - rss[1]} kB")
+        return
     print("Solver settings (qpdual.control.qp.SOLVER_SETTINGS):")
     for name, settings in SOLVER_SETTINGS.items():
         print(f"  {name:9s} {settings}")
