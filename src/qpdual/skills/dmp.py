@@ -185,7 +185,33 @@ class DMPParameters:
     alpha_g: float = DEFAULT_ALPHA / 2.0
 
 
-class DMP:
+class RBFForcing:
+    """The forcing term ``eq:dmp_rbf`` shared by the position and quaternion DMPs.
+
+    Needs ``alpha_k``, ``centres``, ``widths``, ``weights`` (N, n) and ``_table`` (``None``
+    until the first step after a fit).
+    """
+
+    alpha_k: float
+    centres: np.ndarray
+    widths: np.ndarray
+    weights: np.ndarray
+    _table: list[float] | None
+
+    def forcing(self, s: np.ndarray | float) -> np.ndarray:
+        """Exact forcing term ``eq:dmp_rbf`` at normalised times ``s``; shape (len(s), n)."""
+        k = canonical_phase(np.atleast_1d(s), self.alpha_k)
+        return rbf_design(k, self.centres, self.widths) @ self.weights
+
+    def _forcing_table(self) -> list[float]:
+        """The forcing term on the grid ``s = i / TABLE_STEPS_PER_UNIT``, flattened (built once)."""
+        if self._table is None:
+            s = np.arange(int(TABLE_S_MAX * TABLE_STEPS_PER_UNIT) + 2) / TABLE_STEPS_PER_UNIT
+            self._table = self.forcing(s).reshape(-1).tolist()
+        return self._table
+
+
+class DMP(RBFForcing):
     """A position DMP of any dimension ``n`` (module doc for the equations).
 
     Typical use::
@@ -343,17 +369,6 @@ class DMP:
         dmp.fitted = True
         dmp.reset()
         return dmp
-
-    def forcing(self, s: np.ndarray | float) -> np.ndarray:
-        """Exact forcing term ``eq:dmp_rbf`` at normalised times ``s``; shape (len(s), n)."""
-        k = canonical_phase(np.atleast_1d(s), self.alpha_k)
-        return rbf_design(k, self.centres, self.widths) @ self.weights
-
-    def _forcing_table(self) -> list[float]:
-        if self._table is None:
-            s = np.arange(int(TABLE_S_MAX * TABLE_STEPS_PER_UNIT) + 2) / TABLE_STEPS_PER_UNIT
-            self._table = self.forcing(s).reshape(-1).tolist()
-        return self._table
 
     # -- execution ------------------------------------------------------------------------
     def reset(

@@ -31,6 +31,7 @@ import numpy as np
 
 from qpdual.skills.demonstrations import DemonstrationError
 from qpdual.skills.dmp import (
+    RBFForcing,
     DEFAULT_ALPHA,
     DEFAULT_ALPHA_K,
     TABLE_S_MAX,
@@ -120,7 +121,7 @@ class QuaternionDMPParameters:
     alpha_g: float = DEFAULT_ALPHA / 2.0
 
 
-class QuaternionDMP:
+class QuaternionDMP(RBFForcing):  # forcing term [rad], 3 columns
     """Orientation DMP; state ``q`` (4,), angular velocity ``omega`` (3,) [rad/s], ``omega_dot`` (3,) [rad/s²].
 
     Same interface as :class:`qpdual.skills.dmp.DMP`: ``fit(t, q)``,
@@ -224,17 +225,6 @@ class QuaternionDMP:
         dmp.fitted = True
         dmp.reset()
         return dmp
-
-    def forcing(self, s: np.ndarray | float) -> np.ndarray:
-        """Exact forcing term ``eq:dmp_rbf`` [rad] at normalised times ``s``; (len(s), 3)."""
-        k = canonical_phase(np.atleast_1d(s), self.alpha_k)
-        return rbf_design(k, self.centres, self.widths) @ self.weights
-
-    def _forcing_table(self) -> list[float]:
-        if self._table is None:
-            s = np.arange(int(TABLE_S_MAX * TABLE_STEPS_PER_UNIT) + 2) / TABLE_STEPS_PER_UNIT
-            self._table = self.forcing(s).reshape(-1).tolist()
-        return self._table
 
     def reset(
         self,
