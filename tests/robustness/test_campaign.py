@@ -104,12 +104,12 @@ def test_process_campaign_stops_the_infeasible_scene_and_matches_a_serial_rerun(
 
 
 @pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="ray is not installed (optional extra)")
-def test_ray_backend_in_local_mode_gives_the_serial_rows(library):
+def test_ray_backend_on_a_local_single_node_ray_gives_the_serial_rows(library):
     from qpdual.sim.campaign import RayBackend
 
     seeds = [1956387801]
     ray_rows = run_campaign(TASK, scenes=1, seed=0, library=library.folder,
-                            backend=RayBackend(1, local_mode=True), scene_seeds_override=seeds).rows
+                            backend=RayBackend(1), scene_seeds_override=seeds).rows
     serial_rows = run_campaign(TASK, scenes=1, seed=0, library=library.folder, backend="serial",
                                scene_seeds_override=seeds).rows
     assert ray_rows[0]["goal_error_m"] == serial_rows[0]["goal_error_m"]

@@ -367,30 +367,28 @@ _SINGLE_THREAD = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_
 
 
 class RayBackend:
-    """Ray tasks (``pip install ray``): on a cluster when ``address`` is given (or
-    ``RAY_ADDRESS`` is set), else a local Ray with ``workers`` CPUs; ``local_mode`` runs the
-    tasks in this process (tests)."""
+    """Ray tasks (``pip install qpdual[ray]``): on a cluster when ``address`` is given (or
+    ``RAY_ADDRESS`` is set), else a fresh single-node Ray on this machine with ``workers``
+    CPUs, shut down after the campaign (that is the local mode the tests use: Ray 2.x
+    removed its in-process ``local_mode``)."""
 
     name = "ray"
 
-    def __init__(self, workers: int, *, address: str | None = None, local_mode: bool = False) -> None:
+    def __init__(self, workers: int, *, address: str | None = None) -> None:
         try:
             import ray  # noqa: F401  (optional extra, imported only when asked for)
         except ImportError:
             raise CampaignError("backend: 'ray' needs the optional package ray (pip install ray); "
                                 "use --backend process") from None
-        self.workers, self.address, self.local_mode = workers, address, local_mode
+        self.workers, self.address = workers, address
 
     def run(self, fn: Callable[..., Any], calls: Sequence[tuple]) -> Iterator[Any]:
         import ray
 
         started = not ray.is_initialized()
         if started:
-            kwargs: dict[str, Any] = {"local_mode": True} if self.local_mode else {}
-            if self.address:
-                kwargs["address"] = self.address
-            elif not self.local_mode:
-                kwargs["num_cpus"] = self.workers
+            kwargs: dict[str, Any] = ({"address": self.address} if self.address else
+                                      {"num_cpus": self.workers, "include_dashboard": False})
             ray.init(ignore_reinit_error=True, log_to_driver=False, **kwargs)
         try:
             remote = ray.remote(num_cpus=1)(fn)
