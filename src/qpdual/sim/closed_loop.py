@@ -398,7 +398,7 @@ _OCTANTS = np.array([[sx, sy, sz] for sx in (-0.5, 0.5) for sy in (-0.5, 0.5) fo
 
 
 def obstacle_spheres(obstacles) -> np.ndarray:
-    """The controller's obstacle spheres ``[x, y, z, r]`` (root_link, m) for the scene's
+    r"""The controller's obstacle spheres ``[x, y, z, r]`` (root_link, m) for the scene's
     obstacles: a sphere as it is; a box (half extents ``h``) as the eight spheres that
     cover its octants, centred at :math:`\pm h/2` with radius :math:`\lVert h \rVert / 2`.
     One bounding sphere of radius :math:`\lVert h \rVert` bulges about 1.7 cm past the faces
