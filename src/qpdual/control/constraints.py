@@ -18,6 +18,24 @@ import numpy as np
 from qpdual.control.tasks import FrameState, RelativeFrameTask
 
 
+
+def distances_to_velocity_bounds(lower: np.ndarray, upper: np.ndarray, dt: float, braking: float) -> None:
+    """Turn the distances to a bound (``lower`` <= 0 <= ``upper``) into velocity bounds, in place:
+    :math:`d/\Delta t`, tightened to :math:`\sqrt{2 a d}` so that the motion can stop at the
+    bound with deceleration ``braking`` :math:`a` (rad/s^2; ``inf``: no braking term)."""
+    if np.isfinite(braking):
+        # sqrt(2 a d) computed on the distances before scaling by 1/dt
+        stop_lower = -np.sqrt((-2.0 * braking) * lower)
+        stop_upper = np.sqrt((2.0 * braking) * upper)
+        lower /= dt
+        upper /= dt
+        np.maximum(lower, stop_lower, out=lower)
+        np.minimum(upper, stop_upper, out=upper)
+    else:
+        lower /= dt
+        upper /= dt
+
+
 class JointPositionLimits:
     """:math:`q_{min} \\le q + \\dot q\\,\\Delta t \\le q_{max}` (through the tick's integration).
 
@@ -52,17 +70,7 @@ class JointPositionLimits:
         np.minimum(lower, 0.0, out=lower)  # inside a margin: may not get worse
         np.subtract(self.upper, q_projected, out=upper)
         np.maximum(upper, 0.0, out=upper)
-        if np.isfinite(self.braking):
-            # sqrt(2 a d) computed on the distances before scaling by 1/dt
-            stop_lower = -np.sqrt((-2.0 * self.braking) * lower)
-            stop_upper = np.sqrt((2.0 * self.braking) * upper)
-            lower /= dt
-            upper /= dt
-            np.maximum(lower, stop_lower, out=lower)
-            np.minimum(upper, stop_upper, out=upper)
-        else:
-            lower /= dt
-            upper /= dt
+        distances_to_velocity_bounds(lower, upper, dt, self.braking)
 
 
 class VelocityLimits:
@@ -113,16 +121,7 @@ class LinearJointConstraints:
         np.minimum(lower, 0.0, out=lower)
         np.subtract(self.upper, value, out=upper)
         np.maximum(upper, 0.0, out=upper)
-        if np.isfinite(self.braking):  # stop in time at the row's bound, as joint limits do
-            stop_lower = -np.sqrt((-2.0 * self.braking) * lower)
-            stop_upper = np.sqrt((2.0 * self.braking) * upper)
-            lower /= dt
-            upper /= dt
-            np.maximum(lower, stop_lower, out=lower)
-            np.minimum(upper, stop_upper, out=upper)
-        else:
-            lower /= dt
-            upper /= dt
+        distances_to_velocity_bounds(lower, upper, dt, self.braking)  # as joint limits do
 
     def violation(self, q: np.ndarray) -> float:
         """Largest violation (rad) of :math:`l \\le C q \\le u` at ``q``."""
