@@ -22,13 +22,17 @@ from pathlib import Path
 import numpy as np
 
 from qpdual.control.config import ControllerConfig
-from qpdual.control.controller import DualArmController, Grasp
+from qpdual.control.controller import PALMS_FACING_ROTATION, DualArmController, Grasp
 from qpdual.robot import icub
 
 #: The palms-facing, thumbs-up rotation of both hands in root_link (FACTS.md).
-GRASP_ROTATION = np.array([[-1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, -1.0, 0.0]])
-#: The hands sit this far behind the parcel centre (m, +x, toward the robot), so the
-#: forearms clear a 0.12 m deep parcel (qpdual.sim.placement.GRASP_OFFSET_X).
+GRASP_ROTATION = PALMS_FACING_ROTATION
+#: Where the hand frames sit relative to the parcel centre along root x (m): 3 cm toward
+#: the robot. With the hand frame at the centre of a 0.12 m deep parcel the wrist is
+#: only 2.5 mm behind the parcel's back face, and the forearm capsules (radius 26 mm,
+#: 0.02 mm proud of the palm plane) press on the parcel's sides harder than the palms
+#: (measured: 6 N per forearm vs 2 N per palm). The wrist must clear the back face by
+#: the forearm radius: offset >= depth/2 + 0.026 - 0.0625 (= 0.0235 m for 0.12 m).
 GRASP_OFFSET_X = 0.03
 
 

@@ -19,13 +19,11 @@ from typing import TYPE_CHECKING
 import mujoco
 import numpy as np
 
+from qpdual.dual_arm.reachability import GRASP_OFFSET_X, GRASP_ROTATION  # noqa: F401 (re-exported)
 from qpdual.robot import icub
 
 if TYPE_CHECKING:
     from qpdual.sim.scene import Scene
-
-#: Root-frame rotation of both hands in the palms-facing, thumbs-up grasp (FACTS.md).
-GRASP_ROTATION = np.array([[-1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, -1.0, 0.0]])
 
 
 class PlacementError(RuntimeError):
@@ -36,13 +34,6 @@ class PlacementError(RuntimeError):
         self.residual = residual
 
 
-#: Where the hand frames sit relative to the parcel centre along root x (m): 3 cm toward
-#: the robot. With the hand frame at the centre of a 0.12 m deep parcel the wrist is
-#: only 2.5 mm behind the parcel's back face, and the forearm capsules (radius 26 mm,
-#: 0.02 mm proud of the palm plane) press on the parcel's sides harder than the palms
-#: (measured: 6 N per forearm vs 2 N per palm). The wrist must clear the back face by
-#: the forearm radius: offset >= depth/2 + 0.026 - 0.0625 (= 0.0235 m for 0.12 m).
-GRASP_OFFSET_X = 0.03
 
 
 def grasp_hand_targets(
