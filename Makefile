@@ -6,7 +6,8 @@ PY := $(VENV)/bin/python
 
 .PHONY: demo test bench soak models clean
 
-$(VENV)/.installed: pyproject.toml
+# The C kernels compile at install: a change to them (or to the build hook) reinstalls.
+$(VENV)/.installed: pyproject.toml hatch_build.py src/qpdual/control/_kernels.c
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e ".[test]"

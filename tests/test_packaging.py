@@ -38,6 +38,8 @@ def test_wheel_installed_in_a_fresh_venv_finds_models_and_tasks(tmp_path):
         "--quiet", "-w", dist, REPO)
     wheels = list(dist.glob("qpdual-*.whl"))
     assert len(wheels) == 1
+    assert "linux" in wheels[0].name or "macosx" in wheels[0].name or "win" in wheels[0].name, (
+        f"{wheels[0].name}: the C kernels make the wheel platform-specific")
     env_dir = tmp_path / "venv"
     venv.EnvBuilder(with_pip=False).create(env_dir)
     python = env_dir / "bin" / "python"
@@ -59,6 +61,9 @@ def test_wheel_installed_in_a_fresh_venv_finds_models_and_tasks(tmp_path):
         mj = mujoco.MjModel.from_xml_path(str(mjcf))
         from qpdual.robot import icub
         icub.load_dh_table()
+        from qpdual.control import kernels  # compiled into the wheel by hatch_build.py
+        assert kernels.AVAILABLE, kernels.UNAVAILABLE_REASON
+        assert "site-packages" in kernels._module.__file__
         print(m.nq, mj.nq)
         """
     )

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -26,6 +26,10 @@ class ControllerConfig:
     solver_settings: dict | None = None
     #: Call DAQP directly on the preallocated buffers (else through qpsolvers).
     direct: bool = True
+    #: Per-tick arithmetic: ``"auto"`` (the compiled C kernels when installed, else
+    #: Python), ``"c"`` (required) or ``"python"`` (the pure-Python specification).
+    #: Both give the same commands (tested to 1e-12); see :mod:`qpdual.control.kernels`.
+    kernels: str = "auto"
     #: Hand task weights: [cost]/[(m/s)^2] and [cost]/[(rad/s)^2].
     hand_position_weight: float = 1.0
     hand_orientation_weight: float = 0.1
@@ -98,6 +102,9 @@ class ControllerConfig:
         if self.closed_chain not in ("hard", "soft", "off"):
             raise ValueError(
                 f"config.closed_chain: expected 'hard', 'soft' or 'off', got {self.closed_chain!r}")
+        if self.kernels not in ("auto", "c", "python"):
+            raise ValueError(
+                f"config.kernels: expected 'auto', 'c' or 'python', got {self.kernels!r}")
         if self.backend not in ("pinocchio", "placo"):
             raise ValueError(
                 f"config.backend: expected 'pinocchio' or 'placo', got {self.backend!r}")
@@ -106,7 +113,32 @@ class ControllerConfig:
                 f"config.rest_posture: expected 17 joint values, got {len(self.rest_posture)}")
 
 
-@dataclass
+#: Layout of :attr:`HandReferences.data` (54,): per block (left, right, relative) the
+#: position (3), the rotation (9, row-major) and the twist (6).
+_REFERENCE_FIELDS = {
+    f"{side}_{name}": (base + offset, shape)
+    for side, base in (("left", 0), ("right", 18), ("relative", 36))
+    for name, offset, shape in (("position", 0, (3,)), ("rotation", 3, (3, 3)),
+                                ("velocity", 12, (6,)))
+}
+
+
+def _reference_field(name: str, start: int, shape: tuple[int, ...]) -> property:
+    size = int(np.prod(shape))
+    stop = start + size
+
+    def get(self: "HandReferences") -> np.ndarray:
+        return self._views[name]
+
+    def set(self: "HandReferences", value) -> None:
+        array = np.asarray(value, dtype=float)
+        if array.shape != shape:
+            raise ValueError(f"references.{name}: expected shape {shape}, got {array.shape}")
+        self.data[start:stop] = array.reshape(-1)
+
+    return property(get, set, doc=f"{name} {shape}: a view into :attr:`HandReferences.data`")
+
+
 class HandReferences:
     """What the QP tracks this tick (all in the root frame unless stated).
 
@@ -114,17 +146,31 @@ class HandReferences:
     ``*_velocity`` (6,): the hands' eq:merge twists (linear first). ``relative_position``
     and ``relative_rotation``: the right hand's reference pose in the left-hand frame,
     ``relative_velocity`` (6,) its rate in the left-hand frame.
+
+    All nine live in one flat buffer :attr:`data` (54,), updated in place every tick
+    (the C kernels write it directly); each attribute is a view into it, and assigning
+    one copies the values in (shape-checked).
     """
 
-    left_position: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    left_rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
-    left_velocity: np.ndarray = field(default_factory=lambda: np.zeros(6))
-    right_position: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    right_rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
-    right_velocity: np.ndarray = field(default_factory=lambda: np.zeros(6))
-    relative_position: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    relative_rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
-    relative_velocity: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    def __init__(self, **values) -> None:
+        self.data = np.zeros(54)
+        self._views = {name: self.data[start:start + int(np.prod(shape))].reshape(shape)
+                       for name, (start, shape) in _REFERENCE_FIELDS.items()}
+        for name in ("left_rotation", "right_rotation", "relative_rotation"):
+            self._views[name][:] = np.eye(3)
+        for name, value in values.items():
+            if name not in _REFERENCE_FIELDS:
+                raise TypeError(f"HandReferences: unknown field {name!r}")
+            setattr(self, name, value)
+
+    def __repr__(self) -> str:
+        fields = ", ".join(f"{name}={self._views[name].tolist()}" for name in _REFERENCE_FIELDS)
+        return f"HandReferences({fields})"
+
+    def copy(self) -> "HandReferences":
+        other = HandReferences()
+        other.data[:] = self.data
+        return other
 
     def update_relative(self) -> None:
         """Derive the relative target (right in left) from the two hand references.
@@ -138,24 +184,28 @@ class HandReferences:
         lx, ly, lz = self.left_position.tolist()
         rx, ry, rz = self.right_position.tolist()
         dx, dy, dz = rx - lx, ry - ly, rz - lz
-        self.relative_position = np.array([a00 * dx + a10 * dy + a20 * dz,
-                                           a01 * dx + a11 * dy + a21 * dz,
-                                           a02 * dx + a12 * dy + a22 * dz])
+        self.data[36:39] = (a00 * dx + a10 * dy + a20 * dz, a01 * dx + a11 * dy + a21 * dz,
+                            a02 * dx + a12 * dy + a22 * dz)
         (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = self.right_rotation.tolist()
-        self.relative_rotation = np.array([
-            [a00 * b00 + a10 * b10 + a20 * b20, a00 * b01 + a10 * b11 + a20 * b21,
-             a00 * b02 + a10 * b12 + a20 * b22],
-            [a01 * b00 + a11 * b10 + a21 * b20, a01 * b01 + a11 * b11 + a21 * b21,
-             a01 * b02 + a11 * b12 + a21 * b22],
-            [a02 * b00 + a12 * b10 + a22 * b20, a02 * b01 + a12 * b11 + a22 * b21,
-             a02 * b02 + a12 * b12 + a22 * b22]])
+        self.data[39:48] = (
+            a00 * b00 + a10 * b10 + a20 * b20, a00 * b01 + a10 * b11 + a20 * b21,
+            a00 * b02 + a10 * b12 + a20 * b22,
+            a01 * b00 + a11 * b10 + a21 * b20, a01 * b01 + a11 * b11 + a21 * b21,
+            a01 * b02 + a11 * b12 + a21 * b22,
+            a02 * b00 + a12 * b10 + a22 * b20, a02 * b01 + a12 * b11 + a22 * b21,
+            a02 * b02 + a12 * b12 + a22 * b22)
         vlx, vly, vlz, wx, wy, wz = self.left_velocity.tolist()
         vrx, vry, vrz, wrx, wry, wrz = self.right_velocity.tolist()
         ux = vrx - vlx - (wy * dz - wz * dy)
         uy = vry - vly - (wz * dx - wx * dz)
         uz = vrz - vlz - (wx * dy - wy * dx)
         ox, oy, oz = wrx - wx, wry - wy, wrz - wz
-        self.relative_velocity = np.array([
+        self.data[48:54] = (
             a00 * ux + a10 * uy + a20 * uz, a01 * ux + a11 * uy + a21 * uz,
             a02 * ux + a12 * uy + a22 * uz, a00 * ox + a10 * oy + a20 * oz,
-            a01 * ox + a11 * oy + a21 * oz, a02 * ox + a12 * oy + a22 * oz])
+            a01 * ox + a11 * oy + a21 * oz, a02 * ox + a12 * oy + a22 * oz)
+
+
+for _name, (_start, _shape) in _REFERENCE_FIELDS.items():
+    setattr(HandReferences, _name, _reference_field(_name, _start, _shape))
+del _name, _start, _shape

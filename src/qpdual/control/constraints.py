@@ -20,7 +20,7 @@ from qpdual.control.tasks import FrameState, RelativeFrameTask
 
 
 def distances_to_velocity_bounds(lower: np.ndarray, upper: np.ndarray, dt: float, braking: float) -> None:
-    """Turn the distances to a bound (``lower`` <= 0 <= ``upper``) into velocity bounds, in place:
+    r"""Turn the distances to a bound (``lower`` <= 0 <= ``upper``) into velocity bounds, in place:
     :math:`d/\Delta t`, tightened to :math:`\sqrt{2 a d}` so that the motion can stop at the
     bound with deceleration ``braking`` :math:`a` (rad/s^2; ``inf``: no braking term)."""
     if np.isfinite(braking):
@@ -201,8 +201,10 @@ class StackedLimits:
     """
 
     def __init__(self, position: JointPositionLimits, velocity: VelocityLimits,
-                 linear: LinearJointConstraints | None, dt: float):
+                 linear: LinearJointConstraints | None, dt: float, kernels=None):
         n = position.lower.size
+        #: The compiled kernel module (:mod:`qpdual.control.kernels`) or ``None``.
+        self.kernels = kernels
         blocks = [np.eye(n)] + ([linear.matrix] if linear is not None else [])
         self.matrix = np.ascontiguousarray(np.vstack(blocks))
         m = self.matrix.shape[0]
@@ -227,9 +229,15 @@ class StackedLimits:
         self._stop = np.empty(2 * m)
         self._lower_magnitude = self._magnitude[:m]
         self._upper_magnitude = self._magnitude[m:]
+        self._lower, self._upper = self.bounds[0], self.bounds[1]
 
     def compute(self, q_projected: np.ndarray, out: np.ndarray) -> np.ndarray:
         """Write ``out[0]`` = lower, ``out[1]`` = upper bounds of ``M dq`` (shape (2, m))."""
+        if self.kernels is not None:
+            self.kernels.stacked_limits(self.matrix, self._lower, self._upper, self.speed,
+                                        self.inv_dt, self.two_braking, q_projected,
+                                        out[0], out[1])
+            return out
         D, F = self._distance, self._magnitude
         np.dot(self._signed_matrix, q_projected, out=self._value)
         np.subtract(self._signed_bounds, self._value, out=D)

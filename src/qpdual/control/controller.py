@@ -22,12 +22,13 @@ from typing import Any, Mapping, NamedTuple, Sequence
 import numpy as np
 import pinocchio as pin
 
+from qpdual.control import kernels as kernel_modules
 from qpdual.control import so3
 from qpdual.control.config import ControllerConfig, HandReferences
 from qpdual.control.constraints import JointPositionLimits, StackedLimits, VelocityLimits
 from qpdual.control.qp import InfeasibleQPError, QPError, project_velocity
 from qpdual.control.skill_sources import AbsoluteSkill, GraspMaintenance, RelativeSkill
-from qpdual.dual_arm.merge import merge_hand_velocities
+from qpdual.dual_arm.merge import merge_hand_velocities, merge_object_velocities
 from qpdual.robot import icub
 
 N_JOINTS = len(icub.JOINT_NAMES)
@@ -284,8 +285,13 @@ class DualArmController:
         self._velocity_limits = VelocityLimits(velocity_limit)
         self._linear = (icub_linear_constraints(slice(0, 17), braking, margin)
                         if self.config.linear_constraints else None)
+        self._kernels = kernel_modules.resolve(self.config.kernels)
         self._stacked = StackedLimits(self._limits, self._velocity_limits, self._linear,
-                                      self.config.dt)
+                                      self.config.dt, kernels=self._kernels)
+        self._no_rows = np.zeros((0, N_JOINTS))
+        self._object_twist = np.zeros(6)
+        self._relative_twist = np.zeros(12)
+        self._zero_twist = np.zeros(12)
         self._bounds = np.empty((2, self._stacked.size))
         self._q_projected = np.empty(N_JOINTS)
         self._position_lower = np.empty(N_JOINTS)
@@ -307,6 +313,10 @@ class DualArmController:
         self._right_rotation = self.grasp.right_in_object[:3, :3].copy()
         self._left_rotation_list = self._left_rotation.tolist()
         self._right_rotation_list = self._right_rotation.tolist()
+        # The same grasp data for the C kernel (layout in _kernels.c, "references").
+        self._grasp_data = np.concatenate([self._left_offset, self._right_offset,
+                                           self._left_rotation.ravel(),
+                                           self._right_rotation.ravel(), np.zeros(6)])
         self._previous_poses: list[tuple[np.ndarray, np.ndarray] | None] = [None] * len(self.absolute)
         self._previous_command: np.ndarray | None = None
         self._frame_cache: tuple | None = None
@@ -510,6 +520,17 @@ class DualArmController:
                     offset[1] += scale * (r01 * x + r11 * y + r21 * z)
                     offset[2] += scale * (r02 * x + r12 * y + r22 * z)
 
+        refs = self.references
+        kernels = self._kernels
+        if kernels is not None:
+            if relative_velocities:
+                self._grasp_data[0:3] = self._left_offset
+                self._grasp_data[3:6] = self._right_offset
+            kernels.references(self._grasp_data, self._object_position, R_o,
+                               self._merge_object(velocities, weights),
+                               self._merge_relative(relative_velocities, relative_weights),
+                               refs.data)
+            return ok
         cache = self._frame_cache
         # Object-frame grasp data in root axes; the hand rotations are recomputed only
         # when R_o changes, the offsets also when a relative skill moved them.
@@ -527,7 +548,6 @@ class DualArmController:
         merged = merge_hand_velocities(velocities, weights, relative_velocities,
                                        relative_weights, left_offset, right_offset,
                                        out=self._hand_velocities)
-        refs = self.references
         px, py, pz = self._object_position.tolist()
         lx, ly, lz = left_offset.tolist()
         rx, ry, rz = right_offset.tolist()
@@ -540,9 +560,59 @@ class DualArmController:
         refs.update_relative()
         return ok
 
+    def _merge_object(self, velocities: list, weights: list) -> np.ndarray:
+        r""":math:`\sum_j w_j \dot x_{o_j}` (the absolute half of eq:merge) into a buffer."""
+        if not velocities:
+            self._object_twist[:] = 0.0
+            return self._object_twist
+        return merge_object_velocities(velocities, weights, out=self._object_twist)
+
+    def _merge_relative(self, velocities: list, weights: list) -> np.ndarray:
+        r""":math:`\sum_k w_k \dot x_{C,k}` (12,), the relative half of eq:merge."""
+        if not velocities:
+            return self._zero_twist
+        if len(velocities) == 1 and weights[0] == 1.0:
+            return velocities[0]
+        out = self._relative_twist
+        out[:] = 0.0
+        for velocity, weight in zip(velocities, weights):
+            out += weight * velocity
+        return out
+
     def _safety_filter(self, q: np.ndarray, dq: np.ndarray,
                        velocity: np.ndarray | None) -> tuple[Command, bool]:
-        """Anti-jump, exact position/velocity limits, linear rows: never NaN, never a jump."""
+        """Anti-jump, exact position/velocity limits, linear rows: never NaN, never a jump.
+
+        The C kernel (``safety_filter``) runs the common path; a linear row still
+        violated after clipping, and the safe stop, run here."""
+        kernels = self._kernels
+        if kernels is not None and velocity is not None:
+            bounds = getattr(self.backend, "full_bounds", None)
+            matrix = getattr(self.backend, "safety_rows", None)
+            if bounds is None or matrix is None:
+                q_projected = np.minimum(np.maximum(q, self._true_lower), self._true_upper,
+                                         out=self._q_projected)
+                bounds = self._stacked.compute(q_projected, self._bounds)
+                matrix = self._linear.matrix if self._linear is not None else self._no_rows
+            previous = self._previous_command if self._previous_command is not None else dq
+            config = self.config
+            out_velocity, out_position = np.empty(N_JOINTS), np.empty(N_JOINTS)
+            limited, rows_ok = kernels.safety_filter(
+                q, previous, velocity, bounds, matrix, self._true_lower, self._true_upper,
+                self._limits.lower, self._limits.upper, config.dt,
+                config.max_acceleration * config.dt, int(config.lock_torso), out_velocity,
+                out_position, self._q_projected)
+            if rows_ok:
+                self._previous_command = out_velocity
+                return Command(out_velocity, out_position), limited
+            # a row violated by the solver's tolerance: project here (anti-jump done)
+            return self._safety_filter_python(q, dq, out_velocity, limited=limited)
+        return self._safety_filter_python(q, dq, velocity)
+
+    def _safety_filter_python(self, q: np.ndarray, dq: np.ndarray, velocity: np.ndarray | None,
+                              limited: bool | None = None) -> tuple[Command, bool]:
+        """The safety filter in numpy (the kernel's specification). ``limited`` given: the
+        kernel already applied the anti-jump step to ``velocity``."""
         dt = self.config.dt
         limits = self._limits
         # Project into the true limits; the bounds use the shrunk ones with distances
@@ -555,13 +625,14 @@ class DualArmController:
         if bounds is None or velocity is None or matrix is None:
             bounds = self._stacked.compute(q_projected, self._bounds)
             matrix = self._linear.matrix if self._linear is not None else None
-        previous = self._previous_command if self._previous_command is not None else dq
-        if velocity is None:  # safe stop: brake smoothly
-            velocity = previous * max(0.0, 1.0 - dt / self.config.brake_time)
-        step = self.config.max_acceleration * dt
-        limited = bool(np.abs(velocity - previous).max() > step)
-        if limited:
-            velocity = np.minimum(np.maximum(velocity, previous - step), previous + step)
+        if limited is None:
+            previous = self._previous_command if self._previous_command is not None else dq
+            if velocity is None:  # safe stop: brake smoothly
+                velocity = previous * max(0.0, 1.0 - dt / self.config.brake_time)
+            step = self.config.max_acceleration * dt
+            limited = bool(np.abs(velocity - previous).max() > step)
+            if limited:
+                velocity = np.minimum(np.maximum(velocity, previous - step), previous + step)
         if matrix is not None and matrix.shape[0]:
             velocity = project_velocity(velocity, bounds[0, :N_JOINTS], bounds[1, :N_JOINTS],
                                         matrix, bounds[0, N_JOINTS:], bounds[1, N_JOINTS:])

@@ -24,6 +24,7 @@ from qpdual.control.constraints import (
     VelocityLimits,
 )
 from qpdual.control.qp import QPProblem, build_qp, check_solver, solve_qp
+from qpdual.control import kernels as kernel_modules
 from qpdual.control import so3
 from qpdual.control.tasks import Damping, FrameState, FrameTask, PostureTask, RelativeFrameTask
 from qpdual.resources import icub_urdf
@@ -41,6 +42,8 @@ def controller_joint_limits(margin: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 _LWA = pin.LOCAL_WORLD_ALIGNED
+#: Closed-chain modes as the C kernel numbers them.
+_MODES = {"hard": 0, "soft": 1, "off": 2}
 
 
 def icub_linear_constraints(active: slice, braking: float = np.inf,
@@ -77,6 +80,8 @@ class PinocchioQPBackend:
     def __init__(self, config: ControllerConfig, grasp_axis: np.ndarray,
                  urdf: str | Path | None = None):
         self.config = config
+        #: The compiled kernels (:mod:`qpdual.control.kernels`), or ``None``: pure Python.
+        self.kernels = kernel_modules.resolve(config.kernels)
         self.solver = check_solver(config.solver)
         self.model = pin.buildModelFromUrdf(str(urdf or icub_urdf()))
         if tuple(self.model.names[1:]) != icub.JOINT_NAMES:
@@ -129,7 +134,7 @@ class PinocchioQPBackend:
         if self.linear is not None:
             self.problem.linear_matrix[:m_icub] = self.linear.matrix
         self.stacked_limits = StackedLimits(self.position_limits, self.velocity_limits,
-                                            self.linear, config.dt)
+                                            self.linear, config.dt, kernels=self.kernels)
         self._q_projected = np.empty(self.n)
         #: This tick's bounds over all 17 joints + linear rows (2, 31), when the backend
         #: controls all joints: the controller's safety filter reuses them.
@@ -232,22 +237,55 @@ class PinocchioQPBackend:
         self._chain_gain = self.relative.gain
         self._chain_scale = math.sqrt(config.closed_chain_weight)
         self._posture_delta = np.zeros(n)
-        self._error_norms = (0.0,) * 6
+        self._error_norms: tuple[float, ...] | None = (0.0,) * 6
+        self._norms = np.zeros(6)
+        # The C kernel's constants (layout in _kernels.c, "consts").
+        first = self.active.start or 0
+        self._consts = np.concatenate([
+            [n, first, r, m_lin, wp, wo, self._hand_gain, self._max_feedback,
+             self._chain_gain, rwp, rwo, self._chain_scale, -self._posture_scale, diagonal],
+            np.asarray(self._basis, dtype=float).ravel(), self._rest])
+        offset = n + m_lin
+        self._equality_bounds = problem.bounds[:, offset:offset + 6]
 
     def compose(self, q: np.ndarray, q_active: np.ndarray, references: HandReferences,
                 mode: str, obstacles: np.ndarray | None = None) -> None:
         """Kinematics and the QP of this tick into ``self.problem`` (see :meth:`_setup_fused`).
 
-        3x3 algebra runs on Python floats (:mod:`qpdual.control.so3`); numpy only for the
-        kinematics, one :math:`B J` product, :math:`A^T A`, :math:`A^T b` and the bounds.
+        One kinematics pass, then the composition: the C kernel when compiled
+        (``_kernels.c``, ``compose``), else :meth:`_compose_python`, its specification
+        (tested equal). The kernel leaves near-pi rotation errors to Python.
         """
         model, data = self.model, self.data
         pin.computeJointJacobians(model, data, q)
         fl, fr = self.frame_ids
-        TL = pin.updateFramePlacement(model, data, fl).homogeneous.tolist()
-        TR = pin.updateFramePlacement(model, data, fr).homogeneous.tolist()
-        np.concatenate((pin.getFrameJacobian(model, data, fl, _LWA),
-                        pin.getFrameJacobian(model, data, fr, _LWA)), out=self._jacobians)
+        TL = pin.updateFramePlacement(model, data, fl).homogeneous
+        TR = pin.updateFramePlacement(model, data, fr).homogeneous
+        JL = pin.getFrameJacobian(model, data, fl, _LWA)
+        JR = pin.getFrameJacobian(model, data, fr, _LWA)
+        problem = self.problem
+        if self.kernels is not None and self.kernels.compose(
+                self._consts, q_active, JL, JR, TL, TR, references.data, _MODES[mode],
+                self._rows, self._rhs, problem.hessian, problem.gradient,
+                self._equality_bounds, self._norms):
+            self._error_norms = None
+            problem.equality_active = mode == "hard"
+        else:
+            self._jacobians[:6] = JL
+            self._jacobians[6:] = JR
+            self._compose_python(q_active, references, mode, TL.tolist(), TR.tolist())
+        self.stacked_limits.compute(q_active, problem.bounds[:, :self.stacked_limits.size])
+        clearance = self.clearance
+        if clearance is not None and (obstacles is not None or clearance.rows_used):
+            clearance.fill(model, data, self._no_obstacles if obstacles is None else obstacles,
+                           TL, self.config.dt, self._obstacle_rows,
+                           self._obstacle_lower, self._obstacle_upper, self.active)
+
+    def _compose_python(self, q_active: np.ndarray, references: HandReferences, mode: str,
+                        TL: list, TR: list) -> None:
+        """The composition on Python floats (:mod:`qpdual.control.so3`), numpy only for one
+        :math:`B J` product, :math:`A^T A` and :math:`A^T b`; ``TL``, ``TR``: the hands'
+        4x4 poses as nested lists, ``self._jacobians`` already filled."""
         RL = [TL[0][:3], TL[1][:3], TL[2][:3]]
         RR = [TR[0][:3], TR[1][:3], TR[2][:3]]
         pL = [TL[0][3], TL[1][3], TL[2][3]]
@@ -347,12 +385,6 @@ class PinocchioQPBackend:
             problem.equality_active = False
         np.dot(A.T, A, out=problem.hessian)
         np.dot(b, A, out=problem.gradient)
-        self.stacked_limits.compute(q_active, problem.bounds[:, :self.stacked_limits.size])
-        clearance = self.clearance
-        if clearance is not None and (obstacles is not None or clearance.rows_used):
-            clearance.fill(model, data, self._no_obstacles if obstacles is None else obstacles,
-                           np.array(TL), self.config.dt, self._obstacle_rows,
-                           self._obstacle_lower, self._obstacle_upper, self.active)
 
     def solve(self, q: np.ndarray, references: HandReferences,
               closed_chain_mode: str | None = None,
@@ -406,6 +438,8 @@ class PinocchioQPBackend:
 
     def tracking_errors(self) -> tuple[float, ...]:
         """Norms of this tick's errors: left (m, rad), right (m, rad), relative (m, rad)."""
+        if self._error_norms is None:
+            self._error_norms = tuple(self._norms.tolist())
         return self._error_norms
 
     def hand_poses(self, q: np.ndarray) -> tuple[pin.SE3, pin.SE3]:

@@ -1,0 +1,651 @@
+/* qpdual.control._kernels: the controller's per-tick arithmetic in C.
+ *
+ * The same mathematics as the pure-Python path, which stays the specification and the
+ * fallback (tests/control/test_kernels.py checks both give the same QP, commands and
+ * references to 1e-12):
+ *
+ *   compose         PinocchioQPBackend.compose: the fused QP of one tick (hand tasks,
+ *                   closed chain eq. rows, soft relative task, posture, damping) into
+ *                   preallocated buffers: rows B J, right-hand sides, H = A^T A, c = b A.
+ *   stacked_limits  StackedLimits.compute: braking-aware position, velocity and linear
+ *                   row bounds.
+ *   safety_filter   DualArmController._safety_filter, common path (anti-jump, exact box,
+ *                   row check, position reference).
+ *   references      the tail of DualArmController._update_references: hand references
+ *                   from the object pose and eq:merge twists, and the relative target.
+ *
+ * Arrays cross by the buffer protocol (float64; any strides for read-only matrices,
+ * C-contiguous for outputs). Nothing is allocated per call; no Python object is created
+ * except the return value. Shapes are checked: a wrong one raises ValueError naming the
+ * argument.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <string.h>
+
+#define KERNELS_ABI 1
+#define MAX_VIEWS 24
+#define MAX_N 17
+#define MAX_KB 24
+
+typedef struct {
+    Py_buffer views[MAX_VIEWS];
+    int count;
+} Views;
+
+typedef struct {
+    double *p;
+    Py_ssize_t rows, cols, rs, cs; /* strides in elements */
+} Mat;
+
+static void release_views(Views *v) {
+    for (int i = 0; i < v->count; i++) PyBuffer_Release(&v->views[i]);
+    v->count = 0;
+}
+
+/* A float64 array of the given shape (cols = -1: 1-D of length rows). */
+static int get_array(Views *v, PyObject *obj, const char *name, Py_ssize_t rows,
+                     Py_ssize_t cols, int writable, Mat *out) {
+    if (v->count >= MAX_VIEWS) {
+        PyErr_SetString(PyExc_RuntimeError, "_kernels: too many arrays");
+        return -1;
+    }
+    Py_buffer *b = &v->views[v->count];
+    int flags = PyBUF_STRIDES | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
+    if (PyObject_GetBuffer(obj, b, flags) != 0) {
+        PyErr_Clear();
+        PyErr_Format(PyExc_ValueError, "%s: expected a %sfloat64 array", name,
+                     writable ? "writable " : "");
+        return -1;
+    }
+    v->count++;
+    if (b->itemsize != 8 || b->format == NULL || strcmp(b->format, "d") != 0) {
+        PyErr_Format(PyExc_ValueError, "%s: expected float64 items", name);
+        return -1;
+    }
+    int ndim = cols < 0 ? 1 : 2;
+    if (b->ndim != ndim || b->shape[0] != rows || (ndim == 2 && b->shape[1] != cols)) {
+        if (ndim == 1)
+            PyErr_Format(PyExc_ValueError, "%s: expected shape (%zd,)", name, rows);
+        else
+            PyErr_Format(PyExc_ValueError, "%s: expected shape (%zd, %zd)", name, rows, cols);
+        return -1;
+    }
+    out->p = (double *)b->buf;
+    out->rows = rows;
+    out->cols = ndim == 2 ? cols : 1;
+    if (b->strides[0] % 8 != 0 || (ndim == 2 && b->strides[1] % 8 != 0)) {
+        PyErr_Format(PyExc_ValueError, "%s: unaligned strides", name);
+        return -1;
+    }
+    out->rs = b->strides[0] / 8;
+    out->cs = ndim == 2 ? b->strides[1] / 8 : 1;
+    /* outputs: unit stride along the last axis (rows may be strided, e.g. views) */
+    if (writable && !((ndim == 1 && out->rs == 1) || (ndim == 2 && out->cs == 1))) {
+        PyErr_Format(PyExc_ValueError, "%s: expected unit stride along the last axis", name);
+        return -1;
+    }
+    return 0;
+}
+
+#define AT(m, i, j) ((m).p[(i) * (m).rs + (j) * (m).cs])
+#define V(m, i) ((m).p[(i) * (m).rs])
+
+static int get_int(PyObject *obj, const char *name, long *out) {
+    long value = PyLong_AsLong(obj);
+    if (value == -1 && PyErr_Occurred()) {
+        PyErr_Clear();
+        PyErr_Format(PyExc_ValueError, "%s: expected an int", name);
+        return -1;
+    }
+    *out = value;
+    return 0;
+}
+
+static int get_double(PyObject *obj, const char *name, double *out) {
+    double value = PyFloat_AsDouble(obj);
+    if (value == -1.0 && PyErr_Occurred()) {
+        PyErr_Clear();
+        PyErr_Format(PyExc_ValueError, "%s: expected a float", name);
+        return -1;
+    }
+    *out = value;
+    return 0;
+}
+
+/* ---- 3x3 algebra (row-major double[9]) ------------------------------------------ */
+static void mm(const double *a, const double *b, double *c) { /* c = a b */
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++)
+            c[3 * i + j] = a[3 * i] * b[j] + a[3 * i + 1] * b[3 + j] + a[3 * i + 2] * b[6 + j];
+}
+static void mm_bt(const double *a, const double *b, double *c) { /* c = a b^T */
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++)
+            c[3 * i + j] = a[3 * i] * b[3 * j] + a[3 * i + 1] * b[3 * j + 1] + a[3 * i + 2] * b[3 * j + 2];
+}
+static void mv(const double *a, const double *v, double *out) { /* out = a v */
+    for (int i = 0; i < 3; i++) out[i] = a[3 * i] * v[0] + a[3 * i + 1] * v[1] + a[3 * i + 2] * v[2];
+}
+static void mv_t(const double *a, const double *v, double *out) { /* out = a^T v */
+    for (int i = 0; i < 3; i++) out[i] = a[i] * v[0] + a[3 + i] * v[1] + a[6 + i] * v[2];
+}
+
+#define SMALL_ANGLE 1e-2
+#define NEAR_PI 1e-3
+
+/* log3 and Jlog3 (pinocchio's), as qpdual.control.so3.log3_jlog3; returns 0, or 1 near
+ * pi where the caller falls back to the Python path (pinocchio's robust branch). */
+static int log3_jlog3(const double *R, double *w, double *jlog) {
+    double cos_ = 0.5 * (R[0] + R[4] + R[8] - 1.0);
+    if (cos_ < -1.0 + 0.5 * NEAR_PI * NEAR_PI) return 1;
+    double vx = R[7] - R[5], vy = R[2] - R[6], vz = R[3] - R[1];
+    double theta = acos(cos_ < 1.0 ? cos_ : 1.0);
+    double half_over_sinc, c;
+    if (theta < SMALL_ANGLE) {
+        double t2 = theta * theta;
+        half_over_sinc = 0.5 + t2 * (1.0 / 12.0 + t2 * (7.0 / 720.0));
+        c = 1.0 / 12.0 + t2 * (1.0 / 720.0 + t2 * (1.0 / 30240.0));
+    } else {
+        double s = sin(theta);
+        half_over_sinc = 0.5 * theta / s;
+        c = 1.0 / (theta * theta) - (1.0 + cos_) / (2.0 * theta * s);
+    }
+    double wx = half_over_sinc * vx, wy = half_over_sinc * vy, wz = half_over_sinc * vz;
+    double n2 = wx * wx + wy * wy + wz * wz;
+    w[0] = wx; w[1] = wy; w[2] = wz;
+    jlog[0] = 1.0 + c * (wx * wx - n2); jlog[1] = -0.5 * wz + c * wx * wy; jlog[2] = 0.5 * wy + c * wx * wz;
+    jlog[3] = 0.5 * wz + c * wy * wx; jlog[4] = 1.0 + c * (wy * wy - n2); jlog[5] = -0.5 * wx + c * wy * wz;
+    jlog[6] = -0.5 * wy + c * wz * wx; jlog[7] = 0.5 * wx + c * wz * wy; jlog[8] = 1.0 + c * (wz * wz - n2);
+    return 0;
+}
+
+/* ---- compose ------------------------------------------------------------------------- */
+/* consts layout (float64), written once by PinocchioQPBackend:
+ *  0 n, 1 first controlled joint (0 or 3), 2 r (0 or 6), 3 m_lin,
+ *  4 wp, 5 wo, 6 hand gain, 7 max feedback speed, 8 chain gain, 9 rwp, 10 rwo,
+ *  11 chain scale (soft), 12 posture factor (rhs = factor (q - rest)), 13 diag
+ *  (sqrt(w_posture + damping)), 14..22 closed-chain basis (3x3 row-major),
+ *  23..23+n rest posture. */
+enum { C_N, C_OFFSET, C_R, C_MLIN, C_WP, C_WO, C_GAIN, C_VMAX, C_CG, C_RWP, C_RWO,
+       C_SCALE, C_POSTURE, C_DIAG, C_BASIS, C_REST = C_BASIS + 9 };
+
+/* refs layout (54,): left p(3) R(9) v(6), right p R v, relative p R v. */
+enum { R_LEFT = 0, R_RIGHT = 18, R_REL = 36, R_P = 0, R_R = 3, R_V = 12, R_SIZE = 54 };
+
+static PyObject *k_compose(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    /* compose(consts, q_active, J_left, J_right, T_left, T_right, refs, mode, rows, rhs,
+     *         hessian, gradient, equality_bounds, norms) -> bool */
+    if (nargs != 14) {
+        PyErr_SetString(PyExc_TypeError, "compose: expected 14 arguments");
+        return NULL;
+    }
+    Views v = {.count = 0};
+    PyObject *result = NULL;
+    Mat consts, q, JL, JR, TL, TR, refs, rows, rhs, H, grad, eqb, norms;
+    long mode;
+    if (PyObject_GetBuffer(args[0], &v.views[0], PyBUF_SIMPLE) != 0) goto fail_simple;
+    v.count = 1;
+    {
+        Py_buffer *b = &v.views[0];
+        if (b->len < (Py_ssize_t)(8 * C_REST)) {
+            PyErr_SetString(PyExc_ValueError, "consts: too short");
+            goto done;
+        }
+        consts.p = (double *)b->buf;
+    }
+    const int n = (int)consts.p[C_N], off = (int)consts.p[C_OFFSET], r = (int)consts.p[C_R];
+    const int m_lin = (int)consts.p[C_MLIN];
+    if (n < 1 || n > MAX_N || off + n > 17 || (r != 0 && r != 6) || m_lin < 0 ||
+        v.views[0].len < (Py_ssize_t)(8 * (C_REST + n))) {
+        PyErr_SetString(PyExc_ValueError, "consts: inconsistent layout");
+        goto done;
+    }
+    const int kb = 18 + r, total_rows = m_lin + kb + n;
+    if (get_array(&v, args[1], "q_active", n, -1, 0, &q) ||
+        get_array(&v, args[2], "J_left", 6, 17, 0, &JL) ||
+        get_array(&v, args[3], "J_right", 6, 17, 0, &JR) ||
+        get_array(&v, args[4], "T_left", 4, 4, 0, &TL) ||
+        get_array(&v, args[5], "T_right", 4, 4, 0, &TR) ||
+        get_array(&v, args[6], "refs", R_SIZE, -1, 0, &refs) ||
+        get_int(args[7], "mode", &mode) ||
+        get_array(&v, args[8], "rows", total_rows, n, 1, &rows) ||
+        get_array(&v, args[9], "rhs", total_rows, -1, 1, &rhs) ||
+        get_array(&v, args[10], "hessian", n, n, 1, &H) ||
+        get_array(&v, args[11], "gradient", n, -1, 1, &grad) ||
+        get_array(&v, args[12], "equality_bounds", 2, 6, 1, &eqb) ||
+        get_array(&v, args[13], "norms", 6, -1, 1, &norms))
+        goto done;
+    if (mode < 0 || mode > 2) {
+        PyErr_SetString(PyExc_ValueError, "mode: expected 0 (hard), 1 (soft) or 2 (off)");
+        goto done;
+    }
+    {
+        const double *c = consts.p;
+        const double wp = c[C_WP], wo = c[C_WO], gain = c[C_GAIN], vmax = c[C_VMAX];
+        double ref[R_SIZE];
+        for (int i = 0; i < R_SIZE; i++) ref[i] = V(refs, i);
+        double RL[9], RR[9], pL[3], pR[3];
+        for (int i = 0; i < 3; i++) {
+            for (int j = 0; j < 3; j++) {
+                RL[3 * i + j] = AT(TL, i, j);
+                RR[3 * i + j] = AT(TR, i, j);
+            }
+            pL[i] = AT(TL, i, 3);
+            pR[i] = AT(TR, i, 3);
+        }
+        double B[MAX_KB][12];
+        memset(B, 0, sizeof(B));
+        double brhs[MAX_KB];
+        double out_norms[6];
+        /* hand tasks: rows 6..11 (left), 12..17 (right) */
+        for (int h = 0; h < 2; h++) {
+            const double *p = h ? pR : pL, *R = h ? RR : RL;
+            const double *pd = ref + (h ? R_RIGHT : R_LEFT) + R_P;
+            const double *Rd = ref + (h ? R_RIGHT : R_LEFT) + R_R;
+            const double *vd = ref + (h ? R_RIGHT : R_LEFT) + R_V;
+            double E[9], w[3], jlog[9], M[9], wd[3];
+            mm_bt(R, Rd, E);
+            if (log3_jlog3(E, w, jlog)) { result = Py_False; goto done_ref; }
+            mm_bt(jlog, E, M);
+            const int row = 6 + 6 * h, col = 6 * h;
+            for (int i = 0; i < 3; i++) {
+                B[row + i][col + i] = wp;
+                for (int j = 0; j < 3; j++) B[row + 3 + i][col + 3 + j] = wo * M[3 * i + j];
+            }
+            double ex = p[0] - pd[0], ey = p[1] - pd[1], ez = p[2] - pd[2];
+            double norm = sqrt(ex * ex + ey * ey + ez * ez);
+            double g = gain * norm <= vmax ? gain : vmax / norm;
+            mv(jlog, vd + 3, wd);
+            brhs[row + 0] = wp * (g * ex - vd[0]);
+            brhs[row + 1] = wp * (g * ey - vd[1]);
+            brhs[row + 2] = wp * (g * ez - vd[2]);
+            for (int i = 0; i < 3; i++) brhs[row + 3 + i] = wo * (g * w[i] - wd[i]);
+            out_norms[2 * h] = norm;
+            out_norms[2 * h + 1] = sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]);
+        }
+        /* relative task (right in left) and the closed chain: rows 0..5 (and 18..23) */
+        double d[3] = {pR[0] - pL[0], pR[1] - pL[1], pR[2] - pL[2]};
+        double RaT[9], RaTRR[9], E[9], w[3], jlog[9], local[3], ep[3], wd[3], rate[6];
+        for (int i = 0; i < 3; i++)
+            for (int j = 0; j < 3; j++) RaT[3 * i + j] = RL[3 * j + i];
+        mm(RaT, RR, RaTRR);
+        mm_bt(RaTRR, ref + R_REL + R_R, E);
+        if (log3_jlog3(E, w, jlog)) { result = Py_False; goto done_ref; }
+        mv(RaT, d, local);
+        const double *tp = ref + R_REL + R_P, *tv = ref + R_REL + R_V;
+        for (int i = 0; i < 3; i++) ep[i] = local[i] - tp[i];
+        out_norms[4] = sqrt(ep[0] * ep[0] + ep[1] * ep[1] + ep[2] * ep[2]);
+        out_norms[5] = sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]);
+        const double cg = c[C_CG];
+        mv(jlog, tv + 3, wd);
+        for (int i = 0; i < 3; i++) {
+            rate[i] = tv[i] - cg * ep[i];
+            rate[3 + i] = wd[i] - cg * w[i];
+        }
+        double Sd[9] = {0.0, -d[2], d[1], d[2], 0.0, -d[0], -d[1], d[0], 0.0};
+        double JE[9], Mr[9], P[9], PS[9], chain_p[3];
+        mm_bt(jlog, E, JE);
+        mm(JE, RaT, Mr);
+        mm(c + C_BASIS, RaT, P);
+        mm(P, Sd, PS);
+        mv(c + C_BASIS, rate, chain_p);
+        for (int i = 0; i < 3; i++)
+            for (int j = 0; j < 3; j++) {
+                B[i][j] = -P[3 * i + j];
+                B[i][3 + j] = PS[3 * i + j];
+                B[i][6 + j] = P[3 * i + j];
+                B[3 + i][3 + j] = -Mr[3 * i + j];
+                B[3 + i][9 + j] = Mr[3 * i + j];
+            }
+        double chain_rhs[6] = {chain_p[0], chain_p[1], chain_p[2], rate[3], rate[4], rate[5]};
+        for (int i = 0; i < 6; i++) brhs[i] = -chain_rhs[i];
+        if (r) {
+            const double rwp = c[C_RWP], rwo = c[C_RWO];
+            double RS[9];
+            mm(RaT, Sd, RS);
+            for (int i = 0; i < 3; i++) {
+                for (int j = 0; j < 3; j++) {
+                    B[18 + i][j] = -rwp * RaT[3 * i + j];
+                    B[18 + i][3 + j] = rwp * RS[3 * i + j];
+                    B[18 + i][6 + j] = rwp * RaT[3 * i + j];
+                    B[21 + i][3 + j] = -rwo * Mr[3 * i + j];
+                    B[21 + i][9 + j] = rwo * Mr[3 * i + j];
+                }
+                brhs[18 + i] = -rwp * rate[i];
+                brhs[21 + i] = -rwo * rate[3 + i];
+            }
+        }
+        /* rows m_lin .. m_lin+kb: B J over the controlled columns */
+        for (int i = 0; i < kb; i++) {
+            double *out = rows.p + (Py_ssize_t)(m_lin + i) * rows.rs;
+            for (int j = 0; j < n; j++) {
+                const int col = off + j;
+                double s = 0.0;
+                for (int k = 0; k < 6; k++) s += B[i][k] * AT(JL, k, col);
+                for (int k = 0; k < 6; k++) s += B[i][6 + k] * AT(JR, k, col);
+                out[j] = s;
+            }
+            rhs.p[m_lin + i] = brhs[i];
+        }
+        const double diag = c[C_DIAG], posture = c[C_POSTURE];
+        double *rhs_posture = rhs.p + m_lin + kb;
+        for (int j = 0; j < n; j++) rhs_posture[j] = (V(q, j) - c[C_REST + j]) * posture;
+        int first = 6; /* first task row of A within the kb block */
+        if (mode == 1) {
+            const double scale = c[C_SCALE];
+            for (int i = 0; i < 6; i++) {
+                double *out = rows.p + (Py_ssize_t)(m_lin + i) * rows.rs;
+                for (int j = 0; j < n; j++) out[j] *= scale;
+                rhs.p[m_lin + i] *= scale;
+            }
+            first = 0;
+        }
+        if (mode == 0)
+            for (int i = 0; i < 6; i++) AT(eqb, 0, i) = AT(eqb, 1, i) = chain_rhs[i];
+        /* H = A^T A, c = b A over the task rows, plus the diagonal rows diag * I */
+        for (int i = 0; i < n; i++) {
+            for (int j = i; j < n; j++) H.p[i * H.rs + j] = 0.0;
+            grad.p[i] = 0.0;
+        }
+        for (int k = first; k < kb; k++) {
+            const double *a = rows.p + (Py_ssize_t)(m_lin + k) * rows.rs;
+            const double bk = rhs.p[m_lin + k];
+            for (int i = 0; i < n; i++) {
+                const double ai = a[i];
+                if (ai == 0.0) continue;
+                double *Hi = H.p + i * H.rs;
+                for (int j = i; j < n; j++) Hi[j] += ai * a[j];
+                grad.p[i] += bk * ai;
+            }
+        }
+        for (int i = 0; i < n; i++) {
+            H.p[i * H.rs + i] += diag * diag;
+            grad.p[i] += rhs_posture[i] * diag;
+            for (int j = 0; j < i; j++) H.p[i * H.rs + j] = H.p[j * H.rs + i];
+        }
+        for (int i = 0; i < 6; i++) V(norms, i) = out_norms[i];
+        result = Py_True;
+    }
+done_ref:
+    Py_INCREF(result);
+done:
+    release_views(&v);
+    return result;
+fail_simple:
+    PyErr_Clear();
+    PyErr_SetString(PyExc_ValueError, "consts: expected a float64 buffer");
+    return NULL;
+}
+
+/* ---- stacked limits ------------------------------------------------------------------ */
+static PyObject *k_stacked_limits(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    /* stacked_limits(matrix (m, n), lower (m,), upper (m,), speed (m,), inv_dt,
+     *                two_braking, q (n,), out_lower (m,), out_upper (m,)) -> None
+     * D = max(sigma (b - M q), 0); bound = sigma min(D / dt, speed, sqrt(2 a D)). */
+    if (nargs != 9) {
+        PyErr_SetString(PyExc_TypeError, "stacked_limits: expected 9 arguments");
+        return NULL;
+    }
+    Views v = {.count = 0};
+    PyObject *result = NULL;
+    Mat M, lo, up, speed, q, out_lo, out_up;
+    double inv_dt, two_braking;
+    Py_buffer probe;
+    if (PyObject_GetBuffer(args[0], &probe, PyBUF_STRIDES | PyBUF_FORMAT) != 0) {
+        PyErr_Clear();
+        PyErr_SetString(PyExc_ValueError, "matrix: expected a 2-D float64 array");
+        return NULL;
+    }
+    if (probe.ndim != 2) {
+        PyBuffer_Release(&probe);
+        PyErr_SetString(PyExc_ValueError, "matrix: expected a 2-D float64 array");
+        return NULL;
+    }
+    Py_ssize_t m = probe.shape[0], n = probe.shape[1];
+    PyBuffer_Release(&probe);
+    if (get_array(&v, args[0], "matrix", m, n, 0, &M) ||
+        get_array(&v, args[1], "lower", m, -1, 0, &lo) ||
+        get_array(&v, args[2], "upper", m, -1, 0, &up) ||
+        get_array(&v, args[3], "speed", m, -1, 0, &speed) ||
+        get_double(args[4], "inv_dt", &inv_dt) ||
+        get_double(args[5], "two_braking", &two_braking) ||
+        get_array(&v, args[6], "q", n, -1, 0, &q) ||
+        get_array(&v, args[7], "out_lower", m, -1, 1, &out_lo) ||
+        get_array(&v, args[8], "out_upper", m, -1, 1, &out_up))
+        goto done;
+    {
+        const int braking = isfinite(two_braking);
+        for (Py_ssize_t i = 0; i < m; i++) {
+            double value = 0.0;
+            for (Py_ssize_t j = 0; j < n; j++) value += AT(M, i, j) * V(q, j);
+            double below = -V(lo, i) + value, above = V(up, i) - value; /* sigma (b - M q) */
+            double s = V(speed, i);
+            below = below > 0.0 ? below : 0.0;
+            above = above > 0.0 ? above : 0.0;
+            double fb = below * inv_dt, fa = above * inv_dt;
+            fb = fb < s ? fb : s;
+            fa = fa < s ? fa : s;
+            if (braking) {
+                double sb = sqrt(below * two_braking), sa = sqrt(above * two_braking);
+                fb = fb < sb ? fb : sb;
+                fa = fa < sa ? fa : sa;
+            }
+            out_lo.p[i] = -fb;
+            out_up.p[i] = fa;
+        }
+        Py_INCREF(Py_None);
+        result = Py_None;
+    }
+done:
+    release_views(&v);
+    return result;
+}
+
+/* ---- safety filter --------------------------------------------------------------------- */
+#define ROW_TOLERANCE 1e-12
+
+static PyObject *k_safety_filter(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    /* safety_filter(q (17,), previous (17,), velocity (17,), box (2, >=17+m) [lower; upper]
+     *   of the 17 joints then the m rows, matrix (m, 17), true_lower, true_upper,
+     *   limit_lower, limit_upper (17,), dt, step, lock_torso, out_velocity, out_position,
+     *   q_projected) -> (limited, rows_ok)
+     * rows_ok False: a linear row is violated after clipping; out_velocity then holds the
+     * clipped velocity and out_position is not written (the caller projects). */
+    if (nargs != 15) {
+        PyErr_SetString(PyExc_TypeError, "safety_filter: expected 15 arguments");
+        return NULL;
+    }
+    Views v = {.count = 0};
+    PyObject *result = NULL;
+    Mat q, prev, vel, box, C, tlo, tup, llo, lup, out_v, out_p, qp;
+    double dt, step;
+    long lock, m;
+    Py_buffer probe;
+    if (PyObject_GetBuffer(args[4], &probe, PyBUF_STRIDES | PyBUF_FORMAT) != 0) {
+        PyErr_Clear();
+        PyErr_SetString(PyExc_ValueError, "matrix: expected a 2-D float64 array");
+        return NULL;
+    }
+    if (probe.ndim != 2) {
+        PyBuffer_Release(&probe);
+        PyErr_SetString(PyExc_ValueError, "matrix: expected a 2-D float64 array");
+        return NULL;
+    }
+    m = (long)probe.shape[0];
+    PyBuffer_Release(&probe);
+    Py_buffer *bb;
+    if (get_array(&v, args[0], "q", 17, -1, 0, &q) ||
+        get_array(&v, args[1], "previous", 17, -1, 0, &prev) ||
+        get_array(&v, args[2], "velocity", 17, -1, 0, &vel))
+        goto done;
+    /* box: (2, k) with k >= 17 + m, any strides */
+    if (PyObject_GetBuffer(args[3], &v.views[v.count], PyBUF_STRIDES | PyBUF_FORMAT) != 0) {
+        PyErr_Clear();
+        PyErr_SetString(PyExc_ValueError, "box: expected a float64 array");
+        goto done;
+    }
+    bb = &v.views[v.count++];
+    if (bb->ndim != 2 || bb->shape[0] != 2 || bb->shape[1] < 17 + m || bb->itemsize != 8 ||
+        strcmp(bb->format, "d") != 0) {
+        PyErr_Format(PyExc_ValueError, "box: expected a (2, >= %ld) float64 array", 17 + m);
+        goto done;
+    }
+    box.p = (double *)bb->buf;
+    box.rs = bb->strides[0] / 8;
+    box.cs = bb->strides[1] / 8;
+    if (get_array(&v, args[4], "matrix", m, 17, 0, &C) ||
+        get_array(&v, args[5], "true_lower", 17, -1, 0, &tlo) ||
+        get_array(&v, args[6], "true_upper", 17, -1, 0, &tup) ||
+        get_array(&v, args[7], "limit_lower", 17, -1, 0, &llo) ||
+        get_array(&v, args[8], "limit_upper", 17, -1, 0, &lup) ||
+        get_double(args[9], "dt", &dt) || get_double(args[10], "step", &step) ||
+        get_int(args[11], "lock_torso", &lock) ||
+        get_array(&v, args[12], "out_velocity", 17, -1, 1, &out_v) ||
+        get_array(&v, args[13], "out_position", 17, -1, 1, &out_p) ||
+        get_array(&v, args[14], "q_projected", 17, -1, 1, &qp))
+        goto done;
+    {
+        double x[17];
+        int limited = 0;
+        for (int i = 0; i < 17; i++) {
+            double qi = V(q, i);
+            qi = qi > V(tlo, i) ? qi : V(tlo, i);
+            qi = qi < V(tup, i) ? qi : V(tup, i);
+            qp.p[i] = qi;
+            if (fabs(V(vel, i) - V(prev, i)) > step) limited = 1;
+        }
+        for (int i = 0; i < 17; i++) {
+            double xi = V(vel, i);
+            if (limited) {
+                double a = V(prev, i) - step, b = V(prev, i) + step;
+                xi = xi > a ? xi : a;
+                xi = xi < b ? xi : b;
+            }
+            double lo_ = AT(box, 0, i), hi_ = AT(box, 1, i);
+            xi = xi > lo_ ? xi : lo_;
+            xi = xi < hi_ ? xi : hi_;
+            x[i] = xi;
+        }
+        int rows_ok = 1;
+        for (long k = 0; k < m && rows_ok; k++) {
+            double value = 0.0;
+            for (int j = 0; j < 17; j++) value += AT(C, k, j) * x[j];
+            double below = AT(box, 0, 17 + k) - value, above = value - AT(box, 1, 17 + k);
+            double worst = below > above ? below : above;
+            if (!(worst <= ROW_TOLERANCE)) rows_ok = 0;
+        }
+        if (lock && rows_ok) x[0] = x[1] = x[2] = 0.0;
+        for (int i = 0; i < 17; i++) out_v.p[i] = x[i];
+        if (rows_ok) {
+            for (int i = 0; i < 17; i++) {
+                double p = qp.p[i] + dt * x[i];
+                double lo_ = V(llo, i) < qp.p[i] ? V(llo, i) : qp.p[i];
+                double hi_ = V(lup, i) > qp.p[i] ? V(lup, i) : qp.p[i];
+                p = p > lo_ ? p : lo_;
+                p = p < hi_ ? p : hi_;
+                out_p.p[i] = p;
+            }
+        }
+        result = Py_BuildValue("(OO)", limited ? Py_True : Py_False, rows_ok ? Py_True : Py_False);
+    }
+done:
+    release_views(&v);
+    return result;
+}
+
+/* ---- references ------------------------------------------------------------------------ */
+static PyObject *k_references(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    /* references(grasp (30,), object_position (3,), object_rotation (3, 3), object_twist
+     *   (6,), relative_twist (12,), out refs (54,)) -> None
+     * grasp: left offset r_L (3), right offset r_R (3) in the object frame, left and
+     * right hand rotations in the object frame (9 + 9, row-major), 6 unused.
+     * eq:merge: x_dot_i = G_i^T x_dot_o + sum_k w_k x_dot_{C_i,k}, i.e.
+     * v_i = v_o + w_o x r_i (+ relative), and the relative target of update_relative. */
+    if (nargs != 6) {
+        PyErr_SetString(PyExc_TypeError, "references: expected 6 arguments");
+        return NULL;
+    }
+    Views v = {.count = 0};
+    PyObject *result = NULL;
+    Mat grasp, po, Ro, tw, rel, out;
+    if (get_array(&v, args[0], "grasp", 30, -1, 0, &grasp) ||
+        get_array(&v, args[1], "object_position", 3, -1, 0, &po) ||
+        get_array(&v, args[2], "object_rotation", 3, 3, 0, &Ro) ||
+        get_array(&v, args[3], "object_twist", 6, -1, 0, &tw) ||
+        get_array(&v, args[4], "relative_twist", 12, -1, 0, &rel) ||
+        get_array(&v, args[5], "refs", R_SIZE, -1, 1, &out))
+        goto done;
+    {
+        double R[9], g[30], o[6], rv[12];
+        for (int i = 0; i < 3; i++)
+            for (int j = 0; j < 3; j++) R[3 * i + j] = AT(Ro, i, j);
+        for (int i = 0; i < 30; i++) g[i] = V(grasp, i);
+        for (int i = 0; i < 6; i++) o[i] = V(tw, i);
+        for (int i = 0; i < 12; i++) rv[i] = V(rel, i);
+        double *ref = out.p;
+        for (int h = 0; h < 2; h++) {
+            double r[3];
+            mv(R, g + 3 * h, r);
+            double *base = ref + (h ? R_RIGHT : R_LEFT);
+            for (int i = 0; i < 3; i++) base[R_P + i] = V(po, i) + r[i];
+            mm(R, g + 6 + 9 * h, base + R_R);
+            const double vx = o[0], vy = o[1], vz = o[2], wx = o[3], wy = o[4], wz = o[5];
+            const double *rk = rv + 6 * h;
+            base[R_V + 0] = (vx + wy * r[2] - wz * r[1]) + rk[0];
+            base[R_V + 1] = (vy + wz * r[0] - wx * r[2]) + rk[1];
+            base[R_V + 2] = (vz + wx * r[1] - wy * r[0]) + rk[2];
+            base[R_V + 3] = wx + rk[3];
+            base[R_V + 4] = wy + rk[4];
+            base[R_V + 5] = wz + rk[5];
+        }
+        /* relative target: p = R_L^T d, R = R_L^T R_R, rate R_L^T (v_R - v_L - w_L x d),
+         * R_L^T (w_R - w_L) */
+        const double *RL = ref + R_LEFT + R_R, *RRr = ref + R_RIGHT + R_R;
+        const double *vl = ref + R_LEFT + R_V, *vr = ref + R_RIGHT + R_V;
+        double d[3], u[3], om[3];
+        for (int i = 0; i < 3; i++) d[i] = ref[R_RIGHT + R_P + i] - ref[R_LEFT + R_P + i];
+        mv_t(RL, d, ref + R_REL + R_P);
+        for (int i = 0; i < 3; i++)
+            for (int j = 0; j < 3; j++)
+                ref[R_REL + R_R + 3 * i + j] = RL[i] * RRr[j] + RL[3 + i] * RRr[3 + j] + RL[6 + i] * RRr[6 + j];
+        u[0] = vr[0] - vl[0] - (vl[4] * d[2] - vl[5] * d[1]);
+        u[1] = vr[1] - vl[1] - (vl[5] * d[0] - vl[3] * d[2]);
+        u[2] = vr[2] - vl[2] - (vl[3] * d[1] - vl[4] * d[0]);
+        for (int i = 0; i < 3; i++) om[i] = vr[3 + i] - vl[3 + i];
+        mv_t(RL, u, ref + R_REL + R_V);
+        mv_t(RL, om, ref + R_REL + R_V + 3);
+        Py_INCREF(Py_None);
+        result = Py_None;
+    }
+done:
+    release_views(&v);
+    return result;
+}
+
+static PyMethodDef methods[] = {
+    {"compose", (PyCFunction)(void (*)(void))k_compose, METH_FASTCALL,
+     "compose(consts, q_active, J_left, J_right, T_left, T_right, refs, mode, rows, rhs, "
+     "hessian, gradient, equality_bounds, norms) -> bool (False: near pi, use Python)"},
+    {"stacked_limits", (PyCFunction)(void (*)(void))k_stacked_limits, METH_FASTCALL,
+     "stacked_limits(matrix, lower, upper, speed, inv_dt, two_braking, q, out_lower, out_upper)"},
+    {"safety_filter", (PyCFunction)(void (*)(void))k_safety_filter, METH_FASTCALL,
+     "safety_filter(q, previous, velocity, box, matrix, true_lower, true_upper, limit_lower, "
+     "limit_upper, dt, step, lock_torso, out_velocity, out_position, q_projected) "
+     "-> (limited, rows_ok)"},
+    {"references", (PyCFunction)(void (*)(void))k_references, METH_FASTCALL,
+     "references(grasp, object_position, object_rotation, object_twist, relative_twist, refs)"},
+    {NULL, NULL, 0, NULL}};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_kernels",
+                                    "qpdual's per-tick controller arithmetic in C.", -1, methods};
+
+PyMODINIT_FUNC PyInit__kernels(void) {
+    PyObject *m = PyModule_Create(&module);
+    if (m != NULL && PyModule_AddIntConstant(m, "ABI", KERNELS_ABI) != 0) {
+        Py_DECREF(m);
+        return NULL;
+    }
+    return m;
+}

@@ -1,0 +1,234 @@
+"""The compiled C kernels (qpdual.control._kernels) against their pure-Python twins.
+
+Both paths run on the real Pinocchio model and DAQP; the Python path is the
+specification. Tolerances: composition and references to 1e-12 (relative to the largest
+entry; the two paths only differ by the order of floating-point sums), commands over a
+2000-tick closed loop to 1e-9 rad/s (DAQP's output differs by rounding of its input).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from qpdual.control import kernels
+from qpdual.control.config import ControllerConfig, HandReferences
+from qpdual.control.constraints import JointPositionLimits, StackedLimits, VelocityLimits
+from qpdual.control.controller import DualArmController, StatusCode
+from qpdual.control.backends.pinocchio_qp import icub_linear_constraints
+from qpdual.control.skill_sources import GraspMaintenance, MinimumJerkObjectTrajectory
+from qpdual.robot import icub
+
+from control_fixtures import PARCEL_CENTER
+
+pytestmark = pytest.mark.skipif(not kernels.AVAILABLE, reason=kernels.UNAVAILABLE_REASON)
+
+
+def relative_error(a: np.ndarray, b: np.ndarray) -> float:
+    finite = np.isfinite(a)
+    assert np.array_equal(finite, np.isfinite(b)), "inf entries differ"
+    scale = max(1.0, float(np.abs(a[finite]).max()))
+    return float(np.abs(a[finite] - b[finite]).max()) / scale
+
+
+def pair(grasp, skills_factory=lambda: [], **options):
+    return [DualArmController(grasp=grasp, skills=skills_factory(),
+                              config=ControllerConfig(kernels=k, **options))
+            for k in ("c", "python")]
+
+
+@pytest.mark.parametrize("lock_torso", [False, True], ids=["17dof", "14dof"])
+@pytest.mark.parametrize("relative_task", [False, True], ids=["chain", "chain+relative"])
+@pytest.mark.parametrize("mode", ["hard", "soft", "off"])
+def test_compose_equals_python_on_random_configurations(grasp, grasp_configuration, lock_torso,
+                                                        relative_task, mode):
+    controllers = pair(grasp, lock_torso=lock_torso, relative_task=relative_task)
+    for c in controllers:
+        c.step(grasp_configuration, np.zeros(17), {}, 0.0)
+    rng = np.random.default_rng(7)
+    references = controllers[0].references
+    for _ in range(40):
+        # around the grasp, some joints pushed past their limits
+        q = grasp_configuration + rng.normal(0.0, 0.3, 17)
+        references.left_velocity = rng.normal(0.0, 0.1, 6)
+        references.right_velocity = rng.normal(0.0, 0.1, 6)
+        references.relative_velocity = rng.normal(0.0, 0.1, 6)
+        results = []
+        for c in controllers:
+            backend = c.backend
+            q_active = np.clip(q[backend.active], backend._true_lower, backend._true_upper)
+            backend.compose(q, q_active, references, mode)
+            problem = backend.problem
+            results.append((problem.hessian.copy(), problem.gradient.copy(),
+                            problem.constraint_matrix.copy(), problem.bounds.copy(),
+                            np.array(backend.tracking_errors()), problem.equality_active))
+        for a, b in zip(results[0][:5], results[1][:5]):
+            assert relative_error(a, b) < 1e-12
+        assert results[0][5] == results[1][5] == (mode == "hard")
+
+
+def test_compose_leaves_rotation_errors_near_pi_to_python(grasp, grasp_configuration):
+    c_path, python_path = pair(grasp)
+    for c in (c_path, python_path):
+        c.step(grasp_configuration, np.zeros(17), {}, 0.0)
+    references = c_path.references
+    # left reference turned by pi - 1e-4 about x: log3 is near its singular branch
+    references.left_rotation = references.left_rotation @ pin.exp3(np.array([np.pi - 1e-4, 0, 0]))
+    backend = c_path.backend
+    q = grasp_configuration
+    # the kernel itself declines ...
+    pin.computeJointJacobians(backend.model, backend.data, q)
+    JL = pin.getFrameJacobian(backend.model, backend.data, backend.frame_ids[0], pin.LOCAL_WORLD_ALIGNED)
+    JR = pin.getFrameJacobian(backend.model, backend.data, backend.frame_ids[1], pin.LOCAL_WORLD_ALIGNED)
+    TL = pin.updateFramePlacement(backend.model, backend.data, backend.frame_ids[0]).homogeneous
+    TR = pin.updateFramePlacement(backend.model, backend.data, backend.frame_ids[1]).homogeneous
+    problem = backend.problem
+    before = problem.hessian.copy()
+    assert kernels._module.compose(backend._consts, q, JL, JR, TL, TR, references.data, 0,
+                                   backend._rows, backend._rhs, problem.hessian,
+                                   problem.gradient, backend._equality_bounds,
+                                   backend._norms) is False
+    np.testing.assert_array_equal(problem.hessian, before)  # nothing written
+    # ... and the backend's compose falls back to Python: same QP as the Python path
+    results = []
+    for c in (c_path, python_path):
+        c.backend.compose(q, q, references, "hard")
+        results.append((c.backend.problem.hessian.copy(), c.backend.problem.gradient.copy()))
+    for a, b in zip(*results):
+        assert relative_error(a, b) < 1e-12
+    assert c_path.backend.tracking_errors()[1] == pytest.approx(np.pi - 1e-4, abs=1e-4)
+
+
+@pytest.mark.parametrize("braking", [np.inf, 100.0])
+def test_stacked_limits_equal_numpy(braking):
+    lower, upper = icub.joint_limits()
+    position = JointPositionLimits(lower + 0.03, upper - 0.03, braking=braking)
+    velocity = VelocityLimits(np.full(17, icub.VELOCITY_LIMIT))
+    linear = icub_linear_constraints(slice(0, 17), braking, 0.03)
+    stacks = [StackedLimits(position, velocity, linear, 1e-3, kernels=k)
+              for k in (kernels._module, None)]
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        q = rng.uniform(lower - 0.1, upper + 0.1)  # inside, on and past the limits
+        out = [s.compute(q, np.empty((2, s.size))) for s in stacks]
+        np.testing.assert_allclose(out[0], out[1], rtol=1e-12, atol=1e-12)  # D / dt: 1e3 x rounding
+        assert np.all(out[0][0] <= 0.0) and np.all(out[0][1] >= 0.0)  # 0 stays feasible
+
+
+def test_references_and_commands_equal_python_over_a_closed_loop(grasp, grasp_configuration):
+    """A rotating, translating object trajectory plus a squeezing grasp-maintenance skill
+    (the relative half of eq:merge): the references, commands and status of both paths."""
+    def skills():
+        trajectory = MinimumJerkObjectTrajectory(
+            PARCEL_CENTER, PARCEL_CENTER + np.array([0.0, 0.10, 0.05]), 1.5,
+            goal_rotation=pin.exp3(np.array([0.0, 0.1, 0.3])))
+        squeeze = GraspMaintenance(lambda t, sensors: 0.002 * np.sin(3.0 * t))
+        return [(trajectory, 1.0), (squeeze, 0.7)]
+
+    controllers = pair(grasp, skills)
+    q, dq = grasp_configuration.copy(), np.zeros(17)
+    worst_reference = worst_command = 0.0
+    codes = set()
+    for k in range(2000):
+        (c0, s0), (c1, s1) = [c.step(q, dq, {}, k * 1e-3) for c in controllers]
+        worst_reference = max(worst_reference, relative_error(controllers[0].references.data,
+                                                              controllers[1].references.data))
+        worst_command = max(worst_command, float(np.abs(c0.velocity - c1.velocity).max()),
+                            float(np.abs(c0.position - c1.position).max()))
+        assert s0.code == s1.code and s0.culprits == s1.culprits
+        np.testing.assert_allclose(s0[3:], s1[3:], rtol=0, atol=1e-9)
+        codes.add(s0.code)
+        q, dq = c0.position, c0.velocity
+    assert worst_reference < 1e-12
+    assert worst_command < 1e-9
+    assert StatusCode.OK in codes
+
+
+@pytest.mark.parametrize("lock_torso", [False, True], ids=["17dof", "14dof"])
+def test_safety_filter_equals_python_including_row_projection(grasp, grasp_configuration,
+                                                              lock_torso):
+    """Wild solver outputs (anti-jump active, box and iCub rows violated): the kernel's
+    common path and its hand-over to the Python row projection."""
+    controllers = pair(grasp, lock_torso=lock_torso)
+    for c in controllers:
+        c.step(grasp_configuration, np.zeros(17), {}, 0.0)
+    rng = np.random.default_rng(11)
+    projected = 0
+    for _ in range(300):
+        q = grasp_configuration + rng.normal(0.0, 0.2, 17)
+        previous = rng.normal(0.0, 0.5, 17)
+        velocity = previous + rng.normal(0.0, 0.3, 17)
+        out = []
+        for c in controllers:
+            c._previous_command = previous.copy()
+            c.backend.solve(q, c.references, closed_chain_mode="off")  # this tick's bounds
+            command, limited = c._safety_filter(q, np.zeros(17), velocity.copy())
+            out.append((command, limited))
+        (a, la), (b, lb) = out
+        assert la == lb
+        np.testing.assert_allclose(a.velocity, b.velocity, rtol=0, atol=1e-13)
+        np.testing.assert_allclose(a.position, b.position, rtol=0, atol=1e-13)
+        # Was the row projection (Python) needed after the kernel's clipping?
+        c = controllers[0]
+        bounds, rows = c.backend.full_bounds, c.backend.safety_rows
+        if bounds is None:
+            bounds = c._stacked.compute(np.clip(q, c._true_lower, c._true_upper), c._bounds)
+            rows = c._linear.matrix
+        step = c.config.max_acceleration * c.config.dt
+        x = np.clip(np.clip(velocity, previous - step, previous + step), bounds[0, :17], bounds[1, :17])
+        value = rows @ x
+        projected += bool(np.any(value < bounds[0, 17:] - 1e-12) or np.any(value > bounds[1, 17:] + 1e-12))
+    assert projected > 0  # the hand-over to the row projection was exercised
+
+
+def test_kernels_reject_bad_arrays_by_name(grasp, grasp_configuration):
+    controller = DualArmController(grasp=grasp, config=ControllerConfig(kernels="c"))
+    controller.step(grasp_configuration, np.zeros(17), {}, 0.0)
+    backend = controller.backend
+    problem = backend.problem
+    JL = np.zeros((6, 17))
+    T = np.eye(4)
+    good = [backend._consts, grasp_configuration, JL, JL, T, T, controller.references.data, 0,
+            backend._rows, backend._rhs, problem.hessian, problem.gradient,
+            backend._equality_bounds, backend._norms]
+    for index, bad, message in ((2, np.zeros((6, 16)), r"J_left: expected shape \(6, 17\)"),
+                                (6, np.zeros(53), r"refs: expected shape \(54,\)"),
+                                (10, np.zeros((17, 17), dtype=np.float32), "hessian: expected float64"),
+                                (11, np.zeros(17)[::2], "gradient: expected shape"),
+                                (7, 5, "mode: expected 0"),
+                                (12, np.zeros((2, 6)).T.copy().T, "equality_bounds: expected unit stride")):
+        args = list(good)
+        args[index] = bad
+        with pytest.raises(ValueError, match=message):
+            kernels._module.compose(*args)
+    readonly = backend._norms.copy()
+    readonly.flags.writeable = False
+    args = list(good)
+    args[13] = readonly
+    with pytest.raises(ValueError, match="norms: expected a writable float64 array"):
+        kernels._module.compose(*args)
+
+
+def test_config_kernels_choice(monkeypatch, grasp):
+    with pytest.raises(ValueError, match="config.kernels"):
+        ControllerConfig(kernels="fortran")
+    assert DualArmController(grasp=grasp, config=ControllerConfig(kernels="python")).backend.kernels is None
+    assert DualArmController(grasp=grasp, config=ControllerConfig(kernels="auto")).backend.kernels is kernels._module
+    monkeypatch.setattr(kernels, "_module", None)  # as if installed without a compiler
+    assert kernels.resolve("auto") is None
+    with pytest.raises(RuntimeError, match="config.kernels: 'c' requested"):
+        kernels.resolve("c")
+
+
+def test_hand_references_are_views_of_one_buffer():
+    refs = HandReferences(left_position=[0.1, 0.2, 0.3])
+    assert refs.left_position.base is refs.data or refs.left_position.base is refs.data.base
+    np.testing.assert_array_equal(refs.data[:3], [0.1, 0.2, 0.3])
+    np.testing.assert_array_equal(refs.relative_rotation, np.eye(3))
+    refs.right_velocity = np.arange(6.0)
+    np.testing.assert_array_equal(refs.data[30:36], np.arange(6.0))
+    with pytest.raises(ValueError, match=r"references.left_rotation: expected shape \(3, 3\)"):
+        refs.left_rotation = np.eye(4)
+    with pytest.raises(TypeError, match="unknown field"):
+        HandReferences(middle_position=np.zeros(3))
