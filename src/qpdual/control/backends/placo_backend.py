@@ -12,7 +12,8 @@ runs in C++; Python only sets targets):
   (``enable_velocity_limits``, 100 deg/s), the iCub linear rows
   (``add_joint_space_half_spaces_constraint``); torso lock: ``mask_dof``.
 
-PlaCo works on joint *displacements* per tick: ``dq = (q_new - q) / dt``.
+PlaCo works on joint *displacements* per tick: the velocity is its solution ``dq / dt``
+(not applied to PlaCo's state, which stays at this tick's q for the status).
 """
 
 from __future__ import annotations
@@ -105,66 +106,90 @@ class PlacoBackend:
             self.half_spaces.configure("icub_linear_joint_constraints", "hard", 1.0)
         self._q = np.zeros(self.robot.model.nq)
         self._q[6] = 1.0  # identity floating-base quaternion
-        self._state_slice = slice(self.offset, self.offset + 17)
-        self._targets = [np.eye(4) for _ in range(3)]
+        self._q_joints = self._q[self.offset:self.offset + 17]  # view: the clip writes here
+        v_offset = self.robot.get_joint_v_offset(names[0])  # floating base (6) first
+        self._v_slice = slice(v_offset, v_offset + 17)
+        # Per-tick handles, looked up once. ``robot.state`` is a reference to PlaCo's state
+        # (its setter copies); its ``q`` array is NOT cached: solve(True) would move-assign
+        # the Eigen vector and a cached view would dangle. FrameTask/RelativeFrameTask's
+        # T setters only assign their sub-tasks' targets: set those directly (no 4x4).
+        self._state = self.robot.state
+        self._update_kinematics = self.robot.update_kinematics
+        self._solve = solver.solve
+        self._hand_targets = [(task.position(), task.orientation()) for task in self.hand_tasks]
+        self._relative_targets = ((self.relative.position(), self.relative.orientation())
+                                  if self.relative is not None else None)
+        self._positions = [np.zeros(3) for _ in range(3)]  # advanced targets, reused
+        self._rotations = [np.eye(3) for _ in range(3)]
         self._inv_dt = 1.0 / config.dt
         self._errors = np.zeros(6)
         self._references: HandReferences | None = None
 
-    def _advance(self, target: np.ndarray, position: np.ndarray, rotation: np.ndarray,
-                 twist: np.ndarray) -> np.ndarray:
-        """Write the pose one tick ahead along ``twist`` into the 4x4 ``target``:
-        :math:`p + \\Delta t\\, v`, :math:`\\exp_3(\\Delta t\\,\\omega) R` (float math)."""
-        dt = self.config.dt
+    def _advance(self, k: int, position: np.ndarray, rotation: np.ndarray,
+                 twist: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The pose one tick ahead along ``twist``: :math:`p + \\Delta t\\, v`,
+        :math:`\\exp_3(\\Delta t\\,\\omega) R` (float math), written into target buffer
+        ``k``; a zero linear (angular) part returns ``position`` (``rotation``) itself,
+        which PlaCo's setters copy."""
         vx, vy, vz, wx, wy, wz = twist.tolist()
-        px, py, pz = position.tolist()
-        target[:3, 3] = (px + dt * vx, py + dt * vy, pz + dt * vz)
+        if vx or vy or vz:
+            dt = self.config.dt
+            px, py, pz = position.tolist()
+            position = self._positions[k]
+            position[0] = px + dt * vx
+            position[1] = py + dt * vy
+            position[2] = pz + dt * vz
         if wx or wy or wz:
-            target[:3, :3] = so3.matmul(so3.exp3([dt * wx, dt * wy, dt * wz]), rotation.tolist())
-        else:
-            target[:3, :3] = rotation
-        return target
+            dt = self.config.dt
+            target = self._rotations[k]
+            target[...] = so3.matmul(so3.exp3([dt * wx, dt * wy, dt * wz]), rotation.tolist())
+            rotation = target
+        return position, rotation
 
     def solve(self, q: np.ndarray, references: HandReferences,
               closed_chain_mode: str | None = None,
               obstacles: np.ndarray | None = None) -> np.ndarray:
         """Joint velocities (17,) for this tick. ``obstacles`` are not supported by this
         backend (ignored; use backend "pinocchio" for obstacle clearance)."""
-        state = self._q
-        start = self._state_slice
-        np.minimum(np.maximum(q, self._lower), self._upper, out=state[start])
-        robot = self.robot
-        robot.state.q = state
-        robot.update_kinematics()
-        # Hand poses at the input q, for the status (errors computed on demand).
-        self._measured = (robot.get_T_world_frame("l_hand"), robot.get_T_world_frame("r_hand"),
-                          references)
+        joints = self._q_joints
+        np.maximum(q, self._lower, out=joints)
+        np.minimum(joints, self._upper, out=joints)
+        self._state.q = self._q  # copied into PlaCo's state
+        self._update_kinematics()
+        # The status errors are those of this (projected) q: tracking_errors() reads the
+        # hand frames lazily, which is right because nothing below moves PlaCo's state or
+        # kinematics (solve(False) does not apply; even solve(True) would not update the
+        # frames). Set before the solve, so a failed solve still reports this tick.
+        self._references = references
         # Targets one tick ahead: the references moved by their eq:merge twists.
-        left, right = self.hand_tasks
-        left.T_world_frame = self._advance(self._targets[0], references.left_position,
-                                           references.left_rotation, references.left_velocity)
-        right.T_world_frame = self._advance(self._targets[1], references.right_position,
-                                            references.right_rotation, references.right_velocity)
+        (left_position, left_orientation), (right_position, right_orientation) = \
+            self._hand_targets
+        left_position.target_world, left_orientation.R_world_frame = self._advance(
+            0, references.left_position, references.left_rotation, references.left_velocity)
+        right_position.target_world, right_orientation.R_world_frame = self._advance(
+            1, references.right_position, references.right_rotation, references.right_velocity)
         soften = False
-        if self.relative is not None:
-            self.relative.T_a_b = self._advance(self._targets[2], references.relative_position,
-                                                references.relative_rotation,
-                                                references.relative_velocity)
+        if self._relative_targets is not None:
+            relative_position, relative_orientation = self._relative_targets
+            relative_position.target, relative_orientation.R_a_b = self._advance(
+                2, references.relative_position, references.relative_rotation,
+                references.relative_velocity)
             soften = closed_chain_mode == "soft" and self.config.closed_chain == "hard"
             if soften:
                 self.relative.configure("closed_chain", "soft", self.config.closed_chain_weight,
                                         self.config.closed_chain_weight)
         try:
-            self.solver.solve(True)
+            # PlaCo's solution dq (nv,) is a new array each call: never PlaCo's state.
+            # Not applied: q_new - q would only round dq again.
+            dq = self._solve(False)
         except RuntimeError as error:
             raise SolverFailedError(f"placo: {error}", problem=None, solver="placo",
                                     result=error) from error
         finally:
             if soften:
                 self.relative.configure("closed_chain", "hard", 1.0, 1.0)
-        velocity = robot.state.q[start] - state[start]  # new array: never touch PlaCo's state
-        velocity *= self._inv_dt
-        if not math.isfinite(velocity @ velocity):
+        velocity = dq[self._v_slice] * self._inv_dt
+        if not math.isfinite(velocity.dot(velocity)):
             raise SolverFailedError("placo: NaN in the solution", problem=None, solver="placo",
                                     result=velocity)
         return velocity
@@ -172,7 +197,12 @@ class PlacoBackend:
     def _measure(self) -> None:
         import pinocchio as pin
 
-        TL, TR, references = self._measured
+        references = self._references
+        if references is None:
+            raise RuntimeError("tracking_errors: no solve yet")
+        # PlaCo's frames are still those of the last solve's input q (see solve).
+        TL = self.robot.get_T_world_frame("l_hand")
+        TR = self.robot.get_T_world_frame("r_hand")
         e = self._errors
         e[0] = np.linalg.norm(TL[:3, 3] - references.left_position)
         e[1] = np.linalg.norm(pin.log3(TL[:3, :3] @ references.left_rotation.T))
@@ -184,6 +214,7 @@ class PlacoBackend:
         e[5] = np.linalg.norm(pin.log3(rel_R @ references.relative_rotation.T))
 
     def tracking_errors(self) -> tuple[float, ...]:
-        """Norms of this tick's errors: left (m, rad), right (m, rad), relative (m, rad)."""
+        """Norms of this tick's errors at the input q of the last :meth:`solve`: left (m,
+        rad), right (m, rad), relative (m, rad)."""
         self._measure()
         return tuple(self._errors.tolist())
