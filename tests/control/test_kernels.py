@@ -57,8 +57,7 @@ def test_compose_equals_python_on_random_configurations(grasp, grasp_configurati
         results = []
         for c in controllers:
             backend = c.backend
-            q_active = np.clip(q[backend.active], backend._true_lower, backend._true_upper)
-            backend.compose(q, q_active, references, mode)
+            backend.compose(q, references, mode)
             problem = backend.problem
             results.append((problem.hessian.copy(), problem.gradient.copy(),
                             problem.constraint_matrix.copy(), problem.bounds.copy(),
@@ -85,15 +84,12 @@ def test_compose_leaves_rotation_errors_near_pi_to_python(grasp, grasp_configura
     TR = pin.updateFramePlacement(backend.model, backend.data, backend.frame_ids[1]).homogeneous
     problem = backend.problem
     before = problem.hessian.copy()
-    assert kernels._module.compose(backend._consts, q, JL, JR, TL, TR, references.data, 0,
-                                   backend._rows, backend._rhs, problem.hessian,
-                                   problem.gradient, backend._equality_bounds,
-                                   backend._norms) is False
+    assert backend._composer.compose(q, JL, JR, TL, TR, references.data, 0) is False
     np.testing.assert_array_equal(problem.hessian, before)  # nothing written
     # ... and the backend's compose falls back to Python: same QP as the Python path
     results = []
     for c in (c_path, python_path):
-        c.backend.compose(q, q, references, "hard")
+        c.backend.compose(q, references, "hard")
         results.append((c.backend.problem.hessian.copy(), c.backend.problem.gradient.copy()))
     for a, b in zip(*results):
         assert relative_error(a, b) < 1e-12
@@ -185,29 +181,40 @@ def test_safety_filter_equals_python_including_row_projection(grasp, grasp_confi
 def test_kernels_reject_bad_arrays_by_name(grasp, grasp_configuration):
     controller = DualArmController(grasp=grasp, config=ControllerConfig(kernels="c"))
     controller.step(grasp_configuration, np.zeros(17), {}, 0.0)
-    backend = controller.backend
-    problem = backend.problem
-    JL = np.zeros((6, 17))
+    composer = controller.backend._composer
+    J = np.zeros((6, 17))
     T = np.eye(4)
-    good = [backend._consts, grasp_configuration, JL, JL, T, T, controller.references.data, 0,
-            backend._rows, backend._rhs, problem.hessian, problem.gradient,
-            backend._equality_bounds, backend._norms]
-    for index, bad, message in ((2, np.zeros((6, 16)), r"J_left: expected shape \(6, 17\)"),
-                                (6, np.zeros(53), r"refs: expected shape \(54,\)"),
-                                (10, np.zeros((17, 17), dtype=np.float32), "hessian: expected float64"),
-                                (11, np.zeros(17)[::2], "gradient: expected shape"),
-                                (7, 5, "mode: expected 0"),
-                                (12, np.zeros((2, 6)).T.copy().T, "equality_bounds: expected unit stride")):
+    good = [grasp_configuration, J, J, T, T, controller.references.data, 0]
+    for index, bad, message in ((1, np.zeros((6, 16)), r"J_left: expected shape \(6, 17\)"),
+                                (5, np.zeros(53), r"refs: expected shape \(54,\)"),
+                                (0, np.zeros(17, dtype=np.float32), "q: expected float64"),
+                                (0, np.zeros(16), r"q: expected shape \(17,\)"),
+                                (3, "eye", "T_left: expected a float64 array"),
+                                (6, 5, "mode: expected 0")):
         args = list(good)
         args[index] = bad
         with pytest.raises(ValueError, match=message):
-            kernels._module.compose(*args)
+            composer.compose(*args)
+    # buffers the composer writes must be writable, float64, with unit stride
+    backend = controller.backend
+    problem = backend.problem
+    limits = backend.stacked_limits
+    buffers = [backend._consts, backend._rows, backend._rhs, problem.hessian, problem.gradient,
+               backend._equality_bounds, backend._norms, backend._q_projected,
+               backend._true_lower, backend._true_upper, limits.matrix, limits.bounds[0],
+               limits.bounds[1], limits.speed, problem.bounds[0, :limits.size],
+               problem.bounds[1, :limits.size], limits.inv_dt, limits.two_braking]
+    kernels._module.Composer(*buffers)  # the backend's own: accepted
     readonly = backend._norms.copy()
     readonly.flags.writeable = False
-    args = list(good)
-    args[13] = readonly
-    with pytest.raises(ValueError, match="norms: expected a writable float64 array"):
-        kernels._module.compose(*args)
+    for index, bad, message in ((6, readonly, "norms: expected a writable float64 array"),
+                                (3, np.zeros((17, 17)).T[:, ::2], "hessian: expected shape"),
+                                (1, np.zeros((3, 17)), "rows: expected shape"),
+                                (0, backend._consts[:-1], "consts: inconsistent layout")):
+        args = list(buffers)
+        args[index] = bad
+        with pytest.raises(ValueError, match=message):
+            kernels._module.Composer(*args)
 
 
 def test_config_kernels_choice(monkeypatch, grasp):

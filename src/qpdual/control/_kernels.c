@@ -4,19 +4,21 @@
  * fallback (tests/control/test_kernels.py checks both give the same QP, commands and
  * references to 1e-12):
  *
- *   compose         PinocchioQPBackend.compose: the fused QP of one tick (hand tasks,
- *                   closed chain eq. rows, soft relative task, posture, damping) into
- *                   preallocated buffers: rows B J, right-hand sides, H = A^T A, c = b A.
+ *   Composer        PinocchioQPBackend.compose: q projected into the limits, the
+ *                   stacked limits, and the fused QP of one tick (hand tasks, closed
+ *                   chain rows, soft relative task, posture, damping) into the backend's
+ *                   buffers: rows B J, right-hand sides, H = A^T A, c = b A.
  *   stacked_limits  StackedLimits.compute: braking-aware position, velocity and linear
  *                   row bounds.
- *   safety_filter   DualArmController._safety_filter, common path (anti-jump, exact box,
+ *   SafetyFilter    DualArmController._safety_filter, common path (anti-jump, exact box,
  *                   row check, position reference).
  *   references      the tail of DualArmController._update_references: hand references
  *                   from the object pose and eq:merge twists, and the relative target.
  *
- * Arrays cross by the buffer protocol (float64; any strides for read-only matrices,
- * C-contiguous for outputs). Nothing is allocated per call; no Python object is created
- * except the return value. Shapes are checked: a wrong one raises ValueError naming the
+ * Arrays cross by the buffer protocol (float64; any strides for read-only matrices, unit
+ * stride along the last axis for outputs). Composer and SafetyFilter hold their fixed
+ * buffers for their lifetime, so a tick passes only what changes. Nothing is allocated
+ * per call; no Python object is created except the return value. Shapes are checked: a wrong one raises ValueError naming the
  * argument.
  */
 #define PY_SSIZE_T_CLEAN
@@ -24,7 +26,7 @@
 #include <math.h>
 #include <string.h>
 
-#define KERNELS_ABI 1
+#define KERNELS_ABI 2
 #define MAX_VIEWS 24
 #define MAX_N 17
 #define MAX_KB 24
@@ -174,55 +176,13 @@ enum { C_N, C_OFFSET, C_R, C_MLIN, C_WP, C_WO, C_GAIN, C_VMAX, C_CG, C_RWP, C_RW
 /* refs layout (54,): left p(3) R(9) v(6), right p R v, relative p R v. */
 enum { R_LEFT = 0, R_RIGHT = 18, R_REL = 36, R_P = 0, R_R = 3, R_V = 12, R_SIZE = 54 };
 
-static PyObject *k_compose(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
-    /* compose(consts, q_active, J_left, J_right, T_left, T_right, refs, mode, rows, rhs,
-     *         hessian, gradient, equality_bounds, norms) -> bool */
-    if (nargs != 14) {
-        PyErr_SetString(PyExc_TypeError, "compose: expected 14 arguments");
-        return NULL;
-    }
-    Views v = {.count = 0};
-    PyObject *result = NULL;
-    Mat consts, q, JL, JR, TL, TR, refs, rows, rhs, H, grad, eqb, norms;
-    long mode;
-    if (PyObject_GetBuffer(args[0], &v.views[0], PyBUF_SIMPLE) != 0) goto fail_simple;
-    v.count = 1;
+/* The composition of one tick (PinocchioQPBackend._compose_python): returns 0, or 1
+ * near pi (nothing of rows/rhs/H/c/norms written yet; the caller falls back). */
+static int compose_core(const double *c, int n, int off, int r, int m_lin, const double *qa,
+                        Mat JL, Mat JR, Mat TL, Mat TR, Mat refs, long mode, Mat rows, Mat rhs,
+                        Mat H, Mat grad, Mat eqb, Mat norms) {
+    const int kb = 18 + r;
     {
-        Py_buffer *b = &v.views[0];
-        if (b->len < (Py_ssize_t)(8 * C_REST)) {
-            PyErr_SetString(PyExc_ValueError, "consts: too short");
-            goto done;
-        }
-        consts.p = (double *)b->buf;
-    }
-    const int n = (int)consts.p[C_N], off = (int)consts.p[C_OFFSET], r = (int)consts.p[C_R];
-    const int m_lin = (int)consts.p[C_MLIN];
-    if (n < 1 || n > MAX_N || off + n > 17 || (r != 0 && r != 6) || m_lin < 0 ||
-        v.views[0].len < (Py_ssize_t)(8 * (C_REST + n))) {
-        PyErr_SetString(PyExc_ValueError, "consts: inconsistent layout");
-        goto done;
-    }
-    const int kb = 18 + r, total_rows = m_lin + kb + n;
-    if (get_array(&v, args[1], "q_active", n, -1, 0, &q) ||
-        get_array(&v, args[2], "J_left", 6, 17, 0, &JL) ||
-        get_array(&v, args[3], "J_right", 6, 17, 0, &JR) ||
-        get_array(&v, args[4], "T_left", 4, 4, 0, &TL) ||
-        get_array(&v, args[5], "T_right", 4, 4, 0, &TR) ||
-        get_array(&v, args[6], "refs", R_SIZE, -1, 0, &refs) ||
-        get_int(args[7], "mode", &mode) ||
-        get_array(&v, args[8], "rows", total_rows, n, 1, &rows) ||
-        get_array(&v, args[9], "rhs", total_rows, -1, 1, &rhs) ||
-        get_array(&v, args[10], "hessian", n, n, 1, &H) ||
-        get_array(&v, args[11], "gradient", n, -1, 1, &grad) ||
-        get_array(&v, args[12], "equality_bounds", 2, 6, 1, &eqb) ||
-        get_array(&v, args[13], "norms", 6, -1, 1, &norms))
-        goto done;
-    if (mode < 0 || mode > 2) {
-        PyErr_SetString(PyExc_ValueError, "mode: expected 0 (hard), 1 (soft) or 2 (off)");
-        goto done;
-    }
-    {
-        const double *c = consts.p;
         const double wp = c[C_WP], wo = c[C_WO], gain = c[C_GAIN], vmax = c[C_VMAX];
         double ref[R_SIZE];
         for (int i = 0; i < R_SIZE; i++) ref[i] = V(refs, i);
@@ -247,7 +207,7 @@ static PyObject *k_compose(PyObject *self, PyObject *const *args, Py_ssize_t nar
             const double *vd = ref + (h ? R_RIGHT : R_LEFT) + R_V;
             double E[9], w[3], jlog[9], M[9], wd[3];
             mm_bt(R, Rd, E);
-            if (log3_jlog3(E, w, jlog)) { result = Py_False; goto done_ref; }
+            if (log3_jlog3(E, w, jlog)) return 1;
             mm_bt(jlog, E, M);
             const int row = 6 + 6 * h, col = 6 * h;
             for (int i = 0; i < 3; i++) {
@@ -272,7 +232,7 @@ static PyObject *k_compose(PyObject *self, PyObject *const *args, Py_ssize_t nar
             for (int j = 0; j < 3; j++) RaT[3 * i + j] = RL[3 * j + i];
         mm(RaT, RR, RaTRR);
         mm_bt(RaTRR, ref + R_REL + R_R, E);
-        if (log3_jlog3(E, w, jlog)) { result = Py_False; goto done_ref; }
+        if (log3_jlog3(E, w, jlog)) return 1;
         mv(RaT, d, local);
         const double *tp = ref + R_REL + R_P, *tv = ref + R_REL + R_V;
         for (int i = 0; i < 3; i++) ep[i] = local[i] - tp[i];
@@ -331,7 +291,7 @@ static PyObject *k_compose(PyObject *self, PyObject *const *args, Py_ssize_t nar
         }
         const double diag = c[C_DIAG], posture = c[C_POSTURE];
         double *rhs_posture = rhs.p + m_lin + kb;
-        for (int j = 0; j < n; j++) rhs_posture[j] = (V(q, j) - c[C_REST + j]) * posture;
+        for (int j = 0; j < n; j++) rhs_posture[j] = (qa[j] - c[C_REST + j]) * posture;
         int first = 6; /* first task row of A within the kb block */
         if (mode == 1) {
             const double scale = c[C_SCALE];
@@ -366,18 +326,192 @@ static PyObject *k_compose(PyObject *self, PyObject *const *args, Py_ssize_t nar
             for (int j = 0; j < i; j++) H.p[i * H.rs + j] = H.p[j * H.rs + i];
         }
         for (int i = 0; i < 6; i++) V(norms, i) = out_norms[i];
-        result = Py_True;
     }
-done_ref:
-    Py_INCREF(result);
+    return 0;
+}
+
+/* stacked limits (StackedLimits.compute): D = max(sigma (b - M q), 0);
+ * bound = sigma min(D / dt, speed, sqrt(2 a D)). */
+static void limits_core(Mat M, Mat lo, Mat up, Mat speed, double inv_dt, double two_braking,
+                        const double *q, double *out_lo, double *out_up) {
+    const int braking = isfinite(two_braking);
+    for (Py_ssize_t i = 0; i < M.rows; i++) {
+        double value = 0.0;
+        for (Py_ssize_t j = 0; j < M.cols; j++) value += AT(M, i, j) * q[j];
+        double below = -V(lo, i) + value, above = V(up, i) - value;
+        double s = V(speed, i);
+        below = below > 0.0 ? below : 0.0;
+        above = above > 0.0 ? above : 0.0;
+        double fb = below * inv_dt, fa = above * inv_dt;
+        fb = fb < s ? fb : s;
+        fa = fa < s ? fa : s;
+        if (braking) {
+            double sb = sqrt(below * two_braking), sa = sqrt(above * two_braking);
+            fb = fb < sb ? fb : sb;
+            fa = fa < sa ? fa : sa;
+        }
+        out_lo[i] = -fb;
+        out_up[i] = fa;
+    }
+}
+
+/* Composer: the backend's buffers held for its lifetime, so that a tick passes only
+ * what changes (q, the kinematics, the references). */
+enum { W_CONSTS, W_ROWS, W_RHS, W_H, W_GRAD, W_EQB, W_NORMS, W_QA, W_TLO, W_TUP, W_LM,
+       W_LLO, W_LUP, W_LSPEED, W_BLO, W_BUP, W_COUNT };
+static const char *composer_names[W_COUNT] = {
+    "consts", "rows", "rhs", "hessian", "gradient", "equality_bounds", "norms", "q_active",
+    "true_lower", "true_upper", "limits_matrix", "limits_lower", "limits_upper",
+    "limits_speed", "bounds_lower", "bounds_upper"};
+
+typedef struct {
+    PyObject_HEAD
+    Views views;
+    Mat m[W_COUNT];
+    double inv_dt, two_braking;
+    int n, off, r, m_lin, m_limits;
+} Composer;
+
+static void Composer_dealloc(Composer *self) {
+    release_views(&self->views);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+static int Composer_init(Composer *self, PyObject *args, PyObject *kwds) {
+    /* Composer(consts, rows, rhs, hessian, gradient, equality_bounds, norms, q_active,
+     *          true_lower, true_upper, limits_matrix, limits_lower, limits_upper,
+     *          limits_speed, bounds_lower, bounds_upper, inv_dt, two_braking) */
+    PyObject *o[W_COUNT];
+    double inv_dt, two_braking;
+    release_views(&self->views);
+    if (!PyArg_ParseTuple(args, "OOOOOOOOOOOOOOOOdd", &o[0], &o[1], &o[2], &o[3], &o[4],
+                          &o[5], &o[6], &o[7], &o[8], &o[9], &o[10], &o[11], &o[12], &o[13],
+                          &o[14], &o[15], &inv_dt, &two_braking))
+        return -1;
+    Views *v = &self->views;
+    Py_buffer *b = &v->views[0];
+    if (PyObject_GetBuffer(o[0], b, PyBUF_STRIDES | PyBUF_FORMAT) != 0) {
+        PyErr_Clear();
+        PyErr_SetString(PyExc_ValueError, "consts: expected a float64 array");
+        return -1;
+    }
+    v->count = 1;
+    if (b->ndim != 1 || b->itemsize != 8 || strcmp(b->format, "d") != 0 || b->strides[0] != 8 ||
+        b->shape[0] < C_REST) {
+        PyErr_SetString(PyExc_ValueError, "consts: expected a contiguous float64 vector");
+        goto fail;
+    }
+    const double *c = (const double *)b->buf;
+    const int n = (int)c[C_N], off = (int)c[C_OFFSET], r = (int)c[C_R], m_lin = (int)c[C_MLIN];
+    if (n < 1 || n > MAX_N || off < 0 || off + n > 17 || (r != 0 && r != 6) || m_lin < 0 ||
+        b->shape[0] != C_REST + n) {
+        PyErr_SetString(PyExc_ValueError, "consts: inconsistent layout");
+        goto fail;
+    }
+    self->m[W_CONSTS].p = (double *)b->buf;
+    const int total = m_lin + 18 + r + n;
+    /* the limits matrix decides m_limits */
+    Py_buffer probe;
+    if (PyObject_GetBuffer(o[W_LM], &probe, PyBUF_STRIDES | PyBUF_FORMAT) != 0) {
+        PyErr_Clear();
+        PyErr_SetString(PyExc_ValueError, "limits_matrix: expected a float64 array");
+        goto fail;
+    }
+    Py_ssize_t m_limits = probe.ndim == 2 ? probe.shape[0] : -1;
+    PyBuffer_Release(&probe);
+    if (m_limits < 0) {
+        PyErr_SetString(PyExc_ValueError, "limits_matrix: expected a 2-D array");
+        goto fail;
+    }
+    const Py_ssize_t shapes[W_COUNT][2] = {
+        {0, 0}, {total, n}, {total, -1}, {n, n}, {n, -1}, {2, 6}, {6, -1}, {n, -1},
+        {n, -1}, {n, -1}, {m_limits, n}, {m_limits, -1}, {m_limits, -1}, {m_limits, -1},
+        {m_limits, -1}, {m_limits, -1}};
+    const int writable[W_COUNT] = {0, 1, 1, 1, 1, 1, 1, 1, 0, 0, 0, 0, 0, 0, 1, 1};
+    for (int k = 1; k < W_COUNT; k++)
+        if (get_array(v, o[k], composer_names[k], shapes[k][0], shapes[k][1], writable[k],
+                      &self->m[k]))
+            goto fail;
+    self->inv_dt = inv_dt;
+    self->two_braking = two_braking;
+    self->n = n;
+    self->off = off;
+    self->r = r;
+    self->m_lin = m_lin;
+    self->m_limits = (int)m_limits;
+    return 0;
+fail:
+    release_views(v);
+    return -1;
+}
+
+static PyObject *Composer_compose(Composer *self, PyObject *const *args, Py_ssize_t nargs) {
+    /* compose(q (17,), J_left (6, 17), J_right (6, 17), T_left (4, 4), T_right (4, 4),
+     *         refs (54,), mode) -> bool
+     * Projects q into the true limits (q_active), writes the stacked limits, then the
+     * composition; False: near pi, the composition is left to Python. */
+    if (nargs != 7) {
+        PyErr_SetString(PyExc_TypeError, "compose: expected 7 arguments");
+        return NULL;
+    }
+    if (self->views.count == 0) {
+        PyErr_SetString(PyExc_RuntimeError, "Composer: not initialised");
+        return NULL;
+    }
+    Views v = {.count = 0};
+    PyObject *result = NULL;
+    Mat q, JL, JR, TL, TR, refs;
+    long mode;
+    if (get_array(&v, args[0], "q", 17, -1, 0, &q) ||
+        get_array(&v, args[1], "J_left", 6, 17, 0, &JL) ||
+        get_array(&v, args[2], "J_right", 6, 17, 0, &JR) ||
+        get_array(&v, args[3], "T_left", 4, 4, 0, &TL) ||
+        get_array(&v, args[4], "T_right", 4, 4, 0, &TR) ||
+        get_array(&v, args[5], "refs", R_SIZE, -1, 0, &refs) ||
+        get_int(args[6], "mode", &mode))
+        goto done;
+    if (mode < 0 || mode > 2) {
+        PyErr_SetString(PyExc_ValueError, "mode: expected 0 (hard), 1 (soft) or 2 (off)");
+        goto done;
+    }
+    {
+        Mat *m = self->m;
+        double *qa = m[W_QA].p;
+        for (int j = 0; j < self->n; j++) {
+            double x = V(q, self->off + j);
+            x = x > V(m[W_TLO], j) ? x : V(m[W_TLO], j);
+            x = x < V(m[W_TUP], j) ? x : V(m[W_TUP], j);
+            qa[j] = x;
+        }
+        limits_core(m[W_LM], m[W_LLO], m[W_LUP], m[W_LSPEED], self->inv_dt, self->two_braking,
+                    qa, m[W_BLO].p, m[W_BUP].p);
+        int near_pi = compose_core(m[W_CONSTS].p, self->n, self->off, self->r, self->m_lin, qa,
+                                   JL, JR, TL, TR, refs, mode, m[W_ROWS], m[W_RHS], m[W_H],
+                                   m[W_GRAD], m[W_EQB], m[W_NORMS]);
+        result = near_pi ? Py_False : Py_True;
+        Py_INCREF(result);
+    }
 done:
     release_views(&v);
     return result;
-fail_simple:
-    PyErr_Clear();
-    PyErr_SetString(PyExc_ValueError, "consts: expected a float64 buffer");
-    return NULL;
 }
+
+static PyMethodDef Composer_methods[] = {
+    {"compose", (PyCFunction)(void (*)(void))Composer_compose, METH_FASTCALL,
+     "compose(q, J_left, J_right, T_left, T_right, refs, mode) -> bool"},
+    {NULL, NULL, 0, NULL}};
+
+static PyTypeObject ComposerType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "qpdual.control._kernels.Composer",
+    .tp_basicsize = sizeof(Composer),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "The backend's QP buffers; compose() fills them for one tick.",
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)Composer_init,
+    .tp_dealloc = (destructor)Composer_dealloc,
+    .tp_methods = Composer_methods,
+};
 
 /* ---- stacked limits ------------------------------------------------------------------ */
 static PyObject *k_stacked_limits(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
@@ -416,25 +550,13 @@ static PyObject *k_stacked_limits(PyObject *self, PyObject *const *args, Py_ssiz
         get_array(&v, args[8], "out_upper", m, -1, 1, &out_up))
         goto done;
     {
-        const int braking = isfinite(two_braking);
-        for (Py_ssize_t i = 0; i < m; i++) {
-            double value = 0.0;
-            for (Py_ssize_t j = 0; j < n; j++) value += AT(M, i, j) * V(q, j);
-            double below = -V(lo, i) + value, above = V(up, i) - value; /* sigma (b - M q) */
-            double s = V(speed, i);
-            below = below > 0.0 ? below : 0.0;
-            above = above > 0.0 ? above : 0.0;
-            double fb = below * inv_dt, fa = above * inv_dt;
-            fb = fb < s ? fb : s;
-            fa = fa < s ? fa : s;
-            if (braking) {
-                double sb = sqrt(below * two_braking), sa = sqrt(above * two_braking);
-                fb = fb < sb ? fb : sb;
-                fa = fa < sa ? fa : sa;
-            }
-            out_lo.p[i] = -fb;
-            out_up.p[i] = fa;
+        double qv[MAX_N > 17 ? MAX_N : 17];
+        if (n > 17) {
+            PyErr_SetString(PyExc_ValueError, "q: at most 17 joints");
+            goto done;
         }
+        for (Py_ssize_t j = 0; j < n; j++) qv[j] = V(q, j);
+        limits_core(M, lo, up, speed, inv_dt, two_braking, qv, out_lo.p, out_up.p);
         Py_INCREF(Py_None);
         result = Py_None;
     }
@@ -446,74 +568,112 @@ done:
 /* ---- safety filter --------------------------------------------------------------------- */
 #define ROW_TOLERANCE 1e-12
 
-static PyObject *k_safety_filter(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
-    /* safety_filter(q (17,), previous (17,), velocity (17,), box (2, >=17+m) [lower; upper]
-     *   of the 17 joints then the m rows, matrix (m, 17), true_lower, true_upper,
-     *   limit_lower, limit_upper (17,), dt, step, lock_torso, out_velocity, out_position,
-     *   q_projected) -> (limited, rows_ok)
-     * rows_ok False: a linear row is violated after clipping; out_velocity then holds the
-     * clipped velocity and out_position is not written (the caller projects). */
-    if (nargs != 15) {
-        PyErr_SetString(PyExc_TypeError, "safety_filter: expected 15 arguments");
+/* SafetyFilter: the controller's fixed arrays held for its lifetime.
+ * SafetyFilter(true_lower, true_upper, limit_lower, limit_upper (17,), box (2, >= 17+m)
+ *   [lower; upper] of the 17 joints then the m rows, matrix (m, 17), q_projected (17,),
+ *   dt, step, lock_torso)
+ * filter(q, previous, velocity, out_velocity, out_position) -> (limited, rows_ok):
+ * rows_ok False: a linear row is violated after clipping; out_velocity then holds the
+ * clipped velocity (anti-jump and box) and out_position is not written. */
+enum { F_TLO, F_TUP, F_LLO, F_LUP, F_BOX, F_C, F_QP, F_COUNT };
+
+typedef struct {
+    PyObject_HEAD
+    Views views;
+    Mat m[F_COUNT];
+    double dt, step;
+    int lock, rows;
+} SafetyFilter;
+
+static void SafetyFilter_dealloc(SafetyFilter *self) {
+    release_views(&self->views);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+static int SafetyFilter_init(SafetyFilter *self, PyObject *args, PyObject *kwds) {
+    PyObject *o[F_COUNT];
+    double dt, step;
+    int lock;
+    release_views(&self->views);
+    if (!PyArg_ParseTuple(args, "OOOOOOOddp", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6],
+                          &dt, &step, &lock))
+        return -1;
+    Views *v = &self->views;
+    Py_buffer probe;
+    if (PyObject_GetBuffer(o[F_C], &probe, PyBUF_STRIDES | PyBUF_FORMAT) != 0) {
+        PyErr_Clear();
+        PyErr_SetString(PyExc_ValueError, "matrix: expected a float64 array");
+        return -1;
+    }
+    Py_ssize_t m = probe.ndim == 2 ? probe.shape[0] : -1;
+    PyBuffer_Release(&probe);
+    if (m < 0) {
+        PyErr_SetString(PyExc_ValueError, "matrix: expected a 2-D array");
+        return -1;
+    }
+    if (get_array(v, o[F_TLO], "true_lower", 17, -1, 0, &self->m[F_TLO]) ||
+        get_array(v, o[F_TUP], "true_upper", 17, -1, 0, &self->m[F_TUP]) ||
+        get_array(v, o[F_LLO], "limit_lower", 17, -1, 0, &self->m[F_LLO]) ||
+        get_array(v, o[F_LUP], "limit_upper", 17, -1, 0, &self->m[F_LUP]) ||
+        get_array(v, o[F_C], "matrix", m, 17, 0, &self->m[F_C]) ||
+        get_array(v, o[F_QP], "q_projected", 17, -1, 1, &self->m[F_QP]))
+        goto fail;
+    /* box: (2, k) with k >= 17 + m, any strides */
+    Py_buffer *bb = &v->views[v->count];
+    if (PyObject_GetBuffer(o[F_BOX], bb, PyBUF_STRIDES | PyBUF_FORMAT) != 0) {
+        PyErr_Clear();
+        PyErr_SetString(PyExc_ValueError, "box: expected a float64 array");
+        goto fail;
+    }
+    v->count++;
+    if (bb->ndim != 2 || bb->shape[0] != 2 || bb->shape[1] < 17 + m || bb->itemsize != 8 ||
+        strcmp(bb->format, "d") != 0 || bb->strides[0] % 8 || bb->strides[1] % 8) {
+        PyErr_Format(PyExc_ValueError, "box: expected a (2, >= %zd) float64 array", 17 + m);
+        goto fail;
+    }
+    self->m[F_BOX].p = (double *)bb->buf;
+    self->m[F_BOX].rs = bb->strides[0] / 8;
+    self->m[F_BOX].cs = bb->strides[1] / 8;
+    self->dt = dt;
+    self->step = step;
+    self->lock = lock;
+    self->rows = (int)m;
+    return 0;
+fail:
+    release_views(v);
+    return -1;
+}
+
+static PyObject *SafetyFilter_filter(SafetyFilter *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 5) {
+        PyErr_SetString(PyExc_TypeError, "filter: expected 5 arguments");
+        return NULL;
+    }
+    if (self->views.count == 0) {
+        PyErr_SetString(PyExc_RuntimeError, "SafetyFilter: not initialised");
         return NULL;
     }
     Views v = {.count = 0};
     PyObject *result = NULL;
-    Mat q, prev, vel, box, C, tlo, tup, llo, lup, out_v, out_p, qp;
-    double dt, step;
-    long lock, m;
-    Py_buffer probe;
-    if (PyObject_GetBuffer(args[4], &probe, PyBUF_STRIDES | PyBUF_FORMAT) != 0) {
-        PyErr_Clear();
-        PyErr_SetString(PyExc_ValueError, "matrix: expected a 2-D float64 array");
-        return NULL;
-    }
-    if (probe.ndim != 2) {
-        PyBuffer_Release(&probe);
-        PyErr_SetString(PyExc_ValueError, "matrix: expected a 2-D float64 array");
-        return NULL;
-    }
-    m = (long)probe.shape[0];
-    PyBuffer_Release(&probe);
-    Py_buffer *bb;
+    Mat q, prev, vel, out_v, out_p;
     if (get_array(&v, args[0], "q", 17, -1, 0, &q) ||
         get_array(&v, args[1], "previous", 17, -1, 0, &prev) ||
-        get_array(&v, args[2], "velocity", 17, -1, 0, &vel))
-        goto done;
-    /* box: (2, k) with k >= 17 + m, any strides */
-    if (PyObject_GetBuffer(args[3], &v.views[v.count], PyBUF_STRIDES | PyBUF_FORMAT) != 0) {
-        PyErr_Clear();
-        PyErr_SetString(PyExc_ValueError, "box: expected a float64 array");
-        goto done;
-    }
-    bb = &v.views[v.count++];
-    if (bb->ndim != 2 || bb->shape[0] != 2 || bb->shape[1] < 17 + m || bb->itemsize != 8 ||
-        strcmp(bb->format, "d") != 0) {
-        PyErr_Format(PyExc_ValueError, "box: expected a (2, >= %ld) float64 array", 17 + m);
-        goto done;
-    }
-    box.p = (double *)bb->buf;
-    box.rs = bb->strides[0] / 8;
-    box.cs = bb->strides[1] / 8;
-    if (get_array(&v, args[4], "matrix", m, 17, 0, &C) ||
-        get_array(&v, args[5], "true_lower", 17, -1, 0, &tlo) ||
-        get_array(&v, args[6], "true_upper", 17, -1, 0, &tup) ||
-        get_array(&v, args[7], "limit_lower", 17, -1, 0, &llo) ||
-        get_array(&v, args[8], "limit_upper", 17, -1, 0, &lup) ||
-        get_double(args[9], "dt", &dt) || get_double(args[10], "step", &step) ||
-        get_int(args[11], "lock_torso", &lock) ||
-        get_array(&v, args[12], "out_velocity", 17, -1, 1, &out_v) ||
-        get_array(&v, args[13], "out_position", 17, -1, 1, &out_p) ||
-        get_array(&v, args[14], "q_projected", 17, -1, 1, &qp))
+        get_array(&v, args[2], "velocity", 17, -1, 0, &vel) ||
+        get_array(&v, args[3], "out_velocity", 17, -1, 1, &out_v) ||
+        get_array(&v, args[4], "out_position", 17, -1, 1, &out_p))
         goto done;
     {
+        const Mat *m = self->m;
+        const Mat box = m[F_BOX], C = m[F_C];
+        const double step = self->step, dt = self->dt;
+        double *qp = m[F_QP].p;
         double x[17];
         int limited = 0;
         for (int i = 0; i < 17; i++) {
             double qi = V(q, i);
-            qi = qi > V(tlo, i) ? qi : V(tlo, i);
-            qi = qi < V(tup, i) ? qi : V(tup, i);
-            qp.p[i] = qi;
+            qi = qi > V(m[F_TLO], i) ? qi : V(m[F_TLO], i);
+            qi = qi < V(m[F_TUP], i) ? qi : V(m[F_TUP], i);
+            qp[i] = qi;
             if (fabs(V(vel, i) - V(prev, i)) > step) limited = 1;
         }
         for (int i = 0; i < 17; i++) {
@@ -529,31 +689,48 @@ static PyObject *k_safety_filter(PyObject *self, PyObject *const *args, Py_ssize
             x[i] = xi;
         }
         int rows_ok = 1;
-        for (long k = 0; k < m && rows_ok; k++) {
+        for (int k = 0; k < self->rows && rows_ok; k++) {
             double value = 0.0;
             for (int j = 0; j < 17; j++) value += AT(C, k, j) * x[j];
             double below = AT(box, 0, 17 + k) - value, above = value - AT(box, 1, 17 + k);
             double worst = below > above ? below : above;
             if (!(worst <= ROW_TOLERANCE)) rows_ok = 0;
         }
-        if (lock && rows_ok) x[0] = x[1] = x[2] = 0.0;
+        if (self->lock && rows_ok) x[0] = x[1] = x[2] = 0.0;
         for (int i = 0; i < 17; i++) out_v.p[i] = x[i];
         if (rows_ok) {
             for (int i = 0; i < 17; i++) {
-                double p = qp.p[i] + dt * x[i];
-                double lo_ = V(llo, i) < qp.p[i] ? V(llo, i) : qp.p[i];
-                double hi_ = V(lup, i) > qp.p[i] ? V(lup, i) : qp.p[i];
+                double p = qp[i] + dt * x[i];
+                double lo_ = V(m[F_LLO], i) < qp[i] ? V(m[F_LLO], i) : qp[i];
+                double hi_ = V(m[F_LUP], i) > qp[i] ? V(m[F_LUP], i) : qp[i];
                 p = p > lo_ ? p : lo_;
                 p = p < hi_ ? p : hi_;
                 out_p.p[i] = p;
             }
         }
-        result = Py_BuildValue("(OO)", limited ? Py_True : Py_False, rows_ok ? Py_True : Py_False);
+        result = PyTuple_Pack(2, limited ? Py_True : Py_False, rows_ok ? Py_True : Py_False);
     }
 done:
     release_views(&v);
     return result;
 }
+
+static PyMethodDef SafetyFilter_methods[] = {
+    {"filter", (PyCFunction)(void (*)(void))SafetyFilter_filter, METH_FASTCALL,
+     "filter(q, previous, velocity, out_velocity, out_position) -> (limited, rows_ok)"},
+    {NULL, NULL, 0, NULL}};
+
+static PyTypeObject SafetyFilterType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "qpdual.control._kernels.SafetyFilter",
+    .tp_basicsize = sizeof(SafetyFilter),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "The controller's limits; filter() makes one tick's command safe.",
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)SafetyFilter_init,
+    .tp_dealloc = (destructor)SafetyFilter_dealloc,
+    .tp_methods = SafetyFilter_methods,
+};
 
 /* ---- references ------------------------------------------------------------------------ */
 static PyObject *k_references(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
@@ -625,15 +802,8 @@ done:
 }
 
 static PyMethodDef methods[] = {
-    {"compose", (PyCFunction)(void (*)(void))k_compose, METH_FASTCALL,
-     "compose(consts, q_active, J_left, J_right, T_left, T_right, refs, mode, rows, rhs, "
-     "hessian, gradient, equality_bounds, norms) -> bool (False: near pi, use Python)"},
     {"stacked_limits", (PyCFunction)(void (*)(void))k_stacked_limits, METH_FASTCALL,
      "stacked_limits(matrix, lower, upper, speed, inv_dt, two_braking, q, out_lower, out_upper)"},
-    {"safety_filter", (PyCFunction)(void (*)(void))k_safety_filter, METH_FASTCALL,
-     "safety_filter(q, previous, velocity, box, matrix, true_lower, true_upper, limit_lower, "
-     "limit_upper, dt, step, lock_torso, out_velocity, out_position, q_projected) "
-     "-> (limited, rows_ok)"},
     {"references", (PyCFunction)(void (*)(void))k_references, METH_FASTCALL,
      "references(grasp, object_position, object_rotation, object_twist, relative_twist, refs)"},
     {NULL, NULL, 0, NULL}};
@@ -642,8 +812,16 @@ static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_kernels",
                                     "qpdual's per-tick controller arithmetic in C.", -1, methods};
 
 PyMODINIT_FUNC PyInit__kernels(void) {
+    if (PyType_Ready(&ComposerType) < 0 || PyType_Ready(&SafetyFilterType) < 0) return NULL;
     PyObject *m = PyModule_Create(&module);
-    if (m != NULL && PyModule_AddIntConstant(m, "ABI", KERNELS_ABI) != 0) {
+    if (m == NULL) return NULL;
+    Py_INCREF(&ComposerType);
+    Py_INCREF(&SafetyFilterType);
+    if (PyModule_AddObject(m, "Composer", (PyObject *)&ComposerType) != 0 ||
+        PyModule_AddObject(m, "SafetyFilter", (PyObject *)&SafetyFilterType) != 0 ||
+        PyModule_AddIntConstant(m, "ABI", KERNELS_ABI) != 0) {
+        Py_DECREF(&ComposerType);
+        Py_DECREF(&SafetyFilterType);
         Py_DECREF(m);
         return NULL;
     }

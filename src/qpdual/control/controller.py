@@ -298,6 +298,20 @@ class DualArmController:
         self._position_upper = np.empty(N_JOINTS)
         self._hand_velocities = np.zeros(12)
         self.references = HandReferences()
+        # The C safety filter on this controller's fixed arrays: the backend's bounds of
+        # the tick when it has them for all 17 joints, else this controller's own.
+        self._filter = None
+        self._own_bounds = getattr(self.backend, "full_bounds", None) is None
+        if self._kernels is not None:
+            if self._own_bounds:
+                box = self._bounds
+                rows = self._linear.matrix if self._linear is not None else self._no_rows
+            else:
+                box, rows = self.backend.full_bounds, self.backend.safety_rows
+            self._filter = self._kernels.SafetyFilter(
+                self._true_lower, self._true_upper, self._limits.lower, self._limits.upper,
+                box, rows, self._q_projected, self.config.dt,
+                self.config.max_acceleration * self.config.dt, self.config.lock_torso)
         self.reset()
 
     # -- state -------------------------------------------------------------------------
@@ -426,12 +440,13 @@ class DualArmController:
         errors = self.backend.tracking_errors()
         if code <= StatusCode.RATE_LIMITED:
             config = self.config
-            late = tuple(name for name, position, rotation in (
-                ("left_hand_task", errors[0], errors[1]), ("right_hand_task", errors[2], errors[3]))
-                if position > config.tracking_tolerance
-                or rotation > config.tracking_tolerance_rotation)
-            if late:
-                code, culprits = StatusCode.TRACKING_DEGRADED, late
+            position, rotation = config.tracking_tolerance, config.tracking_tolerance_rotation
+            left_late = errors[0] > position or errors[1] > rotation
+            right_late = errors[2] > position or errors[3] > rotation
+            if left_late or right_late:
+                code = StatusCode.TRACKING_DEGRADED
+                culprits = (("left_hand_task",) if left_late else ()) + (
+                    ("right_hand_task",) if right_late else ())
                 message = "hand references not reached (out of reach or at a limit)"
         return command, ControlStatus(code, message, culprits, *errors)
 
@@ -585,23 +600,15 @@ class DualArmController:
 
         The C kernel (``safety_filter``) runs the common path; a linear row still
         violated after clipping, and the safe stop, run here."""
-        kernels = self._kernels
-        if kernels is not None and velocity is not None:
-            bounds = getattr(self.backend, "full_bounds", None)
-            matrix = getattr(self.backend, "safety_rows", None)
-            if bounds is None or matrix is None:
+        safety = self._filter
+        if safety is not None and velocity is not None:
+            if self._own_bounds:
                 q_projected = np.minimum(np.maximum(q, self._true_lower), self._true_upper,
                                          out=self._q_projected)
-                bounds = self._stacked.compute(q_projected, self._bounds)
-                matrix = self._linear.matrix if self._linear is not None else self._no_rows
+                self._stacked.compute(q_projected, self._bounds)
             previous = self._previous_command if self._previous_command is not None else dq
-            config = self.config
             out_velocity, out_position = np.empty(N_JOINTS), np.empty(N_JOINTS)
-            limited, rows_ok = kernels.safety_filter(
-                q, previous, velocity, bounds, matrix, self._true_lower, self._true_upper,
-                self._limits.lower, self._limits.upper, config.dt,
-                config.max_acceleration * config.dt, int(config.lock_torso), out_velocity,
-                out_position, self._q_projected)
+            limited, rows_ok = safety.filter(q, previous, velocity, out_velocity, out_position)
             if rows_ok:
                 self._previous_command = out_velocity
                 return Command(out_velocity, out_position), limited

@@ -242,14 +242,26 @@ def build_qp(problem: QPProblem, *, q: np.ndarray, dt: float, left: FrameState,
     return problem
 
 
+def _daqp_views(problem: QPProblem) -> tuple:
+    """DAQP's (A, upper, lower, sense) views for this tick's rows, built once per
+    (constraint matrix, equality on/off) and reused."""
+    cache = problem.__dict__.setdefault("_daqp_cache", {})
+    key = problem.equality_active
+    entry = cache.get(key)
+    if entry is None or entry[0] is not problem.constraint_matrix:
+        m = problem.rows_in_use()
+        k = problem.n + m
+        entry = cache[key] = (problem.constraint_matrix, problem.constraint_matrix[:m],
+                              problem.upper[:k], problem.lower[:k], problem.sense[:k])
+    return entry[1:]
+
+
 def _solve_daqp(problem: QPProblem, settings: dict[str, Any]):
     import daqp
 
-    m = problem.rows_in_use()
-    k = problem.n + m
-    x, _, exitflag, info = daqp.solve(
-        problem.hessian, problem.gradient, problem.constraint_matrix[:m],
-        problem.upper[:k], problem.lower[:k], problem.sense[:k], **settings)
+    A, upper, lower, sense = _daqp_views(problem)
+    x, _, exitflag, info = daqp.solve(problem.hessian, problem.gradient, A, upper, lower,
+                                      sense, **settings)
     if exitflag == 1 or exitflag == 2:
         return np.asarray(x), info
     if exitflag == -1:

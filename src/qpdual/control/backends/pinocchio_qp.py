@@ -136,11 +136,12 @@ class PinocchioQPBackend:
         self.stacked_limits = StackedLimits(self.position_limits, self.velocity_limits,
                                             self.linear, config.dt, kernels=self.kernels)
         self._q_projected = np.empty(self.n)
-        #: This tick's bounds over all 17 joints + linear rows (2, 31), when the backend
-        #: controls all joints: the controller's safety filter reuses them.
-        self.full_bounds: np.ndarray | None = None
         self._velocity = np.zeros(17)
         self.states: tuple[FrameState, FrameState] | None = None
+        #: This tick's bounds over all 17 joints + linear rows (2, 17 + m), when the backend
+        #: controls all joints: the controller's safety filter reuses them.
+        self.full_bounds: np.ndarray | None = (
+            self.problem.bounds[:, :self.n + self.problem.n_linear] if self.n == 17 else None)
         self._setup_fused()
 
     def compute_frames(self, q: np.ndarray) -> tuple[FrameState, FrameState]:
@@ -247,14 +248,25 @@ class PinocchioQPBackend:
             np.asarray(self._basis, dtype=float).ravel(), self._rest])
         offset = n + m_lin
         self._equality_bounds = problem.bounds[:, offset:offset + 6]
+        #: The C composer holding this backend's buffers (None: the Python path).
+        self._composer = None
+        if self.kernels is not None:
+            limits = self.stacked_limits
+            self._composer = self.kernels.Composer(
+                self._consts, self._rows, self._rhs, problem.hessian, problem.gradient,
+                self._equality_bounds, self._norms, self._q_projected, self._true_lower,
+                self._true_upper, limits.matrix, limits.bounds[0], limits.bounds[1],
+                limits.speed, problem.bounds[0, :limits.size], problem.bounds[1, :limits.size],
+                limits.inv_dt, limits.two_braking)
 
-    def compose(self, q: np.ndarray, q_active: np.ndarray, references: HandReferences,
-                mode: str, obstacles: np.ndarray | None = None) -> None:
+    def compose(self, q: np.ndarray, references: HandReferences, mode: str,
+                obstacles: np.ndarray | None = None) -> None:
         """Kinematics and the QP of this tick into ``self.problem`` (see :meth:`_setup_fused`).
 
-        One kinematics pass, then the composition: the C kernel when compiled
-        (``_kernels.c``, ``compose``), else :meth:`_compose_python`, its specification
-        (tested equal). The kernel leaves near-pi rotation errors to Python.
+        ``q`` (17,) is projected into the true limits first. One kinematics pass, then the
+        composition: the C kernel when compiled (``_kernels.c``, ``Composer``), else
+        :meth:`_compose_python`, its specification (tested equal). The kernel leaves
+        near-pi rotation errors to Python.
         """
         model, data = self.model, self.data
         pin.computeJointJacobians(model, data, q)
@@ -264,17 +276,21 @@ class PinocchioQPBackend:
         JL = pin.getFrameJacobian(model, data, fl, _LWA)
         JR = pin.getFrameJacobian(model, data, fr, _LWA)
         problem = self.problem
-        if self.kernels is not None and self.kernels.compose(
-                self._consts, q_active, JL, JR, TL, TR, references.data, _MODES[mode],
-                self._rows, self._rhs, problem.hessian, problem.gradient,
-                self._equality_bounds, self._norms):
+        composer = self._composer
+        if composer is not None and composer.compose(q, JL, JR, TL, TR, references.data,
+                                                     _MODES[mode]):
             self._error_norms = None
             problem.equality_active = mode == "hard"
         else:
+            q_active = self._q_projected
+            if composer is None:  # (else the kernel projected q and wrote the limits)
+                np.minimum(np.maximum(q[self.active] if self.n != 17 else q, self._true_lower),
+                           self._true_upper, out=q_active)
+                self.stacked_limits.compute(q_active,
+                                            problem.bounds[:, :self.stacked_limits.size])
             self._jacobians[:6] = JL
             self._jacobians[6:] = JR
             self._compose_python(q_active, references, mode, TL.tolist(), TR.tolist())
-        self.stacked_limits.compute(q_active, problem.bounds[:, :self.stacked_limits.size])
         clearance = self.clearance
         if clearance is not None and (obstacles is not None or clearance.rows_used):
             clearance.fill(model, data, self._no_obstacles if obstacles is None else obstacles,
@@ -392,12 +408,7 @@ class PinocchioQPBackend:
         """Joint velocities (17,) for this tick; raises :class:`~qpdual.control.qp.QPError`.
         ``obstacles``: (m, 4) finite rows ``[x, y, z, radius]`` (m, root frame) or ``None``."""
         mode = closed_chain_mode or self.config.closed_chain
-        q_active = np.minimum(np.maximum(q[self.active] if self.n != 17 else q,
-                                         self._true_lower), self._true_upper,
-                              out=self._q_projected)
-        self.compose(q, q_active, references, mode, obstacles)
-        self.full_bounds = (self.problem.bounds[:, :self.n + self.problem.n_linear]
-                            if self.n == 17 else None)
+        self.compose(q, references, mode, obstacles)
         dq = solve_qp(self.problem, self.solver, direct=self.config.direct,
                       settings=self.config.solver_settings, exact_limits=False)
         if self.n == 17:
