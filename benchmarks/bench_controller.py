@@ -160,7 +160,8 @@ def mink_ik_step(q0, ticks, lock_torso):
 
 
 def bare_placo_ik_step(grasp, q0, ticks, lock_torso):
-    """PlaCo alone on the same tasks: set state, update kinematics, solve."""
+    """PlaCo alone on the same tasks, each tick: set the state, update the kinematics, set
+    the targets, solve."""
     import placo
 
     robot = placo.RobotWrapper(str(icub_urdf()), placo.Flags.ignore_collisions)
@@ -189,15 +190,23 @@ def bare_placo_ik_step(grasp, q0, ticks, lock_torso):
     posture.set_joints({n: float(v) for n, v in zip(icub.JOINT_NAMES, icub.nominal_configuration())})
     posture.configure("posture", "soft", 1e-7)
     solver.add_regularization_task(1e-3)
+    T_relative = np.linalg.inv(TL) @ TR
     samples = []
     clock = time.perf_counter
+    q = q0.copy()
     for _ in range(ticks):
+        # A real step, as the backend's: the measured q in, kinematics, the three targets,
+        # solve (PlaCo integrates); the next q is read outside the timing.
         start = clock()
+        state[7:] = q
+        robot.state.q = state
         robot.update_kinematics()
         left.T_world_frame = TL
         right.T_world_frame = TR
+        relative.T_a_b = T_relative
         solver.solve(True)
         samples.append(clock() - start)
+        q = robot.state.q[7:].copy()
     return stats(samples[10:])
 
 
@@ -241,6 +250,10 @@ def main() -> None:
         print("  max RSS (kB) at 11 checkpoints:", rss)
         print(f"  growth after the first checkpoint: RSS {rss[-1] - rss[1]} kB")
         return
+    from qpdual.control import kernels
+    print("C kernels (qpdual.control._kernels):",
+          "compiled, used by every row but 'pure Python'" if kernels.AVAILABLE
+          else f"NOT available ({kernels.UNAVAILABLE_REASON}): every row is pure Python")
     print("Solver settings (qpdual.control.qp.SOLVER_SETTINGS):")
     for name, settings in SOLVER_SETTINGS.items():
         print(f"  {name:9s} {settings}")
@@ -248,9 +261,12 @@ def main() -> None:
     print(f"\n1. Full control tick (DualArmController.step), {args.ticks} ticks, µs")
     print(f"{'configuration':42s} {'17 DoF med':>10s} {'p99':>8s} {'14 DoF med':>10s} {'p99':>8s}")
     q_grasp = {False: grasp_configuration(grasp, False), True: grasp_configuration(grasp, True)}
-    configurations = [("pinocchio + daqp (direct)", dict(solver="daqp", direct=True))]
+    configurations = [("pinocchio + daqp (direct)", dict(solver="daqp", direct=True)),
+                      ("pinocchio + daqp (direct), pure Python", dict(solver="daqp", direct=True,
+                                                                      kernels="python"))]
     configurations += [(f"pinocchio + {s} (qpsolvers)", dict(solver=s, direct=False)) for s in SOLVERS]
-    configurations += [("placo", dict(backend="placo"))]
+    configurations += [("placo", dict(backend="placo")),
+                       ("placo, pure Python", dict(backend="placo", kernels="python"))]
     results["full_tick"] = {}
     for label, options in configurations:
         row = []

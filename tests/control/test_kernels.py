@@ -239,3 +239,20 @@ def test_hand_references_are_views_of_one_buffer():
         refs.left_rotation = np.eye(4)
     with pytest.raises(TypeError, match="unknown field"):
         HandReferences(middle_position=np.zeros(3))
+
+
+def test_finite_joint_vectors_accepts_only_finite_float64_17_vectors(grasp, grasp_configuration):
+    check = kernels._module.finite_joint_vectors
+    q = np.zeros(17)
+    assert check(q, q) is True
+    assert check(np.zeros(34)[::2], q) is True  # strided is fine
+    for bad in (np.full(17, np.nan), np.r_[np.zeros(16), np.inf], np.zeros(16),
+                np.zeros(17, dtype=np.float32), [0.0] * 17, None, np.zeros((17, 1))):
+        assert check(bad, q) is False and check(q, bad) is False
+    # the controller then names the culprit, as on the Python path
+    controller = DualArmController(grasp=grasp, config=ControllerConfig(kernels="c"))
+    bad = grasp_configuration.copy()
+    bad[5] = np.nan
+    with pytest.raises(ValueError, match=r"q: NaN or inf at index 5 \(l_shoulder_yaw\)"):
+        controller.step(bad, np.zeros(17), {}, 0.0)
+    assert controller._t_prev is None  # nothing advanced

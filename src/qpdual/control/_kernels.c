@@ -801,7 +801,39 @@ done:
     return result;
 }
 
+/* ---- input check ------------------------------------------------------------------------ */
+static PyObject *k_finite_joint_vectors(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    /* finite_joint_vectors(q, dq) -> True when both are float64 numpy-like arrays of shape
+     * (17,) with finite entries; False otherwise (the caller then names the problem). */
+    if (nargs != 2) {
+        PyErr_SetString(PyExc_TypeError, "finite_joint_vectors: expected 2 arguments");
+        return NULL;
+    }
+    int ok = 1;
+    for (int k = 0; k < 2 && ok; k++) {
+        Py_buffer b;
+        if (PyObject_GetBuffer(args[k], &b, PyBUF_STRIDES | PyBUF_FORMAT) != 0) {
+            PyErr_Clear();
+            Py_RETURN_FALSE;
+        }
+        if (b.ndim != 1 || b.shape[0] != 17 || b.itemsize != 8 || b.format == NULL ||
+            strcmp(b.format, "d") != 0 || b.strides[0] % 8) {
+            ok = 0;
+        } else {
+            const double *p = (const double *)b.buf;
+            const Py_ssize_t s = b.strides[0] / 8;
+            for (int i = 0; i < 17; i++)
+                if (!isfinite(p[i * s])) ok = 0;
+        }
+        PyBuffer_Release(&b);
+    }
+    if (ok) Py_RETURN_TRUE;
+    Py_RETURN_FALSE;
+}
+
 static PyMethodDef methods[] = {
+    {"finite_joint_vectors", (PyCFunction)(void (*)(void))k_finite_joint_vectors, METH_FASTCALL,
+     "finite_joint_vectors(q, dq) -> bool: both float64 (17,) arrays with finite entries"},
     {"stacked_limits", (PyCFunction)(void (*)(void))k_stacked_limits, METH_FASTCALL,
      "stacked_limits(matrix, lower, upper, speed, inv_dt, two_braking, q, out_lower, out_upper)"},
     {"references", (PyCFunction)(void (*)(void))k_references, METH_FASTCALL,

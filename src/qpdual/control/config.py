@@ -123,22 +123,6 @@ _REFERENCE_FIELDS = {
 }
 
 
-def _reference_field(name: str, start: int, shape: tuple[int, ...]) -> property:
-    size = int(np.prod(shape))
-    stop = start + size
-
-    def get(self: "HandReferences") -> np.ndarray:
-        return self._views[name]
-
-    def set(self: "HandReferences", value) -> None:
-        array = np.asarray(value, dtype=float)
-        if array.shape != shape:
-            raise ValueError(f"references.{name}: expected shape {shape}, got {array.shape}")
-        self.data[start:stop] = array.reshape(-1)
-
-    return property(get, set, doc=f"{name} {shape}: a view into :attr:`HandReferences.data`")
-
-
 class HandReferences:
     """What the QP tracks this tick (all in the root frame unless stated).
 
@@ -148,23 +132,40 @@ class HandReferences:
     ``relative_velocity`` (6,) its rate in the left-hand frame.
 
     All nine live in one flat buffer :attr:`data` (54,), updated in place every tick
-    (the C kernels write it directly); each attribute is a view into it, and assigning
-    one copies the values in (shape-checked).
+    (the C kernels write it directly); each attribute is a view into it (a plain
+    attribute read), and assigning one copies the values in (shape-checked).
     """
 
+    data: np.ndarray
+
     def __init__(self, **values) -> None:
-        self.data = np.zeros(54)
-        self._views = {name: self.data[start:start + int(np.prod(shape))].reshape(shape)
-                       for name, (start, shape) in _REFERENCE_FIELDS.items()}
-        for name in ("left_rotation", "right_rotation", "relative_rotation"):
-            self._views[name][:] = np.eye(3)
+        data = np.zeros(54)
+        object.__setattr__(self, "data", data)
+        for name, (start, shape) in _REFERENCE_FIELDS.items():
+            view = data[start:start + int(np.prod(shape))].reshape(shape)
+            if len(shape) == 2:
+                view[:] = np.eye(3)
+            object.__setattr__(self, name, view)
         for name, value in values.items():
             if name not in _REFERENCE_FIELDS:
                 raise TypeError(f"HandReferences: unknown field {name!r}")
             setattr(self, name, value)
 
+    def __setattr__(self, name: str, value) -> None:
+        field = _REFERENCE_FIELDS.get(name)
+        if field is None:
+            if name == "data":
+                raise AttributeError("references.data: assign its entries (data[:] = ...)")
+            object.__setattr__(self, name, value)
+            return
+        start, shape = field
+        array = np.asarray(value, dtype=float)
+        if array.shape != shape:
+            raise ValueError(f"references.{name}: expected shape {shape}, got {array.shape}")
+        self.data[start:start + array.size] = array.reshape(-1)
+
     def __repr__(self) -> str:
-        fields = ", ".join(f"{name}={self._views[name].tolist()}" for name in _REFERENCE_FIELDS)
+        fields = ", ".join(f"{name}={getattr(self, name).tolist()}" for name in _REFERENCE_FIELDS)
         return f"HandReferences({fields})"
 
     def copy(self) -> "HandReferences":
@@ -205,7 +206,3 @@ class HandReferences:
             a02 * ux + a12 * uy + a22 * uz, a00 * ox + a10 * oy + a20 * oz,
             a01 * ox + a11 * oy + a21 * oz, a02 * ox + a12 * oy + a22 * oz)
 
-
-for _name, (_start, _shape) in _REFERENCE_FIELDS.items():
-    setattr(HandReferences, _name, _reference_field(_name, _start, _shape))
-del _name, _start, _shape

@@ -397,8 +397,9 @@ class DualArmController:
         :class:`Command` for the next tick and a :class:`ControlStatus`. Raises
         ``ValueError`` naming the argument on malformed input.
         """
-        q = _check_array("q", q, (N_JOINTS,), icub.JOINT_NAMES)
-        dq = _check_array("dq", dq, (N_JOINTS,), icub.JOINT_NAMES)
+        if self._kernels is None or not self._kernels.finite_joint_vectors(q, dq):
+            q = _check_array("q", q, (N_JOINTS,), icub.JOINT_NAMES)
+            dq = _check_array("dq", dq, (N_JOINTS,), icub.JOINT_NAMES)
         sensors = _check_sensors(sensors)
         obstacles = _obstacle_rows(sensors.get(OBSTACLES_KEY)) if sensors else None
         if not math.isfinite(t):
@@ -493,11 +494,12 @@ class DualArmController:
                 if velocity[3:].any():
                     R_o = pin.exp3(weight * dt * velocity[3:]) @ R_o
         self._object_rotation = R_o
-        R = R_o.tolist()
-        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
-        ax, ay, az = self._axis_object_list
-        axis_list = [r00 * ax + r01 * ay + r02 * az, r10 * ax + r11 * ay + r12 * az,
-                     r20 * ax + r21 * ay + r22 * az]
+        if self.relative or self._kernels is None:  # R_o on floats, and the grasp axis
+            R = R_o.tolist()
+            (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
+            ax, ay, az = self._axis_object_list
+            axis_list = [r00 * ax + r01 * ay + r02 * az, r10 * ax + r11 * ay + r12 * az,
+                         r20 * ax + r21 * ay + r22 * az]
         axis = None
 
         relative_velocities, relative_weights = [], []
