@@ -256,3 +256,35 @@ def test_finite_joint_vectors_accepts_only_finite_float64_17_vectors(grasp, gras
     with pytest.raises(ValueError, match=r"q: NaN or inf at index 5 \(l_shoulder_yaw\)"):
         controller.step(bad, np.zeros(17), {}, 0.0)
     assert controller._t_prev is None  # nothing advanced
+
+
+def test_pose_errors_equal_pinocchio_including_near_pi(grasp, grasp_configuration):
+    """The PlaCo backend's status errors: the kernel's rotation angle atan2 form against
+    pinocchio's log3 norm, at random poses and 1e-6 rad short of pi."""
+    rng = np.random.default_rng(5)
+    out = np.zeros(6)
+    for k in range(300):
+        refs = HandReferences(
+            left_position=rng.normal(0, 0.3, 3), right_position=rng.normal(0, 0.3, 3),
+            relative_position=rng.normal(0, 0.3, 3),
+            left_rotation=pin.exp3(rng.normal(0, 1.0, 3)),
+            right_rotation=pin.exp3(rng.normal(0, 1.0, 3)),
+            relative_rotation=pin.exp3(rng.normal(0, 1.0, 3)))
+        TL, TR = np.eye(4), np.eye(4)
+        TL[:3, 3], TR[:3, 3] = rng.normal(0, 0.3, 3), rng.normal(0, 0.3, 3)
+        if k % 3 == 0:  # the left error a rotation by pi - 1e-6
+            axis = rng.normal(size=3)
+            TL[:3, :3] = pin.exp3((np.pi - 1e-6) * axis / np.linalg.norm(axis)) @ refs.left_rotation
+        else:
+            TL[:3, :3] = pin.exp3(rng.normal(0, 1.0, 3))
+        TR[:3, :3] = pin.exp3(rng.normal(0, 1.0, 3))
+        kernels._module.pose_errors(TL, TR, refs.data, out)
+        rel_p = TL[:3, :3].T @ (TR[:3, 3] - TL[:3, 3])
+        rel_R = TL[:3, :3].T @ TR[:3, :3]
+        expected = [np.linalg.norm(TL[:3, 3] - refs.left_position),
+                    np.linalg.norm(pin.log3(TL[:3, :3] @ refs.left_rotation.T)),
+                    np.linalg.norm(TR[:3, 3] - refs.right_position),
+                    np.linalg.norm(pin.log3(TR[:3, :3] @ refs.right_rotation.T)),
+                    np.linalg.norm(rel_p - refs.relative_position),
+                    np.linalg.norm(pin.log3(rel_R @ refs.relative_rotation.T))]
+        np.testing.assert_allclose(out, expected, rtol=0, atol=1e-9)

@@ -14,6 +14,8 @@
  *                   row check, position reference).
  *   references      the tail of DualArmController._update_references: hand references
  *                   from the object pose and eq:merge twists, and the relative target.
+ *   pose_errors     PlacoBackend._measure: the status' tracking-error norms.
+ *   finite_joint_vectors  the fast path of the controller's input check.
  *
  * Arrays cross by the buffer protocol (float64; any strides for read-only matrices, unit
  * stride along the last axis for outputs). Composer and SafetyFilter hold their fixed
@@ -801,6 +803,65 @@ done:
     return result;
 }
 
+/* ---- pose errors ------------------------------------------------------------------------ */
+/* |log3(R)| = atan2(|vee(R - R^T)| / 2, (tr R - 1) / 2): the rotation angle, robust
+ * near 0 and near pi. */
+static double rotation_angle(const double *R) {
+    const double x = R[7] - R[5], y = R[2] - R[6], z = R[3] - R[1];
+    return atan2(0.5 * sqrt(x * x + y * y + z * z), 0.5 * (R[0] + R[4] + R[8] - 1.0));
+}
+
+static PyObject *k_pose_errors(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    /* pose_errors(T_left (4, 4), T_right (4, 4), refs (54,), out (6,)) -> None: the norms of
+     * the left, right (position m, rotation rad) and relative (right in left) errors. */
+    if (nargs != 4) {
+        PyErr_SetString(PyExc_TypeError, "pose_errors: expected 4 arguments");
+        return NULL;
+    }
+    Views v = {.count = 0};
+    PyObject *result = NULL;
+    Mat TL, TR, refs, out;
+    if (get_array(&v, args[0], "T_left", 4, 4, 0, &TL) ||
+        get_array(&v, args[1], "T_right", 4, 4, 0, &TR) ||
+        get_array(&v, args[2], "refs", R_SIZE, -1, 0, &refs) ||
+        get_array(&v, args[3], "out", 6, -1, 1, &out))
+        goto done;
+    {
+        double ref[R_SIZE], RL[9], RR[9], pL[3], pR[3], E[9];
+        for (int i = 0; i < R_SIZE; i++) ref[i] = V(refs, i);
+        for (int i = 0; i < 3; i++) {
+            for (int j = 0; j < 3; j++) {
+                RL[3 * i + j] = AT(TL, i, j);
+                RR[3 * i + j] = AT(TR, i, j);
+            }
+            pL[i] = AT(TL, i, 3);
+            pR[i] = AT(TR, i, 3);
+        }
+        for (int h = 0; h < 2; h++) {
+            const double *p = h ? pR : pL, *base = ref + (h ? R_RIGHT : R_LEFT);
+            double ex = p[0] - base[R_P], ey = p[1] - base[R_P + 1], ez = p[2] - base[R_P + 2];
+            out.p[2 * h] = sqrt(ex * ex + ey * ey + ez * ez);
+            mm_bt(h ? RR : RL, base + R_R, E);
+            out.p[2 * h + 1] = rotation_angle(E);
+        }
+        double d[3] = {pR[0] - pL[0], pR[1] - pL[1], pR[2] - pL[2]}, local[3], rel[9];
+        mv_t(RL, d, local);
+        double ex = local[0] - ref[R_REL + R_P], ey = local[1] - ref[R_REL + R_P + 1],
+               ez = local[2] - ref[R_REL + R_P + 2];
+        out.p[4] = sqrt(ex * ex + ey * ey + ez * ez);
+        for (int i = 0; i < 3; i++)
+            for (int j = 0; j < 3; j++)
+                rel[3 * i + j] = RL[i] * RR[j] + RL[3 + i] * RR[3 + j] + RL[6 + i] * RR[6 + j];
+        mm_bt(rel, ref + R_REL + R_R, E);
+        out.p[5] = rotation_angle(E);
+        Py_INCREF(Py_None);
+        result = Py_None;
+    }
+done:
+    release_views(&v);
+    return result;
+}
+
 /* ---- input check ------------------------------------------------------------------------ */
 static PyObject *k_finite_joint_vectors(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     /* finite_joint_vectors(q, dq) -> True when both are float64 numpy-like arrays of shape
@@ -832,6 +893,8 @@ static PyObject *k_finite_joint_vectors(PyObject *self, PyObject *const *args, P
 }
 
 static PyMethodDef methods[] = {
+    {"pose_errors", (PyCFunction)(void (*)(void))k_pose_errors, METH_FASTCALL,
+     "pose_errors(T_left, T_right, refs, out): left, right and relative error norms"},
     {"finite_joint_vectors", (PyCFunction)(void (*)(void))k_finite_joint_vectors, METH_FASTCALL,
      "finite_joint_vectors(q, dq) -> bool: both float64 (17,) arrays with finite entries"},
     {"stacked_limits", (PyCFunction)(void (*)(void))k_stacked_limits, METH_FASTCALL,

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from qpdual.control import kernels as kernel_modules
 from qpdual.control import so3
 from qpdual.control.config import ControllerConfig, HandReferences
 from qpdual.control.qp import SolverFailedError
@@ -41,6 +42,8 @@ class PlacoBackend:
         import placo
 
         self.config = config
+        #: The compiled kernels (status errors), or ``None``: numpy + pinocchio.
+        self.kernels = kernel_modules.resolve(config.kernels)
         self.robot = placo.RobotWrapper(str(urdf or icub_urdf()), placo.Flags.ignore_collisions)
         names = list(self.robot.joint_names())
         if tuple(names) != icub.JOINT_NAMES:
@@ -204,6 +207,9 @@ class PlacoBackend:
         TL = self.robot.get_T_world_frame("l_hand")
         TR = self.robot.get_T_world_frame("r_hand")
         e = self._errors
+        if self.kernels is not None:
+            self.kernels.pose_errors(TL, TR, references.data, e)
+            return
         e[0] = np.linalg.norm(TL[:3, 3] - references.left_position)
         e[1] = np.linalg.norm(pin.log3(TL[:3, :3] @ references.left_rotation.T))
         e[2] = np.linalg.norm(TR[:3, 3] - references.right_position)
