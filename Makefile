@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 .PHONY: demo test bench soak models clean
 
 # The C kernels compile at install: a change to them (or to the build hook) reinstalls.
-$(VENV)/.installed: pyproject.toml hatch_build.py src/qpdual/control/_kernels.c
+$(VENV)/.installed: pyproject.toml hatch_build.py src/qpdual/_kernels.c
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e ".[test]"

@@ -1,4 +1,4 @@
-"""Build hook: compile the controller's C kernels (src/qpdual/control/_kernels.c).
+"""Build hook: compile the controller's C kernels (src/qpdual/_kernels.c).
 
 The kernels are one C file with no dependency but the Python headers (arrays cross by
 the buffer protocol), compiled with the interpreter's own C compiler settings
@@ -21,7 +21,7 @@ from pathlib import Path
 
 from hatchling.builders.hooks.plugin.interface import BuildHookInterface
 
-SOURCE = Path("src/qpdual/control/_kernels.c")
+SOURCE = Path("src/qpdual/_kernels.c")
 
 
 def compile_kernels(root: Path) -> Path:
@@ -57,4 +57,4 @@ class CustomBuildHook(BuildHookInterface):
         build_data["infer_tag"] = True
         if version != "editable":
             relative = target.relative_to(root).as_posix()
-            build_data["force_include"][relative] = f"qpdual/control/{target.name}"
+            build_data["force_include"][relative] = f"qpdual/{target.name}"

@@ -71,6 +71,46 @@ def time_full_ticks(grasp, q0, config, ticks):
     return stats(samples[10:])
 
 
+def learned_skills(ticks: int, library_dir: str, obstacle=None):
+    """The task's skills from the bundled library (learned from the bundled demonstrations on
+    first use): the pick-and-place position DMP with the learned obstacle-avoidance coupling
+    (eq:oa_main, one obstacle near the path) and force grasp maintenance (eq:grasp_m)."""
+    from qpdual.control.skill_sources import GraspMaintenance
+    from qpdual.dual_arm.rollout import DMPObjectSkill, force_closing_speed
+    from qpdual.skills.bundled import ensure_library
+
+    library = ensure_library(library_dir, ["pick_and_place", "avoid_conservative", "hold"])
+    transport = DMPObjectSkill(library.load("pick_and_place"), library.load("avoid_conservative"),
+                               max_obstacles=1)
+    transport.start(0.0, CENTER, CENTER + np.array([0.0, 0.12, 0.04]), tau=ticks * DT)
+    transport.set_obstacle(0, CENTER + np.array([0.0, 0.06, 0.06]) if obstacle is None else obstacle)
+    grasp = GraspMaintenance(force_closing_speed(library.load("hold")))
+    return [(transport, 1.0), (grasp, 1.0)]
+
+
+def time_learned_ticks(grasp, q0, config, ticks, library_dir, qp_obstacle: bool):
+    """Full ticks driven by the learned skills; sensors: the grasp force and, with
+    ``qp_obstacle``, an obstacle sphere beside the right forearm for the QP's clearance rows."""
+    controller = DualArmController(grasp=grasp, skills=learned_skills(ticks, library_dir),
+                                   config=config)
+    controller.set_parcel((0.2, 0.24, 0.2))
+    sensors = {"grasp_force": 3.0}
+    if qp_obstacle:
+        sensors["obstacles"] = np.array([[-0.22, 0.26, 0.10, 0.03]])
+    q, dq = q0.copy(), np.zeros(17)
+    samples = []
+    rows = 0
+    clock = time.perf_counter
+    for k in range(ticks):
+        start = clock()
+        command, status = controller.step(q, dq, sensors, k * DT)
+        samples.append(clock() - start)
+        q, dq = command.position, command.velocity
+        clearance = getattr(controller.backend, "clearance", None)
+        rows = max(rows, clearance.rows_used if clearance is not None else 0)
+    return stats(samples[10:]), rows
+
+
 def qpdual_ik_step(grasp, q0, ticks, lock_torso, backend="pinocchio"):
     """backend.solve only (kinematics + QP build + solve) on the comparison task set."""
     config = ControllerConfig(relative_task=True, closed_chain="off", linear_constraints=False,
@@ -250,8 +290,8 @@ def main() -> None:
         print("  max RSS (kB) at 11 checkpoints:", rss)
         print(f"  growth after the first checkpoint: RSS {rss[-1] - rss[1]} kB")
         return
-    from qpdual.control import kernels
-    print("C kernels (qpdual.control._kernels):",
+    from qpdual import kernels
+    print("C kernels (qpdual._kernels):",
           "compiled, used by every row but 'pure Python'" if kernels.AVAILABLE
           else f"NOT available ({kernels.UNAVAILABLE_REASON}): every row is pure Python")
     print("Solver settings (qpdual.control.qp.SOLVER_SETTINGS):")
@@ -275,6 +315,25 @@ def main() -> None:
             row.append(time_full_ticks(grasp, q_grasp[lock], ControllerConfig(lock_torso=lock, **options), ticks))
         results["full_tick"][label] = row
         print(f"{label:42s} {row[0][0]:10.1f} {row[0][1]:8.1f} {row[1][0]:10.1f} {row[1][1]:8.1f}")
+
+    import tempfile
+    with tempfile.TemporaryDirectory() as library_dir:
+        print(f"\n1b. Full control tick driven by the learned skills (bundled library: position "
+              f"DMP + obstacle-avoidance coupling + force grasp maintenance), pinocchio + daqp "
+              f"(direct), {args.ticks} ticks, µs")
+        print(f"{'configuration':42s} {'17 DoF med':>10s} {'p99':>8s} {'14 DoF med':>10s} {'p99':>8s}")
+        results["learned_tick"] = {}
+        for label, qp_obstacle in (("learned skills", False),
+                                   ("learned skills + obstacle rows in the QP", True)):
+            row, used = [], 0
+            for lock in (False, True):
+                timing, rows = time_learned_ticks(grasp, q_grasp[lock], ControllerConfig(lock_torso=lock),
+                                                  args.ticks, library_dir, qp_obstacle)
+                row.append(timing)
+                used = max(used, rows)
+            results["learned_tick"][label] = row
+            suffix = f"  ({used} clearance rows)" if qp_obstacle else ""
+            print(f"{label:42s} {row[0][0]:10.1f} {row[0][1]:8.1f} {row[1][0]:10.1f} {row[1][1]:8.1f}{suffix}")
 
     print("\n2. IK step on the identical task set (2 frame tasks, relative frame task, posture,"
           " position + velocity limits; DAQP), µs")

@@ -61,7 +61,7 @@ def test_wheel_installed_in_a_fresh_venv_finds_models_and_tasks(tmp_path):
         mj = mujoco.MjModel.from_xml_path(str(mjcf))
         from qpdual.robot import icub
         icub.load_dh_table()
-        from qpdual.control import kernels  # compiled into the wheel by hatch_build.py
+        from qpdual import kernels  # compiled into the wheel by hatch_build.py
         assert kernels.AVAILABLE, kernels.UNAVAILABLE_REASON
         assert "site-packages" in kernels._module.__file__
         print(m.nq, mj.nq)

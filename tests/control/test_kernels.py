@@ -1,4 +1,4 @@
-"""The compiled C kernels (qpdual.control._kernels) against their pure-Python twins.
+"""The compiled C kernels (qpdual._kernels) against their pure-Python twins.
 
 Both paths run on the real Pinocchio model and DAQP; the Python path is the
 specification. Tolerances: composition and references to 1e-12 (relative to the largest
@@ -12,7 +12,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from qpdual.control import kernels
+from qpdual import kernels
 from qpdual.control.config import ControllerConfig, HandReferences
 from qpdual.control.constraints import JointPositionLimits, StackedLimits, VelocityLimits
 from qpdual.control.controller import DualArmController, StatusCode

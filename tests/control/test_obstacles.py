@@ -10,7 +10,7 @@ from qpdual.control.controller import DualArmController, StatusCode
 from qpdual.control.skill_sources import MinimumJerkObjectTrajectory
 from qpdual.robot import icub
 
-from conftest import PARCEL_CENTER
+from control_fixtures import PARCEL_CENTER
 
 DT = 1e-3
 PARCEL_SIZE = (0.12, 0.24, 0.12)

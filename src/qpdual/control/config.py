@@ -28,7 +28,7 @@ class ControllerConfig:
     direct: bool = True
     #: Per-tick arithmetic: ``"auto"`` (the compiled C kernels when installed, else
     #: Python), ``"c"`` (required) or ``"python"`` (the pure-Python specification).
-    #: Both give the same commands (tested to 1e-12); see :mod:`qpdual.control.kernels`.
+    #: Both give the same commands (tested to 1e-12); see :mod:`qpdual.kernels`.
     kernels: str = "auto"
     #: Hand task weights: [cost]/[(m/s)^2] and [cost]/[(rad/s)^2].
     hand_position_weight: float = 1.0

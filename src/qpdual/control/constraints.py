@@ -203,7 +203,7 @@ class StackedLimits:
     def __init__(self, position: JointPositionLimits, velocity: VelocityLimits,
                  linear: LinearJointConstraints | None, dt: float, kernels=None):
         n = position.lower.size
-        #: The compiled kernel module (:mod:`qpdual.control.kernels`) or ``None``.
+        #: The compiled kernel module (:mod:`qpdual.kernels`) or ``None``.
         self.kernels = kernels
         blocks = [np.eye(n)] + ([linear.matrix] if linear is not None else [])
         self.matrix = np.ascontiguousarray(np.vstack(blocks))

@@ -22,7 +22,7 @@ from typing import Any, Mapping, NamedTuple, Sequence
 import numpy as np
 import pinocchio as pin
 
-from qpdual.control import kernels as kernel_modules
+from qpdual import kernels as kernel_modules
 from qpdual.control import so3
 from qpdual.control.config import ControllerConfig, HandReferences
 from qpdual.control.constraints import JointPositionLimits, StackedLimits, VelocityLimits
@@ -290,7 +290,6 @@ class DualArmController:
                                       self.config.dt, kernels=self._kernels)
         self._no_rows = np.zeros((0, N_JOINTS))
         self._object_twist = np.zeros(6)
-        self._relative_twist = np.zeros(12)
         self._zero_twist = np.zeros(12)
         self._bounds = np.empty((2, self._stacked.size))
         self._q_projected = np.empty(N_JOINTS)
@@ -328,9 +327,11 @@ class DualArmController:
         self._left_rotation_list = self._left_rotation.tolist()
         self._right_rotation_list = self._right_rotation.tolist()
         # The same grasp data for the C kernel (layout in _kernels.c, "references").
+        # (the offsets are integrated in place there when relative skills move the hands)
         self._grasp_data = np.concatenate([self._left_offset, self._right_offset,
                                            self._left_rotation.ravel(),
-                                           self._right_rotation.ravel(), np.zeros(6)])
+                                           self._right_rotation.ravel(), self._axis_object,
+                                           np.zeros(3)])
         self._previous_poses: list[tuple[np.ndarray, np.ndarray] | None] = [None] * len(self.absolute)
         self._previous_command: np.ndarray | None = None
         self._frame_cache: tuple | None = None
@@ -494,12 +495,14 @@ class DualArmController:
                 if velocity[3:].any():
                     R_o = pin.exp3(weight * dt * velocity[3:]) @ R_o
         self._object_rotation = R_o
-        if self.relative or self._kernels is None:  # R_o on floats, and the grasp axis
-            R = R_o.tolist()
-            (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
-            ax, ay, az = self._axis_object_list
-            axis_list = [r00 * ax + r01 * ay + r02 * az, r10 * ax + r11 * ay + r12 * az,
-                         r20 * ax + r21 * ay + r22 * az]
+        if self._kernels is not None:
+            return self._relative_and_merge_kernel(t, dt, first, sensors, R_o, velocities,
+                                                   weights, ok)
+        R = R_o.tolist()  # R_o on floats, and the grasp axis
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
+        ax, ay, az = self._axis_object_list
+        axis_list = [r00 * ax + r01 * ay + r02 * az, r10 * ax + r11 * ay + r12 * az,
+                     r20 * ax + r21 * ay + r22 * az]
         axis = None
 
         relative_velocities, relative_weights = [], []
@@ -538,16 +541,6 @@ class DualArmController:
                     offset[2] += scale * (r02 * x + r12 * y + r22 * z)
 
         refs = self.references
-        kernels = self._kernels
-        if kernels is not None:
-            if relative_velocities:
-                self._grasp_data[0:3] = self._left_offset
-                self._grasp_data[3:6] = self._right_offset
-            kernels.references(self._grasp_data, self._object_position, R_o,
-                               self._merge_object(velocities, weights),
-                               self._merge_relative(relative_velocities, relative_weights),
-                               refs.data)
-            return ok
         cache = self._frame_cache
         # Object-frame grasp data in root axes; the hand rotations are recomputed only
         # when R_o changes, the offsets also when a relative skill moved them.
@@ -577,24 +570,47 @@ class DualArmController:
         refs.update_relative()
         return ok
 
+    def _relative_and_merge_kernel(self, t: float, dt: float, first: bool,
+                                   sensors: Mapping[str, Any], R_o: np.ndarray,
+                                   velocities: list, weights: list, ok: bool) -> bool:
+        """The rest of :meth:`_update_references` with the C kernel: the relative skills are
+        evaluated here; their weighted sum :math:`\sum_k w_k \dot x_{C,k}` is projected on
+        the grasp axis (closed chain on), integrated into the grasp offsets and merged
+        (eq:merge) in ``references`` (projection and integration are linear, so the sum
+        gives the Python path's per-skill result)."""
+        total = None
+        axis = None
+        for skill, weight in self.relative:
+            if weight == 0.0:
+                continue
+            if isinstance(skill, GraspMaintenance):
+                if axis is None:
+                    axis = R_o @ self._axis_object
+                skill.grasp_axis = axis
+            velocity = skill.hand_velocities(t, sensors)
+            if (type(velocity) is not np.ndarray or velocity.dtype != np.float64
+                    or velocity.shape != (12,) or not math.isfinite(velocity @ velocity)):
+                velocity = np.asarray(velocity, dtype=float)
+                if velocity.shape != (12,) or not np.all(np.isfinite(velocity)):
+                    ok = False
+                    continue
+            if total is None:
+                total = velocity if weight == 1.0 else weight * velocity
+            else:
+                total = total + weight * velocity
+        self._kernels.references(
+            self._grasp_data, self._object_position, R_o,
+            self._merge_object(velocities, weights),
+            self._zero_twist if total is None else total, self.references.data,
+            self.config.closed_chain != "off", 0.0 if first or total is None else dt)
+        return ok
+
     def _merge_object(self, velocities: list, weights: list) -> np.ndarray:
         r""":math:`\sum_j w_j \dot x_{o_j}` (the absolute half of eq:merge) into a buffer."""
         if not velocities:
             self._object_twist[:] = 0.0
             return self._object_twist
         return merge_object_velocities(velocities, weights, out=self._object_twist)
-
-    def _merge_relative(self, velocities: list, weights: list) -> np.ndarray:
-        r""":math:`\sum_k w_k \dot x_{C,k}` (12,), the relative half of eq:merge."""
-        if not velocities:
-            return self._zero_twist
-        if len(velocities) == 1 and weights[0] == 1.0:
-            return velocities[0]
-        out = self._relative_twist
-        out[:] = 0.0
-        for velocity, weight in zip(velocities, weights):
-            out += weight * velocity
-        return out
 
     def _safety_filter(self, q: np.ndarray, dq: np.ndarray,
                        velocity: np.ndarray | None) -> tuple[Command, bool]:

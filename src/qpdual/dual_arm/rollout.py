@@ -105,7 +105,7 @@ class DMPObjectSkill:
             acc = None
             w = self.avoidance_weight
             if self.coupling is not None and w != 0.0 and self.coupling.active.any():
-                c = self.coupling.coupling(dmp.y, dmp.yd)
+                c = self.coupling.coupling(dmp._y, dmp._yd)  # the DMP's float lists
                 acc = self._coupling_acc
                 acc[0], acc[1], acc[2] = w * c[0], w * c[1], w * c[2]
             dmp.step(dt, coupling_acc=acc)

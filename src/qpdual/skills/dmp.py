@@ -61,6 +61,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from qpdual import kernels as kernel_modules
 from qpdual.skills.demonstrations import DemonstrationError
 
 DEFAULT_ALPHA = 25.0
@@ -226,6 +227,10 @@ class DMP(RBFForcing):
     copy them to keep them). ``yd`` is the object-frame velocity command the
     controller's absolute skill uses.
     """
+
+    #: The compiled kernels (:mod:`qpdual.kernels`) :meth:`step` runs on, or ``None`` (set
+    #: on an instance) for the Python loop, the specification (tested equal).
+    kernels = kernel_modules.resolve("auto")
 
     def __init__(
         self,
@@ -449,6 +454,17 @@ class DMP(RBFForcing):
         n = self.n_dims
         y, yd, ydd, g, gt, y0 = self._y, self._yd, self._ydd, self._g, self._g_target, self._y0
         tau = self._tau
+        kernels = self.kernels
+        if kernels is not None and coupling is None:
+            table = self._table
+            if table is None and self.fitted:
+                table = self._forcing_table()
+            self._s = kernels.dmp_step(y, yd, ydd, g, gt, y0, table, self._s, dt, tau, self.alpha,
+                                       self.beta, self.alpha_k, self.alpha_g,
+                                       TABLE_STEPS_PER_UNIT, TABLE_S_MAX, coupling_acc,
+                                       self.y, self.yd, self.ydd)
+            self.t += dt
+            return self.y, self.yd, self.ydd
         alpha, beta = self.alpha, self.beta
         s = self._s
         k = math.exp(-self.alpha_k * s)

@@ -44,6 +44,7 @@ from typing import Any
 
 import numpy as np
 
+from qpdual import kernels as kernel_modules
 from qpdual.skills.demonstrations import Demonstration, DemonstrationError
 from qpdual.skills.dmp import DMP, canonical_phase, transformation_acceleration
 
@@ -132,11 +133,17 @@ class ObstacleCoupling:
         self.active = np.ones(obs.shape[0], dtype=bool)
         self._out = [0.0] * obs.shape[1]
 
+    #: The compiled kernels (:mod:`qpdual.kernels`) for the 3-D case, or ``None`` (set on an
+    #: instance) for the float loop below, the specification (tested equal).
+    kernels = kernel_modules.resolve("auto")
+
     def coupling(self, y: Sequence[float], yd: Sequence[float]) -> list[float]:
         """Acceleration ``eq:oa_main`` [m/s²] at position ``y`` [m], velocity ``yd`` [m/s]."""
         out = self._out
         gamma, beta = self.avoidance.gamma, self.avoidance.beta
         n = len(out)
+        if n == 3 and self.kernels is not None:
+            return self.kernels.oa_coupling(y, yd, self.obstacles, self.active, gamma, beta, out)
         obstacles = self.obstacles.tolist()
         active = self.active.tolist()
         if n == 3:

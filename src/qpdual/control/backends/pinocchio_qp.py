@@ -24,7 +24,7 @@ from qpdual.control.constraints import (
     VelocityLimits,
 )
 from qpdual.control.qp import QPProblem, build_qp, check_solver, solve_qp
-from qpdual.control import kernels as kernel_modules
+from qpdual import kernels as kernel_modules
 from qpdual.control import so3
 from qpdual.control.tasks import Damping, FrameState, FrameTask, PostureTask, RelativeFrameTask
 from qpdual.resources import icub_urdf
@@ -80,7 +80,7 @@ class PinocchioQPBackend:
     def __init__(self, config: ControllerConfig, grasp_axis: np.ndarray,
                  urdf: str | Path | None = None):
         self.config = config
-        #: The compiled kernels (:mod:`qpdual.control.kernels`), or ``None``: pure Python.
+        #: The compiled kernels (:mod:`qpdual.kernels`), or ``None``: pure Python.
         self.kernels = kernel_modules.resolve(config.kernels)
         self.solver = check_solver(config.solver)
         self.model = pin.buildModelFromUrdf(str(urdf or icub_urdf()))

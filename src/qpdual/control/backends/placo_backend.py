@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from qpdual.control import kernels as kernel_modules
+from qpdual import kernels as kernel_modules
 from qpdual.control import so3
 from qpdual.control.config import ControllerConfig, HandReferences
 from qpdual.control.qp import SolverFailedError

@@ -1,8 +1,8 @@
-/* qpdual.control._kernels: the controller's per-tick arithmetic in C.
+/* qpdual._kernels: the roll-out's per-tick arithmetic (skills and controller) in C.
  *
  * The same mathematics as the pure-Python path, which stays the specification and the
- * fallback (tests/control/test_kernels.py checks both give the same QP, commands and
- * references to 1e-12):
+ * fallback (tests/control/test_kernels.py and tests/skills/test_dmp_kernels.py check both
+ * give the same QP, commands, references and roll-outs to 1e-12):
  *
  *   Composer        PinocchioQPBackend.compose: q projected into the limits, the
  *                   stacked limits, and the fused QP of one tick (hand tasks, closed
@@ -15,6 +15,9 @@
  *   references      the tail of DualArmController._update_references: hand references
  *                   from the object pose and eq:merge twists, and the relative target.
  *   pose_errors     PlacoBackend._measure: the status' tracking-error norms.
+ *   dmp_step        DMP.step (eq:dmp_1_c, eq:canonicalsystem, the tabulated eq:dmp_rbf
+ *                   forcing term) on the DMP's own float lists.
+ *   oa_coupling     ObstacleCoupling.coupling (eq:oa_main) in 3-D.
  *   finite_joint_vectors  the fast path of the controller's input check.
  *
  * Arrays cross by the buffer protocol (float64; any strides for read-only matrices, unit
@@ -28,7 +31,7 @@
 #include <math.h>
 #include <string.h>
 
-#define KERNELS_ABI 2
+#define KERNELS_ABI 3
 #define MAX_VIEWS 24
 #define MAX_N 17
 #define MAX_KB 24
@@ -505,7 +508,7 @@ static PyMethodDef Composer_methods[] = {
 
 static PyTypeObject ComposerType = {
     PyVarObject_HEAD_INIT(NULL, 0)
-    .tp_name = "qpdual.control._kernels.Composer",
+    .tp_name = "qpdual._kernels.Composer",
     .tp_basicsize = sizeof(Composer),
     .tp_flags = Py_TPFLAGS_DEFAULT,
     .tp_doc = "The backend's QP buffers; compose() fills them for one tick.",
@@ -724,7 +727,7 @@ static PyMethodDef SafetyFilter_methods[] = {
 
 static PyTypeObject SafetyFilterType = {
     PyVarObject_HEAD_INIT(NULL, 0)
-    .tp_name = "qpdual.control._kernels.SafetyFilter",
+    .tp_name = "qpdual._kernels.SafetyFilter",
     .tp_basicsize = sizeof(SafetyFilter),
     .tp_flags = Py_TPFLAGS_DEFAULT,
     .tp_doc = "The controller's limits; filter() makes one tick's command safe.",
@@ -737,32 +740,59 @@ static PyTypeObject SafetyFilterType = {
 /* ---- references ------------------------------------------------------------------------ */
 static PyObject *k_references(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     /* references(grasp (30,), object_position (3,), object_rotation (3, 3), object_twist
-     *   (6,), relative_twist (12,), out refs (54,)) -> None
+     *   (6,), relative_twist (12,), out refs (54,), project, dt) -> None
      * grasp: left offset r_L (3), right offset r_R (3) in the object frame, left and
-     * right hand rotations in the object frame (9 + 9, row-major), 6 unused.
-     * eq:merge: x_dot_i = G_i^T x_dot_o + sum_k w_k x_dot_{C_i,k}, i.e.
-     * v_i = v_o + w_o x r_i (+ relative), and the relative target of update_relative. */
-    if (nargs != 6) {
-        PyErr_SetString(PyExc_TypeError, "references: expected 6 arguments");
+     * right hand rotations in the object frame (9 + 9, row-major), the grasp axis in the
+     * object frame (3), 3 unused. relative_twist: sum_k w_k x_dot_{C,k}; with project,
+     * its linear parts are projected on the grasp axis and its angular parts dropped (the
+     * closed chain only lets the hands move along it); dt > 0 integrates it into the
+     * offsets (in place, object frame). Then eq:merge:
+     * x_dot_i = G_i^T x_dot_o + relative, i.e. v_i = v_o + w_o x r_i (+ relative), and the
+     * relative target of HandReferences.update_relative. */
+    if (nargs != 8) {
+        PyErr_SetString(PyExc_TypeError, "references: expected 8 arguments");
         return NULL;
     }
     Views v = {.count = 0};
     PyObject *result = NULL;
     Mat grasp, po, Ro, tw, rel, out;
-    if (get_array(&v, args[0], "grasp", 30, -1, 0, &grasp) ||
+    double dt;
+    int project = PyObject_IsTrue(args[6]);
+    if (project < 0) return NULL;
+    if (get_array(&v, args[0], "grasp", 30, -1, 1, &grasp) ||
         get_array(&v, args[1], "object_position", 3, -1, 0, &po) ||
         get_array(&v, args[2], "object_rotation", 3, 3, 0, &Ro) ||
         get_array(&v, args[3], "object_twist", 6, -1, 0, &tw) ||
         get_array(&v, args[4], "relative_twist", 12, -1, 0, &rel) ||
-        get_array(&v, args[5], "refs", R_SIZE, -1, 1, &out))
+        get_array(&v, args[5], "refs", R_SIZE, -1, 1, &out) ||
+        get_double(args[7], "dt", &dt))
         goto done;
     {
-        double R[9], g[30], o[6], rv[12];
+        double R[9], o[6], rv[12];
+        double *g = grasp.p;
         for (int i = 0; i < 3; i++)
             for (int j = 0; j < 3; j++) R[3 * i + j] = AT(Ro, i, j);
-        for (int i = 0; i < 30; i++) g[i] = V(grasp, i);
         for (int i = 0; i < 6; i++) o[i] = V(tw, i);
         for (int i = 0; i < 12; i++) rv[i] = V(rel, i);
+        if (project) {
+            double axis[3];
+            mv(R, g + 24, axis);
+            for (int h = 0; h < 2; h++) {
+                double *x = rv + 6 * h;
+                const double along = axis[0] * x[0] + axis[1] * x[1] + axis[2] * x[2];
+                for (int i = 0; i < 3; i++) {
+                    x[i] = axis[i] * along;
+                    x[3 + i] = 0.0;
+                }
+            }
+        }
+        if (dt > 0.0) {
+            for (int h = 0; h < 2; h++) {
+                double local[3];
+                mv_t(R, rv + 6 * h, local);
+                for (int i = 0; i < 3; i++) g[3 * h + i] += dt * local[i];
+            }
+        }
         double *ref = out.p;
         for (int h = 0; h < 2; h++) {
             double r[3];
@@ -862,6 +892,233 @@ done:
     return result;
 }
 
+/* ---- skills: DMP step and obstacle coupling ------------------------------------------------ */
+/* A list of n floats (the DMP's hot-path state). */
+static int read_list(PyObject *list, const char *name, Py_ssize_t n, double *out) {
+    if (!PyList_CheckExact(list) || PyList_GET_SIZE(list) != n) {
+        PyErr_Format(PyExc_ValueError, "%s: expected a list of %zd floats", name, n);
+        return -1;
+    }
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *item = PyList_GET_ITEM(list, i);
+        double x = PyFloat_CheckExact(item) ? PyFloat_AS_DOUBLE(item) : PyFloat_AsDouble(item);
+        if (x == -1.0 && PyErr_Occurred()) {
+            PyErr_Clear();
+            PyErr_Format(PyExc_ValueError, "%s[%zd]: expected a float", name, i);
+            return -1;
+        }
+        out[i] = x;
+    }
+    return 0;
+}
+
+static int write_list(PyObject *list, Py_ssize_t n, const double *values) {
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *x = PyFloat_FromDouble(values[i]);
+        if (x == NULL) return -1;
+        PyObject *old = PyList_GET_ITEM(list, i);
+        PyList_SET_ITEM(list, i, x);
+        Py_DECREF(old);
+    }
+    return 0;
+}
+
+#define DMP_MAX_DIMS 16
+
+static PyObject *k_dmp_step(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    /* dmp_step(y, yd, ydd, g, g_target, y0, table, s, dt, tau, alpha, beta, alpha_k, alpha_g,
+     *          steps_per_unit, s_max, coupling_acc, y_out, yd_out, ydd_out) -> s_next
+     * One semi-implicit Euler tick of eq:dmp_1_c (DMP.step's arithmetic, same order): the
+     * state lists are updated in place and mirrored into the float64 arrays *_out.
+     * table: the flat forcing table (list) or None; coupling_acc: n floats or None. */
+    if (nargs != 20) {
+        PyErr_SetString(PyExc_TypeError, "dmp_step: expected 20 arguments");
+        return NULL;
+    }
+    if (!PyList_CheckExact(args[0])) {
+        PyErr_SetString(PyExc_ValueError, "y: expected a list of floats");
+        return NULL;
+    }
+    const Py_ssize_t n = PyList_GET_SIZE(args[0]);
+    if (n < 1 || n > DMP_MAX_DIMS) {
+        PyErr_Format(PyExc_ValueError, "y: expected 1 to %d dimensions", DMP_MAX_DIMS);
+        return NULL;
+    }
+    double y[DMP_MAX_DIMS], yd[DMP_MAX_DIMS], ydd[DMP_MAX_DIMS], g[DMP_MAX_DIMS],
+        gt[DMP_MAX_DIMS], y0[DMP_MAX_DIMS], extra[DMP_MAX_DIMS];
+    double s, dt, tau, alpha, beta, alpha_k, alpha_g, steps, s_max;
+    if (read_list(args[0], "y", n, y) || read_list(args[1], "yd", n, yd) ||
+        read_list(args[2], "ydd", n, ydd) || read_list(args[3], "g", n, g) ||
+        read_list(args[4], "g_target", n, gt) || read_list(args[5], "y0", n, y0) ||
+        get_double(args[7], "s", &s) || get_double(args[8], "dt", &dt) ||
+        get_double(args[9], "tau", &tau) || get_double(args[10], "alpha", &alpha) ||
+        get_double(args[11], "beta", &beta) || get_double(args[12], "alpha_k", &alpha_k) ||
+        get_double(args[13], "alpha_g", &alpha_g) ||
+        get_double(args[14], "steps_per_unit", &steps) || get_double(args[15], "s_max", &s_max))
+        return NULL;
+    const int coupled = args[16] != Py_None;
+    if (coupled) {
+        PyObject *seq = PySequence_Fast(args[16], "coupling_acc: expected a sequence of floats");
+        if (seq == NULL) return NULL;
+        if (PySequence_Fast_GET_SIZE(seq) != n) {
+            Py_DECREF(seq);
+            PyErr_Format(PyExc_ValueError, "coupling_acc: expected %zd values", n);
+            return NULL;
+        }
+        for (Py_ssize_t j = 0; j < n; j++) {
+            extra[j] = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(seq, j));
+            if (extra[j] == -1.0 && PyErr_Occurred()) {
+                Py_DECREF(seq);
+                return NULL;
+            }
+        }
+        Py_DECREF(seq);
+    }
+    /* the forcing table: 2 n entries around s */
+    PyObject *table = args[6];
+    const double k = exp(-alpha_k * s);
+    const double pos = s * steps;
+    const Py_ssize_t i = (Py_ssize_t)pos;
+    int use_table = 0;
+    double frac = 0.0;
+    Py_ssize_t base = 0;
+    if (table != Py_None) {
+        if (!PyList_CheckExact(table)) {
+            PyErr_SetString(PyExc_ValueError, "table: expected a list of floats or None");
+            return NULL;
+        }
+        if (i < s_max * steps) {
+            frac = pos - i;
+            base = i * n;
+            if (base + 2 * n > PyList_GET_SIZE(table)) {
+                PyErr_SetString(PyExc_ValueError, "table: shorter than s_max * steps_per_unit");
+                return NULL;
+            }
+            use_table = 1;
+        }
+    }
+    const double inv_tau2 = 1.0 / (tau * tau), ab = alpha * beta;
+    const double gain_g = 1.0 - exp(-alpha_g * dt / tau);
+    for (Py_ssize_t j = 0; j < n; j++) {
+        double f = 0.0;
+        if (use_table) {
+            double a = PyFloat_AsDouble(PyList_GET_ITEM(table, base + j));
+            double b = PyFloat_AsDouble(PyList_GET_ITEM(table, base + n + j));
+            f = a + (b - a) * frac;
+        }
+        double acc = (alpha * (beta * (g[j] - y[j]) - tau * yd[j]) - ab * (g[j] - y0[j]) * k + f) * inv_tau2;
+        if (coupled) acc += extra[j];
+        ydd[j] = acc;
+        double v = yd[j] + acc * dt;
+        yd[j] = v;
+        y[j] += v * dt;
+        g[j] += (gt[j] - g[j]) * gain_g;
+    }
+    if (PyErr_Occurred()) return NULL;
+    if (write_list(args[0], n, y) || write_list(args[1], n, yd) || write_list(args[2], n, ydd) ||
+        write_list(args[3], n, g))
+        return NULL;
+    Views v = {.count = 0};
+    Mat oy, oyd, oydd;
+    if (get_array(&v, args[17], "y_out", n, -1, 1, &oy) ||
+        get_array(&v, args[18], "yd_out", n, -1, 1, &oyd) ||
+        get_array(&v, args[19], "ydd_out", n, -1, 1, &oydd)) {
+        release_views(&v);
+        return NULL;
+    }
+    for (Py_ssize_t j = 0; j < n; j++) {
+        oy.p[j] = y[j];
+        oyd.p[j] = yd[j];
+        oydd.p[j] = ydd[j];
+    }
+    release_views(&v);
+    return PyFloat_FromDouble(s + dt / tau);
+}
+
+static PyObject *k_oa_coupling(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    /* oa_coupling(y, yd, obstacles (m, 3), active (m,) bool, gamma, beta, out) -> out
+     * eq:oa_main in 3-D (ObstacleCoupling.coupling's arithmetic): y, yd sequences of 3
+     * floats; out a list of 3 floats, overwritten. */
+    if (nargs != 7) {
+        PyErr_SetString(PyExc_TypeError, "oa_coupling: expected 7 arguments");
+        return NULL;
+    }
+    double y[3], yd[3], gamma, beta;
+    for (int a = 0; a < 2; a++) {
+        PyObject *seq = PySequence_Fast(args[a], a ? "yd: expected 3 floats" : "y: expected 3 floats");
+        if (seq == NULL) return NULL;
+        if (PySequence_Fast_GET_SIZE(seq) != 3) {
+            Py_DECREF(seq);
+            PyErr_SetString(PyExc_ValueError, a ? "yd: expected 3 floats" : "y: expected 3 floats");
+            return NULL;
+        }
+        for (int j = 0; j < 3; j++) (a ? yd : y)[j] = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(seq, j));
+        Py_DECREF(seq);
+        if (PyErr_Occurred()) return NULL;
+    }
+    if (get_double(args[4], "gamma", &gamma) || get_double(args[5], "beta", &beta)) return NULL;
+    if (!PyList_CheckExact(args[6]) || PyList_GET_SIZE(args[6]) != 3) {
+        PyErr_SetString(PyExc_ValueError, "out: expected a list of 3 floats");
+        return NULL;
+    }
+    Views v = {.count = 0};
+    PyObject *result = NULL;
+    Py_buffer probe;
+    if (PyObject_GetBuffer(args[0 + 2], &probe, PyBUF_STRIDES | PyBUF_FORMAT) != 0) {
+        PyErr_Clear();
+        PyErr_SetString(PyExc_ValueError, "obstacles: expected a float64 (m, 3) array");
+        return NULL;
+    }
+    Py_ssize_t m = probe.ndim == 2 ? probe.shape[0] : -1;
+    PyBuffer_Release(&probe);
+    Mat obstacles;
+    if (m < 0 || get_array(&v, args[2], "obstacles", m, 3, 0, &obstacles)) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "obstacles: expected a float64 (m, 3) array");
+        goto done;
+    }
+    Py_buffer *ab = &v.views[v.count];
+    if (PyObject_GetBuffer(args[3], ab, PyBUF_STRIDES | PyBUF_FORMAT) != 0) {
+        PyErr_Clear();
+        PyErr_SetString(PyExc_ValueError, "active: expected a bool array");
+        goto done;
+    }
+    v.count++;
+    if (ab->ndim != 1 || ab->shape[0] != m || ab->itemsize != 1 || strcmp(ab->format, "?") != 0) {
+        PyErr_Format(PyExc_ValueError, "active: expected a bool array of shape (%zd,)", m);
+        goto done;
+    }
+    {
+        double c[3] = {0.0, 0.0, 0.0};
+        const double vv = yd[0] * yd[0] + yd[1] * yd[1] + yd[2] * yd[2];
+        if (vv > 1e-24) {
+            const double speed = sqrt(vv);
+            for (Py_ssize_t k = 0; k < m; k++) {
+                if (!((const char *)ab->buf)[k * ab->strides[0]]) continue;
+                const double a0 = AT(obstacles, k, 0) - y[0], a1 = AT(obstacles, k, 1) - y[1],
+                             a2 = AT(obstacles, k, 2) - y[2];
+                const double av = a0 * yd[0] + a1 * yd[1] + a2 * yd[2];
+                const double r = av / vv;
+                const double p0 = a0 - r * yd[0], p1 = a1 - r * yd[1], p2 = a2 - r * yd[2];
+                const double pn = sqrt(p0 * p0 + p1 * p1 + p2 * p2);
+                if (pn < 1e-12) continue;
+                const double theta = atan2(pn * speed, av);
+                const double gk = -gamma * theta * exp(-beta * theta) * speed / pn;
+                c[0] += gk * p0;
+                c[1] += gk * p1;
+                c[2] += gk * p2;
+            }
+        }
+        if (write_list(args[6], 3, c) == 0) {
+            Py_INCREF(args[6]);
+            result = args[6];
+        }
+    }
+done:
+    release_views(&v);
+    return result;
+}
+
 /* ---- input check ------------------------------------------------------------------------ */
 static PyObject *k_finite_joint_vectors(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     /* finite_joint_vectors(q, dq) -> True when both are float64 numpy-like arrays of shape
@@ -893,6 +1150,11 @@ static PyObject *k_finite_joint_vectors(PyObject *self, PyObject *const *args, P
 }
 
 static PyMethodDef methods[] = {
+    {"dmp_step", (PyCFunction)(void (*)(void))k_dmp_step, METH_FASTCALL,
+     "dmp_step(y, yd, ydd, g, g_target, y0, table, s, dt, tau, alpha, beta, alpha_k, alpha_g, "
+     "steps_per_unit, s_max, coupling_acc, y_out, yd_out, ydd_out) -> s_next"},
+    {"oa_coupling", (PyCFunction)(void (*)(void))k_oa_coupling, METH_FASTCALL,
+     "oa_coupling(y, yd, obstacles, active, gamma, beta, out) -> out (eq:oa_main, 3-D)"},
     {"pose_errors", (PyCFunction)(void (*)(void))k_pose_errors, METH_FASTCALL,
      "pose_errors(T_left, T_right, refs, out): left, right and relative error norms"},
     {"finite_joint_vectors", (PyCFunction)(void (*)(void))k_finite_joint_vectors, METH_FASTCALL,
@@ -900,7 +1162,8 @@ static PyMethodDef methods[] = {
     {"stacked_limits", (PyCFunction)(void (*)(void))k_stacked_limits, METH_FASTCALL,
      "stacked_limits(matrix, lower, upper, speed, inv_dt, two_braking, q, out_lower, out_upper)"},
     {"references", (PyCFunction)(void (*)(void))k_references, METH_FASTCALL,
-     "references(grasp, object_position, object_rotation, object_twist, relative_twist, refs)"},
+     "references(grasp, object_position, object_rotation, object_twist, relative_twist, refs, "
+     "project, dt)"},
     {NULL, NULL, 0, NULL}};
 
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_kernels",

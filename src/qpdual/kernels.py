@@ -1,6 +1,6 @@
 """The controller's C kernels (``_kernels.c``), when they were compiled at install.
 
-``pip install`` compiles ``src/qpdual/control/_kernels.c`` with the interpreter's C
+``pip install`` compiles ``src/qpdual/_kernels.c`` with the interpreter's C
 compiler (``hatch_build.py``). Every kernel has a pure-Python twin, which is the
 specification: ``tests/control/test_kernels.py`` checks that both give the same QP,
 references and commands. :attr:`ControllerConfig.kernels` chooses: ``"auto"`` (C when
@@ -10,16 +10,16 @@ available), ``"c"`` (an error if not compiled) or ``"python"``.
 from __future__ import annotations
 
 #: ABI version the Python side expects (``KERNELS_ABI`` in ``_kernels.c``).
-ABI = 2
+ABI = 3
 
 try:
-    from qpdual.control import _kernels as _module
+    from qpdual import _kernels as _module
 except ImportError as error:  # not compiled (no C compiler at install)
     _module = None
-    UNAVAILABLE_REASON = f"qpdual.control._kernels is not compiled ({error}); reinstall with a C compiler"
+    UNAVAILABLE_REASON = f"qpdual._kernels is not compiled ({error}); reinstall with a C compiler"
 else:
     if getattr(_module, "ABI", None) != ABI:
-        UNAVAILABLE_REASON = (f"qpdual.control._kernels is stale (ABI {getattr(_module, 'ABI', None)}, "
+        UNAVAILABLE_REASON = (f"qpdual._kernels is stale (ABI {getattr(_module, 'ABI', None)}, "
                               f"expected {ABI}): reinstall (pip install -e .)")
         _module = None
     else:
