@@ -18,6 +18,7 @@
  *   dmp_step        DMP.step (eq:dmp_1_c, eq:canonicalsystem, the tabulated eq:dmp_rbf
  *                   forcing term) on the DMP's own float lists.
  *   oa_coupling     ObstacleCoupling.coupling (eq:oa_main) in 3-D.
+ *   Clearance       ObstacleClearance.fill: the obstacle rows of the QP.
  *   finite_joint_vectors  the fast path of the controller's input check.
  *
  * Arrays cross by the buffer protocol (float64; any strides for read-only matrices, unit
@@ -31,7 +32,7 @@
 #include <math.h>
 #include <string.h>
 
-#define KERNELS_ABI 3
+#define KERNELS_ABI 4
 #define MAX_VIEWS 24
 #define MAX_N 17
 #define MAX_KB 24
@@ -1119,6 +1120,363 @@ done:
     return result;
 }
 
+/* ---- obstacle clearance ---------------------------------------------------------------- */
+/* Clearance: ObstacleClearance.fill for a tree of revolute-z joints (the iCub model): its
+ * own forward kinematics of the joint frames from q (o_M_j = o_M_parent M_j Rz(q_j)),
+ * the pairs (obstacle sphere, arm capsule or held parcel box) within the influence
+ * distance with the same culling and order, the closest `capacity` (stable sort), and
+ * their rows n . (z_j x (c - o_j)) over the ancestors j of the body (the rows
+ * n^T J_v + (r x n)^T J_w of the Python path, written out), bounds
+ * min(0, -xi (d - d_s) / dt) <= row dq. */
+#define CL_MAX_JOINTS 17
+#define CL_MAX_PAIRS 64
+
+typedef struct { double d, dist; double c[3], s[3]; int body, joint; long order; } ClPair;
+
+enum { CL_PLACEMENTS, CL_PARENTS, CL_CAPSULES, CL_ARMS, CL_ENTRIES, CL_PARCEL, CL_ROWS,
+       CL_LOWER, CL_UPPER, CL_PAIRS, CL_COUNT };
+
+typedef struct {
+    PyObject_HEAD
+    Views views;
+    Mat m[CL_COUNT];
+    double influence, safety, damping;
+    int capacity, first, ncols, hand_joint, ncaps, narms, nentries;
+} Clearance;
+
+static void Clearance_dealloc(Clearance *self) {
+    release_views(&self->views);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+static Py_ssize_t rows_of(PyObject *obj) {
+    Py_buffer probe;
+    if (PyObject_GetBuffer(obj, &probe, PyBUF_STRIDES | PyBUF_FORMAT) != 0) {
+        PyErr_Clear();
+        return -1;
+    }
+    Py_ssize_t rows = probe.ndim == 2 ? probe.shape[0] : -1;
+    PyBuffer_Release(&probe);
+    return rows;
+}
+
+static int Clearance_init(Clearance *self, PyObject *args, PyObject *kwds) {
+    /* Clearance(placements (17, 12), parents (17,), capsules (nc, 8), arms (na, 2),
+     *           entries (ne, 3), parcel (17,), rows (capacity, ncols), lower (capacity,),
+     *           upper (capacity,), pairs (capacity, 2), influence, safety, damping,
+     *           first_column, hand_joint)
+     * placements: per joint 1..17 the constant placement in its parent (R row-major, t);
+     * parents: parent joint (0 = root); capsules: joint, a (3), b (3) in the joint frame,
+     * radius; arms: root joint, reach; entries: arm index, joint, bound radius; parcel:
+     * [present, half (3), T in the hand frame (R 9, t 3), bound]; pairs (out): d, body
+     * (capsule index, -1 parcel) of the rows. */
+    PyObject *o[CL_COUNT];
+    double influence, safety, damping;
+    int first, hand_joint;
+    release_views(&self->views);
+    if (!PyArg_ParseTuple(args, "OOOOOOOOOOdddii", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5],
+                          &o[6], &o[7], &o[8], &o[9], &influence, &safety, &damping, &first,
+                          &hand_joint))
+        return -1;
+    Py_ssize_t nc = rows_of(o[CL_CAPSULES]), na = rows_of(o[CL_ARMS]),
+               ne = rows_of(o[CL_ENTRIES]), cap = rows_of(o[CL_ROWS]);
+    if (nc < 0 || na < 0 || ne < 0 || cap < 0) {
+        PyErr_SetString(PyExc_ValueError, "Clearance: capsules, arms, entries and rows must be 2-D arrays");
+        return -1;
+    }
+    if (cap > CL_MAX_PAIRS) {
+        PyErr_Format(PyExc_ValueError, "rows: at most %d obstacle rows", CL_MAX_PAIRS);
+        return -1;
+    }
+    Py_buffer probe;
+    if (PyObject_GetBuffer(o[CL_ROWS], &probe, PyBUF_STRIDES | PyBUF_FORMAT) != 0) return -1;
+    Py_ssize_t ncols = probe.shape[1];
+    PyBuffer_Release(&probe);
+    if (first < 0 || first + ncols > 17 || hand_joint < 1 || hand_joint > CL_MAX_JOINTS) {
+        PyErr_SetString(PyExc_ValueError, "Clearance: inconsistent columns or hand joint");
+        return -1;
+    }
+    Views *v = &self->views;
+    if (get_array(v, o[CL_PLACEMENTS], "placements", CL_MAX_JOINTS, 12, 0, &self->m[CL_PLACEMENTS]) ||
+        get_array(v, o[CL_PARENTS], "parents", CL_MAX_JOINTS, -1, 0, &self->m[CL_PARENTS]) ||
+        get_array(v, o[CL_CAPSULES], "capsules", nc, 8, 0, &self->m[CL_CAPSULES]) ||
+        get_array(v, o[CL_ARMS], "arms", na, 2, 0, &self->m[CL_ARMS]) ||
+        get_array(v, o[CL_ENTRIES], "entries", ne, 3, 0, &self->m[CL_ENTRIES]) ||
+        get_array(v, o[CL_PARCEL], "parcel", 17, -1, 0, &self->m[CL_PARCEL]) ||
+        get_array(v, o[CL_ROWS], "rows", cap, ncols, 1, &self->m[CL_ROWS]) ||
+        get_array(v, o[CL_LOWER], "lower", cap, -1, 1, &self->m[CL_LOWER]) ||
+        get_array(v, o[CL_UPPER], "upper", cap, -1, 1, &self->m[CL_UPPER]) ||
+        get_array(v, o[CL_PAIRS], "pairs", cap, 2, 1, &self->m[CL_PAIRS])) {
+        release_views(v);
+        return -1;
+    }
+    for (int j = 0; j < CL_MAX_JOINTS; j++) {
+        double parent = V(self->m[CL_PARENTS], j);
+        if (!(parent >= 0 && parent <= j)) { /* parents come first */
+            PyErr_SetString(PyExc_ValueError, "parents: expected a topologically ordered tree");
+            release_views(v);
+            return -1;
+        }
+    }
+    self->influence = influence;
+    self->safety = safety;
+    self->damping = damping;
+    self->capacity = (int)cap;
+    self->first = first;
+    self->ncols = (int)ncols;
+    self->hand_joint = hand_joint;
+    self->ncaps = (int)nc;
+    self->narms = (int)na;
+    self->nentries = (int)ne;
+    return 0;
+}
+
+static double dist3(const double *a, const double *b) {
+    const double x = a[0] - b[0], y = a[1] - b[1], z = a[2] - b[2];
+    return sqrt(x * x + y * y + z * z);
+}
+
+/* keep the `capacity` smallest d, stable (insertion after equal d) */
+static void keep_pair(ClPair *kept, int *count, int capacity, const ClPair *pair) {
+    int k = *count;
+    if (k == capacity) {
+        if (!(pair->d < kept[k - 1].d)) return;
+        k--;
+    } else {
+        (*count)++;
+    }
+    while (k > 0 && kept[k - 1].d > pair->d) {
+        kept[k] = kept[k - 1];
+        k--;
+    }
+    kept[k] = *pair;
+}
+
+static PyObject *Clearance_fill(Clearance *self, PyObject *const *args, Py_ssize_t nargs) {
+    /* fill(q (17,), hand_pose (4, 4), obstacles (m, 4), dt, rows_used) -> count */
+    if (nargs != 5) {
+        PyErr_SetString(PyExc_TypeError, "fill: expected 5 arguments");
+        return NULL;
+    }
+    if (self->views.count == 0) {
+        PyErr_SetString(PyExc_RuntimeError, "Clearance: not initialised");
+        return NULL;
+    }
+    Views v = {.count = 0};
+    PyObject *result = NULL;
+    Mat q, H, obs;
+    double dt;
+    long used;
+    Py_ssize_t m = rows_of(args[2]);
+    if (m < 0) {
+        PyErr_SetString(PyExc_ValueError, "obstacles: expected an (m, 4) float64 array");
+        return NULL;
+    }
+    if (get_array(&v, args[0], "q", 17, -1, 0, &q) ||
+        get_array(&v, args[1], "hand_pose", 4, 4, 0, &H) ||
+        get_array(&v, args[2], "obstacles", m, 4, 0, &obs) ||
+        get_double(args[3], "dt", &dt) || get_int(args[4], "rows_used", &used))
+        goto done;
+    {
+        const Mat *mm_ = self->m;
+        /* forward kinematics of the joint frames (index j = joint j + 1) */
+        double R[CL_MAX_JOINTS][9], t[CL_MAX_JOINTS][3];
+        for (int j = 0; j < CL_MAX_JOINTS; j++) {
+            const int parent = (int)V(mm_[CL_PARENTS], j) - 1;
+            double P[9], pt[3], Rp[9], tp[3];
+            for (int i = 0; i < 9; i++) P[i] = AT(mm_[CL_PLACEMENTS], j, i);
+            for (int i = 0; i < 3; i++) pt[i] = AT(mm_[CL_PLACEMENTS], j, 9 + i);
+            if (parent < 0) {
+                memcpy(Rp, P, sizeof(Rp));
+                memcpy(tp, pt, sizeof(tp));
+            } else {
+                mm(R[parent], P, Rp);
+                mv(R[parent], pt, tp);
+                for (int i = 0; i < 3; i++) tp[i] += t[parent][i];
+            }
+            const double c = cos(V(q, j)), sn = sin(V(q, j));
+            for (int i = 0; i < 3; i++) {
+                const double x = Rp[3 * i], y = Rp[3 * i + 1];
+                R[j][3 * i] = c * x + sn * y;
+                R[j][3 * i + 1] = -sn * x + c * y;
+                R[j][3 * i + 2] = Rp[3 * i + 2];
+            }
+            memcpy(t[j], tp, sizeof(tp));
+        }
+        const double influence = self->influence;
+        ClPair kept[CL_MAX_PAIRS];
+        int count = 0;
+        long order = 0;
+        const Mat parcel = mm_[CL_PARCEL];
+        const int has_parcel = V(parcel, 0) != 0.0;
+        double hand_R[9], hand_t[3], box_R[9], box_c[3], centre[3];
+        for (int i = 0; i < 3; i++) {
+            for (int j = 0; j < 3; j++) hand_R[3 * i + j] = AT(H, i, j);
+            hand_t[i] = AT(H, i, 3);
+        }
+        if (has_parcel) {
+            double PR[9], Pt[3];
+            for (int i = 0; i < 9; i++) PR[i] = V(parcel, 4 + i);
+            for (int i = 0; i < 3; i++) Pt[i] = V(parcel, 13 + i);
+            mv(hand_R, Pt, centre);
+            for (int i = 0; i < 3; i++) centre[i] += hand_t[i];
+            mm(hand_R, PR, box_R);
+            memcpy(box_c, centre, sizeof(centre));
+        }
+        for (Py_ssize_t k = 0; k < m; k++) {
+            const double point[3] = {AT(obs, k, 0), AT(obs, k, 1), AT(obs, k, 2)};
+            const double r_o = AT(obs, k, 3);
+            unsigned char alive[CL_MAX_JOINTS + 1] = {0};
+            int any = 0;
+            for (int a = 0; a < self->narms; a++) {
+                const int root = (int)AT(mm_[CL_ARMS], a, 0);
+                if (dist3(t[root - 1], point) - AT(mm_[CL_ARMS], a, 1) - r_o >= influence) continue;
+                for (int e = 0; e < self->nentries; e++) {
+                    if ((int)AT(mm_[CL_ENTRIES], e, 0) != a) continue;
+                    const int joint = (int)AT(mm_[CL_ENTRIES], e, 1);
+                    if (dist3(t[joint - 1], point) - AT(mm_[CL_ENTRIES], e, 2) - r_o < influence) {
+                        alive[joint] = 1;
+                        any = 1;
+                    }
+                }
+            }
+            if (any) {
+                for (int ci = 0; ci < self->ncaps; ci++) {
+                    const int joint = (int)AT(mm_[CL_CAPSULES], ci, 0);
+                    if (!alive[joint]) continue;
+                    const double *Rj = R[joint - 1], *oj = t[joint - 1];
+                    double al[3], bl[3], a[3], b[3];
+                    for (int i = 0; i < 3; i++) {
+                        al[i] = AT(mm_[CL_CAPSULES], ci, 1 + i);
+                        bl[i] = AT(mm_[CL_CAPSULES], ci, 4 + i);
+                    }
+                    mv(Rj, al, a);
+                    mv(Rj, bl, b);
+                    for (int i = 0; i < 3; i++) {
+                        a[i] += oj[i];
+                        b[i] += oj[i];
+                    }
+                    const double ux = b[0] - a[0], uy = b[1] - a[1], uz = b[2] - a[2];
+                    const double length2 = ux * ux + uy * uy + uz * uz;
+                    double tt = 0.0;
+                    if (length2 > 0.0) {
+                        tt = ((point[0] - a[0]) * ux + (point[1] - a[1]) * uy + (point[2] - a[2]) * uz) / length2;
+                        tt = tt < 0.0 ? 0.0 : (tt > 1.0 ? 1.0 : tt);
+                    }
+                    ClPair pair;
+                    pair.c[0] = a[0] + tt * ux;
+                    pair.c[1] = a[1] + tt * uy;
+                    pair.c[2] = a[2] + tt * uz;
+                    const double distance = dist3(pair.c, point);
+                    const double d = distance - r_o - AT(mm_[CL_CAPSULES], ci, 7);
+                    if (d < influence && distance > 0.0) {
+                        pair.d = d;
+                        pair.dist = distance;
+                        memcpy(pair.s, point, sizeof(point));
+                        pair.body = ci;
+                        pair.joint = joint;
+                        pair.order = order++;
+                        keep_pair(kept, &count, self->capacity, &pair);
+                    }
+                }
+            }
+            if (has_parcel) {
+                if (dist3(centre, point) - V(parcel, 16) - r_o >= influence) continue;
+                double w[3] = {point[0] - box_c[0], point[1] - box_c[1], point[2] - box_c[2]};
+                double local[3], clamped[3];
+                mv_t(box_R, w, local);
+                int inside = 1;
+                for (int i = 0; i < 3; i++) {
+                    const double h = V(parcel, 1 + i);
+                    double x = local[i] > -h ? local[i] : -h;
+                    x = x < h ? x : h;
+                    clamped[i] = x;
+                    if (x != local[i]) inside = 0;
+                }
+                if (inside) {
+                    int axis = 0;
+                    double best = V(parcel, 1) - fabs(local[0]);
+                    for (int i = 1; i < 3; i++) {
+                        const double gap = V(parcel, 1 + i) - fabs(local[i]);
+                        if (gap < best) {
+                            best = gap;
+                            axis = i;
+                        }
+                    }
+                    clamped[axis] = local[axis] >= 0.0 ? V(parcel, 1 + axis) : -V(parcel, 1 + axis);
+                }
+                ClPair pair;
+                mv(box_R, clamped, pair.c);
+                for (int i = 0; i < 3; i++) pair.c[i] += box_c[i];
+                const double distance = dist3(pair.c, point);
+                const double d = (inside ? -distance : distance) - r_o;
+                if (d < influence && distance > 0.0) {
+                    pair.d = d;
+                    pair.dist = inside ? -distance : distance;
+                    memcpy(pair.s, point, sizeof(point));
+                    pair.body = -1;
+                    pair.joint = self->hand_joint;
+                    pair.order = order++;
+                    keep_pair(kept, &count, self->capacity, &pair);
+                }
+            }
+        }
+        /* the rows */
+        Mat rows = mm_[CL_ROWS];
+        const int first = self->first, ncols = self->ncols;
+        for (int k = 0; k < count; k++) {
+            const ClPair *p = &kept[k];
+            const double inv = 1.0 / p->dist;
+            const double n[3] = {(p->c[0] - p->s[0]) * inv, (p->c[1] - p->s[1]) * inv,
+                                 (p->c[2] - p->s[2]) * inv};
+            double row[CL_MAX_JOINTS] = {0.0};
+            for (int j = p->joint; j >= 1; j = (int)V(mm_[CL_PARENTS], j - 1)) {
+                const double *Rj = R[j - 1], *oj = t[j - 1];
+                const double z[3] = {Rj[2], Rj[5], Rj[8]};
+                const double r[3] = {p->c[0] - oj[0], p->c[1] - oj[1], p->c[2] - oj[2]};
+                const double zx[3] = {z[1] * r[2] - z[2] * r[1], z[2] * r[0] - z[0] * r[2],
+                                      z[0] * r[1] - z[1] * r[0]};
+                row[j - 1] = n[0] * zx[0] + n[1] * zx[1] + n[2] * zx[2];
+            }
+            double *out = rows.p + (Py_ssize_t)k * rows.rs;
+            for (int j = 0; j < ncols; j++) out[j] = row[first + j];
+            const double bound = -self->damping * (p->d - self->safety) / dt;
+            mm_[CL_LOWER].p[k] = bound < 0.0 ? bound : 0.0;
+            mm_[CL_UPPER].p[k] = INFINITY;
+            AT(mm_[CL_PAIRS], k, 0) = p->d;
+            AT(mm_[CL_PAIRS], k, 1) = p->body;
+        }
+        for (int k = count; k < used && k < self->capacity; k++) {
+            double *out = rows.p + (Py_ssize_t)k * rows.rs;
+            for (int j = 0; j < ncols; j++) out[j] = 0.0;
+            out[0] = 1.0;
+            mm_[CL_LOWER].p[k] = -INFINITY;
+            mm_[CL_UPPER].p[k] = INFINITY;
+        }
+        result = PyLong_FromLong(count);
+    }
+done:
+    release_views(&v);
+    return result;
+}
+
+static PyMethodDef Clearance_methods[] = {
+    {"fill", (PyCFunction)(void (*)(void))Clearance_fill, METH_FASTCALL,
+     "fill(q, hand_pose, obstacles, dt, rows_used) -> count"},
+    {NULL, NULL, 0, NULL}};
+
+static PyTypeObject ClearanceType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "qpdual._kernels.Clearance",
+    .tp_basicsize = sizeof(Clearance),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "Obstacle clearance rows; fill() writes one tick's.",
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)Clearance_init,
+    .tp_dealloc = (destructor)Clearance_dealloc,
+    .tp_methods = Clearance_methods,
+};
+
 /* ---- input check ------------------------------------------------------------------------ */
 static PyObject *k_finite_joint_vectors(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     /* finite_joint_vectors(q, dq) -> True when both are float64 numpy-like arrays of shape
@@ -1170,16 +1528,21 @@ static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_kernels",
                                     "qpdual's per-tick controller arithmetic in C.", -1, methods};
 
 PyMODINIT_FUNC PyInit__kernels(void) {
-    if (PyType_Ready(&ComposerType) < 0 || PyType_Ready(&SafetyFilterType) < 0) return NULL;
+    if (PyType_Ready(&ComposerType) < 0 || PyType_Ready(&SafetyFilterType) < 0 ||
+        PyType_Ready(&ClearanceType) < 0)
+        return NULL;
     PyObject *m = PyModule_Create(&module);
     if (m == NULL) return NULL;
     Py_INCREF(&ComposerType);
     Py_INCREF(&SafetyFilterType);
+    Py_INCREF(&ClearanceType);
     if (PyModule_AddObject(m, "Composer", (PyObject *)&ComposerType) != 0 ||
+        PyModule_AddObject(m, "Clearance", (PyObject *)&ClearanceType) != 0 ||
         PyModule_AddObject(m, "SafetyFilter", (PyObject *)&SafetyFilterType) != 0 ||
         PyModule_AddIntConstant(m, "ABI", KERNELS_ABI) != 0) {
         Py_DECREF(&ComposerType);
         Py_DECREF(&SafetyFilterType);
+        Py_DECREF(&ClearanceType);
         Py_DECREF(m);
         return NULL;
     }

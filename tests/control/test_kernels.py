@@ -288,3 +288,50 @@ def test_pose_errors_equal_pinocchio_including_near_pi(grasp, grasp_configuratio
                     np.linalg.norm(rel_p - refs.relative_position),
                     np.linalg.norm(pin.log3(rel_R @ refs.relative_rotation.T))]
         np.testing.assert_allclose(out, expected, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("lock_torso", [False, True], ids=["17dof", "14dof"])
+@pytest.mark.parametrize("parcel", [False, True], ids=["arms", "arms+parcel"])
+def test_clearance_rows_equal_python(grasp, grasp_configuration, lock_torso, parcel):
+    """Obstacle rows from the kernel's own joint kinematics against the Python path on
+    pinocchio's: obstacles scattered around both arms (and inside the parcel), capacity
+    reached, rows of the previous tick cleared."""
+    from qpdual.control.backends.pinocchio_qp import PinocchioQPBackend
+
+    config = ControllerConfig(lock_torso=lock_torso, obstacle_influence_distance=0.1,
+                              max_obstacle_rows=8)
+    backends = [PinocchioQPBackend(ControllerConfig(**{**config.__dict__, "kernels": k}),
+                                   grasp_axis=np.array([0.0, 0.0, -1.0])) for k in ("c", "python")]
+    for b in backends:
+        if parcel:
+            b.clearance.set_parcel((0.12, 0.24, 0.12), np.linalg.inv(grasp.left_in_object))
+    assert backends[0].clearance._kernel_module is not None
+    assert backends[1].clearance._kernel_module is None
+    rng = np.random.default_rng(9)
+    counts = set()
+    parcel_rows = 0
+    for trial in range(120):
+        q = grasp_configuration + rng.normal(0.0, 0.1, 17)
+        m = int(rng.integers(0, 6))
+        obstacles = np.c_[PARCEL_CENTER + rng.normal(0.0, 0.15, (m, 3)),
+                          rng.uniform(0.0, 0.05, m)]
+        outputs = []
+        for b in backends:
+            pin.computeJointJacobians(b.model, b.data, q)
+            hand = pin.updateFramePlacement(b.model, b.data, b.frame_ids[0]).homogeneous
+            count = b.clearance.fill(b.model, b.data, obstacles, hand, 1e-3, b._obstacle_rows,
+                                     b._obstacle_lower, b._obstacle_upper, b.active, q=q)
+            outputs.append((count, b._obstacle_rows.copy(), b._obstacle_lower.copy(),
+                            b._obstacle_upper.copy(), b.clearance.pairs))
+        (c0, r0, l0, u0, p0), (c1, r1, l1, u1, p1) = outputs
+        assert c0 == c1
+        counts.add(c0)
+        np.testing.assert_allclose(r0, r1, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(np.isinf(l0), np.isinf(l1))
+        np.testing.assert_allclose(l0[np.isfinite(l0)], l1[np.isfinite(l1)], rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(u0, u1)
+        assert [name for _, name in p0] == [name for _, name in p1]
+        np.testing.assert_allclose([d for d, _ in p0], [d for d, _ in p1], rtol=0, atol=1e-12)
+        parcel_rows += sum(name == "parcel" for _, name in p0)
+    assert 0 in counts and 8 in counts and len(counts) > 4  # none, some, capacity
+    assert (parcel_rows > 20) == parcel

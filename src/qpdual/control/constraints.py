@@ -284,7 +284,7 @@ class ObstacleClearance:
     name = "obstacle_clearance"
 
     def __init__(self, model, urdf: str, *, capacity: int, influence: float, safety: float,
-                 damping: float, left_hand_frame: int):
+                 damping: float, left_hand_frame: int, kernels=None):
         import pinocchio as pin
 
         if not 0.0 <= safety < influence:
@@ -330,14 +330,50 @@ class ObstacleClearance:
         self.parcel_half: list[float] | None = None
         self.parcel_in_hand = None
         self.rows_used = 0
-        #: This tick's pairs within the influence distance: (distance m, body name), closest first.
-        self.pairs: list[tuple[float, str]] = []
+        self._pairs: list[tuple[float, str]] | None = []
+        self._setup_kernel(model, kernels)
+
+    @property
+    def pairs(self) -> list[tuple[float, str]]:
+        """This tick's pairs within the influence distance: (distance m, body name),
+        closest first (at most ``capacity``)."""
+        if self._pairs is None:  # written by the kernel
+            self._pairs = [(float(d), "parcel" if body < 0 else self.capsules[int(body)][4])
+                           for d, body in self._kernel_pairs[:self.rows_used].tolist()]
+        return self._pairs
+
+    def _setup_kernel(self, model, kernels) -> None:
+        """The C kernel's description of the model (``Clearance`` in ``_kernels.c``): every
+        joint revolute about its z axis, at most 64 rows (else the Python path runs)."""
+        self._kernel_module = None
+        self._kernel = None
+        if kernels is None or self.capacity > 64 or model.nq != 17 or model.njoints != 18 or any(
+                model.joints[j].shortname() != "JointModelRZ" for j in range(1, 18)):
+            return
+        self._kernel_module = kernels
+        self._placements = np.array([np.r_[model.jointPlacements[j].rotation.ravel(),
+                                           model.jointPlacements[j].translation]
+                                     for j in range(1, 18)])
+        self._parents = np.array([float(model.parents[j]) for j in range(1, 18)])
+        self._capsule_table = np.array([[j, *a, *b, r] for j, a, b, r, _ in self.capsules],
+                                       dtype=float).reshape(-1, 8)
+        self._arm_table = np.array([[root, reach] for root, reach, _ in self._arms],
+                                   dtype=float).reshape(-1, 2)
+        self._entry_table = np.array([[k, joint, radius]
+                                      for k, (_, _, entries) in enumerate(self._arms)
+                                      for joint, radius in entries], dtype=float).reshape(-1, 3)
+        self._parcel_table = np.zeros(17)
+        self._kernel_pairs = np.zeros((self.capacity, 2))
+        self._hand_joint = int(model.frames[self.left_hand_frame].parentJoint)
+        self._kernel_rows = None
 
     def set_parcel(self, size, parcel_in_left_hand) -> None:
         """The held parcel: ``size`` (3,) edge lengths (m), ``parcel_in_left_hand`` its 4x4
         pose in the left-hand frame; ``size=None`` removes it."""
         if size is None:
             self.parcel_half = self.parcel_in_hand = None
+            if self._kernel_module is not None:
+                self._parcel_table[0] = 0.0
             return
         size = np.asarray(size, dtype=float)
         T = np.asarray(parcel_in_left_hand, dtype=float)
@@ -348,6 +384,9 @@ class ObstacleClearance:
         # early exit: the box lies within its half-diagonal of its centre
         self._parcel_centre_in_hand = T[:3, 3].tolist()
         self._parcel_bound = math.sqrt(sum(h * h for h in self.parcel_half)) + 1e-9
+        if self._kernel_module is not None:
+            self._parcel_table[:] = np.r_[1.0, self.parcel_half, T[:3, :3].ravel(), T[:3, 3],
+                                          self._parcel_bound]
 
     def _setup_culling(self, model) -> None:
         """Bounding spheres for the early exit of :meth:`pairs_in_range`, two levels.
@@ -484,13 +523,27 @@ class ObstacleClearance:
 
     def fill(self, model, data, obstacles, hand_pose: np.ndarray, dt: float,
              rows: np.ndarray, lower: np.ndarray, upper: np.ndarray,
-             columns: slice) -> int:
+             columns: slice, q: np.ndarray | None = None) -> int:
         """Write this tick's rows (after ``computeJointJacobians`` at q); returns how many.
-        Unused rows become the harmless :math:`-\\infty \\le \\dot q_0 \\le \\infty`."""
+        Unused rows become the harmless :math:`-\\infty \\le \\dot q_0 \\le \\infty`.
+        With ``q`` (17,) given and the kernels compiled, the C kernel computes the same rows
+        from its own kinematics of the joint frames (tested equal)."""
         import pinocchio as pin
 
+        if q is not None and self._kernel_module is not None:
+            if self._kernel is None or self._kernel_rows is not rows:
+                self._kernel = self._kernel_module.Clearance(
+                    self._placements, self._parents, self._capsule_table, self._arm_table,
+                    self._entry_table, self._parcel_table, rows, lower, upper,
+                    self._kernel_pairs, self.influence, self.safety, self.damping,
+                    columns.start or 0, self._hand_joint)
+                self._kernel_rows = rows
+            self.rows_used = self._kernel.fill(q, hand_pose, obstacles, dt, self.rows_used)
+            self._pairs = None
+            return self.rows_used
+
         pairs = self.pairs_in_range(data, obstacles, hand_pose) if len(obstacles) else []
-        self.pairs = [(p[0], p[5]) for p in pairs]
+        self._pairs = [(p[0], p[5]) for p in pairs]
         count = len(pairs)
         jacobians = {}
         for k, (d, c, s, joint, o, _, distance) in enumerate(pairs):

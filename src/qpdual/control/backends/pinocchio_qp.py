@@ -123,7 +123,8 @@ class PinocchioQPBackend:
             self.model, str(urdf or icub_urdf()), capacity=config.max_obstacle_rows,
             influence=config.obstacle_influence_distance,
             safety=config.obstacle_safety_distance, damping=config.obstacle_damping,
-            left_hand_frame=self.frame_ids[0]) if config.obstacle_clearance else None)
+            left_hand_frame=self.frame_ids[0], kernels=self.kernels)
+            if config.obstacle_clearance else None)
         m_obstacle = config.max_obstacle_rows if self.clearance is not None else 0
         self._m_icub = m_icub
         n_linear = m_icub + m_obstacle
@@ -295,7 +296,7 @@ class PinocchioQPBackend:
         if clearance is not None and (obstacles is not None or clearance.rows_used):
             clearance.fill(model, data, self._no_obstacles if obstacles is None else obstacles,
                            TL, self.config.dt, self._obstacle_rows,
-                           self._obstacle_lower, self._obstacle_upper, self.active)
+                           self._obstacle_lower, self._obstacle_upper, self.active, q=q)
 
     def _compose_python(self, q_active: np.ndarray, references: HandReferences, mode: str,
                         TL: list, TR: list) -> None:
