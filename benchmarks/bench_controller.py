@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import gc
 import json
+import math
 import resource
 import time
 import tracemalloc
@@ -30,7 +31,7 @@ import tracemalloc
 import numpy as np
 
 from qpdual.control.config import ControllerConfig
-from qpdual.control.controller import DualArmController, Grasp
+from qpdual.control.controller import DualArmController, Grasp, StatusCode
 from qpdual.control.qp import SOLVER_SETTINGS, SOLVERS
 from qpdual.control.skill_sources import MinimumJerkObjectTrajectory
 from qpdual.resources import icub_mjcf, icub_urdf
@@ -88,27 +89,40 @@ def learned_skills(ticks: int, library_dir: str, obstacle=None):
     return [(transport, 1.0), (grasp, 1.0)]
 
 
+def palm_force(library_dir: str, t: float) -> float:
+    """A sensed palm force around the learned F_d (N): the squeeze moves the hands back and
+    forth along the grasp axis without drifting."""
+    from qpdual.skills.library import SkillLibrary
+
+    F_d = SkillLibrary(library_dir).load("hold").F_d
+    return F_d + 0.5 * math.sin(2.0 * math.pi * t)
+
+
 def time_learned_ticks(grasp, q0, config, ticks, library_dir, qp_obstacle: bool):
     """Full ticks driven by the learned skills; sensors: the grasp force and, with
     ``qp_obstacle``, an obstacle sphere beside the right forearm for the QP's clearance rows."""
     controller = DualArmController(grasp=grasp, skills=learned_skills(ticks, library_dir),
                                    config=config)
     controller.set_parcel((0.2, 0.24, 0.2))
-    sensors = {"grasp_force": 3.0}
+    sensors = {"grasp_force": 0.0}
     if qp_obstacle:
         sensors["obstacles"] = np.array([[-0.22, 0.26, 0.10, 0.03]])
+    forces = [palm_force(library_dir, k * DT) for k in range(ticks)]
     q, dq = q0.copy(), np.zeros(17)
     samples = []
     rows = 0
+    codes = set()
     clock = time.perf_counter
     for k in range(ticks):
+        sensors["grasp_force"] = forces[k]
         start = clock()
         command, status = controller.step(q, dq, sensors, k * DT)
         samples.append(clock() - start)
         q, dq = command.position, command.velocity
         clearance = getattr(controller.backend, "clearance", None)
         rows = max(rows, clearance.rows_used if clearance is not None else 0)
-    return stats(samples[10:]), rows
+        codes.add(status.code.name)
+    return stats(samples[10:]), rows, codes
 
 
 def qpdual_ik_step(grasp, q0, ticks, lock_torso, backend="pinocchio"):
@@ -250,28 +264,45 @@ def bare_placo_ik_step(grasp, q0, ticks, lock_torso):
     return stats(samples[10:])
 
 
-def memory_check(grasp, q0, ticks, trace: bool = True):
+def memory_check(grasp, q0, ticks, trace: bool = True, library_dir: str | None = None):
     """Traced Python memory and max RSS at 11 checkpoints over ``ticks`` control ticks
-    (the object shuttles back and forth; t keeps increasing). ``trace=False`` skips
-    tracemalloc, which slows every tick about 8x: RSS only, for 10^6 ticks."""
-    out = MinimumJerkObjectTrajectory(CENTER, CENTER + np.array([0.0, 0.1, 0.03]), 5.0)
-    controller = DualArmController(grasp=grasp, skills=[(out, 1.0)])
-    q, dq = q0.copy(), np.zeros(17)
-    traced = np.zeros(11, dtype=np.int64)  # preallocated: the check itself must not grow
-    rss = np.zeros(11, dtype=np.int64)
-    every = max(1, ticks // 10)
-    gc.collect()
-    if trace:
-        tracemalloc.start()
-    for k in range(ticks + 1):
-        command, _ = controller.step(q, dq, {}, k * DT)
-        q, dq = command.position, command.velocity
-        if k % every == 0 and k // every < 11:
-            traced[k // every] = tracemalloc.get_traced_memory()[0] if trace else 0
-            rss[k // every] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    if trace:
-        tracemalloc.stop()
-    return traced.tolist(), rss.tolist()
+    (t keeps increasing). The tick exercises every kernel: the learned skills (DMP with
+    obstacle coupling, force grasp maintenance; the DMP restarts every 5 s, shuttling the
+    parcel out and back) and an obstacle beside the right forearm in the QP.
+    ``trace=False`` skips tracemalloc, which slows every tick about 8x: RSS only, for 10^6
+    ticks."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as folder:
+        skills = learned_skills(5000, library_dir or folder)
+        transport = skills[0][0]
+        controller = DualArmController(grasp=grasp, skills=skills)
+        controller.set_parcel((0.2, 0.24, 0.2))
+        sensors = {"grasp_force": 0.0, "obstacles": np.array([[-0.22, 0.26, 0.10, 0.03]])}
+        forces = [palm_force(library_dir or folder, k * DT) for k in range(1000)]  # 1 s period
+        codes = np.zeros(len(StatusCode), dtype=np.int64)
+        out, back = CENTER + np.array([0.0, 0.1, 0.03]), CENTER
+        q, dq = q0.copy(), np.zeros(17)
+        traced = np.zeros(11, dtype=np.int64)  # preallocated: the check itself must not grow
+        rss = np.zeros(11, dtype=np.int64)
+        every = max(1, ticks // 10)
+        gc.collect()
+        if trace:
+            tracemalloc.start()
+        for k in range(ticks + 1):
+            if k % 5000 == 4999:  # next leg: from where the object is to the other end
+                transport.start(k * DT, transport.dmp.y.copy(), out if (k // 5000) % 2 else back,
+                                tau=5.0)
+            sensors["grasp_force"] = forces[k % 1000]
+            command, status = controller.step(q, dq, sensors, k * DT)
+            codes[status.code] += 1
+            q, dq = command.position, command.velocity
+            if k % every == 0 and k // every < 11:
+                traced[k // every] = tracemalloc.get_traced_memory()[0] if trace else 0
+                rss[k // every] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        if trace:
+            tracemalloc.stop()
+    return traced.tolist(), rss.tolist(), {StatusCode(i).name: int(c) for i, c in enumerate(codes) if c}
 
 
 def main() -> None:
@@ -286,8 +317,10 @@ def main() -> None:
     results: dict = {"settings": SOLVER_SETTINGS}
     if args.memory_only:
         print(f"Memory over {args.memory_ticks} ticks (RSS only)")
-        _, rss = memory_check(grasp, grasp_configuration(grasp, False), args.memory_ticks, trace=False)
+        _, rss, codes = memory_check(grasp, grasp_configuration(grasp, False), args.memory_ticks,
+                                     trace=False)
         print("  max RSS (kB) at 11 checkpoints:", rss)
+        print("  status codes over the run:", codes)
         print(f"  growth after the first checkpoint: RSS {rss[-1] - rss[1]} kB")
         return
     from qpdual import kernels
@@ -325,14 +358,16 @@ def main() -> None:
         results["learned_tick"] = {}
         for label, qp_obstacle in (("learned skills", False),
                                    ("learned skills + obstacle rows in the QP", True)):
-            row, used = [], 0
+            row, used, codes = [], 0, set()
             for lock in (False, True):
-                timing, rows = time_learned_ticks(grasp, q_grasp[lock], ControllerConfig(lock_torso=lock),
-                                                  args.ticks, library_dir, qp_obstacle)
+                timing, rows, seen = time_learned_ticks(grasp, q_grasp[lock],
+                                                        ControllerConfig(lock_torso=lock),
+                                                        args.ticks, library_dir, qp_obstacle)
                 row.append(timing)
-                used = max(used, rows)
+                used, codes = max(used, rows), codes | seen
             results["learned_tick"][label] = row
-            suffix = f"  ({used} clearance rows)" if qp_obstacle else ""
+            suffix = (f"  ({used} clearance rows)" if qp_obstacle else "") + \
+                f"  status: {', '.join(sorted(codes))}"
             print(f"{label:42s} {row[0][0]:10.1f} {row[0][1]:8.1f} {row[1][0]:10.1f} {row[1][1]:8.1f}{suffix}")
 
     print("\n2. IK step on the identical task set (2 frame tasks, relative frame task, posture,"
@@ -363,8 +398,9 @@ def main() -> None:
 
     if args.memory_ticks:
         print(f"\n4. Memory over {args.memory_ticks} ticks")
-        traced, rss = memory_check(grasp, q_grasp[False], args.memory_ticks)
+        traced, rss, codes = memory_check(grasp, q_grasp[False], args.memory_ticks)
         print("  traced bytes at 11 checkpoints:", traced)
+        print("  status codes over the run:", codes)
         print("  max RSS (kB) at the same checkpoints:", rss)
         print(f"  growth after the first checkpoint: traced {traced[-1] - traced[1]} B, "
               f"RSS {rss[-1] - rss[1]} kB")
