@@ -30,7 +30,7 @@ def compile_kernels(root: Path) -> Path:
     target = source.with_name("_kernels" + sysconfig.get_config_var("EXT_SUFFIX"))
     compiler = shlex.split(sysconfig.get_config_var("CC") or "cc")
     include = sysconfig.get_paths()["include"]
-    command = compiler + ["-O2", "-fPIC", "-shared", "-std=c99", "-Wall", "-Werror",
+    command = compiler + ["-O3", "-fPIC", "-shared", "-std=c99", "-Wall", "-Werror",
                           "-fno-strict-aliasing", f"-I{include}", str(source),
                           "-o", str(target), "-lm"]
     result = subprocess.run(command, capture_output=True, text=True)

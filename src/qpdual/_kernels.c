@@ -32,7 +32,7 @@
 #include <math.h>
 #include <string.h>
 
-#define KERNELS_ABI 4
+#define KERNELS_ABI 5
 #define MAX_VIEWS 24
 #define MAX_N 17
 #define MAX_KB 24
@@ -284,15 +284,23 @@ static int compose_core(const double *c, int n, int off, int r, int m_lin, const
             }
         }
         /* rows m_lin .. m_lin+kb: B J over the controlled columns */
+        /* J = [J_L; J_R] over the controlled columns, contiguous rows; then each row of
+         * B J as a sum of the J rows B's nonzero entries pick (B is block-sparse). */
+        double J[12][MAX_N];
+        for (int k = 0; k < 6; k++)
+            for (int j = 0; j < n; j++) {
+                J[k][j] = AT(JL, k, off + j);
+                J[6 + k][j] = AT(JR, k, off + j);
+            }
         for (int i = 0; i < kb; i++) {
             double *out = rows.p + (Py_ssize_t)(m_lin + i) * rows.rs;
-            for (int j = 0; j < n; j++) {
-                const int col = off + j;
-                double s = 0.0;
-                for (int k = 0; k < 6; k++) s += B[i][k] * AT(JL, k, col);
-                for (int k = 0; k < 6; k++) s += B[i][6 + k] * AT(JR, k, col);
-                out[j] = s;
+            double acc[MAX_N] = {0.0};
+            for (int k = 0; k < 12; k++) {
+                const double b = B[i][k];
+                if (b == 0.0) continue;
+                for (int j = 0; j < n; j++) acc[j] += b * J[k][j];
             }
+            for (int j = 0; j < n; j++) out[j] = acc[j];
             rhs.p[m_lin + i] = brhs[i];
         }
         const double diag = c[C_DIAG], posture = c[C_POSTURE];
@@ -1507,7 +1515,35 @@ static PyObject *k_finite_joint_vectors(PyObject *self, PyObject *const *args, P
     Py_RETURN_FALSE;
 }
 
+static PyObject *k_finite_vector(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    /* finite_vector(v, n) -> True when v is a float64 array of shape (n,) with finite
+     * entries (a skill's output); False otherwise (the caller then looks closer). */
+    if (nargs != 2) {
+        PyErr_SetString(PyExc_TypeError, "finite_vector: expected 2 arguments");
+        return NULL;
+    }
+    long n;
+    if (get_int(args[1], "n", &n)) return NULL;
+    Py_buffer b;
+    if (PyObject_GetBuffer(args[0], &b, PyBUF_STRIDES | PyBUF_FORMAT) != 0) {
+        PyErr_Clear();
+        Py_RETURN_FALSE;
+    }
+    int ok = b.ndim == 1 && b.shape[0] == n && b.itemsize == 8 && b.format != NULL &&
+             strcmp(b.format, "d") == 0 && b.strides[0] % 8 == 0;
+    if (ok) {
+        const double *p = (const double *)b.buf;
+        const Py_ssize_t st = b.strides[0] / 8;
+        for (long i = 0; i < n && ok; i++) ok = isfinite(p[i * st]);
+    }
+    PyBuffer_Release(&b);
+    if (ok) Py_RETURN_TRUE;
+    Py_RETURN_FALSE;
+}
+
 static PyMethodDef methods[] = {
+    {"finite_vector", (PyCFunction)(void (*)(void))k_finite_vector, METH_FASTCALL,
+     "finite_vector(v, n) -> bool: v a float64 (n,) array with finite entries"},
     {"dmp_step", (PyCFunction)(void (*)(void))k_dmp_step, METH_FASTCALL,
      "dmp_step(y, yd, ydd, g, g_target, y0, table, s, dt, tau, alpha, beta, alpha_k, alpha_g, "
      "steps_per_unit, s_max, coupling_acc, y_out, yd_out, ydd_out) -> s_next"},

@@ -249,6 +249,11 @@ def test_finite_joint_vectors_accepts_only_finite_float64_17_vectors(grasp, gras
     for bad in (np.full(17, np.nan), np.r_[np.zeros(16), np.inf], np.zeros(16),
                 np.zeros(17, dtype=np.float32), [0.0] * 17, None, np.zeros((17, 1))):
         assert check(bad, q) is False and check(q, bad) is False
+    vector = kernels._module.finite_vector
+    assert vector(np.zeros(6), 6) is True and vector(np.zeros(12)[::1], 12) is True
+    for bad in (np.r_[np.zeros(5), np.nan], np.zeros(5), np.zeros(6, dtype=np.float32),
+                [0.0] * 6, np.zeros((6, 1)), "abcdef"):
+        assert vector(bad, 6) is False
     # the controller then names the culprit, as on the Python path
     controller = DualArmController(grasp=grasp, config=ControllerConfig(kernels="c"))
     bad = grasp_configuration.copy()

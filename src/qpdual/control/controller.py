@@ -335,6 +335,7 @@ class DualArmController:
         self._previous_poses: list[tuple[np.ndarray, np.ndarray] | None] = [None] * len(self.absolute)
         self._previous_command: np.ndarray | None = None
         self._frame_cache: tuple | None = None
+        self._axis_cache: tuple = (None, None)
 
     @property
     def object_reference(self) -> tuple[np.ndarray, np.ndarray]:
@@ -458,6 +459,7 @@ class DualArmController:
         first = self._t_prev is None
         self._t_prev = t
         R_o = self._object_rotation
+        kernels = self._kernels
         ok = True
         velocities, weights = [], []
         for index, (skill, weight) in enumerate(self.absolute):
@@ -466,7 +468,9 @@ class DualArmController:
                 continue
             motion = skill.object_motion(t, sensors)
             velocity = motion.velocity
-            if (type(velocity) is not np.ndarray or velocity.shape != (6,)
+            if kernels is not None and kernels.finite_vector(velocity, 6):
+                pass  # the fast check: a finite float64 (6,) array
+            elif (type(velocity) is not np.ndarray or velocity.shape != (6,)
                     or not math.isfinite(velocity @ velocity)):
                 velocity = np.asarray(velocity, dtype=float)
                 if velocity.shape != (6,) or not np.all(np.isfinite(velocity)):
@@ -579,16 +583,19 @@ class DualArmController:
         (eq:merge) in ``references`` (projection and integration are linear, so the sum
         gives the Python path's per-skill result)."""
         total = None
-        axis = None
+        kernels = self._kernels
         for skill, weight in self.relative:
             if weight == 0.0:
                 continue
             if isinstance(skill, GraspMaintenance):
-                if axis is None:
-                    axis = R_o @ self._axis_object
-                skill.grasp_axis = axis
+                # the grasp axis in root axes, recomputed when the object turned
+                if self._axis_cache[0] is not R_o:
+                    self._axis_cache = (R_o, R_o @ self._axis_object)
+                skill.grasp_axis = self._axis_cache[1]
             velocity = skill.hand_velocities(t, sensors)
-            if (type(velocity) is not np.ndarray or velocity.dtype != np.float64
+            if kernels.finite_vector(velocity, 12):
+                pass  # the fast check: a finite float64 (12,) array
+            elif (type(velocity) is not np.ndarray or velocity.dtype != np.float64
                     or velocity.shape != (12,) or not math.isfinite(velocity @ velocity)):
                 velocity = np.asarray(velocity, dtype=float)
                 if velocity.shape != (12,) or not np.all(np.isfinite(velocity)):
@@ -598,9 +605,10 @@ class DualArmController:
                 total = velocity if weight == 1.0 else weight * velocity
             else:
                 total = total + weight * velocity
-        self._kernels.references(
+        kernels.references(
             self._grasp_data, self._object_position, R_o,
-            self._merge_object(velocities, weights),
+            velocities[0] if len(velocities) == 1 and weights[0] == 1.0  # read only
+            else self._merge_object(velocities, weights),
             self._zero_twist if total is None else total, self.references.data,
             self.config.closed_chain != "off", 0.0 if first or total is None else dt)
         return ok
