@@ -69,3 +69,50 @@ def test_wheel_installed_in_a_fresh_venv_finds_models_and_tasks(tmp_path):
     )
     out = run(python, "-c", probe, cwd=tmp_path)
     assert out.split() == ["17", "17"]
+
+
+def test_wheel_without_a_c_compiler_is_pure_python_and_the_controller_still_runs(tmp_path):
+    """No compiler: the build warns, the wheel is pure Python, and the controller runs its
+    Python path (the kernels' specification); QPDUAL_REQUIRE_KERNELS=1 makes it an error."""
+    import os
+
+    env = {**os.environ, "CC": str(tmp_path / "no-such-compiler")}
+    dist = tmp_path / "dist"
+    run(sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
+        "--quiet", "-w", dist, REPO, env=env)
+    wheels = list(dist.glob("qpdual-*.whl"))
+    assert len(wheels) == 1 and wheels[0].name.endswith("-py3-none-any.whl"), wheels
+    strict = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps",
+                             "--no-build-isolation", "-w", tmp_path / "strict", REPO],
+                            capture_output=True, text=True,
+                            env={**env, "QPDUAL_REQUIRE_KERNELS": "1"})
+    assert strict.returncode != 0
+    assert "compiling src/qpdual/_kernels.c failed" in strict.stdout + strict.stderr
+    env_dir = tmp_path / "venv"
+    venv.EnvBuilder(with_pip=False).create(env_dir)
+    python = env_dir / "bin" / "python"
+    run(sys.executable, "-m", "pip", "--python", python, "install", "--no-deps", "--quiet",
+        wheels[0])
+    site = Path(run(python, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])").strip())
+    (site / "_test_dependencies.pth").write_text("\n".join(dependency_paths()) + "\n")
+    probe = textwrap.dedent(
+        """
+        import numpy as np
+        from qpdual import kernels
+        assert not kernels.AVAILABLE and "not compiled" in kernels.UNAVAILABLE_REASON
+        from qpdual.control.controller import DualArmController, Grasp
+        from qpdual.control.config import ControllerConfig
+        from qpdual.robot import icub
+        c = DualArmController(grasp=Grasp.palms_facing([-0.28, 0.0, 0.08], 0.24))
+        assert c.backend.kernels is None
+        command, status = c.step(icub.nominal_configuration(), np.zeros(17), {}, 0.0)
+        assert np.all(np.isfinite(command.velocity))
+        try:
+            ControllerConfig(kernels="c") and DualArmController(
+                grasp=Grasp.palms_facing([-0.28, 0.0, 0.08], 0.24), config=ControllerConfig(kernels="c"))
+        except RuntimeError as error:
+            print("refused:", error)
+        """
+    )
+    out = run(python, "-c", probe, cwd=tmp_path)
+    assert "refused: config.kernels: 'c' requested" in out
