@@ -326,8 +326,9 @@ def test_invalid_dmp_parameters_raise_library_error(pristine_library, tmp_path_f
     except LibraryError as exc:
         assert parameter in str(exc) or VICTIM in str(exc)
         return
-    # a finite positive gain loads as given (whether its roll-out is stable at a given
-    # step, e.g. alpha = 6870 at 10 ms, is the integrator's business, not the loader's)
+    # a finite positive gain loads as given: whether a tick is stable is the integrator's
+    # business (DMP.step splits a tick too long for the gains, e.g. alpha = 6870 at 10 ms;
+    # tests/skills/test_dmp_kernels.py)
     assert dmp.fitted and np.isfinite(value)
 
 

@@ -93,3 +93,45 @@ def test_obstacle_coupling_equals_python_with_moving_and_vanishing_obstacles():
         np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-15)
         nonzero += any(a)
     assert nonzero > 300
+
+
+def test_a_stiff_dmp_is_split_into_stable_substeps():
+    """alpha = 6870 at 10 ms ticks (found by fuzzing a stored skill: it diverged): the tick is
+    split, the roll-out stays bounded and matches a fine-step roll-out; absurd gains are a
+    clear error, not a hang."""
+    from qpdual.skills.dmp import MAX_SUBSTEPS, stable_substeps
+
+    assert stable_substeps(25.0, 6.25, 0.01, 1.0) == 1
+    assert stable_substeps(6870.0, 6870.0 / 4, 0.01, 2.0) == 35
+    t, y = demonstration()
+    stiff = DMP(3, 30, alpha=6870.0)
+    stiff.fit(t, y)
+    fine = copy.deepcopy(stiff)
+    start, goal = y[0], y[-1] + np.array([0.0, 0.05, 0.0])
+    for d in (stiff, fine):
+        d.reset(start, goal, tau=2.0)
+    for k in range(300):
+        a = stiff.step(0.01)[0].copy()
+        for _ in range(100):
+            b = fine.step(1e-4)[0]
+        assert np.all(np.abs(a) < 1.0)
+        np.testing.assert_allclose(a, b, atol=2e-3)
+    with pytest.raises(ValueError, match="too stiff for this tick"):
+        DMP(3, 5, alpha=1e12).step(0.01)
+    assert MAX_SUBSTEPS == 1000
+
+
+def test_a_stiff_quaternion_dmp_is_split_into_stable_substeps():
+    from qpdual.skills.quaternion_dmp import QuaternionDMP
+
+    stiff, fine = QuaternionDMP(10, alpha=6870.0), QuaternionDMP(10, alpha=6870.0)
+    goal = np.array([np.cos(0.4), 0.0, np.sin(0.4), 0.0])  # (w, x, y, z): 0.8 rad about y
+    for d in (stiff, fine):
+        d.reset(np.array([1.0, 0.0, 0.0, 0.0]), goal, tau=2.0)
+    for k in range(600):
+        a = stiff.step(0.01)[0].copy()
+        for _ in range(100):
+            b = fine.step(1e-4)[0]
+        assert abs(np.linalg.norm(a) - 1.0) < 1e-12
+        np.testing.assert_allclose(a, b, atol=2e-3)
+    assert min(np.linalg.norm(a - goal), np.linalg.norm(a + goal)) < 1e-3

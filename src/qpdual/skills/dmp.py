@@ -71,6 +71,30 @@ TABLE_S_MAX = 3.0
 REST_PAD = 0.5
 
 
+#: Most sub-steps :func:`stable_substeps` allows per tick.
+MAX_SUBSTEPS = 1000
+
+
+def stable_substeps(alpha: float, beta: float, dt: float, tau: float) -> int:
+    """Sub-steps that keep one tick of the transformation system stable.
+
+    Semi-implicit Euler on :math:`\ddot y = -k y - c \dot y`, :math:`k = \alpha\beta/\tau^2`,
+    :math:`c = \alpha/\tau` (``eq:dmp_1_c``) is stable iff :math:`c h < 2` and
+    :math:`k h^2 < 4 - 2 c h`; sub-steps :math:`h = \Delta t / n` with :math:`c h \le 1` and
+    :math:`k h^2 \le 1` satisfy both with margin. 1 for the usual gains (e.g. alpha = 25 at
+    10 ms for tau >= 0.25 s); raises ``ValueError`` past :data:`MAX_SUBSTEPS`.
+    """
+    ratio = dt / tau
+    need = max(alpha * ratio, math.sqrt(alpha * beta) * ratio)
+    if need <= 1.0:
+        return 1
+    if not need <= MAX_SUBSTEPS:
+        raise ValueError(f"dmp step: alpha = {alpha:g}, beta = {beta:g} at dt = {dt:g} s, tau = "
+                         f"{tau:g} s needs {need:.3g} sub-steps (more than {MAX_SUBSTEPS}): the "
+                         "gains are too stiff for this tick")
+    return math.ceil(need)
+
+
 class Coupling(Protocol):
     """Anything that perturbs a DMP: ``coupling(y, yd) -> acceleration``.
 
@@ -450,7 +474,24 @@ class DMP(RBFForcing):
         ``coupling``: an object of the :class:`Coupling` protocol, called with
         the current ``(y, yd)``. Both are added to the transformation system.
         Returns the DMP's own ``(y, yd, ydd)`` arrays.
+
+        A tick too long for the gains is split into equal sub-steps
+        (:func:`stable_substeps`), so a stiff DMP stays stable at any control rate.
         """
+        substeps = stable_substeps(self.alpha, self.beta, dt, self._tau)
+        if substeps > 1:
+            h = dt / substeps
+            for _ in range(substeps - 1):
+                self._step(h, coupling_acc, coupling)
+            dt = h
+        return self._step(dt, coupling_acc, coupling)
+
+    def _step(
+        self,
+        dt: float,
+        coupling_acc: Sequence[float] | np.ndarray | None,
+        coupling: Coupling | None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         n = self.n_dims
         y, yd, ydd, g, gt, y0 = self._y, self._yd, self._ydd, self._g, self._g_target, self._y0
         tau = self._tau

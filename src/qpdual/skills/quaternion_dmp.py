@@ -40,6 +40,7 @@ from qpdual.skills.dmp import (
     canonical_phase,
     fit_weights,
     rbf_design,
+    stable_substeps,
 )
 
 # ----------------------------------------------------------------------------- quaternion algebra (vectorised)
@@ -270,7 +271,21 @@ class QuaternionDMP(RBFForcing):  # forcing term [rad], 3 columns
     def step(
         self, dt: float, coupling_acc: Sequence[float] | np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Advance one tick of ``dt`` [s]; ``coupling_acc`` [rad/s²] is added. Returns ``(q, omega, omega_dot)``."""
+        """Advance one tick of ``dt`` [s]; ``coupling_acc`` [rad/s²] is added. Returns ``(q, omega, omega_dot)``.
+
+        A tick too long for the gains is split into equal sub-steps
+        (:func:`qpdual.skills.dmp.stable_substeps`)."""
+        substeps = stable_substeps(self.alpha, self.beta, dt, self._tau)
+        if substeps > 1:
+            h = dt / substeps
+            for _ in range(substeps - 1):
+                self._step(h, coupling_acc)
+            dt = h
+        return self._step(dt, coupling_acc)
+
+    def _step(
+        self, dt: float, coupling_acc: Sequence[float] | np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if self._table is None and self.fitted:
             self._forcing_table()
         table = self._table
