@@ -136,3 +136,15 @@ def test_cli_refuses_a_task_kind_campaigns_cannot_sample(capsys, tmp_path):
         sample_scene(load_task(TASK), 1, infeasible_fraction=1.5)
     with pytest.raises(CampaignError, match="SceneRanges.x"):
         dataclasses.replace(SceneRanges(), x=(0.1, -0.1))
+
+
+def test_a_heavy_parcel_leaves_the_table_without_force_chatter(library):
+    """The worst lift-off of the 200-scene campaign of seed 1 with the earlier arc-shaped
+    demonstration (0.43 kg, friction 1.16): the parcel was dragged along the table and the
+    palm forces chattered (92 % of the transport in band). The demonstration now lifts
+    before it carries: every transport tick in the force band."""
+    config = CampaignConfig(task=TASK, library=str(library.folder))
+    row = run_scene(config, 0, 529450917)
+    assert row["success"] and not row["error"]
+    assert row["mass_kg"] == pytest.approx(0.427, abs=1e-3)
+    assert row["force_in_band_fraction"] >= 0.99

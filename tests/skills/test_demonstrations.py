@@ -12,6 +12,7 @@ from qpdual.skills.demonstrations import DemonstrationError, load_demonstration,
 from qpdual.skills.demonstrator import (
     ICUB_DURATION,
     ICUB_LIFT,
+    ICUB_LIFT_RISE,
     ICUB_PICK_GOAL,
     ICUB_PICK_START,
     LIFT,
@@ -133,5 +134,24 @@ def test_bundled_pick_and_place_learns_a_dmp_close_to_the_true_path():
     smooth, _ = preprocess(demo, cutoff_hz=3.0)
     dmp = learn_dmp(smooth, 50)
     _, y, _, _ = dmp.rollout(0.01)
-    clean = reach_path(demo.t, ICUB_PICK_START, ICUB_PICK_GOAL, ICUB_DURATION, ICUB_LIFT)
+    clean = reach_path(demo.t, ICUB_PICK_START, ICUB_PICK_GOAL, ICUB_DURATION, ICUB_LIFT, ICUB_LIFT_RISE)
     assert np.sqrt(np.mean(np.sum((y[: demo.t.size] - clean) ** 2, axis=1))) < 2e-3
+
+
+def test_a_lift_first_reach_leaves_the_table_before_it_travels():
+    """``lift_rise``: the lift rises over the first fraction and comes down over the last;
+    the arc profile rises as s^6 while the travel grows as s^3 (it slides first)."""
+    t = np.linspace(0.0, ICUB_DURATION, 251)
+    start, goal = ICUB_PICK_START, ICUB_PICK_GOAL
+    first = reach_path(t, start, goal, ICUB_DURATION, ICUB_LIFT, ICUB_LIFT_RISE)
+    arc = reach_path(t, start, goal, ICUB_DURATION, ICUB_LIFT)
+    k = 25  # 10 % of the motion
+    travel = abs(first[k, 1] - start[1]) / abs(goal[1] - start[1])
+    assert travel < 0.01
+    assert (first[k, 2] - start[2]) / ICUB_LIFT[2] > 0.14  # already 7 mm up
+    assert (arc[k, 2] - start[2]) / ICUB_LIFT[2] < 0.001
+    np.testing.assert_allclose(first[[0, -1]], [start, goal], atol=1e-15)  # rest at both ends
+    middle = slice(int(0.3 * 250), int(0.7 * 250) + 1)
+    np.testing.assert_allclose(first[middle, 2], start[2] + ICUB_LIFT[2], atol=1e-12)  # held up
+    with pytest.raises(ValueError, match="lift_rise"):
+        reach_path(t, start, goal, ICUB_DURATION, ICUB_LIFT, 0.7)

@@ -41,7 +41,7 @@ class ObjectRollout:
         return float(np.min(np.linalg.norm(self.position[:, None, :] - self.obstacles[None], axis=2)))
 
 
-def object_frame_rollouts(task: Any, dmp: Any, avoidance: Any | None, *, settle: float = 1.0) -> list[ObjectRollout]:
+def object_frame_rollouts(task: Any, dmp: Any, avoidance: Any | None, *, settle: float = 2.0) -> list[ObjectRollout]:
     """Roll out every ``task.rollouts`` entry at the task's control rate (plus ``settle`` s)."""
     dt = task.control_period
     by_name = {ob.name: ob for ob in task.obstacles}

@@ -47,6 +47,10 @@ ICUB_RAISE_START = np.array([-0.28, 0.0, -0.03])
 ICUB_RAISE_GOAL = np.array([-0.26, 0.0, 0.04])
 ICUB_RAISE_BULGE = np.array([-0.015, 0.0, 0.0])  # the parcel swings slightly forward
 ICUB_DURATION = 2.5
+#: The kinesthetic pick-and-place lifts the parcel over the first 30 % of the motion (and
+#: sets it down over the last 30 %): it leaves the table before it travels (an arc profile
+#: dragged heavy parcels along the table at lift-off, see :func:`reach_path`).
+ICUB_LIFT_RISE = 0.3
 
 
 def minimum_jerk(s: np.ndarray) -> np.ndarray:
@@ -55,12 +59,28 @@ def minimum_jerk(s: np.ndarray) -> np.ndarray:
     return s**3 * (10.0 - 15.0 * s + 6.0 * s**2)
 
 
-def reach_path(t: np.ndarray, start: np.ndarray, goal: np.ndarray, duration: float, lift: np.ndarray | None = None) -> np.ndarray:
-    """Noise-free reach: minimum-jerk from ``start`` to ``goal`` [m] plus ``lift * sin²(π·mj)`` (rest at both ends)."""
-    mj = minimum_jerk(np.asarray(t) / duration)
+def reach_path(t: np.ndarray, start: np.ndarray, goal: np.ndarray, duration: float, lift: np.ndarray | None = None,
+               lift_rise: float | None = None) -> np.ndarray:
+    """Noise-free reach: minimum-jerk from ``start`` to ``goal`` [m] plus the ``lift`` [m]
+    (rest at both ends).
+
+    ``lift_rise`` ``None``: an arc, ``lift * sin²(π·mj)``, which grows as :math:`s^6` at the
+    start while the travel grows as :math:`s^3` (the hand slides before it rises). A
+    fraction ``lift_rise`` in (0, 0.5]: the lift rises by a minimum-jerk over that fraction
+    of the duration, holds, and comes down over the last one, as a person lifts a parcel
+    clear of the table before carrying it and sets it down last.
+    """
+    s = np.asarray(t) / duration
+    mj = minimum_jerk(s)
     path = start + mj[:, None] * (goal - start)
     if lift is not None:
-        path = path + (np.sin(np.pi * mj) ** 2)[:, None] * lift
+        if lift_rise is None:
+            height = np.sin(np.pi * mj) ** 2
+        else:
+            if not 0.0 < lift_rise <= 0.5:
+                raise ValueError(f"lift_rise: expected a fraction in (0, 0.5], got {lift_rise!r}")
+            height = np.minimum(minimum_jerk(s / lift_rise), minimum_jerk((1.0 - s) / lift_rise))
+        path = path + height[:, None] * lift
     return path
 
 
@@ -95,6 +115,7 @@ class SyntheticDemonstrator:
         duration: float = 2.0,
         *,
         lift: np.ndarray | None = LIFT,
+        lift_rise: float | None = None,
         rate_hz: float = 100.0,
         variability: float = 0.0,
         noise_std: float = 0.0,
@@ -102,7 +123,8 @@ class SyntheticDemonstrator:
         skill: str = "reach",
     ) -> Demonstration:
         """A reach (pick-and-place when ``lift`` is horizontal travel plus an arc, pick-and-raise when
-        start and goal differ in height). ``variability`` (0..1) scales trial-to-trial changes."""
+        start and goal differ in height; ``lift_rise``: see :func:`reach_path`). ``variability``
+        (0..1) scales trial-to-trial changes."""
         start = np.asarray(start, dtype=float)
         goal = np.asarray(goal, dtype=float)
         if variability > 0:
@@ -111,7 +133,7 @@ class SyntheticDemonstrator:
             if lift is not None:
                 lift = np.asarray(lift) * (1.0 + 0.1 * variability * self.rng.standard_normal())
         t = np.arange(int(round(duration * rate_hz)) + 1) / rate_hz
-        y = reach_path(t, start, goal, duration, None if lift is None else np.asarray(lift, dtype=float))
+        y = reach_path(t, start, goal, duration, None if lift is None else np.asarray(lift, dtype=float), lift_rise)
         if variability > 0:
             # A slow wobble that vanishes at both ends (the hand is at rest there).
             freq = 1.0 + self.rng.random()
@@ -149,6 +171,7 @@ class SyntheticDemonstrator:
         goal: np.ndarray = PICK_GOAL,
         duration: float = 2.0,
         lift: np.ndarray | None = LIFT,
+        lift_rise: float | None = None,
         rate_hz: float = 100.0,
         noise_std: float = 0.0,
         outlier_rate: float = 0.0,
@@ -162,7 +185,7 @@ class SyntheticDemonstrator:
         obstacle-free DMP it was generated from)."""
         gamma, beta = STYLES[style] if gamma_beta is None else gamma_beta
         true = ObstacleAvoidance(gamma, beta)
-        reference = self.reference_dmp(start, goal, duration, lift)
+        reference = self.reference_dmp(start, goal, duration, lift, lift_rise=lift_rise)
         obstacles = np.atleast_2d(np.asarray(obstacle, dtype=float))
         y = self.true_rollout(reference, true, obstacles, duration, rate_hz, total=duration + settle)
         t = np.arange(y.shape[0]) / rate_hz
@@ -174,10 +197,12 @@ class SyntheticDemonstrator:
 
     @staticmethod
     def reference_dmp(start: np.ndarray = PICK_START, goal: np.ndarray = PICK_GOAL, duration: float = 2.0,
-                      lift: np.ndarray | None = LIFT, n_basis: int = 50) -> DMP:
+                      lift: np.ndarray | None = LIFT, n_basis: int = 50, *,
+                      lift_rise: float | None = None) -> DMP:
         """The noise-free obstacle-free DMP of a reach (fitted on a 1 kHz minimum-jerk path)."""
         t = np.linspace(0.0, duration, int(duration * 1000) + 1)
-        return DMP(len(start), n_basis).fit(t, reach_path(t, np.asarray(start, float), np.asarray(goal, float), duration, lift))
+        return DMP(len(start), n_basis).fit(t, reach_path(t, np.asarray(start, float), np.asarray(goal, float), duration,
+                                                          lift, lift_rise))
 
     @staticmethod
     def true_rollout(reference: DMP, model: ObstacleAvoidance, obstacles: np.ndarray, duration: float, rate_hz: float,

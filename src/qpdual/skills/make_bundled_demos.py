@@ -23,6 +23,7 @@ from qpdual.skills.demonstrations import save_demonstration
 from qpdual.skills.demonstrator import (
     ICUB_DURATION,
     ICUB_LIFT,
+    ICUB_LIFT_RISE,
     ICUB_PICK_GOAL,
     ICUB_PICK_START,
     ICUB_RAISE_BULGE,
@@ -48,7 +49,8 @@ def make_bundled_demos(folder: str | Path = BUNDLED_FOLDER, seed: int = BUNDLED_
     folder.mkdir(parents=True, exist_ok=True)
     demonstrator = SyntheticDemonstrator(seed, frame="root_link")
     out = []
-    pick = dict(start=ICUB_PICK_START, goal=ICUB_PICK_GOAL, duration=ICUB_DURATION, lift=ICUB_LIFT)
+    pick = dict(start=ICUB_PICK_START, goal=ICUB_PICK_GOAL, duration=ICUB_DURATION, lift=ICUB_LIFT,
+                lift_rise=ICUB_LIFT_RISE)
     demo = demonstrator.reach(**pick, noise_std=NOISE_STD, outlier_rate=OUTLIER_RATE, skill="pick_and_place")
     demo.metadata["description"] = "synthetic pick-and-place, left to right, obstacle-free"
     out.append(folder / "pick_and_place.csv")
