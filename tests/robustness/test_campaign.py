@@ -148,3 +148,15 @@ def test_a_heavy_parcel_leaves_the_table_without_force_chatter(library):
     assert row["success"] and not row["error"]
     assert row["mass_kg"] == pytest.approx(0.427, abs=1e-3)
     assert row["force_in_band_fraction"] >= 0.99
+
+
+def test_the_retreat_after_placing_stays_within_reach_near_the_side_of_the_workspace(library):
+    """A goal 9.8 cm to the right: with the earlier 4 cm backward retreat the outer hand
+    left the arm's reach and the robot stopped there (13 of 200 campaign scenes); the
+    retreat is now 2 cm back and 2 cm up."""
+    from qpdual.sim import closed_loop
+
+    assert closed_loop.RETREAT_DISPLACEMENT == (0.02, 0.0, 0.02)
+    row = run_scene(CampaignConfig(task=TASK, library=str(library.folder)), 0, 1746201153)
+    assert row["goal_y"] == pytest.approx(0.098, abs=1e-3)
+    assert row["success"] and row["safe_stop"] == "" and not row["error"]

@@ -61,8 +61,10 @@ from qpdual.sim.tasks import Task
 
 #: Palms start this far (m) off the parcel's sides, and open this far on release.
 PREGRASP_GAP = 0.03
-#: The retreat moves the open hands this far (m, root frame): back toward the robot and up.
-RETREAT_DISPLACEMENT = (0.04, 0.0, 0.02)
+#: The retreat moves the open hands this far (m, root frame): back toward the robot and up
+#: (4 cm back took the outer hand out of reach for goals near the side of the workspace:
+#: 13 of 200 campaign scenes stopped there).
+RETREAT_DISPLACEMENT = (0.02, 0.0, 0.02)
 #: The transport ends this far (m) above a goal on the table; the place phase lowers it.
 PLACE_HEIGHT = 0.005
 #: The parcel counts as dropped when it is this far (m) below the hands' midpoint track.
