@@ -32,6 +32,18 @@ def dependency_paths() -> list[str]:
 
 
 
+def install_in_fresh_venv(tmp_path: Path, wheel: Path) -> Path:
+    """A new venv with ``wheel`` installed (no dependencies); returns its python. It reuses
+    this environment's dependencies (not its qpdual) instead of downloading them."""
+    env_dir = tmp_path / "venv"
+    venv.EnvBuilder(with_pip=False).create(env_dir)
+    python = env_dir / "bin" / "python"
+    run(sys.executable, "-m", "pip", "--python", python, "install", "--no-deps", "--quiet", wheel)
+    site = Path(run(python, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])").strip())
+    (site / "_test_dependencies.pth").write_text("\n".join(dependency_paths()) + "\n")
+    return python
+
+
 def test_wheel_installed_in_a_fresh_venv_finds_models_and_tasks(tmp_path):
     dist = tmp_path / "dist"
     run(sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
@@ -40,14 +52,7 @@ def test_wheel_installed_in_a_fresh_venv_finds_models_and_tasks(tmp_path):
     assert len(wheels) == 1
     assert "linux" in wheels[0].name or "macosx" in wheels[0].name or "win" in wheels[0].name, (
         f"{wheels[0].name}: the C kernels make the wheel platform-specific")
-    env_dir = tmp_path / "venv"
-    venv.EnvBuilder(with_pip=False).create(env_dir)
-    python = env_dir / "bin" / "python"
-    run(sys.executable, "-m", "pip", "--python", python, "install", "--no-deps", "--quiet",
-        wheels[0])
-    site = Path(run(python, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])").strip())
-    # Reuse this environment's dependencies (not its qpdual) instead of downloading them.
-    (site / "_test_dependencies.pth").write_text("\n".join(dependency_paths()) + "\n")
+    python = install_in_fresh_venv(tmp_path, wheels[0])
     probe = textwrap.dedent(
         """
         import qpdual, qpdual.resources as r
@@ -88,13 +93,7 @@ def test_wheel_without_a_c_compiler_is_pure_python_and_the_controller_still_runs
                             env={**env, "QPDUAL_REQUIRE_KERNELS": "1"})
     assert strict.returncode != 0
     assert "compiling src/qpdual/_kernels.c failed" in strict.stdout + strict.stderr
-    env_dir = tmp_path / "venv"
-    venv.EnvBuilder(with_pip=False).create(env_dir)
-    python = env_dir / "bin" / "python"
-    run(sys.executable, "-m", "pip", "--python", python, "install", "--no-deps", "--quiet",
-        wheels[0])
-    site = Path(run(python, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])").strip())
-    (site / "_test_dependencies.pth").write_text("\n".join(dependency_paths()) + "\n")
+    python = install_in_fresh_venv(tmp_path, wheels[0])
     probe = textwrap.dedent(
         """
         import numpy as np

@@ -97,6 +97,23 @@ static int get_array(Views *v, PyObject *obj, const char *name, Py_ssize_t rows,
     return 0;
 }
 
+/* The shape of a 2-D buffer (an array's row count before its other checks): 0, or -1
+ * (no error set) when obj is no 2-D buffer. */
+static int shape2(PyObject *obj, Py_ssize_t *rows, Py_ssize_t *cols) {
+    Py_buffer probe;
+    if (PyObject_GetBuffer(obj, &probe, PyBUF_STRIDES | PyBUF_FORMAT) != 0) {
+        PyErr_Clear();
+        return -1;
+    }
+    const int ok = probe.ndim == 2;
+    if (ok) {
+        *rows = probe.shape[0];
+        *cols = probe.shape[1];
+    }
+    PyBuffer_Release(&probe);
+    return ok ? 0 : -1;
+}
+
 #define AT(m, i, j) ((m).p[(i) * (m).rs + (j) * (m).cs])
 #define V(m, i) ((m).p[(i) * (m).rs])
 
@@ -425,16 +442,9 @@ static int Composer_init(Composer *self, PyObject *args, PyObject *kwds) {
     self->m[W_CONSTS].p = (double *)b->buf;
     const int total = m_lin + 18 + r + n;
     /* the limits matrix decides m_limits */
-    Py_buffer probe;
-    if (PyObject_GetBuffer(o[W_LM], &probe, PyBUF_STRIDES | PyBUF_FORMAT) != 0) {
-        PyErr_Clear();
-        PyErr_SetString(PyExc_ValueError, "limits_matrix: expected a float64 array");
-        goto fail;
-    }
-    Py_ssize_t m_limits = probe.ndim == 2 ? probe.shape[0] : -1;
-    PyBuffer_Release(&probe);
-    if (m_limits < 0) {
-        PyErr_SetString(PyExc_ValueError, "limits_matrix: expected a 2-D array");
+    Py_ssize_t m_limits, limits_cols;
+    if (shape2(o[W_LM], &m_limits, &limits_cols)) {
+        PyErr_SetString(PyExc_ValueError, "limits_matrix: expected a 2-D float64 array");
         goto fail;
     }
     const Py_ssize_t shapes[W_COUNT][2] = {
@@ -540,19 +550,11 @@ static PyObject *k_stacked_limits(PyObject *self, PyObject *const *args, Py_ssiz
     PyObject *result = NULL;
     Mat M, lo, up, speed, q, out_lo, out_up;
     double inv_dt, two_braking;
-    Py_buffer probe;
-    if (PyObject_GetBuffer(args[0], &probe, PyBUF_STRIDES | PyBUF_FORMAT) != 0) {
-        PyErr_Clear();
+    Py_ssize_t m, n;
+    if (shape2(args[0], &m, &n)) {
         PyErr_SetString(PyExc_ValueError, "matrix: expected a 2-D float64 array");
         return NULL;
     }
-    if (probe.ndim != 2) {
-        PyBuffer_Release(&probe);
-        PyErr_SetString(PyExc_ValueError, "matrix: expected a 2-D float64 array");
-        return NULL;
-    }
-    Py_ssize_t m = probe.shape[0], n = probe.shape[1];
-    PyBuffer_Release(&probe);
     if (get_array(&v, args[0], "matrix", m, n, 0, &M) ||
         get_array(&v, args[1], "lower", m, -1, 0, &lo) ||
         get_array(&v, args[2], "upper", m, -1, 0, &up) ||
@@ -613,16 +615,9 @@ static int SafetyFilter_init(SafetyFilter *self, PyObject *args, PyObject *kwds)
                           &dt, &step, &lock))
         return -1;
     Views *v = &self->views;
-    Py_buffer probe;
-    if (PyObject_GetBuffer(o[F_C], &probe, PyBUF_STRIDES | PyBUF_FORMAT) != 0) {
-        PyErr_Clear();
-        PyErr_SetString(PyExc_ValueError, "matrix: expected a float64 array");
-        return -1;
-    }
-    Py_ssize_t m = probe.ndim == 2 ? probe.shape[0] : -1;
-    PyBuffer_Release(&probe);
-    if (m < 0) {
-        PyErr_SetString(PyExc_ValueError, "matrix: expected a 2-D array");
+    Py_ssize_t m, matrix_cols;
+    if (shape2(o[F_C], &m, &matrix_cols)) {
+        PyErr_SetString(PyExc_ValueError, "matrix: expected a 2-D float64 array");
         return -1;
     }
     if (get_array(v, o[F_TLO], "true_lower", 17, -1, 0, &self->m[F_TLO]) ||
@@ -1072,20 +1067,13 @@ static PyObject *k_oa_coupling(PyObject *self, PyObject *const *args, Py_ssize_t
     }
     Views v = {.count = 0};
     PyObject *result = NULL;
-    Py_buffer probe;
-    if (PyObject_GetBuffer(args[0 + 2], &probe, PyBUF_STRIDES | PyBUF_FORMAT) != 0) {
-        PyErr_Clear();
+    Py_ssize_t m, obstacle_cols;
+    Mat obstacles;
+    if (shape2(args[2], &m, &obstacle_cols)) {
         PyErr_SetString(PyExc_ValueError, "obstacles: expected a float64 (m, 3) array");
         return NULL;
     }
-    Py_ssize_t m = probe.ndim == 2 ? probe.shape[0] : -1;
-    PyBuffer_Release(&probe);
-    Mat obstacles;
-    if (m < 0 || get_array(&v, args[2], "obstacles", m, 3, 0, &obstacles)) {
-        if (!PyErr_Occurred())
-            PyErr_SetString(PyExc_ValueError, "obstacles: expected a float64 (m, 3) array");
-        goto done;
-    }
+    if (get_array(&v, args[2], "obstacles", m, 3, 0, &obstacles)) goto done;
     Py_buffer *ab = &v.views[v.count];
     if (PyObject_GetBuffer(args[3], ab, PyBUF_STRIDES | PyBUF_FORMAT) != 0) {
         PyErr_Clear();
@@ -1158,14 +1146,8 @@ static void Clearance_dealloc(Clearance *self) {
 }
 
 static Py_ssize_t rows_of(PyObject *obj) {
-    Py_buffer probe;
-    if (PyObject_GetBuffer(obj, &probe, PyBUF_STRIDES | PyBUF_FORMAT) != 0) {
-        PyErr_Clear();
-        return -1;
-    }
-    Py_ssize_t rows = probe.ndim == 2 ? probe.shape[0] : -1;
-    PyBuffer_Release(&probe);
-    return rows;
+    Py_ssize_t rows, cols;
+    return shape2(obj, &rows, &cols) ? -1 : rows;
 }
 
 static int Clearance_init(Clearance *self, PyObject *args, PyObject *kwds) {
@@ -1196,10 +1178,8 @@ static int Clearance_init(Clearance *self, PyObject *args, PyObject *kwds) {
         PyErr_Format(PyExc_ValueError, "rows: at most %d obstacle rows", CL_MAX_PAIRS);
         return -1;
     }
-    Py_buffer probe;
-    if (PyObject_GetBuffer(o[CL_ROWS], &probe, PyBUF_STRIDES | PyBUF_FORMAT) != 0) return -1;
-    Py_ssize_t ncols = probe.shape[1];
-    PyBuffer_Release(&probe);
+    Py_ssize_t cap_rows = 0, ncols = 0;
+    if (shape2(o[CL_ROWS], &cap_rows, &ncols)) return -1; /* (a 2-D buffer: checked above) */
     if (first < 0 || first + ncols > 17 || hand_joint < 1 || hand_joint > CL_MAX_JOINTS) {
         PyErr_SetString(PyExc_ValueError, "Clearance: inconsistent columns or hand joint");
         return -1;
@@ -1317,7 +1297,7 @@ static PyObject *Clearance_fill(Clearance *self, PyObject *const *args, Py_ssize
         long order = 0;
         const Mat parcel = mm_[CL_PARCEL];
         const int has_parcel = V(parcel, 0) != 0.0;
-        double hand_R[9], hand_t[3], box_R[9], box_c[3], centre[3];
+        double hand_R[9], hand_t[3], box_R[9] = {0.0}, box_c[3] = {0.0}, centre[3] = {0.0};
         for (int i = 0; i < 3; i++) {
             for (int j = 0; j < 3; j++) hand_R[3 * i + j] = AT(H, i, j);
             hand_t[i] = AT(H, i, 3);
@@ -1486,33 +1466,32 @@ static PyTypeObject ClearanceType = {
 };
 
 /* ---- input check ------------------------------------------------------------------------ */
+/* 1 when obj is a float64 buffer of shape (n,) with finite entries, else 0 (no error). */
+static int finite_vector_buffer(PyObject *obj, Py_ssize_t n) {
+    Py_buffer b;
+    if (PyObject_GetBuffer(obj, &b, PyBUF_STRIDES | PyBUF_FORMAT) != 0) {
+        PyErr_Clear();
+        return 0;
+    }
+    int ok = b.ndim == 1 && b.shape[0] == n && b.itemsize == 8 && b.format != NULL &&
+             strcmp(b.format, "d") == 0 && b.strides[0] % 8 == 0;
+    if (ok) {
+        const double *p = (const double *)b.buf;
+        const Py_ssize_t st = b.strides[0] / 8;
+        for (Py_ssize_t i = 0; i < n && ok; i++) ok = isfinite(p[i * st]);
+    }
+    PyBuffer_Release(&b);
+    return ok;
+}
+
 static PyObject *k_finite_joint_vectors(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
-    /* finite_joint_vectors(q, dq) -> True when both are float64 numpy-like arrays of shape
-     * (17,) with finite entries; False otherwise (the caller then names the problem). */
+    /* finite_joint_vectors(q, dq) -> True when both are float64 arrays of shape (17,) with
+     * finite entries; False otherwise (the caller then names the problem). */
     if (nargs != 2) {
         PyErr_SetString(PyExc_TypeError, "finite_joint_vectors: expected 2 arguments");
         return NULL;
     }
-    int ok = 1;
-    for (int k = 0; k < 2 && ok; k++) {
-        Py_buffer b;
-        if (PyObject_GetBuffer(args[k], &b, PyBUF_STRIDES | PyBUF_FORMAT) != 0) {
-            PyErr_Clear();
-            Py_RETURN_FALSE;
-        }
-        if (b.ndim != 1 || b.shape[0] != 17 || b.itemsize != 8 || b.format == NULL ||
-            strcmp(b.format, "d") != 0 || b.strides[0] % 8) {
-            ok = 0;
-        } else {
-            const double *p = (const double *)b.buf;
-            const Py_ssize_t s = b.strides[0] / 8;
-            for (int i = 0; i < 17; i++)
-                if (!isfinite(p[i * s])) ok = 0;
-        }
-        PyBuffer_Release(&b);
-    }
-    if (ok) Py_RETURN_TRUE;
-    Py_RETURN_FALSE;
+    return PyBool_FromLong(finite_vector_buffer(args[0], 17) && finite_vector_buffer(args[1], 17));
 }
 
 static PyObject *k_finite_vector(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
@@ -1524,21 +1503,7 @@ static PyObject *k_finite_vector(PyObject *self, PyObject *const *args, Py_ssize
     }
     long n;
     if (get_int(args[1], "n", &n)) return NULL;
-    Py_buffer b;
-    if (PyObject_GetBuffer(args[0], &b, PyBUF_STRIDES | PyBUF_FORMAT) != 0) {
-        PyErr_Clear();
-        Py_RETURN_FALSE;
-    }
-    int ok = b.ndim == 1 && b.shape[0] == n && b.itemsize == 8 && b.format != NULL &&
-             strcmp(b.format, "d") == 0 && b.strides[0] % 8 == 0;
-    if (ok) {
-        const double *p = (const double *)b.buf;
-        const Py_ssize_t st = b.strides[0] / 8;
-        for (long i = 0; i < n && ok; i++) ok = isfinite(p[i * st]);
-    }
-    PyBuffer_Release(&b);
-    if (ok) Py_RETURN_TRUE;
-    Py_RETURN_FALSE;
+    return PyBool_FromLong(finite_vector_buffer(args[0], n));
 }
 
 static PyMethodDef methods[] = {

@@ -151,6 +151,21 @@ def _check_array(name: str, value, shape: tuple[int, ...], labels: Sequence[str]
     return array
 
 
+def _finite_twist(value, size: int, kernels) -> np.ndarray | None:
+    """A skill's output as a finite float64 ``(size,)`` array, or ``None`` (NaN/inf, wrong
+    shape or type: the skill is dropped this tick). ``kernels``: the fast check in C."""
+    if kernels is not None and kernels.finite_vector(value, size):
+        return value
+    if (type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (size,)
+            and math.isfinite(value @ value)):
+        return value
+    try:
+        array = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        return None
+    return array if array.shape == (size,) and np.all(np.isfinite(array)) else None
+
+
 #: Sensor key of the obstacles the QP keeps the robot clear of: an (m, 4) array, each row
 #: ``[x, y, z, radius]`` (m, root_link) of a sphere (bound a box by its circumscribed
 #: sphere); an all-NaN row is an empty slot; an absent key or ``None``: no obstacle.
@@ -467,15 +482,10 @@ class DualArmController:
                 self._previous_poses[index] = None
                 continue
             motion = skill.object_motion(t, sensors)
-            velocity = motion.velocity
-            if kernels is not None and kernels.finite_vector(velocity, 6):
-                pass  # the fast check: a finite float64 (6,) array
-            elif (type(velocity) is not np.ndarray or velocity.shape != (6,)
-                    or not math.isfinite(velocity @ velocity)):
-                velocity = np.asarray(velocity, dtype=float)
-                if velocity.shape != (6,) or not np.all(np.isfinite(velocity)):
-                    ok = False
-                    continue
+            velocity = _finite_twist(motion.velocity, 6, kernels)
+            if velocity is None:
+                ok = False
+                continue
             velocities.append(velocity)
             weights.append(weight)
             if motion.position is not None and motion.rotation is not None:
@@ -518,13 +528,10 @@ class DualArmController:
                 if axis is None:
                     axis = np.array(axis_list)
                 skill.grasp_axis = axis
-            velocity = skill.hand_velocities(t, sensors)
-            if (type(velocity) is not np.ndarray or velocity.dtype != np.float64
-                    or velocity.shape != (12,) or not math.isfinite(velocity @ velocity)):
-                velocity = np.asarray(velocity, dtype=float)
-                if velocity.shape != (12,) or not np.all(np.isfinite(velocity)):
-                    ok = False
-                    continue
+            velocity = _finite_twist(skill.hand_velocities(t, sensors), 12, None)
+            if velocity is None:
+                ok = False
+                continue
             v = velocity.tolist()
             if project:
                 # The closed chain only lets the hands move along the grasp axis.
@@ -592,15 +599,10 @@ class DualArmController:
                 if self._axis_cache[0] is not R_o:
                     self._axis_cache = (R_o, R_o @ self._axis_object)
                 skill.grasp_axis = self._axis_cache[1]
-            velocity = skill.hand_velocities(t, sensors)
-            if kernels.finite_vector(velocity, 12):
-                pass  # the fast check: a finite float64 (12,) array
-            elif (type(velocity) is not np.ndarray or velocity.dtype != np.float64
-                    or velocity.shape != (12,) or not math.isfinite(velocity @ velocity)):
-                velocity = np.asarray(velocity, dtype=float)
-                if velocity.shape != (12,) or not np.all(np.isfinite(velocity)):
-                    ok = False
-                    continue
+            velocity = _finite_twist(skill.hand_velocities(t, sensors), 12, kernels)
+            if velocity is None:
+                ok = False
+                continue
             if total is None:
                 total = velocity if weight == 1.0 else weight * velocity
             else:
