@@ -334,6 +334,8 @@ def main() -> None:
     print(f"\n1. Full control tick (DualArmController.step), {args.ticks} ticks, µs")
     print(f"{'configuration':42s} {'17 DoF med':>10s} {'p99':>8s} {'14 DoF med':>10s} {'p99':>8s}")
     q_grasp = {False: grasp_configuration(grasp, False), True: grasp_configuration(grasp, True)}
+    # Warm-up (untimed): the first configuration timed cold read up to 2x slow here.
+    time_full_ticks(grasp, q_grasp[False], ControllerConfig(), args.ticks)
     configurations = [("pinocchio + daqp (direct)", dict(solver="daqp", direct=True)),
                       ("pinocchio + daqp (direct), pure Python", dict(solver="daqp", direct=True,
                                                                       kernels="python"))]
