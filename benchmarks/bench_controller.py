@@ -89,25 +89,37 @@ def learned_skills(ticks: int, library_dir: str, obstacle=None):
     return [(transport, 1.0), (grasp, 1.0)]
 
 
-def palm_force(library_dir: str, t: float) -> float:
-    """A sensed palm force around the learned F_d (N): the squeeze moves the hands back and
-    forth along the grasp axis without drifting."""
+#: An obstacle sphere beside the right forearm [x, y, z, radius] (m, root_link), within the
+#: QP's influence distance of the arm: the clearance rows are in use.
+FOREARM_OBSTACLE = np.array([[-0.22, 0.26, 0.10, 0.03]])
+
+
+def palm_forces(library_dir: str, ticks: int) -> list[float]:
+    """Sensed palm forces (N) for ``ticks`` ticks around the learned F_d: the squeeze moves
+    the hands back and forth along the grasp axis without drifting (1 s period)."""
     from qpdual.skills.library import SkillLibrary
 
     F_d = SkillLibrary(library_dir).load("hold").F_d
-    return F_d + 0.5 * math.sin(2.0 * math.pi * t)
+    return [F_d + 0.5 * math.sin(2.0 * math.pi * k * DT) for k in range(ticks)]
+
+
+def learned_controller(grasp, config, ticks, library_dir, qp_obstacle: bool):
+    """A controller on :func:`learned_skills` holding the parcel, and its sensors (the grasp
+    force, set per tick, and with ``qp_obstacle`` :data:`FOREARM_OBSTACLE`)."""
+    skills = learned_skills(ticks, library_dir)
+    controller = DualArmController(grasp=grasp, skills=skills, config=config)
+    controller.set_parcel((0.2, 0.24, 0.2))
+    sensors = {"grasp_force": 0.0}
+    if qp_obstacle:
+        sensors["obstacles"] = FOREARM_OBSTACLE
+    return controller, skills, sensors
 
 
 def time_learned_ticks(grasp, q0, config, ticks, library_dir, qp_obstacle: bool):
     """Full ticks driven by the learned skills; sensors: the grasp force and, with
     ``qp_obstacle``, an obstacle sphere beside the right forearm for the QP's clearance rows."""
-    controller = DualArmController(grasp=grasp, skills=learned_skills(ticks, library_dir),
-                                   config=config)
-    controller.set_parcel((0.2, 0.24, 0.2))
-    sensors = {"grasp_force": 0.0}
-    if qp_obstacle:
-        sensors["obstacles"] = np.array([[-0.22, 0.26, 0.10, 0.03]])
-    forces = [palm_force(library_dir, k * DT) for k in range(ticks)]
+    controller, _, sensors = learned_controller(grasp, config, ticks, library_dir, qp_obstacle)
+    forces = palm_forces(library_dir, ticks)
     q, dq = q0.copy(), np.zeros(17)
     samples = []
     rows = 0
@@ -274,12 +286,10 @@ def memory_check(grasp, q0, ticks, trace: bool = True, library_dir: str | None =
     import tempfile
 
     with tempfile.TemporaryDirectory() as folder:
-        skills = learned_skills(5000, library_dir or folder)
+        controller, skills, sensors = learned_controller(grasp, ControllerConfig(), 5000,
+                                                         library_dir or folder, True)
         transport = skills[0][0]
-        controller = DualArmController(grasp=grasp, skills=skills)
-        controller.set_parcel((0.2, 0.24, 0.2))
-        sensors = {"grasp_force": 0.0, "obstacles": np.array([[-0.22, 0.26, 0.10, 0.03]])}
-        forces = [palm_force(library_dir or folder, k * DT) for k in range(1000)]  # 1 s period
+        forces = palm_forces(library_dir or folder, 1000)  # one period
         codes = np.zeros(len(StatusCode), dtype=np.int64)
         out, back = CENTER + np.array([0.0, 0.1, 0.03]), CENTER
         q, dq = q0.copy(), np.zeros(17)

@@ -609,14 +609,16 @@ class DualArmController:
                 total = total + weight * velocity
         kernels.references(
             self._grasp_data, self._object_position, R_o,
-            velocities[0] if len(velocities) == 1 and weights[0] == 1.0  # read only
-            else self._merge_object(velocities, weights),
+            self._merge_object(velocities, weights),
             self._zero_twist if total is None else total, self.references.data,
             self.config.closed_chain != "off", 0.0 if first or total is None else dt)
         return ok
 
     def _merge_object(self, velocities: list, weights: list) -> np.ndarray:
-        r""":math:`\sum_j w_j \dot x_{o_j}` (the absolute half of eq:merge) into a buffer."""
+        r""":math:`\sum_j w_j \dot x_{o_j}` (the absolute half of eq:merge), for the kernel
+        to read: the one skill's own twist when its weight is 1, else a buffer."""
+        if len(velocities) == 1 and weights[0] == 1.0:
+            return velocities[0]
         if not velocities:
             self._object_twist[:] = 0.0
             return self._object_twist

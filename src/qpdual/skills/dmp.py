@@ -213,8 +213,8 @@ class DMPParameters:
 class RBFForcing:
     """The forcing term ``eq:dmp_rbf`` shared by the position and quaternion DMPs.
 
-    Needs ``alpha_k``, ``centres``, ``widths``, ``weights`` (N, n) and ``_table`` (``None``
-    until the first step after a fit).
+    Needs ``alpha``, ``beta``, ``alpha_k``, ``centres``, ``widths``, ``weights`` (N, n),
+    ``_tau``, ``_table`` (``None`` until the first step after a fit) and ``_step(dt, ...)``.
     """
 
     alpha_k: float
@@ -234,6 +234,17 @@ class RBFForcing:
             s = np.arange(int(TABLE_S_MAX * TABLE_STEPS_PER_UNIT) + 2) / TABLE_STEPS_PER_UNIT
             self._table = self.forcing(s).reshape(-1).tolist()
         return self._table
+
+    def _substepped(self, dt: float, *args: Any):
+        """``self._step(h, *args)`` over one tick of ``dt`` [s], split into the equal
+        sub-steps :func:`stable_substeps` asks for (one for the usual gains); returns the
+        last sub-step's result."""
+        substeps = stable_substeps(self.alpha, self.beta, dt, self._tau)
+        if substeps > 1:
+            dt /= substeps
+            for _ in range(substeps - 1):
+                self._step(dt, *args)
+        return self._step(dt, *args)
 
 
 class DMP(RBFForcing):
@@ -478,13 +489,7 @@ class DMP(RBFForcing):
         A tick too long for the gains is split into equal sub-steps
         (:func:`stable_substeps`), so a stiff DMP stays stable at any control rate.
         """
-        substeps = stable_substeps(self.alpha, self.beta, dt, self._tau)
-        if substeps > 1:
-            h = dt / substeps
-            for _ in range(substeps - 1):
-                self._step(h, coupling_acc, coupling)
-            dt = h
-        return self._step(dt, coupling_acc, coupling)
+        return self._substepped(dt, coupling_acc, coupling)
 
     def _step(
         self,

@@ -40,7 +40,6 @@ from qpdual.skills.dmp import (
     canonical_phase,
     fit_weights,
     rbf_design,
-    stable_substeps,
 )
 
 # ----------------------------------------------------------------------------- quaternion algebra (vectorised)
@@ -275,13 +274,7 @@ class QuaternionDMP(RBFForcing):  # forcing term [rad], 3 columns
 
         A tick too long for the gains is split into equal sub-steps
         (:func:`qpdual.skills.dmp.stable_substeps`)."""
-        substeps = stable_substeps(self.alpha, self.beta, dt, self._tau)
-        if substeps > 1:
-            h = dt / substeps
-            for _ in range(substeps - 1):
-                self._step(h, coupling_acc)
-            dt = h
-        return self._step(dt, coupling_acc)
+        return self._substepped(dt, coupling_acc)
 
     def _step(
         self, dt: float, coupling_acc: Sequence[float] | np.ndarray | None
