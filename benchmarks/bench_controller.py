@@ -1,6 +1,6 @@
 """Benchmark of the qpdual controller against pink and mink (and bare PlaCo).
 
-Run:  python benchmarks/bench_controller.py [--ticks 2000] [--memory-ticks 100000] [--json out.json]
+Run:  python benchmarks/bench_controller.py [--ticks 2000] [--repeats 5] [--memory-ticks 100000] [--json out.json]
       python benchmarks/bench_controller.py --memory-only --memory-ticks 1000000   (RSS over 10^6 ticks)
 
 Tables (median / p99 in microseconds, same run, same machine):
@@ -40,6 +40,12 @@ from qpdual.robot import icub
 CENTER = np.array([-0.28, 0.0, 0.08])
 WIDTH = 0.24
 DT = 1e-3
+
+
+def median_of_runs(runs: list[tuple[float, float]]) -> tuple[float, float]:
+    """The median over repeated runs of each run's (median, p99): a burst of the shared
+    machine then moves one run, not the row."""
+    return float(np.median([r[0] for r in runs])), float(np.median([r[1] for r in runs]))
 
 
 def stats(samples: list[float]) -> tuple[float, float]:
@@ -320,10 +326,13 @@ def main() -> None:
     parser.add_argument("--ticks", type=int, default=2000)
     parser.add_argument("--memory-ticks", type=int, default=100_000)
     parser.add_argument("--json", default=None)
+    parser.add_argument("--repeats", type=int, default=5,
+                        help="repeats of each timing (median of the repeats' medians)")
     parser.add_argument("--memory-only", action="store_true",
                         help="only the memory check, RSS only (no tracemalloc): e.g. --memory-ticks 1000000")
     args = parser.parse_args()
     grasp = Grasp.palms_facing(CENTER, WIDTH)
+    args.repeats = max(1, args.repeats)
     results: dict = {"settings": SOLVER_SETTINGS}
     if args.memory_only:
         print(f"Memory over {args.memory_ticks} ticks (RSS only)")
@@ -337,15 +346,21 @@ def main() -> None:
     print("C kernels (qpdual._kernels):",
           "compiled, used by every row but 'pure Python'" if kernels.AVAILABLE
           else f"NOT available ({kernels.UNAVAILABLE_REASON}): every row is pure Python")
+    print(f"Every timing: the median over {args.repeats} runs of each run's median and p99 "
+          "(OSQP, Clarabel, PIQP full ticks: one run)")
     print("Solver settings (qpdual.control.qp.SOLVER_SETTINGS):")
     for name, settings in SOLVER_SETTINGS.items():
         print(f"  {name:9s} {settings}")
 
-    print(f"\n1. Full control tick (DualArmController.step), {args.ticks} ticks, µs")
+    print(f"\n1. Full control tick (DualArmController.step), {args.ticks} ticks, median of "
+          f"{args.repeats} repeats (OSQP, Clarabel, PIQP: 1), µs")
     print(f"{'configuration':42s} {'17 DoF med':>10s} {'p99':>8s} {'14 DoF med':>10s} {'p99':>8s}")
     q_grasp = {False: grasp_configuration(grasp, False), True: grasp_configuration(grasp, True)}
-    # Warm-up (untimed): the first configuration timed cold read up to 2x slow here.
-    time_full_ticks(grasp, q_grasp[False], ControllerConfig(), args.ticks)
+    # Warm-up (untimed), 1 s of ticks: for the first ~0.5 s of ticking a fresh process ran
+    # the fast configurations at about half speed here (measured: 63 against 35 us).
+    start = time.perf_counter()
+    while time.perf_counter() - start < 1.0:
+        time_full_ticks(grasp, q_grasp[False], ControllerConfig(), args.ticks)
     configurations = [("pinocchio + daqp (direct)", dict(solver="daqp", direct=True)),
                       ("pinocchio + daqp (direct), pure Python", dict(solver="daqp", direct=True,
                                                                       kernels="python"))]
@@ -357,7 +372,10 @@ def main() -> None:
         row = []
         for lock in (False, True):
             ticks = args.ticks if options.get("solver") not in ("osqp", "clarabel", "piqp") else args.ticks // 4
-            row.append(time_full_ticks(grasp, q_grasp[lock], ControllerConfig(lock_torso=lock, **options), ticks))
+            slow = options.get("solver") in ("osqp", "clarabel", "piqp")
+            config = ControllerConfig(lock_torso=lock, **options)
+            row.append(median_of_runs([time_full_ticks(grasp, q_grasp[lock], config, ticks)
+                                       for _ in range(1 if slow else args.repeats)]))
         results["full_tick"][label] = row
         print(f"{label:42s} {row[0][0]:10.1f} {row[0][1]:8.1f} {row[1][0]:10.1f} {row[1][1]:8.1f}")
 
@@ -372,9 +390,11 @@ def main() -> None:
                                    ("learned skills + obstacle rows in the QP", True)):
             row, used, codes = [], 0, set()
             for lock in (False, True):
-                timing, rows, seen = time_learned_ticks(grasp, q_grasp[lock],
-                                                        ControllerConfig(lock_torso=lock),
-                                                        args.ticks, library_dir, qp_obstacle)
+                runs = [time_learned_ticks(grasp, q_grasp[lock], ControllerConfig(lock_torso=lock),
+                                           args.ticks, library_dir, qp_obstacle)
+                        for _ in range(args.repeats)]
+                timing = median_of_runs([run[0] for run in runs])
+                rows, seen = max(run[1] for run in runs), set().union(*(run[2] for run in runs))
                 row.append(timing)
                 used, codes = max(used, rows), codes | seen
             results["learned_tick"][label] = row
@@ -385,10 +405,14 @@ def main() -> None:
     print("\n2. IK step on the identical task set (2 frame tasks, relative frame task, posture,"
           " position + velocity limits; DAQP), µs")
     print(f"{'library':20s} {'17 DoF med':>10s} {'p99':>8s} {'ratio':>6s} {'14 DoF med':>10s} {'p99':>8s} {'ratio':>6s}")
-    ik = {"qpdual (pinocchio+daqp)": [qpdual_ik_step(grasp, q_grasp[l], args.ticks, l) for l in (False, True)]}
+    def repeat(measure, *call):
+        return median_of_runs([measure(*call) for _ in range(args.repeats)])
+
+    ik = {"qpdual (pinocchio+daqp)": [repeat(qpdual_ik_step, grasp, q_grasp[l], args.ticks, l)
+                                      for l in (False, True)]}
     for name, function in (("pink", pink_ik_step), ("mink", mink_ik_step)):
         try:
-            ik[name] = [function(q_grasp[l], args.ticks, l) for l in (False, True)]
+            ik[name] = [repeat(function, q_grasp[l], args.ticks, l) for l in (False, True)]
         except ImportError as error:
             print(f"  {name}: not installed ({error}); pip install qpdual[bench]")
     base = ik["qpdual (pinocchio+daqp)"]
@@ -399,8 +423,10 @@ def main() -> None:
 
     print("\n3. PlaCo backend IK step vs bare PlaCo (same tasks), µs")
     placo_rows = {
-        "qpdual placo backend": [qpdual_ik_step(grasp, q_grasp[l], args.ticks, l, backend="placo") for l in (False, True)],
-        "bare placo": [bare_placo_ik_step(grasp, q_grasp[l], args.ticks, l) for l in (False, True)],
+        "qpdual placo backend": [repeat(qpdual_ik_step, grasp, q_grasp[l], args.ticks, l, "placo")
+                                 for l in (False, True)],
+        "bare placo": [repeat(bare_placo_ik_step, grasp, q_grasp[l], args.ticks, l)
+                       for l in (False, True)],
     }
     bare = placo_rows["bare placo"]
     for name, row in placo_rows.items():

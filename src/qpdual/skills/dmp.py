@@ -235,10 +235,19 @@ class RBFForcing:
             self._table = self.forcing(s).reshape(-1).tolist()
         return self._table
 
+    #: (tau, alpha, beta, the longest tick one step integrates stably) of the last tick.
+    _stable_dt: tuple[float, float, float, float] = (math.nan, math.nan, math.nan, 0.0)
+
     def _substepped(self, dt: float, *args: Any):
         """``self._step(h, *args)`` over one tick of ``dt`` [s], split into the equal
         sub-steps :func:`stable_substeps` asks for (one for the usual gains); returns the
-        last sub-step's result."""
+        last sub-step's result. The one-step bound is kept until tau or the gains change."""
+        bound = self._stable_dt
+        if bound[0] != self._tau or bound[1] != self.alpha or bound[2] != self.beta:
+            bound = self._stable_dt = (self._tau, self.alpha, self.beta, self._tau / max(
+                self.alpha, math.sqrt(self.alpha * self.beta)))
+        if dt <= bound[3]:
+            return self._step(dt, *args)
         substeps = stable_substeps(self.alpha, self.beta, dt, self._tau)
         if substeps > 1:
             dt /= substeps
