@@ -55,6 +55,7 @@ from qpdual.evaluation.log import RunLog, RunMetadata
 from qpdual.robot import icub
 from qpdual.dual_arm.reachability import converge, grasp_for
 from qpdual.sim.placement import GRASP_OFFSET_X
+from qpdual.sim.outcome import RunRefused, SafeStop
 from qpdual.sim.scene import Scene
 from qpdual.sim.sensing import ClearanceMonitor, FaultyForceSensor, ForceFault, PalmContactForce, SlipMonitor
 from qpdual.sim.tasks import Task
@@ -73,8 +74,11 @@ DROP_DISTANCE = 0.03
 Progress = Callable[[str, float, float], None]
 
 
-class UnreachableStart(ValueError):
+class UnreachableStart(RunRefused):
     """The parcel's start is outside the two-hand grasp's reachable workspace."""
+
+    def __init__(self, source: str, message: str) -> None:
+        super().__init__(source, "parcel.start", "unreachable_start", message)
 
 
 @dataclass
@@ -155,7 +159,7 @@ class ClosedLoop:
                                                    lock_torso=config.lock_torso, ticks=400, config=config)
         if position_error > 1e-3:
             raise UnreachableStart(
-                f"{task.source}: field 'parcel.start': the pre-grasp of a parcel at {tuple(centre)} is out of the "
+                task.source, f"the pre-grasp of a parcel at ({centre[0]:.3f}, {centre[1]:.3f}, {centre[2]:.3f}) m is out of the "
                 f"iCub's reach (hands {1e3 * position_error:.1f} mm short); see 'qpdual reachability'")
         scene.reset(self.q_start)
 
