@@ -83,12 +83,14 @@ def test_process_campaign_stops_the_infeasible_scene_and_matches_a_serial_rerun(
     feasible, infeasible = result.rows
     assert feasible["feasible"] and not infeasible["feasible"]
     assert feasible["success"] and not feasible["error"]
-    # the infeasible scene is stopped safely and reported, never a crash
-    assert infeasible["safe_stop"] == "unreachable" and infeasible["handled"] and not infeasible["error"]
+    # the infeasible scene is refused before the start (its goal is out of reach) and
+    # reported, never a crash
+    assert infeasible["safe_stop"] == "unreachable_goal" and infeasible["safe_stop_phase"] == "setup"
+    assert infeasible["handled"] and not infeasible["error"]
     s = result.summary
     assert s["feasible"]["scenes"] == 1 and s["infeasible"]["stopped_safely"] == 1
     assert s["crashes"] == 0 and s["nan_commands"] == 0 and s["drops"] == 0
-    assert s["tick_time"]["ticks"] == 2 * 601
+    assert s["tick_time"]["ticks"] == 601  # the refused scene never ticked
     # files
     rows = list(csv.DictReader((tmp_path / "campaign" / "scenes.csv").open()))
     assert [int(r["seed"]) for r in rows] == seeds

@@ -230,12 +230,14 @@ def test_obstacle_sitting_on_the_goal_stops_the_robot_safely_before_the_goal(lib
 
 # ---------------------------------------------------------------------------- reach and limits
 def test_goal_out_of_reach_stops_at_the_limit_and_reports_unreachable(library):
-    """A goal 0.30 m to the right (the two-hand workspace ends at ~0.12 m): the hands fall
-    behind their references, the controller reports TRACKING_DEGRADED, and after 0.3 s the
-    closed loop stops safely with ``unreachable``; the parcel stays held."""
+    """A goal 0.30 m to the right (the two-hand workspace ends at ~0.12 m), with the check
+    before the run turned off (it refuses this task: tests/robustness/test_outcomes.py), so
+    that the runtime safety net is what is tested: the hands fall behind their references,
+    the controller reports TRACKING_DEGRADED, and after 0.3 s the closed loop stops safely
+    with ``unreachable``; the parcel stays held."""
     base = load_task("pick_and_place")
     task = dataclasses.replace(base, goal=Pose((-0.28, 0.30, -0.03)))
-    _, result, metrics, _ = run(library, task)
+    _, result, metrics, _ = run(library, task, check_targets=False)
     log = result.log
     stop = log.metadata.extra["safe_stop"]
     assert stop is not None and stop["reason"] == "unreachable"
@@ -250,10 +252,11 @@ def test_goal_out_of_reach_stops_at_the_limit_and_reports_unreachable(library):
 def test_raise_far_above_the_workspace_saturates_joints_with_commands_inside_the_limits(library):
     """Raising the parcel to z = 0.45 m drives joints to their limits (measured: both
     wrist yaws): every commanded position stays inside the limits (checked each tick), no NaN,
-    and the run stops safely with ``unreachable``."""
+    and the run stops safely with ``unreachable`` (the check before the run, which refuses
+    this goal, turned off)."""
     base = load_task("pick_and_raise")
     task = dataclasses.replace(base, goal=Pose((-0.26, 0.0, 0.45)))
-    _, result, metrics, monitor = run(library, task)
+    _, result, metrics, monitor = run(library, task, check_targets=False)
     log = result.log
     stop = log.metadata.extra["safe_stop"]
     assert stop is not None and stop["reason"] == "unreachable"

@@ -231,6 +231,15 @@ def _check_sensors(sensors: Mapping[str, Any] | None) -> Mapping[str, Any]:
     return sensors
 
 
+def _failure_culprits(error: QPError) -> tuple[str, ...]:
+    """Culprits of a safe stop: ``("solver",)`` when the solver gave up (iteration limit,
+    numerical failure), ``("infeasible", *constraints)`` when the QP had no solution even
+    with the closed chain softened."""
+    if isinstance(error, InfeasibleQPError):
+        return ("infeasible", *error.constraints)
+    return ("solver",)
+
+
 class DualArmController:
     """Merged primitive skills (eq:merge) executed by one QP per tick.
 
@@ -441,7 +450,7 @@ class DualArmController:
                 culprits = error.constraints or ("closed_chain",)
             except QPError as second:
                 velocity, code = None, StatusCode.SAFE_STOP
-                message, culprits = f"safe stop: {second}", ("qp",)
+                message, culprits = f"safe stop: {second}", _failure_culprits(second)
         except QPError as error:
             try:
                 velocity = self.backend.solve(q, self.references, closed_chain_mode="soft",
@@ -450,7 +459,7 @@ class DualArmController:
                 message, culprits = f"solver failed, closed chain softened: {error}", ("solver",)
             except QPError as second:
                 velocity, code = None, StatusCode.SAFE_STOP
-                message, culprits = f"safe stop: {second}", ("solver",)
+                message, culprits = f"safe stop: {second}", _failure_culprits(second)
 
         command, limited = self._safety_filter(q, dq, velocity)
         if limited and code == StatusCode.OK:

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from qpdual.control.config import ControllerConfig
-from qpdual.control.controller import PALMS_FACING_ROTATION, DualArmController, Grasp
+from qpdual.control.controller import PALMS_FACING_ROTATION, ControlStatus, DualArmController, Grasp
 from qpdual.robot import icub
 
 #: The palms-facing, thumbs-up rotation of both hands in root_link (FACTS.md).
@@ -61,9 +61,21 @@ class ReachabilityMap:
     orientation_error: np.ndarray
 
 
-def converge(grasp: Grasp, q0: np.ndarray, *, lock_torso: bool, ticks: int, dt: float = 0.01,
-             config: ControllerConfig | None = None) -> tuple[np.ndarray, float, float]:
-    """Run the controller kinematically toward ``grasp``; return (q, position, angle error).
+@dataclass(frozen=True)
+class Convergence:
+    """Where :func:`converge_to` ended: the posture ``q``, the worst hand's position (m) and
+    angle (rad) error, and the worst controller status met on the way (a solver that
+    failed is not an unreachable pose)."""
+
+    q: np.ndarray
+    position_error: float
+    angle_error: float
+    worst_status: ControlStatus
+
+
+def converge_to(grasp: Grasp, q0: np.ndarray, *, lock_torso: bool, ticks: int, dt: float = 0.01,
+                config: ControllerConfig | None = None) -> Convergence:
+    """Run the controller kinematically toward ``grasp`` for ``ticks`` ticks.
 
     ``config`` (default: the defaults at ``dt``, ``lock_torso``) sets the limits, margins and
     gains, so the posture found respects exactly what the controller will enforce."""
@@ -71,15 +83,26 @@ def converge(grasp: Grasp, q0: np.ndarray, *, lock_torso: bool, ticks: int, dt: 
     dt = config.dt
     controller = DualArmController(grasp=grasp, config=config)
     q, dq = q0.copy(), np.zeros_like(q0)
-    status = None
+    worst = None
     for k in range(ticks):
         command, status = controller.step(q, dq, {}, k * dt)
+        if worst is None or status.code > worst.code:
+            worst = status
         q[:] = command.position
         dq[:] = command.velocity
     command, status = controller.step(q, np.zeros_like(q), {}, ticks * dt)
+    if worst is None or status.code > worst.code:
+        worst = status
     position = max(status.left_position_error, status.right_position_error)
     angle = max(status.left_orientation_error, status.right_orientation_error)
-    return q, position, angle
+    return Convergence(q, position, angle, worst)
+
+
+def converge(grasp: Grasp, q0: np.ndarray, *, lock_torso: bool, ticks: int, dt: float = 0.01,
+             config: ControllerConfig | None = None) -> tuple[np.ndarray, float, float]:
+    """:func:`converge_to` as ``(q, position error, angle error)``."""
+    result = converge_to(grasp, q0, lock_torso=lock_torso, ticks=ticks, dt=dt, config=config)
+    return result.q, result.position_error, result.angle_error
 
 
 def reachability_map(width: float, x: float, ys, zs, *, lock_torso: bool = False, ticks: int = 300,

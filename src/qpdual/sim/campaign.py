@@ -228,6 +228,7 @@ def run_scene(config: CampaignConfig, index: int, seed: int) -> dict[str, Any]:
     """
     from qpdual.evaluation import compute_metrics
     from qpdual.sim.closed_loop import ClosedLoop, RunOptions
+    from qpdual.sim.outcome import RunRefused
     from qpdual.sim.runner import load_skills
     from qpdual.skills.library import SkillLibrary
 
@@ -251,16 +252,10 @@ def run_scene(config: CampaignConfig, index: int, seed: int) -> dict[str, Any]:
         result = loop.run()
         log = result.log
         metrics = compute_metrics(log)
-    except ValueError as exc:
-        if type(exc).__name__ != "UnreachableStart":
-            raise_crash = exc
-        else:  # the closed loop refused the scene before moving: reported, not a crash
-            row.update(error="", success=False, handled=not scene.feasible, safe_stop="unreachable_start",
-                       safe_stop_phase="setup", safe_stop_t=0.0, refused=str(exc)[:300],
-                       wall_s=time.perf_counter() - start, nan_command=False, tick_times=[])
-            return row
-        row.update(error=f"{type(raise_crash).__name__}: {raise_crash}"[:300], success=False, handled=False,
-                   wall_s=time.perf_counter() - start, nan_command=nan_ticks[0] > 0, tick_times=[])
+    except RunRefused as exc:  # the closed loop refused the scene before moving: reported, not a crash
+        row.update(error="", success=False, handled=not scene.feasible, safe_stop=exc.reason,
+                   safe_stop_phase="setup", safe_stop_t=0.0, refused=str(exc)[:300],
+                   wall_s=time.perf_counter() - start, nan_command=False, tick_times=[])
         return row
     except Exception as exc:  # noqa: BLE001 - reported per scene as a crash
         row.update(error=f"{type(exc).__name__}: {exc}"[:300], success=False, handled=False,
@@ -273,7 +268,7 @@ def run_scene(config: CampaignConfig, index: int, seed: int) -> dict[str, Any]:
     clearance = value("min_clearance")
     band = value("force_in_band_fraction")
     ticks = np.asarray(log.tick_time, dtype=float)
-    stop_phase = task.phase_at(stop["t"]).name if stop else ""
+    stop_phase = (stop.get("phase") or task.phase_at(stop["t"]).name) if stop else ""
     # a stop after the parcel was set down (release/retreat) does not undo the placement;
     # it is still counted under the safe stops
     success = bool(metrics.success and not nan_command and (stop is None or stop_phase in ("release", "retreat")))

@@ -53,7 +53,7 @@ from qpdual.dual_arm.rollout import (
 )
 from qpdual.evaluation.log import RunLog, RunMetadata
 from qpdual.robot import icub
-from qpdual.dual_arm.reachability import converge, grasp_for
+from qpdual.dual_arm.reachability import Convergence, converge_to, grasp_for
 from qpdual.sim.placement import GRASP_OFFSET_X
 from qpdual.sim.outcome import RunRefused, SafeStop
 from qpdual.sim.scene import Scene
@@ -70,6 +70,9 @@ RETREAT_DISPLACEMENT = (0.02, 0.0, 0.02)
 PLACE_HEIGHT = 0.005
 #: The parcel counts as dropped when it is this far (m) below the hands' midpoint track.
 DROP_DISTANCE = 0.03
+#: A phase target (goal, retreat) whose grasp the hands cannot reach within this (m) before
+#: the run is out of reach: the run is refused (half the goal tolerance of the metrics).
+TARGET_TOLERANCE = 0.005
 
 Progress = Callable[[str, float, float], None]
 
@@ -106,6 +109,13 @@ class RunOptions:
     stop_on_slip: float = 0.01
     #: Safe stop when a hand stays out of reach of its reference this long (s).
     stop_on_unreachable: float = 0.3
+    #: Check before the run that the goal and the retreat are within reach (refuse the task
+    #: if not). Off: the run starts anyway and the runtime stops (``unreachable``) catch it.
+    check_targets: bool = True
+    #: Safe stop of the run when the controller returns SAFE_STOP (no usable QP solution:
+    #: it brakes to rest) this long (s); shorter outages are ridden through, counted in
+    #: ``extra["status_ticks"]``.
+    stop_on_controller_stop: float = 0.1
 
 
 @dataclass
@@ -155,12 +165,17 @@ class ClosedLoop:
         # Pre-grasp posture: palms facing, PREGRASP_GAP off the parcel's sides, found by the
         # controller itself from the nominal pose (so it respects its limits and margins).
         self.grasp = grasp_for(centre, 2.0 * (self.half_width + PREGRASP_GAP))
-        self.q_start, position_error, _ = converge(self.grasp, icub.nominal_configuration(),
-                                                   lock_torso=config.lock_torso, ticks=400, config=config)
-        if position_error > 1e-3:
+        start = converge_to(self.grasp, icub.nominal_configuration(), lock_torso=config.lock_torso,
+                            ticks=400, config=config)
+        _refuse_solver_failure(task, start, "finding the pre-grasp posture")
+        if start.position_error > 1e-3:
             raise UnreachableStart(
-                task.source, f"the pre-grasp of a parcel at ({centre[0]:.3f}, {centre[1]:.3f}, {centre[2]:.3f}) m is out of the "
-                f"iCub's reach (hands {1e3 * position_error:.1f} mm short); see 'qpdual reachability'")
+                task.source, f"the pre-grasp of a parcel at {_mm3(centre)} is out of the iCub's reach "
+                f"(hands {1e3 * start.position_error:.1f} mm short); see 'qpdual reachability'")
+        self.q_start = start.q
+        #: the retreat's displacement, shortened before the run when the full one is out of reach
+        self.retreat_displacement = (self._check_phase_targets(config) if self.options.check_targets
+                                     else np.asarray(RETREAT_DISPLACEMENT, dtype=float))
         scene.reset(self.q_start)
 
         # Skills as controller sources (dual_arm.rollout).
@@ -195,13 +210,55 @@ class ClosedLoop:
                        if self.options.force_fault is not None else None)
         self.slip = SlipMonitor.from_scene(scene)
         self.clearance = ClearanceMonitor(scene)
-        #: ``None`` while running; ``{"t": s, "reason": ...}`` after a safe stop.
-        self.stopped: dict[str, Any] | None = None
+        #: ``None`` while running; the :class:`~qpdual.sim.outcome.SafeStop` after a safe stop.
+        self.stopped: SafeStop | None = None
+        self._phase_name: str | None = None
         self.skill_names = {
             "task_dynamics": task.skills.task_dynamics,
             **({"obstacle_avoidance": task.skills.obstacle_avoidance} if task.skills.obstacle_avoidance else {}),
             "grasp_maintenance": task.grasp_skill() or "",
         }
+
+    # ------------------------------------------------------------------ before the run
+    def _check_phase_targets(self, config: ControllerConfig) -> np.ndarray:
+        """Refuse a task whose phase targets are out of reach, before the robot moves.
+
+        The controller is run kinematically (as for the start) from the pre-grasp posture to
+        the grasp of the parcel at the goal (just above it when a place phase follows), and
+        for a retreat, to the opened hands moved by :data:`RETREAT_DISPLACEMENT`. A goal the
+        hands cannot reach within :data:`TARGET_TOLERANCE` raises
+        :class:`~qpdual.sim.outcome.RunRefused` (``unreachable_goal``, field
+        ``goal.position``). A retreat out of reach is shortened (half, then none: the hands
+        only open) rather than refused: the parcel is already placed by then. Returns the
+        retreat displacement to use (m, root frame)."""
+        task = self.task
+        phases = {p.name for p in task.phases}
+        goal = np.asarray(task.goal.position, dtype=float)
+        holding_width = 2.0 * self.half_width
+        if "transport" in phases:
+            target = goal + ([0.0, 0.0, PLACE_HEIGHT] if "place" in phases else 0.0)
+            reach = converge_to(grasp_for(target, holding_width), self.q_start, lock_torso=config.lock_torso,
+                                ticks=400, config=config)
+            _refuse_solver_failure(task, reach, "checking the goal's reach")
+            if reach.position_error > TARGET_TOLERANCE:
+                raise RunRefused(task.source, "goal.position", "unreachable_goal",
+                                 f"the grasp of the parcel at the goal {_mm3(target)} is out of the iCub's reach "
+                                 f"(hands {1e3 * reach.position_error:.1f} mm short); see 'qpdual reachability'")
+            q_goal = reach.q
+        else:
+            q_goal = self.q_start
+        displacement = np.asarray(RETREAT_DISPLACEMENT, dtype=float)
+        if "retreat" not in phases:
+            return displacement
+        open_width = 2.0 * (self.half_width + PREGRASP_GAP)
+        for scale in (1.0, 0.5, 0.0):
+            reach = converge_to(grasp_for(goal + scale * displacement, open_width), q_goal,
+                                lock_torso=config.lock_torso, ticks=400, config=config)
+            if reach.position_error <= TARGET_TOLERANCE:
+                return scale * displacement
+        raise RunRefused(task.source, "goal.position", "unreachable_goal",
+                         f"the hands cannot open around the parcel at the goal {_mm3(goal)} (hands "
+                         f"{1e3 * reach.position_error:.1f} mm short of the release pose)")
 
     # ------------------------------------------------------------------ helpers
     def _set_weights(self, transport: float, avoidance: float, retreat: float, grasp: float, scripted: float) -> None:
@@ -236,15 +293,17 @@ class ClosedLoop:
             self.opening.schedule(t, PREGRASP_GAP * 2, phase.duration)
             self._set_weights(0.0, 0.0, 0.0, w.grasp_maintenance, 1.0)
         elif name == "retreat":
-            self.retreat.schedule(t, RETREAT_DISPLACEMENT, phase.duration)
+            self.retreat.schedule(t, self.retreat_displacement, phase.duration)
             self._set_weights(0.0, 0.0, 1.0, w.grasp_maintenance, 0.0)
 
-    def safe_stop(self, t: float, reason: str) -> None:
+    def safe_stop(self, t: float, reason: str, detail: str = "", culprits: tuple[str, ...] = ()) -> None:
         """Stop where the robot is: the absolute skills halt, the grasp keeps squeezing,
-        the hands hold their references. Recorded in the run's metadata."""
+        the hands hold their references. Recorded once (the first reason wins) as a
+        :class:`~qpdual.sim.outcome.SafeStop` in the run's metadata (``extra["safe_stop"]``)."""
         if self.stopped is not None:
             return
-        self.stopped = {"t": float(t), "reason": reason}
+        phase = self.task.phase_at(t).name if self._phase_name is None else self._phase_name
+        self.stopped = SafeStop(reason=reason, t=float(t), phase=phase, detail=detail, culprits=tuple(culprits))
         self.transport.stop()
         grasp_weight = self.controller.relative[0][1]
         self._set_weights(0.0, 0.0, 0.0, grasp_weight, 0.0)
@@ -301,14 +360,15 @@ class ClosedLoop:
         T_left, T_right, T_parcel = np.eye(4), np.eye(4), np.eye(4)
         left_site, right_site = scene.hand_site["left"], scene.hand_site["right"]
         dropped = False
-        degraded_ticks = 0
+        degraded_ticks = braking_ticks = 0
+        status_ticks = [0] * len(StatusCode)
         next_progress = 0.0
         wall_start = time.perf_counter()
         for tick in range(n_ticks):
             t = tick * self.dt
             phase = task.phase_at(t)
             if phase.name != phase_name and self.stopped is None:
-                phase_name = phase.name
+                phase_name = self._phase_name = phase.name
                 self._enter_phase(phase_name, t)
             self._update_obstacles(t, log)
             if scene.obstacles:  # spheres [x, y, z, r] in root_link (boxes: covering spheres)
@@ -371,15 +431,24 @@ class ClosedLoop:
                     dropped = True
             if T_parcel[2, 3] < parcel_start_z - DROP_DISTANCE:
                 dropped = True
-            # safety: stop on slip, on a drop, on a target out of reach
+            # safety: stop on slip, on a drop, on a target out of reach, on the controller's
+            # own safe stop (no usable QP solution) that lasts; each recorded once
+            status_ticks[int(status.code)] += 1
+            degraded_ticks = degraded_ticks + 1 if status.code == StatusCode.TRACKING_DEGRADED else 0
+            braking_ticks = braking_ticks + 1 if status.code == StatusCode.SAFE_STOP else 0
             if self.stopped is None:
                 if slip is not None and np.max(slip) > self.options.stop_on_slip:
-                    self.safe_stop(t, "slip")
+                    self.safe_stop(t, "slip", f"parcel slipped {1e3 * float(np.max(slip)):.1f} mm in the palms "
+                                   f"(limit {1e3 * self.options.stop_on_slip:.1f} mm)")
                 elif dropped:
-                    self.safe_stop(t, "dropped")
-                degraded_ticks = degraded_ticks + 1 if status.code == StatusCode.TRACKING_DEGRADED else 0
-                if degraded_ticks * self.dt >= self.options.stop_on_unreachable:
-                    self.safe_stop(t, "unreachable")
+                    self.safe_stop(t, "dropped", "the parcel left the hands")
+                elif degraded_ticks * self.dt >= self.options.stop_on_unreachable - 1e-9:
+                    self.safe_stop(t, "unreachable", f"{status.message} for {degraded_ticks * self.dt:.2f} s",
+                                   status.culprits)
+                elif braking_ticks * self.dt >= self.options.stop_on_controller_stop - 1e-9:
+                    self.safe_stop(t, _controller_stop_reason(status.culprits),
+                                   f"controller SAFE_STOP for {braking_ticks * self.dt:.2f} s: {status.message}",
+                                   status.culprits)
             desired = np.eye(4)
             desired[:3, 3], desired[:3, :3] = controller.object_reference
             log.record(
@@ -394,9 +463,34 @@ class ClosedLoop:
         log.metadata.extra["chain_axial_max_m"] = axial_max
         #: ticks of holding on which the force was not sensed and eq:grasp_m_d ran instead
         log.metadata.extra["force_fallback_ticks"] = fallback_ticks
-        log.metadata.extra["safe_stop"] = self.stopped
+        log.metadata.extra["safe_stop"] = None if self.stopped is None else self.stopped.to_json()
+        #: ticks per controller status code, and the fraction of TRACKING_DEGRADED ticks
+        log.metadata.extra["status_ticks"] = {code.name: status_ticks[code] for code in StatusCode}
+        log.metadata.extra["tracking_degraded_fraction"] = status_ticks[StatusCode.TRACKING_DEGRADED] / max(1, n_ticks)
         log.trim()
         return RunResult(task, log, wall, n_ticks * self.dt, qpos_trace[: log.size], mocap_trace[: log.size])
+
+
+def _mm3(p) -> str:
+    return f"({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m"
+
+
+def _refuse_solver_failure(task: Task, result: Convergence, doing: str) -> None:
+    """A QP that failed while a posture was being found is a solver failure, not a pose
+    out of reach: refuse the run as such."""
+    status = result.worst_status
+    if status.code == StatusCode.SAFE_STOP:
+        raise RunRefused(task.source, "backend", "solver_failure",
+                         f"the QP solver failed while {doing} ({status.message}); the run was not started")
+
+
+def _controller_stop_reason(culprits: tuple[str, ...]) -> str:
+    """The :data:`~qpdual.sim.outcome.STOP_REASONS` key of a controller SAFE_STOP."""
+    if "solver" in culprits:
+        return "solver_failure"
+    if "infeasible" in culprits:
+        return "infeasible"
+    return "controller_safe_stop"
 
 
 #: The eight octants of a box, each covered by one sphere (see obstacle_spheres).

@@ -37,6 +37,7 @@ REFUSAL_REASONS: dict[str, str] = {
     "unreachable_start": "the pre-grasp posture at the parcel's start is out of the robot's reach",
     "unreachable_goal": "a phase target (the goal, the place or retreat pose) is out of reach",
     "grasp_too_weak": "the parcel's weight needs more squeeze than the arms can press",
+    "solver_failure": "the QP solver failed while the start posture or a target's reach was checked",
     "invalid_task": "the task cannot be run as written",
 }
 
