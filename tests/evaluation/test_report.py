@@ -138,3 +138,67 @@ def test_obstacle_snapshots_draw_appearance_and_last_position_of_each_lifetime()
     snaps = obstacle_snapshots(ev)
     assert [(e.slot, e.position, last) for e, last in snaps] == [
         (0, (0.0, 0.0, 0.0), False), (0, (0.0, 0.2, 0.0), True), (1, (1.0, 1.0, 1.0), True)]
+
+
+# ---------------------------------------------------------------------------- safe stops, faults
+def _stopped(log, reason, t=2.6, phase="transport", culprits=()):
+    log.metadata.extra["safe_stop"] = {"reason": reason, "t": t, "phase": phase, "detail": "test detail",
+                                       "culprits": list(culprits)}
+    return log
+
+
+@pytest.mark.parametrize("reason", ["unreachable", "solver_failure", "infeasible"])
+def test_a_goal_missed_because_the_robot_stopped_for_a_non_skill_reason_names_no_skill(reason):
+    log = _stopped(make_log(goal_reached=GOAL + np.array([0.0, 0.05, 0.0])), reason, culprits=("solver",))
+    metrics = compute_metrics(log)
+    assert metrics["safe_stop"].passed is False and metrics["goal_position_error"].passed is False
+    advice, others = reteach_advice(metrics, SKILLS, safe_stop=log.metadata.extra["safe_stop"])
+    assert advice == []
+    assert [name for name, _ in others] == ["goal_position_error"]
+    assert f"the run stopped ({reason})" in others[0][1]
+
+
+def test_a_stop_for_slip_still_names_grasp_maintenance():
+    log = _stopped(make_log(drop_at=2.0), "dropped")
+    metrics = compute_metrics(log)
+    advice, _ = reteach_advice(metrics, SKILLS, safe_stop=log.metadata.extra["safe_stop"])
+    assert [a.role for a in advice] == ["grasp_maintenance"]
+
+
+def test_an_injected_force_fault_explains_the_grasp_failures_instead_of_a_skill():
+    log = make_log(force=lambda t, k: 1.0 if 1.0 <= t < 1.5 else F_D)
+    metrics = compute_metrics(log)
+    advice, others = reteach_advice(metrics, SKILLS, faults=[{"force_dropout": {"probability": 0.3}}])
+    assert advice == []
+    assert others[0][0] == "force_in_band_fraction" and "injected force fault" in others[0][1]
+    # without the fault the same run names the skill
+    assert [a.role for a in reteach_advice(metrics, SKILLS)[0]] == ["grasp_maintenance"]
+
+
+def test_the_summary_table_and_metrics_json_head_with_the_safe_stop_reason_time_and_phase(tmp_path):
+    log = _stopped(make_log(goal_reached=GOAL + np.array([0.0, 0.05, 0.0])), "solver_failure", t=2.61,
+                   culprits=("solver",))
+    metrics = compute_metrics(log)
+    report = write_report(tmp_path, log, metrics, plots=False, save_log=False)
+    lines = report.summary.splitlines()
+    assert lines[0].endswith("FAILED, 2 metric(s) failed")  # the goal and the stop
+    assert lines[2] == "SAFE STOP: solver_failure at t = 2.61 s in transport: test detail (culprits: solver)"
+    assert "reteach: none" in report.summary
+    assert "not a skill: goal_position_error failed: the run stopped (solver_failure)" in report.summary
+    saved = read_metrics_json(tmp_path / "metrics.json")
+    assert saved["safe_stop"].value is True and saved["safe_stop"].passed is False
+    assert saved["safe_stop"].note.startswith("solver_failure at t = 2.61 s in transport")
+
+
+def test_a_run_without_a_stop_passes_the_safe_stop_metric_and_reports_the_degraded_fraction():
+    log = make_log()
+    metrics = compute_metrics(log)
+    assert metrics["safe_stop"].passed is True and metrics["safe_stop"].value is False
+    assert metrics["tracking_degraded_fraction"].value == pytest.approx(float(np.mean(log.status == 2)))
+
+
+def test_the_evaluation_tracking_degraded_code_is_the_controllers():
+    from qpdual.control.controller import StatusCode
+    from qpdual.evaluation.metrics import TRACKING_DEGRADED
+
+    assert TRACKING_DEGRADED == StatusCode.TRACKING_DEGRADED

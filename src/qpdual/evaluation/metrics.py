@@ -29,6 +29,10 @@ Definitions (a :class:`~qpdual.evaluation.log.RunLog` with ticks :math:`i = 0..N
   :math:`\\max_k (s_{k,last} - s_{k,first}) / (t_{last} - t_{first})` [m/s] over the ticks
   where slip is recorded; pass if :math:`\\le` 5 mm and :math:`\\le` 1 mm/s (our choice:
   the issue measured 0.2 mm/s creep in MuJoCo).
+- **safe_stop**: the closed loop's safety record (``metadata.extra["safe_stop"]``: reason,
+  time, phase, detail, culprits); pass if the run did not stop. **tracking_degraded_fraction**:
+  fraction of ticks on which the controller reported TRACKING_DEGRADED (informational; the
+  note counts every status code).
 - **similarity_kl**: :func:`qpdual.evaluation.similarity.kl_similarity` between the
   demonstration(s) and the parcel path over the transport ticks (and the first tick
   after them, where transport ends) [nats]; pass if
@@ -64,6 +68,9 @@ METRICS_FORMAT = "qpdual-metrics"
 METRICS_VERSION = 1
 
 Comparison = Literal["<=", ">=", "<", ">"]
+#: The controller's status code for a hand short of its reference
+#: (``qpdual.control.controller.StatusCode.TRACKING_DEGRADED``; a test checks they agree).
+TRACKING_DEGRADED = 2
 
 
 @dataclass(frozen=True)
@@ -325,7 +332,29 @@ def compute_metrics(
 
     # -- similarity to the demonstration
     add(_similarity_metric(log, transport, demonstration, th.similarity_kl, similarity_goal))
+
+    # -- the run's safety outcome (the closed loop's record; absent in logs that predate it)
+    add(_safe_stop_metric(meta.extra.get("safe_stop")))
+    counts = meta.extra.get("status_ticks")
+    statuses = np.asarray(log.status)
+    degraded = float(np.mean(statuses == TRACKING_DEGRADED)) if statuses.size else None
+    add(_metric("tracking_degraded_fraction", degraded, "1",
+                "fraction of ticks with a hand short of its reference (TRACKING_DEGRADED)",
+                note="" if not counts else "controller status ticks: " + ", ".join(
+                    f"{name} {n}" for name, n in counts.items() if n)))
     return out
+
+
+def _safe_stop_metric(stop: dict[str, Any] | None) -> Metric:
+    """``safe_stop``: whether the run stopped safely before its end; pass if it did not.
+    The note gives the reason, time, phase, detail and culprits."""
+    if not stop:
+        return Metric("safe_stop", False, "bool", "the run stopped safely before its end", None, None, True, "")
+    culprits = stop.get("culprits") or ()
+    note = (f"{stop.get('reason')} at t = {float(stop.get('t', math.nan)):.2f} s in {stop.get('phase') or '?'}"
+            + (f": {stop['detail']}" if stop.get("detail") else "")
+            + (f" (culprits: {', '.join(culprits)})" if culprits else ""))
+    return Metric("safe_stop", True, "bool", "the run stopped safely before its end", None, None, False, note)
 
 
 def _similarity_metric(log: RunLog, transport: np.ndarray, demonstration: Any, threshold: float | None,

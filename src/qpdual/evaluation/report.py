@@ -19,7 +19,11 @@ chain_angle_error_max                                           the hands in ste
 ========================================  ====================  ===========================
 
 When the parcel was dropped, a missed goal is a consequence of the drop and is attributed
-to grasp maintenance alone. ``joint_margin_min`` and ``tick_time_p99`` are not skills'
+to grasp maintenance alone. A skill is named only when nothing else explains its failed
+metric: a safe stop that no skill causes (a target out of reach, a failed or infeasible QP:
+:data:`STOP_NOT_A_SKILL`) explains the missed goal, and an injected fault explains the
+metrics it disturbs; the report then says what happened instead. The safe stop itself
+(reason, time, phase, culprits) heads the table. ``joint_margin_min`` and ``tick_time_p99`` are not skills'
 failures (task geometry outside the reachable workspace; controller speed): the report
 lists them under "not a skill". Advice is ordered grasp maintenance, obstacle avoidance,
 task dynamics: the first is the root cause most often (a lost grasp spoils everything).
@@ -69,10 +73,28 @@ _ROLE_WHY = {
 }
 #: Rows of the summary table, in order.
 SUMMARY_METRICS: tuple[str, ...] = (
-    "goal_position_error", "goal_angle_error", "dropped", "min_clearance", "force_in_band_fraction",
+    "safe_stop", "goal_position_error", "goal_angle_error", "dropped", "min_clearance", "force_in_band_fraction",
     "force_time_outside_band", "chain_position_error_max", "chain_angle_error_max", "joint_margin_min",
-    "tick_time_p99", "slip_max", "slip_rate_mean", "similarity_kl",
+    "tick_time_p99", "slip_max", "slip_rate_mean", "similarity_kl", "tracking_degraded_fraction",
 )
+#: Safe-stop reasons that no skill causes, with what to look at instead. A run that
+#: stopped for one of them does not blame a skill for the goal it then missed.
+STOP_NOT_A_SKILL: dict[str, str] = {
+    "unreachable": "task geometry: a target out of the robot's reach or blocked (see 'qpdual reachability')",
+    "solver_failure": "the QP solver gave no usable solution (try another --solver; see the culprits)",
+    "infeasible": "the constraints conflict (see the culprits): the task asks what the limits forbid",
+    "controller_safe_stop": "the controller stopped (see the culprits)",
+}
+#: Metrics a stop explains: the goal it never reached and the path it never finished.
+_EXPLAINED_BY_STOP = ("goal_position_error", "goal_angle_error", "similarity_kl")
+#: Metrics a fault of each kind can explain (faults recorded in ``extra["faults"]``).
+_EXPLAINED_BY_FAULT = {
+    "force": ("dropped", "force_in_band_fraction", "slip_max", "slip_rate_mean", "chain_position_error_max",
+              "chain_angle_error_max", "goal_position_error", "goal_angle_error"),
+    "push": ("dropped", "force_in_band_fraction", "slip_max", "slip_rate_mean", "chain_position_error_max",
+             "chain_angle_error_max", "goal_position_error", "goal_angle_error", "similarity_kl"),
+    "solver": tuple(RETEACH_MAP),
+}
 
 
 @dataclass(frozen=True)
@@ -85,18 +107,47 @@ class ReteachAdvice:
     reason: str
 
 
-def reteach_advice(metrics: Metrics, skills: dict[str, str] | None = None) -> tuple[list[ReteachAdvice], list[tuple[str, str]]]:
+def _fault_family(fault: Any) -> str:
+    """``force``, ``push`` or ``solver`` for a recorded fault (a dict ``{kind: ...}`` or
+    ``{"kind": ...}``, or its name)."""
+    if isinstance(fault, dict):
+        kind = str(fault.get("kind") or next(iter(fault), ""))
+    else:
+        kind = str(fault)
+    return "solver" if kind.startswith("solver") else "push" if kind.startswith("push") else "force"
+
+
+def reteach_advice(metrics: Metrics, skills: dict[str, str] | None = None, *,
+                   safe_stop: dict[str, Any] | None = None,
+                   faults: list[Any] | None = None) -> tuple[list[ReteachAdvice], list[tuple[str, str]]]:
     """Map failed metrics to skills (module docstring).
 
     Returns ``(advice, not_a_skill)``: one :class:`ReteachAdvice` per skill to reteach,
     in priority order, and ``(metric, what to look at)`` for failures no skill explains.
     ``skills`` maps role -> skill name (default: the role itself).
+
+    A skill is named only when its own metric failed and nothing else explains it:
+    ``safe_stop`` (the run's record) for a reason in :data:`STOP_NOT_A_SKILL` explains the
+    missed goal; injected ``faults`` explain the metrics they disturb (force faults the
+    grasp, pushes the grasp and the path, a failing solver everything). Those failures are
+    listed under ``not_a_skill`` with what happened instead.
     """
     skills = skills or {}
-    failed = [m.name for m in metrics.failed]
+    failed = [m.name for m in metrics.failed if m.name != "safe_stop"]
     dropped = "dropped" in failed
     by_role: dict[str, list[str]] = {}
     others: list[tuple[str, str]] = []
+    stop_reason = (safe_stop or {}).get("reason")
+    if stop_reason in STOP_NOT_A_SKILL:
+        stop_note = f"the run stopped ({stop_reason}): {STOP_NOT_A_SKILL[stop_reason]}"
+        others += [(name, stop_note) for name in failed if name in _EXPLAINED_BY_STOP]
+        failed = [name for name in failed if name not in _EXPLAINED_BY_STOP]
+    for fault in faults or ():
+        family = _fault_family(fault)
+        explained = [name for name in failed if name in _EXPLAINED_BY_FAULT[family]]
+        others += [(name, f"an injected {family} fault ({fault}) explains it; reteach only if it fails "
+                          f"without the fault") for name in explained]
+        failed = [name for name in failed if name not in explained]
     for name in failed:
         role = RETEACH_MAP.get(name)
         if role == "task_dynamics" and dropped and name.startswith("goal_"):
@@ -160,7 +211,8 @@ def write_report(
             "chain_error": plotting.plot_chain_error(log, folder / "chain_error.png",
                                                      threshold=_threshold(metrics, "chain_position_error_max")),
         }
-    advice, others = reteach_advice(metrics, skills)
+    extra = log.metadata.extra
+    advice, others = reteach_advice(metrics, skills, safe_stop=extra.get("safe_stop"), faults=extra.get("faults"))
     summary = summary_table(log, metrics, advice, others, folder)
     return Report(folder, metrics_path, log_paths, plot_paths, advice, others, summary)
 
@@ -215,10 +267,18 @@ def summary_table(
     verdict = "SUCCESS" if metrics.success else "FAILED"
     failed = metrics.failed
     head = (f"qpdual run '{meta.task}' (seed {meta.seed}): {verdict}"
-            + (", all metrics passed" if not failed else f", {len(failed)} metric(s) failed"))
+            + (", all metrics passed" if not failed else
+               f" (the parcel was placed), but {len(failed)} metric(s) failed" if metrics.success else
+               f", {len(failed)} metric(s) failed"))
     phases = [PHASES[p] for p in np.unique(log.phase)]
     lines = [head, f"{log.size} ticks over {log.t[-1] - log.t[0]:.2f} s; phases: {', '.join(phases)}; "
-             f"obstacle events: {len(meta.obstacle_events)}", ""]
+             f"obstacle events: {len(meta.obstacle_events)}"]
+    stop = meta.extra.get("safe_stop")
+    if stop:
+        lines.append(f"SAFE STOP: {metrics['safe_stop'].note}" if "safe_stop" in metrics else f"SAFE STOP: {stop}")
+    if meta.extra.get("faults"):
+        lines.append("faults injected: " + "; ".join(map(str, meta.extra["faults"])))
+    lines.append("")
     rows = [("metric", "value", "threshold", "result", "note")]
     for name in SUMMARY_METRICS:
         if name not in metrics:
