@@ -61,3 +61,44 @@ def test_teach_without_a_display_says_so(tmp_path, capsys, monkeypatch):
 def test_reachability_rejects_bad_arguments(args, message, capsys):
     assert main(["reachability", *args]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_version_is_printed_by_qpdual_and_by_python_dash_m(capsys):
+    import subprocess
+    import sys
+
+    from qpdual import __version__
+
+    with pytest.raises(SystemExit) as done:
+        main(["--version"])
+    assert done.value.code == 0 and capsys.readouterr().out.strip() == f"qpdual {__version__}"
+    out = subprocess.run([sys.executable, "-m", "qpdual", "--version"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and out.stdout.strip() == f"qpdual {__version__}"
+
+
+def test_a_run_whose_goal_is_out_of_reach_is_refused_with_exit_2_naming_the_goal_field(tmp_path, capsys):
+    import yaml
+
+    from qpdual.resources import tasks_dir
+
+    task = yaml.safe_load((tasks_dir() / "pick_and_place.yaml").read_text())
+    task["goal"]["position"] = [-0.28, 5.0, -0.03]
+    path = tmp_path / "far.yaml"
+    path.write_text(yaml.safe_dump(task))
+    assert main(["run", str(path), "--library", str(tmp_path / "skills"), "--out", str(tmp_path / "r"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert f"{path}: field 'goal.position'" in err and "out of the iCub's reach" in err
+    assert not (tmp_path / "r").exists()  # refused before the run: no half-written report
+
+
+def test_output_piped_into_a_closed_reader_ends_without_a_traceback(tmp_path):
+    import subprocess
+    import sys
+
+    # `true` exits at once: the pipe is closed before qpdual writes its map to stdout
+    command = (f"{sys.executable} -m qpdual reachability --width 0.24 --y=-0.04:0.04:0.04 --z=0:0:0.04 "
+               f"--out {tmp_path / 'r.png'} | true")
+    pipe = subprocess.run(["bash", "-c", "set -o pipefail; " + command], capture_output=True, text=True, timeout=120)
+    assert "mapping 3 parcel positions" in pipe.stderr  # it ran
+    assert "Traceback" not in pipe.stderr and "BrokenPipeError" not in pipe.stderr, pipe.stderr
+    assert pipe.returncode == 0
