@@ -169,9 +169,11 @@ class ClosedLoop:
                             ticks=400, config=config)
         _refuse_solver_failure(task, start, "finding the pre-grasp posture")
         if start.position_error > 1e-3:
+            locked = " with the torso locked (option lock_torso)" if config.lock_torso else ""
             raise UnreachableStart(
-                task.source, f"the pre-grasp of a parcel at {_mm3(centre)} is out of the iCub's reach "
-                f"(hands {1e3 * start.position_error:.1f} mm short); see 'qpdual reachability'")
+                task.source, f"the pre-grasp of a parcel at {_mm3(centre)} is out of the iCub's reach{locked} "
+                f"(hands {1e3 * start.position_error:.1f} mm short); see 'qpdual reachability"
+                f"{' --lock-torso' if config.lock_torso else ''}'")
         self.q_start = start.q
         #: the retreat's displacement, shortened before the run when the full one is out of reach
         self.retreat_displacement = (self._check_phase_targets(config) if self.options.check_targets
