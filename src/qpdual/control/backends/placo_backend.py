@@ -25,7 +25,13 @@ import numpy as np
 
 from qpdual import kernels as kernel_modules
 from qpdual.control import so3
+from qpdual.control.backends.pinocchio_qp import (
+    braking_deceleration,
+    controller_joint_limits,
+    icub_linear_constraints,
+)
 from qpdual.control.config import ControllerConfig, HandReferences
+from qpdual.control.constraints import JointPositionLimits, StackedLimits, VelocityLimits
 from qpdual.control.qp import SolverFailedError
 from qpdual.resources import icub_urdf
 from qpdual.robot import icub
@@ -49,20 +55,12 @@ class PlacoBackend:
         if tuple(names) != icub.JOINT_NAMES:
             raise ValueError("urdf: PlaCo's joint order differs from qpdual.robot.icub.JOINT_NAMES")
         self.offset = self.robot.get_joint_offset(names[0])  # floating base (7) first
-        self.robot.set_velocity_limits(icub.VELOCITY_LIMIT)
-        from qpdual.control.backends.pinocchio_qp import controller_joint_limits
-
-        # PlaCo plans with the shrunk limits and starts from q projected into them; the
-        # controller's safety filter applies the velocity from the true q.
-        lower, upper = controller_joint_limits(config.position_limit_margin)
-        self._lower, self._upper = lower, upper
-        for name, lo, hi in zip(names, lower, upper):
-            self.robot.set_joint_limits(name, lo, hi)
         solver = self.solver = placo.KinematicsSolver(self.robot)
         solver.mask_fbase(True)
         solver.dt = config.dt
-        solver.enable_joint_limits(True)
-        solver.enable_velocity_limits(True)
+        # Not PlaCo's position-level limits: backend (a)'s bounds (see _setup_limits).
+        solver.enable_joint_limits(False)
+        solver.enable_velocity_limits(False)
         if config.lock_torso:
             for name in icub.TORSO_JOINTS:
                 solver.mask_dof(name)
@@ -82,34 +80,24 @@ class PlacoBackend:
                                     config.closed_chain_weight if not hard else 1.0)
         rest = (np.asarray(config.rest_posture) if config.rest_posture is not None
                 else icub.nominal_configuration())
-        # Backend (a)'s costs written in displacements (divide by 1/dt^2) are
-        # w_h |J dx - e|^2 + lambda |dx|^2 + w_p |dx + K dt (q - q_rest)|^2; PlaCo's joints
-        # task asks dx = q_rest - q, so weight K dt w_p gives the same pull.
+        # Backend (a)'s costs times dt^2, in displacements dx = dt dq: w_h |J dx - dt r|^2
+        # + lambda |dx|^2 + w_p |dx + K dt (q - q_rest)|^2. PlaCo's joints task asks
+        # dx = q_rest - q: with weight w_p' = w_p K dt it gives the same linear term, and
+        # the regularisation lambda' = lambda + w_p - w_p' the same quadratic one.
+        posture_weight = config.posture_weight * config.posture_gain * config.dt
+        regularization = config.damping + config.posture_weight - posture_weight
+        if regularization <= 0.0:
+            raise ValueError(
+                "config.posture_gain: backend 'placo' needs posture_gain * dt <= 1 + "
+                f"damping / posture_weight, got {config.posture_gain} * {config.dt}")
         posture = solver.add_joints_task()
         posture.set_joints({name: float(value) for name, value in zip(names, rest)})
-        posture.configure("posture", "soft",
-                          config.posture_weight * config.posture_gain * config.dt)
-        solver.add_regularization_task(config.damping)
-        if config.linear_constraints:
-            C, lb, ub = icub.additional_arm_constraints()
-            lb, ub = lb + config.position_limit_margin, ub - config.position_limit_margin
-            rows, bounds = [], []
-            for start in (3, 10):
-                for row, lo, hi in zip(C, lb, ub):
-                    full = np.zeros(self.robot.model.nq)
-                    full[self.offset + start:self.offset + start + 5] = row
-                    if np.isfinite(hi):
-                        rows.append(full)
-                        bounds.append(hi)
-                    if np.isfinite(lo):
-                        rows.append(-full)
-                        bounds.append(-lo)
-            self.half_spaces = solver.add_joint_space_half_spaces_constraint(
-                np.array(rows), np.array(bounds))
-            self.half_spaces.configure("icub_linear_joint_constraints", "hard", 1.0)
+        posture.configure("posture", "soft", posture_weight)
+        solver.add_regularization_task(regularization)
         self._q = np.zeros(self.robot.model.nq)
         self._q[6] = 1.0  # identity floating-base quaternion
-        self._q_joints = self._q[self.offset:self.offset + 17]  # view: the clip writes here
+        self._q_joints = self._q[self.offset:self.offset + 17]  # view: q is written here
+        self._setup_limits()
         v_offset = self.robot.get_joint_v_offset(names[0])  # floating base (6) first
         self._v_slice = slice(v_offset, v_offset + 17)
         # Per-tick handles, looked up once. ``robot.state`` is a reference to PlaCo's state
@@ -122,61 +110,166 @@ class PlacoBackend:
         self._hand_targets = [(task.position(), task.orientation()) for task in self.hand_tasks]
         self._relative_targets = ((self.relative.position(), self.relative.orientation())
                                   if self.relative is not None else None)
-        self._positions = [np.zeros(3) for _ in range(3)]  # advanced targets, reused
+        self._frames = (icub.HAND_FRAMES["left"],
+                        icub.HAND_FRAMES["right"])
+        self._frame_pose = self.robot.get_T_world_frame
+        self._positions = [np.zeros(3) for _ in range(3)]  # targets (left, right, relative)
         self._rotations = [np.eye(3) for _ in range(3)]
         self._inv_dt = 1.0 / config.dt
         self._errors = np.zeros(6)
         self._references: HandReferences | None = None
 
-    def _advance(self, k: int, position: np.ndarray, rotation: np.ndarray,
-                 twist: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The pose one tick ahead along ``twist``: :math:`p + \\Delta t\\, v`,
-        :math:`\\exp_3(\\Delta t\\,\\omega) R` (float math), written into target buffer
-        ``k``; a zero linear (angular) part returns ``position`` (``rotation``) itself,
-        which PlaCo's setters copy."""
-        vx, vy, vz, wx, wy, wz = twist.tolist()
-        if vx or vy or vz:
-            dt = self.config.dt
-            px, py, pz = position.tolist()
-            position = self._positions[k]
-            position[0] = px + dt * vx
-            position[1] = py + dt * vy
-            position[2] = pz + dt * vz
-        if wx or wy or wz:
-            dt = self.config.dt
-            target = self._rotations[k]
-            target[...] = so3.matmul(so3.exp3([dt * wx, dt * wy, dt * wz]), rotation.tolist())
-            rotation = target
-        return position, rotation
+    def _setup_limits(self) -> None:
+        """Backend (a)'s inequalities as one PlaCo half-space constraint, updated per tick.
+
+        Backend (a) bounds :math:`l \\le M \\dot q \\le u`, :math:`M = [I; C]` (the
+        joint box and the iCub's linear rows, :class:`~qpdual.control.constraints.StackedLimits`:
+        position limits shrunk by the margin with braking, velocity limits, distances
+        clamped at 0 from q projected into the true limits). PlaCo's constraint is
+        :math:`A (q + \\Delta q) \\le b`; with :math:`\\Delta q = \\Delta t\\,\\dot q` the
+        rows :math:`A = [M; -M]` take :math:`b = \\Delta t\\,[u; -l] + A q` (rows whose
+        bound is infinite, some linear rows, are left out)."""
+        config = self.config
+        active = slice(3, 17) if config.lock_torso else slice(0, 17)
+        self._active = active
+        n = active.stop - active.start
+        true_lower, true_upper = icub.joint_limits()
+        self._true_lower, self._true_upper = true_lower[active].copy(), true_upper[active].copy()
+        lower, upper = controller_joint_limits(config.position_limit_margin)
+        braking = braking_deceleration(config)
+        linear = (icub_linear_constraints(active, braking, config.position_limit_margin)
+                  if config.linear_constraints else None)
+        self.limits = StackedLimits(
+            JointPositionLimits(lower[active], upper[active], braking=braking),
+            VelocityLimits(np.full(n, icub.VELOCITY_LIMIT)), linear, config.dt,
+            kernels=self.kernels)
+        m = self.limits.size
+        M = self.limits.matrix
+        upper_rows = np.flatnonzero(np.isfinite(self.limits.bounds[1]))
+        lower_rows = np.flatnonzero(np.isfinite(self.limits.bounds[0]))
+        #: Rows over the controlled joints, and where their bounds sit in the flat (2 m,)
+        #: bounds [l; u] with the sign and dt that turn them into displacements.
+        self._limit_matrix = np.ascontiguousarray(np.vstack([M[upper_rows], -M[lower_rows]]))
+        self._limit_index = np.concatenate([m + upper_rows, lower_rows])
+        self._limit_scale = np.concatenate([np.full(upper_rows.size, config.dt),
+                                            np.full(lower_rows.size, -config.dt)])
+        self._limit_bounds = np.empty((2, m))
+        self._limit_flat = self._limit_bounds.reshape(-1)
+        self._limit_b = np.empty(self._limit_index.size)
+        self._limit_Aq = np.empty(self._limit_index.size)
+        self._q_active = np.empty(n)
+        A = np.zeros((self._limit_index.size, self.robot.model.nq))
+        A[:, self.offset + active.start:self.offset + active.stop] = self._limit_matrix
+        self.half_spaces = self.solver.add_joint_space_half_spaces_constraint(
+            A, np.zeros(self._limit_index.size))
+        self.half_spaces.configure("joint_limits/velocity_limits/icub_linear_joint_constraints",
+                                   "hard", 1.0)
+
+    def _update_limits(self, q: np.ndarray) -> None:
+        """This tick's half-space bounds :math:`b = \\Delta t\\,[u; -l] + A q` (see
+        :meth:`_setup_limits`); the bounds from q projected into the true limits, as in
+        backend (a), and :math:`A q` at the q PlaCo starts from."""
+        active = self._active
+        q_raw = q[active] if active.start else q
+        q_active = np.minimum(np.maximum(q_raw, self._true_lower, out=self._q_active),
+                              self._true_upper, out=self._q_active)
+        self.limits.compute(q_active, self._limit_bounds)
+        b = self._limit_b
+        np.take(self._limit_flat, self._limit_index, out=b)
+        np.multiply(b, self._limit_scale, out=b)
+        np.dot(self._limit_matrix, q_raw, out=self._limit_Aq)
+        np.add(b, self._limit_Aq, out=b)
+        self.half_spaces.b = b
+
+    def _hand_target(self, k: int, T: list, position: np.ndarray, rotation: np.ndarray,
+                     twist: np.ndarray) -> tuple[list, list]:
+        """Hand ``k``'s target one tick ahead of its *measured* pose ``T`` (4x4 nested
+        list): the pose moved for :math:`\\Delta t` by backend (a)'s commanded twist
+        :math:`v = v_d - g\\,(p - p_d)`, :math:`\\omega = E\\,\\omega_d - g \\log_3 E`,
+        :math:`E = R R_d^T`, with the saturated gain :math:`g = \\min(K, v_{max}/\\|p -
+        p_d\\|)` (``hand_gain``, ``max_feedback_speed``). Also stores the error norms."""
+        p = [T[0][3], T[1][3], T[2][3]]
+        R = [T[0][:3], T[1][:3], T[2][:3]]
+        px, py, pz = position.tolist()
+        ex, ey, ez = p[0] - px, p[1] - py, p[2] - pz
+        norm = math.sqrt(ex * ex + ey * ey + ez * ez)
+        gain, vmax = self.config.hand_gain, self.config.max_feedback_speed
+        g = gain if gain * norm <= vmax else vmax / norm
+        E = so3.matmul_bt(R, rotation.tolist())
+        w, _ = so3.log3_jlog3(E)
+        vx, vy, vz, ox, oy, oz = twist.tolist()
+        omega = so3.matvec(E, [ox, oy, oz])
+        dt = self.config.dt
+        target = [p[0] + dt * (vx - g * ex), p[1] + dt * (vy - g * ey), p[2] + dt * (vz - g * ez)]
+        step = [dt * (omega[0] - g * w[0]), dt * (omega[1] - g * w[1]), dt * (omega[2] - g * w[2])]
+        errors = self._errors
+        errors[2 * k] = norm
+        errors[2 * k + 1] = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+        return self._store(k, target, so3.matmul(so3.exp3(step), R))
+
+    def _store(self, k: int, position: list, rotation: list) -> tuple[np.ndarray, np.ndarray]:
+        """Target ``k`` written into its reused arrays (PlaCo's setters take arrays)."""
+        self._positions[k][:] = position
+        self._rotations[k][:] = rotation
+        return self._positions[k], self._rotations[k]
+
+    def _relative_target(self, TL: list, TR: list,
+                         references: HandReferences) -> tuple[list, list]:
+        """The relative target (right hand in the left-hand frame) one tick ahead of the
+        measured relative pose, moved by backend (a)'s closed-chain rate
+        :math:`\\dot e^* = v_{rel} - K_c e_p`, :math:`\\omega = E\\,\\omega_{rel} - K_c
+        \\log_3 E` (``closed_chain_gain``, no saturation, as in backend (a))."""
+        RL = [TL[0][:3], TL[1][:3], TL[2][:3]]
+        RR = [TR[0][:3], TR[1][:3], TR[2][:3]]
+        d = [TR[0][3] - TL[0][3], TR[1][3] - TL[1][3], TR[2][3] - TL[2][3]]
+        p = so3.matvec_t(RL, d)
+        R = so3.matmul_at(RL, RR)
+        tx, ty, tz = references.relative_position.tolist()
+        ex, ey, ez = p[0] - tx, p[1] - ty, p[2] - tz
+        E = so3.matmul_bt(R, references.relative_rotation.tolist())
+        w, _ = so3.log3_jlog3(E)
+        vx, vy, vz, ox, oy, oz = references.relative_velocity.tolist()
+        omega = so3.matvec(E, [ox, oy, oz])
+        dt, g = self.config.dt, self.config.closed_chain_gain
+        errors = self._errors
+        errors[4] = math.sqrt(ex * ex + ey * ey + ez * ez)
+        errors[5] = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+        target = [p[0] + dt * (vx - g * ex), p[1] + dt * (vy - g * ey), p[2] + dt * (vz - g * ez)]
+        step = [dt * (omega[0] - g * w[0]), dt * (omega[1] - g * w[1]), dt * (omega[2] - g * w[2])]
+        return self._store(2, target, so3.matmul(so3.exp3(step), R))
 
     def solve(self, q: np.ndarray, references: HandReferences,
               closed_chain_mode: str | None = None,
               obstacles: np.ndarray | None = None) -> np.ndarray:
-        """Joint velocities (17,) for this tick. ``obstacles`` are not supported by this
-        backend (ignored; use backend "pinocchio" for obstacle clearance)."""
-        joints = self._q_joints
-        np.maximum(q, self._lower, out=joints)
-        np.minimum(joints, self._upper, out=joints)
+        """Joint velocities (17,) for this tick. ``obstacles``: this backend keeps no
+        clearance, so any obstacle row is a ``ValueError`` naming ``config.backend`` (use
+        backend "pinocchio"); ``None`` or no row is fine."""
+        if obstacles is not None and len(obstacles):
+            raise ValueError(f"sensors['obstacles']: config.backend 'placo' keeps no obstacle "
+                             f"clearance ({len(obstacles)} obstacle(s) given); use backend "
+                             "'pinocchio'")
+        self._q_joints[:] = q  # kinematics at q itself, as in backend (a)
         self._state.q = self._q  # copied into PlaCo's state
+        self._update_limits(q)
         self._update_kinematics()
-        # The status errors are those of this (projected) q: tracking_errors() reads the
-        # hand frames lazily, which is right because nothing below moves PlaCo's state or
-        # kinematics (solve(False) does not apply; even solve(True) would not update the
-        # frames). Set before the solve, so a failed solve still reports this tick.
+        # Every target below is the measured pose moved by backend (a)'s commanded twist
+        # over one tick, and the status errors are read at the same (projected) q, before
+        # the solve: a failed solve still reports this tick.
         self._references = references
-        # Targets one tick ahead: the references moved by their eq:merge twists.
+        TL = self._frame_pose(self._frames[0]).tolist()
+        TR = self._frame_pose(self._frames[1]).tolist()
         (left_position, left_orientation), (right_position, right_orientation) = \
             self._hand_targets
-        left_position.target_world, left_orientation.R_world_frame = self._advance(
-            0, references.left_position, references.left_rotation, references.left_velocity)
-        right_position.target_world, right_orientation.R_world_frame = self._advance(
-            1, references.right_position, references.right_rotation, references.right_velocity)
+        left_position.target_world, left_orientation.R_world_frame = self._hand_target(
+            0, TL, references.left_position, references.left_rotation, references.left_velocity)
+        right_position.target_world, right_orientation.R_world_frame = self._hand_target(
+            1, TR, references.right_position, references.right_rotation,
+            references.right_velocity)
+        relative = self._relative_target(TL, TR, references)
         soften = False
         if self._relative_targets is not None:
             relative_position, relative_orientation = self._relative_targets
-            relative_position.target, relative_orientation.R_a_b = self._advance(
-                2, references.relative_position, references.relative_rotation,
-                references.relative_velocity)
+            relative_position.target, relative_orientation.R_a_b = relative
             soften = closed_chain_mode == "soft" and self.config.closed_chain == "hard"
             if soften:
                 self.relative.configure("closed_chain", "soft", self.config.closed_chain_weight,
@@ -197,30 +290,9 @@ class PlacoBackend:
                                     result=velocity)
         return velocity
 
-    def _measure(self) -> None:
-        import pinocchio as pin
-
-        references = self._references
-        if references is None:
-            raise RuntimeError("tracking_errors: no solve yet")
-        # PlaCo's frames are still those of the last solve's input q (see solve).
-        TL = self.robot.get_T_world_frame("l_hand")
-        TR = self.robot.get_T_world_frame("r_hand")
-        e = self._errors
-        if self.kernels is not None:
-            self.kernels.pose_errors(TL, TR, references.data, e)
-            return
-        e[0] = np.linalg.norm(TL[:3, 3] - references.left_position)
-        e[1] = np.linalg.norm(pin.log3(TL[:3, :3] @ references.left_rotation.T))
-        e[2] = np.linalg.norm(TR[:3, 3] - references.right_position)
-        e[3] = np.linalg.norm(pin.log3(TR[:3, :3] @ references.right_rotation.T))
-        rel_p = TL[:3, :3].T @ (TR[:3, 3] - TL[:3, 3])
-        rel_R = TL[:3, :3].T @ TR[:3, :3]
-        e[4] = np.linalg.norm(rel_p - references.relative_position)
-        e[5] = np.linalg.norm(pin.log3(rel_R @ references.relative_rotation.T))
-
     def tracking_errors(self) -> tuple[float, ...]:
-        """Norms of this tick's errors at the input q of the last :meth:`solve`: left (m,
-        rad), right (m, rad), relative (m, rad)."""
-        self._measure()
+        """Norms of this tick's errors at the input q of the last :meth:`solve` (projected
+        into the limits): left (m, rad), right (m, rad), relative (m, rad)."""
+        if self._references is None:
+            raise RuntimeError("tracking_errors: no solve yet")
         return tuple(self._errors.tolist())
