@@ -1,12 +1,13 @@
-"""Backend (b) PlaCo: what one solve hands PlaCo and what the status reads back."""
+"""Backend (b) PlaCo: the same problem as backend (a), what it refuses, what the status reads."""
 
 import numpy as np
 import pinocchio as pin
 import pytest
 
-from qpdual.control.backends.pinocchio_qp import controller_joint_limits
+from qpdual.control.backends.pinocchio_qp import PinocchioQPBackend, controller_joint_limits
 from qpdual.control.backends.placo_backend import PlacoBackend
 from qpdual.control.config import ControllerConfig, HandReferences
+from qpdual.control.controller import DualArmController
 from qpdual.control.qp import SolverFailedError
 from qpdual.resources import icub_urdf
 from qpdual.robot import icub
@@ -53,22 +54,31 @@ def offset_references(kinematics, q, rng, twists=True):
     return refs
 
 
-def test_tracking_errors_are_those_of_the_input_configuration_not_the_solved_one(
+def pinocchio_backend(**options):
+    return PinocchioQPBackend(ControllerConfig(**options), grasp_axis=np.array([0.0, 0.0, -1.0]))
+
+
+def placo_backend(**options):
+    return PlacoBackend(ControllerConfig(backend="placo", **options),
+                        grasp_axis=np.array([0.0, 0.0, -1.0]))
+
+
+def test_tracking_errors_are_those_of_the_input_configuration_as_in_backend_a(
         kinematics, grasp_configuration):
-    backend = PlacoBackend(ControllerConfig(relative_task=True, closed_chain="off",
-                                            linear_constraints=False),
-                           grasp_axis=np.array([0.0, 0.0, -1.0]))
-    lower, upper = controller_joint_limits(backend.config.position_limit_margin)
+    options = dict(relative_task=True, closed_chain="off", linear_constraints=False)
+    backend, reference = placo_backend(**options), pinocchio_backend(**options)
+    _, upper = controller_joint_limits(backend.config.position_limit_margin)
     rng = np.random.default_rng(7)
     q = grasp_configuration.copy()
-    q[0] = upper[0] + 0.05  # outside the limits: PlaCo starts from (and measures at) the projection
+    q[0] = upper[0] + 0.05  # outside the limits: measured at q itself, as backend (a) does
     refs = offset_references(kinematics, q, rng)
     velocity = backend.solve(q, refs)
-    q_projected = np.clip(q, lower, upper)
+    reference.solve(q, refs)
     measured = np.array(backend.tracking_errors())
-    np.testing.assert_allclose(measured, errors_at(kinematics, q_projected, refs), atol=1e-12)
+    np.testing.assert_allclose(measured, errors_at(kinematics, q, refs), atol=1e-12)
+    np.testing.assert_allclose(measured, reference.tracking_errors(), atol=1e-12)
     # Discriminative: the solved configuration has other errors.
-    solved = errors_at(kinematics, q_projected + DT * velocity, refs)
+    solved = errors_at(kinematics, q + DT * velocity, refs)
     assert np.abs(solved - measured).max() > 1e-6
     # Read again: the same (nothing moved PlaCo's frames in between).
     assert backend.tracking_errors() == tuple(measured.tolist())
@@ -89,36 +99,118 @@ def test_tracking_errors_after_a_failed_solve_are_those_of_its_input(kinematics,
                                atol=1e-12)
 
 
-def test_targets_are_the_references_advanced_one_tick_and_references_stay_untouched(
+def chain_consistent(refs, q, kinematics):
+    """``refs`` with the right hand moved so that the relative reference is the measured
+    relative pose at ``q`` and the hands move rigidly (the hard closed chain is feasible)."""
+    TL, TR = hand_poses(kinematics, q)
+    relative = TL.actInv(TR)
+    refs.right_position = refs.left_position + refs.left_rotation @ relative.translation
+    refs.right_rotation = refs.left_rotation @ relative.rotation
+    velocity = refs.left_velocity.copy()
+    velocity[:3] += np.cross(velocity[3:], refs.right_position - refs.left_position)
+    refs.right_velocity = velocity
+    refs.update_relative()
+    return refs
+
+
+GAINS = dict(hand_gain=10.0, max_feedback_speed=0.05, closed_chain_gain=20.0, posture_gain=5.0,
+             posture_weight=1e-3)
+
+
+@pytest.mark.parametrize("options", [
+    dict(dt=1e-2), dict(dt=1e-3), dict(dt=1e-2, **GAINS), dict(dt=1e-2, lock_torso=True),
+    dict(dt=1e-2, closed_chain="soft"), dict(dt=1e-2, relative_task=True)],
+    ids=["dt10ms", "dt1ms", "other-gains", "torso-locked", "soft-chain", "relative-task"])
+def test_placo_and_pinocchio_backends_command_the_same_velocity_within_1e_5_rad_per_s(
+        kinematics, grasp_configuration, options):
+    """Issue 16: the old PlaCo backend (position targets, PlaCo's own limits) was 1.7e-2 rad
+    apart per tick at dt = 0.01. Hand position errors, twists, limits (the grasp posture has
+    joints at the iCub's linear rows): the same problem, solver tolerance apart."""
+    a, b = pinocchio_backend(**options), placo_backend(**options)
+    rng = np.random.default_rng(11)
+    worst, active_limits = 0.0, 0
+    for _ in range(8):
+        q = grasp_configuration + rng.normal(scale=0.002, size=17)
+        refs = offset_references(kinematics, q, rng)
+        refs.left_rotation, refs.right_rotation = hand_poses(kinematics, q)[0].rotation, \
+            hand_poses(kinematics, q)[1].rotation
+        refs = chain_consistent(refs, q, kinematics)
+        va, vb = a.solve(q, refs), b.solve(q, refs)
+        worst = max(worst, float(np.abs(va - vb).max()))
+        np.testing.assert_allclose(b.tracking_errors(), a.tracking_errors(), atol=1e-12)
+        bounds = a.problem.bounds[:, :a.stacked_limits.size]
+        rows = a.stacked_limits.matrix @ va[a.active]
+        active_limits += int(np.sum(np.isclose(rows, bounds[0], atol=1e-9)
+                                    | np.isclose(rows, bounds[1], atol=1e-9)))
+    assert worst <= 1e-5, worst
+    assert active_limits > 0  # the limits were part of the problem, not idle
+
+
+def test_rotation_errors_are_weighed_differently_by_placo_but_stay_within_1e_3_rad_per_s(
         kinematics, grasp_configuration):
-    backend = PlacoBackend(ControllerConfig(relative_task=True, closed_chain="off"),
-                           grasp_axis=np.array([0.0, 0.0, -1.0]))
+    """The one documented difference: PlaCo weighs the rotation residual in omega, backend
+    (a) through Jlog(E) E^T; equal at zero error, a small gap at 3 degrees."""
+    a, b = pinocchio_backend(dt=1e-2), placo_backend(dt=1e-2)
+    rng = np.random.default_rng(5)
+    q = grasp_configuration
+    refs = chain_consistent(offset_references(kinematics, q, rng), q, kinematics)
+    gap = float(np.abs(a.solve(q, refs) - b.solve(q, refs)).max())
+    assert 1e-6 < gap <= 1e-3, gap
+
+
+def test_the_gains_set_placos_targets_measured_pose_moved_by_the_commanded_twist(
+        kinematics, grasp_configuration):
+    config = dict(dt=1e-2, hand_gain=10.0, max_feedback_speed=0.05, closed_chain="off")
+    backend = placo_backend(**config)
     q = grasp_configuration
     rng = np.random.default_rng(3)
-    moving = offset_references(kinematics, q, rng)
-    moving.right_velocity[3:] = 0.0  # linear only
-    moving.update_relative()
-    still = offset_references(kinematics, q, rng, twists=False)
-    for refs in (moving, still, moving, still):  # a still tick after a moving one: no stale target
-        before = {name: getattr(refs, name).copy() for name in (
-            "left_position", "left_rotation", "left_velocity", "right_position",
-            "right_rotation", "right_velocity", "relative_position", "relative_rotation",
-            "relative_velocity")}
-        first = backend.solve(q, refs)
-        for name, value in before.items():
-            np.testing.assert_array_equal(getattr(refs, name), value, err_msg=name)
-        targets = (backend.hand_tasks[0].T_world_frame, backend.hand_tasks[1].T_world_frame,
-                   backend.relative.T_a_b)
-        for target, side in zip(targets, ("left", "right", "relative")):
-            twist = getattr(refs, f"{side}_velocity")
-            np.testing.assert_allclose(
-                target[:3, 3], getattr(refs, f"{side}_position") + DT * twist[:3], atol=1e-15)
-            np.testing.assert_allclose(
-                target[:3, :3], pin.exp3(DT * twist[3:]) @ getattr(refs, f"{side}_rotation"),
-                atol=1e-15)
-        # A new array every tick, never a view of PlaCo's memory.
-        second = backend.solve(q, refs)
-        assert not np.shares_memory(first, second)
-        np.testing.assert_array_equal(first, second)
-        first[:] = np.nan
-        np.testing.assert_array_equal(backend.solve(q, refs), second)
+    refs = offset_references(kinematics, q, rng)
+    before = {name: getattr(refs, name).copy() for name in (
+        "left_position", "left_rotation", "left_velocity", "right_position",
+        "right_rotation", "right_velocity", "relative_position", "relative_rotation",
+        "relative_velocity")}
+    first = backend.solve(q, refs)
+    for name, value in before.items():
+        np.testing.assert_array_equal(getattr(refs, name), value, err_msg=name)
+    for T, task, side in zip(hand_poses(kinematics, q), backend.hand_tasks, ("left", "right")):
+        error = T.translation - getattr(refs, f"{side}_position")
+        gain = min(10.0, 0.05 / np.linalg.norm(error))  # saturated at 5 cm/s here
+        assert gain < 10.0
+        twist = getattr(refs, f"{side}_velocity")
+        np.testing.assert_allclose(task.T_world_frame[:3, 3],
+                                   T.translation + 1e-2 * (twist[:3] - gain * error), atol=1e-12)
+        E = T.rotation @ getattr(refs, f"{side}_rotation").T
+        omega = E @ twist[3:] - gain * pin.log3(E)
+        np.testing.assert_allclose(task.T_world_frame[:3, :3],
+                                   pin.exp3(1e-2 * omega) @ T.rotation, atol=1e-12)
+    # A new array every tick, never a view of PlaCo's memory.
+    second = backend.solve(q, refs)
+    assert not np.shares_memory(first, second)
+    np.testing.assert_array_equal(first, second)
+    first[:] = np.nan
+    np.testing.assert_array_equal(backend.solve(q, refs), second)
+
+
+@pytest.mark.parametrize("option, value", [
+    ("max_obstacle_rows", 16), ("obstacle_clearance", True), ("solver", "osqp"),
+    ("solver_settings", {"eps_abs": 1e-9}), ("direct", False)])
+def test_an_option_placo_cannot_honour_is_refused_at_construction_naming_it(option, value):
+    with pytest.raises(ValueError, match=f"config.{option}.*backend 'placo'"):
+        ControllerConfig(backend="placo", **{option: value})
+
+
+def test_placo_defaults_have_no_obstacle_rows_and_pinocchio_keeps_its_own():
+    placo_config, pinocchio_config = ControllerConfig(backend="placo"), ControllerConfig()
+    assert (placo_config.obstacle_clearance, placo_config.max_obstacle_rows,
+            placo_config.solver) == (False, 0, None)
+    assert (pinocchio_config.obstacle_clearance, pinocchio_config.max_obstacle_rows,
+            pinocchio_config.solver) == (True, 8, "daqp")
+
+
+def test_obstacles_given_to_the_placo_backend_are_an_error_naming_the_backend(
+        grasp, grasp_configuration):
+    controller = DualArmController(grasp=grasp, config=ControllerConfig(backend="placo"))
+    controller.step(grasp_configuration, np.zeros(17), {"obstacles": None}, 0.0)  # none: fine
+    with pytest.raises(ValueError, match="backend 'placo' keeps no obstacle clearance"):
+        controller.step(grasp_configuration, np.zeros(17),
+                        {"obstacles": np.array([[-0.3, 0.0, 0.0, 0.02]])}, 0.01)

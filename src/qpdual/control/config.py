@@ -18,13 +18,20 @@ class ControllerConfig:
     dt: float = 1e-3
     #: Lock the three torso joints (14 controlled DoF, arms only).
     lock_torso: bool = False
-    #: ``"pinocchio"`` (backend a: Pinocchio + QP solver) or ``"placo"`` (backend b).
+    #: ``"pinocchio"`` (backend a: Pinocchio + QP solver) or ``"placo"`` (backend b: the
+    #: same problem in PlaCo, solved by its own QP solver; no obstacle clearance, see
+    #: :mod:`qpdual.control.backends.placo_backend`). An option backend "placo" cannot
+    #: honour (``solver``, ``solver_settings``, ``direct=False``, ``obstacle_clearance``,
+    #: ``max_obstacle_rows > 0``) is a ``ValueError`` naming it, never ignored.
     backend: str = "pinocchio"
-    #: QP solver name for backend a (see ``qpdual.control.qp.SOLVERS``).
-    solver: str = "daqp"
-    #: Override of the solver's settings (default: ``qpdual.control.qp.SOLVER_SETTINGS``).
+    #: QP solver name for backend a (see ``qpdual.control.qp.SOLVERS``); ``None``:
+    #: ``"daqp"`` for backend "pinocchio" (backend "placo" takes no solver: stays ``None``).
+    solver: str | None = None
+    #: Override of the solver's settings (default: ``qpdual.control.qp.SOLVER_SETTINGS``;
+    #: backend "pinocchio" only).
     solver_settings: dict | None = None
-    #: Call DAQP directly on the preallocated buffers (else through qpsolvers).
+    #: Call DAQP directly on the preallocated buffers (else through qpsolvers; backend
+    #: "pinocchio" only).
     direct: bool = True
     #: Per-tick arithmetic: ``"auto"`` (the compiled C kernels when installed, else
     #: Python), ``"c"`` (required) or ``"python"`` (the pure-Python specification).
@@ -63,16 +70,18 @@ class ControllerConfig:
     max_acceleration: float = 200.0
     #: Keep the arms' links and the held parcel clear of the obstacles of
     #: ``sensors["obstacles"]`` (velocity dampers, :class:`~qpdual.control.constraints.ObstacleClearance`;
-    #: backend "pinocchio" only).
-    obstacle_clearance: bool = True
+    #: backend "pinocchio" only). ``None``: on for backend "pinocchio", off for "placo"
+    #: (which cannot keep it: ``True`` there is an error).
+    obstacle_clearance: bool | None = None
     #: Influence distance d_i (m): pairs farther apart add no row.
     obstacle_influence_distance: float = 0.08
     #: Safety distance d_s (m) the surfaces keep.
     obstacle_safety_distance: float = 0.01
     #: Damper xi (dimensionless): fraction of the clearance d - d_s closable per tick.
     obstacle_damping: float = 0.1
-    #: Rows reserved for the closest obstacle-body pairs.
-    max_obstacle_rows: int = 8
+    #: Rows reserved for the closest obstacle-body pairs; ``None``: 8 with obstacle
+    #: clearance (backend "pinocchio"), 0 without (backend "placo" takes only 0).
+    max_obstacle_rows: int | None = None
     #: Hand errors above which the status reports TRACKING_DEGRADED (m, rad).
     tracking_tolerance: float = 5e-3
     tracking_tolerance_rotation: float = 0.05
@@ -86,7 +95,8 @@ class ControllerConfig:
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"config.{name}: expected a finite value > 0, got {value!r}")
 
-        for name in ("obstacle_influence_distance", "obstacle_damping", "max_obstacle_rows"):
+        self._resolve_backend_options()
+        for name in ("obstacle_influence_distance", "obstacle_damping"):
             positive(name, getattr(self, name))
         if self.obstacle_safety_distance >= self.obstacle_influence_distance:
             raise ValueError("config.obstacle_safety_distance: must be below "
@@ -105,12 +115,43 @@ class ControllerConfig:
         if self.kernels not in ("auto", "c", "python"):
             raise ValueError(
                 f"config.kernels: expected 'auto', 'c' or 'python', got {self.kernels!r}")
-        if self.backend not in ("pinocchio", "placo"):
-            raise ValueError(
-                f"config.backend: expected 'pinocchio' or 'placo', got {self.backend!r}")
         if self.rest_posture is not None and len(self.rest_posture) != 17:
             raise ValueError(
                 f"config.rest_posture: expected 17 joint values, got {len(self.rest_posture)}")
+
+    def _resolve_backend_options(self) -> None:
+        """Fill the backend-dependent defaults (``None``) and refuse what the backend
+        cannot honour, naming the option and ``backend``."""
+        if self.backend not in ("pinocchio", "placo"):
+            raise ValueError(
+                f"config.backend: expected 'pinocchio' or 'placo', got {self.backend!r}")
+        pinocchio = self.backend == "pinocchio"
+        if self.obstacle_clearance is None:
+            object.__setattr__(self, "obstacle_clearance", pinocchio)
+        if self.max_obstacle_rows is None:
+            object.__setattr__(self, "max_obstacle_rows", 8 if self.obstacle_clearance else 0)
+        rows = self.max_obstacle_rows
+        if isinstance(rows, bool) or not isinstance(rows, (int, np.integer)) or rows < 0:
+            raise ValueError(f"config.max_obstacle_rows: expected an integer >= 0, got {rows!r}")
+        if pinocchio:
+            if self.solver is None:
+                object.__setattr__(self, "solver", "daqp")
+            if self.obstacle_clearance and rows == 0:
+                raise ValueError("config.max_obstacle_rows: expected > 0 with "
+                                 "config.obstacle_clearance on (or obstacle_clearance=False)")
+            return
+        refused = [(name, value) for name, value, honoured in (
+            ("solver", self.solver, self.solver is None),
+            ("solver_settings", self.solver_settings, self.solver_settings is None),
+            ("direct", self.direct, self.direct is True),
+            ("obstacle_clearance", self.obstacle_clearance, not self.obstacle_clearance),
+            ("max_obstacle_rows", rows, rows == 0)) if not honoured]
+        if refused:
+            name, value = refused[0]
+            raise ValueError(
+                f"config.{name}: config.backend 'placo' cannot honour {name}={value!r} "
+                "(it solves with PlaCo's own QP solver and keeps no obstacle clearance); "
+                f"use backend 'pinocchio' or leave {name} at its default")
 
 
 #: Layout of :attr:`HandReferences.data` (54,): per block (left, right, relative) the

@@ -149,9 +149,20 @@ class ClosedLoop:
         self.half_width = parcel.size[1] / 2
         centre = np.asarray(parcel.start.position, dtype=float)
 
-        config = ControllerConfig(dt=self.dt, backend=self.options.backend, solver=self.options.solver,
-                                  lock_torso=self.options.lock_torso,
-                                  **{"max_obstacle_rows": 16, **self.options.controller})  # 8 spheres a box
+        # Backend "pinocchio": the solver and 16 obstacle rows (8 spheres a box). Backend
+        # "placo" takes neither (its own QP solver, no clearance): a non-default solver is
+        # passed on for ControllerConfig to refuse, and a task with obstacles is refused.
+        options = self.options
+        if options.backend == "pinocchio":
+            backend_options = {"solver": options.solver, "max_obstacle_rows": 16}
+        else:
+            backend_options = {"solver": options.solver} if options.solver != "daqp" else {}
+            if task.obstacles:
+                raise RunRefused(task.source, "obstacles", "unsupported_by_backend",
+                                 f"option backend {options.backend!r} keeps no obstacle clearance "
+                                 f"({len(task.obstacles)} obstacle(s)); run it with backend 'pinocchio'")
+        config = ControllerConfig(dt=self.dt, backend=options.backend, lock_torso=options.lock_torso,
+                                  **{**backend_options, **options.controller})
         # Pre-grasp posture: palms facing, PREGRASP_GAP off the parcel's sides, found by the
         # controller itself from the nominal pose (so it respects its limits and margins).
         self.grasp = grasp_for(centre, 2.0 * (self.half_width + PREGRASP_GAP))

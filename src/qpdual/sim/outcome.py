@@ -38,6 +38,8 @@ REFUSAL_REASONS: dict[str, str] = {
     "unreachable_goal": "a phase target (the goal, the place or retreat pose) is out of reach",
     "grasp_too_weak": "the parcel's weight needs more squeeze than the arms can press",
     "invalid_task": "the task cannot be run as written",
+    "unsupported_by_backend": "the controller backend cannot honour the task (e.g. PlaCo keeps "
+                              "no obstacle clearance)",
 }
 
 

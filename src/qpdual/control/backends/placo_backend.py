@@ -1,19 +1,38 @@
-"""Backend (b): PlaCo's ``KinematicsSolver`` with its own tasks and constraints.
+"""Backend (b): backend (a)'s per-tick problem expressed with PlaCo's ``KinematicsSolver``.
 
-The same problem as backend (a), expressed with PlaCo's objects (everything per tick
-runs in C++; Python only sets targets):
+PlaCo solves for a joint *displacement* :math:`\\Delta q` from task *targets*, where
+backend (a) solves for the velocity :math:`\\dot q` from task *rates*. Backend (a)'s cost
+times :math:`\\Delta t^2`, with :math:`\\Delta q = \\Delta t\\,\\dot q`, is a displacement
+problem; each PlaCo object below is given the target that makes its term equal to
+backend (a)'s (the velocity returned is :math:`\\Delta q / \\Delta t`; PlaCo's state is
+not moved, it stays at this tick's q for the status):
 
-- hand tasks: ``add_frame_task`` (soft, weights of :class:`ControllerConfig`), target
-  = the hand reference advanced by its eq:merge twist over one tick;
-- closed chain: ``add_relative_frame_task`` (hard), target = the reference relative
-  pose, whose grasp width the relative skills move;
-- posture: ``add_joints_task`` (soft); damping: ``add_regularization_task``;
-- joint position limits (``enable_joint_limits``), velocity limits
-  (``enable_velocity_limits``, 100 deg/s), the iCub linear rows
-  (``add_joint_space_half_spaces_constraint``); torso lock: ``mask_dof``.
+- hand tasks (``add_frame_task``, soft, ``hand_position_weight`` /
+  ``hand_orientation_weight``): target = the *measured* hand pose moved for
+  :math:`\\Delta t` by backend (a)'s commanded twist :math:`v = v_d - g (p - p_d)`,
+  :math:`\\omega = E\\omega_d - g\\log_3 E`, :math:`E = R R_d^T`, with the saturated gain
+  :math:`g = \\min(K, v_{max}/\\|p - p_d\\|)` (``hand_gain``, ``max_feedback_speed``);
+- closed chain (``add_relative_frame_task``, hard; soft with ``closed_chain_weight`` when
+  the controller softens it): target = the measured relative pose moved by
+  :math:`\\dot e^* = v_{rel} - K_c e` (``closed_chain_gain``); the optional soft relative
+  task (``relative_task``, hand weights) is a second relative task on the same target;
+- posture (``add_joints_task``, weight :math:`w_p K \\Delta t`, target the rest posture)
+  and damping (``add_regularization_task``, :math:`\\lambda + w_p (1 - K\\Delta t)`): the
+  same linear and quadratic terms as backend (a)'s :math:`w_p\\|\\dot q + K(q - q_{rest})\\|^2
+  + \\lambda\\|\\dot q\\|^2`;
+- limits: backend (a)'s bounds :math:`l \\le [I; C]\\dot q \\le u` (position limits shrunk
+  by the margin with braking, 100 deg/s, the iCub's linear rows; :class:`StackedLimits`)
+  as one hard ``add_joint_space_half_spaces_constraint``, its right-hand side updated per
+  tick (PlaCo's own ``enable_joint_limits`` / ``enable_velocity_limits`` stay off: they
+  are position-level, without braking); torso lock: ``mask_dof``.
 
-PlaCo works on joint *displacements* per tick: the velocity is its solution ``dq / dt``
-(not applied to PlaCo's state, which stays at this tick's q for the status).
+What still differs (tested in ``tests/control/test_placo_backend.py``): PlaCo weighs the
+rotation residual as :math:`\\|\\omega - \\omega^*\\|`, backend (a) through
+:math:`J_{\\log}(E) E^T` (equal at zero error; ~2e-4 rad/s apart at 1 cm / 3 deg errors),
+and the QP solvers differ (eiquadprog vs DAQP, ~1e-7 rad/s). No obstacle clearance:
+``ControllerConfig`` refuses ``obstacle_clearance`` / ``max_obstacle_rows > 0`` /
+``solver`` / ``solver_settings`` / ``direct=False`` with backend "placo", and obstacle rows
+in ``sensors["obstacles"]`` are a ``ValueError``.
 """
 
 from __future__ import annotations
@@ -71,13 +90,16 @@ class PlacoBackend:
             task.configure(f"{side}_hand", "soft", config.hand_position_weight,
                            config.hand_orientation_weight)
             self.hand_tasks.append(task)
-        self.relative = None
-        if config.closed_chain != "off" or config.relative_task:
+        # The closed chain (hard, or soft with closed_chain_weight) and, as in backend (a),
+        # the optional soft relative task with the hand weights: two tasks on one target.
+        self.relative = self.relative_task = None
+        if config.closed_chain != "off":
             self.relative = solver.add_relative_frame_task("l_hand", "r_hand", eye)
-            hard = config.closed_chain == "hard" and not config.relative_task
-            self.relative.configure("closed_chain", "hard" if hard else "soft",
-                                    config.closed_chain_weight if not hard else 1.0,
-                                    config.closed_chain_weight if not hard else 1.0)
+            self._configure_chain(config.closed_chain)
+        if config.relative_task:
+            self.relative_task = solver.add_relative_frame_task("l_hand", "r_hand", eye)
+            self.relative_task.configure("relative", "soft", config.hand_position_weight,
+                                         config.hand_orientation_weight)
         rest = (np.asarray(config.rest_posture) if config.rest_posture is not None
                 else icub.nominal_configuration())
         # Backend (a)'s costs times dt^2, in displacements dx = dt dq: w_h |J dx - dt r|^2
@@ -108,8 +130,9 @@ class PlacoBackend:
         self._update_kinematics = self.robot.update_kinematics
         self._solve = solver.solve
         self._hand_targets = [(task.position(), task.orientation()) for task in self.hand_tasks]
-        self._relative_targets = ((self.relative.position(), self.relative.orientation())
-                                  if self.relative is not None else None)
+        self._relative_targets = [(task.position(), task.orientation())
+                                  for task in (self.relative, self.relative_task)
+                                  if task is not None]
         self._frames = (icub.HAND_FRAMES["left"],
                         icub.HAND_FRAMES["right"])
         self._frame_pose = self.robot.get_T_world_frame
@@ -118,6 +141,15 @@ class PlacoBackend:
         self._inv_dt = 1.0 / config.dt
         self._errors = np.zeros(6)
         self._references: HandReferences | None = None
+
+    def _configure_chain(self, mode: str) -> None:
+        """The closed-chain task hard (equality) or soft (weight ``closed_chain_weight`` on
+        position and rotation, as backend (a) scales its chain rows)."""
+        if mode == "hard":
+            self.relative.configure("closed_chain", "hard", 1.0, 1.0)
+        else:
+            weight = self.config.closed_chain_weight
+            self.relative.configure("closed_chain", "soft", weight, weight)
 
     def _setup_limits(self) -> None:
         """Backend (a)'s inequalities as one PlaCo half-space constraint, updated per tick.
@@ -266,14 +298,12 @@ class PlacoBackend:
             1, TR, references.right_position, references.right_rotation,
             references.right_velocity)
         relative = self._relative_target(TL, TR, references)
-        soften = False
-        if self._relative_targets is not None:
-            relative_position, relative_orientation = self._relative_targets
+        for relative_position, relative_orientation in self._relative_targets:
             relative_position.target, relative_orientation.R_a_b = relative
-            soften = closed_chain_mode == "soft" and self.config.closed_chain == "hard"
-            if soften:
-                self.relative.configure("closed_chain", "soft", self.config.closed_chain_weight,
-                                        self.config.closed_chain_weight)
+        soften = (closed_chain_mode == "soft" and self.config.closed_chain == "hard"
+                  and self.relative is not None)
+        if soften:
+            self._configure_chain("soft")
         try:
             # PlaCo's solution dq (nv,) is a new array each call: never PlaCo's state.
             # Not applied: q_new - q would only round dq again.
@@ -283,7 +313,7 @@ class PlacoBackend:
                                     result=error) from error
         finally:
             if soften:
-                self.relative.configure("closed_chain", "hard", 1.0, 1.0)
+                self._configure_chain("hard")
         velocity = dq[self._v_slice] * self._inv_dt
         if not math.isfinite(velocity.dot(velocity)):
             raise SolverFailedError("placo: NaN in the solution", problem=None, solver="placo",
