@@ -56,6 +56,23 @@ from qpdual.resources import icub_urdf
 from qpdual.robot import icub
 
 
+def _log3(R: list) -> list:
+    """:math:`\\log_3(R)` on Python floats (:func:`qpdual.control.so3.log3_jlog3` without
+    the Jacobian)."""
+    r0, r1, r2 = R
+    cos = 0.5 * (r0[0] + r1[1] + r2[2] - 1.0)
+    if cos < -1.0 + 5e-7:  # near pi: pinocchio's robust branch
+        return so3.log3_jlog3(R)[0]
+    theta = math.acos(cos if cos < 1.0 else 1.0)
+    if theta < 1e-2:
+        t2 = theta * theta
+        half_over_sinc = 0.5 + t2 * (1.0 / 12.0 + t2 * (7.0 / 720.0))
+    else:
+        half_over_sinc = 0.5 * theta / math.sin(theta)
+    return [half_over_sinc * (r2[1] - r1[2]), half_over_sinc * (r0[2] - r2[0]),
+            half_over_sinc * (r1[0] - r0[1])]
+
+
 class PlacoBackend:
     """Joint-velocity step with PlaCo; same interface as
     :class:`~qpdual.control.backends.pinocchio_qp.PinocchioQPBackend`."""
@@ -136,8 +153,11 @@ class PlacoBackend:
         self._frames = (icub.HAND_FRAMES["left"],
                         icub.HAND_FRAMES["right"])
         self._frame_pose = self.robot.get_T_world_frame
-        self._positions = [np.zeros(3) for _ in range(3)]  # targets (left, right, relative)
-        self._rotations = [np.eye(3) for _ in range(3)]
+        #: This tick's targets, left, right, relative: position (3) and rotation (9) each.
+        self._target_data = np.zeros(36)
+        self._positions = [self._target_data[12 * k:12 * k + 3] for k in range(3)]
+        self._rotations = [self._target_data[12 * k + 3:12 * k + 12].reshape(3, 3)
+                           for k in range(3)]
         self._inv_dt = 1.0 / config.dt
         self._errors = np.zeros(6)
         self._references: HandReferences | None = None
@@ -213,62 +233,50 @@ class PlacoBackend:
         np.add(b, self._limit_Aq, out=b)
         self.half_spaces.b = b
 
-    def _hand_target(self, k: int, T: list, position: np.ndarray, rotation: np.ndarray,
-                     twist: np.ndarray) -> tuple[list, list]:
-        """Hand ``k``'s target one tick ahead of its *measured* pose ``T`` (4x4 nested
-        list): the pose moved for :math:`\\Delta t` by backend (a)'s commanded twist
-        :math:`v = v_d - g\\,(p - p_d)`, :math:`\\omega = E\\,\\omega_d - g \\log_3 E`,
-        :math:`E = R R_d^T`, with the saturated gain :math:`g = \\min(K, v_{max}/\\|p -
-        p_d\\|)` (``hand_gain``, ``max_feedback_speed``). Also stores the error norms."""
-        p = [T[0][3], T[1][3], T[2][3]]
-        R = [T[0][:3], T[1][:3], T[2][:3]]
-        px, py, pz = position.tolist()
-        ex, ey, ez = p[0] - px, p[1] - py, p[2] - pz
-        norm = math.sqrt(ex * ex + ey * ey + ez * ez)
-        gain, vmax = self.config.hand_gain, self.config.max_feedback_speed
-        g = gain if gain * norm <= vmax else vmax / norm
-        E = so3.matmul_bt(R, rotation.tolist())
-        w, _ = so3.log3_jlog3(E)
-        vx, vy, vz, ox, oy, oz = twist.tolist()
-        omega = so3.matvec(E, [ox, oy, oz])
-        dt = self.config.dt
-        target = [p[0] + dt * (vx - g * ex), p[1] + dt * (vy - g * ey), p[2] + dt * (vz - g * ez)]
-        step = [dt * (omega[0] - g * w[0]), dt * (omega[1] - g * w[1]), dt * (omega[2] - g * w[2])]
+    def _targets(self, TL: list, TR: list, refs: list) -> None:
+        """This tick's targets into :attr:`_target_data` (left, right, relative: position
+        3 + rotation 9 each) and the status error norms into :attr:`_errors`.
+
+        ``TL``, ``TR``: the measured hand poses (4x4 nested lists); ``refs``: the flat
+        :attr:`HandReferences.data` as a list. Hand target: the measured pose moved for
+        :math:`\\Delta t` by backend (a)'s commanded twist :math:`v = v_d - g (p - p_d)`,
+        :math:`\\omega = E\\,\\omega_d - g \\log_3 E`, :math:`E = R R_d^T`, with the saturated
+        gain :math:`g = \\min(K, v_{max}/\\|p - p_d\\|)` (``hand_gain``,
+        ``max_feedback_speed``). Relative target (right hand in the left-hand frame): the
+        measured relative pose moved by the closed-chain rate :math:`v_{rel} - K_c e_p`,
+        :math:`E\\,\\omega_{rel} - K_c \\log_3 E` (``closed_chain_gain``, unsaturated, as in
+        backend (a))."""
+        config = self.config
+        dt, gain, vmax = config.dt, config.hand_gain, config.max_feedback_speed
         errors = self._errors
-        errors[2 * k] = norm
-        errors[2 * k + 1] = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
-        return self._store(k, target, so3.matmul(so3.exp3(step), R))
-
-    def _store(self, k: int, position: list, rotation: list) -> tuple[np.ndarray, np.ndarray]:
-        """Target ``k`` written into its reused arrays (PlaCo's setters take arrays)."""
-        self._positions[k][:] = position
-        self._rotations[k][:] = rotation
-        return self._positions[k], self._rotations[k]
-
-    def _relative_target(self, TL: list, TR: list,
-                         references: HandReferences) -> tuple[list, list]:
-        """The relative target (right hand in the left-hand frame) one tick ahead of the
-        measured relative pose, moved by backend (a)'s closed-chain rate
-        :math:`\\dot e^* = v_{rel} - K_c e_p`, :math:`\\omega = E\\,\\omega_{rel} - K_c
-        \\log_3 E` (``closed_chain_gain``, no saturation, as in backend (a))."""
+        out = []
         RL = [TL[0][:3], TL[1][:3], TL[2][:3]]
         RR = [TR[0][:3], TR[1][:3], TR[2][:3]]
         d = [TR[0][3] - TL[0][3], TR[1][3] - TL[1][3], TR[2][3] - TL[2][3]]
-        p = so3.matvec_t(RL, d)
-        R = so3.matmul_at(RL, RR)
-        tx, ty, tz = references.relative_position.tolist()
-        ex, ey, ez = p[0] - tx, p[1] - ty, p[2] - tz
-        E = so3.matmul_bt(R, references.relative_rotation.tolist())
-        w, _ = so3.log3_jlog3(E)
-        vx, vy, vz, ox, oy, oz = references.relative_velocity.tolist()
-        omega = so3.matvec(E, [ox, oy, oz])
-        dt, g = self.config.dt, self.config.closed_chain_gain
-        errors = self._errors
-        errors[4] = math.sqrt(ex * ex + ey * ey + ez * ez)
-        errors[5] = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
-        target = [p[0] + dt * (vx - g * ex), p[1] + dt * (vy - g * ey), p[2] + dt * (vz - g * ez)]
-        step = [dt * (omega[0] - g * w[0]), dt * (omega[1] - g * w[1]), dt * (omega[2] - g * w[2])]
-        return self._store(2, target, so3.matmul(so3.exp3(step), R))
+        relative = (so3.matvec_t(RL, d), so3.matmul_at(RL, RR))
+        for k, (p, R) in enumerate((([TL[0][3], TL[1][3], TL[2][3]], RL),
+                                    ([TR[0][3], TR[1][3], TR[2][3]], RR), relative)):
+            base = 18 * k
+            ex, ey, ez = p[0] - refs[base], p[1] - refs[base + 1], p[2] - refs[base + 2]
+            norm = math.sqrt(ex * ex + ey * ey + ez * ez)
+            if k == 2:
+                g = config.closed_chain_gain
+            else:
+                g = gain if gain * norm <= vmax else vmax / norm
+            E = so3.matmul_bt(R, [refs[base + 3:base + 6], refs[base + 6:base + 9],
+                                  refs[base + 9:base + 12]])
+            w = _log3(E)
+            vx, vy, vz, ox, oy, oz = refs[base + 12:base + 18]
+            omega = so3.matvec(E, [ox, oy, oz])
+            errors[2 * k] = norm
+            errors[2 * k + 1] = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+            out += (p[0] + dt * (vx - g * ex), p[1] + dt * (vy - g * ey),
+                    p[2] + dt * (vz - g * ez))
+            for row in so3.matmul(so3.exp3([dt * (omega[0] - g * w[0]),
+                                            dt * (omega[1] - g * w[1]),
+                                            dt * (omega[2] - g * w[2])]), R):
+                out += row
+        self._target_data[:] = out
 
     def solve(self, q: np.ndarray, references: HandReferences,
               closed_chain_mode: str | None = None,
@@ -284,22 +292,22 @@ class PlacoBackend:
         self._state.q = self._q  # copied into PlaCo's state
         self._update_limits(q)
         self._update_kinematics()
-        # Every target below is the measured pose moved by backend (a)'s commanded twist
-        # over one tick, and the status errors are read at the same (projected) q, before
-        # the solve: a failed solve still reports this tick.
+        # Every target is the measured pose moved by backend (a)'s commanded twist over one
+        # tick; the status errors are those of the same q, before the solve: a failed
+        # solve still reports this tick.
         self._references = references
-        TL = self._frame_pose(self._frames[0]).tolist()
-        TR = self._frame_pose(self._frames[1]).tolist()
+        self._targets(self._frame_pose(self._frames[0]).tolist(),
+                      self._frame_pose(self._frames[1]).tolist(), references.data.tolist())
+        positions, rotations = self._positions, self._rotations
         (left_position, left_orientation), (right_position, right_orientation) = \
             self._hand_targets
-        left_position.target_world, left_orientation.R_world_frame = self._hand_target(
-            0, TL, references.left_position, references.left_rotation, references.left_velocity)
-        right_position.target_world, right_orientation.R_world_frame = self._hand_target(
-            1, TR, references.right_position, references.right_rotation,
-            references.right_velocity)
-        relative = self._relative_target(TL, TR, references)
+        left_position.target_world = positions[0]
+        left_orientation.R_world_frame = rotations[0]
+        right_position.target_world = positions[1]
+        right_orientation.R_world_frame = rotations[1]
         for relative_position, relative_orientation in self._relative_targets:
-            relative_position.target, relative_orientation.R_a_b = relative
+            relative_position.target = positions[2]
+            relative_orientation.R_a_b = rotations[2]
         soften = (closed_chain_mode == "soft" and self.config.closed_chain == "hard"
                   and self.relative is not None)
         if soften:
