@@ -14,7 +14,9 @@
  *                   row check, position reference).
  *   references      the tail of DualArmController._update_references: hand references
  *                   from the object pose and eq:merge twists, and the relative target.
- *   pose_errors     PlacoBackend._measure: the status' tracking-error norms.
+ *   pose_errors     the status' tracking-error norms of two hand poses.
+ *   placo_targets   PlacoBackend._targets: the PlaCo backend's task targets (measured
+ *                   poses moved by backend (a)'s commanded twists) and status norms.
  *   dmp_step        DMP.step (eq:dmp_1_c, eq:canonicalsystem, the tabulated eq:dmp_rbf
  *                   forcing term) on the DMP's own float lists.
  *   oa_coupling     ObstacleCoupling.coupling (eq:oa_main) in 3-D.
@@ -896,6 +898,95 @@ done:
     return result;
 }
 
+/* ---- PlaCo backend targets ------------------------------------------------------------ */
+/* Rodrigues, as qpdual.control.so3.exp3 (series below SMALL_ANGLE). */
+static void exp3(const double *w, double *R) {
+    const double wx = w[0], wy = w[1], wz = w[2], t2 = wx * wx + wy * wy + wz * wz;
+    double a, b;
+    if (t2 < SMALL_ANGLE * SMALL_ANGLE) {
+        a = 1.0 - t2 * (1.0 / 6.0 - t2 / 120.0);
+        b = 0.5 - t2 * (1.0 / 24.0 - t2 / 720.0);
+    } else {
+        const double theta = sqrt(t2);
+        a = sin(theta) / theta;
+        b = (1.0 - cos(theta)) / t2;
+    }
+    R[0] = 1.0 + b * (wx * wx - t2); R[1] = -a * wz + b * wx * wy; R[2] = a * wy + b * wx * wz;
+    R[3] = a * wz + b * wy * wx; R[4] = 1.0 + b * (wy * wy - t2); R[5] = -a * wx + b * wy * wz;
+    R[6] = -a * wy + b * wz * wx; R[7] = a * wx + b * wz * wy; R[8] = 1.0 + b * (wz * wz - t2);
+}
+
+static PyObject *k_placo_targets(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    /* placo_targets(T_left (4, 4), T_right (4, 4), refs (54,), consts (4,), out (36,),
+     * errors (6,)) -> bool: PlacoBackend._targets (its specification). consts: dt, hand
+     * gain, max feedback speed, closed-chain gain. out: left, right, relative target
+     * position (3) and rotation (9); errors: the status norms. False near pi: nothing
+     * written, the caller runs the Python path. */
+    if (nargs != 6) {
+        PyErr_SetString(PyExc_TypeError, "placo_targets: expected 6 arguments");
+        return NULL;
+    }
+    Views v = {.count = 0};
+    PyObject *result = NULL;
+    Mat TL, TR, refs, consts, out, errors;
+    if (get_array(&v, args[0], "T_left", 4, 4, 0, &TL) ||
+        get_array(&v, args[1], "T_right", 4, 4, 0, &TR) ||
+        get_array(&v, args[2], "refs", R_SIZE, -1, 0, &refs) ||
+        get_array(&v, args[3], "consts", 4, -1, 0, &consts) ||
+        get_array(&v, args[4], "out", 36, -1, 1, &out) ||
+        get_array(&v, args[5], "errors", 6, -1, 1, &errors))
+        goto done;
+    {
+        const double dt = V(consts, 0), gain = V(consts, 1), vmax = V(consts, 2),
+                     chain_gain = V(consts, 3);
+        double ref[R_SIZE], R[3][9], p[3][3], target[36], norms[6];
+        for (int i = 0; i < R_SIZE; i++) ref[i] = V(refs, i);
+        for (int i = 0; i < 3; i++) {
+            for (int j = 0; j < 3; j++) {
+                R[0][3 * i + j] = AT(TL, i, j);
+                R[1][3 * i + j] = AT(TR, i, j);
+            }
+            p[0][i] = AT(TL, i, 3);
+            p[1][i] = AT(TR, i, 3);
+        }
+        double d[3] = {p[1][0] - p[0][0], p[1][1] - p[0][1], p[1][2] - p[0][2]};
+        mv_t(R[0], d, p[2]);
+        for (int i = 0; i < 3; i++)
+            for (int j = 0; j < 3; j++)
+                R[2][3 * i + j] = R[0][i] * R[1][j] + R[0][3 + i] * R[1][3 + j] +
+                                  R[0][6 + i] * R[1][6 + j];
+        for (int k = 0; k < 3; k++) {
+            const double *base = ref + 18 * k;
+            double e[3] = {p[k][0] - base[R_P], p[k][1] - base[R_P + 1], p[k][2] - base[R_P + 2]};
+            const double norm = sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]);
+            const double g = k == 2 ? chain_gain : (gain * norm <= vmax ? gain : vmax / norm);
+            double E[9], w[3], jlog[9], omega[3], step[3], S[9];
+            mm_bt(R[k], base + R_R, E);
+            if (log3_jlog3(E, w, jlog)) goto near_pi;
+            mv(E, base + R_V + 3, omega);
+            norms[2 * k] = norm;
+            norms[2 * k + 1] = sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]);
+            for (int i = 0; i < 3; i++) {
+                target[12 * k + i] = p[k][i] + dt * (base[R_V + i] - g * e[i]);
+                step[i] = dt * (omega[i] - g * w[i]);
+            }
+            exp3(step, S);
+            mm(S, R[k], target + 12 * k + 3);
+        }
+        for (int i = 0; i < 36; i++) out.p[i * out.rs] = target[i];
+        for (int i = 0; i < 6; i++) errors.p[i * errors.rs] = norms[i];
+        Py_INCREF(Py_True);
+        result = Py_True;
+        goto done;
+    near_pi:
+        Py_INCREF(Py_False);
+        result = Py_False;
+    }
+done:
+    release_views(&v);
+    return result;
+}
+
 /* ---- skills: DMP step and obstacle coupling ------------------------------------------------ */
 /* A list of n floats (the DMP's hot-path state). */
 static int read_list(PyObject *list, const char *name, Py_ssize_t n, double *out) {
@@ -1516,6 +1607,9 @@ static PyMethodDef methods[] = {
      "oa_coupling(y, yd, obstacles, active, gamma, beta, out) -> out (eq:oa_main, 3-D)"},
     {"pose_errors", (PyCFunction)(void (*)(void))k_pose_errors, METH_FASTCALL,
      "pose_errors(T_left, T_right, refs, out): left, right and relative error norms"},
+    {"placo_targets", (PyCFunction)(void (*)(void))k_placo_targets, METH_FASTCALL,
+     "placo_targets(T_left, T_right, refs, consts, out, errors) -> bool: the PlaCo "
+     "backend's targets and status norms (False near pi: use the Python path)"},
     {"finite_joint_vectors", (PyCFunction)(void (*)(void))k_finite_joint_vectors, METH_FASTCALL,
      "finite_joint_vectors(q, dq) -> bool: both float64 (17,) arrays with finite entries"},
     {"stacked_limits", (PyCFunction)(void (*)(void))k_stacked_limits, METH_FASTCALL,

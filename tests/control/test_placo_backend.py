@@ -214,3 +214,26 @@ def test_obstacles_given_to_the_placo_backend_are_an_error_naming_the_backend(
     with pytest.raises(ValueError, match="backend 'placo' keeps no obstacle clearance"):
         controller.step(grasp_configuration, np.zeros(17),
                         {"obstacles": np.array([[-0.3, 0.0, 0.0, 0.02]])}, 0.01)
+
+
+def test_the_c_targets_equal_their_python_specification_including_near_pi(
+        kinematics, grasp_configuration):
+    from qpdual import kernels
+
+    if not kernels.AVAILABLE or not hasattr(kernels._module, "placo_targets"):
+        pytest.skip(f"compiled kernels without placo_targets: {kernels.UNAVAILABLE_REASON}")
+    options = dict(dt=1e-2, closed_chain="off", relative_task=True)
+    c, python = placo_backend(kernels="c", **options), placo_backend(kernels="python", **options)
+    assert c._targets_kernel is not None and python._targets_kernel is None
+    rng = np.random.default_rng(2)
+    for k in range(6):
+        q = grasp_configuration + rng.normal(scale=0.002, size=17)
+        refs = offset_references(kinematics, q, rng)
+        if k == 5:  # a rotation error of pi - 1e-4: the kernel hands it to Python
+            refs.left_rotation = (hand_poses(kinematics, q)[0].rotation
+                                  @ pin.exp3(np.array([0.0, 0.0, np.pi - 1e-4])))
+            refs.update_relative()
+        np.testing.assert_allclose(c.solve(q, refs), python.solve(q, refs), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(c._target_data, python._target_data, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(c.tracking_errors(), python.tracking_errors(), rtol=0, atol=1e-12)
+    assert c.tracking_errors()[1] > np.pi - 1e-3  # the near-pi branch was reached

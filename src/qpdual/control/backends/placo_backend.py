@@ -26,6 +26,9 @@ not moved, it stays at this tick's q for the status):
   tick (PlaCo's own ``enable_joint_limits`` / ``enable_velocity_limits`` stay off: they
   are position-level, without braking); torso lock: ``mask_dof``.
 
+The targets are computed by the C kernel ``placo_targets`` when compiled (its Python
+specification: :meth:`PlacoBackend._targets`, tested equal to 1e-12).
+
 What still differs (tested in ``tests/control/test_placo_backend.py``): PlaCo weighs the
 rotation residual as :math:`\\|\\omega - \\omega^*\\|`, backend (a) through
 :math:`J_{\\log}(E) E^T` (equal at zero error; ~2e-4 rad/s apart at 1 cm / 3 deg errors),
@@ -84,7 +87,7 @@ class PlacoBackend:
         import placo
 
         self.config = config
-        #: The compiled kernels (status errors), or ``None``: numpy + pinocchio.
+        #: The compiled kernels (targets, limits), or ``None``: pure Python.
         self.kernels = kernel_modules.resolve(config.kernels)
         self.robot = placo.RobotWrapper(str(urdf or icub_urdf()), placo.Flags.ignore_collisions)
         names = list(self.robot.joint_names())
@@ -153,6 +156,11 @@ class PlacoBackend:
         self._frames = (icub.HAND_FRAMES["left"],
                         icub.HAND_FRAMES["right"])
         self._frame_pose = self.robot.get_T_world_frame
+        #: :meth:`_targets` in C (``placo_targets`` of ``_kernels.c``; ``None``: Python,
+        #: also for kernels compiled before it existed); it leaves near-pi errors to Python.
+        self._targets_kernel = getattr(self.kernels, "placo_targets", None)
+        self._target_consts = np.array([config.dt, config.hand_gain, config.max_feedback_speed,
+                                        config.closed_chain_gain])
         #: This tick's targets, left, right, relative: position (3) and rotation (9) each.
         self._target_data = np.zeros(36)
         self._positions = [self._target_data[12 * k:12 * k + 3] for k in range(3)]
@@ -296,8 +304,11 @@ class PlacoBackend:
         # tick; the status errors are those of the same q, before the solve: a failed
         # solve still reports this tick.
         self._references = references
-        self._targets(self._frame_pose(self._frames[0]).tolist(),
-                      self._frame_pose(self._frames[1]).tolist(), references.data.tolist())
+        TL, TR = self._frame_pose(self._frames[0]), self._frame_pose(self._frames[1])
+        kernel = self._targets_kernel
+        if kernel is None or not kernel(TL, TR, references.data, self._target_consts,
+                                        self._target_data, self._errors):
+            self._targets(TL.tolist(), TR.tolist(), references.data.tolist())
         positions, rotations = self._positions, self._rotations
         (left_position, left_orientation), (right_position, right_orientation) = \
             self._hand_targets
