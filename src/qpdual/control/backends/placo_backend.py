@@ -199,29 +199,38 @@ class PlacoBackend:
         braking = braking_deceleration(config)
         linear = (icub_linear_constraints(active, braking, config.position_limit_margin)
                   if config.linear_constraints else None)
+        finite = [np.ones(n, dtype=bool)] * 2
+        if linear is not None:
+            finite = [np.r_[finite[0], np.isfinite(linear.lower)],
+                      np.r_[finite[1], np.isfinite(linear.upper)]]
+            # Rows without a bound are left out of the product below; a finite stand-in
+            # keeps their (unused) computed bound finite, so 0 x bound stays 0.
+            linear.lower[~np.isfinite(linear.lower)] = 0.0
+            linear.upper[~np.isfinite(linear.upper)] = 0.0
         self.limits = StackedLimits(
             JointPositionLimits(lower[active], upper[active], braking=braking),
             VelocityLimits(np.full(n, icub.VELOCITY_LIMIT)), linear, config.dt,
             kernels=self.kernels)
         m = self.limits.size
         M = self.limits.matrix
-        upper_rows = np.flatnonzero(np.isfinite(self.limits.bounds[1]))
-        lower_rows = np.flatnonzero(np.isfinite(self.limits.bounds[0]))
-        #: Rows over the controlled joints, and where their bounds sit in the flat (2 m,)
-        #: bounds [l; u] with the sign and dt that turn them into displacements.
-        self._limit_matrix = np.ascontiguousarray(np.vstack([M[upper_rows], -M[lower_rows]]))
-        self._limit_index = np.concatenate([m + upper_rows, lower_rows])
-        self._limit_scale = np.concatenate([np.full(upper_rows.size, config.dt),
-                                            np.full(lower_rows.size, -config.dt)])
-        self._limit_bounds = np.empty((2, m))
-        self._limit_flat = self._limit_bounds.reshape(-1)
-        self._limit_b = np.empty(self._limit_index.size)
-        self._limit_Aq = np.empty(self._limit_index.size)
+        lower_rows, upper_rows = np.flatnonzero(finite[0]), np.flatnonzero(finite[1])
+        rows = np.vstack([M[upper_rows], -M[lower_rows]])
+        k = rows.shape[0]
+        # b = K [q; l; u]: the rows times q plus the selected bounds times +-dt, one product.
+        self._limit_product = np.zeros((k, n + 2 * m))
+        self._limit_product[:, :n] = rows
+        self._limit_product[np.arange(upper_rows.size), n + m + upper_rows] = config.dt
+        self._limit_product[upper_rows.size + np.arange(lower_rows.size), n + lower_rows] = \
+            -config.dt
+        #: [q (n), lower bounds (m), upper bounds (m)] of this tick, the product's input.
+        self._limit_input = np.zeros(n + 2 * m)
+        self._limit_q = self._limit_input[:n]
+        self._limit_bounds = self._limit_input[n:].reshape(2, m)
+        self._limit_b = np.empty(k)
         self._q_active = np.empty(n)
-        A = np.zeros((self._limit_index.size, self.robot.model.nq))
-        A[:, self.offset + active.start:self.offset + active.stop] = self._limit_matrix
-        self.half_spaces = self.solver.add_joint_space_half_spaces_constraint(
-            A, np.zeros(self._limit_index.size))
+        A = np.zeros((k, self.robot.model.nq))
+        A[:, self.offset + active.start:self.offset + active.stop] = rows
+        self.half_spaces = self.solver.add_joint_space_half_spaces_constraint(A, np.zeros(k))
         self.half_spaces.configure("joint_limits/velocity_limits/icub_linear_joint_constraints",
                                    "hard", 1.0)
 
@@ -229,16 +238,12 @@ class PlacoBackend:
         """This tick's half-space bounds :math:`b = \\Delta t\\,[u; -l] + A q` (see
         :meth:`_setup_limits`); the bounds from q projected into the true limits, as in
         backend (a), and :math:`A q` at the q PlaCo starts from."""
-        active = self._active
-        q_raw = q[active] if active.start else q
+        q_raw = self._limit_q
+        q_raw[:] = q[self._active]
         q_active = np.minimum(np.maximum(q_raw, self._true_lower, out=self._q_active),
                               self._true_upper, out=self._q_active)
         self.limits.compute(q_active, self._limit_bounds)
-        b = self._limit_b
-        np.take(self._limit_flat, self._limit_index, out=b)
-        np.multiply(b, self._limit_scale, out=b)
-        np.dot(self._limit_matrix, q_raw, out=self._limit_Aq)
-        np.add(b, self._limit_Aq, out=b)
+        b = np.dot(self._limit_product, self._limit_input, out=self._limit_b)
         self.half_spaces.b = b
 
     def _targets(self, TL: list, TR: list, refs: list) -> None:
