@@ -39,6 +39,8 @@ REFUSAL_REASONS: dict[str, str] = {
     "grasp_too_weak": "the parcel's weight needs more squeeze than the arms can press",
     "solver_failure": "the QP solver failed while the start posture or a target's reach was checked",
     "invalid_task": "the task cannot be run as written",
+    "unsupported_by_backend": "the controller backend cannot honour the task (e.g. PlaCo keeps "
+                              "no obstacle clearance)",
 }
 
 
