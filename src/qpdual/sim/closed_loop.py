@@ -55,6 +55,7 @@ from qpdual.evaluation.log import RunLog, RunMetadata
 from qpdual.robot import icub
 from qpdual.dual_arm.reachability import converge, grasp_for
 from qpdual.sim.placement import GRASP_OFFSET_X
+from qpdual.sim.faults import FaultInjector
 from qpdual.sim.outcome import RunRefused, SafeStop
 from qpdual.sim.scene import Scene
 from qpdual.sim.sensing import ClearanceMonitor, FaultyForceSensor, ForceFault, PalmContactForce, SlipMonitor
@@ -95,6 +96,9 @@ class RunOptions:
     lock_torso: bool = False
     #: A force-sensor fault (dropout, noise, bias) for robustness tests.
     force_fault: ForceFault | None = None
+    #: Faults (qpdual.sim.faults: force dropout/loss/noise/bias, pushes, solver failures),
+    #: applied after the task file's own ``faults``; ranges are drawn from the run's seed.
+    faults: tuple = ()
     #: Called as ``progress(phase, t, duration)`` once per simulated 0.1 s.
     progress: Progress | None = None
     #: Extra controller settings (keyword arguments of ControllerConfig).
@@ -193,6 +197,12 @@ class ClosedLoop:
         self.force_sensor = PalmContactForce.from_scene(scene)
         self.faulty = (FaultyForceSensor(self.force_sensor, self.options.force_fault)
                        if self.options.force_fault is not None else None)
+        all_faults = tuple(task.faults) + tuple(self.options.faults)
+        self.faults = (FaultInjector(all_faults, task.seed if self.options.seed is None else self.options.seed)
+                       if all_faults or any(e.ahead_of_hand is not None for o in task.obstacles for e in o.events)
+                       else None)
+        if self.faults is not None:
+            self.faults.attach(self)
         self.slip = SlipMonitor.from_scene(scene)
         self.clearance = ClearanceMonitor(scene)
         #: ``None`` while running; ``{"t": s, "reason": ...}`` after a safe stop.
@@ -306,6 +316,8 @@ class ClosedLoop:
         wall_start = time.perf_counter()
         for tick in range(n_ticks):
             t = tick * self.dt
+            if self.faults is not None:
+                self.faults.begin_tick(t)
             phase = task.phase_at(t)
             if phase.name != phase_name and self.stopped is None:
                 phase_name = phase.name
@@ -323,6 +335,8 @@ class ClosedLoop:
             # the sensor's reading, faults included)
             self.force_sensor.read(out=forces)
             sensed = self.faulty.read(time=t, out=sensed_buffer) if self.faulty is not None else forces
+            if self.faults is not None:
+                sensed = self.faults.sense(t, sensed, sensed_buffer)
             if self.force_sensing and np.all(np.isfinite(sensed)):
                 sensors[FORCE_KEY] = 0.5 * (sensed[0] + sensed[1])
             else:
@@ -337,6 +351,8 @@ class ClosedLoop:
             q_ref[:] = command.position
             dq_ref[:] = command.velocity
             scene.set_position_targets(q_ref, dq_ref)
+            if self.faults is not None:
+                self.faults.before_physics(t)
             if self.options.on_tick is not None:
                 self.options.on_tick(self, t)
             for _ in range(self.n_sub):
@@ -391,6 +407,8 @@ class ClosedLoop:
             qpos_trace[tick] = scene.data.qpos
             mocap_trace[tick] = scene.data.mocap_pos
         wall = time.perf_counter() - wall_start
+        if self.faults is not None:
+            log.metadata.extra.update(self.faults.metadata())
         log.metadata.extra["chain_axial_max_m"] = axial_max
         #: ticks of holding on which the force was not sensed and eq:grasp_m_d ran instead
         log.metadata.extra["force_fallback_ticks"] = fallback_ticks

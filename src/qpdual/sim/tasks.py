@@ -73,7 +73,7 @@ RESTING_TOLERANCE = 0.005
 
 _TOP_LEVEL = {
     "name", "kind", "description", "seed", "control_rate", "physics_step", "force_sensing",
-    "skills", "table", "parcel", "goal", "phases", "obstacles", "rollouts",
+    "skills", "table", "parcel", "goal", "phases", "obstacles", "rollouts", "campaign", "faults",
 }
 
 
@@ -163,6 +163,10 @@ class ObstacleEvent:
     action: str  # appear | move | vanish
     position: tuple[float, float, float] | None = None
     velocity: tuple[float, float, float] | None = None
+    #: appear only, instead of ``position``: the gap (m) between the obstacle and the
+    #: leading hand's palm along the transport direction, resolved by the closed loop when
+    #: it appears (qpdual.sim.faults.place_ahead_of_hand).
+    ahead_of_hand: float | None = None
 
 
 @dataclass(frozen=True)
@@ -227,6 +231,10 @@ class Task:
     obstacles: tuple[Obstacle, ...] = ()
     rollouts: tuple[Rollout, ...] = ()
     description: str = ""
+    #: ``faults:`` (qpdual.sim.faults), applied by the closed loop; ranges drawn per run.
+    faults: tuple = ()
+    #: ``campaign:`` section (qpdual.sim.campaign), or None.
+    campaign: "CampaignSection | None" = None
 
     @property
     def control_period(self) -> float:
@@ -262,6 +270,18 @@ class Task:
     def grasp_skill(self) -> str | None:
         """The relative grasp-maintenance skill in use (force or distance)."""
         return self.skills.grasp_force if self.force_sensing else self.skills.grasp_distance
+
+
+@dataclass(frozen=True)
+class CampaignSection:
+    """A task file's ``campaign:`` section: ``ranges`` (name -> (lo, hi), or a number for
+    the scalar settings min_travel and moving_probability; the names of
+    :class:`qpdual.sim.campaign.SceneRanges`) and ``unranged``: ``keep`` (default: a
+    quantity that is not ranged keeps the task's single value) or ``default`` (it is drawn
+    from the default range)."""
+
+    ranges: tuple[tuple[str, Any], ...] = ()
+    unranged: str = "keep"
 
 
 # ---------------------------------------------------------------------------- parsing
@@ -435,7 +455,7 @@ def _parse_obstacles(r: _Reader, value: Any) -> tuple[Obstacle, ...]:
         t_last = -math.inf
         for j, ev in enumerate(events):
             fe = f"{f}.events[{j}]"
-            e = r.mapping(ev, fe, {"t", "action", "position", "velocity"})
+            e = r.mapping(ev, fe, {"t", "action", "position", "velocity", "ahead_of_hand"})
             t = r.number(r.require(e, "t", fe, "a time in s"), f"{fe}.t", "event time", nonneg=True, unit="s")
             if t <= t_last:
                 raise r.error(f"{fe}.t", f"event times strictly increasing (after {t_last} s)", e["t"])
@@ -445,7 +465,14 @@ def _parse_obstacles(r: _Reader, value: Any) -> tuple[Obstacle, ...]:
             if action == "appear":
                 if present:
                     raise r.error(f"{fe}.action", "'move' or 'vanish' (the obstacle is already present)", action)
-                position = r.vector(r.require(e, "position", fe, "a position [x, y, z] in m"), f"{fe}.position", 3)
+                ahead = None
+                if e.get("ahead_of_hand") is not None:
+                    if e.get("position") is not None:
+                        raise r.error(fe, "either 'position' (m) or 'ahead_of_hand' (m) for an appear, not both", ev)
+                    ahead = r.number(e["ahead_of_hand"], f"{fe}.ahead_of_hand",
+                                     "gap to the leading hand", nonneg=True, unit="m")
+                else:
+                    position = r.vector(r.require(e, "position", fe, "a position [x, y, z] in m"), f"{fe}.position", 3)
                 if e.get("velocity") is not None:
                     velocity = r.vector(e["velocity"], f"{fe}.velocity", 3, unit="m/s")
                 present = True
@@ -465,7 +492,10 @@ def _parse_obstacles(r: _Reader, value: Any) -> tuple[Obstacle, ...]:
                 if e.get("position") is not None or e.get("velocity") is not None:
                     raise r.error(fe, "no position or velocity for a vanish", ev)
                 present = False
-            parsed.append(ObstacleEvent(t=t, action=action, position=position, velocity=velocity))  # type: ignore[arg-type]
+            if action != "appear" and e.get("ahead_of_hand") is not None:
+                raise r.error(f"{fe}.ahead_of_hand", "ahead_of_hand only on an 'appear' event", e["ahead_of_hand"])
+            parsed.append(ObstacleEvent(t=t, action=action, position=position, velocity=velocity,  # type: ignore[arg-type]
+                                        ahead_of_hand=ahead if action == "appear" else None))
         out.append(Obstacle(name=name, shape=shape, size=size, events=tuple(parsed)))
     return tuple(out)
 
@@ -553,11 +583,43 @@ def parse_task(raw: Any, source: str = "<task>") -> Task:
                         f"a place on the table: z = {table.top + parcel.size[2] / 2:.4f} m (within {RESTING_TOLERANCE} m)",
                         list(goal.position),
                     )
+    from qpdual.sim.faults import parse_faults
+
+    faults = parse_faults(obj.get("faults"), source)
+    campaign = _parse_campaign(r, obj["campaign"]) if obj.get("campaign") is not None else None
     return Task(
         name=name, kind=kind, source=source, seed=seed, control_rate=rate, physics_step=step,
         force_sensing=force_sensing, skills=skills, parcel=parcel, goal=goal, table=table,
         phases=phases, obstacles=obstacles, rollouts=rollouts, description=description,
+        faults=faults, campaign=campaign,
     )
+
+
+def _parse_campaign(r: _Reader, value: Any) -> CampaignSection:
+    from qpdual.sim.campaign import RANGE_UNITS, SCALAR_SETTINGS
+
+    obj = r.mapping(value, "campaign", {"ranges", "unranged"})
+    unranged = r.choice(obj.get("unranged", "keep"), "campaign.unranged", ("keep", "default"))
+    raw = obj.get("ranges") or {}
+    ranges = r.mapping(raw, "campaign.ranges", set(RANGE_UNITS))
+    out = []
+    for name, v in ranges.items():
+        f = f"campaign.ranges.{name}"
+        unit, low, high = RANGE_UNITS[name]
+        bounds = (f" in {unit}" if unit else "") + (f", within [{low:g}, {high:g}]" if low is not None else "")
+        if name in SCALAR_SETTINGS:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (low <= float(v) <= high):
+                raise r.error(f, f"a number{bounds}", v)
+            out.append((name, float(v)))
+            continue
+        expected = f"a range [lo, hi] with lo <= hi{bounds}"
+        if not isinstance(v, list) or len(v) != 2:
+            raise r.error(f, expected, v)
+        lo, hi = (r.number(x, f"{f}[{i}]", "", unit=unit) for i, x in enumerate(v))
+        if lo > hi or (low is not None and not (low <= lo and hi <= high)):
+            raise r.error(f, expected, v)
+        out.append((name, (lo, hi)))
+    return CampaignSection(ranges=tuple(out), unranged=unranged)
 
 
 def load_task(path: str | os.PathLike[str]) -> Task:
