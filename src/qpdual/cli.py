@@ -10,6 +10,9 @@
     qpdual reachability --width 0.24                map where a parcel can be held
     qpdual teach DEMO.csv                           drag the hand in the viewer, record it
     qpdual campaign TASK.yaml --scenes N --seed S   randomized scenes in parallel, summarized
+                                                    (--fault, --range, --resume, --min-success,
+                                                    --backend ray --address HOST:PORT;
+                                                    --scene-seed S --out DIR: one scene's report)
 
 Errors in files or arguments exit with status 2 and a message naming the file, the field
 and what was expected.
@@ -41,8 +44,16 @@ def _progress_printer(stream=sys.stderr):
     return progress
 
 
+def _parse_faults(texts: Sequence[str] | None) -> tuple:
+    """The ``--fault 'KIND: {...}'`` options (raises TaskError naming --fault and the field)."""
+    from qpdual.sim.faults import parse_fault_option
+
+    return tuple(parse_fault_option(t) for t in (texts or ()))
+
+
 def _run(task: str, library: Path, out: Path, *, seed: int | None, video: bool, viewer: bool,
-         force_sensing: bool | None, backend: str, solver: str, lock_torso: bool, quiet: bool) -> int:
+         force_sensing: bool | None, backend: str, solver: str, lock_torso: bool, quiet: bool,
+         faults: Sequence[str] | None = None) -> int:
     from qpdual.sim.closed_loop import RunOptions
     from qpdual.sim.runner import run_task
     from qpdual.sim.tasks import TaskError, load_task
@@ -52,6 +63,7 @@ def _run(task: str, library: Path, out: Path, *, seed: int | None, video: bool, 
     say = (lambda msg: None) if quiet else (lambda msg: print(msg, file=sys.stderr))
     try:
         spec = load_task(task)
+        extra_faults = _parse_faults(faults)
     except TaskError as exc:
         print(f"qpdual: error: {exc}", file=sys.stderr)
         return 2
@@ -62,7 +74,8 @@ def _run(task: str, library: Path, out: Path, *, seed: int | None, video: bool, 
         print(run_object_frame(spec, library, out, log=say))
         return 0
     options = RunOptions(seed=seed, force_sensing=force_sensing, backend=backend, solver=solver,
-                         lock_torso=lock_torso, progress=None if quiet else _progress_printer())
+                         lock_torso=lock_torso, progress=None if quiet else _progress_printer(),
+                         faults=extra_faults)
     start = time.perf_counter()
     try:
         outcome = run_task(spec, library, out=out, options=options, video=video, log=say)
@@ -76,6 +89,11 @@ def _run(task: str, library: Path, out: Path, *, seed: int | None, video: bool, 
     print(outcome.report.summary)
     print(f"simulated {r.sim_time:.1f} s in {r.wall_time:.1f} s of closed loop "
           f"({r.real_time_factor:.1f}x real time); {wall:.1f} s in all")
+    injected = r.log.metadata.extra.get("faults")
+    if injected:
+        import json
+
+        print("faults: " + "; ".join(json.dumps(f, separators=(",", ":")) for f in injected))
     if outcome.video is not None:
         print(f"video: {outcome.video}")
     if viewer:
@@ -89,7 +107,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     out = args.out or Path("reports") / Path(args.task).stem
     return _run(args.task, args.library, out, seed=args.seed, video=args.video, viewer=args.viewer,
                 force_sensing=args.force_sensing, backend=args.backend, solver=args.solver,
-                lock_torso=args.lock_torso, quiet=args.quiet)
+                lock_torso=args.lock_torso, quiet=args.quiet, faults=args.fault)
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
@@ -175,34 +193,106 @@ def _cmd_reachability(args: argparse.Namespace) -> int:
 
 
 def _cmd_campaign(args: argparse.Namespace) -> int:
-    from qpdual.sim.campaign import CampaignError, run_campaign
+    from qpdual.sim.campaign import CampaignError, parse_range_option, run_campaign
     from qpdual.sim.tasks import TaskError
     from qpdual.skills.library import LibraryError
 
     out = args.out or Path("reports") / f"campaign_{Path(args.task).stem}_seed{args.seed}"
     seeds = args.scene_seed or None
-
-    def progress(done: int, total: int, row: dict) -> None:
-        if args.quiet:
-            return
-        verdict = ("CRASH " + row["error"]) if row.get("error") else (
-            ("ok" if row["success"] else "FAIL") if row["feasible"] else
-            ("infeasible, stopped" if row["handled"] else "infeasible, NOT stopped"))
-        stop = f" safe stop: {row['safe_stop']}" if row.get("safe_stop") else ""
-        print(f"  [{done:>4}/{total}] scene {row['seed']:>10}: {verdict}{stop}", file=sys.stderr, flush=True)
-
     try:
-        result = run_campaign(args.task, scenes=args.scenes, seed=args.seed, library=args.library, out=out,
-                              backend=args.backend, workers=args.workers,
-                              infeasible_fraction=args.infeasible_fraction, scene_seeds_override=seeds,
-                              progress=progress)
+        faults = _parse_faults(args.fault)
+        cli_ranges = [parse_range_option(t) for t in (args.range or ())]
+        if args.min_success is not None and not 0.0 <= args.min_success <= 1.0:
+            raise CampaignError(f"--min-success: expected a success rate in [0, 1], got {args.min_success}")
+        if args.video and (seeds is None or len(seeds) != 1):
+            raise CampaignError("--video: only when replaying one scene (--scene-seed S)")
+        if seeds is not None and len(seeds) == 1:
+            return _replay(args, seeds[0], out, faults, cli_ranges)
+        progress, on_start, close = _campaign_progress(args.quiet)
+        try:
+            result = run_campaign(args.task, scenes=args.scenes, seed=args.seed, library=args.library, out=out,
+                                  backend=args.backend, workers=args.workers, address=args.address,
+                                  infeasible_fraction=args.infeasible_fraction, scene_seeds_override=seeds,
+                                  faults=faults, cli_ranges=cli_ranges, resume=args.resume,
+                                  progress=progress, on_start=on_start)
+        finally:
+            close()
     except (CampaignError, TaskError, LibraryError) as exc:
         print(f"qpdual campaign: error: {exc}", file=sys.stderr)
         return 2
     print(result.text)
-    print(f"per-scene table: {result.files['scenes']}; summary: {result.files['summary_json']}")
+    print(f"per-scene table: {result.files['scenes']}; results: {result.files['results']}; "
+          f"summary: {result.files['summary_json']}")
     summary = result.summary
-    return 0 if summary["crashes"] == 0 and summary["nan_commands"] == 0 else 1
+    if result.interrupted:
+        return 130
+    if summary["crashes"] or summary["nan_commands"]:
+        return 1
+    rate = summary["feasible"]["success_rate"]
+    if args.min_success is not None and not (rate >= args.min_success):
+        print(f"qpdual campaign: success rate {rate:.4f} is below --min-success {args.min_success}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _campaign_progress(quiet: bool):
+    """tqdm bar on stderr (scenes done, successes, ETA); silent when stderr is not a
+    terminal or with --quiet. Returns (progress, on_start, close)."""
+    from tqdm import tqdm
+
+    state: dict = {"bar": None, "ok": 0, "feasible": 0}
+    enabled = not quiet and sys.stderr.isatty()
+
+    def on_start(done: int, total: int) -> None:
+        if enabled:
+            state["bar"] = tqdm(total=total, initial=done, unit="scene", desc="campaign", file=sys.stderr,
+                                dynamic_ncols=True, smoothing=0.1)
+
+    def progress(done: int, total: int, row: dict) -> None:
+        bar = state["bar"]
+        if bar is None:
+            return
+        state["feasible"] += bool(row["feasible"])
+        state["ok"] += bool(row["success"])
+        if row.get("error") or (row["feasible"] and not row["success"]):
+            why = ("CRASH " + row["error"]) if row.get("error") else (row.get("safe_stop") or "metrics")
+            bar.write(f"  scene {row['seed']}: FAIL ({why})", file=sys.stderr)
+        bar.set_postfix_str(f"successes {state['ok']}/{state['feasible']} (this run)")
+        bar.update(1)
+
+    def close() -> None:
+        if state["bar"] is not None:
+            state["bar"].close()
+
+    return progress, on_start, close
+
+
+def _replay(args: argparse.Namespace, seed: int, out: Path, faults: tuple, cli_ranges: list) -> int:
+    """``--scene-seed S``: the scene's full report, as ``qpdual run`` writes it."""
+    from qpdual.sim.campaign import plan_ranges, replay_scene
+    from qpdual.sim.tasks import load_task
+
+    base = load_task(args.task)
+    say = (lambda msg: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr))
+    say(f"replaying scene {seed} of {base.name} into {out}/")
+    from qpdual.sim.outcome import RunRefused
+
+    try:
+        outcome = replay_scene(args.task, seed, library=args.library, out=out, video=args.video,
+                               ranges=plan_ranges(base, cli_ranges), infeasible_fraction=args.infeasible_fraction,
+                               faults=faults, log=say)
+    except RunRefused as exc:
+        print(f"scene {seed}: refused before the start ({exc.reason}): {exc}")
+        return 1
+    print(outcome.report.summary)
+    injected = outcome.result.log.metadata.extra.get("faults")
+    if injected:
+        import json
+
+        print("faults: " + "; ".join(json.dumps(f, separators=(",", ":")) for f in injected))
+    if outcome.video is not None:
+        print(f"video: {outcome.video}")
+    return 0 if outcome.metrics.success else 1
 
 
 def _cmd_teach(args: argparse.Namespace) -> int:
@@ -248,6 +338,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--solver", default="daqp", help="QP solver of the pinocchio backend")
     run.add_argument("--lock-torso", action="store_true", help="arms only (14 DoF)")
     run.add_argument("--quiet", action="store_true", help="no progress output")
+    run.add_argument("--fault", action="append", metavar="'KIND: {...}'",
+                     help="inject a fault (repeatable), one YAML mapping, e.g. 'force_dropout: {probability: 0.3}'; "
+                          "kinds: force_dropout, force_loss, force_noise, force_bias, push, solver_failure "
+                          "(qpdual.sim.faults)")
     run.set_defaults(func=_cmd_run)
 
     reteach = sub.add_parser("reteach", help="replace one skill of a library from a new demonstration")
@@ -268,11 +362,12 @@ def build_parser() -> argparse.ArgumentParser:
     reach.set_defaults(func=_cmd_reachability)
 
     campaign = sub.add_parser("campaign", help="run many randomized scenes of a task in parallel and summarize them")
-    campaign.add_argument("task", help="pick_and_place task file (YAML) or bundled task name")
+    campaign.add_argument("task", help="pick_and_place or pick_and_raise task file (YAML) or bundled task name")
     campaign.add_argument("--scenes", type=int, default=200, help="number of scenes")
     campaign.add_argument("--seed", type=int, default=0, help="campaign seed (per-scene seeds via SeedSequence)")
     campaign.add_argument("--scene-seed", type=int, action="append",
-                          help="rerun only this scene seed (from scenes.csv); repeatable")
+                          help="one: replay that scene (from scenes.csv) with the full report of 'qpdual run' in "
+                               "--out; several: a campaign of exactly those scenes")
     campaign.add_argument("--workers", type=int, default=2, help="parallel workers (processes)")
     campaign.add_argument("--backend", choices=("process", "serial", "ray"), default="process",
                           help="parallel back end (ray: optional extra)")
@@ -281,7 +376,19 @@ def build_parser() -> argparse.ArgumentParser:
     campaign.add_argument("--library", type=Path, default=DEFAULT_LIBRARY,
                           help="skill library folder (missing bundled skills are learned)")
     campaign.add_argument("--out", type=Path, help="output folder (default reports/campaign_<task>_seed<S>)")
-    campaign.add_argument("--quiet", action="store_true", help="no per-scene progress")
+    campaign.add_argument("--quiet", action="store_true", help="no progress bar")
+    campaign.add_argument("--fault", action="append", metavar="'KIND: {...}'",
+                          help="add a fault to every scene (repeatable), one YAML mapping; a number may be a "
+                               "range [lo, hi] drawn per scene, e.g. 'push: {body: parcel, force: [0, 0, [-40, -20]], "
+                               "start: 2.5, duration: 0.2}'")
+    campaign.add_argument("--range", action="append", metavar="NAME=LO:HI",
+                          help="override one scene range (repeatable), names as in summary.json, e.g. parcel_mass=0.05:0.8")
+    campaign.add_argument("--resume", action="store_true",
+                          help="continue the interrupted campaign in --out, skipping its finished scenes")
+    campaign.add_argument("--min-success", type=float, metavar="R",
+                          help="exit with status 1 when the feasible success rate is below R (0-1)")
+    campaign.add_argument("--address", help="Ray cluster HOST:PORT (with --backend ray; RAY_ADDRESS works too)")
+    campaign.add_argument("--video", action="store_true", help="with one --scene-seed: also render the video")
     campaign.set_defaults(func=_cmd_campaign)
 
     teach = sub.add_parser("teach", help="kinesthetic teaching: drag the hand in the MuJoCo viewer, record a demonstration")

@@ -1019,7 +1019,7 @@ def summary_text(s: dict[str, Any]) -> str:
     if s.get("faults"):
         lines.append("  faults                " + "; ".join(json.dumps(x, separators=(",", ":")) for x in s["faults"]))
     sources = s.get("range_sources") or {}
-    if sources and any(v != SOURCE_DEFAULT for v in sources.values()):
+    if any(v not in (SOURCE_DEFAULT, "not used") for v in sources.values()):
         lines.append("  ranges not default    " + ", ".join(f"{k}: {v}" for k, v in sources.items()
                                                           if v not in (SOURCE_DEFAULT, "not used")))
     if tt.get("ticks"):
