@@ -15,10 +15,10 @@ import pytest
 
 from qpdual.cli import main
 from qpdual.sim.campaign import (
-    CampaignConfig, CampaignError, SceneRanges, make_backend, run_campaign, run_scene, sample_scene,
-    scene_seeds, wilson_interval,
+    CampaignConfig, CampaignError, SceneRanges, make_backend, parse_range_option, plan_ranges, run_campaign,
+    run_scene, safe_stop_record, sample_scene, scene_seeds, wilson_interval,
 )
-from qpdual.sim.tasks import load_task
+from qpdual.sim.tasks import TaskError, load_task
 
 TASK = "pick_and_place_obstacle"
 
@@ -108,8 +108,10 @@ def test_ray_backend_on_a_local_single_node_ray_gives_the_serial_rows(library):
     from qpdual.sim.campaign import RayBackend
 
     seeds = [1956387801]
+    backend = RayBackend(1)
     ray_rows = run_campaign(TASK, scenes=1, seed=0, library=library.folder,
-                            backend=RayBackend(1), scene_seeds_override=seeds).rows
+                            backend=backend, scene_seeds_override=seeds).rows
+    assert backend.node_addresses == ["127.0.0.1"]  # the local Ray it started is loopback only
     serial_rows = run_campaign(TASK, scenes=1, seed=0, library=library.folder, backend="serial",
                                scene_seeds_override=seeds).rows
     assert ray_rows[0]["goal_error_m"] == serial_rows[0]["goal_error_m"]
@@ -128,10 +130,11 @@ def test_backend_names_and_worker_counts_are_checked():
 
 
 def test_cli_refuses_a_task_kind_campaigns_cannot_sample(capsys, tmp_path):
-    code = main(["campaign", "pick_and_raise", "--scenes", "1", "--library", str(tmp_path / "lib"),
+    # (pick_and_raise is sampled since issue 11; the object-frame task has no robot)
+    code = main(["campaign", "object_frame_only", "--scenes", "1", "--library", str(tmp_path / "lib"),
                  "--out", str(tmp_path / "out"), "--quiet"])
     assert code == 2
-    assert "pick_and_place" in capsys.readouterr().err
+    assert "pick_and_place and pick_and_raise" in capsys.readouterr().err
     with pytest.raises(CampaignError, match="infeasible_fraction"):
         sample_scene(load_task(TASK), 1, infeasible_fraction=1.5)
     with pytest.raises(CampaignError, match="SceneRanges.x"):
@@ -160,3 +163,142 @@ def test_the_retreat_after_placing_stays_within_reach_near_the_side_of_the_works
     row = run_scene(CampaignConfig(task=TASK, library=str(library.folder)), 0, 1746201153)
     assert row["goal_y"] == pytest.approx(0.098, abs=1e-3)
     assert row["success"] and row["safe_stop"] == "" and not row["error"]
+
+
+# ---------------------------------------------------------------------------- issue 11
+def _task_text(name: str = TASK) -> str:
+    return open(load_task(name).source, encoding="utf-8").read()
+
+
+def test_the_task_files_campaign_ranges_are_drawn_and_every_other_quantity_keeps_the_tasks_value(tmp_path):
+    """A 0.8 kg parcel task ranging only the mass: the mass is drawn in the file's range;
+    size, friction, table, start, goal and the obstacle stay as written; the sources say so."""
+    path = tmp_path / "heavy.yaml"
+    path.write_text(_task_text().replace("mass: 0.3", "mass: 0.8")
+                    + "campaign:\n  ranges: {parcel_mass: [0.7, 0.9]}\n")
+    base = load_task(path)
+    plan = plan_ranges(base)
+    assert plan.sources["parcel_mass"] == "task file" and plan.sources["parcel_width"] == "task value (kept)"
+    assert plan.sources["obstacle_delay"] == "task value (kept)" and plan.ranges.parcel_mass == (0.7, 0.9)
+    masses = []
+    for seed in scene_seeds(5, 20):
+        task = sample_scene(base, seed).task
+        masses.append(task.parcel.mass)
+        assert task.parcel.size == base.parcel.size and task.parcel.friction == base.parcel.friction
+        assert task.parcel.start == base.parcel.start and task.goal == base.goal
+        assert task.table == base.table and task.obstacles == base.obstacles
+    assert 0.7 <= min(masses) and max(masses) <= 0.9 and np.ptp(masses) > 0.1
+    # the command line overrides the file; 'unranged: default' draws the rest from the defaults
+    cli = plan_ranges(base, [parse_range_option("parcel_mass=0.2:0.25")])
+    assert cli.sources["parcel_mass"] == "command line" and cli.ranges.parcel_mass == (0.2, 0.25)
+    path.write_text(_task_text() + "campaign:\n  ranges: {parcel_mass: [0.7, 0.9]}\n  unranged: default\n")
+    drawn = sample_scene(load_task(path), 123).task
+    default = sample_scene(load_task(TASK), 123).task
+    assert drawn.parcel.size == default.parcel.size and drawn.goal == default.goal  # same stream
+    assert 0.7 <= drawn.parcel.mass <= 0.9
+    # without a campaign: section: the default sampler, as before
+    assert plan_ranges(load_task(TASK)).kept == frozenset()
+
+
+@pytest.mark.parametrize("section, field, expected", [
+    ("{ranges: {parcel_weight: [0.1, 0.2]}}", "campaign.ranges.parcel_weight", "known fields"),
+    ("{ranges: {parcel_mass: [0.8, 0.05]}}", "campaign.ranges.parcel_mass", "lo <= hi in kg"),
+    ("{ranges: {parcel_mass: [0.05, '0.8 kg']}}", "campaign.ranges.parcel_mass[1]", "number in kg"),
+    ("{ranges: {parcel_width: 0.24}}", "campaign.ranges.parcel_width", "range [lo, hi]"),
+    ("{ranges: {parcel_width: [0.2, 2000]}}", "campaign.ranges.parcel_width", "within [0.01, 1]"),
+    ("{ranges: {moving_probability: 2}}", "campaign.ranges.moving_probability", "within [0, 1]"),
+    ("{unranged: forget}", "campaign.unranged", "keep"),
+    ("{sample: 3}", "campaign.sample", "known fields"),
+])
+def test_a_bad_campaign_section_is_refused_naming_the_file_and_the_field(tmp_path, section, field, expected):
+    path = tmp_path / "bad.yaml"
+    path.write_text(_task_text() + f"campaign: {section}\n")
+    with pytest.raises(TaskError) as info:
+        load_task(path)
+    assert info.value.source == str(path) and info.value.field == field
+    assert expected in str(info.value)
+    with pytest.raises(CampaignError, match="--range parcel_mass"):
+        parse_range_option("parcel_mass=0.8:0.05")
+    with pytest.raises(CampaignError, match="NAME one of"):
+        parse_range_option("parcel_weight=0.1:0.2")
+
+
+def test_pick_and_raise_scenes_raise_the_goal_above_the_start_inside_the_mapped_reach():
+    """The raise sampler: start as for pick-and-place, goal 5-9 cm above it, 0-3 cm back,
+    +/-2 cm sideways: inside the reach map (x in [-0.31, -0.25], |y| <= 0.12, z <= 0.08)."""
+    r = SceneRanges()
+    for name in ("pick_and_raise", "pick_and_raise_obstacle"):
+        base = load_task(name)
+        for seed in scene_seeds(9, 40):
+            task = sample_scene(base, seed).task
+            start, goal = np.array(task.parcel.start.position), np.array(task.goal.position)
+            assert r.raise_height[0] <= goal[2] - start[2] <= r.raise_height[1]
+            assert r.raise_back[0] <= goal[0] - start[0] <= r.raise_back[1]
+            assert abs(goal[1] - start[1]) <= 0.02 + 1e-12
+            assert -0.31 <= goal[0] <= -0.25 and abs(goal[1]) <= 0.12 and goal[2] <= 0.08
+            if base.obstacles:  # in front of the parcel, between start and goal in height
+                (ob,) = task.obstacles
+                p = ob.events[0].position
+                assert p[0] + ob.size[0] <= min(start[0], goal[0]) - task.parcel.size[0] / 2 - 0.01 + 1e-12
+                assert start[2] - 0.02 - 1e-12 <= p[2] <= goal[2] + 0.02 + 1e-12
+
+
+def test_a_pick_and_raise_campaign_with_obstacles_runs_and_raises_its_parcels(library):
+    result = run_campaign("pick_and_raise_obstacle", scenes=2, seed=4, library=library.folder, backend="serial")
+    s = result.summary
+    assert s["crashes"] == 0 and s["nan_commands"] == 0 and s["drops"] == 0
+    assert s["feasible"]["successes"] == 2, [(r["safe_stop"], r["goal_error_m"]) for r in result.rows]
+    for row in result.rows:
+        assert row["goal_z"] - row["start_z"] >= 0.05 and row["goal_error_m"] < 0.01
+
+
+def test_a_start_out_of_reach_is_a_refusal_row_in_phase_setup_not_a_crash(library):
+    result = run_campaign("pick_and_place", scenes=1, seed=0, library=library.folder, backend="serial",
+                          cli_ranges=[parse_range_option("x=-0.62:-0.60")])
+    (row,) = result.rows
+    assert row["safe_stop"] == "unreachable_start" and row["safe_stop_phase"] == "setup"
+    assert row["refused_field"] == "parcel.start" and not row["error"] and not row["success"]
+    s = result.summary
+    assert s["crashes"] == 0 and s["refusals"] == {"unreachable_start (parcel.start)": 1}
+    assert s["safe_stops_by_reason"] == {"unreachable_start": {"setup": 1}}
+    assert s["range_sources"]["x"] == "command line" and s["feasible"]["failed_seeds"] == [row["seed"]]
+
+
+def test_an_obstacle_touching_the_parcel_counts_as_a_collision_and_never_as_a_success(library):
+    """An obstacle ranged to appear 4-5 cm *inside* the parcel's front face: MuJoCo reports
+    the contact; the scene is a collision and a failure whatever the metrics say."""
+    result = run_campaign(TASK, scenes=1, seed=3, library=library.folder, backend="serial",
+                          cli_ranges=[parse_range_option("obstacle_gap=-0.05:-0.04"),
+                                      parse_range_option("obstacle_delay=0.2:0.3")])
+    (row,) = result.rows
+    assert row["collision"] and not row["success"], row
+    assert result.summary["collisions"] == 1 and result.summary["feasible"]["successes"] == 0
+
+
+def test_the_safe_stop_record_reads_the_outcome_record_and_the_older_dict():
+    task = load_task(TASK)
+    new = {"reason": "solver_failure", "t": 2.6, "phase": "transport", "detail": "qp", "culprits": ["solver"]}
+    assert safe_stop_record(new, task) == new
+    old = safe_stop_record({"t": 4.2, "reason": "slip"}, task)
+    assert old == {"reason": "slip", "t": 4.2, "phase": "place", "detail": "", "culprits": []}
+    assert safe_stop_record(None, task) is None
+
+
+def test_faults_are_drawn_per_scene_listed_in_each_row_and_in_the_summary(library, tmp_path):
+    from qpdual.sim.faults import parse_fault_option
+
+    fault = parse_fault_option("force_loss: {start: [2.0, 2.5], duration: 0.3, palms: both}")
+    result = run_campaign("pick_and_place", scenes=2, seed=1, library=library.folder, backend="serial",
+                          faults=[fault], out=tmp_path / "c")
+    starts = []
+    for row in result.rows:
+        (drawn,) = json.loads(row["faults"])
+        starts.append(drawn["force_loss"]["start"])
+        assert 2.0 <= starts[-1] <= 2.5 and row["fallback_ticks"] == 30
+    assert starts[0] != starts[1]
+    doc = json.loads((tmp_path / "c" / "summary.json").read_text())
+    assert doc["faults"] == [{"force_loss": {"start": [2.0, 2.5], "duration": 0.3, "palms": "both"}}]
+    assert doc["interrupted"] is False and doc["range_sources"]["parcel_mass"] == "default"
+    for key in ("scenes", "drops", "collisions", "nan_commands", "crashes", "ranges"):
+        assert key in doc
+    assert set(doc["feasible"]) >= {"successes", "scenes", "success_rate", "failed_seeds"}
