@@ -659,13 +659,17 @@ class RayBackend:
     name = "ray"
 
     def __init__(self, workers: int, *, address: str | None = None) -> None:
+        self.workers = workers
+        self.address = address or os.environ.get("RAY_ADDRESS") or None
+        if self.address is None or self.address.rsplit(":", 1)[0] in ("127.0.0.1", "localhost"):
+            # Ray rewrites a loopback address (and its own node address) to the machine's
+            # external one unless this is off; read when ray is first imported
+            os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
         try:
             import ray  # noqa: F401  (optional extra, imported only when asked for)
         except ImportError:
             raise CampaignError("backend: 'ray' needs the optional package ray (pip install ray); "
                                 "use --backend process") from None
-        self.workers = workers
-        self.address = address or os.environ.get("RAY_ADDRESS") or None
         #: the node addresses of the Ray the last run used
         self.node_addresses: list[str] = []
 
