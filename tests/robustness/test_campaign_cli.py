@@ -251,5 +251,5 @@ def test_ray_on_an_existing_loopback_head_by_address_and_by_ray_address_gives_th
     assert backend.address == address and backend.node_addresses == ["127.0.0.1"]
     proc_rows = [json.loads(x) for x in (tmp_path / "proc" / RESULTS).read_text().splitlines()]
     (same,) = [r for r in proc_rows if r["seed"] == 1956387801]
-    assert rows[0]["goal_error_m"] == same["goal_error_m"] and rows[0]["min_clearance_m"] == same["min_clearance_m"]
+    assert rows[0]["goal_error_m"] == same["goal_error_m"] and rows[0]["min_clearance_m"] == float(same["min_clearance_m"])
     assert untimed_rows(tmp_path / "ray" / "scenes.csv") == untimed_rows(tmp_path / "proc" / "scenes.csv")

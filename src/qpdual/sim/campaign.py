@@ -683,8 +683,9 @@ class RayBackend:
             else:
                 saved = os.environ.pop("RAY_ADDRESS", None)
                 try:
-                    ray.init(num_cpus=self.workers, include_dashboard=False, log_to_driver=False,
-                             _node_ip_address=LOOPBACK)
+                    # "local": a new Ray, never one found in /tmp/ray (a stale or foreign cluster)
+                    ray.init(address="local", num_cpus=self.workers, include_dashboard=False,
+                             log_to_driver=False, _node_ip_address=LOOPBACK)
                 finally:
                     if saved is not None:
                         os.environ["RAY_ADDRESS"] = saved
