@@ -34,8 +34,16 @@ positions in ``root_link`` (x backward, y right, z up; forward is x < 0). Fields
           - {t: 2.0, action: appear, position: [x, y, z]}
           - {t: 2.5, action: move, velocity: [vx, vy, vz]}   # or position: [...]
           - {t: 4.0, action: vanish}
+          # or, instead of a position: {t: 2.6, action: appear, ahead_of_hand: 0.01}: the
+          # gap (m) to the leading hand along the transport, placed when it appears
     rollouts:                          # object_frame_only only (instead of phases)
       - {name: demonstration, start: [...], goal: [...], duration: 2.0, obstacles: [names]}
+    faults:                            # optional, qpdual.sim.faults (any number may be [lo, hi])
+      - force_dropout: {probability: 0.3}
+      - push: {body: parcel, force: [0.0, 0.0, -30.0], start: 2.5, duration: 0.2}
+    campaign:                          # optional, qpdual.sim.campaign (qpdual campaign only)
+      ranges: {parcel_mass: [0.05, 0.8], parcel_width: [0.18, 0.30]}
+      unranged: keep                   # keep: unranged quantities keep the values above
 
 The merge weights are the :math:`w_j` (absolute: task dynamics, obstacle avoidance) and
 :math:`w_k` (relative: grasp maintenance) of eq:merge, active during that phase.
