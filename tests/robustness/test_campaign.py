@@ -302,3 +302,17 @@ def test_faults_are_drawn_per_scene_listed_in_each_row_and_in_the_summary(librar
     for key in ("scenes", "drops", "collisions", "nan_commands", "crashes", "ranges"):
         assert key in doc
     assert set(doc["feasible"]) >= {"successes", "scenes", "success_rate", "failed_seeds"}
+
+
+def test_a_ranged_obstacle_hand_gap_makes_the_obstacle_appear_that_far_ahead_of_the_leading_hand(library):
+    """issue 10's late obstacle: ``obstacle_hand_gap`` [5, 15] mm; the closed loop places
+    it when it appears, the row reports the measured gap and where it appeared."""
+    result = run_campaign(TASK, scenes=1, seed=8, library=library.folder, backend="serial",
+                          cli_ranges=[parse_range_option("obstacle_hand_gap=0.005:0.015")])
+    (row,) = result.rows
+    assert not row["error"] and row["safe_stop_phase"] != "setup"
+    assert 0.005 - 2e-4 <= row["obstacle_ahead_of_hand_m"] <= 0.015 + 2e-4
+    assert math.isfinite(row["obstacle_x"]) and math.isfinite(row["obstacle_y"])
+    assert result.summary["range_sources"]["obstacle_hand_gap"] == "command line"
+    # the outcome is reported as it is: a contact is a collision and never a success
+    assert not (row["collision"] and row["success"])

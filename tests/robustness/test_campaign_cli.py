@@ -253,3 +253,25 @@ def test_ray_on_an_existing_loopback_head_by_address_and_by_ray_address_gives_th
     (same,) = [r for r in proc_rows if r["seed"] == 1956387801]
     assert rows[0]["goal_error_m"] == same["goal_error_m"] and rows[0]["min_clearance_m"] == float(same["min_clearance_m"])
     assert untimed_rows(tmp_path / "ray" / "scenes.csv") == untimed_rows(tmp_path / "proc" / "scenes.csv")
+
+
+def test_sigint_inside_a_serial_scene_stops_at_once_and_is_not_counted_as_a_crash(library, tmp_path):
+    """--workers 1 runs the scenes in the campaign's own process: Ctrl-C lands inside the
+    closed loop; the scene in progress is dropped (not a crash row), the finished one kept."""
+    out = tmp_path / "serial"
+    proc = subprocess.Popen(cli(TASK, "--scenes", "3", "--workers", "1", "--library", str(library.folder),
+                                "--out", str(out)), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        assert wait_until(lambda: lines(out / RESULTS) >= 1, 120), proc.stderr.read().decode()[-2000:]
+        time.sleep(0.3)
+        start = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        code = proc.wait(15)
+        stopped = time.monotonic() - start
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert code == 130 and stopped < 3.0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] and summary["interrupt_signal"] == "SIGINT"
+    assert summary["crashes"] == 0 and 1 <= summary["scenes"] < 3

@@ -806,22 +806,45 @@ def _file_hash(path: str) -> str:
 
 class _Signals:
     """SIGINT/SIGTERM -> :class:`CampaignInterrupted` in the main thread, for the
-    duration of a ``with`` block (previous handlers restored after)."""
+    duration of a ``with`` block (previous handlers restored after). Inside
+    :meth:`critical` (appending a row) the signal is held and raised at its end, so a
+    scene is never half recorded."""
 
     def __enter__(self) -> "_Signals":
         self.saved: dict[int, Any] = {}
+        self._depth, self._held = 0, None
         if threading.current_thread() is threading.main_thread():
             for s in (signal.SIGINT, signal.SIGTERM):
                 self.saved[s] = signal.signal(s, self._raise)
         return self
 
-    @staticmethod
-    def _raise(signum: int, frame: Any) -> None:
+    def _raise(self, signum: int, frame: Any) -> None:
+        if self._depth:
+            self._held = signum
+            return
         raise CampaignInterrupted(signum)
+
+    def critical(self) -> "_Critical":
+        return _Critical(self)
 
     def __exit__(self, *exc: Any) -> None:
         for s, h in self.saved.items():
             signal.signal(s, h)
+
+
+class _Critical:
+    def __init__(self, signals: _Signals) -> None:
+        self.signals = signals
+
+    def __enter__(self) -> None:
+        self.signals._depth += 1
+
+    def __exit__(self, *exc: Any) -> None:
+        s = self.signals
+        s._depth -= 1
+        if not s._depth and s._held is not None:
+            signum, s._held = s._held, None
+            raise CampaignInterrupted(signum)
 
 
 def run_campaign(task: str | os.PathLike[str], *, scenes: int, seed: int, library: str | os.PathLike[str],
@@ -881,12 +904,13 @@ def run_campaign(task: str | os.PathLike[str], *, scenes: int, seed: int, librar
     interrupted: str | None = None
     if on_start is not None:
         on_start(len(rows), len(seeds))
-    with _Signals():
+    with _Signals() as signals:
         stream = runner.run(run_scene, todo) if todo else iter(())
         try:
             for row in stream:
-                rows.append(results.append(row) if results is not None else _row_from_json(
-                    json.loads(json.dumps(_jsonable(row), allow_nan=False))))
+                with signals.critical():  # recorded in the file and in memory, or not at all
+                    rows.append(results.append(row) if results is not None else _row_from_json(
+                        json.loads(json.dumps(_jsonable(row), allow_nan=False))))
                 if progress is not None:
                     progress(len(rows), len(seeds), rows[-1])
         except CampaignInterrupted as exc:
