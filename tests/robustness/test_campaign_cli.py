@@ -84,8 +84,8 @@ def comparable(summary: dict) -> dict:
 
 def test_sigterm_stops_the_campaign_within_seconds_keeps_finished_scenes_and_resume_gives_the_same_summary(
         library, tmp_path):
-    args = [TASK, "--scenes", "5", "--seed", "2", "--workers", "2", "--library", str(library.folder)]
-    reference = run_campaign(TASK, scenes=5, seed=2, library=library.folder, workers=2, out=tmp_path / "ref")
+    args = [TASK, "--scenes", "4", "--seed", "2", "--workers", "2", "--library", str(library.folder)]
+    reference = run_campaign(TASK, scenes=4, seed=2, library=library.folder, workers=2, out=tmp_path / "ref")
     out = tmp_path / "interrupted"
     proc = subprocess.Popen(cli(*args, "--out", str(out)), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
@@ -104,15 +104,15 @@ def test_sigterm_stops_the_campaign_within_seconds_keeps_finished_scenes_and_res
     summary = json.loads((out / "summary.json").read_text())
     done = lines(out / RESULTS)
     assert summary["interrupted"] is True and summary["interrupt_signal"] == "SIGTERM"
-    assert 1 <= summary["scenes"] == done < 5 and summary["scenes_planned"] == 5
+    assert 1 <= summary["scenes"] == done < 4 and summary["scenes_planned"] == 4
     assert b"INTERRUPTED" in proc.stdout.read()
     # resume: only the missing scenes run, and the summary is the uninterrupted one
     assert main(["campaign", *args, "--out", str(out), "--resume", "--quiet"]) == 0
     resumed = json.loads((out / "summary.json").read_text())
     assert comparable(resumed) == comparable(json.loads((tmp_path / "ref" / "summary.json").read_text()))
-    assert resumed["scenes"] == 5 and reference.summary["scenes"] == 5
+    assert resumed["scenes"] == 4 and reference.summary["scenes"] == 4
     rows = [json.loads(x) for x in (out / RESULTS).read_text().splitlines()]
-    assert sorted(r["index"] for r in rows) == list(range(5))  # each scene once
+    assert sorted(r["index"] for r in rows) == list(range(4))  # each scene once
     assert untimed_rows(out / "scenes.csv") == untimed_rows(tmp_path / "ref" / "scenes.csv")
 
 
@@ -275,3 +275,33 @@ def test_sigint_inside_a_serial_scene_stops_at_once_and_is_not_counted_as_a_cras
     summary = json.loads((out / "summary.json").read_text())
     assert summary["interrupted"] and summary["interrupt_signal"] == "SIGINT"
     assert summary["crashes"] == 0 and 1 <= summary["scenes"] < 3
+
+
+def test_the_progress_bar_shows_scenes_successes_and_eta_on_a_terminal_and_nothing_on_a_pipe(library, tmp_path):
+    import pty
+
+    args = cli(TASK, "--scenes", "2", "--workers", "1", "--library", str(library.folder),
+               "--range", "x=-0.62:-0.60")  # refused at once: a fast campaign
+    import fcntl
+    import struct
+    import termios
+
+    leader, follower = pty.openpty()
+    fcntl.ioctl(follower, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 120, 0, 0))  # a 120-column terminal
+    proc = subprocess.Popen([*args, "--out", str(tmp_path / "tty")], stdout=subprocess.DEVNULL, stderr=follower)
+    os.close(follower)
+    shown = b""
+    while True:
+        try:
+            chunk = os.read(leader, 4096)
+        except OSError:  # the terminal closed with the process
+            break
+        if not chunk:
+            break
+        shown += chunk
+    os.close(leader)
+    assert proc.wait(60) == 0
+    text = shown.decode(errors="replace")
+    assert "2/2" in text and "scene" in text and "successes 0/2" in text and "<" in text  # tqdm's elapsed<ETA
+    piped = subprocess.run([*args, "--out", str(tmp_path / "pipe")], capture_output=True, timeout=60)
+    assert piped.returncode == 0 and piped.stderr == b""

@@ -168,3 +168,15 @@ def test_an_obstacle_ahead_of_the_leading_hand_is_placed_there_when_it_appears(l
     right = result.log.hand_position[tick - 1, 1]  # the palm when it appeared (logged a tick before)
     assert placed["position"][1] > right[1] + 0.01  # ahead of the right palm along +y (transport goes right)
     assert not result.log.dropped.any()
+
+
+def test_ahead_of_hand_is_validated_in_the_task_file():
+    text = open(load_task("pick_and_place_obstacle").source).read()
+    ok = loads_task(text.replace("{t: 2.1, action: appear, position: [-0.38, 0.0, -0.02]}",
+                                 "{t: 2.1, action: appear, ahead_of_hand: 0.01}"), "t.yaml")
+    assert ok.obstacles[0].events[0] == ObstacleEvent(t=2.1, action="appear", ahead_of_hand=0.01)
+    with pytest.raises(TaskError, match=r"t.yaml: field 'obstacles\[0\].events\[0\]'.*not both"):
+        loads_task(text.replace("position: [-0.38, 0.0, -0.02]}", "position: [-0.38, 0.0, -0.02], ahead_of_hand: 0.01}"),
+                   "t.yaml")
+    with pytest.raises(TaskError, match=r"ahead_of_hand'.*non-negative number in m"):
+        loads_task(text.replace("position: [-0.38, 0.0, -0.02]}", "ahead_of_hand: -0.01}"), "t.yaml")

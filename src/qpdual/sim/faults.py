@@ -56,10 +56,6 @@ PUSH_BODIES = {"parcel": None, "left_forearm": "l_wrist_prosup_link", "right_for
 DRAW_STREAM, TICK_STREAM = 0xFA17, 0xFA18
 
 
-class FaultError(ValueError):
-    """Fallback error when no source is known (task-file parsing raises TaskError)."""
-
-
 # ---------------------------------------------------------------------------- values
 def _draw(value: Value, rng: np.random.Generator) -> float:
     if isinstance(value, tuple):

@@ -561,6 +561,10 @@ def parse_task(raw: Any, source: str = "<task>") -> Task:
     phases: tuple[Phase, ...] = ()
     rollouts: tuple[Rollout, ...] = ()
     if kind == "object_frame_only":
+        for i, ob in enumerate(obstacles):
+            if any(e.ahead_of_hand is not None for e in ob.events):
+                raise r.error(f"obstacles[{i}].events", "positions for kind 'object_frame_only' (no hand to be "
+                              "ahead of)", "ahead_of_hand")
         if "phases" in obj:
             raise r.error("phases", "no phases for kind 'object_frame_only' (it has rollouts)", obj["phases"])
         rollouts = _parse_rollouts(r, r.require(obj, "rollouts", "", "a list of roll-outs"), {o.name for o in obstacles})
