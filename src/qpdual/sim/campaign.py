@@ -654,7 +654,9 @@ class RayBackend:
     existing cluster (its resources as they are; no ``num_cpus``). Otherwise starts a
     single-node Ray on this machine with ``workers`` CPUs, bound to 127.0.0.1 only
     (checked: every node's address must be loopback), and shuts it down after the
-    campaign. An early close cancels the pending tasks."""
+    campaign. An early close cancels the pending tasks. On a cluster, the task file and
+    the skill library are read by the workers under the same absolute paths (a shared
+    file system), and ``qpdual`` must be importable there."""
 
     name = "ray"
 
