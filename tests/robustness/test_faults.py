@@ -89,14 +89,17 @@ def assert_placed(result, metrics) -> None:
 
 # ---------------------------------------------------------------------------- force sensor
 def test_force_dropout_30_percent_falls_back_to_distance_grasping_and_still_places(library):
-    """30 % of the readings lost at random: on those ticks eq:grasp_m_d squeezes instead;
+    """30 % of each palm's readings lost at random: with one palm lost the other one regulates
+    (p = 2 * 0.3 * 0.7 = 0.42), with both lost (p = 0.09) eq:grasp_m_d squeezes instead;
     the parcel is placed within 1 cm, never dropped, slips < 5 mm."""
     task, result, metrics, _ = run(library, "pick_and_place", force_fault=ForceFault(dropout_probability=0.3, seed=1))
     log = result.log
     held = log.phase_mask("grasp", "transport", "place")
     fallback = log.metadata.extra["force_fallback_ticks"]
-    # a reading is lost when either palm's is (p = 1 - 0.7^2 = 0.51): the counted ticks match
-    assert 0.40 * held.sum() < fallback < 0.62 * held.sum()
+    single = log.metadata.extra["force_single_palm_ticks"]
+    # counted per palm since the grasp skill uses the palm still sensed (was: any loss = fallback)
+    assert 0.05 * held.sum() < fallback < 0.14 * held.sum()
+    assert 0.34 * held.sum() < single < 0.50 * held.sum()
     assert_placed(result, metrics)
 
 

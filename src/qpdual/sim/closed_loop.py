@@ -42,20 +42,14 @@ import numpy as np
 from qpdual.control.config import ControllerConfig
 from qpdual.control.controller import DualArmController, Grasp, StatusCode
 from qpdual.control.skill_sources import GraspMaintenance
-from qpdual.dual_arm.rollout import (
-    DISTANCE_KEY,
-    FORCE_KEY,
-    DMPObjectSkill,
-    LinearObjectMotion,
-    OpeningMotion,
-    distance_closing_speed,
-    force_closing_speed,
-)
+from qpdual.dual_arm.grasp_regulation import LoadAwareGrasp
+from qpdual.dual_arm.rollout import DISTANCE_KEY, DMPObjectSkill, LinearObjectMotion, OpeningMotion
 from qpdual.evaluation.log import RunLog, RunMetadata
 from qpdual.robot import icub
 from qpdual.dual_arm.reachability import converge, grasp_for
 from qpdual.sim.placement import GRASP_OFFSET_X
 from qpdual.sim.outcome import RunRefused, SafeStop
+from qpdual.sim.grasp_io import GraspSensing, check_grip, grip_model
 from qpdual.sim.scene import Scene
 from qpdual.sim.sensing import ClearanceMonitor, FaultyForceSensor, ForceFault, PalmContactForce, SlipMonitor
 from qpdual.sim.tasks import Task
@@ -161,6 +155,8 @@ class ClosedLoop:
             raise UnreachableStart(
                 task.source, f"the pre-grasp of a parcel at ({centre[0]:.3f}, {centre[1]:.3f}, {centre[2]:.3f}) m is out of the "
                 f"iCub's reach (hands {1e3 * position_error:.1f} mm short); see 'qpdual reachability'")
+        grip = grip_model(task, scene.contact.torsional_friction)
+        check_grip(task, grip)  # RunRefused: a load no allowed squeeze holds
         scene.reset(self.q_start)
 
         # Skills as controller sources (dual_arm.rollout).
@@ -169,17 +165,16 @@ class ClosedLoop:
         self.retreat = LinearObjectMotion()
         self.opening = OpeningMotion()
         force_skill, distance_skill = skills.get("grasp_force"), skills.get("grasp_distance")
-        distance_speed = distance_closing_speed(distance_skill) if distance_skill is not None else None
-        if self.force_sensing:
-            if force_skill is None:
-                raise ValueError(f"{task.source}: force sensing is on but no grasp_force skill is loaded")
-            speed = force_closing_speed(force_skill, fallback=distance_speed)
-        else:
-            if distance_speed is None:
-                raise ValueError(f"{task.source}: force sensing is off but no grasp_distance skill is loaded")
-            speed = distance_speed
+        if self.force_sensing and force_skill is None:
+            raise ValueError(f"{task.source}: force sensing is on but no grasp_force skill is loaded")
+        if not self.force_sensing and distance_skill is None:
+            raise ValueError(f"{task.source}: force sensing is off but no grasp_distance skill is loaded")
+        # eq:grasp_m with a load-aware squeeze, eq:grasp_m_d as its measured fallback (sim.grasp_io)
+        self.grasp_regulator = LoadAwareGrasp(force_skill, distance_skill, grip, dt=self.dt,
+                                              force_sensing=self.force_sensing)
+        self.grasp_sensing = GraspSensing(self.grasp_regulator, self.force_sensing, scene)
         self.desired_force = float(force_skill.F_d) if force_skill is not None else None
-        self.grasp_skill = GraspMaintenance(speed)
+        self.grasp_skill = GraspMaintenance(self.grasp_regulator)
         self.scripted = GraspMaintenance(self.opening)
         self.controller = DualArmController(
             grasp=self.grasp,
@@ -290,7 +285,7 @@ class ClosedLoop:
         dq_ref = np.zeros_like(q_ref)
         forces = np.zeros(2)
         sensed_buffer = np.zeros(2)
-        fallback_ticks = 0
+        world_forces = np.zeros((2, 3))
         q_meas = np.empty(len(icub.JOINT_NAMES))
         sensors: dict[str, float] = {}
         phase_name = None
@@ -323,12 +318,8 @@ class ClosedLoop:
             # the sensor's reading, faults included)
             self.force_sensor.read(out=forces)
             sensed = self.faulty.read(time=t, out=sensed_buffer) if self.faulty is not None else forces
-            if self.force_sensing and np.all(np.isfinite(sensed)):
-                sensors[FORCE_KEY] = 0.5 * (sensed[0] + sensed[1])
-            else:
-                sensors.pop(FORCE_KEY, None)
-                if self.force_sensing and phase_name in ("grasp", "transport", "place"):
-                    fallback_ticks += 1
+            self.grasp_sensing.fill(sensors, sensed, self.force_sensor.read_world(out=world_forces),
+                                    scene.data.site_xpos[left_site], scene.data.site_xpos[right_site])
             refs = controller.references
             sensors[DISTANCE_KEY] = 0.5 * float(np.linalg.norm(refs.right_position - refs.left_position))
             t0 = time.perf_counter()
@@ -363,6 +354,8 @@ class ClosedLoop:
                 axial_max = max(axial_max, axial)
                 reading = self.slip.update()
                 slip = reading.drift
+            self.grasp_sensing.note_slip(slip)
+            self.grasp_sensing.note_tick(in_hold)
             held = in_hold
             midpoint = 0.5 * (T_left[:3, 3] + T_right[:3, 3])
             if held and phase_name != "grasp":
@@ -384,7 +377,7 @@ class ClosedLoop:
             desired[:3, 3], desired[:3, :3] = controller.object_reference
             log.record(
                 t=t, phase=phase_name, parcel_pose=T_parcel, hand_poses=(T_left, T_right), q=q_meas,
-                desired_pose=desired, contact_force=forces,
+                desired_pose=desired, contact_force=forces, force_band=self.grasp_sensing.force_band(),
                 clearance=self.clearance.minimum() if scene.obstacles else math.inf,
                 chain_error=chain, tick_time=tick_time, status=int(status.code), slip=slip, dropped=dropped,
             )
@@ -392,8 +385,7 @@ class ClosedLoop:
             mocap_trace[tick] = scene.data.mocap_pos
         wall = time.perf_counter() - wall_start
         log.metadata.extra["chain_axial_max_m"] = axial_max
-        #: ticks of holding on which the force was not sensed and eq:grasp_m_d ran instead
-        log.metadata.extra["force_fallback_ticks"] = fallback_ticks
+        self.grasp_sensing.record(log.metadata.extra)  # fallback ticks, nominal and largest squeeze
         log.metadata.extra["safe_stop"] = self.stopped
         log.trim()
         return RunResult(task, log, wall, n_ticks * self.dt, qpos_trace[: log.size], mocap_trace[: log.size])
