@@ -32,8 +32,9 @@ closing speed changes by at most :math:`K` times that per second.
 **Sensor loss.** Each palm's reading (``sensors[FORCE_LEFT_KEY]``, ``sensors[FORCE_RIGHT_KEY]``, N) is checked every
 tick (:class:`ForceReadingCheck`): missing (or NaN), negative beyond ``negative_tolerance``,
 above ``max_plausible``, a jump of more than ``max_jump`` since the previous reading, or
-stale (its time stamp ``sensors[FORCES_TIME_KEY]`` older than ``stale_after``, or the same
-non-zero value repeated ``stale_ticks`` times: a frozen sensor). With one palm lost, the
+stale (its time stamp ``sensors[FORCES_TIME_KEY]`` older than ``stale_after``, or, when
+``stale_ticks`` is set, the same non-zero value repeated that many times: a frozen sensor;
+a real or simulated contact force never repeats bit for bit while the arms move). With one palm lost, the
 other one gives :math:`F_r` (corrected by the palms' mean difference while both were
 valid). With both lost, ``eq:grasp_m_d`` takes over, :math:`v = 2K_D(D_r - D_d)`, with
 
@@ -145,17 +146,17 @@ class ForceReadingCheck:
     validity of ``[left, right]`` for this tick and remembers what it needs for the next."""
 
     def __init__(self, *, negative_tolerance: float = 0.5, max_plausible: float = 200.0, max_jump: float = 25.0,
-                 stale_after: float = 0.05, stale_ticks: int = 5) -> None:
+                 stale_after: float = 0.05, stale_ticks: int | None = None) -> None:
         self.negative_tolerance = float(negative_tolerance)
         self.max_plausible = float(max_plausible)
         self.max_jump = float(max_jump)
         self.stale_after = float(stale_after)
-        self.stale_ticks = int(stale_ticks)
+        self.stale_ticks = None if stale_ticks is None else int(stale_ticks)
         self._previous = [math.nan, math.nan]
         self._repeats = [0, 0]
         self.valid = [False, False]
 
-    def update(self, forces: Sequence[float], t: float, stamp: float | None = None) -> list[bool]:
+    def update(self, forces: Sequence[float], t: float, stamp: float | None = None) -> tuple[bool, bool]:
         stale_stamp = stamp is not None and (not math.isfinite(stamp) or t - stamp > self.stale_after)
         for k in (0, 1):
             f = float(forces[k])
@@ -165,13 +166,13 @@ class ForceReadingCheck:
                 ok = False
             if math.isfinite(f) and f == previous and f != 0.0:
                 self._repeats[k] += 1
-                if self._repeats[k] >= self.stale_ticks:
+                if self.stale_ticks is not None and self._repeats[k] >= self.stale_ticks:
                     ok = False
             else:
                 self._repeats[k] = 0
             self._previous[k] = f
             self.valid[k] = ok
-        return self.valid
+        return self.valid[0], self.valid[1]
 
 
 class LoadAwareGrasp:
@@ -220,7 +221,7 @@ class LoadAwareGrasp:
         self.distance_measured = False
         self._slip = 1.0
         self._v_force = 0.0
-        self._palm_difference = 0.0  # mean (right - left) while both valid [N]
+        self._palm_difference: float | None = None  # mean (right - left) while both valid [N]
         self._load_measured = 0.0
         self._forces = [math.nan, math.nan]
 
@@ -236,16 +237,19 @@ class LoadAwareGrasp:
             self._forces[0] = self._forces[1] = value
         return self._forces
 
-    def _sensed_force(self, forces: list[float], valid: list[bool]) -> float | None:
+    def _sensed_force(self, forces: list[float], valid: Sequence[bool]) -> float | None:
         """:math:`F_r` [N] from the valid palms, or ``None`` when both are lost."""
         if valid[0] and valid[1]:
             diff = forces[1] - forces[0]
+            if self._palm_difference is None:
+                self._palm_difference = diff
             self._palm_difference += self.track_gain * (diff - self._palm_difference)
             return 0.5 * (forces[0] + forces[1])
+        difference = self._palm_difference or 0.0
         if valid[0]:
-            return forces[0] + 0.5 * self._palm_difference
+            return forces[0] + 0.5 * difference
         if valid[1]:
-            return forces[1] - 0.5 * self._palm_difference
+            return forces[1] - 0.5 * difference
         return None
 
     def _update_target(self, sensors: Mapping[str, Any]) -> float:

@@ -49,7 +49,7 @@ from qpdual.robot import icub
 from qpdual.dual_arm.reachability import converge, grasp_for
 from qpdual.sim.placement import GRASP_OFFSET_X
 from qpdual.sim.outcome import RunRefused, SafeStop
-from qpdual.sim.grasp_io import GraspSensing, check_grip, grip_model
+from qpdual.sim.grasp_io import GraspSensing, check_grip, grip_model, reading_check
 from qpdual.sim.scene import Scene
 from qpdual.sim.sensing import ClearanceMonitor, FaultyForceSensor, ForceFault, PalmContactForce, SlipMonitor
 from qpdual.sim.tasks import Task
@@ -171,7 +171,7 @@ class ClosedLoop:
             raise ValueError(f"{task.source}: force sensing is off but no grasp_distance skill is loaded")
         # eq:grasp_m with a load-aware squeeze, eq:grasp_m_d as its measured fallback (sim.grasp_io)
         self.grasp_regulator = LoadAwareGrasp(force_skill, distance_skill, grip, dt=self.dt,
-                                              force_sensing=self.force_sensing)
+                                              force_sensing=self.force_sensing, check=reading_check())
         self.grasp_sensing = GraspSensing(self.grasp_regulator, self.force_sensing, scene)
         self.desired_force = float(force_skill.F_d) if force_skill is not None else None
         self.grasp_skill = GraspMaintenance(self.grasp_regulator)

@@ -40,6 +40,7 @@ from qpdual.dual_arm.grasp_regulation import (
     GRAVITY,
     LOAD_KEY,
     SLIP_KEY,
+    ForceReadingCheck,
     GripModel,
     LoadAwareGrasp,
 )
@@ -66,6 +67,17 @@ def grip_model(task: Any, torsional_friction: float) -> GripModel:
         declared_load=float(parcel.mass) * (GRAVITY + TRANSPORT_ACCELERATION),
         declared_half_width=0.5 * float(parcel.size[1]),
     )
+
+
+#: Ticks of a bit-identical non-zero palm force after which the reading counts as frozen.
+FROZEN_TICKS = 10
+
+
+def reading_check() -> ForceReadingCheck:
+    """The palm-force checks of the simulated sensor: the defaults, and a frozen value counts
+    as stale after :data:`FROZEN_TICKS` (MuJoCo's contact force never repeats bit for bit while
+    a parcel is held: none did over the bundled tasks' runs)."""
+    return ForceReadingCheck(stale_ticks=FROZEN_TICKS)
 
 
 def check_grip(task: Any, grip: GripModel) -> None:
