@@ -67,7 +67,7 @@ def test_a_0_8_kg_parcel_is_held_by_a_raised_squeeze_and_placed(library, frictio
     extra = result.log.metadata.extra
     F_d = extra["nominal_force"]
     assert F_d == pytest.approx(result.log.metadata.desired_force)
-    need = loop.grasp_regulator.grip.required_force(0.8 * 10.81)
+    need = loop.grasp_regulator.grip.required_force(0.8 * (9.81 + 1.5))
     assert need > 1.35 * F_d
     assert need - 1e-9 <= extra["commanded_force_max"] <= 40.0
     # the band the metrics judge is the commanded one, per tick: a raised squeeze is in band
@@ -122,7 +122,9 @@ def test_a_load_no_allowed_squeeze_holds_is_refused_before_the_robot_moves(libra
     e = err.value
     assert (e.field, e.reason) == ("parcel.mass", "grasp_too_weak")
     assert str(task.source) in str(e)
-    assert "needs 82.7 N" in str(e) and "40.0 N" in str(e)
+    # 1.5 kg (g + 1.5 m/s^2) / 2 * sqrt(1/0.2^2 + (0.03/0.03)^2) * 2, against 40 N
+    need = 1.5 * (9.81 + 1.5) / 2 * math.sqrt(25.0 + 1.0) * 2.0
+    assert f"needs {need:.1f} N" in str(e) and "may press 40.0 N" in str(e)
 
 
 # ---------------------------------------------------------------------------- sensor loss

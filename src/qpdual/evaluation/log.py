@@ -21,7 +21,8 @@ Per-tick fields (``N`` ticks, arrays named as on disk)
 ``hand_position``      (N, 2, 3)     palm frames, [left, right] [m]
 ``hand_quaternion``    (N, 2, 4)     palm orientations, [left, right]
 ``contact_force``      (N, 2)        palm-parcel normal force [N]; NaN when not sensed
-``force_band``         (N, 2)        [lower, upper] = [0.5, 2] F_d [N] (NaN without F_d)
+``force_band``         (N, 2)        [lower, upper] = [0.5, 2] F [N], F the squeeze commanded
+                                     that tick (default F_d; NaN without F_d)
 ``clearance``          (N,)          min distance obstacles <-> robot links/parcel [m];
                                      inf when no obstacle is present; <= 0 is contact
 ``chain_position_err`` (N,)          closed-chain relative-pose error, position [m];

@@ -53,9 +53,10 @@ from qpdual.sim.outcome import RunRefused
 SQUEEZE_STIFFNESS = 6000.0
 #: Largest squeeze per palm the arms may press (N), measured (module doc).
 MAX_SQUEEZE = 40.0
-#: Largest parcel acceleration of the bundled transports (m/s^2): measured peak 0.6 m/s^2
-#: (pick_and_place, pick_and_raise, 0.3-0.8 kg), rounded up.
-TRANSPORT_ACCELERATION = 1.0
+#: Largest parcel acceleration of the bundled transports (m/s^2): measured peak 1.3 m/s^2
+#: (5-tick mean of the parcel's second difference; 1.5 raw) on pick_and_place,
+#: pick_and_place_obstacle and pick_and_place_new_goal, 0.7-0.8 on pick_and_raise (0.3-0.8 kg).
+TRANSPORT_ACCELERATION = 1.5
 
 
 def grip_model(task: Any, torsional_friction: float) -> GripModel:
@@ -75,8 +76,8 @@ FROZEN_TICKS = 10
 
 def reading_check() -> ForceReadingCheck:
     """The palm-force checks of the simulated sensor: the defaults, and a frozen value counts
-    as stale after :data:`FROZEN_TICKS` (MuJoCo's contact force never repeats bit for bit while
-    a parcel is held: none did over the bundled tasks' runs)."""
+    as stale after :data:`FROZEN_TICKS` (MuJoCo's contact force does not repeat bit for bit
+    while a parcel is held: not once in runs of the six bundled robot tasks, 0.3-0.8 kg)."""
     return ForceReadingCheck(stale_ticks=FROZEN_TICKS)
 
 
@@ -98,9 +99,11 @@ class PadSlip:
     compared with its value at capture, without the component along the parcel's width axis
     (the squeeze's penetration): :math:`\lVert (I - e_y e_y^\top)({}^{p}c_i(t) - {}^{p}c_i(t_g))\rVert`.
     Unlike :class:`qpdual.sim.sensing.SlipMonitor`'s drift of the parcel centre in the hand
-    frame, a hand that turns on its compliant wrist while the pad sticks reads zero here
-    (measured: at 40 N the wrists turn the hands by ~2 deg and the parcel centre, 12 cm off the
-    palm, by 5 mm in the hand frame while the pads do not slide).
+    frame, a hand that turns on its compliant wrist while the pad sticks reads (almost) zero
+    here. Measured on pick_and_place (0.3 kg), largest over the run: squeezing at 8 N, centre
+    drift 1.05 mm, pad slide 0.27 mm; at 40 N, centre drift 2.9 mm, pad slide 0.36 mm. The
+    drift grows with the squeeze itself, so it cannot drive the squeeze up (it did: a
+    feedback to 40 N on a parcel that was not sliding).
     """
 
     def __init__(self, scene: Any) -> None:
