@@ -15,7 +15,8 @@ protocol (:mod:`qpdual.control.skill_sources`) without either knowing the other:
   Obstacles can appear, move and vanish between ticks (:meth:`DMPObjectSkill.set_obstacle`).
 - :func:`force_closing_speed` / :func:`distance_closing_speed`: the grasp-maintenance
   skills ``eq:grasp_m`` and ``eq:grasp_m_d`` as closing speeds along the grasp axis for
-  :class:`qpdual.control.skill_sources.GraspMaintenance`.
+  :class:`qpdual.control.skill_sources.GraspMaintenance` (their load-aware, sensor-loss
+  tolerant combination is :class:`qpdual.dual_arm.grasp_regulation.LoadAwareGrasp`).
 - :class:`OpeningMotion`: a scripted change of the hands' separation (approach and release),
   minimum-jerk in time.
 

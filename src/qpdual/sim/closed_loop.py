@@ -18,7 +18,10 @@ plans on. Closing the grasp beyond the parcel's surface then compresses the serv
 squeeze force is the servo stiffness times that penetration, regulated by the
 grasp-maintenance skill on the palms' measured contact force (``eq:grasp_m``) or, without
 force sensing, on the commanded distance from the object frame to each contact
-(``eq:grasp_m_d``; the measured distance cannot fall below the parcel's half width).
+(``eq:grasp_m_d``; the measured distance cannot fall below the parcel's half width). The
+squeeze follows the parcel's load, and a lost palm force falls back per palm, then on
+``eq:grasp_m_d`` with a measured :math:`D_d` (:mod:`qpdual.dual_arm.grasp_regulation`;
+the sensors and the iCub's grip in :mod:`qpdual.sim.grasp_io`).
 
 Phases (``task.phases``): *approach* closes the hands from the pre-grasp posture (palms
 ``PREGRASP_GAP`` off the parcel's sides) onto the parcel; *grasp* lets the
@@ -318,7 +321,8 @@ class ClosedLoop:
             # the sensor's reading, faults included)
             self.force_sensor.read(out=forces)
             sensed = self.faulty.read(time=t, out=sensed_buffer) if self.faulty is not None else forces
-            self.grasp_sensing.fill(sensors, sensed, self.force_sensor.read_world(out=world_forces),
+            self.grasp_sensing.fill(sensors, sensed,
+                                    self.force_sensor.read_world(out=world_forces) if self.force_sensing else None,
                                     scene.data.site_xpos[left_site], scene.data.site_xpos[right_site])
             refs = controller.references
             sensors[DISTANCE_KEY] = 0.5 * float(np.linalg.norm(refs.right_position - refs.left_position))

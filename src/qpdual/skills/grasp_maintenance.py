@@ -18,6 +18,11 @@ the controller one convention for both skills, :meth:`DistanceGraspSkill.velocit
 inward velocity :math:`K(D_{r} - D_{d})` (the same equation, sign flipped with the axis):
 positive = squeeze inward. :math:`D_d` comes from the parcel geometry and the grasp points;
 ``squeeze_depth`` [m] sets it slightly inside the surface so the hands press.
+
+These are the learned skills. In the closed loop, :class:`qpdual.dual_arm.grasp_regulation.LoadAwareGrasp`
+runs them with the set-point of ``eq:grasp_m`` raised from :math:`F_d` when the parcel's
+load needs more squeeze, and with :math:`D_d` of ``eq:grasp_m_d`` measured on the held
+parcel (the learned constant only when nothing is measured or declared).
 """
 
 from __future__ import annotations
