@@ -143,7 +143,6 @@ class GraspSensing:
         self.regulator = regulator
         self.force_sensing = force_sensing
         self.pad_slip = PadSlip(scene)
-        self._forces = np.zeros(2)
         self._axis = np.zeros(3)
         self._band = [math.nan, math.nan]
         self.fallback_ticks = 0  # holding ticks with no palm's force usable
