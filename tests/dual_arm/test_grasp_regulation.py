@@ -238,3 +238,35 @@ def test_grip_model_and_regulator_refuse_bad_settings():
         grip(max_force=0.0)
     with pytest.raises(ValueError, match="needs a force skill"):
         LoadAwareGrasp(None, None, grip(), dt=DT)
+
+
+def test_the_regulator_drives_the_embedded_controller_without_mujoco_on_per_palm_keys():
+    """The embedding API of examples/embed_controller.py with LoadAwareGrasp in place of
+    force_closing_speed: per-palm forces, a measured load and a lost right palm go through the
+    controller's sensors mapping; the hands close while the force is low and the command is
+    finite and continuous."""
+    from qpdual.control.config import ControllerConfig
+    from qpdual.control.controller import DualArmController, StatusCode
+    from qpdual.control.skill_sources import GraspMaintenance
+    from qpdual.dual_arm.reachability import grasp_for
+    from qpdual.robot import icub
+
+    grasp = LoadAwareGrasp(FORCE, DISTANCE, grip(declared_half_width=0.12), dt=DT)
+    centre = np.array([-0.28, -0.07, 0.02])
+    controller = DualArmController(grasp=grasp_for(centre, width=0.24), skills=[(GraspMaintenance(grasp), 1.0)],
+                                   config=ControllerConfig(dt=DT))
+    q, dq = icub.nominal_configuration(), np.zeros(17)
+    separation = []
+    for k in range(150):
+        sensors = {FORCE_LEFT_KEY: 4.0, LOAD_KEY: 3.0, DISTANCE_KEY: 0.12}
+        if k < 100:
+            sensors[FORCE_RIGHT_KEY] = 4.5
+        command, status = controller.step(q, dq, sensors, k * DT)
+        assert np.all(np.isfinite(command.position)) and status.code < StatusCode.SKILL_OUTPUT_INVALID
+        q, dq = command.position.copy(), command.velocity.copy()
+        refs = controller.references
+        separation.append(float(np.linalg.norm(refs.right_position - refs.left_position)))
+    closing = -np.diff(separation) / DT
+    # squeezing on the low force, K (F_d - 4.25 N), before and after the right palm is lost
+    assert closing[60:140] == pytest.approx(FORCE.K * (8.0 - 4.25), rel=0.05)
+    assert np.abs(np.diff(closing[50:])).max() < 2e-3  # the lost palm changes nothing abruptly
