@@ -273,7 +273,7 @@ def compute_metrics(
         if np.any(~np.isfinite(band)):
             note = "no force band (F_d unknown) on some transport ticks: those count as outside"
         add(_metric("force_in_band_fraction", float(np.mean(inside)), "1",
-                    "fraction of transport ticks with both forces in [0.5, 2] F_d", th.force_in_band_fraction, ">=", note))
+                    "fraction of transport ticks with both forces in [0.5, 2] F (F: the squeeze commanded that tick)", th.force_in_band_fraction, ">=", note))
         add(_metric("force_time_outside_band", float(np.sum(dt[~inside])), "s",
                     "time with a force outside the band during transport"))
 

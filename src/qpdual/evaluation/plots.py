@@ -126,14 +126,14 @@ def plot_paths_3d(log: RunLog, path: str | os.PathLike[str]) -> Path:
 
 
 def plot_force(log: RunLog, path: str | os.PathLike[str]) -> Path:
-    """Palm normal force per hand with the band [0.5, 2] F_d, over time."""
+    """Palm normal force per hand with the band [0.5, 2] F of the commanded squeeze F, over time."""
     fig = _figure(8.0, 5.0)
     axes = fig.subplots(2, 1, sharex=True)
     for k, (ax, side) in enumerate(zip(axes, SIDES)):
         _shade_transport(ax, log)
         band = log.force_band
         if np.any(np.isfinite(band)):
-            ax.fill_between(log.t, band[:, 0], band[:, 1], color="tab:green", alpha=0.2, label="band [0.5, 2] F_d")
+            ax.fill_between(log.t, band[:, 0], band[:, 1], color="tab:green", alpha=0.2, label="band [0.5, 2] F (commanded)")
         f = log.contact_force[:, k]
         if np.any(np.isfinite(f)):
             ax.plot(log.t, f, color=_SIDE_COLOUR[side], linewidth=1.0, label=f"{side} palm")
