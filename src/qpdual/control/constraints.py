@@ -15,6 +15,7 @@ import math
 
 import numpy as np
 
+from qpdual.control.collision_cover import CollisionCover
 from qpdual.control.tasks import FrameState, RelativeFrameTask
 
 
@@ -274,19 +275,21 @@ class ObstacleClearance:
     :math:`\\dot q = 0` feasible: a body already inside :math:`d_s` (an obstacle that
     appeared there) may not get closer, it is not pushed out.
 
-    Bodies: the arm links' capsules, read from the URDF collision geometry (each cylinder
-    with its two cap spheres is one capsule; a lone sphere a zero-length capsule; the palm
-    pad box a capsule covering it), and the parcel, a box attached to the left hand
-    (:meth:`set_parcel`). Boxes as obstacles are bounded by their circumscribed sphere.
+    Bodies: the capsules of the robot's :class:`~qpdual.control.collision_cover.CollisionCover`
+    (every collision shape of the URDF, torso and hands included, each inside its capsules:
+    capsules and spheres exactly, the palm pad box as a grid of capsules that bulges at most
+    a few mm past it; ``cover`` overrides the one built from ``urdf``), and the held parcel,
+    an exact box attached to the left hand (:meth:`set_parcel`). Obstacles are spheres (a
+    box obstacle arrives as spheres covering it, see
+    :func:`qpdual.sim.closed_loop.obstacle_spheres`).
     At most ``capacity`` rows (the closest pairs) per tick.
     """
 
     name = "obstacle_clearance"
 
     def __init__(self, model, urdf: str, *, capacity: int, influence: float, safety: float,
-                 damping: float, left_hand_frame: int, kernels=None):
-        import pinocchio as pin
-
+                 damping: float, left_hand_frame: int, kernels=None,
+                 cover: CollisionCover | None = None):
         if not 0.0 <= safety < influence:
             raise ValueError(f"obstacle distances: expected 0 <= d_s < d_i, got {safety}, {influence}")
         self.capacity = int(capacity)
@@ -294,38 +297,13 @@ class ObstacleClearance:
         self.safety = float(safety)
         self.damping = float(damping)
         self.left_hand_frame = left_hand_frame
-        geometry = pin.buildGeomFromUrdf(model, urdf, pin.GeometryType.COLLISION)
-        capsules = []  # (joint id, a (3,) and b (3,) in the joint frame, radius, name)
-        ends = {}
-        for obj in geometry.geometryObjects:
-            name = model.names[obj.parentJoint]
-            if not (name.startswith("l_") or name.startswith("r_")):
-                continue  # torso and chest barely move; the arms and hands do
-            shape, M = obj.geometry, obj.placement
-            kind = type(shape).__name__
-            if kind == "Cylinder":
-                axis = M.rotation[:, 2] * shape.halfLength
-                a, b = M.translation - axis, M.translation + axis
-                capsules.append((obj.parentJoint, a, b, float(shape.radius), obj.name))
-                ends.setdefault(obj.parentJoint, []).extend([a, b])
-            elif kind == "Box":
-                half = np.asarray(shape.halfSide, dtype=float)
-                long_axis = int(np.argmax(half))
-                others = [i for i in range(3) if i != long_axis]
-                radius = float(np.linalg.norm(half[others]))
-                axis = M.rotation[:, long_axis] * max(half[long_axis] - radius, 0.0)
-                capsules.append((obj.parentJoint, M.translation - axis, M.translation + axis,
-                                 radius, obj.name))
-        for obj in geometry.geometryObjects:
-            name = model.names[obj.parentJoint]
-            if type(obj.geometry).__name__ != "Sphere" or not (name[:2] in ("l_", "r_")):
-                continue
-            centre = obj.placement.translation
-            if any(np.linalg.norm(centre - e) < 1e-9 for e in ends.get(obj.parentJoint, [])):
-                continue  # a cylinder's cap
-            capsules.append((obj.parentJoint, centre, centre, float(obj.geometry.radius), obj.name))
-        self.capsules = [(j, a.tolist(), b.tolist(), r, n) for j, a, b, r, n in capsules]
-        self.joints = sorted({c[0] for c in capsules})
+        #: What the rows keep clear (every collision shape of the robot, module
+        #: :mod:`qpdual.control.collision_cover`); the parcel is added by :meth:`set_parcel`.
+        self.cover = cover if cover is not None else CollisionCover.from_urdf(model, urdf)
+        #: The cover's capsules as (joint id, a, b, radius, name), a and b in the joint frame.
+        self.capsules = [(c.joint, list(c.a), list(c.b), c.radius, c.name)
+                         for c in self.cover.capsules]
+        self.joints = self.cover.joints
         self._setup_culling(model)
         self.parcel_half: list[float] | None = None
         self.parcel_in_hand = None
@@ -355,8 +333,7 @@ class ObstacleClearance:
                                            model.jointPlacements[j].translation]
                                      for j in range(1, 18)])
         self._parents = np.array([float(model.parents[j]) for j in range(1, 18)])
-        self._capsule_table = np.array([[j, *a, *b, r] for j, a, b, r, _ in self.capsules],
-                                       dtype=float).reshape(-1, 8)
+        self._capsule_table = self.cover.table()
         self._arm_table = np.array([[root, reach] for root, reach, _ in self._arms],
                                    dtype=float).reshape(-1, 2)
         self._entry_table = np.array([[k, joint, radius]
@@ -391,7 +368,9 @@ class ObstacleClearance:
     def _setup_culling(self, model) -> None:
         """Bounding spheres for the early exit of :meth:`pairs_in_range`, two levels.
 
-        Per arm (joint subtree below the first ``l_``/``r_`` joint, origin :math:`o_A`):
+        Per branch (an unbranched chain of joints, origin :math:`o_A` at its first joint
+        A, whose parent is the root or a joint with several children: on the iCub the
+        torso up to the chest, and each arm from its shoulder):
         a revolute chain keeps each joint origin at a constant distance from its parent's,
         so every capsule point lies within :math:`B_A = \\max_j (\\ell_j + \\max(|a_j|, |b_j|)
         + r_j)` of :math:`o_A` whatever q (:math:`\\ell_j` the summed link offsets from A to
@@ -408,11 +387,13 @@ class ObstacleClearance:
         # (joint id, bound radius about the joint origin): only its translation is needed
         joints = [(joint, max(max(math.hypot(*c[1]), math.hypot(*c[2])) + c[3] for c in group)
                    + slack) for joint, group in by_joint.items()]
+        children = [0] * model.njoints
+        for j in range(1, model.njoints):
+            children[model.parents[j]] += 1
         arms: dict[int, list] = {}
         for joint, group in by_joint.items():
             root, length = joint, 0.0
-            prefix = model.names[joint][:2]
-            while model.names[model.parents[root]][:2] == prefix:
+            while model.parents[root] != 0 and children[model.parents[root]] == 1:
                 length += float(np.linalg.norm(model.jointPlacements[root].translation))
                 root = model.parents[root]
             reach = max(length + max(math.hypot(*c[1]), math.hypot(*c[2])) + c[3] for c in group)

@@ -7,8 +7,13 @@ Definitions (a :class:`~qpdual.evaluation.log.RunLog` with ticks :math:`i = 0..N
 - **goal_angle_error** :math:`2\\arccos|\\langle q_{N-1}, q_g\\rangle|` [rad]; pass if
   :math:`\\le 5°`.
 - **dropped**: any tick flagged ``dropped``; pass if never.
+- **obstacle_contact**: MuJoCo reported a contact between an obstacle and a robot geom
+  or the parcel on some tick (``metadata.extra["obstacle_contact_count"]``, recorded by
+  the closed loop with the first contacts in ``extra["obstacle_contacts"]``); pass if
+  never. Not judged when the log does not record contacts.
 - **success** = goal_position_error, goal_angle_error and dropped all pass (issue 5:
-  "parcel at the goal within 1 cm and 5°, never dropped").
+  "parcel at the goal within 1 cm and 5°, never dropped") and obstacle_contact does not
+  fail (issue 10: a run that touched an obstacle is not a success).
 - **min_clearance** :math:`\\min_i c_i` [m] (``inf`` without obstacles); pass if
   :math:`> 0` (no contact between obstacle and robot or parcel).
 - **force_*** over the *transport* ticks :math:`\\mathcal T`: per hand mean, min, max [N];
@@ -133,7 +138,9 @@ class Metrics:
 
     @property
     def success(self) -> bool:
-        return all(self.items[n].passed is True for n in ("goal_position_error", "goal_angle_error", "dropped"))
+        contact = self.items.get("obstacle_contact")
+        return (all(self.items[n].passed is True for n in ("goal_position_error", "goal_angle_error", "dropped"))
+                and (contact is None or contact.passed is not False))
 
     @property
     def failed(self) -> list[Metric]:
@@ -240,6 +247,7 @@ def compute_metrics(
     dropped = bool(np.any(log.dropped))
     first_drop = f"first at t = {log.t[np.argmax(log.dropped)]:.3f} s" if dropped else ""
     add(Metric("dropped", dropped, "bool", "the parcel was lost at some tick", None, None, not dropped, first_drop))
+    add(_contact_metric(meta.extra))
 
     # -- clearance
     clearance = float(np.min(log.clearance))
@@ -326,6 +334,24 @@ def compute_metrics(
     # -- similarity to the demonstration
     add(_similarity_metric(log, transport, demonstration, th.similarity_kl, similarity_goal))
     return out
+
+
+def _contact_metric(extra: dict[str, Any]) -> Metric:
+    """``obstacle_contact`` from the closed loop's record (module docstring)."""
+    name, desc = "obstacle_contact", "an obstacle touched the robot or the parcel at some tick"
+    count = extra.get("obstacle_contact_count")
+    if count is None:
+        return Metric(name, None, "bool", desc, None, None, None, "contacts not recorded")
+    contacts = extra.get("obstacle_contacts") or []
+    touched = int(count) > 0
+    note = ""
+    if touched:
+        first = contacts[0] if contacts else {}
+        deepest = max((float(c.get("depth", 0.0)) for c in contacts), default=0.0)
+        note = (f"{int(count)} contact(s), first at t = {float(first.get('t', math.nan)):.3f} s on "
+                f"{first.get('geom', '?')} (obstacle slot {first.get('slot', '?')}), "
+                f"deepest listed {1e3 * deepest:.1f} mm")
+    return Metric(name, touched, "bool", desc, None, None, not touched, note)
 
 
 def _similarity_metric(log: RunLog, transport: np.ndarray, demonstration: Any, threshold: float | None,

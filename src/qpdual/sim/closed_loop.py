@@ -70,6 +70,8 @@ RETREAT_DISPLACEMENT = (0.02, 0.0, 0.02)
 PLACE_HEIGHT = 0.005
 #: The parcel counts as dropped when it is this far (m) below the hands' midpoint track.
 DROP_DISTANCE = 0.03
+#: At most this many obstacle contacts are listed in a run's metadata (all are counted).
+MAX_RECORDED_CONTACTS = 50
 
 Progress = Callable[[str, float, float], None]
 
@@ -195,6 +197,9 @@ class ClosedLoop:
                        if self.options.force_fault is not None else None)
         self.slip = SlipMonitor.from_scene(scene)
         self.clearance = ClearanceMonitor(scene)
+        #: Obstacle contacts seen by :meth:`_record_contacts` (the run fails with any).
+        self.obstacle_contacts: list[dict[str, Any]] = []
+        self.obstacle_contact_count = 0
         #: ``None`` while running; ``{"t": s, "reason": ...}`` after a safe stop.
         self.stopped: dict[str, Any] | None = None
         self.skill_names = {
@@ -269,9 +274,22 @@ class ClosedLoop:
                 self.transport.set_obstacle(slot, None)
                 log.obstacle_event(t, slot, "vanish", ob.shape, ob.size, last)
 
+    def _record_contacts(self, t: float) -> None:
+        """Every MuJoCo contact between an obstacle and a robot geom or the parcel at this
+        tick's state: counted (one per contact and tick) in ``obstacle_contact_count``, the
+        first :data:`MAX_RECORDED_CONTACTS` kept in ``obstacle_contacts`` as ``{t, slot,
+        geom, depth}`` (``depth`` m, MuJoCo's penetration ``-dist``)."""
+        for contact in self.clearance.contacts():
+            self.obstacle_contact_count += 1
+            if len(self.obstacle_contacts) < MAX_RECORDED_CONTACTS:
+                self.obstacle_contacts.append({"t": float(t), "slot": int(contact.slot),
+                                               "geom": contact.geom_name,
+                                               "depth": -float(contact.distance)})
+
     # ------------------------------------------------------------------ run
     def run(self) -> RunResult:
         task, scene, controller = self.task, self.scene, self.controller
+        self.obstacle_contacts, self.obstacle_contact_count = [], 0
         seed = task.seed if self.options.seed is None else self.options.seed
         n_ticks = int(round(task.duration / self.dt)) + 1
         lower, upper = icub.joint_limits()
@@ -380,6 +398,8 @@ class ClosedLoop:
                 degraded_ticks = degraded_ticks + 1 if status.code == StatusCode.TRACKING_DEGRADED else 0
                 if degraded_ticks * self.dt >= self.options.stop_on_unreachable:
                     self.safe_stop(t, "unreachable")
+            if scene.obstacles:
+                self._record_contacts(t)
             desired = np.eye(4)
             desired[:3, 3], desired[:3, :3] = controller.object_reference
             log.record(
@@ -395,6 +415,8 @@ class ClosedLoop:
         #: ticks of holding on which the force was not sensed and eq:grasp_m_d ran instead
         log.metadata.extra["force_fallback_ticks"] = fallback_ticks
         log.metadata.extra["safe_stop"] = self.stopped
+        log.metadata.extra["obstacle_contacts"] = self.obstacle_contacts
+        log.metadata.extra["obstacle_contact_count"] = self.obstacle_contact_count
         log.trim()
         return RunResult(task, log, wall, n_ticks * self.dt, qpos_trace[: log.size], mocap_trace[: log.size])
 

@@ -1,0 +1,260 @@
+"""The collision cover: what the QP keeps clear of obstacles, as explicit data.
+
+Every collision shape of the robot is covered by capsules (a sphere is a capsule of zero
+length) fixed in the frame of the joint that moves it:
+
+.. math::
+
+    \\mathcal C_k = \\{x : \\operatorname{dist}(x, [a_k, b_k]) \\le r_k\\},\\qquad
+    \\text{shape} \\subseteq \\bigcup_k \\mathcal C_k .
+
+Capsules only, so that every distance the controller needs (obstacle sphere to cover, and
+later cover to cover for self-collision rows) is a segment-to-point or segment-to-segment
+distance. Conversions, each conservative (every point of the shape lies in the cover):
+
+- a cylinder with a sphere of its radius on each end (how a URDF spells a capsule) or a
+  capsule: that capsule, exact (bulge 0);
+- a sphere: a zero-length capsule, exact;
+- a lone cylinder (radius :math:`R`, half length :math:`L`): one capsule inset by
+  :math:`a = \\min(R, L)` with radius :math:`\\sqrt{R^2 + a^2}`;
+- a box with half extents :math:`h_1 \\ge h_2 \\ge h_3`: a grid of :math:`k_2 \\times k_3`
+  capsules along :math:`h_1`, each covering a cell of half sizes :math:`w_2 = h_2/k_2`,
+  :math:`w_3 = h_3/k_3`, inset by :math:`a = \\min(w_2, w_3, h_1)` from the end faces,
+  radius :math:`r = \\sqrt{a^2 + w_2^2 + w_3^2}` (the distance from the segment's end to
+  the cell's corner). The smallest grid whose bulge is at most ``box_bulge`` is taken.
+
+The *bulge* of a shape is the largest distance from a point of its cover to the shape (m),
+:math:`r - \\min(a, w_2, w_3)` for a box cell (the cap tip or the side, whichever is
+farther out), reported per shape in :attr:`CoveredShape.bulge`.
+
+The held parcel is not part of this cover: it is an exact box (bulge 0) attached to the
+left hand by :meth:`qpdual.control.constraints.ObstacleClearance.set_parcel`.
+
+Shapes attached to the world (joint 0) never move and are not covered (an obstacle row on
+them would have a zero Jacobian).
+"""
+
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ElementTree
+from dataclasses import dataclass
+
+import numpy as np
+
+Vector3 = tuple[float, float, float]
+
+#: The default largest bulge (m) of a box's cover (the iCub's 70 x 60 x 8 mm palm pad then
+#: takes 4 capsules and bulges 5.4 mm; one capsule left its corners 12.6 mm outside).
+BOX_BULGE = 0.006
+#: The largest grid per box side (a 8 x 8 grid is 64 capsules: a box that needs more is
+#: better described by capsules in the robot model).
+MAX_BOX_CELLS = 8
+
+
+@dataclass(frozen=True)
+class Capsule:
+    """One primitive of the cover: the points within ``radius`` (m) of the segment
+    [``a``, ``b``] (m, in the frame of joint ``joint``, which is the frame of its child
+    link ``link``);
+    ``a == b``: a sphere. ``shape`` names the collision shape it (partly) covers."""
+
+    joint: int
+    link: str
+    a: Vector3
+    b: Vector3
+    radius: float
+    name: str
+    shape: str
+
+
+@dataclass(frozen=True)
+class CoveredShape:
+    """A collision shape of the robot and how it is covered: its ``kind`` (``capsule``,
+    ``sphere``, ``box``, ``cylinder``), the indices of its capsules in
+    :attr:`CollisionCover.capsules` and the cover's ``bulge`` (m) beyond it."""
+
+    name: str
+    kind: str
+    joint: int
+    link: str
+    capsules: tuple[int, ...]
+    bulge: float
+
+
+@dataclass(frozen=True)
+class CollisionCover:
+    """Capsules per joint (link frame) covering every collision shape of the robot."""
+
+    capsules: tuple[Capsule, ...]
+    shapes: tuple[CoveredShape, ...]
+
+    def __post_init__(self) -> None:
+        for c in self.capsules:
+            if c.joint < 1 or not (c.radius > 0.0 and math.isfinite(c.radius)):
+                raise ValueError(f"collision cover: capsule {c.name!r}: expected joint >= 1 "
+                                 f"and a finite radius > 0 m, got joint {c.joint}, radius {c.radius}")
+            if not all(math.isfinite(x) for x in (*c.a, *c.b)):
+                raise ValueError(f"collision cover: capsule {c.name!r}: non-finite end points")
+
+    @property
+    def joints(self) -> list[int]:
+        return sorted({c.joint for c in self.capsules})
+
+    def table(self) -> np.ndarray:
+        """``(n, 8)`` rows ``[joint, a (3), b (3), radius]`` (the C kernel's layout)."""
+        return np.array([[c.joint, *c.a, *c.b, c.radius] for c in self.capsules],
+                        dtype=float).reshape(-1, 8)
+
+    @classmethod
+    def from_urdf(cls, model, urdf: str, *, box_bulge: float = BOX_BULGE) -> "CollisionCover":
+        """The cover of every collision shape of ``urdf`` (``model`` its Pinocchio model)."""
+        import pinocchio as pin
+
+        geometry = pin.buildGeomFromUrdf(model, urdf, pin.GeometryType.COLLISION)
+        names = _urdf_collision_names(urdf)
+        builder = _Builder(box_bulge)
+        spheres, cylinders = [], []
+        for obj in geometry.geometryObjects:
+            if obj.parentJoint == 0:
+                continue  # fixed to the world: never moves
+            kind = type(obj.geometry).__name__
+            label = names.get(obj.name, obj.name)
+            item = (obj, label)
+            if kind == "Sphere":
+                spheres.append(item)
+            elif kind == "Cylinder":
+                cylinders.append(item)
+            elif kind == "Box":
+                builder.box(obj, label, model)
+            elif kind == "Capsule":
+                M, s = obj.placement, obj.geometry
+                axis = M.rotation[:, 2] * s.halfLength
+                builder.add_exact(obj, label, "capsule", model, M.translation - axis,
+                                  M.translation + axis, float(s.radius))
+            else:
+                raise ValueError(f"{urdf}: collision geometry {obj.name!r}: {kind} is not "
+                                 "supported by the collision cover (expected box, cylinder, "
+                                 "sphere or capsule)")
+        used: set[int] = set()
+        for obj, label in cylinders:
+            M, s = obj.placement, obj.geometry
+            axis = M.rotation[:, 2] * s.halfLength
+            a, b = M.translation - axis, M.translation + axis
+            caps = [k for k, (o, _) in enumerate(spheres) if k not in used
+                    and o.parentJoint == obj.parentJoint
+                    and abs(float(o.geometry.radius) - float(s.radius)) < 1e-12
+                    and min(np.linalg.norm(o.placement.translation - a),
+                            np.linalg.norm(o.placement.translation - b)) < 1e-9]
+            ends = {int(np.linalg.norm(spheres[k][0].placement.translation - b) < 1e-9) for k in caps}
+            if ends == {0, 1}:  # a capsule spelled as a cylinder and two spheres
+                used.update(caps)
+                builder.add_exact(obj, _strip(label, "_cyl"), "capsule", model, a, b, float(s.radius))
+            else:
+                builder.cylinder(obj, label, model, a, b, float(s.radius), float(s.halfLength))
+        for k, (obj, label) in enumerate(spheres):
+            if k not in used:
+                c = obj.placement.translation
+                builder.add_exact(obj, _strip(label, "_sph0"), "sphere", model, c, c,
+                                  float(obj.geometry.radius))
+        return cls(tuple(builder.capsules), tuple(builder.shapes))
+
+
+class _Builder:
+    def __init__(self, box_bulge: float) -> None:
+        if not box_bulge > 0.0:
+            raise ValueError(f"box_bulge: expected > 0 m, got {box_bulge}")
+        self.box_bulge = float(box_bulge)
+        self.capsules: list[Capsule] = []
+        self.shapes: list[CoveredShape] = []
+
+    def _add(self, obj, label: str, kind: str, model, segments, radius: float, bulge: float) -> None:
+        import pinocchio as pin
+
+        joint = int(obj.parentJoint)
+        link = next((f.name for f in model.frames if f.parentJoint == joint
+                     and f.type == pin.FrameType.BODY), model.names[joint])
+        first = len(self.capsules)
+        for k, (a, b) in enumerate(segments):
+            name = label if len(segments) == 1 else f"{label}[{k}]"
+            self.capsules.append(Capsule(joint, link, _vec(a), _vec(b), radius, name, label))
+        self.shapes.append(CoveredShape(label, kind, joint, link,
+                                        tuple(range(first, len(self.capsules))), float(bulge)))
+
+    def add_exact(self, obj, label, kind, model, a, b, radius) -> None:
+        self._add(obj, label, kind, model, [(a, b)], radius, 0.0)
+
+    def cylinder(self, obj, label, model, a, b, radius, half_length) -> None:
+        inset = min(radius, half_length)
+        direction = (b - a) / (2.0 * half_length)
+        r = math.hypot(radius, inset)
+        self._add(obj, label, "cylinder", model, [(a + inset * direction, b - inset * direction)],
+                  r, r - inset)
+
+    def box(self, obj, label, model) -> None:
+        half = np.asarray(obj.geometry.halfSide, dtype=float)
+        segments, radius, bulge = box_capsules(half, self.box_bulge)
+        R, t = obj.placement.rotation, obj.placement.translation
+        self._add(obj, label, "box", model, [(R @ a + t, R @ b + t) for a, b in segments],
+                  radius, bulge)
+
+
+def box_capsules(half, max_bulge: float = BOX_BULGE) -> tuple[list[tuple[np.ndarray, np.ndarray]], float, float]:
+    """Capsules covering the box ``[-half, half]`` (m, box frame) with bulge at most
+    ``max_bulge`` if a grid up to :data:`MAX_BOX_CELLS` per side achieves it (else the
+    finest grid): ``(segments [(a, b)], radius, bulge)`` (module docstring)."""
+    half = np.asarray(half, dtype=float)
+    if half.shape != (3,) or not np.all(half > 0) or not np.all(np.isfinite(half)):
+        raise ValueError(f"box half extents: expected 3 finite values > 0 m, got {half}")
+    order = np.argsort(-half, kind="stable")  # long, middle, short axis
+    h1, h2, h3 = half[order]
+    best = None
+    for cells in range(1, 2 * MAX_BOX_CELLS + 1):
+        for k2 in range(1, min(cells, MAX_BOX_CELLS) + 1):
+            k3 = cells // k2
+            if k2 * k3 != cells or k3 > MAX_BOX_CELLS:
+                continue
+            w2, w3 = h2 / k2, h3 / k3
+            inset = min(w2, w3, h1)
+            radius = math.sqrt(inset * inset + w2 * w2 + w3 * w3)
+            bulge = radius - min(inset, w2, w3)
+            if best is None or bulge < best[4] - 1e-15:
+                best = (k2, k3, inset, radius, bulge)
+        if best is not None and best[4] <= max_bulge:
+            break
+    k2, k3, inset, radius, bulge = best
+    w2, w3 = h2 / k2, h3 / k3
+    axes = np.eye(3)[order]
+    segments = []
+    for i2 in range(k2):
+        for i3 in range(k3):
+            centre = (-h2 + w2 * (2 * i2 + 1)) * axes[1] + (-h3 + w3 * (2 * i3 + 1)) * axes[2]
+            reach = (h1 - inset) * axes[0]
+            segments.append((centre - reach, centre + reach))
+    return segments, float(radius), float(bulge)
+
+
+def _vec(v) -> Vector3:
+    x, y, z = (float(e) for e in v)
+    return (x, y, z)
+
+
+def _strip(label: str, suffix: str) -> str:
+    return label[: -len(suffix)] if label.endswith(suffix) else label
+
+
+def _urdf_collision_names(urdf: str) -> dict[str, str]:
+    """Pinocchio's collision object names (``<link>_<k>``) -> the URDF's ``<collision
+    name=...>`` (so that a covered shape is named as in the MJCF). The URDF is the robot's
+    own model file (trusted, local)."""
+    try:
+        root = ElementTree.parse(urdf).getroot()
+    except (OSError, ElementTree.ParseError):
+        return {}
+    out = {}
+    for link in root.iter("link"):
+        for k, element in enumerate(link.findall("collision")):
+            name = element.get("name")
+            if name:
+                out[f"{link.get('name')}_{k}"] = name
+    return out
