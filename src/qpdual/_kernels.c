@@ -1119,7 +1119,8 @@ done:
 /* ---- obstacle clearance ---------------------------------------------------------------- */
 /* Clearance: ObstacleClearance.fill for a tree of revolute-z joints (the iCub model): its
  * own forward kinematics of the joint frames from q (o_M_j = o_M_parent M_j Rz(q_j)),
- * the pairs (obstacle sphere, arm capsule or held parcel box) within the influence
+ * the pairs (obstacle sphere, capsule of the collision cover - qpdual.control.collision_cover,
+ * every collision shape of the robot - or held parcel box) within the influence
  * distance with the same culling and order, the closest `capacity` (stable sort), and
  * their rows n . (z_j x (c - o_j)) over the ancestors j of the body (the rows
  * n^T J_v + (r x n)^T J_w of the Python path, written out), bounds
@@ -1156,8 +1157,9 @@ static int Clearance_init(Clearance *self, PyObject *args, PyObject *kwds) {
      *           upper (capacity,), pairs (capacity, 2), influence, safety, damping,
      *           first_column, hand_joint)
      * placements: per joint 1..17 the constant placement in its parent (R row-major, t);
-     * parents: parent joint (0 = root); capsules: joint, a (3), b (3) in the joint frame,
-     * radius; arms: root joint, reach; entries: arm index, joint, bound radius; parcel:
+     * parents: parent joint (0 = root); capsules: the cover, CollisionCover.table(): joint,
+     * a (3), b (3) in the joint frame, radius; arms: per unbranched chain (torso, each arm)
+     * its first joint and reach; entries: chain index, joint, bound radius; parcel:
      * [present, half (3), T in the hand frame (R 9, t 3), bound]; pairs (out): d, body
      * (capsule index, -1 parcel) of the rows. */
     PyObject *o[CL_COUNT];

@@ -299,8 +299,9 @@ def test_pose_errors_equal_pinocchio_including_near_pi(grasp, grasp_configuratio
 @pytest.mark.parametrize("parcel", [False, True], ids=["arms", "arms+parcel"])
 def test_clearance_rows_equal_python(grasp, grasp_configuration, lock_torso, parcel):
     """Obstacle rows from the kernel's own joint kinematics against the Python path on
-    pinocchio's: obstacles scattered around both arms (and inside the parcel), capacity
-    reached, rows of the previous tick cleared."""
+    pinocchio's: obstacles scattered around both arms (and inside the parcel) and the
+    chest, capacity reached, rows of the previous tick cleared; the rows cover every kind
+    of body of the collision cover (palm-pad grid cells, hand, arm and torso capsules)."""
     from qpdual.control.backends.pinocchio_qp import PinocchioQPBackend
 
     config = ControllerConfig(lock_torso=lock_torso, obstacle_influence_distance=0.1,
@@ -315,10 +316,12 @@ def test_clearance_rows_equal_python(grasp, grasp_configuration, lock_torso, par
     rng = np.random.default_rng(9)
     counts = set()
     parcel_rows = 0
+    bodies = set()
     for trial in range(120):
         q = grasp_configuration + rng.normal(0.0, 0.1, 17)
         m = int(rng.integers(0, 6))
-        obstacles = np.c_[PARCEL_CENTER + rng.normal(0.0, 0.15, (m, 3)),
+        around = PARCEL_CENTER if trial % 4 else np.array([-0.05, 0.0, -0.05])  # the chest
+        obstacles = np.c_[around + rng.normal(0.0, 0.15, (m, 3)),
                           rng.uniform(0.0, 0.05, m)]
         outputs = []
         for b in backends:
@@ -338,5 +341,10 @@ def test_clearance_rows_equal_python(grasp, grasp_configuration, lock_torso, par
         assert [name for _, name in p0] == [name for _, name in p1]
         np.testing.assert_allclose([d for d, _ in p0], [d for d, _ in p1], rtol=0, atol=1e-12)
         parcel_rows += sum(name == "parcel" for _, name in p0)
+        bodies.update(name for _, name in p0)
     assert 0 in counts and 8 in counts and len(counts) > 4  # none, some, capacity
+    assert any(name.startswith("r_palm_pad[") for name in bodies)
+    assert any(name.startswith("l_palm_pad[") for name in bodies)
+    assert bodies & {"chest_trunk", "chest_shoulders", "torso_pitch_link", "torso_roll_link"}
+    assert bodies & {"l_hand_back", "r_hand_back"} and bodies & {"l_fingers", "r_fingers"}
     assert (parcel_rows > 20) == parcel
