@@ -167,8 +167,9 @@ def _finite_twist(value, size: int, kernels) -> np.ndarray | None:
 
 
 #: Sensor key of the obstacles the QP keeps the robot clear of: an (m, 4) array, each row
-#: ``[x, y, z, radius]`` (m, root_link) of a sphere (bound a box by its circumscribed
-#: sphere); an all-NaN row is an empty slot; an absent key or ``None``: no obstacle.
+#: ``[x, y, z, radius]`` (m, root_link) of a sphere (give a box as spheres that cover it,
+#: e.g. :func:`qpdual.sim.closed_loop.obstacle_spheres`' eight octant spheres); an all-NaN
+#: row is an empty slot; an absent key or ``None``: no obstacle.
 OBSTACLES_KEY = "obstacles"
 
 
