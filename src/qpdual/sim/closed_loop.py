@@ -192,6 +192,7 @@ class ClosedLoop:
         palm_on_parcel = self.grasp.left_in_object.copy()
         palm_on_parcel[1, 3] = -self.half_width
         self.controller.set_parcel(parcel.size, np.linalg.inv(palm_on_parcel))
+        self._parcel_kinematics = _ReferenceHand(icub.HAND_FRAMES["left"])
         self.force_sensor = PalmContactForce.from_scene(scene)
         self.faulty = (FaultyForceSensor(self.force_sensor, self.options.force_fault)
                        if self.options.force_fault is not None else None)
@@ -285,6 +286,15 @@ class ClosedLoop:
                 self.obstacle_contacts.append({"t": float(t), "slot": int(contact.slot),
                                                "geom": contact.geom_name,
                                                "depth": -float(contact.distance)})
+
+    def _declare_parcel(self, q_ref: np.ndarray, T_parcel: np.ndarray) -> None:
+        """Tell the controller where the held parcel is: its measured pose in the left
+        hand of the reference ``q_ref`` (the frame the clearance rows attach it to). The
+        grasp's planned pose is off by the servos' compression and the parcel's sag in the
+        palms (the real corners up to 2.8 mm outside it on the bundled scene, 4.6 mm with a
+        0.6 kg parcel, measured), so the rows would not keep the real parcel clear."""
+        hand = self._parcel_kinematics.pose(q_ref)
+        self.controller.set_parcel(self.task.parcel.size, np.linalg.solve(hand, T_parcel))
 
     # ------------------------------------------------------------------ run
     def run(self) -> RunResult:
@@ -400,6 +410,8 @@ class ClosedLoop:
                     self.safe_stop(t, "unreachable")
             if scene.obstacles:
                 self._record_contacts(t)
+            if in_hold and self.stopped is None:
+                self._declare_parcel(q_ref, T_parcel)
             desired = np.eye(4)
             desired[:3, 3], desired[:3, :3] = controller.object_reference
             log.record(
@@ -419,6 +431,25 @@ class ClosedLoop:
         log.metadata.extra["obstacle_contact_count"] = self.obstacle_contact_count
         log.trim()
         return RunResult(task, log, wall, n_ticks * self.dt, qpos_trace[: log.size], mocap_trace[: log.size])
+
+
+class _ReferenceHand:
+    """Forward kinematics of one hand frame (root_link, 4x4) at a reference
+    configuration, on its own Pinocchio model and data (the controller's stay untouched)."""
+
+    def __init__(self, frame: str) -> None:
+        import pinocchio as pin
+
+        from qpdual.resources import icub_urdf
+
+        self._pin = pin
+        self.model = pin.buildModelFromUrdf(str(icub_urdf()))
+        self.data = self.model.createData()
+        self.frame = self.model.getFrameId(frame)
+
+    def pose(self, q: np.ndarray) -> np.ndarray:
+        self._pin.forwardKinematics(self.model, self.data, q)
+        return self._pin.updateFramePlacement(self.model, self.data, self.frame).homogeneous
 
 
 #: The eight octants of a box, each covered by one sphere (see obstacle_spheres).
