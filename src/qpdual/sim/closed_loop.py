@@ -71,6 +71,8 @@ DROP_DISTANCE = 0.03
 #: A phase target (goal, retreat) whose grasp the hands cannot reach within this (m) before
 #: the run is out of reach: the run is refused (half the goal tolerance of the metrics).
 TARGET_TOLERANCE = 0.005
+#: At most this many obstacle contacts are listed in a run's metadata (all are counted).
+MAX_RECORDED_CONTACTS = 50
 
 Progress = Callable[[str, float, float], None]
 
@@ -220,6 +222,7 @@ class ClosedLoop:
         palm_on_parcel = self.grasp.left_in_object.copy()
         palm_on_parcel[1, 3] = -self.half_width
         self.controller.set_parcel(parcel.size, np.linalg.inv(palm_on_parcel))
+        self._parcel_kinematics = _ReferenceHand(icub.HAND_FRAMES["left"])
         self.force_sensor = PalmContactForce.from_scene(scene)
         self.faulty = (FaultyForceSensor(self.force_sensor, self.options.force_fault)
                        if self.options.force_fault is not None else None)
@@ -231,6 +234,9 @@ class ClosedLoop:
             self.faults.attach(self)
         self.slip = SlipMonitor.from_scene(scene)
         self.clearance = ClearanceMonitor(scene)
+        #: Obstacle contacts seen by :meth:`_record_contacts` (the run fails with any).
+        self.obstacle_contacts: list[dict[str, Any]] = []
+        self.obstacle_contact_count = 0
         #: ``None`` while running; the :class:`~qpdual.sim.outcome.SafeStop` after a safe stop.
         self.stopped: SafeStop | None = None
         self._phase_name: str | None = None
@@ -349,9 +355,31 @@ class ClosedLoop:
                 self.transport.set_obstacle(slot, None)
                 log.obstacle_event(t, slot, "vanish", ob.shape, ob.size, last)
 
+    def _record_contacts(self, t: float) -> None:
+        """Every MuJoCo contact between an obstacle and a robot geom or the parcel at this
+        tick's state: counted (one per contact and tick) in ``obstacle_contact_count``, the
+        first :data:`MAX_RECORDED_CONTACTS` kept in ``obstacle_contacts`` as ``{t, slot,
+        geom, depth}`` (``depth`` m, MuJoCo's penetration ``-dist``)."""
+        for contact in self.clearance.contacts():
+            self.obstacle_contact_count += 1
+            if len(self.obstacle_contacts) < MAX_RECORDED_CONTACTS:
+                self.obstacle_contacts.append({"t": float(t), "slot": int(contact.slot),
+                                               "geom": contact.geom_name,
+                                               "depth": -float(contact.distance)})
+
+    def _declare_parcel(self, q_ref: np.ndarray, T_parcel: np.ndarray) -> None:
+        """Tell the controller where the held parcel is: its measured pose in the left
+        hand of the reference ``q_ref`` (the frame the clearance rows attach it to). The
+        grasp's planned pose is off by the servos' compression and the parcel's sag in the
+        palms (the real corners up to 2.8 mm outside it on the bundled scene, 4.6 mm with a
+        0.6 kg parcel, measured), so the rows would not keep the real parcel clear."""
+        hand = self._parcel_kinematics.pose(q_ref)
+        self.controller.set_parcel(self.task.parcel.size, np.linalg.solve(hand, T_parcel))
+
     # ------------------------------------------------------------------ run
     def run(self) -> RunResult:
         task, scene, controller = self.task, self.scene, self.controller
+        self.obstacle_contacts, self.obstacle_contact_count = [], 0
         seed = task.seed if self.options.seed is None else self.options.seed
         n_ticks = int(round(task.duration / self.dt)) + 1
         lower, upper = icub.joint_limits()
@@ -475,6 +503,10 @@ class ClosedLoop:
                     self.safe_stop(t, _controller_stop_reason(status.culprits),
                                    f"controller SAFE_STOP for {braking_ticks * self.dt:.2f} s: {status.message}",
                                    status.culprits)
+            if scene.obstacles:
+                self._record_contacts(t)
+            if in_hold and self.stopped is None:
+                self._declare_parcel(q_ref, T_parcel)
             desired = np.eye(4)
             desired[:3, 3], desired[:3, :3] = controller.object_reference
             log.record(
@@ -494,6 +526,8 @@ class ClosedLoop:
         #: ticks per controller status code, and the fraction of TRACKING_DEGRADED ticks
         log.metadata.extra["status_ticks"] = {code.name: status_ticks[code] for code in StatusCode}
         log.metadata.extra["tracking_degraded_fraction"] = status_ticks[StatusCode.TRACKING_DEGRADED] / max(1, n_ticks)
+        log.metadata.extra["obstacle_contacts"] = self.obstacle_contacts
+        log.metadata.extra["obstacle_contact_count"] = self.obstacle_contact_count
         log.trim()
         return RunResult(task, log, wall, n_ticks * self.dt, qpos_trace[: log.size], mocap_trace[: log.size])
 
@@ -518,6 +552,25 @@ def _controller_stop_reason(culprits: tuple[str, ...]) -> str:
     if "infeasible" in culprits:
         return "infeasible"
     return "controller_safe_stop"
+
+
+class _ReferenceHand:
+    """Forward kinematics of one hand frame (root_link, 4x4) at a reference
+    configuration, on its own Pinocchio model and data (the controller's stay untouched)."""
+
+    def __init__(self, frame: str) -> None:
+        import pinocchio as pin
+
+        from qpdual.resources import icub_urdf
+
+        self._pin = pin
+        self.model = pin.buildModelFromUrdf(str(icub_urdf()))
+        self.data = self.model.createData()
+        self.frame = self.model.getFrameId(frame)
+
+    def pose(self, q: np.ndarray) -> np.ndarray:
+        self._pin.forwardKinematics(self.model, self.data, q)
+        return self._pin.updateFramePlacement(self.model, self.data, self.frame).homogeneous
 
 
 #: The eight octants of a box, each covered by one sphere (see obstacle_spheres).
