@@ -18,6 +18,7 @@ arrays raised AttributeError/TypeError/ValueError/IndexError or read outside the
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import hashlib
 import io
@@ -364,8 +365,28 @@ def test_corrupted_skill_npz_raises_library_error(pristine_library, tmp_path_fac
         _rewrite_arrays(folder, data)
     else:
         (folder / record["arrays"]).write_bytes(data)
-    assert_clean_error(LibraryError, lambda: SkillLibrary(folder, create=False).load(VICTIM))
+    pristine = np.load(pristine_library / record["arrays"], allow_pickle=False)
+    with np.load(io.BytesIO(data), allow_pickle=False) if _readable_npz(data) else contextlib.nullcontext() as z:
+        intact = z is not None and checksum_updated and set(z.files) == set(pristine.files) and all(
+            np.array_equal(z[k], pristine[k]) for k in z.files)
+    if intact:
+        # the flipped byte is one the zip format never reads (e.g. "version needed to extract")
+        # and the checksum was updated: the same arrays load, nothing silently different
+        skill = SkillLibrary(folder, create=False).load(VICTIM)
+        assert np.array_equal(skill.weights, pristine["weights"])
+    else:
+        assert_clean_error(LibraryError, lambda: SkillLibrary(folder, create=False).load(VICTIM))
     assert _snapshot(folder, skip=VICTIM) == before
+
+
+def _readable_npz(data: bytes) -> bool:
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            for k in z.files:
+                z[k]
+        return True
+    except Exception:  # noqa: BLE001 - any corruption numpy notices
+        return False
 
 
 @FUZZ
