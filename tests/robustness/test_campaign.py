@@ -162,7 +162,8 @@ def test_the_retreat_after_placing_stays_within_reach_near_the_side_of_the_works
     from qpdual.sim import closed_loop
 
     assert closed_loop.RETREAT_DISPLACEMENT == (0.02, 0.0, 0.02)
-    row = run_scene(CampaignConfig(task=TASK, library=str(library.folder)), 0, 1746201153)
+    wider = SceneRanges(x=(-0.31, -0.28), y=(-0.10, 0.10), table_top=(-0.085, -0.07))  # the defaults then
+    row = run_scene(CampaignConfig(task=TASK, library=str(library.folder), ranges=wider), 0, 1746201153)
     assert row["goal_y"] == pytest.approx(0.098, abs=1e-3)
     assert row["success"] and row["safe_stop"] == "" and not row["error"]
 

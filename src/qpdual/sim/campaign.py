@@ -47,16 +47,20 @@ drawn from the same seed on a stream of their own (:func:`qpdual.sim.faults.draw
 the full report of ``qpdual run`` (:func:`replay_scene`).
 
 Default ranges (root_link: x backward, y right, z up; SI units). The positions are inside
-the two-hand reachable workspace that ``qpdual reachability`` maps (for 0.22-0.26 m wide
-parcels: centre x in [-0.31, -0.27], y in [-0.12, 0.12], z in [-0.04, 0.02] all reachable;
-at x = -0.25 the low corners are not; for raised parcels, x in [-0.31, -0.25], |y| <= 0.12,
-z in [0.0, 0.08] all reachable for a 0.26 m parcel), with a margin:
+the two-hand reachable workspace that ``qpdual reachability`` maps, with a margin. What
+binds is the approach: the open hands of the widest parcel (0.26 m + 2 x 0.03 m of
+pre-grasp gap) at the lowest centre. ``qpdual reachability --width 0.32``: at
+x = -0.31 / -0.30 / -0.29 m and z = -0.04 m every |y| <= 0.09 m is reachable, at
+x = -0.28 m and z = -0.045 m only |y| <= 0.05 m (measured; the earlier defaults, x up to
+-0.28 m, |y| up to 0.10 m and table tops down to -0.085 m, drew 2 of 200 starts out of
+reach). For raised parcels, x in [-0.31, -0.25], |y| <= 0.12, z in [0.0, 0.08] are all
+reachable for a 0.26 m parcel:
 
 ============================  =====================================================
 parcel depth x / width y / h  [0.10, 0.14] / [0.22, 0.26] / [0.08, 0.11] m
 parcel mass, friction         [0.15, 0.45] kg, [0.8, 1.2]
-table top                     [-0.085, -0.07] m (start and goal rest on it)
-start and goal centre         x in [-0.31, -0.28] m, y in [-0.10, 0.10] m, goal at
+table top                     [-0.08, -0.07] m (start and goal rest on it)
+start and goal centre         x in [-0.31, -0.29] m, y in [-0.085, 0.085] m, goal at
 (pick_and_place)              least 0.04 m from the start
 goal (pick_and_raise)         above the start: raise_height [0.05, 0.09] m up,
                               raise_back [0.0, 0.03] m toward the robot,
@@ -140,9 +144,9 @@ class SceneRanges:
     parcel_height: tuple[float, float] = (0.08, 0.11)
     parcel_mass: tuple[float, float] = (0.15, 0.45)
     parcel_friction: tuple[float, float] = (0.8, 1.2)
-    table_top: tuple[float, float] = (-0.085, -0.07)
-    x: tuple[float, float] = (-0.31, -0.28)
-    y: tuple[float, float] = (-0.10, 0.10)
+    table_top: tuple[float, float] = (-0.08, -0.07)
+    x: tuple[float, float] = (-0.31, -0.29)
+    y: tuple[float, float] = (-0.085, 0.085)
     min_travel: float = 0.04
     raise_height: tuple[float, float] = (0.05, 0.09)
     raise_back: tuple[float, float] = (0.0, 0.03)
