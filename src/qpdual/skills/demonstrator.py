@@ -199,10 +199,11 @@ class SyntheticDemonstrator:
     def reference_dmp(start: np.ndarray = PICK_START, goal: np.ndarray = PICK_GOAL, duration: float = 2.0,
                       lift: np.ndarray | None = LIFT, n_basis: int = 50, *,
                       lift_rise: float | None = None) -> DMP:
-        """The noise-free obstacle-free DMP of a reach (fitted on a 1 kHz minimum-jerk path)."""
+        """The noise-free obstacle-free DMP of a reach (fitted on a 1 kHz minimum-jerk path, exact
+        differences: nothing to smooth, and the bundled files stay reproducible from their seed)."""
         t = np.linspace(0.0, duration, int(duration * 1000) + 1)
         return DMP(len(start), n_basis).fit(t, reach_path(t, np.asarray(start, float), np.asarray(goal, float), duration,
-                                                          lift, lift_rise))
+                                                          lift, lift_rise), smoothing="none")
 
     @staticmethod
     def true_rollout(reference: DMP, model: ObstacleAvoidance, obstacles: np.ndarray, duration: float, rate_hz: float,

@@ -69,6 +69,8 @@ DEFAULT_ALPHA_K = math.log(100.0)
 TABLE_STEPS_PER_UNIT = 2000
 TABLE_S_MAX = 3.0
 REST_PAD = 0.5
+#: Largest |position| a fit accepts (any unit): beyond it the data is not a physical motion.
+MAX_MAGNITUDE = 1e6
 
 
 #: Most sub-steps :func:`stable_substeps` allows per tick.
@@ -76,7 +78,7 @@ MAX_SUBSTEPS = 1000
 
 
 def stable_substeps(alpha: float, beta: float, dt: float, tau: float) -> int:
-    """Sub-steps that keep one tick of the transformation system stable.
+    r"""Sub-steps that keep one tick of the transformation system stable.
 
     Semi-implicit Euler on :math:`\ddot y = -k y - c \dot y`, :math:`k = \alpha\beta/\tau^2`,
     :math:`c = \alpha/\tau` (``eq:dmp_1_c``) is stable iff :math:`c h < 2` and
@@ -156,12 +158,24 @@ def forcing_targets(
     return tau**2 * ydd - alpha * (beta * (goal - y) - tau * yd) + alpha * beta * (goal - y0) * k
 
 
-def fit_weights(design: np.ndarray, targets: np.ndarray, regularization: float = 1e-10) -> np.ndarray:
-    """Ridge least squares ("LMS" in the paper): ``W = argmin |design W - targets|² + λ|W|²``; shape (N, n)."""
+def fit_weights(design: np.ndarray, targets: np.ndarray, regularization: float = 1e-10,
+                *, constraint: np.ndarray | None = None) -> np.ndarray:
+    """Ridge least squares ("LMS" in the paper): ``W = argmin |design W - targets|² + λ|W|²``; shape (N, n).
+
+    ``constraint`` (N,): a row ``c`` with ``c W = 0`` imposed exactly (Lagrange multiplier), e.g.
+    the forcing term at ``k = 1`` for a demonstration that starts at rest.
+    """
     gram = design.T @ design
     lam = regularization * max(float(np.trace(gram)) / gram.shape[0], 1e-300)
     gram[np.diag_indices_from(gram)] += lam
-    return np.linalg.solve(gram, design.T @ targets)
+    rhs = design.T @ targets
+    if constraint is None:
+        return np.linalg.solve(gram, rhs)
+    n = gram.shape[0]
+    kkt = np.zeros((n + 1, n + 1))
+    kkt[:n, :n] = gram
+    kkt[:n, n] = kkt[n, :n] = constraint * math.sqrt(lam * n + float(np.trace(gram))) / max(float(np.linalg.norm(constraint)), 1e-300)
+    return np.linalg.solve(kkt, np.vstack([rhs, np.zeros((1, rhs.shape[1]))]))[:n]
 
 
 def transformation_acceleration(
@@ -305,6 +319,8 @@ class DMP(RBFForcing):
         self.demo_goal = np.zeros(self.n_dims)
         self.demo_tau = 1.0
         self.fitted = False
+        #: What the last fit did (smoothing, noise estimate, rests); see :meth:`fit`.
+        self.fit_info: dict[str, Any] = {}
         self._table: list[float] | None = None
         # Execution state: plain float lists for the hot path, mirrored into arrays.
         n = self.n_dims
@@ -331,6 +347,8 @@ class DMP(RBFForcing):
         ydd: np.ndarray | None = None,
         *,
         source: str = "argument y",
+        smoothing: str = "auto",
+        noise: float | np.ndarray | None = None,
     ) -> DMP:
         """Fit the weights to one demonstration by least squares.
 
@@ -338,8 +356,16 @@ class DMP(RBFForcing):
         ----------
         t : (T,) timestamps [s], strictly increasing; ``tau`` becomes ``t[-1] - t[0]``.
         y : (T, n) positions [m].
-        yd, ydd : optional (T, n) velocities/accelerations; finite differences otherwise.
+        yd, ydd : optional (T, n) velocities/accelerations (then used as given, no smoothing).
         source : name used in error messages (the demonstration file).
+        smoothing : ``"auto"`` (default): positions, velocities and accelerations from the
+            minimum-jerk smoothing spline :func:`qpdual.skills.preprocessing.smooth_derivatives`
+            (penalty by generalised cross-validation, rest kept at resting ends), robust to
+            measurement noise; ``"none"``: second-order finite differences of the raw positions
+            (exact on noise-free data, amplifies noise).
+        noise : measurement noise [m] if known (scalar or per axis); default estimated.
+
+        After the fit, :attr:`fit_info` says what was done (noise estimate, penalty, rests).
 
         Raises
         ------
@@ -347,6 +373,63 @@ class DMP(RBFForcing):
             Too few samples for the basis functions, NaN/inf, bad shapes,
             non-increasing time, or no motion.
         """
+        return self.fit_many([(t, y, yd, ydd)], sources=[source], smoothing=smoothing, noise=noise)
+
+    def fit_many(
+        self,
+        demonstrations: Sequence[tuple[np.ndarray, ...]],
+        *,
+        sources: Sequence[str] | None = None,
+        smoothing: str = "auto",
+        noise: float | np.ndarray | None = None,
+    ) -> DMP:
+        r"""Fit one DMP to several demonstrations ``[(t, y) or (t, y, yd, ydd), ...]`` of one skill.
+
+        Each is time-normalised (:math:`s = (t - t_0)/\tau_d`, its own duration :math:`\tau_d`)
+        and turned into forcing-term samples with its own start, goal and duration (the
+        Pastor-form :math:`f` is in absolute units, so the demonstrations' shapes are averaged,
+        not their goals); one least-squares fit of ``eq:dmp_rbf`` over all samples. The DMP's
+        demonstrated start, goal and duration are the demonstrations' means. Speeds and
+        durations may differ; so may the sampling rates (each demonstration's rows are
+        weighted by ``1 / T_d`` so that each counts equally).
+        """
+        if len(demonstrations) == 0:
+            raise DemonstrationError("demonstrations", "demonstrations", "at least one demonstration", "none")
+        sources = list(sources) if sources is not None else [f"demonstration {i}" for i in range(len(demonstrations))]
+        if smoothing not in ("auto", "none"):
+            raise ValueError(f"smoothing: expected 'auto' or 'none'; got {smoothing!r}")
+        rows, starts, goals, taus, infos = [], [], [], [], []
+        for demo, source in zip(demonstrations, sources):
+            t, y, yd, ydd = (tuple(demo) + (None, None))[:4]
+            part = self._forcing_rows(t, y, yd, ydd, source, smoothing, noise)
+            rows.append(part[:3])
+            starts.append(part[3])
+            goals.append(part[4])
+            taus.append(part[5])
+            infos.append(part[6])
+        design = np.vstack([r[0] for r in rows])
+        targets = np.vstack([r[1] for r in rows])
+        # each demonstration counts equally, whatever its number of samples (one: unweighted)
+        weight = np.concatenate([r[2] for r in rows]) if len(rows) > 1 else np.ones(design.shape[0])
+        constraint = None
+        if all(info["rest_start"] for info in infos):
+            # Starting at rest, f(0) = tau^2 ydd(0) + alpha tau yd(0) = 0 exactly: no acceleration
+            # step at t = 0 (eq:dmp_1_c at y = y0, yd = 0 is f(0) / tau^2).
+            constraint = rbf_design(np.array([1.0]), self.centres, self.widths)[0]
+        self.weights = fit_weights(design * weight[:, None], targets * weight[:, None], self.regularization,
+                                   constraint=constraint)
+        self.demo_y0 = np.mean(starts, axis=0)
+        self.demo_goal = np.mean(goals, axis=0)
+        self.demo_tau = float(np.mean(taus))
+        self.fit_info = infos[0] if len(infos) == 1 else {"demonstrations": infos}
+        self.fitted = True
+        self._table = None
+        self.reset()
+        return self
+
+    def _forcing_rows(self, t: Any, y: Any, yd: Any, ydd: Any, source: str, smoothing: str,
+                      noise: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, dict[str, Any]]:
+        """Design rows, forcing targets and row weights of one demonstration (and its start, goal, tau, info)."""
         t = np.asarray(t, dtype=float).reshape(-1)
         y = np.asarray(y, dtype=float)
         if y.ndim == 1:
@@ -364,13 +447,28 @@ class DMP(RBFForcing):
             raise DemonstrationError(source, "position", "finite values", "NaN or inf")
         if np.any(np.diff(t) <= 0):
             raise DemonstrationError(source, "t", "strictly increasing timestamps")
+        scale = float(np.max(np.abs(y)))
+        if not scale < MAX_MAGNITUDE:
+            raise DemonstrationError(source, "position", f"magnitudes below {MAX_MAGNITUDE:g} (a physical motion)",
+                                     f"|position| up to {scale:.3g}")
         extent = float(np.max(np.ptp(y, axis=0)))
         if extent < 1e-6:
             raise DemonstrationError(source, "position", "some motion (range > 1 µm in some axis)", f"range {extent:.3g} m")
+        info: dict[str, Any] = {"smoothing": "given derivatives" if yd is not None and ydd is not None else smoothing}
+        rest_start = rest_end = False
         if yd is None or ydd is None:
-            yd_fd, ydd_fd = differentiate(t, y)
+            if smoothing == "auto":
+                from qpdual.skills.preprocessing import smooth_derivatives
+
+                sm = smooth_derivatives(t, y, noise=noise)
+                y, yd_fd, ydd_fd = sm.position, sm.velocity, sm.acceleration
+                rest_start, rest_end = sm.rest_start, sm.rest_end
+                info.update(noise_std_m=sm.noise_std.tolist(), smoothing_lambda_s6=sm.lam)
+            else:
+                yd_fd, ydd_fd = differentiate(t, y)  # no rest constraint: exactly the data's differences
             yd = yd_fd if yd is None else np.asarray(yd, dtype=float)
             ydd = ydd_fd if ydd is None else np.asarray(ydd, dtype=float)
+        info.update(rest_start=rest_start, rest_end=rest_end)
         tau = float(t[-1] - t[0])
         s = (t - t[0]) / tau
         y0, goal = y[0].copy(), y[-1].copy()
@@ -385,12 +483,8 @@ class DMP(RBFForcing):
             s_all, y_all, np.vstack([yd, zeros]), np.vstack([ydd, zeros]), y0, goal, tau, self.alpha, self.beta, self.alpha_k
         )
         design = rbf_design(canonical_phase(s_all, self.alpha_k), self.centres, self.widths)
-        self.weights = fit_weights(design, targets, self.regularization)
-        self.demo_y0, self.demo_goal, self.demo_tau = y0, goal, tau
-        self.fitted = True
-        self._table = None
-        self.reset()
-        return self
+        weight = np.full(s_all.size, 1.0 / math.sqrt(s_all.size))
+        return design, targets, weight, y0, goal, tau, info
 
     @property
     def parameters(self) -> DMPParameters:
@@ -594,5 +688,12 @@ class DMP(RBFForcing):
 
 
 def learn_dmp(demo: Any, n_basis: int = 50, **kwargs: Any) -> DMP:
-    """Fit a position DMP to a :class:`~qpdual.skills.demonstrations.Demonstration` (errors name its file)."""
-    return DMP(demo.dim, n_basis, **kwargs).fit(demo.t, demo.position, source=demo.source)
+    """Fit a position DMP to a :class:`~qpdual.skills.demonstrations.Demonstration` (errors name its file),
+    or to a list of them (:meth:`DMP.fit_many`). ``smoothing`` and ``noise`` go to the fit."""
+    fit_args = {k: kwargs.pop(k) for k in ("smoothing", "noise") if k in kwargs}
+    demos = list(demo) if isinstance(demo, (list, tuple)) else [demo]
+    dmp = DMP(demos[0].dim, n_basis, **kwargs)
+    for d in demos[1:]:
+        if d.dim != demos[0].dim:
+            raise DemonstrationError(d.source, "position", f"{demos[0].dim}-D like {demos[0].source}", f"{d.dim}-D")
+    return dmp.fit_many([(d.t, d.position) for d in demos], sources=[d.source for d in demos], **fit_args)

@@ -152,6 +152,8 @@ class QuaternionDMP(RBFForcing):  # forcing term [rad], 3 columns
         self.demo_goal = np.array([1.0, 0.0, 0.0, 0.0])
         self.demo_tau = 1.0
         self.fitted = False
+        #: What the last fit did (smoothing, noise estimate, rests); see :meth:`fit`.
+        self.fit_info: dict[str, object] = {}
         self._table: list[float] | None = None
         self.q = np.array([1.0, 0.0, 0.0, 0.0])
         self.omega = np.zeros(3)
@@ -166,8 +168,18 @@ class QuaternionDMP(RBFForcing):  # forcing term [rad], 3 columns
         self._tau = 1.0
         self._s = 0.0
 
-    def fit(self, t: np.ndarray, q: np.ndarray, *, source: str = "argument q") -> QuaternionDMP:
-        """Fit to a demonstrated orientation path ``q`` (T, 4) at times ``t`` [s] by least squares."""
+    def fit(self, t: np.ndarray, q: np.ndarray, *, source: str = "argument q", smoothing: str = "auto") -> QuaternionDMP:
+        r"""Fit to a demonstrated orientation path ``q`` (T, 4) at times ``t`` [s] by least squares.
+
+        ``smoothing="auto"`` (default): the path is written as rotation vectors from the start,
+        :math:`r_i = 2\log(q_i \otimes \bar q_0)` (continuous for rotations below π), smoothed by the
+        minimum-jerk smoothing spline of :func:`qpdual.skills.preprocessing.smooth_derivatives`
+        (same equation and penalty choice as the position DMP, rests kept), and mapped back,
+        :math:`q_i = \exp(\hat r_i / 2) \otimes q_0`; :math:`\omega` and :math:`\dot\omega` are then
+        differences of the smooth path, exactly 0 at a resting end. ``"none"``: differences of
+        the raw quaternions (exact on noise-free data, amplifies noise). :attr:`fit_info` says
+        what was done.
+        """
         t = np.asarray(t, dtype=float).reshape(-1)
         q = np.asarray(q, dtype=float)
         if t.size == 0:
@@ -190,8 +202,26 @@ class QuaternionDMP(RBFForcing):  # forcing term [rad], 3 columns
                 q[i] = -q[i]
         if float(np.max(quat_angle(q, q[0]))) < 1e-6:
             raise DemonstrationError(source, "orientation", "some rotation (> 1 µrad)", "a constant orientation")
+        if smoothing not in ("auto", "none"):
+            raise ValueError(f"smoothing: expected 'auto' or 'none'; got {smoothing!r}")
+        rest_start = False
+        self.fit_info = {"smoothing": smoothing}
+        if smoothing == "auto":
+            from qpdual.skills.preprocessing import smooth_derivatives
+
+            rotvec = quat_to_rotvec(quat_multiply(q, quat_conjugate(q[0])))
+            sm = smooth_derivatives(t, rotvec)
+            q = quat_multiply(rotvec_to_quat(sm.position), q[0])
+            rest_start = sm.rest_start
+            self.fit_info.update(noise_std_rad=sm.noise_std.tolist(), smoothing_lambda_s6=sm.lam,
+                                 rest_start=sm.rest_start, rest_end=sm.rest_end)
         omega = angular_velocity(t, q)
         omega_dot = np.gradient(omega, t, axis=0, edge_order=2)
+        if smoothing == "auto":
+            for at_rest, i in ((sm.rest_start, 0), (sm.rest_end, -1)):
+                if at_rest:
+                    omega[i] = 0.0
+                    omega_dot[i] = 0.0
         tau = float(t[-1] - t[0])
         s = (t - t[0]) / tau
         k = canonical_phase(s, self.alpha_k)[:, None]
@@ -200,7 +230,9 @@ class QuaternionDMP(RBFForcing):  # forcing term [rad], 3 columns
         e0 = e[0]
         targets = tau**2 * omega_dot - self.alpha * (self.beta * e - tau * omega) + self.alpha * self.beta * e0 * k
         design = rbf_design(k[:, 0], self.centres, self.widths)
-        self.weights = fit_weights(design, targets, self.regularization)
+        # a start at rest: f(0) = 0 exactly, no angular-acceleration step at t = 0
+        constraint = rbf_design(np.array([1.0]), self.centres, self.widths)[0] if rest_start else None
+        self.weights = fit_weights(design, targets, self.regularization, constraint=constraint)
         self.demo_q0, self.demo_goal, self.demo_tau = q[0].copy(), goal.copy(), tau
         self.fitted = True
         self._table = None
