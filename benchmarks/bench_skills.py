@@ -1,6 +1,18 @@
-"""Learning-module speed: qpdual vs movement_primitives, side by side, same demonstration, one run.
+"""Learning module vs movement_primitives, side by side, same demonstrations, one run.
 
-    python benchmarks/bench_skills.py [--repeats 30] [--json out.json]
+    OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 python benchmarks/bench_skills.py [--repeats 30]
+        [--seeds 5] [--json out.json]
+
+Part 1, speed (below). Part 2, learning from noisy data (:func:`noise_benchmark`): five
+demonstration shapes recorded at 100 Hz with 1 mm Gaussian noise, ``--seeds`` noise seeds each.
+For each: the DMP fitted to the noise-free recording (the reference), qpdual without
+preprocessing (``learn_dmp`` on the raw file), qpdual with the default preprocessing of
+``qpdual learn dmp``, and movement_primitives 0.9.1 (``DMP.imitate`` on the raw file). Reported:
+commanded peak acceleration and peak jerk of the roll-out (2 ms ticks) relative to the
+reference's (targets <= 1.2x, <= 2x), the acceleration step at t = 0 (target: no more than the
+reference's), reproduction RMSE against the noise-free path and against the recorded samples
+(target: raw qpdual no worse than movement_primitives, default qpdual better), and fit time
+(target <= 0.5x movement_primitives'; single-threaded BLAS, set the variables above).
 
 Phases: fit of a 1000-sample 3-D demonstration (50 basis functions per dimension), a full
 roll-out (1000 steps of 2 ms), and one DMP step with the obstacle coupling term (one point
@@ -35,6 +47,124 @@ def demonstration() -> tuple[np.ndarray, np.ndarray]:
     return t, y
 
 
+# ----------------------------------------------------------------------------- noisy demonstrations
+NOISE_STD, RATE_HZ = 1e-3, 100.0
+
+
+def demonstration_shapes() -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Five noise-free demonstrations (t, y) at 100 Hz, at rest at both ends."""
+    from qpdual.skills.demonstrator import ICUB_LIFT, ICUB_PICK_GOAL, ICUB_PICK_START, SyntheticDemonstrator, reach_path
+
+    shapes = {}
+    t = np.arange(int(2.5 * RATE_HZ) + 1) / RATE_HZ
+    shapes["pick_and_place"] = (t, reach_path(t, ICUB_PICK_START, ICUB_PICK_GOAL, 2.5, ICUB_LIFT, 0.3))
+    t = np.arange(int(2.0 * RATE_HZ) + 1) / RATE_HZ
+    shapes["arc_lift"] = (t, reach_path(t, np.array([0.30, -0.15, 0.05]), np.array([0.30, 0.15, 0.05]), 2.0,
+                                        np.array([0.0, 0.0, 0.06])))
+    shapes["pick_and_raise"] = (t, reach_path(t, np.array([0.30, 0.0, 0.02]), np.array([0.25, 0.0, 0.17]), 2.0,
+                                              np.array([0.03, 0.0, 0.0])))
+    t = np.arange(int(1.2 * RATE_HZ) + 1) / RATE_HZ
+    shapes["fast_straight"] = (t, reach_path(t, np.array([0.2, -0.1, 0.0]), np.array([0.35, 0.1, 0.1]), 1.2))
+    demo, _, _ = SyntheticDemonstrator(0).obstacle_avoidance("reckless", np.array([0.31, 0.0, 0.12]), rate_hz=RATE_HZ)
+    shapes["obstacle_detour"] = (demo.t, demo.position)
+    return shapes
+
+
+def _qpdual_rollout(dmp, dt: float = 2e-3):
+    t, y, _, ydd = dmp.rollout(dt, dmp.demo_tau)
+    acc = np.linalg.norm(ydd, axis=1)
+    jerk = np.linalg.norm(np.diff(ydd, axis=0), axis=1) / dt
+    return t, y, float(acc.max()), float(jerk.max()), float(acc[1])
+
+
+def _rmse(t_ref: np.ndarray, y_ref: np.ndarray, t: np.ndarray, y: np.ndarray) -> float:
+    at = np.column_stack([np.interp(t_ref, t, y[:, j]) for j in range(y.shape[1])])
+    return float(np.sqrt(np.mean(np.sum((at - y_ref) ** 2, axis=1))))
+
+
+def _median_time(fn, repeats: int) -> float:
+    fn()
+    return statistics.median(timed(fn, repeats)) / 1e3  # ms
+
+
+def noise_benchmark(seeds: int, repeats: int) -> dict:
+    """Part 2 (module doc); returns per-shape worst cases over the seeds."""
+    from qpdual.skills.bundled import learn_args
+    from qpdual.skills.cli import preprocess_for_kind
+    from qpdual.skills.demonstrations import Demonstration
+    from qpdual.skills.dmp import learn_dmp
+
+    try:
+        from movement_primitives.dmp import DMP as MPDMP
+    except ImportError:
+        MPDMP = None
+    defaults = learn_args("dmp", None, "unused", "unused")
+    out = {}
+    for name, (t, truth) in demonstration_shapes().items():
+        clean = learn_dmp(Demonstration(t=t, position=truth, source=f"{name} (noise-free)"), N_BASIS)
+        _, _, acc0, jerk0, step0 = _qpdual_rollout(clean)
+        rows = []
+        for seed in range(seeds):
+            noisy = truth + np.random.default_rng(seed).normal(0.0, NOISE_STD, truth.shape)
+            demo = Demonstration(t=t, position=noisy, source=f"{name} seed {seed}")
+            row = {}
+            for label, make in (("raw", lambda: learn_dmp(demo, N_BASIS)),
+                                ("default", lambda: learn_dmp(preprocess_for_kind("dmp", demo, defaults)[0], N_BASIS))):
+                dmp = make()
+                rt, ry, acc, jerk, step = _qpdual_rollout(dmp)
+                row[label] = {"acc_ratio": acc / acc0, "jerk_ratio": jerk / jerk0, "step0": step,
+                              "rmse_truth_mm": _rmse(t, truth, rt, ry) * 1e3, "rmse_data_mm": _rmse(t, noisy, rt, ry) * 1e3,
+                              "fit_ms": _median_time(make, repeats) if seed == 0 else None}
+            if MPDMP is not None:
+                mp = MPDMP(n_dims=truth.shape[1], execution_time=float(t[-1]), dt=float(t[1] - t[0]), n_weights_per_dim=N_BASIS)
+                mp.imitate(t, noisy)
+                mp.configure(start_y=noisy[0], goal_y=noisy[-1])
+                mt, my = mp.open_loop()
+                mdd = np.gradient(np.gradient(my, mt, axis=0), mt, axis=0)
+                row["movement_primitives"] = {
+                    "acc_ratio": float(np.linalg.norm(mdd, axis=1).max()) / acc0,
+                    "rmse_truth_mm": _rmse(t, truth, mt, my) * 1e3, "rmse_data_mm": _rmse(t, noisy, mt, my) * 1e3,
+                    "fit_ms": _median_time(lambda: mp.imitate(t, noisy), repeats) if seed == 0 else None}
+            rows.append(row)
+        worst = {"reference": {"peak_acc": acc0, "peak_jerk": jerk0, "step0": step0}}
+        for label in rows[0]:
+            worst[label] = {k: (max(r[label][k] for r in rows) if rows[0][label][k] is not None and k != "fit_ms"
+                                else rows[0][label][k]) for k in rows[0][label]}
+        out[name] = worst
+    return out
+
+
+def print_noise_benchmark(res: dict, seeds: int) -> bool:
+    """Print the table of part 2; returns whether every target is met."""
+    print(f"\nNoisy demonstrations: {NOISE_STD * 1e3:g} mm noise at {RATE_HZ:g} Hz, {seeds} seeds, worst case over seeds; "
+          "ratios to the DMP fitted to the noise-free recording")
+    print(f"{'shape':<16}{'variant':<10}{'peak acc':>9}{'jerk':>7}{'a(0) m/s2':>11}{'RMSE truth':>11}{'RMSE data':>10}"
+          f"{'fit ms':>8}")
+    ok = True
+    for name, r in res.items():
+        ref = r["reference"]
+        print(f"{name:<16}{'noise-free':<10}{1.0:>8.2f}x{1.0:>6.2f}x{ref['step0']:>11.2e}{'':>11}{'':>10}{'':>8}")
+        for label, v in r.items():
+            if label == "reference":
+                continue
+            short = {"movement_primitives": "m_p"}.get(label, label)
+            jerk = f"{v['jerk_ratio']:>6.2f}x" if "jerk_ratio" in v else f"{'':>7}"
+            step = f"{v['step0']:>11.2e}" if "step0" in v else f"{'':>11}"
+            fit = f"{v['fit_ms']:>8.2f}" if v.get("fit_ms") is not None else f"{'':>8}"
+            print(f"{'':<16}{short:<10}{v['acc_ratio']:>8.2f}x{jerk}{step}{v['rmse_truth_mm']:>9.2f}mm"
+                  f"{v['rmse_data_mm']:>8.2f}mm{fit}")
+        d = r["default"]
+        ok &= d["acc_ratio"] <= 1.2 and d["jerk_ratio"] <= 2.0 and d["step0"] <= max(ref["step0"], 1e-9)
+        if "movement_primitives" in r:
+            m = r["movement_primitives"]
+            ok &= r["raw"]["rmse_truth_mm"] <= m["rmse_truth_mm"] and d["rmse_truth_mm"] < m["rmse_truth_mm"]
+            if m["fit_ms"] is not None:
+                ok &= d["fit_ms"] <= 0.5 * m["fit_ms"]
+    print("targets (default: acc <= 1.2x, jerk <= 2x, a(0) <= noise-free fit's; RMSE raw <= m_p, default < m_p; "
+          f"fit <= 0.5x m_p): {'met' if ok else 'NOT met'}")
+    return ok
+
+
 def timed(fn, repeats: int, inner: int = 1) -> list[float]:
     out = []
     for _ in range(repeats):
@@ -48,6 +178,7 @@ def timed(fn, repeats: int, inner: int = 1) -> list[float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--repeats", type=int, default=30)
+    parser.add_argument("--seeds", type=int, default=5, help="noise seeds per shape (part 2)")
     parser.add_argument("--json", help="also save the results here")
     args = parser.parse_args()
     t, y = demonstration()
@@ -114,9 +245,11 @@ def main() -> None:
     print(f"target: step with obstacle coupling <= 20 us: {'met' if step <= 20 else 'NOT met'} ({step:.1f} us)")
     if "ratio" in summary["fit"]:
         print(f"target: fit no slower than movement_primitives: {'met' if summary['fit']['ratio'] >= 1 else 'NOT met'}")
+    noisy = noise_benchmark(args.seeds, max(5, args.repeats // 3))
+    print_noise_benchmark(noisy, args.seeds)
     if args.json:
         with open(args.json, "w", encoding="utf-8") as f:
-            json.dump(summary, f, indent=1)
+            json.dump({"speed": summary, "noisy": noisy}, f, indent=1)
 
 
 if __name__ == "__main__":

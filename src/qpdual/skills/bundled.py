@@ -31,8 +31,9 @@ def learn_args(kind: str, demonstration: str | None, library: Path, name: str, *
     """The argument namespace ``qpdual learn`` would parse (defaults included)."""
     args = argparse.Namespace(
         kind=kind, demonstration=demonstration, library=str(library), name=name, role=None, basis=50,
-        cutoff=5.0, no_outliers=False, planar=False, reference=None, reference_skill=None, gain=None,
-        parcel_width=None, grasp_points=None, squeeze_depth=0.0, json=False,
+        cutoff=None, no_outliers=False, planar=False, reference=None, reference_skill=None, gain=None,
+        parcel_width=None, grasp_points=None, squeeze_depth=0.0, json=False, max_file_mb=None, max_duration=None,
+        max_position=None,
     )
     for key, value in extra.items():
         setattr(args, key, value)

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from qpdual.skills.demonstrations import DemonstrationError, load_demonstration
+from qpdual.skills.demonstrations import DEFAULT_LIMITS, DemonstrationError, DemonstrationLimits, load_demonstration
 from qpdual.skills.library import KINDS, ROLES, LibraryError, SkillLibrary, to_record
 
 
@@ -35,12 +35,16 @@ def add_learn_parser(sub: Any) -> argparse.ArgumentParser:
     p = sub.add_parser("learn", help="learn a skill from a demonstration into a skill library",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("kind", choices=KINDS, help="skill kind")
-    p.add_argument("demonstration", nargs="?", help="demonstration file (.csv or .npz); not for distance_grasp")
+    p.add_argument("demonstration", nargs="*", metavar="DEMONSTRATION",
+                   help="demonstration file(s) (.csv or .npz); several for one dmp skill (time-normalised, their "
+                        "spread is stored); none for distance_grasp")
     p.add_argument("--library", required=True, help="skill library folder (created if missing)")
     p.add_argument("--name", required=True, help="skill name (letters, digits, _ and -)")
     p.add_argument("--role", choices=ROLES, help="absolute or relative (default by kind)")
     p.add_argument("--basis", type=int, default=50, help="number of RBF basis functions (default 50)")
-    p.add_argument("--cutoff", type=float, default=5.0, help="low-pass cutoff [Hz]; 0 disables (default 5)")
+    p.add_argument("--cutoff", type=float, default=None,
+                   help="low-pass cutoff [Hz]; 0 disables (default: 5 for obstacle_avoidance, none for the DMP "
+                        "kinds, whose fit smooths by itself)")
     p.add_argument("--no-outliers", action="store_true", help="skip the outlier filter")
     p.add_argument("--planar", action="store_true", help="project onto the first two principal components")
     p.add_argument("--reference", help="obstacle_avoidance: the obstacle-free demonstration")
@@ -49,22 +53,61 @@ def add_learn_parser(sub: Any) -> argparse.ArgumentParser:
     p.add_argument("--parcel-width", type=float, help="distance_grasp: parcel width along the grasp axis [m]")
     p.add_argument("--grasp-points", help="distance_grasp: 'x,y,z;x,y,z' left and right grasp points in the object frame [m]")
     p.add_argument("--squeeze-depth", type=float, default=0.0, help="distance_grasp: D_d this far inside the surface [m]")
+    p.add_argument("--max-file-mb", type=float, default=DEFAULT_LIMITS.max_bytes / 2**20,
+                   help=f"refuse demonstration files above this size [MiB] (default {DEFAULT_LIMITS.max_bytes / 2**20:g})")
+    p.add_argument("--max-duration", type=float, default=DEFAULT_LIMITS.max_duration_s,
+                   help=f"refuse demonstrations longer than this [s] (default {DEFAULT_LIMITS.max_duration_s:g})")
+    p.add_argument("--max-position", type=float, default=DEFAULT_LIMITS.max_position_m,
+                   help=f"refuse coordinates beyond this [m] (default {DEFAULT_LIMITS.max_position_m:g}: an order of "
+                        "magnitude beyond any arm's reach)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run_learn)
     return p
 
 
-def _load(path: str, args: argparse.Namespace, projection: Any = None) -> tuple[Any, Any]:
+#: Default low-pass cutoff [Hz] per kind when ``--cutoff`` is not given. The DMP kinds need none:
+#: their fit smooths by itself (minimum-jerk smoothing spline, :func:`qpdual.skills.preprocessing.
+#: smooth_derivatives`), which a low-pass in front would only hinder (it leaves correlated noise that
+#: cross-validation cannot tell from motion). Obstacle avoidance matches positions and keeps 5 Hz.
+DEFAULT_CUTOFF_HZ = {"obstacle_avoidance": 5.0}
+
+
+def preprocess_for_kind(kind: str, demo: Any, args: argparse.Namespace, projection: Any = None) -> tuple[Any, Any]:
+    """The default preprocessing of ``qpdual learn KIND`` (module doc): outliers, low-pass, plane."""
     from qpdual.skills.preprocessing import preprocess
 
-    demo = load_demonstration(path)
-    cutoff = args.cutoff if args.cutoff and args.cutoff > 0 else None
+    cutoff = DEFAULT_CUTOFF_HZ.get(kind) if args.cutoff is None else args.cutoff
+    cutoff = cutoff if cutoff and cutoff > 0 else None
     return preprocess(demo, outliers=not args.no_outliers, cutoff_hz=cutoff, planar=args.planar and projection is None,
                       projection=projection)
 
 
+def _load(path: str, args: argparse.Namespace, projection: Any = None) -> tuple[Any, Any]:
+    return preprocess_for_kind(args.kind, load_demonstration(path, limits=_limits(args)), args, projection)
+
+
+def _limits(args: argparse.Namespace) -> DemonstrationLimits:
+    """The file limits ``qpdual learn`` applies (its ``--max-*`` options)."""
+    values = {"max_bytes": getattr(args, "max_file_mb", None), "max_duration_s": getattr(args, "max_duration", None),
+              "max_position_m": getattr(args, "max_position", None)}
+    for option, value in (("--max-file-mb", values["max_bytes"]), ("--max-duration", values["max_duration_s"]),
+                          ("--max-position", values["max_position_m"])):
+        if value is not None and not (np.isfinite(value) and value > 0):
+            raise DemonstrationError("arguments", option, "a positive number", repr(value))
+    return DemonstrationLimits(
+        max_bytes=DEFAULT_LIMITS.max_bytes if values["max_bytes"] is None else int(values["max_bytes"] * 2**20),
+        max_duration_s=values["max_duration_s"] or DEFAULT_LIMITS.max_duration_s,
+        max_position_m=values["max_position_m"] or DEFAULT_LIMITS.max_position_m,
+    )
+
+
 def _sha(path: str) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    """SHA-256 of a file (read in chunks; called only once the file has loaded within the limits)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def learn(args: argparse.Namespace) -> dict[str, Any]:
@@ -74,9 +117,12 @@ def learn(args: argparse.Namespace) -> dict[str, Any]:
     from qpdual.skills.obstacle_avoidance import learn_obstacle_avoidance
     from qpdual.skills.quaternion_dmp import learn_pose_dmp, learn_quaternion_dmp
 
+    from qpdual.skills.spread import DemonstrationSpread
+
     kind = args.kind
     diagnostics: dict[str, Any] = {}
     provenance: dict[str, Any] = {}
+    spread = None
     if kind == "distance_grasp":
         if args.parcel_width is None or args.grasp_points is None:
             raise DemonstrationError("arguments", "--parcel-width/--grasp-points", "both, for distance_grasp")
@@ -89,21 +135,26 @@ def learn(args: argparse.Namespace) -> dict[str, Any]:
         diagnostics = skill.diagnostics
         provenance = {"parcel_width_m": args.parcel_width, "grasp_points_m": points.tolist()}
     else:
-        if not args.demonstration:
+        files = [args.demonstration] if isinstance(args.demonstration, str) else list(args.demonstration or [])
+        if not files:
             raise DemonstrationError("arguments", "demonstration", f"a demonstration file for {kind}")
-        provenance = {"demonstration": str(args.demonstration), "demonstration_sha256": _sha(args.demonstration)
-                      if Path(args.demonstration).is_file() else None}
+        if len(files) > 1 and kind not in ("dmp",):
+            raise DemonstrationError("arguments", "demonstration", f"one demonstration file for {kind} (several: dmp)",
+                                     f"{len(files)} files")
         if kind == "force_grasp":
-            demo = load_demonstration(args.demonstration)
+            demo = load_demonstration(files[0], limits=_limits(args))
             skill = learn_force_grasp(demo, **({} if args.gain is None else {"K": args.gain}))
             diagnostics = skill.diagnostics
         elif kind == "obstacle_avoidance":
-            demo, projection = _load(args.demonstration, args)
+            demo, projection = _load(files[0], args)
             if bool(args.reference) == bool(args.reference_skill):
                 raise DemonstrationError("arguments", "--reference/--reference-skill", "exactly one obstacle-free reference")
             if args.reference:
-                reference, _ = _load(args.reference, args, projection)
+                # the reference is processed as ``qpdual learn dmp`` would (the skill it stands for)
+                reference, _ = preprocess_for_kind("dmp", load_demonstration(args.reference, limits=_limits(args)), args,
+                                                   projection)
                 provenance["reference"] = str(args.reference)
+                provenance["reference_sha256"] = _sha(args.reference)
             else:
                 if args.planar:
                     raise DemonstrationError("arguments", "--planar", "a --reference demonstration (a stored skill has no plane)")
@@ -114,16 +165,22 @@ def learn(args: argparse.Namespace) -> dict[str, Any]:
             skill = fit.skill
             diagnostics = {"initial_gamma": fit.initial_gamma, "initial_beta": fit.initial_beta, **fit.diagnostics}
         else:
-            demo, _ = _load(args.demonstration, args)
+            demos = [_load(f, args)[0] for f in files]
             if kind == "dmp":
-                skill = learn_dmp(demo, args.basis)
+                skill = learn_dmp(demos if len(demos) > 1 else demos[0], args.basis)
             elif kind == "quaternion_dmp":
-                skill = learn_quaternion_dmp(demo, args.basis)
+                skill = learn_quaternion_dmp(demos[0], args.basis)
             else:
-                skill = learn_pose_dmp(demo, args.basis)
+                skill = learn_pose_dmp(demos[0], args.basis)
+            spread = DemonstrationSpread.from_demonstrations(demos)
+            diagnostics = {"demonstrations": len(demos), "durations_s": spread.duration.tolist(),
+                           "spread_max_std_m": float(np.max(spread.std()))}
+        provenance["demonstration" if len(files) == 1 else "demonstrations"] = files[0] if len(files) == 1 else files
+        provenance["demonstration_sha256" if len(files) == 1 else "demonstrations_sha256"] = (
+            _sha(files[0]) if len(files) == 1 else [_sha(f) for f in files])
     # Only now, with a learned skill, touch the library.
     library = SkillLibrary(args.library)
-    path = library.save(args.name, skill, role=args.role, provenance=provenance)
+    path = library.save(args.name, skill, role=args.role, provenance=provenance, spread=spread)
     record = library.info(args.name)
     _, params, arrays = to_record(skill)
     return {

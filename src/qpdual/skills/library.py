@@ -17,7 +17,9 @@ Kinds: ``dmp`` (position, arrays ``weights`` (N, n) [m], ``y0``, ``goal`` (n,) [
 ``tau`` [s], ``alpha``, ``beta``, ``alpha_k``, ``alpha_g``), ``quaternion_dmp`` (``weights`` (N, 3)
 [rad], ``q0``, ``goal`` (4,)), ``pose_dmp`` (both, prefixed ``position_`` / ``orientation_``),
 ``obstacle_avoidance`` (``gamma`` [1/s], ``beta`` [1/rad]), ``force_grasp`` (``K`` [m/(s·N)],
-``F_d`` [N]), ``distance_grasp`` (``K`` [1/s], ``D_d`` [m]).
+``F_d`` [N]), ``distance_grasp`` (``K`` [1/s], ``D_d`` [m]). The DMP kinds learned by ``qpdual learn``
+also store their demonstrations' spread (``spread_position`` (K, M, n) [m], ``spread_duration`` (K,)
+[s], :mod:`qpdual.skills.spread`).
 
 Writes are atomic: each file is written to a temporary name in the folder, fsynced and
 renamed over. A skill's arrays get a content-addressed name, written first; the JSON that
@@ -43,6 +45,7 @@ from qpdual.skills.dmp import DMP, DMPParameters
 from qpdual.skills.grasp_maintenance import DistanceGraspSkill, ForceGraspSkill
 from qpdual.skills.obstacle_avoidance import ObstacleAvoidance
 from qpdual.skills.quaternion_dmp import PoseDMP, QuaternionDMP, QuaternionDMPParameters
+from qpdual.skills.spread import DemonstrationSpread
 
 LIBRARY_FORMAT = "qpdual-skill-library"
 SKILL_FORMAT = "qpdual-skill"
@@ -173,10 +176,16 @@ class SkillLibrary:
     def __contains__(self, name: str) -> bool:
         return self._json_path(name).exists()
 
-    def save(self, name: str, skill: Any, *, role: str | None = None, provenance: dict[str, Any] | None = None) -> Path:
-        """Save (or replace) one skill atomically; returns its JSON path. Other skills are untouched."""
+    def save(self, name: str, skill: Any, *, role: str | None = None, provenance: dict[str, Any] | None = None,
+             spread: DemonstrationSpread | None = None) -> Path:
+        """Save (or replace) one skill atomically; returns its JSON path. Other skills are untouched.
+
+        ``spread``: the demonstrations' spread (:mod:`qpdual.skills.spread`), stored in the skill's NPZ
+        (``spread_position``, ``spread_duration``) and returned by :meth:`spread`."""
         path = self._json_path(name)
         kind, params, arrays = to_record(skill)
+        if spread is not None:
+            arrays.update(spread.to_arrays())
         role = _DEFAULT_ROLE[kind] if role is None else role
         if role not in ROLES:
             raise LibraryError(f"role: expected one of {ROLES}; got {role!r}")
@@ -236,6 +245,21 @@ class SkillLibrary:
 
     def load(self, name: str) -> Any:
         """Rebuild the skill object saved under ``name``."""
+        return self._load(name)[0]
+
+    def spread(self, name: str) -> DemonstrationSpread | None:
+        """The spread of the demonstrations ``name`` was learned from (None if not stored).
+
+        Pass ``library.spread(name).trajectories()`` as the ``demonstrated`` paths of
+        :func:`qpdual.evaluation.similarity.kl_similarity`: a run inside the spread is similar."""
+        arrays = self._load(name)[1]
+        try:
+            return DemonstrationSpread.from_arrays(arrays)
+        except (KeyError, ValueError) as exc:
+            raise LibraryError(f"{self._json_path(name)}: arrays field 'spread_*': expected a valid demonstration "
+                               f"spread ({exc})") from None
+
+    def _load(self, name: str) -> tuple[Any, dict[str, np.ndarray]]:
         record = self.info(name)
         arrays: dict[str, np.ndarray] = {}
         if record.get("arrays"):
@@ -260,7 +284,7 @@ class SkillLibrary:
                 raise LibraryError(f"{source}: arrays field {key!r}: expected finite real numbers")
         _check_shapes(source, record["kind"], arrays)
         try:
-            return from_record(record["kind"], record["parameters"], arrays)
+            return from_record(record["kind"], record["parameters"], arrays), arrays
         except KeyError as exc:
             raise LibraryError(f"{source}: field {exc.args[0]!r}: expected it for kind {record['kind']!r}") from None
         except (TypeError, ValueError, IndexError) as exc:
