@@ -130,9 +130,27 @@ def basis_centres_widths(n_basis: int, alpha_k: float = DEFAULT_ALPHA_K) -> tupl
     return centres, widths
 
 
-def rbf_design(k: np.ndarray, centres: np.ndarray, widths: np.ndarray) -> np.ndarray:
-    r"""Design matrix of ``eq:dmp_rbf``: row :math:`t` is :math:`\Psi_i(k_t)\,k_t / \sum_j \Psi_j(k_t)`; shape (T, N)."""
+def rbf_design(k: np.ndarray, centres: np.ndarray, widths: np.ndarray, *, local: bool = False) -> np.ndarray:
+    r"""Design matrix of ``eq:dmp_rbf``: row :math:`t` is :math:`\Psi_i(k_t)\,k_t / \sum_j \Psi_j(k_t)`; shape (T, N).
+
+    ``local`` (for N >= 30): evaluate only the 13 basis functions nearest each row, the others 0.
+    With the centres of :func:`basis_centres_widths` a basis function is, in normalised time, a
+    Gaussian of standard deviation :math:`\Delta s/\sqrt2` (:math:`\Delta s` the centres' spacing),
+    so those beyond :math:`6\Delta s` weigh below :math:`e^{-36} \approx 2\cdot10^{-16}` of the
+    nearest: the same matrix to round-off, for a quarter of the exponentials (the fit's hot spot).
+    """
     k = np.asarray(k, dtype=float).reshape(-1, 1)
+    n = centres.size
+    if local and n >= 30:
+        # nearest centre in phase: centres decrease, so search the reversed array
+        nearest = n - 1 - np.searchsorted(centres[::-1], k[:, 0])
+        first = np.clip(nearest - 6, 0, n - 13)
+        cols = first[:, None] + np.arange(13)[None, :]
+        psi = np.exp(-widths[cols] * (k - centres[cols]) ** 2)
+        values = psi * (k / np.maximum(psi.sum(axis=1, keepdims=True), 1e-300))
+        out = np.zeros((k.shape[0], n))
+        np.put_along_axis(out, cols, values, axis=1)
+        return out
     psi = np.exp(-widths * (k - centres) ** 2)
     return psi * (k / np.maximum(psi.sum(axis=1, keepdims=True), 1e-300))
 
@@ -482,7 +500,8 @@ class DMP(RBFForcing):
         targets = forcing_targets(
             s_all, y_all, np.vstack([yd, zeros]), np.vstack([ydd, zeros]), y0, goal, tau, self.alpha, self.beta, self.alpha_k
         )
-        design = rbf_design(canonical_phase(s_all, self.alpha_k), self.centres, self.widths)
+        # (the exact design for smoothing="none", which must stay bit-for-bit the plain fit)
+        design = rbf_design(canonical_phase(s_all, self.alpha_k), self.centres, self.widths, local=smoothing == "auto")
         weight = np.full(s_all.size, 1.0 / math.sqrt(s_all.size))
         return design, targets, weight, y0, goal, tau, info
 

@@ -272,6 +272,8 @@ def learn_obstacle_avoidance(
     min_deviation: float = 3e-3,
     tau: float | None = None,
     goal: np.ndarray | None = None,
+    identify: bool = True,
+    tolerance: float = 0.05,
 ) -> ObstacleAvoidanceFit:
     """Learn γ and β from a demonstration with obstacles (``eq:oa_complete_learning``, then refined).
 
@@ -288,6 +290,11 @@ def learn_obstacle_avoidance(
     tau : tempo [s] of the skill; default the reference's demonstrated duration (a detour takes
         longer than ``tau``, the demonstration should continue until the hand rests at the goal).
     goal : [m] the goal of the demonstrated motion; default the metadata's ``goal``, else the last sample.
+    identify : after the refinement, profile the cost (:func:`identifiability`): report how well γ and β
+        are determined (``diagnostics["identifiability"]``) and return, among equally good fits
+        (RMS within ``tolerance``), one whose steering is no more abrupt than the demonstration's.
+        An optimiser bound is never returned silently: ``diagnostics["at_bound"]`` lists it and
+        ``diagnostics["warning"]`` says so.
 
     Raises
     ------
@@ -380,7 +387,174 @@ def learn_obstacle_avoidance(
         refinement_evaluations=int(result.nfev),
         refinement_start=(math.exp(x0[0]), math.exp(x0[1])),
     )
+    at_bound = [f"{name} {side}" for i, name in enumerate(("gamma", "beta"))
+                for side, b in (("lower", bounds[0][i]), ("upper", bounds[1][i])) if abs(result.x[i] - b) < 1e-3]
+    if not identify:
+        diagnostics["at_bound"] = at_bound
+        if at_bound:
+            diagnostics["warning"] = _bound_warning(at_bound, bounds)
+        return ObstacleAvoidanceFit(gamma, beta, initial_gamma, initial_beta, diagnostics)
+    report = identifiability(ref_dmp, demo, (gamma, beta), goal=goal, tau=tau, duration=duration, tolerance=tolerance,
+                             bounds=(np.exp(bounds[0]), np.exp(bounds[1])))
+    report["at_bound"] = at_bound
+    if at_bound:
+        report["warning"] = _bound_warning(at_bound, bounds) + (
+            f"; returned {report['selected_by']} instead" if report["selected_by"] != "least squares" else "")
+    diagnostics["least_squares_gamma"], diagnostics["least_squares_beta"] = gamma, beta
+    diagnostics["identifiability"] = report
+    diagnostics["at_bound"] = at_bound
+    if at_bound:
+        diagnostics["warning"] = report["warning"]
+    gamma, beta = report["selected"]
     return ObstacleAvoidanceFit(gamma, beta, initial_gamma, initial_beta, diagnostics)
+
+
+def _bound_warning(at_bound: list[str], bounds: tuple[np.ndarray, np.ndarray]) -> str:
+    limits = {"gamma lower": math.exp(bounds[0][0]), "gamma upper": math.exp(bounds[1][0]),
+              "beta lower": math.exp(bounds[0][1]), "beta upper": math.exp(bounds[1][1])}
+    parts = [f"{name} ({limits[name]:g})" for name in at_bound]
+    return ("the least-squares fit stopped at the optimiser's bound " + ", ".join(parts)
+            + ": this demonstration does not determine it")
+
+
+#: The identifiability profile: gamma at these factors of the least-squares optimum (within the bounds).
+PROFILE_GAMMA_FACTORS = 2.0 ** np.arange(-4, 5)  # 1/16 .. 16
+
+
+def identifiability(
+    reference: DMP,
+    demo: Demonstration,
+    optimum: tuple[float, float],
+    *,
+    goal: np.ndarray,
+    tau: float,
+    duration: float,
+    tolerance: float = 0.05,
+    clearance_tolerance: float = 0.1,
+    dt: float = 2e-3,
+    bounds: tuple[np.ndarray, np.ndarray] = (np.array([1.0, 0.2]), np.array([1e5, 200.0])),
+) -> dict[str, Any]:
+    r"""How well a demonstration determines :math:`(\gamma, \beta)`, and which of the equally good
+    values to use.
+
+    The fit's cost is the RMS distance :math:`\rho(\gamma, \beta)` [m] between the roll-out
+    (obstacle-free ``reference`` DMP plus the ``eq:oa_main`` coupling, ticks of ``dt`` [s]) and the
+    demonstrated positions. Its *profile* over :math:`\gamma` is
+    :math:`\rho_p(\gamma) = \min_\beta \rho(\gamma, \beta)`, computed at :math:`\gamma^* \times 2^{-4..4}`
+    (within ``bounds``) by a bounded scalar search over :math:`\log\beta`, continued outwards from the
+    least-squares optimum :math:`(\gamma^*, \beta^*)`; the profile follows the cost's valley, along which
+    :math:`\gamma` and :math:`\beta` trade off (a larger gain with a narrower angular sensitivity).
+    Reported:
+
+    - the *equally good* set: the profile points with :math:`\rho_p \le (1 + \text{tolerance})\,\rho_{min}`;
+      the range of :math:`\gamma` (and of the matching :math:`\beta`) over it and whether the range reaches
+      the end of the profile (``open_below``/``open_above``: the data does not bound :math:`\gamma` on that
+      side; ``bounded`` is then false; ``gamma_range_factor`` is max/min over the set);
+    - the *clearance-equivalent* set: the profile points whose roll-out passes the obstacles at the
+      demonstration's minimum clearance within ``clearance_tolerance`` (relative);
+    - the steering abruptness, the peak :math:`\max_t \lVert \ddot y - \ddot y_{free} \rVert` [m/s²] (how
+      sharply the avoidance bends the obstacle-free motion), of each profile point and of the
+      demonstration (its minimum-jerk smoothing spline's acceleration,
+      :func:`qpdual.skills.preprocessing.smooth_derivatives`; noise and the reference's own error
+      inflate this estimate, so it is an upper reference, not a target).
+
+    Selection: among the equally good points, the one whose steering is least abrupt (the data
+    cannot tell them apart; the gentlest is the one that does not steer harder than the
+    demonstration showed), if it steers at least 5 % less than the least-squares optimum; else the
+    optimum. An optimum at a bound is replaced by the least abrupt equally good point inside the
+    bounds when there is one. ``selected_by`` says which.
+    """
+    from scipy.optimize import minimize_scalar
+
+    from qpdual.skills.preprocessing import smooth_derivatives
+
+    t = demo.t - demo.t[0]
+    y = demo.position
+    obstacles = demo.obstacles
+    skill = ObstacleAvoidance(*optimum)
+    coupling = skill.coupling_for(obstacles)
+    free_t, free_y, _, free_ydd = reference.rollout(dt, duration, y0=y[0], goal=goal, tau=tau)
+
+    def evaluate(gamma: float, beta: float) -> tuple[float, float, float]:
+        skill.gamma, skill.beta = gamma, beta
+        with np.errstate(all="ignore"):
+            rt, ry, _, rdd = reference.rollout(dt, duration, y0=y[0], goal=goal, tau=tau, coupling=coupling)
+            if not (np.all(np.isfinite(ry)) and np.all(np.isfinite(rdd)) and np.max(np.abs(ry)) < 1e3):
+                return math.inf, math.nan, math.inf  # a roll-out that diverges: no fit at all
+            rms = float(np.sqrt(np.mean(np.sum((_interp_rows(t, rt, ry) - y) ** 2, axis=1))))
+            steer = float(np.max(np.linalg.norm(rdd - free_ydd, axis=1)))
+        return rms, min_clearance(ry, obstacles), steer
+
+    smooth = smooth_derivatives(demo.t, y)
+    demo_steer = float(np.max(np.linalg.norm(smooth.acceleration - _interp_rows(t, free_t, free_ydd), axis=1)))
+    demo_clearance = min_clearance(smooth.position, obstacles)
+    g_lo, g_hi = float(bounds[0][0]), float(bounds[1][0])
+    b_lo, b_hi = math.log(float(bounds[0][1])), math.log(float(bounds[1][1]))
+    g0, b0 = optimum
+    gammas = sorted({float(np.clip(g0 * f, g_lo, g_hi)) for f in PROFILE_GAMMA_FACTORS})
+    profile: dict[float, tuple[float, float, float, float]] = {}  # gamma -> (beta, rms, clearance, steering)
+    centre = int(np.argmin([abs(math.log(g / g0)) for g in gammas]))
+    for order in (range(centre, len(gammas)), range(centre - 1, -1, -1)):
+        log_b = math.log(b0)
+        for k in order:
+            g = gammas[k]
+            res = minimize_scalar(lambda lb: evaluate(g, math.exp(lb))[0], method="bounded",
+                                  bounds=(max(b_lo, log_b - 1.2), min(b_hi, log_b + 1.2)), options={"xatol": 0.03, "maxiter": 14})
+            log_b = float(res.x)
+            profile[g] = (math.exp(log_b), *evaluate(g, math.exp(log_b)))
+    opt_rms, opt_clear, opt_steer = evaluate(g0, b0)
+    g_arr = np.array(gammas)
+    b_arr = np.array([profile[g][0] for g in gammas])
+    values = np.array([profile[g][1:] for g in gammas])  # rms, clearance, steering
+    best = min(opt_rms, float(values[:, 0].min()))
+    good = values[:, 0] <= (1.0 + tolerance) * best
+    with np.errstate(invalid="ignore"):
+        clear_ok = np.abs(values[:, 1] - demo_clearance) <= clearance_tolerance * demo_clearance
+
+    def span(mask: np.ndarray) -> dict[str, Any]:
+        if not np.any(mask):
+            return {"gamma_min": None, "gamma_max": None, "beta_min": None, "beta_max": None,
+                    "open_below": False, "open_above": False}
+        idx = np.flatnonzero(mask)
+        return {"gamma_min": float(g_arr[idx].min()), "gamma_max": float(g_arr[idx].max()),
+                "beta_min": float(b_arr[idx].min()), "beta_max": float(b_arr[idx].max()),
+                "open_below": bool(idx.min() == 0), "open_above": bool(idx.max() == len(gammas) - 1)}
+
+    good_span = span(good)
+    selected, selected_by = (g0, b0), "least squares"
+    sel_rms, sel_clear, sel_steer = opt_rms, opt_clear, opt_steer
+    at_bound = not (g_lo * 1.001 < g0 < g_hi / 1.001 and b_lo + 1e-3 < math.log(b0) < b_hi - 1e-3)
+    interior = good & (g_arr > g_lo * 1.001) & (g_arr < g_hi / 1.001)
+    interior &= (np.log(b_arr) > b_lo + 1e-3) & (np.log(b_arr) < b_hi - 1e-3)
+    if at_bound and np.any(interior):
+        i = int(np.flatnonzero(interior)[np.argmin(values[interior, 2])])
+        selected = (float(g_arr[i]), float(b_arr[i]))
+        selected_by = "the least abrupt equally good fit inside the bounds (the least-squares fit is at a bound)"
+        sel_rms, sel_clear, sel_steer = values[i]
+    elif np.any(good):
+        i = int(np.flatnonzero(good)[np.argmin(values[good, 2])])
+        if values[i, 2] < 0.95 * opt_steer:
+            selected = (float(g_arr[i]), float(b_arr[i]))
+            selected_by = "the least abrupt of the equally good fits (profile)"
+            sel_rms, sel_clear, sel_steer = values[i]
+    return {
+        "rms_tolerance": tolerance,
+        "best_rms_m": best,
+        "profile": [{"gamma": float(g), "beta": float(profile[g][0]), "rms_m": float(profile[g][1]),
+                     "clearance_m": float(profile[g][2]), "steering_peak_mps2": float(profile[g][3])} for g in gammas],
+        "equally_good": {"count": int(good.sum()), "of": len(gammas), **good_span},
+        "clearance_equivalent": {"demonstration_clearance_m": demo_clearance, "tolerance": clearance_tolerance,
+                                 "count": int(clear_ok.sum()), **span(clear_ok)},
+        "bounded": not (good_span["open_below"] or good_span["open_above"]),
+        "gamma_range_factor": (good_span["gamma_max"] / good_span["gamma_min"]) if good_span["gamma_min"] else None,
+        "steering_peak_demonstration_mps2": demo_steer,
+        "steering_peak_least_squares_mps2": float(opt_steer),
+        "steering_peak_selected_mps2": float(sel_steer),
+        "clearance_selected_m": float(sel_clear),
+        "rms_selected_m": float(sel_rms),
+        "selected": (float(selected[0]), float(selected[1])),
+        "selected_by": selected_by,
+    }
 
 
 def _interp_rows(t: np.ndarray, tp: np.ndarray, yp: np.ndarray) -> np.ndarray:

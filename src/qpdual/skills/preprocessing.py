@@ -40,8 +40,9 @@ def remove_outliers(y: np.ndarray, *, window: int = 7, threshold: float = 4.0, f
     w = min(window, (T - 1) // 2)
     padded = np.pad(y2, ((w, w), (0, 0)), mode="edge")
     windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * w + 1, axis=0)  # (T, n, 2w+1)
-    med = np.median(windows, axis=2)
-    mad = np.median(np.abs(windows - med[:, :, None]), axis=2)
+    # the median of an odd window is its middle order statistic (a partition, not a sort)
+    med = np.partition(windows, w, axis=2)[:, :, w]
+    mad = np.partition(np.abs(windows - med[:, :, None]), w, axis=2)[:, :, w]
     limit = np.maximum(threshold * 1.4826 * mad, floor)
     mask = np.any(np.abs(y2 - med) > limit, axis=1)
     out = y2.copy()
@@ -210,18 +211,40 @@ class Smoothed:
     rest_end: bool
 
 
-def _at_rest(t: np.ndarray, y: np.ndarray, end: int, noise: np.ndarray) -> bool:
-    """Whether the motion rests at the start (``end = 0``) or the end (``end = -1``): the slope of a
-    straight-line fit over the first/last tenth of the samples is below a quarter of the mean speed
-    ``extent / duration`` (a minimum-jerk reach: 0.09; a motion already under way: >= 0.5)."""
+def _gradient(y: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """``np.gradient(y, t, axis=0, edge_order=2)`` for (T, n) ``y``, T >= 3 (second-order on uneven ``t``)."""
+    out = np.empty_like(y)
+    h0, h1 = (t[1:-1] - t[:-2])[:, None], (t[2:] - t[1:-1])[:, None]
+    out[1:-1] = (h0**2 * y[2:] + (h1**2 - h0**2) * y[1:-1] - h1**2 * y[:-2]) / (h0 * h1 * (h0 + h1))
+    for i, (a, b) in ((0, (t[1] - t[0], t[2] - t[1])), (-1, (t[-1] - t[-2], t[-2] - t[-3]))):
+        sign = 1.0 if i == 0 else -1.0
+        j1, j2 = (1, 2) if i == 0 else (-2, -3)
+        # one-sided second order: y'(x0) from y(x0), y(x0 + a), y(x0 + a + b)
+        c0 = -(2 * a + b) / (a * (a + b))
+        c1 = (a + b) / (a * b)
+        c2 = -a / (b * (a + b))
+        out[i] = sign * (c0 * y[i] + c1 * y[j1] + c2 * y[j2])
+    return out
+
+
+def _at_rest(t: np.ndarray, y: np.ndarray, end: int) -> bool:
+    """Whether the motion rests at the start (``end = 0``) or the end (``end = -1``).
+
+    It does unless it is clearly under way there: the slope of a straight-line fit over the first
+    (last) 5 % of the samples (at least 8) is compared with the peak speed, estimated as the
+    largest chord slope over windows of the same length. A minimum-jerk reach gives about 0.02, a
+    lift that rises over the first third about 0.1, a motion already under way about 1; the
+    threshold is 0.3 (kinesthetic demonstrations start and end at rest; noise of 1 mm at 100 Hz
+    moves the ratio by about 0.05).
+    """
     T = t.size
-    w = max(5, T // 10)
+    w = min(max(8, T // 20), T)
     sl = slice(0, w) if end == 0 else slice(T - w, T)
     tt = t[sl] - t[sl].mean()
     slope = (tt @ (y[sl] - y[sl].mean(axis=0))) / max(float(tt @ tt), 1e-300)
-    extent = np.ptp(y, axis=0)
-    mean_speed = float(np.max(extent)) / float(t[-1] - t[0])
-    return bool(np.max(np.abs(slope)) < 0.25 * mean_speed)
+    chord = np.linalg.norm(y[w - 1:] - y[: T - w + 1], axis=1) / (t[w - 1:] - t[: T - w + 1])
+    peak = float(np.max(chord)) if chord.size else 0.0
+    return bool(float(np.linalg.norm(slope)) <= 0.3 * peak) if peak > 0 else True
 
 
 def _jerk_penalty_band(t: np.ndarray, rest_start: bool, rest_end: bool) -> np.ndarray:
@@ -326,7 +349,7 @@ def smooth_derivatives(
     sigma = noise_std(y2) if noise is None else np.broadcast_to(np.asarray(noise, dtype=float), (y2.shape[1],)).copy()
     extent = max(float(np.max(np.ptp(y2, axis=0))), 1e-300)
     if rest is None:
-        rest = (_at_rest(t, y2, 0, sigma), _at_rest(t, y2, -1, sigma)) if T >= 10 else (False, False)
+        rest = (_at_rest(t, y2, 0), _at_rest(t, y2, -1)) if T >= 10 else (False, False)
     lam = 0.0
     z = y2.copy()
     if T >= 8 and float(np.max(sigma)) > 1e-7 * extent:
@@ -342,20 +365,23 @@ def smooth_derivatives(
         coeff2 = np.sum(dct(y2, type=2, norm="ortho", axis=0) ** 2, axis=1)  # (T,)
         mu = 3.0 * h / h**6 * (2.0 * np.sin(np.pi * np.arange(T) / (2.0 * T))) ** 6
         lo, hi = (math.log(h**5 / (3.0 * (2.0 * math.sin(math.pi * fh)) ** 6)) for fh in (0.3, 0.005))
-        log_grid = np.linspace(lo, hi, 64)
-        shrink = 1.0 / (1.0 + np.exp(log_grid)[:, None] * mu[None, :])  # (64, T)
-        rss = ((1.0 - shrink) ** 2) @ coeff2
-        edf = shrink.sum(axis=1)
-        gcv = T * rss / np.maximum(T - edf, 1e-9) ** 2
-        best = float(log_grid[int(np.argmin(gcv))]) + math.log(smoothing_factor)
+        def gcv(log_lam: np.ndarray) -> np.ndarray:
+            shrink = 1.0 / (1.0 + np.exp(log_lam)[:, None] * mu[None, :])  # (grid, T)
+            rss = ((1.0 - shrink) ** 2) @ coeff2
+            return T * rss / np.maximum(T - shrink.sum(axis=1), 1e-9) ** 2
+
+        coarse = np.linspace(lo, hi, 16)  # steps of ~1.6 in log lambda, then 16 around the best
+        i = int(np.argmin(gcv(coarse)))
+        fine = np.linspace(coarse[max(i - 1, 0)], coarse[min(i + 1, 15)], 16)
+        best = float(fine[int(np.argmin(gcv(fine)))]) + math.log(smoothing_factor)
         lam = math.exp(best)
         ab = band * lam
         ab[-1] += 1.0
         _, z, info = dpbsv(ab, y2, lower=0, overwrite_ab=1)
         if info != 0:  # cannot happen: I + lambda P is positive definite
             raise np.linalg.LinAlgError(f"smoothing system: LAPACK dpbsv info {info}")
-    yd = np.gradient(z, t, axis=0, edge_order=2)
-    ydd = np.gradient(yd, t, axis=0, edge_order=2)
+    yd = _gradient(z, t)
+    ydd = _gradient(yd, t)
     for at_rest, i in ((rest[0], 0), (rest[1], -1)):
         if at_rest:
             yd[i] = 0.0
