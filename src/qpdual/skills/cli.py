@@ -211,5 +211,22 @@ def run_learn(args: argparse.Namespace) -> int:
     for key, shape in report["arrays"].items():
         print(f"  {key:>18} : array {tuple(shape)}")
     for key, value in report["diagnostics"].items():
-        print(f"  {key:>18} ~ {value}")
+        if key == "identifiability":
+            print(_identifiability_line(value))
+        elif key == "warning":
+            print(f"  WARNING: {value}")
+        else:
+            print(f"  {key:>18} ~ {value}")
     return 0
+
+
+def _identifiability_line(r: dict[str, Any]) -> str:
+    """One line on how well gamma and beta are determined (the JSON has the whole profile)."""
+    good = r["equally_good"]
+    if good["gamma_min"] is None:
+        return "  identifiability ~ no equally good fit on the profile"
+    ends = [side for side, key in (("below", "open_below"), ("above", "open_above")) if good[key]]
+    gamma = f"gamma in [{good['gamma_min']:.4g}, {good['gamma_max']:.4g}] 1/s, beta in [{good['beta_min']:.4g}, " \
+            f"{good['beta_max']:.4g}] 1/rad fit equally well (RMS within {100 * r['rms_tolerance']:g} %)"
+    bound = "; not bounded " + " and ".join(ends) + " by this demonstration" if ends else ""
+    return f"  identifiability ~ {gamma}{bound}; selected: {r['selected_by']}"

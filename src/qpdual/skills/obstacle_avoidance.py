@@ -453,16 +453,15 @@ def identifiability(
     - the *clearance-equivalent* set: the profile points whose roll-out passes the obstacles at the
       demonstration's minimum clearance within ``clearance_tolerance`` (relative);
     - the steering abruptness, the peak :math:`\max_t \lVert \ddot y - \ddot y_{free} \rVert` [m/s²] (how
-      sharply the avoidance bends the obstacle-free motion), of each profile point and of the
-      demonstration (its minimum-jerk smoothing spline's acceleration,
-      :func:`qpdual.skills.preprocessing.smooth_derivatives`; noise and the reference's own error
-      inflate this estimate, so it is an upper reference, not a target).
+      sharply the avoidance bends the obstacle-free motion), of the demonstration and of each
+      profile point, both measured alike: the path sampled at the demonstration's times and
+      differentiated by the demonstration's minimum-jerk smoothing spline (same penalty,
+      :func:`qpdual.skills.preprocessing.smooth_derivatives`).
 
-    Selection: among the equally good points, the one whose steering is least abrupt (the data
-    cannot tell them apart; the gentlest is the one that does not steer harder than the
-    demonstration showed), if it steers at least 5 % less than the least-squares optimum; else the
-    optimum. An optimum at a bound is replaced by the least abrupt equally good point inside the
-    bounds when there is one. ``selected_by`` says which.
+    Selection: the least-squares optimum, unless it is at a bound or steers more abruptly than the
+    demonstration (by more than 10 %); then the equally good profile point (inside the bounds)
+    nearest to it whose steering is not, or if none is, the least abrupt equally good point.
+    ``selected_by`` says which.
     """
     from scipy.optimize import minimize_scalar
 
@@ -475,18 +474,27 @@ def identifiability(
     coupling = skill.coupling_for(obstacles)
     free_t, free_y, _, free_ydd = reference.rollout(dt, duration, y0=y[0], goal=goal, tau=tau)
 
+    smooth = smooth_derivatives(demo.t, y)
+    free_acc = _interp_rows(t, free_t, free_ydd)
+    rest = (smooth.rest_start, smooth.rest_end)
+
+    def steering(path: np.ndarray) -> float:
+        """Peak |y'' - y''_free| [m/s²] of a path sampled at the demonstration's times, smoothed exactly
+        as the demonstration was (same penalty): the same yardstick for the demonstration and a fit."""
+        acc = smooth_derivatives(demo.t, path, lam=smooth.lam, rest=rest).acceleration
+        return float(np.max(np.linalg.norm(acc - free_acc, axis=1)))
+
     def evaluate(gamma: float, beta: float) -> tuple[float, float, float]:
         skill.gamma, skill.beta = gamma, beta
         with np.errstate(all="ignore"):
             rt, ry, _, rdd = reference.rollout(dt, duration, y0=y[0], goal=goal, tau=tau, coupling=coupling)
             if not (np.all(np.isfinite(ry)) and np.all(np.isfinite(rdd)) and np.max(np.abs(ry)) < 1e3):
                 return math.inf, math.nan, math.inf  # a roll-out that diverges: no fit at all
-            rms = float(np.sqrt(np.mean(np.sum((_interp_rows(t, rt, ry) - y) ** 2, axis=1))))
-            steer = float(np.max(np.linalg.norm(rdd - free_ydd, axis=1)))
-        return rms, min_clearance(ry, obstacles), steer
+            at_demo = _interp_rows(t, rt, ry)
+            rms = float(np.sqrt(np.mean(np.sum((at_demo - y) ** 2, axis=1))))
+        return rms, min_clearance(ry, obstacles), steering(at_demo)
 
-    smooth = smooth_derivatives(demo.t, y)
-    demo_steer = float(np.max(np.linalg.norm(smooth.acceleration - _interp_rows(t, free_t, free_ydd), axis=1)))
+    demo_steer = steering(y)
     demo_clearance = min_clearance(smooth.position, obstacles)
     g_lo, g_hi = float(bounds[0][0]), float(bounds[1][0])
     b_lo, b_hi = math.log(float(bounds[0][1])), math.log(float(bounds[1][1]))
@@ -524,19 +532,24 @@ def identifiability(
     selected, selected_by = (g0, b0), "least squares"
     sel_rms, sel_clear, sel_steer = opt_rms, opt_clear, opt_steer
     at_bound = not (g_lo * 1.001 < g0 < g_hi / 1.001 and b_lo + 1e-3 < math.log(b0) < b_hi - 1e-3)
-    interior = good & (g_arr > g_lo * 1.001) & (g_arr < g_hi / 1.001)
-    interior &= (np.log(b_arr) > b_lo + 1e-3) & (np.log(b_arr) < b_hi - 1e-3)
-    if at_bound and np.any(interior):
-        i = int(np.flatnonzero(interior)[np.argmin(values[interior, 2])])
+    limit = 1.1 * demo_steer
+    candidates = good.copy()
+    if at_bound:
+        candidates &= (g_arr > g_lo * 1.001) & (g_arr < g_hi / 1.001)
+        candidates &= (np.log(b_arr) > b_lo + 1e-3) & (np.log(b_arr) < b_hi - 1e-3)
+    if (at_bound or opt_steer > limit) and np.any(candidates):
+        gentle = candidates & (values[:, 2] <= limit)
+        pool = gentle if np.any(gentle) else candidates
+        # the change of least consequence: nearest the least-squares fit (in log gamma) if gentle
+        # enough, else the least abrupt
+        idx = np.flatnonzero(pool)
+        i = int(idx[np.argmin(np.abs(np.log(g_arr[idx] / g0)))]) if np.any(gentle) else int(idx[np.argmin(values[idx, 2])])
         selected = (float(g_arr[i]), float(b_arr[i]))
-        selected_by = "the least abrupt equally good fit inside the bounds (the least-squares fit is at a bound)"
         sel_rms, sel_clear, sel_steer = values[i]
-    elif np.any(good):
-        i = int(np.flatnonzero(good)[np.argmin(values[good, 2])])
-        if values[i, 2] < 0.95 * opt_steer:
-            selected = (float(g_arr[i]), float(b_arr[i]))
-            selected_by = "the least abrupt of the equally good fits (profile)"
-            sel_rms, sel_clear, sel_steer = values[i]
+        why = "the least-squares fit is at a bound" if at_bound else "the least-squares fit steers more abruptly than the demonstration"
+        selected_by = (f"the equally good fit nearest the least-squares one whose steering is no more abrupt than the "
+                       f"demonstration's ({why})" if np.any(gentle) else
+                       f"the least abrupt equally good fit ({why}; none is as gentle as the demonstration)")
     return {
         "rms_tolerance": tolerance,
         "best_rms_m": best,

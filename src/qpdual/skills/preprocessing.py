@@ -305,6 +305,7 @@ def smooth_derivatives(
     noise: float | np.ndarray | None = None,
     rest: tuple[bool, bool] | None = None,
     smoothing_factor: float = 1.0,
+    lam: float | None = None,
 ) -> Smoothed:
     r"""Positions, velocities and accelerations of a noisy demonstration by a penalised smoother.
 
@@ -330,14 +331,20 @@ def smooth_derivatives(
     (a Savitzky-Golay filter's end windows amplify noise); and its system matrix is banded (7
     diagonals), so one solve is O(T).
 
-    The penalty :math:`\lambda` follows the *discrepancy principle*: the residual RMS equals the
-    measurement noise, :math:`\frac{1}{Tn}\lVert y - \hat z\rVert^2 = \frac1n\sum_k\hat\sigma_k^2`, with
-    :math:`\hat\sigma` from :func:`noise_std` (or ``noise`` [m], a scalar or per column). On
-    noise-free data (:math:`\hat\sigma` below 1e-7 of the motion's extent) nothing is smoothed.
-    Velocities and accelerations are then second-order differences of the smooth :math:`\hat z`, set
-    to exactly 0 at a resting end.
+    The penalty :math:`\lambda` [s^6] minimises generalised cross-validation,
+    :math:`\mathrm{GCV}(\lambda) = T\,\lVert y - \hat z_\lambda\rVert^2 / (T - \mathrm{tr}\,H_\lambda)^2`
+    (Craven & Wahba 1979; :math:`H_\lambda` the smoother matrix, :math:`\mathrm{tr}\,H_\lambda` its
+    degrees of freedom): it needs no noise level, and it is evaluated in the cosine basis, where
+    the penalty of a uniform grid is diagonal (eigenvalues
+    :math:`\mu_k = \tfrac{3h}{h^6}(2\sin\tfrac{\pi k}{2T})^6`, :math:`h` the median step), on a grid of
+    :math:`\lambda` (cut-offs from 0.3 to 0.005 of the sampling rate) refined once; the smoothing itself
+    is then one banded solve with the exact penalty. The noise :math:`\hat\sigma` (:func:`noise_std`, or
+    ``noise`` [m]) only decides whether there is anything to smooth: below 1e-7 of the motion's
+    extent (noise-free data) nothing is. Velocities and accelerations are second-order
+    differences of the smooth :math:`\hat z`, set to exactly 0 at a resting end.
 
-    ``rest``: (start, end) at rest, default detected by :func:`_at_rest`.
+    ``rest``: (start, end) at rest, default detected by :func:`_at_rest`. ``lam`` [s^6]: use this
+    penalty instead of choosing one (e.g. to smooth another path exactly as a demonstration was).
     """
     from scipy.linalg.lapack import dpbsv
 
@@ -350,9 +357,15 @@ def smooth_derivatives(
     extent = max(float(np.max(np.ptp(y2, axis=0))), 1e-300)
     if rest is None:
         rest = (_at_rest(t, y2, 0), _at_rest(t, y2, -1)) if T >= 10 else (False, False)
-    lam = 0.0
     z = y2.copy()
-    if T >= 8 and float(np.max(sigma)) > 1e-7 * extent:
+    if lam is not None:
+        if lam > 0 and T >= 8:
+            ab = _jerk_penalty_band(t, rest[0], rest[1]) * lam
+            ab[-1] += 1.0
+            _, z, info = dpbsv(ab, y2, lower=0, overwrite_ab=1)
+            if info != 0:  # cannot happen: I + lambda P is positive definite
+                raise np.linalg.LinAlgError(f"smoothing system: LAPACK dpbsv info {info}")
+    elif T >= 8 and float(np.max(sigma)) > 1e-7 * extent:
         band = _jerk_penalty_band(t, rest[0], rest[1])
         h = float(np.median(np.diff(t)))
         # Choose lambda by generalised cross-validation, GCV(lambda) = T |y - z|^2 / (T - edf)^2,
@@ -388,4 +401,4 @@ def smooth_derivatives(
             ydd[i] = 0.0
     if squeeze:
         z, yd, ydd = z[:, 0], yd[:, 0], ydd[:, 0]
-    return Smoothed(z, yd, ydd, sigma, lam, bool(rest[0]), bool(rest[1]))
+    return Smoothed(z, yd, ydd, sigma, 0.0 if lam is None else float(lam), bool(rest[0]), bool(rest[1]))
