@@ -428,3 +428,184 @@ def test_saving_a_skill_with_nan_parameters_is_refused_and_changes_no_file(libra
     skill.F_d = float("nan")
     assert_clean_error(LibraryError, lambda: library.save("hold", skill))
     assert _snapshot(library_copy) == before
+
+
+# ---------------------------------------------------------------------------- hostile demonstration files
+# Each is refused by ``qpdual learn`` in a fresh interpreter: exit 2, a message naming the file and
+# the limit, under 2 s for the learn call, peak memory (ru_maxrss, imports included) under 1 GB.
+_HOSTILE_RUNNER = r"""
+import json, resource, sys, time, io, contextlib
+from qpdual.cli import main
+err = io.StringIO()
+start = time.perf_counter()
+with contextlib.redirect_stderr(err):
+    code = main(sys.argv[1:])
+elapsed = time.perf_counter() - start
+print(json.dumps({"code": code, "stderr": err.getvalue(), "seconds": elapsed,
+                  "max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}))
+"""
+
+
+def learn_in_subprocess(path, tmp_path, *extra):
+    import os
+    import subprocess
+    import sys
+
+    lib = tmp_path / "hostile_lib"
+    env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
+    out = subprocess.run([sys.executable, "-c", _HOSTILE_RUNNER, "learn", "dmp", str(path), "--library", str(lib),
+                          "--name", "hostile", *extra], capture_output=True, text=True, env=env, timeout=120)
+    assert out.returncode == 0, out.stderr
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    assert not lib.exists()  # nothing written
+    return result
+
+
+def assert_refused(result, path, *needles):
+    assert result["code"] == 2, result
+    message = result["stderr"]
+    assert str(path) in message and "expected" in message
+    for needle in needles:
+        assert needle in message, (needle, message)
+    assert result["seconds"] < 2.0, result
+    assert result["max_rss_mb"] < 1024.0, result
+    assert "Traceback" not in message
+
+
+_ROWS = "".join(f"{i * 0.01:.2f},{0.3 + i * 1e-4:.6f},0.1,0.05\n" for i in range(250))
+
+
+def test_a_file_above_the_size_limit_is_refused_before_it_is_read(tmp_path):
+    path = tmp_path / "huge.csv"
+    with open(path, "w", encoding="utf-8") as f:
+        f.write("t,x,y,z\n" + _ROWS)
+        f.truncate(200 * 2**20)  # 200 MiB (sparse: the size is what counts)
+    assert_refused(learn_in_subprocess(path, tmp_path), path, "max_bytes", "64 MiB", "--max-file-mb")
+
+
+def test_the_size_limit_is_configurable(tmp_path):
+    path = tmp_path / "small.csv"
+    path.write_text("t,x,y,z\n" + _ROWS, encoding="utf-8")
+    assert_refused(learn_in_subprocess(path, tmp_path, "--max-file-mb", "0.001"), path, "max_bytes", "1048 bytes")
+
+
+def test_a_broken_last_row_of_a_large_file_fails_fast_with_bounded_memory(tmp_path):
+    path = tmp_path / "broken_tail.csv"
+    rows = 900_000  # ~30 MB at 1 kHz over 900 s: parsed in 1 MiB chunks until the broken row
+    with open(path, "w", encoding="utf-8") as f:
+        f.write("t,x,y,z\n")
+        block = "".join(f"{i * 1e-4:.4f},0.3,0.1,0.05\n" for i in range(100_000))
+        for _ in range(rows // 100_000):
+            f.write(block)
+        f.write("89.9999,0.3,oops\n")
+    result = learn_in_subprocess(path, tmp_path, "--max-duration", "1e9")
+    assert_refused(result, path, "row 900001")
+
+
+def test_a_recording_of_hours_is_refused_at_the_first_chunk_that_says_so(tmp_path):
+    path = tmp_path / "hours.csv"
+    path.write_text("t,x,y,z\n" + "".join(f"{i * 30.0},0.3,0.1,0.05\n" for i in range(300)), encoding="utf-8")
+    assert_refused(learn_in_subprocess(path, tmp_path), path, "max_duration_s", "600 s")
+
+
+def test_json_metadata_nested_100000_deep_is_refused_without_recursion(tmp_path):
+    path = tmp_path / "deep.csv"
+    path.write_text("# note: " + "[" * 50_000 + "]" * 50_000 + "\nt,x,y,z\n" + _ROWS, encoding="utf-8")
+    assert_refused(learn_in_subprocess(path, tmp_path), path, "max_line_chars")
+    path2 = tmp_path / "deep2.csv"
+    path2.write_text("# note: " + "[" * 30_000 + "]" * 30_000 + "\nt,x,y,z\n" + _ROWS, encoding="utf-8")
+    assert_refused(learn_in_subprocess(path2, tmp_path), path2, "max_json_depth", "depth 30000")
+
+
+def test_a_metadata_line_longer_than_the_line_limit_is_refused(tmp_path):
+    path = tmp_path / "long_line.csv"
+    path.write_text('# note: "' + "a" * 3_000_000 + '"\nt,x,y,z\n' + _ROWS, encoding="utf-8")
+    assert_refused(learn_in_subprocess(path, tmp_path), path, "line 1", "max_line_chars", "65536")
+
+
+@pytest.mark.parametrize("value, needle", [("1e300", "max_position_m"), ("1e9", "max_position_m")])
+def test_absurd_position_magnitudes_are_refused(tmp_path, value, needle):
+    path = tmp_path / "absurd.csv"
+    path.write_text("t,x,y,z\n" + _ROWS + f"2.5,{value},0.1,0.05\n", encoding="utf-8")
+    assert_refused(learn_in_subprocess(path, tmp_path), path, needle)
+
+
+def test_a_move_in_millimetres_labelled_as_metres_is_refused_with_the_likely_cause(tmp_path):
+    path = tmp_path / "mm.csv"
+    rows = "".join(f"{i * 0.01:.2f},{-280 + i * 0.56:.3f},70.0,-30.0\n" for i in range(251))
+    path.write_text('# units: {"position": "m"}\nt,x,y,z\n' + rows, encoding="utf-8")
+    assert_refused(learn_in_subprocess(path, tmp_path), path, "max_position_m", "millimetres labelled as metres",
+                   '"mm"')
+    fixed = tmp_path / "mm_fixed.csv"
+    fixed.write_text('# units: {"position": "mm"}\nt,x,y,z\n' + rows, encoding="utf-8")
+    assert main_learn(fixed, tmp_path) == 0
+
+
+def main_learn(path, tmp_path):
+    from qpdual.cli import main
+
+    return main(["learn", "dmp", str(path), "--library", str(tmp_path / "ok_lib"), "--name", "ok"])
+
+
+def test_absurd_forces_are_refused(tmp_path):
+    path = tmp_path / "force.csv"
+    rows = "".join(f"{i * 0.01:.2f},{i * 1e-4:.6f},{5e6 if i == 100 else 1.0}\n" for i in range(251))
+    path.write_text("t,p0,force\n" + rows, encoding="utf-8")
+    from qpdual.skills.demonstrations import DemonstrationError
+
+    error = assert_clean_error(DemonstrationError, lambda: load_demonstration(path))
+    assert str(path) in str(error) and "max_force_n" in str(error)
+
+
+def test_a_symlink_to_a_system_file_is_refused_without_printing_its_contents(tmp_path):
+    system = Path("/etc/passwd")
+    if not system.is_file():
+        pytest.skip("no /etc/passwd on this system")
+    link = tmp_path / "innocent.csv"
+    link.symlink_to(system)
+    result = learn_in_subprocess(link, tmp_path)
+    assert_refused(result, link)
+    message = result["stderr"].replace(str(link), "<link>")
+    lines = [line for line in system.read_text(errors="replace").splitlines() if len(line) > 3]
+    for line in lines:
+        for piece in line.split(":"):
+            if len(piece) >= 4:
+                assert piece not in message, piece
+
+
+def test_a_bad_cell_reached_through_a_symlink_is_not_echoed(tmp_path):
+    target = tmp_path / "secret_data.csv"
+    target.write_text("t,x,y,z\n" + _ROWS + "2.5,hunter2,0.1,0.05\n", encoding="utf-8")
+    direct = assert_clean_error(DemonstrationError, lambda: load_demonstration(target))
+    assert "'hunter2'" in str(direct)  # the file's own bad cell, named
+    link = tmp_path / "link.csv"
+    link.symlink_to(target)
+    through = assert_clean_error(DemonstrationError, lambda: load_demonstration(link))
+    assert "hunter2" not in str(through) and "row 251" in str(through)
+
+
+def test_a_text_file_named_npz_is_called_what_it_is_not_pickled_data(tmp_path):
+    path = tmp_path / "text.npz"
+    path.write_text("t,x,y,z\n" + _ROWS, encoding="utf-8")
+    result = learn_in_subprocess(path, tmp_path)
+    assert_refused(result, path, "not a zip archive")
+    assert "pickle" not in result["stderr"]
+
+
+def test_an_npz_that_unpacks_beyond_the_size_limit_is_refused_before_unpacking(tmp_path):
+    path = tmp_path / "bomb.npz"
+    buf = io.BytesIO()
+    np.savez_compressed(buf, t=np.zeros(40_000_000), position=np.zeros((10, 3)))  # 320 MB of zeros, ~0.3 MB packed
+    path.write_bytes(buf.getvalue())
+    assert path.stat().st_size < 2**20
+    assert_refused(learn_in_subprocess(path, tmp_path), path, "once unpacked", "max_bytes")
+
+
+def test_python_callers_get_the_same_plausibility_checks():
+    from qpdual.skills.demonstrations import Demonstration
+    from qpdual.skills.dmp import learn_dmp
+
+    t = np.linspace(0.0, 2.0, 200)
+    y = np.column_stack([np.linspace(0.0, 1e300, 200), np.zeros(200)])
+    error = assert_clean_error(DemonstrationError, lambda: learn_dmp(Demonstration(t=t, position=y, source="mine")))
+    assert "mine" in str(error) and "max_position_m" in str(error)

@@ -424,6 +424,8 @@ def _parse_csv(src: str, f: Any, limits: DemonstrationLimits, echo: bool) -> Dem
         raise DemonstrationError(src, "header", "a header row of column names and data rows", "an empty file")
     if len(set(header)) != len(header):
         raise DemonstrationError(src, "header", "unique column names", _column_names(dict.fromkeys(header)))
+    if "t" not in header:  # before reading any data row: not a demonstration at all
+        raise DemonstrationError(src, "t", "a header row with a timestamp column 't'", _column_names(dict.fromkeys(header)))
     width = len(header)
     blocks: list[np.ndarray] = []
     rows = 0
@@ -491,7 +493,8 @@ def _raise_row_error(src: str, header: list[str], data: list[str], before: int, 
             try:
                 float(cell)
             except ValueError:
-                raise DemonstrationError(src, header[j], f"a number in row {n}", _snippet(cell.strip(), echo)) from None
+                name = header[j] if echo and _TOKEN.fullmatch(header[j]) else f"column {j + 1}"
+                raise DemonstrationError(src, name, f"a number in row {n}", _snippet(cell.strip(), echo)) from None
     raise DemonstrationError(src, "data", "numeric CSV rows", f"an unparsable row after row {before}")
 
 
