@@ -8,10 +8,18 @@
 - :mod:`~qpdual.skills.obstacle_avoidance`: ``eq:oa_main``, ``eq:oa_original``, ``eq:oa_complete_learning``
 - :mod:`~qpdual.skills.grasp_maintenance`: ``eq:grasp_m``, ``eq:grasp_m_d``
 - :mod:`~qpdual.skills.library`: :class:`SkillLibrary` (JSON + NPZ, see ``FORMAT.md``)
+- :mod:`~qpdual.skills.spread`: the demonstrations' spread stored with a skill (for the similarity)
 - :mod:`~qpdual.skills.demonstrator`: synthetic, seeded demonstrations
 """
 
-from qpdual.skills.demonstrations import Demonstration, DemonstrationError, load_demonstration, save_demonstration
+from qpdual.skills.demonstrations import (
+    DEFAULT_LIMITS,
+    Demonstration,
+    DemonstrationError,
+    DemonstrationLimits,
+    load_demonstration,
+    save_demonstration,
+)
 from qpdual.skills.dmp import DMP, Coupling, learn_dmp
 from qpdual.skills.grasp_maintenance import DistanceGraspSkill, ForceGraspSkill, learn_distance_grasp, learn_force_grasp
 from qpdual.skills.library import LibraryError, SkillLibrary
@@ -23,9 +31,11 @@ from qpdual.skills.obstacle_avoidance import (
     min_clearance,
 )
 from qpdual.skills.quaternion_dmp import PoseDMP, QuaternionDMP, learn_pose_dmp, learn_quaternion_dmp
+from qpdual.skills.spread import DemonstrationSpread
 
 __all__ = [
-    "Coupling", "DMP", "Demonstration", "DemonstrationError", "DistanceGraspSkill", "ForceGraspSkill",
+    "Coupling", "DEFAULT_LIMITS", "DMP", "Demonstration", "DemonstrationError", "DemonstrationLimits",
+    "DemonstrationSpread", "DistanceGraspSkill", "ForceGraspSkill",
     "LibraryError", "ObstacleAvoidance", "ObstacleAvoidanceFit", "ObstacleCoupling", "PoseDMP", "QuaternionDMP",
     "SkillLibrary", "learn_distance_grasp", "learn_dmp", "learn_force_grasp", "learn_obstacle_avoidance",
     "learn_pose_dmp", "learn_quaternion_dmp", "load_demonstration", "min_clearance", "save_demonstration",

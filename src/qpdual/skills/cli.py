@@ -3,6 +3,7 @@
 Examples::
 
     qpdual learn dmp pick_and_place.csv --library skills/ --name pick_and_place
+    qpdual learn dmp take1.csv take2.csv take3.npz --library skills/ --name pick_and_place
     qpdual learn pose_dmp pick_and_raise.csv --library skills/ --name pick_and_raise
     qpdual learn obstacle_avoidance obstacle_reckless.npz --reference pick_and_place.csv \\
         --library skills/ --name avoid_reckless --json
@@ -11,8 +12,11 @@ Examples::
         --library skills/ --name hold_distance
 
 Demonstrations are preprocessed as in the paper's iCub experiment (outlier removal, low-pass
-at ``--cutoff`` Hz, ``--planar`` PCA projection for obstacle avoidance). Errors name the file,
-the field and what was expected, and leave the library untouched (exit status 2).
+at ``--cutoff`` Hz, by default only for obstacle avoidance, ``--planar`` PCA projection); the DMP
+fit smooths by itself (a minimum-jerk smoothing spline). Several files for one ``dmp`` skill are
+time-normalised and fitted together; their spread is stored with the skill. Files beyond the
+limits (``--max-file-mb``, ``--max-duration``, ``--max-position``) are refused early. Errors name
+the file, the field and what was expected, and leave the library untouched (exit status 2).
 """
 
 from __future__ import annotations
