@@ -18,7 +18,7 @@ Phases: fit of a 1000-sample 3-D demonstration (50 basis functions per dimension
 roll-out (1000 steps of 2 ms), and one DMP step with the obstacle coupling term (one point
 obstacle). movement_primitives (pip ``movement-primitives``, the ``bench`` extra) is imported
 lazily. Reports medians and p95 in microseconds, and the ratio movement_primitives / qpdual
-(> 1: qpdual is faster). Targets: fit no slower than movement_primitives; step <= 20 us.
+(> 1: qpdual is faster). Targets: fit <= 0.5x movement_primitives' time; step <= 20 us.
 """
 
 from __future__ import annotations
@@ -82,13 +82,22 @@ def _rmse(t_ref: np.ndarray, y_ref: np.ndarray, t: np.ndarray, y: np.ndarray) ->
     return float(np.sqrt(np.mean(np.sum((at - y_ref) ** 2, axis=1))))
 
 
-def _median_time(fn, repeats: int) -> float:
-    fn()
-    return statistics.median(timed(fn, repeats)) / 1e3  # ms
+def interleaved_best_ms(fns: dict, repeats: int) -> dict:
+    """Best-of-``repeats`` time [ms] of each function, called in turn (so that a load on the machine
+    hits all of them alike; the minimum is the least load-dependent estimate)."""
+    best = {k: math.inf for k in fns}
+    for fn in fns.values():
+        fn()
+    for _ in range(repeats):
+        for k, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            best[k] = min(best[k], (time.perf_counter() - t0) * 1e3)
+    return best
 
 
 def noise_benchmark(seeds: int, repeats: int) -> dict:
-    """Part 2 (module doc); returns per-shape worst cases over the seeds."""
+    """Part 2 (module doc); returns per-shape worst cases over the seeds (times: seed 0)."""
     from qpdual.skills.bundled import learn_args
     from qpdual.skills.cli import preprocess_for_kind
     from qpdual.skills.demonstrations import Demonstration
@@ -104,17 +113,18 @@ def noise_benchmark(seeds: int, repeats: int) -> dict:
         clean = learn_dmp(Demonstration(t=t, position=truth, source=f"{name} (noise-free)"), N_BASIS)
         _, _, acc0, jerk0, step0 = _qpdual_rollout(clean)
         rows = []
+        times = {}
         for seed in range(seeds):
             noisy = truth + np.random.default_rng(seed).normal(0.0, NOISE_STD, truth.shape)
             demo = Demonstration(t=t, position=noisy, source=f"{name} seed {seed}")
+            pre = preprocess_for_kind("dmp", demo, defaults)[0]
             row = {}
-            for label, make in (("raw", lambda: learn_dmp(demo, N_BASIS)),
-                                ("default", lambda: learn_dmp(preprocess_for_kind("dmp", demo, defaults)[0], N_BASIS))):
-                dmp = make()
-                rt, ry, acc, jerk, step = _qpdual_rollout(dmp)
+            for label, fitted in (("raw", learn_dmp(demo, N_BASIS)), ("default", learn_dmp(pre, N_BASIS))):
+                rt, ry, acc, jerk, step = _qpdual_rollout(fitted)
                 row[label] = {"acc_ratio": acc / acc0, "jerk_ratio": jerk / jerk0, "step0": step,
-                              "rmse_truth_mm": _rmse(t, truth, rt, ry) * 1e3, "rmse_data_mm": _rmse(t, noisy, rt, ry) * 1e3,
-                              "fit_ms": _median_time(make, repeats) if seed == 0 else None}
+                              "rmse_truth_mm": _rmse(t, truth, rt, ry) * 1e3, "rmse_data_mm": _rmse(t, noisy, rt, ry) * 1e3}
+            fns = {"raw": lambda: learn_dmp(demo, N_BASIS), "default": lambda: learn_dmp(pre, N_BASIS),
+                   "preprocess": lambda: preprocess_for_kind("dmp", demo, defaults)}
             if MPDMP is not None:
                 mp = MPDMP(n_dims=truth.shape[1], execution_time=float(t[-1]), dt=float(t[1] - t[0]), n_weights_per_dim=N_BASIS)
                 mp.imitate(t, noisy)
@@ -123,13 +133,16 @@ def noise_benchmark(seeds: int, repeats: int) -> dict:
                 mdd = np.gradient(np.gradient(my, mt, axis=0), mt, axis=0)
                 row["movement_primitives"] = {
                     "acc_ratio": float(np.linalg.norm(mdd, axis=1).max()) / acc0,
-                    "rmse_truth_mm": _rmse(t, truth, mt, my) * 1e3, "rmse_data_mm": _rmse(t, noisy, mt, my) * 1e3,
-                    "fit_ms": _median_time(lambda: mp.imitate(t, noisy), repeats) if seed == 0 else None}
+                    "rmse_truth_mm": _rmse(t, truth, mt, my) * 1e3, "rmse_data_mm": _rmse(t, noisy, mt, my) * 1e3}
+                fns["movement_primitives"] = lambda: mp.imitate(t, noisy)
+            if seed == 0:
+                times = interleaved_best_ms(fns, repeats)
             rows.append(row)
         worst = {"reference": {"peak_acc": acc0, "peak_jerk": jerk0, "step0": step0}}
         for label in rows[0]:
-            worst[label] = {k: (max(r[label][k] for r in rows) if rows[0][label][k] is not None and k != "fit_ms"
-                                else rows[0][label][k]) for k in rows[0][label]}
+            worst[label] = {k: max(r[label][k] for r in rows) for k in rows[0][label]}
+            worst[label]["fit_ms"] = times.get(label)
+        worst["default"]["preprocess_ms"] = times["preprocess"]
         out[name] = worst
     return out
 
@@ -140,7 +153,7 @@ def print_noise_benchmark(res: dict, seeds: int) -> bool:
           "ratios to the DMP fitted to the noise-free recording")
     print(f"{'shape':<16}{'variant':<10}{'peak acc':>9}{'jerk':>7}{'a(0) m/s2':>11}{'RMSE truth':>11}{'RMSE data':>10}"
           f"{'fit ms':>8}")
-    ok = True
+    ok = fit_ok = True
     for name, r in res.items():
         ref = r["reference"]
         print(f"{name:<16}{'noise-free':<10}{1.0:>8.2f}x{1.0:>6.2f}x{ref['step0']:>11.2e}{'':>11}{'':>10}{'':>8}")
@@ -158,11 +171,13 @@ def print_noise_benchmark(res: dict, seeds: int) -> bool:
         if "movement_primitives" in r:
             m = r["movement_primitives"]
             ok &= r["raw"]["rmse_truth_mm"] <= m["rmse_truth_mm"] and d["rmse_truth_mm"] < m["rmse_truth_mm"]
-            if m["fit_ms"] is not None:
-                ok &= d["fit_ms"] <= 0.5 * m["fit_ms"]
-    print("targets (default: acc <= 1.2x, jerk <= 2x, a(0) <= noise-free fit's; RMSE raw <= m_p, default < m_p; "
-          f"fit <= 0.5x m_p): {'met' if ok else 'NOT met'}")
-    return ok
+            fit_ok &= r["raw"]["fit_ms"] <= 0.5 * m["fit_ms"] and d["fit_ms"] <= 0.5 * m["fit_ms"]
+            print(f"{'':<16}fit time / m_p: raw {r['raw']['fit_ms'] / m['fit_ms']:.2f}, default {d['fit_ms'] / m['fit_ms']:.2f} "
+                  f"(+ preprocessing {d['preprocess_ms']:.2f} ms: outlier filter)")
+    print("targets (default: acc <= 1.2x, jerk <= 2x, a(0) <= noise-free fit's; RMSE raw <= m_p, default < m_p): "
+          f"{'met' if ok else 'NOT met'}; fit time <= 0.5x m_p (best of the interleaved repeats): "
+          f"{'met' if fit_ok else 'NOT met'}")
+    return ok and fit_ok
 
 
 def timed(fn, repeats: int, inner: int = 1) -> list[float]:
@@ -244,8 +259,12 @@ def main() -> None:
     step = summary["step+obstacle"]["qpdual_median_us"]
     print(f"target: step with obstacle coupling <= 20 us: {'met' if step <= 20 else 'NOT met'} ({step:.1f} us)")
     if "ratio" in summary["fit"]:
-        print(f"target: fit no slower than movement_primitives: {'met' if summary['fit']['ratio'] >= 1 else 'NOT met'}")
-    noisy = noise_benchmark(args.seeds, max(5, args.repeats // 3))
+        best = interleaved_best_ms({"qpdual": lambda: dmp.fit(t, y), "m_p": lambda: mp.imitate(t, y)}, args.repeats)
+        share = best["qpdual"] / best["m_p"]
+        summary["fit"].update(interleaved_best_qpdual_ms=best["qpdual"], interleaved_best_mp_ms=best["m_p"], share=share)
+        print(f"target: fit <= 0.5x movement_primitives' (interleaved best of {args.repeats}: {best['qpdual']:.2f} ms vs "
+              f"{best['m_p']:.2f} ms, {share:.2f}x): {'met' if share <= 0.5 else 'NOT met'}")
+    noisy = noise_benchmark(args.seeds, max(10, args.repeats))
     print_noise_benchmark(noisy, args.seeds)
     if args.json:
         with open(args.json, "w", encoding="utf-8") as f:

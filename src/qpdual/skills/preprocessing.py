@@ -227,8 +227,8 @@ def _gradient(y: np.ndarray, t: np.ndarray) -> np.ndarray:
     return out
 
 
-def _at_rest(t: np.ndarray, y: np.ndarray, end: int) -> bool:
-    """Whether the motion rests at the start (``end = 0``) or the end (``end = -1``).
+def _at_rest(t: np.ndarray, y: np.ndarray) -> tuple[bool, bool]:
+    """Whether the motion rests at its start and at its end.
 
     It does unless it is clearly under way there: the slope of a straight-line fit over the first
     (last) 5 % of the samples (at least 8) is compared with the peak speed, estimated as the
@@ -239,12 +239,16 @@ def _at_rest(t: np.ndarray, y: np.ndarray, end: int) -> bool:
     """
     T = t.size
     w = min(max(8, T // 20), T)
-    sl = slice(0, w) if end == 0 else slice(T - w, T)
-    tt = t[sl] - t[sl].mean()
-    slope = (tt @ (y[sl] - y[sl].mean(axis=0))) / max(float(tt @ tt), 1e-300)
-    chord = np.linalg.norm(y[w - 1:] - y[: T - w + 1], axis=1) / (t[w - 1:] - t[: T - w + 1])
+    chord = np.sqrt(np.sum((y[w - 1:] - y[: T - w + 1]) ** 2, axis=1)) / (t[w - 1:] - t[: T - w + 1])
     peak = float(np.max(chord)) if chord.size else 0.0
-    return bool(float(np.linalg.norm(slope)) <= 0.3 * peak) if peak > 0 else True
+    if not peak > 0:
+        return True, True
+    out = []
+    for sl in (slice(0, w), slice(T - w, T)):
+        tt = t[sl] - t[sl].mean()
+        slope = (tt @ (y[sl] - y[sl].mean(axis=0))) / max(float(tt @ tt), 1e-300)
+        out.append(bool(math.sqrt(float(slope @ slope)) <= 0.3 * peak))
+    return out[0], out[1]
 
 
 def _jerk_penalty_band(t: np.ndarray, rest_start: bool, rest_end: bool) -> np.ndarray:
@@ -340,10 +344,13 @@ def smooth_derivatives(
     :math:`\lambda` (cut-offs from 0.3 to 0.005 of the sampling rate) refined once; the smoothing itself
     is then one banded solve with the exact penalty. The noise :math:`\hat\sigma` (:func:`noise_std`, or
     ``noise`` [m]) only decides whether there is anything to smooth: below 1e-7 of the motion's
-    extent (noise-free data) nothing is. Velocities and accelerations are second-order
+    extent (noise-free data; a quick upper bound, the RMS third difference over :math:`\sqrt{20}`, is
+    used when ``noise`` is not given) nothing is. Velocities and accelerations are second-order
     differences of the smooth :math:`\hat z`, set to exactly 0 at a resting end.
 
-    ``rest``: (start, end) at rest, default detected by :func:`_at_rest`. ``lam`` [s^6]: use this
+    ``rest``: (start, end) at rest, default detected by :func:`_at_rest`. ``Smoothed.noise_std`` is
+    then the residual's standard deviation over its degrees of freedom, :math:`\sqrt{r_k^\top r_k/(T -
+    \mathrm{tr}\,H)}` per column (``noise`` if given). ``lam`` [s^6]: use this
     penalty instead of choosing one (e.g. to smooth another path exactly as a demonstration was).
     """
     from scipy.linalg.lapack import dpbsv
@@ -353,10 +360,14 @@ def smooth_derivatives(
     squeeze = y.ndim == 1
     y2 = y[:, None] if squeeze else y
     T = t.size
-    sigma = noise_std(y2) if noise is None else np.broadcast_to(np.asarray(noise, dtype=float), (y2.shape[1],)).copy()
+    if noise is None:
+        # a quick upper bound of the noise (RMS third difference / sqrt 20): is there anything to smooth?
+        sigma = np.sqrt(np.mean(np.diff(y2, n=3, axis=0) ** 2, axis=0) / 20.0) if T >= 8 else np.zeros(y2.shape[1])
+    else:
+        sigma = np.broadcast_to(np.asarray(noise, dtype=float), (y2.shape[1],)).copy()
     extent = max(float(np.max(np.ptp(y2, axis=0))), 1e-300)
     if rest is None:
-        rest = (_at_rest(t, y2, 0), _at_rest(t, y2, -1)) if T >= 10 else (False, False)
+        rest = _at_rest(t, y2) if T >= 10 else (False, False)
     z = y2.copy()
     if lam is not None:
         if lam > 0 and T >= 8:
@@ -393,6 +404,9 @@ def smooth_derivatives(
         _, z, info = dpbsv(ab, y2, lower=0, overwrite_ab=1)
         if info != 0:  # cannot happen: I + lambda P is positive definite
             raise np.linalg.LinAlgError(f"smoothing system: LAPACK dpbsv info {info}")
+        if noise is None:  # the noise the fit found: residual variance over the residual degrees of freedom
+            edf = float(np.sum(1.0 / (1.0 + lam * mu)))
+            sigma = np.sqrt(np.sum((y2 - z) ** 2, axis=0) / max(T - edf, 1.0))
     yd = _gradient(z, t)
     ydd = _gradient(yd, t)
     for at_rest, i in ((rest[0], 0), (rest[1], -1)):
