@@ -33,7 +33,7 @@ def learn_args(kind: str, demonstration: str | None, library: Path, name: str, *
         kind=kind, demonstration=demonstration, library=str(library), name=name, role=None, basis=50,
         cutoff=None, no_outliers=False, planar=False, reference=None, reference_skill=None, gain=None,
         parcel_width=None, grasp_points=None, squeeze_depth=0.0, json=False, max_file_mb=None, max_duration=None,
-        max_position=None,
+        max_position=None, gamma_max=1e5,
     )
     for key, value in extra.items():
         setattr(args, key, value)

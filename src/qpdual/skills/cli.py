@@ -53,6 +53,9 @@ def add_learn_parser(sub: Any) -> argparse.ArgumentParser:
     p.add_argument("--planar", action="store_true", help="project onto the first two principal components")
     p.add_argument("--reference", help="obstacle_avoidance: the obstacle-free demonstration")
     p.add_argument("--reference-skill", help="obstacle_avoidance: an obstacle-free dmp skill already in the library")
+    p.add_argument("--gamma-max", type=float, default=1e5,
+                   help="obstacle_avoidance: upper bound of gamma for the fit [1/s] (default 1e5); a fit that stops "
+                        "there is flagged (at_bound, warning)")
     p.add_argument("--gain", type=float, help="grasp skills: K (force [m/(s*N)], default 0.002; distance [1/s], default 5)")
     p.add_argument("--parcel-width", type=float, help="distance_grasp: parcel width along the grasp axis [m]")
     p.add_argument("--grasp-points", help="distance_grasp: 'x,y,z;x,y,z' left and right grasp points in the object frame [m]")
@@ -165,7 +168,10 @@ def learn(args: argparse.Namespace) -> dict[str, Any]:
                 lib = SkillLibrary(args.library, create=False)
                 reference = lib.load(args.reference_skill)
                 provenance["reference_skill"] = args.reference_skill
-            fit = learn_obstacle_avoidance(demo, reference, n_basis=args.basis)
+            gamma_max = 1e5 if getattr(args, "gamma_max", None) is None else args.gamma_max
+            if not (np.isfinite(gamma_max) and gamma_max > 1.0):
+                raise DemonstrationError("arguments", "--gamma-max", "a finite bound above 1 1/s", repr(gamma_max))
+            fit = learn_obstacle_avoidance(demo, reference, n_basis=args.basis, gamma_bounds=(1.0, gamma_max))
             skill = fit.skill
             diagnostics = {"initial_gamma": fit.initial_gamma, "initial_beta": fit.initial_beta, **fit.diagnostics}
         else:

@@ -274,6 +274,8 @@ def learn_obstacle_avoidance(
     goal: np.ndarray | None = None,
     identify: bool = True,
     tolerance: float = 0.05,
+    gamma_bounds: tuple[float, float] = (1.0, 1e5),
+    beta_bounds: tuple[float, float] = (0.2, 200.0),
 ) -> ObstacleAvoidanceFit:
     """Learn γ and β from a demonstration with obstacles (``eq:oa_complete_learning``, then refined).
 
@@ -290,6 +292,7 @@ def learn_obstacle_avoidance(
     tau : tempo [s] of the skill; default the reference's demonstrated duration (a detour takes
         longer than ``tau``, the demonstration should continue until the hand rests at the goal).
     goal : [m] the goal of the demonstrated motion; default the metadata's ``goal``, else the last sample.
+    gamma_bounds, beta_bounds : the optimiser's search box [1/s], [1/rad].
     identify : after the refinement, profile the cost (:func:`identifiability`): report how well γ and β
         are determined (``diagnostics["identifiability"]``) and return, among equally good fits
         (RMS within ``tolerance``), one whose steering is no more abrupt than the demonstration's.
@@ -374,8 +377,11 @@ def learn_obstacle_avoidance(
         r = residual(p)
         return float(r @ r)
 
-    bounds = (np.array([math.log(1.0), math.log(0.2)]), np.array([math.log(1e5), math.log(200.0)]))
-    starts = [np.array([math.log(g), math.log(b)]) for g in (200.0, 1500.0, 6000.0) for b in (2.0, 5.0, 12.0)]
+    if not (0 < gamma_bounds[0] < gamma_bounds[1] < math.inf and 0 < beta_bounds[0] < beta_bounds[1] < math.inf):
+        raise ValueError(f"gamma_bounds, beta_bounds: expected 0 < low < high; got {gamma_bounds}, {beta_bounds}")
+    bounds = (np.log([gamma_bounds[0], beta_bounds[0]]), np.log([gamma_bounds[1], beta_bounds[1]]))
+    starts = [np.clip(np.array([math.log(g), math.log(b)]), bounds[0] + 1e-6, bounds[1] - 1e-6)
+              for g in (200.0, 1500.0, 6000.0) for b in (2.0, 5.0, 12.0)]
     if initial_gamma > 0 and initial_beta > 0 and math.isfinite(initial_gamma) and math.isfinite(initial_beta):
         starts.insert(0, np.clip(np.array([math.log(initial_gamma), math.log(initial_beta)]), bounds[0] + 1e-6, bounds[1] - 1e-6))
     costs = [cost(p) for p in starts]
@@ -511,6 +517,9 @@ def identifiability(
             log_b = float(res.x)
             profile[g] = (math.exp(log_b), *evaluate(g, math.exp(log_b)))
     opt_rms, opt_clear, opt_steer = evaluate(g0, b0)
+    g_centre = gammas[centre]
+    if abs(math.log(g_centre / g0)) < 1e-9 and opt_rms <= profile[g_centre][1]:
+        profile[g_centre] = (b0, opt_rms, opt_clear, opt_steer)  # the optimum itself is on the profile
     g_arr = np.array(gammas)
     b_arr = np.array([profile[g][0] for g in gammas])
     values = np.array([profile[g][1:] for g in gammas])  # rms, clearance, steering
