@@ -128,3 +128,27 @@ def test_demonstrations_of_different_dimensions_are_refused_by_name():
     flat = Demonstration(t=DEMOS[0].t, position=DEMOS[0].position[:, :2], source="flat.csv")
     with pytest.raises(ValueError, match="flat.csv.*3-D"):
         learn_dmp([DEMOS[0], flat])
+
+
+def test_a_pose_skill_from_several_takes_averages_their_orientations_and_stores_their_spread(tmp_path, capsys):
+    from qpdual.skills.demonstrator import SyntheticDemonstrator
+    from qpdual.skills.quaternion_dmp import quat_angle, rotvec_to_quat
+
+    files, finals = [], []
+    for i, (duration, tilt) in enumerate(((1.6, 8.0), (2.4, 12.0))):
+        demo = SyntheticDemonstrator(i).pick_and_raise(duration=duration, noise_std=0.001)
+        s = demo.t / demo.t[-1]
+        mj = s**3 * (10 - 15 * s + 6 * s**2)
+        demo.orientation = rotvec_to_quat((np.radians(tilt) * mj)[:, None] * np.array([0.0, 1.0, 0.0]))
+        finals.append(np.radians(tilt))
+        save_demonstration(tmp_path / f"raise{i}.npz", demo)
+        files.append(str(tmp_path / f"raise{i}.npz"))
+    lib = tmp_path / "lib"
+    assert main(["learn", "pose_dmp", *files, "--library", str(lib), "--name", "raise", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["diagnostics"]["demonstrations"] == 2
+    library = SkillLibrary(lib)
+    pose = library.load("raise")
+    assert pose.position.demo_tau == pytest.approx(2.0) and pose.orientation.demo_tau == pytest.approx(2.0)
+    # the goal orientation is the mean tilt (10 degrees about y), not either take's
+    assert quat_angle(pose.orientation.demo_goal, rotvec_to_quat(np.array([0.0, np.radians(10.0), 0.0]))) < np.radians(0.3)
+    assert library.spread("raise").n_demonstrations == 2

@@ -145,9 +145,9 @@ def learn(args: argparse.Namespace) -> dict[str, Any]:
         files = [args.demonstration] if isinstance(args.demonstration, str) else list(args.demonstration or [])
         if not files:
             raise DemonstrationError("arguments", "demonstration", f"a demonstration file for {kind}")
-        if len(files) > 1 and kind not in ("dmp",):
-            raise DemonstrationError("arguments", "demonstration", f"one demonstration file for {kind} (several: dmp)",
-                                     f"{len(files)} files")
+        if len(files) > 1 and kind not in ("dmp", "quaternion_dmp", "pose_dmp"):
+            raise DemonstrationError("arguments", "demonstration",
+                                     f"one demonstration file for {kind} (several: the DMP kinds)", f"{len(files)} files")
         if kind == "force_grasp":
             demo = load_demonstration(files[0], limits=_limits(args))
             skill = learn_force_grasp(demo, **({} if args.gain is None else {"K": args.gain}))
@@ -176,12 +176,13 @@ def learn(args: argparse.Namespace) -> dict[str, Any]:
             diagnostics = {"initial_gamma": fit.initial_gamma, "initial_beta": fit.initial_beta, **fit.diagnostics}
         else:
             demos = [_load(f, args)[0] for f in files]
+            several = demos if len(demos) > 1 else demos[0]
             if kind == "dmp":
-                skill = learn_dmp(demos if len(demos) > 1 else demos[0], args.basis)
+                skill = learn_dmp(several, args.basis)
             elif kind == "quaternion_dmp":
-                skill = learn_quaternion_dmp(demos[0], args.basis)
+                skill = learn_quaternion_dmp(several, args.basis)
             else:
-                skill = learn_pose_dmp(demos[0], args.basis)
+                skill = learn_pose_dmp(several, args.basis)
             spread = DemonstrationSpread.from_demonstrations(demos)
             diagnostics = {"demonstrations": len(demos), "durations_s": spread.duration.tolist(),
                            "spread_max_std_m": float(np.max(spread.std()))}

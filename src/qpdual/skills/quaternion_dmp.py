@@ -180,6 +180,37 @@ class QuaternionDMP(RBFForcing):  # forcing term [rad], 3 columns
         the raw quaternions (exact on noise-free data, amplifies noise). :attr:`fit_info` says
         what was done.
         """
+        return self.fit_many([(t, q)], sources=[source], smoothing=smoothing)
+
+    def fit_many(self, demonstrations, *, sources=None, smoothing: str = "auto") -> QuaternionDMP:  # type: ignore[no-untyped-def]
+        """Fit one orientation DMP to several demonstrations ``[(t, q), ...]`` (time-normalised, each
+        with its own start, goal and duration, rows weighted by ``1 / T_d``; see
+        :meth:`qpdual.skills.dmp.DMP.fit_many`). Start, goal: the demonstrations' normalised mean
+        quaternions; duration: their mean."""
+        if len(demonstrations) == 0:
+            raise DemonstrationError("demonstrations", "orientation", "at least one demonstration", "none")
+        if smoothing not in ("auto", "none"):
+            raise ValueError(f"smoothing: expected 'auto' or 'none'; got {smoothing!r}")
+        sources = list(sources) if sources is not None else [f"demonstration {i}" for i in range(len(demonstrations))]
+        parts = [self._forcing_rows(t, q, source, smoothing) for (t, q), source in zip(demonstrations, sources)]
+        single = len(parts) == 1
+        weight = [np.ones(p[0].shape[0]) if single else np.full(p[0].shape[0], 1.0 / math.sqrt(p[0].shape[0])) for p in parts]
+        design = np.vstack([p[0] * w[:, None] for p, w in zip(parts, weight)])
+        targets = np.vstack([p[1] * w[:, None] for p, w in zip(parts, weight)])
+        # starting at rest: f(0) = 0 exactly, no angular-acceleration step at t = 0
+        constraint = (rbf_design(np.array([1.0]), self.centres, self.widths)[0]
+                      if all(p[5].get("rest_start") for p in parts) else None)
+        self.weights = fit_weights(design, targets, self.regularization, constraint=constraint)
+        self.demo_q0, self.demo_goal = _mean_quaternion([p[2] for p in parts]), _mean_quaternion([p[3] for p in parts])
+        self.demo_tau = float(np.mean([p[4] for p in parts]))
+        self.fit_info = parts[0][5] if single else {"demonstrations": [p[5] for p in parts]}
+        self.fitted = True
+        self._table = None
+        self.reset()
+        return self
+
+    def _forcing_rows(self, t, q, source: str, smoothing: str):  # type: ignore[no-untyped-def]
+        """Design rows, forcing targets, start, goal, duration and fit info of one demonstration."""
         t = np.asarray(t, dtype=float).reshape(-1)
         q = np.asarray(q, dtype=float)
         if t.size == 0:
@@ -202,19 +233,15 @@ class QuaternionDMP(RBFForcing):  # forcing term [rad], 3 columns
                 q[i] = -q[i]
         if float(np.max(quat_angle(q, q[0]))) < 1e-6:
             raise DemonstrationError(source, "orientation", "some rotation (> 1 µrad)", "a constant orientation")
-        if smoothing not in ("auto", "none"):
-            raise ValueError(f"smoothing: expected 'auto' or 'none'; got {smoothing!r}")
-        rest_start = False
-        self.fit_info = {"smoothing": smoothing}
+        info: dict[str, object] = {"smoothing": smoothing, "rest_start": False}
         if smoothing == "auto":
             from qpdual.skills.preprocessing import smooth_derivatives
 
             rotvec = quat_to_rotvec(quat_multiply(q, quat_conjugate(q[0])))
             sm = smooth_derivatives(t, rotvec)
             q = quat_multiply(rotvec_to_quat(sm.position), q[0])
-            rest_start = sm.rest_start
-            self.fit_info.update(noise_std_rad=sm.noise_std.tolist(), smoothing_lambda_s6=sm.lam,
-                                 rest_start=sm.rest_start, rest_end=sm.rest_end)
+            info.update(noise_std_rad=sm.noise_std.tolist(), smoothing_lambda_s6=sm.lam,
+                        rest_start=sm.rest_start, rest_end=sm.rest_end)
         omega = angular_velocity(t, q)
         omega_dot = np.gradient(omega, t, axis=0, edge_order=2)
         if smoothing == "auto":
@@ -230,14 +257,7 @@ class QuaternionDMP(RBFForcing):  # forcing term [rad], 3 columns
         e0 = e[0]
         targets = tau**2 * omega_dot - self.alpha * (self.beta * e - tau * omega) + self.alpha * self.beta * e0 * k
         design = rbf_design(k[:, 0], self.centres, self.widths)
-        # a start at rest: f(0) = 0 exactly, no angular-acceleration step at t = 0
-        constraint = rbf_design(np.array([1.0]), self.centres, self.widths)[0] if rest_start else None
-        self.weights = fit_weights(design, targets, self.regularization, constraint=constraint)
-        self.demo_q0, self.demo_goal, self.demo_tau = q[0].copy(), goal.copy(), tau
-        self.fitted = True
-        self._table = None
-        self.reset()
-        return self
+        return design, targets, q[0].copy(), goal.copy(), tau, info
 
     @property
     def parameters(self) -> QuaternionDMPParameters:
@@ -374,6 +394,13 @@ class QuaternionDMP(RBFForcing):  # forcing term [rad], 3 columns
         return np.arange(steps + 1) * dt, out_q, out_w
 
 
+def _mean_quaternion(qs: list[np.ndarray]) -> np.ndarray:
+    """Normalised mean of unit quaternions, signs aligned with the first (exact for one)."""
+    ref = qs[0]
+    total = np.sum([q if np.dot(q, ref) >= 0 else -q for q in qs], axis=0)
+    return total / np.linalg.norm(total)
+
+
 def _unit(q: Sequence[float] | np.ndarray, name: str) -> np.ndarray:
     q = np.asarray(q, dtype=float).reshape(-1)
     if q.shape != (4,) or not np.all(np.isfinite(q)):
@@ -421,10 +448,13 @@ def _integrate(q: list[float], rx: float, ry: float, rz: float) -> None:
 
 
 def learn_quaternion_dmp(demo, n_basis: int = 50, **kwargs) -> QuaternionDMP:  # type: ignore[no-untyped-def]
-    """Fit a quaternion DMP to a demonstration's ``orientation`` (errors name its file)."""
-    if demo.orientation is None:
-        raise DemonstrationError(demo.source, "orientation", "columns qw, qx, qy, qz for a quaternion DMP", "none")
-    return QuaternionDMP(n_basis, **kwargs).fit(demo.t, demo.orientation, source=demo.source)
+    """Fit a quaternion DMP to a demonstration's ``orientation`` (errors name its file), or to a list
+    of demonstrations (:meth:`QuaternionDMP.fit_many`)."""
+    demos = list(demo) if isinstance(demo, (list, tuple)) else [demo]
+    for d in demos:
+        if d.orientation is None:
+            raise DemonstrationError(d.source, "orientation", "columns qw, qx, qy, qz for a quaternion DMP", "none")
+    return QuaternionDMP(n_basis, **kwargs).fit_many([(d.t, d.orientation) for d in demos], sources=[d.source for d in demos])
 
 
 class PoseDMP:
@@ -449,9 +479,10 @@ class PoseDMP:
 
 
 def learn_pose_dmp(demo, n_basis: int = 50) -> PoseDMP:  # type: ignore[no-untyped-def]
-    """Fit a :class:`PoseDMP` to a 3-D demonstration with orientation."""
+    """Fit a :class:`PoseDMP` to a 3-D demonstration with orientation, or to a list of them."""
     from qpdual.skills.dmp import learn_dmp
 
-    if demo.dim != 3:
-        raise DemonstrationError(demo.source, "position", "3-D positions (x, y, z) for a pose DMP", f"{demo.dim}-D")
+    for d in (demo if isinstance(demo, (list, tuple)) else [demo]):
+        if d.dim != 3:
+            raise DemonstrationError(d.source, "position", "3-D positions (x, y, z) for a pose DMP", f"{d.dim}-D")
     return PoseDMP(learn_dmp(demo, n_basis), learn_quaternion_dmp(demo, n_basis))
