@@ -149,7 +149,7 @@ def rbf_design(k: np.ndarray, centres: np.ndarray, widths: np.ndarray, *, local:
         psi = np.exp(-widths[cols] * (k - centres[cols]) ** 2)
         values = psi * (k / np.maximum(psi.sum(axis=1, keepdims=True), 1e-300))
         out = np.zeros((k.shape[0], n))
-        np.put_along_axis(out, cols, values, axis=1)
+        out[np.arange(k.shape[0])[:, None], cols] = values
         return out
     psi = np.exp(-widths * (k - centres) ** 2)
     return psi * (k / np.maximum(psi.sum(axis=1, keepdims=True), 1e-300))
@@ -425,17 +425,19 @@ class DMP(RBFForcing):
             goals.append(part[4])
             taus.append(part[5])
             infos.append(part[6])
-        design = np.vstack([r[0] for r in rows])
-        targets = np.vstack([r[1] for r in rows])
-        # each demonstration counts equally, whatever its number of samples (one: unweighted)
-        weight = np.concatenate([r[2] for r in rows]) if len(rows) > 1 else np.ones(design.shape[0])
+        if len(rows) == 1:
+            design, targets = rows[0][0], rows[0][1]
+        else:
+            # each demonstration counts equally, whatever its number of samples (one: unweighted)
+            weight = np.concatenate([r[2] for r in rows])[:, None]
+            design = np.vstack([r[0] for r in rows]) * weight
+            targets = np.vstack([r[1] for r in rows]) * weight
         constraint = None
         if all(info["rest_start"] for info in infos):
             # Starting at rest, f(0) = tau^2 ydd(0) + alpha tau yd(0) = 0 exactly: no acceleration
             # step at t = 0 (eq:dmp_1_c at y = y0, yd = 0 is f(0) / tau^2).
             constraint = rbf_design(np.array([1.0]), self.centres, self.widths)[0]
-        self.weights = fit_weights(design * weight[:, None], targets * weight[:, None], self.regularization,
-                                   constraint=constraint)
+        self.weights = fit_weights(design, targets, self.regularization, constraint=constraint)
         self.demo_y0 = np.mean(starts, axis=0)
         self.demo_goal = np.mean(goals, axis=0)
         self.demo_tau = float(np.mean(taus))

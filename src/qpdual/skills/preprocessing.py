@@ -251,54 +251,57 @@ def _at_rest(t: np.ndarray, y: np.ndarray) -> tuple[bool, bool]:
     return out[0], out[1]
 
 
+# Index maps of the corner folds in _jerk_penalty_band: the upper band (offset <= 3) of a 6 x 6 corner
+# (3 ghost samples + 3 real ones), and the maps of ghosts onto the end sample.
+_CORNER_ROW, _CORNER_COL = (np.array(v) for v in zip(*[(r, c) for c in range(6) for r in range(max(0, c - 3), c + 1)]))
+_CORNER_OFF = _CORNER_COL - _CORNER_ROW
+_FOLD_START = np.array([[1, 0, 0]] * 4 + [[0, 1, 0], [0, 0, 1]], dtype=float)  # ghosts, y0 -> y0
+_FOLD_END = np.array([[1, 0, 0], [0, 1, 0]] + [[0, 0, 1]] * 4, dtype=float)  # y_{T-1}, ghosts -> y_{T-1}
+_SMALL_I, _SMALL_J = (np.array(v) for v in zip(*[(i, j) for i in range(3) for j in range(i, 3)]))
+
+
 def _jerk_penalty_band(t: np.ndarray, rest_start: bool, rest_end: bool) -> np.ndarray:
     """Upper banded form (4, T) of :math:`E^\\top D_3^\\top W D_3 E` (see :func:`smooth_derivatives`)."""
     T = t.size
-    h = float(np.median(np.diff(t)))
+    h = float(t[-1] - t[0]) / (T - 1)  # mean step (the ghost spacing)
     pre = 3 if rest_start else 0
     post = 3 if rest_end else 0
     te = np.concatenate([t[0] - h * np.arange(pre, 0, -1), t, t[-1] + h * np.arange(1, post + 1)])
     rows = te.size - 3
-    # third divided difference times 3! on te[j..j+3]: sum_k 6 y_k / prod_{m != k} (t_k - t_m)
-    pts = np.stack([te[k: k + rows] for k in range(4)], axis=1)  # (rows, 4)
-    coef = np.empty((rows, 4))
-    for k in range(4):
-        prod = np.ones(rows)
-        for m in range(4):
-            if m != k:
-                prod *= pts[:, k] - pts[:, m]
-        coef[:, k] = 6.0 / prod
-    weight = pts[:, 3] - pts[:, 0]  # each jerk sample stands for the interval it spans
     ne = te.size
     ext = np.zeros((4, ne))  # upper band of D3^T W D3 on the extended grid
-    for a in range(4):
-        for b in range(a, 4):
-            ext[3 - (b - a), b: b + rows] += weight * coef[:, a] * coef[:, b]
-    # E: the ghost samples repeat the end samples; fold the corners (dense, at most 6 x 6).
+    steps = np.diff(t)
+    if float(np.max(np.abs(steps - h))) <= 1e-6 * h:
+        # uniform grid: D3 = [-1, 3, -3, 1] / h^3 on every row, each row spanning 3h
+        coef_u = np.array([-1.0, 3.0, -3.0, 1.0]) / h**3
+        for a in range(4):
+            for b in range(a, 4):
+                ext[3 - (b - a), b: b + rows] += 3.0 * h * coef_u[a] * coef_u[b]
+    else:
+        # third divided difference times 3! on te[j..j+3]: sum_k 6 y_k / prod_{m != k} (t_k - t_m)
+        pts = np.stack([te[k: k + rows] for k in range(4)], axis=1)  # (rows, 4)
+        coef = np.empty((rows, 4))
+        for k in range(4):
+            prod = np.ones(rows)
+            for m in range(4):
+                if m != k:
+                    prod *= pts[:, k] - pts[:, m]
+            coef[:, k] = 6.0 / prod
+        weight = pts[:, 3] - pts[:, 0]  # each jerk sample stands for the interval it spans
+        for a in range(4):
+            for b in range(a, 4):
+                ext[3 - (b - a), b: b + rows] += weight * coef[:, a] * coef[:, b]
+    # E: the ghost samples repeat the end samples; fold the two 6 x 6 corners (constant index maps).
     band = ext[:, pre: pre + T].copy()
-    for ghosts, lo in ((pre, 0), (post, ne - post - 3)):
+    for ghosts, lo, fold, c0 in ((pre, 0, _FOLD_START, 0), (post, ne - post - 3, _FOLD_END, T - 3)):
         if not ghosts:
             continue
-        size = ghosts + 3
-        dense = np.zeros((size, size))
-        for off in range(4):
-            for c in range(off, size):
-                dense[c - off, c] = dense[c, c - off] = ext[3 - off, lo + c]
-        if lo == 0:
-            fold = np.zeros((size, 3))
-            fold[:ghosts + 1, 0] = 1.0
-            fold[ghosts + 1:, 1:] = np.eye(2)
-            cols = range(0, 3)
-        else:
-            fold = np.zeros((size, 3))
-            fold[:2, :2] = np.eye(2)
-            fold[2:, 2] = 1.0
-            cols = range(T - 3, T)
+        dense = np.zeros((6, 6))
+        values = ext[3 - _CORNER_OFF, lo + _CORNER_COL]
+        dense[_CORNER_ROW, _CORNER_COL] = values
+        dense[_CORNER_COL, _CORNER_ROW] = values
         small = fold.T @ dense @ fold
-        c0 = cols.start
-        for i in range(3):
-            for j in range(i, 3):
-                band[3 - (j - i), c0 + j] = small[i, j]
+        band[3 - (_SMALL_J - _SMALL_I), c0 + _SMALL_J] = small[_SMALL_I, _SMALL_J]
     return band
 
 
@@ -378,7 +381,7 @@ def smooth_derivatives(
                 raise np.linalg.LinAlgError(f"smoothing system: LAPACK dpbsv info {info}")
     elif T >= 8 and float(np.max(sigma)) > 1e-7 * extent:
         band = _jerk_penalty_band(t, rest[0], rest[1])
-        h = float(np.median(np.diff(t)))
+        h = float(t[-1] - t[0]) / (T - 1)  # mean step
         # Choose lambda by generalised cross-validation, GCV(lambda) = T |y - z|^2 / (T - edf)^2,
         # evaluated in the cosine basis where the penalty is diagonal for a uniform grid
         # (eigenvalues mu_k = 3h/h^6 (2 sin(pi k / 2T))^6, DCT-II coefficients Y_k): a grid of
