@@ -19,6 +19,7 @@ All functions are pure: they return new arrays.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,8 +40,9 @@ def remove_outliers(y: np.ndarray, *, window: int = 7, threshold: float = 4.0, f
     w = min(window, (T - 1) // 2)
     padded = np.pad(y2, ((w, w), (0, 0)), mode="edge")
     windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * w + 1, axis=0)  # (T, n, 2w+1)
-    med = np.median(windows, axis=2)
-    mad = np.median(np.abs(windows - med[:, :, None]), axis=2)
+    # the median of an odd window is its middle order statistic (a partition, not a sort)
+    med = np.partition(windows, w, axis=2)[:, :, w]
+    mad = np.partition(np.abs(windows - med[:, :, None]), w, axis=2)[:, :, w]
     limit = np.maximum(threshold * 1.4826 * mad, floor)
     mask = np.any(np.abs(y2 - med) > limit, axis=1)
     out = y2.copy()
@@ -171,3 +173,249 @@ def preprocess(
     meta = dict(demo.metadata)
     meta["preprocessed"] = {"outliers": outliers, "cutoff_hz": cutoff_hz, "planar": projection is not None}
     return demo.with_position(y, obstacles=obstacles, metadata=meta), projection
+
+
+# ----------------------------------------------------------------------------- smoothing differentiator
+
+
+def noise_std(y: np.ndarray) -> np.ndarray:
+    r"""Robust estimate of white measurement noise [units of ``y``] per column of ``y`` (T, n).
+
+    The third difference :math:`\Delta^3 y_i = y_{i+3} - 3y_{i+2} + 3y_{i+1} - y_i` of white noise of
+    standard deviation :math:`\sigma` has variance :math:`20\sigma^2`, while a smooth motion's is
+    :math:`\dddot y\,\Delta t^3` (about 2 µm for a 2 s, 0.3 m reach at 100 Hz), so
+    :math:`\hat\sigma = 1.4826\,\mathrm{MAD}(\Delta^3 y)/\sqrt{20}` (median absolute deviation:
+    unaffected by a few outliers).
+    """
+    y = np.asarray(y, dtype=float)
+    y2 = y[:, None] if y.ndim == 1 else y
+    if y2.shape[0] < 8:
+        return np.zeros(y2.shape[1])
+    d3 = np.diff(y2, n=3, axis=0)
+    mad = np.median(np.abs(d3 - np.median(d3, axis=0)), axis=0)
+    return 1.4826 * mad / math.sqrt(20.0)
+
+
+@dataclass(frozen=True)
+class Smoothed:
+    """Result of :func:`smooth_derivatives`: smoothed position, velocity, acceleration (T, n) and
+    what was done: the noise estimate ``noise_std`` (n,) [m], the penalty ``lam`` [s^6]
+    (0: no smoothing) and whether each end was treated as a rest (``rest_start``, ``rest_end``)."""
+
+    position: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    noise_std: np.ndarray
+    lam: float
+    rest_start: bool
+    rest_end: bool
+
+
+def _gradient(y: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """``np.gradient(y, t, axis=0, edge_order=2)`` for (T, n) ``y``, T >= 3 (second-order on uneven ``t``)."""
+    out = np.empty_like(y)
+    h0, h1 = (t[1:-1] - t[:-2])[:, None], (t[2:] - t[1:-1])[:, None]
+    out[1:-1] = (h0**2 * y[2:] + (h1**2 - h0**2) * y[1:-1] - h1**2 * y[:-2]) / (h0 * h1 * (h0 + h1))
+    for i, (a, b) in ((0, (t[1] - t[0], t[2] - t[1])), (-1, (t[-1] - t[-2], t[-2] - t[-3]))):
+        sign = 1.0 if i == 0 else -1.0
+        j1, j2 = (1, 2) if i == 0 else (-2, -3)
+        # one-sided second order: y'(x0) from y(x0), y(x0 + a), y(x0 + a + b)
+        c0 = -(2 * a + b) / (a * (a + b))
+        c1 = (a + b) / (a * b)
+        c2 = -a / (b * (a + b))
+        out[i] = sign * (c0 * y[i] + c1 * y[j1] + c2 * y[j2])
+    return out
+
+
+def _at_rest(t: np.ndarray, y: np.ndarray) -> tuple[bool, bool]:
+    """Whether the motion rests at its start and at its end.
+
+    It does unless it is clearly under way there: the slope of a straight-line fit over the first
+    (last) 5 % of the samples (at least 8) is compared with the peak speed, estimated as the
+    largest chord slope over windows of the same length. A minimum-jerk reach gives about 0.02, a
+    lift that rises over the first third about 0.1, a motion already under way about 1; the
+    threshold is 0.3 (kinesthetic demonstrations start and end at rest; noise of 1 mm at 100 Hz
+    moves the ratio by about 0.05).
+    """
+    T = t.size
+    w = min(max(8, T // 20), T)
+    chord = np.sqrt(np.sum((y[w - 1:] - y[: T - w + 1]) ** 2, axis=1)) / (t[w - 1:] - t[: T - w + 1])
+    peak = float(np.max(chord)) if chord.size else 0.0
+    if not peak > 0:
+        return True, True
+    out = []
+    for sl in (slice(0, w), slice(T - w, T)):
+        tt = t[sl] - t[sl].mean()
+        slope = (tt @ (y[sl] - y[sl].mean(axis=0))) / max(float(tt @ tt), 1e-300)
+        out.append(bool(math.sqrt(float(slope @ slope)) <= 0.3 * peak))
+    return out[0], out[1]
+
+
+# Index maps of the corner folds in _jerk_penalty_band: the upper band (offset <= 3) of a 6 x 6 corner
+# (3 ghost samples + 3 real ones), and the maps of ghosts onto the end sample.
+_CORNER_ROW, _CORNER_COL = (np.array(v) for v in zip(*[(r, c) for c in range(6) for r in range(max(0, c - 3), c + 1)]))
+_CORNER_OFF = _CORNER_COL - _CORNER_ROW
+_FOLD_START = np.array([[1, 0, 0]] * 4 + [[0, 1, 0], [0, 0, 1]], dtype=float)  # ghosts, y0 -> y0
+_FOLD_END = np.array([[1, 0, 0], [0, 1, 0]] + [[0, 0, 1]] * 4, dtype=float)  # y_{T-1}, ghosts -> y_{T-1}
+_SMALL_I, _SMALL_J = (np.array(v) for v in zip(*[(i, j) for i in range(3) for j in range(i, 3)]))
+
+
+def _jerk_penalty_band(t: np.ndarray, rest_start: bool, rest_end: bool) -> np.ndarray:
+    """Upper banded form (4, T) of :math:`E^\\top D_3^\\top W D_3 E` (see :func:`smooth_derivatives`)."""
+    T = t.size
+    h = float(t[-1] - t[0]) / (T - 1)  # mean step (the ghost spacing)
+    pre = 3 if rest_start else 0
+    post = 3 if rest_end else 0
+    te = np.concatenate([t[0] - h * np.arange(pre, 0, -1), t, t[-1] + h * np.arange(1, post + 1)])
+    rows = te.size - 3
+    ne = te.size
+    ext = np.zeros((4, ne))  # upper band of D3^T W D3 on the extended grid
+    steps = np.diff(t)
+    if float(np.max(np.abs(steps - h))) <= 1e-6 * h:
+        # uniform grid: D3 = [-1, 3, -3, 1] / h^3 on every row, each row spanning 3h
+        coef_u = np.array([-1.0, 3.0, -3.0, 1.0]) / h**3
+        for a in range(4):
+            for b in range(a, 4):
+                ext[3 - (b - a), b: b + rows] += 3.0 * h * coef_u[a] * coef_u[b]
+    else:
+        # third divided difference times 3! on te[j..j+3]: sum_k 6 y_k / prod_{m != k} (t_k - t_m)
+        pts = np.stack([te[k: k + rows] for k in range(4)], axis=1)  # (rows, 4)
+        coef = np.empty((rows, 4))
+        for k in range(4):
+            prod = np.ones(rows)
+            for m in range(4):
+                if m != k:
+                    prod *= pts[:, k] - pts[:, m]
+            coef[:, k] = 6.0 / prod
+        weight = pts[:, 3] - pts[:, 0]  # each jerk sample stands for the interval it spans
+        for a in range(4):
+            for b in range(a, 4):
+                ext[3 - (b - a), b: b + rows] += weight * coef[:, a] * coef[:, b]
+    # E: the ghost samples repeat the end samples; fold the two 6 x 6 corners (constant index maps).
+    band = ext[:, pre: pre + T].copy()
+    for ghosts, lo, fold, c0 in ((pre, 0, _FOLD_START, 0), (post, ne - post - 3, _FOLD_END, T - 3)):
+        if not ghosts:
+            continue
+        dense = np.zeros((6, 6))
+        values = ext[3 - _CORNER_OFF, lo + _CORNER_COL]
+        dense[_CORNER_ROW, _CORNER_COL] = values
+        dense[_CORNER_COL, _CORNER_ROW] = values
+        small = fold.T @ dense @ fold
+        band[3 - (_SMALL_J - _SMALL_I), c0 + _SMALL_J] = small[_SMALL_I, _SMALL_J]
+    return band
+
+
+def smooth_derivatives(
+    t: np.ndarray,
+    y: np.ndarray,
+    *,
+    noise: float | np.ndarray | None = None,
+    rest: tuple[bool, bool] | None = None,
+    smoothing_factor: float = 1.0,
+    lam: float | None = None,
+) -> Smoothed:
+    r"""Positions, velocities and accelerations of a noisy demonstration by a penalised smoother.
+
+    The fit of a DMP needs :math:`\dot y` and :math:`\ddot y` (``eq:dmp_1_c`` solved for the forcing
+    term); differentiating noisy positions twice amplifies noise by :math:`1/\Delta t^2` (1 mm at
+    100 Hz: 10 m/s²), most of all at the one-sided ends. Instead we estimate the motion as the
+    discrete *minimum-jerk smoothing spline* (Whittaker-Henderson smoother of order 3):
+
+    .. math::
+
+        \hat z = \arg\min_z \sum_i (y_i - z_i)^2 + \lambda \sum_j w_j\,(D_3 E z)_j^2
+               = (I + \lambda E^\top D_3^\top W D_3 E)^{-1} y ,
+
+    with :math:`D_3` the third divided differences on the true timestamps (so :math:`D_3 z` is the
+    jerk [m/s³]), :math:`w_j` the interval each spans, and :math:`E` appending three *ghost* samples
+    equal to the first (last) sample before (after) the demonstration when it starts (ends) at rest:
+    the jerk penalty then also penalises any velocity or acceleration at a resting end, so the
+    smoothed motion starts and ends at rest exactly when the demonstration does.
+
+    Why this smoother: minimum jerk is how people move (Flash & Hogan 1985), so the penalty removes
+    what is *not* human motion (white noise has its power at high frequency, where jerk grows as
+    :math:`f^3`) and keeps the smooth reach; it is a global fit, so it has no one-sided edge stencils
+    (a Savitzky-Golay filter's end windows amplify noise); and its system matrix is banded (7
+    diagonals), so one solve is O(T).
+
+    The penalty :math:`\lambda` [s^6] minimises generalised cross-validation,
+    :math:`\mathrm{GCV}(\lambda) = T\,\lVert y - \hat z_\lambda\rVert^2 / (T - \mathrm{tr}\,H_\lambda)^2`
+    (Craven & Wahba 1979; :math:`H_\lambda` the smoother matrix, :math:`\mathrm{tr}\,H_\lambda` its
+    degrees of freedom): it needs no noise level, and it is evaluated in the cosine basis, where
+    the penalty of a uniform grid is diagonal (eigenvalues
+    :math:`\mu_k = \tfrac{3h}{h^6}(2\sin\tfrac{\pi k}{2T})^6`, :math:`h` the median step), on a grid of
+    :math:`\lambda` (cut-offs from 0.3 to 0.005 of the sampling rate) refined once; the smoothing itself
+    is then one banded solve with the exact penalty. The noise :math:`\hat\sigma` (:func:`noise_std`, or
+    ``noise`` [m]) only decides whether there is anything to smooth: below 1e-7 of the motion's
+    extent (noise-free data; a quick upper bound, the RMS third difference over :math:`\sqrt{20}`, is
+    used when ``noise`` is not given) nothing is. Velocities and accelerations are second-order
+    differences of the smooth :math:`\hat z`, set to exactly 0 at a resting end.
+
+    ``rest``: (start, end) at rest, default detected by :func:`_at_rest`. ``Smoothed.noise_std`` is
+    then the residual's standard deviation over its degrees of freedom, :math:`\sqrt{r_k^\top r_k/(T -
+    \mathrm{tr}\,H)}` per column (``noise`` if given). ``lam`` [s^6]: use this
+    penalty instead of choosing one (e.g. to smooth another path exactly as a demonstration was).
+    """
+    from scipy.linalg.lapack import dpbsv
+
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(y, dtype=float)
+    squeeze = y.ndim == 1
+    y2 = y[:, None] if squeeze else y
+    T = t.size
+    if noise is None:
+        # a quick upper bound of the noise (RMS third difference / sqrt 20): is there anything to smooth?
+        sigma = np.sqrt(np.mean(np.diff(y2, n=3, axis=0) ** 2, axis=0) / 20.0) if T >= 8 else np.zeros(y2.shape[1])
+    else:
+        sigma = np.broadcast_to(np.asarray(noise, dtype=float), (y2.shape[1],)).copy()
+    extent = max(float(np.max(np.ptp(y2, axis=0))), 1e-300)
+    if rest is None:
+        rest = _at_rest(t, y2) if T >= 10 else (False, False)
+    z = y2.copy()
+    if lam is not None:
+        if lam > 0 and T >= 8:
+            ab = _jerk_penalty_band(t, rest[0], rest[1]) * lam
+            ab[-1] += 1.0
+            _, z, info = dpbsv(ab, y2, lower=0, overwrite_ab=1)
+            if info != 0:  # cannot happen: I + lambda P is positive definite
+                raise np.linalg.LinAlgError(f"smoothing system: LAPACK dpbsv info {info}")
+    elif T >= 8 and float(np.max(sigma)) > 1e-7 * extent:
+        band = _jerk_penalty_band(t, rest[0], rest[1])
+        h = float(t[-1] - t[0]) / (T - 1)  # mean step
+        # Choose lambda by generalised cross-validation, GCV(lambda) = T |y - z|^2 / (T - edf)^2,
+        # evaluated in the cosine basis where the penalty is diagonal for a uniform grid
+        # (eigenvalues mu_k = 3h/h^6 (2 sin(pi k / 2T))^6, DCT-II coefficients Y_k): a grid of
+        # 64 values costs microseconds; the final smoothing is one banded solve with the true
+        # (uneven-time, ghost-rest) penalty.
+        from scipy.fft import dct
+
+        coeff2 = np.sum(dct(y2, type=2, norm="ortho", axis=0) ** 2, axis=1)  # (T,)
+        mu = 3.0 * h / h**6 * (2.0 * np.sin(np.pi * np.arange(T) / (2.0 * T))) ** 6
+        lo, hi = (math.log(h**5 / (3.0 * (2.0 * math.sin(math.pi * fh)) ** 6)) for fh in (0.3, 0.005))
+        def gcv(log_lam: np.ndarray) -> np.ndarray:
+            shrink = 1.0 / (1.0 + np.exp(log_lam)[:, None] * mu[None, :])  # (grid, T)
+            rss = ((1.0 - shrink) ** 2) @ coeff2
+            return T * rss / np.maximum(T - shrink.sum(axis=1), 1e-9) ** 2
+
+        coarse = np.linspace(lo, hi, 16)  # steps of ~1.6 in log lambda, then 16 around the best
+        i = int(np.argmin(gcv(coarse)))
+        fine = np.linspace(coarse[max(i - 1, 0)], coarse[min(i + 1, 15)], 16)
+        best = float(fine[int(np.argmin(gcv(fine)))]) + math.log(smoothing_factor)
+        lam = math.exp(best)
+        ab = band * lam
+        ab[-1] += 1.0
+        _, z, info = dpbsv(ab, y2, lower=0, overwrite_ab=1)
+        if info != 0:  # cannot happen: I + lambda P is positive definite
+            raise np.linalg.LinAlgError(f"smoothing system: LAPACK dpbsv info {info}")
+        if noise is None:  # the noise the fit found: residual variance over the residual degrees of freedom
+            edf = float(np.sum(1.0 / (1.0 + lam * mu)))
+            sigma = np.sqrt(np.sum((y2 - z) ** 2, axis=0) / max(T - edf, 1.0))
+    yd = _gradient(z, t)
+    ydd = _gradient(yd, t)
+    for at_rest, i in ((rest[0], 0), (rest[1], -1)):
+        if at_rest:
+            yd[i] = 0.0
+            ydd[i] = 0.0
+    if squeeze:
+        z, yd, ydd = z[:, 0], yd[:, 0], ydd[:, 0]
+    return Smoothed(z, yd, ydd, sigma, 0.0 if lam is None else float(lam), bool(rest[0]), bool(rest[1]))
