@@ -33,10 +33,28 @@ def _save(fig: Figure, path: str | os.PathLike[str]) -> Path:
 
 
 def _shade_transport(ax, log: RunLog) -> None:
+    """Shade the transport and mark every phase boundary (dotted line, phase name on top)."""
     mask = log.phase == PHASES.index("transport")
     if np.any(mask):
         t = log.t[mask]
         ax.axvspan(t[0], t[-1], color="0.9", zorder=0, label="transport")
+    changes = np.flatnonzero(np.diff(log.phase)) + 1
+    for i in changes:
+        ax.axvline(log.t[i], color="0.5", linestyle=":", linewidth=0.8, zorder=0)
+        ax.text(log.t[i], 1.0, " " + PHASES[int(log.phase[i])], transform=ax.get_xaxis_transform(), fontsize=6,
+                color="0.35", va="top", ha="left")
+
+
+def demonstration_path(log: RunLog, demonstration) -> np.ndarray | None:
+    """The demonstrated positions (T, 3) moved to start where the transport started, or None."""
+    if demonstration is None:
+        return None
+    demo = np.asarray(getattr(demonstration, "position", demonstration), dtype=float)
+    if demo.ndim != 2 or demo.shape[1] != 3 or len(demo) == 0:
+        return None
+    transport = np.flatnonzero(log.phase == PHASES.index("transport"))
+    start = log.parcel_position[transport[0] if transport.size else 0]
+    return demo - demo[0] + start
 
 
 def obstacle_snapshots(events: list[ObstacleEvent]) -> list[tuple[ObstacleEvent, bool]]:
@@ -85,12 +103,16 @@ def _draw_obstacle(ax, ev: ObstacleEvent, alpha: float) -> None:
                     ax.plot(*corners[[a, b]].T, color="0.35", linewidth=0.8, alpha=alpha)
 
 
-def plot_paths_3d(log: RunLog, path: str | os.PathLike[str]) -> Path:
-    """Parcel and hand paths in root_link with the goal, the desired path and obstacles."""
+def plot_paths_3d(log: RunLog, path: str | os.PathLike[str], demonstration=None) -> Path:
+    """Parcel and hand paths in root_link with the goal, the desired path, obstacles and the
+    demonstration (moved to the transport's start) when given."""
     fig = _figure(7.0, 6.0)
     ax = fig.add_subplot(projection="3d")
     p = log.parcel_position
     ax.plot(*p.T, color="saddlebrown", linewidth=2.0, label="parcel")
+    demo = demonstration_path(log, demonstration)
+    if demo is not None:
+        ax.plot(*demo.T, color="tab:red", linestyle="-.", linewidth=1.2, label="demonstration")
     if np.any(np.isfinite(log.desired_position[:, 0])):
         d = log.desired_position
         ax.plot(*d.T, color="k", linestyle="--", linewidth=1.0, label="desired object")
@@ -120,8 +142,71 @@ def plot_paths_3d(log: RunLog, path: str | os.PathLike[str]) -> Path:
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_zlabel("z [m]")
-    ax.set_title(f"{log.metadata.task}: paths in root_link")
+    ax.set_title(f"{log.metadata.task}: paths in root_link (x backward, forward is x < 0)")
     ax.legend(loc="upper left", fontsize=8)
+    return _save(fig, path)
+
+
+#: Projections of :func:`plot_path_views`: (title, horizontal axis, vertical axis, flip vertical).
+PATH_VIEWS = (("top view (robot at the bottom, facing up)", 1, 0, True),
+              ("front view (from in front of the robot)", 1, 2, False),
+              ("side view (robot on the right, facing left)", 0, 2, False))
+
+
+def _draw_robot_marker(ax, h: int, v: int) -> None:
+    """The robot's waist (root_link origin) and its facing (-x, forward) in one projection."""
+    ax.plot(0.0, 0.0, marker="o", color="0.2", ms=9, zorder=5)
+    if 0 in (h, v):
+        d = (-0.06, 0.0) if h == 0 else (0.0, -0.06)
+        ax.annotate("", xy=d, xytext=(0.0, 0.0), arrowprops=dict(arrowstyle="->", color="0.2", lw=1.5), zorder=5)
+        ax.annotate("robot faces", d, fontsize=7, color="0.2", xytext=(3, 3), textcoords="offset points")
+    else:
+        ax.annotate("robot (faces the viewer)", (0.0, 0.0), fontsize=7, color="0.2", xytext=(5, 5),
+                    textcoords="offset points")
+
+
+def plot_path_views(log: RunLog, path: str | os.PathLike[str], demonstration=None) -> Path:
+    """Top, front and side projections of the parcel, hand and desired paths in root_link,
+    with the robot's waist and facing, the goal, the obstacles and the demonstration."""
+    from matplotlib.patches import Circle, Rectangle
+
+    fig = _figure(13.0, 4.8)
+    axes = fig.subplots(1, 3)
+    p = log.parcel_position
+    demo = demonstration_path(log, demonstration)
+    goal = np.asarray(log.metadata.goal_position)
+    snaps = obstacle_snapshots(log.metadata.obstacle_events)
+    names = ("x (backward) [m]", "y (robot's right) [m]", "z (up) [m]")
+    for ax, (title, h, v, flip) in zip(axes, PATH_VIEWS):
+        _draw_robot_marker(ax, h, v)
+        ax.plot(p[:, h], p[:, v], color="saddlebrown", lw=2.0, label="parcel")
+        if np.any(np.isfinite(log.desired_position[:, 0])):
+            ax.plot(log.desired_position[:, h], log.desired_position[:, v], "k--", lw=1.0, label="desired object")
+        for k, side in enumerate(SIDES):
+            ax.plot(log.hand_position[:, k, h], log.hand_position[:, k, v], color=_SIDE_COLOUR[side], lw=0.9,
+                    label=f"{side} hand")
+        if demo is not None:
+            ax.plot(demo[:, h], demo[:, v], color="tab:red", ls="-.", lw=1.2, label="demonstration")
+        ax.plot(goal[h], goal[v], "*", color="gold", mec="k", ms=14, label="goal")
+        for ev, is_last in snaps:
+            c = np.asarray(ev.position)
+            alpha = 0.7 if is_last else 0.3
+            if ev.shape == "sphere":
+                ax.add_patch(Circle((c[h], c[v]), ev.size[0], color="0.4", alpha=alpha))
+            else:
+                hx = np.asarray(ev.size)
+                ax.add_patch(Rectangle((c[h] - hx[h], c[v] - hx[v]), 2 * hx[h], 2 * hx[v], color="0.4", alpha=alpha))
+        if snaps:
+            ax.plot([], [], "s", color="0.4", alpha=0.7, ms=8, label=f"obstacle (appears at {snaps[0][0].t:.1f} s)")
+        ax.set_aspect("equal", adjustable="datalim")
+        if flip:
+            ax.invert_yaxis()
+        ax.set_title(title, fontsize=9)
+        ax.set_xlabel(names[h], fontsize=8)
+        ax.set_ylabel(names[v], fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="best", fontsize=7)
     return _save(fig, path)
 
 
@@ -155,7 +240,8 @@ def plot_clearance(log: RunLog, path: str | os.PathLike[str], *, threshold: floa
     if np.any(np.isfinite(c)):
         ax.plot(log.t, np.where(np.isfinite(c), c * 1e3, np.nan), color="tab:purple", label="clearance")
         if threshold is not None:
-            ax.axhline(threshold * 1e3, color="k", linestyle="--", linewidth=1.0, label="contact")
+            ax.axhline(threshold * 1e3, color="k", linestyle="--", linewidth=1.0,
+                       label=f"threshold {threshold * 1e3:.1f} mm (<= 0: contact)")
         ax.legend(loc="upper right", fontsize=8)
     else:
         ax.text(0.5, 0.5, "no obstacle during the run", transform=ax.transAxes, ha="center", va="center")
@@ -178,7 +264,8 @@ def plot_chain_error(log: RunLog, path: str | os.PathLike[str], *, threshold: fl
         if np.any(np.isfinite(y)):
             ax.plot(log.t, y, color="tab:orange")
             if thr is not None:
-                ax.axhline(thr * 1e3, color="k", linestyle="--", linewidth=1.0)
+                ax.axhline(thr * 1e3, color="k", linestyle="--", linewidth=1.0, label=f"threshold {thr * 1e3:.1f} mm")
+                ax.legend(loc="upper right", fontsize=8)
         else:
             ax.text(0.5, 0.5, "not recorded", transform=ax.transAxes, ha="center", va="center")
         ax.set_ylabel(label, fontsize=8)

@@ -186,11 +186,15 @@ def write_report(
     skills: dict[str, str] | None = None,
     plots: bool = True,
     save_log: bool = True,
+    demonstration: Any = None,
+    html: bool = True,
 ) -> Report:
     """Write the report folder of a run and return the :class:`Report`.
 
     ``skills`` (role -> name) defaults to ``log.metadata.skills``. ``plots=False`` skips
-    the PNGs (fast); ``save_log=False`` skips ``run.npz``/``run.json``.
+    the PNGs (fast); ``save_log=False`` skips ``run.npz``/``run.json``. ``demonstration``
+    (a Demonstration or (T, 3) positions [m]) is overlaid on the paths; ``html`` writes
+    ``report.html`` (:func:`qpdual.evaluation.html_report.write_html_report`).
     """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -205,7 +209,8 @@ def write_report(
         from qpdual.evaluation import plots as plotting
 
         plot_paths = {
-            "paths_3d": plotting.plot_paths_3d(log, folder / "paths_3d.png"),
+            "paths_3d": plotting.plot_paths_3d(log, folder / "paths_3d.png", demonstration),
+            "paths_views": plotting.plot_path_views(log, folder / "paths_views.png", demonstration),
             "force": plotting.plot_force(log, folder / "force.png"),
             "clearance": plotting.plot_clearance(log, folder / "clearance.png", threshold=_threshold(metrics, "min_clearance")),
             "chain_error": plotting.plot_chain_error(log, folder / "chain_error.png",
@@ -214,7 +219,12 @@ def write_report(
     extra = log.metadata.extra
     advice, others = reteach_advice(metrics, skills, safe_stop=extra.get("safe_stop"), faults=extra.get("faults"))
     summary = summary_table(log, metrics, advice, others, folder)
-    return Report(folder, metrics_path, log_paths, plot_paths, advice, others, summary)
+    extra_files: dict[str, Path] = {}
+    if html:
+        from qpdual.evaluation.html_report import write_html_report
+
+        extra_files["html"] = write_html_report(folder, log=log, metrics=metrics, summary=summary)
+    return Report(folder, metrics_path, log_paths, plot_paths, advice, others, summary, extra_files)
 
 
 def _threshold(metrics: Metrics, name: str) -> float | None:

@@ -2,7 +2,7 @@
 
 The only MuJoCo importer in :mod:`qpdual.evaluation`; import this module only when a video
 is wanted. Rendering runs offscreen (set ``MUJOCO_GL=egl`` before MuJoCo is first
-imported; about 60 ms per 320x240 frame on these machines).
+imported). Measured here (2 shared cores, EGL): see the README's video figure.
 
 Two ways to feed frames:
 
@@ -57,11 +57,75 @@ class CameraSpec:
         return cam
 
 
+#: ``--camera`` presets (lookat in world = root_link, m; MuJoCo azimuth/elevation, deg).
+CAMERAS: dict[str, CameraSpec] = {
+    # in front of the robot, a little to its right, looking back at it and down at the table
+    "front": CameraSpec(lookat=(-0.27, 0.0, -0.02), distance=0.95, azimuth=20.0, elevation=-28.0),
+    # from the robot's left (y < 0): the raise and the reach in profile
+    "side": CameraSpec(lookat=(-0.27, 0.0, 0.0), distance=0.85, azimuth=90.0, elevation=-12.0),
+    # from above, forward at the top of the image
+    "top": CameraSpec(lookat=(-0.25, 0.0, 0.0), distance=1.0, azimuth=180.0, elevation=-89.0),
+}
+#: Largest frame ``--video-size`` accepts (the offscreen buffer is grown up to this).
+MAX_SIZE = (1920, 1080)
+#: Colours that separate what the video must show (RGB; alpha is kept): a pale table, a
+#: cardboard-brown parcel, blue obstacles and green palm pads (the contacts).
+PALETTE: dict[str, tuple[float, float, float]] = {
+    "table": (0.86, 0.86, 0.82), "floor": (0.35, 0.38, 0.42), "parcel": (0.60, 0.36, 0.12),
+    "obstacle": (0.15, 0.35, 0.90), "palm_pad": (0.10, 0.80, 0.30),
+}
+
+
+def camera_spec(camera: "str | CameraSpec", model: mujoco.MjModel | None = None) -> "CameraSpec | str":
+    """A preset name (:data:`CAMERAS`), a camera of ``model`` (by name), or a :class:`CameraSpec`."""
+    if isinstance(camera, CameraSpec):
+        return camera
+    if camera in CAMERAS:
+        return CAMERAS[camera]
+    names = [] if model is None else [model.camera(i).name for i in range(model.ncam)]
+    if camera in names:
+        return camera
+    raise EvaluationError("video", "--camera", f"one of {sorted(CAMERAS)} or a camera of the model "
+                          f"({', '.join(names) or 'it has none'})", repr(camera))
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """``WxH`` -> (width, height) in pixels, each in [16, :data:`MAX_SIZE`], even (H.264)."""
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise EvaluationError("video", "--video-size", "WIDTHxHEIGHT in pixels, e.g. 640x480", repr(text)) from None
+    if not (16 <= w <= MAX_SIZE[0] and 16 <= h <= MAX_SIZE[1]) or w % 2 or h % 2:
+        raise EvaluationError("video", "--video-size", f"even sizes from 16x16 to {MAX_SIZE[0]}x{MAX_SIZE[1]}", repr(text))
+    return w, h
+
+
+def apply_palette(model: mujoco.MjModel) -> None:
+    """Recolour the scene's geoms by :data:`PALETTE` (by name; alpha, hence visibility, kept)."""
+    for i in range(model.ngeom):
+        name = model.geom(i).name
+        key = ("obstacle" if name.startswith("obstacle_") else "palm_pad" if name.endswith("palm_pad") else name)
+        if key in PALETTE:
+            model.geom_rgba[i, :3] = PALETTE[key]
+
+
 def _renderer(model: mujoco.MjModel, width: int, height: int) -> mujoco.Renderer:
-    if width > model.vis.global_.offwidth or height > model.vis.global_.offheight:
-        raise EvaluationError("video", "width/height", f"at most the model's offscreen buffer "
-                              f"{model.vis.global_.offwidth}x{model.vis.global_.offheight}", f"{width}x{height}")
-    return mujoco.Renderer(model, height=height, width=width)
+    if width > MAX_SIZE[0] or height > MAX_SIZE[1]:
+        raise EvaluationError("video", "width/height", f"at most {MAX_SIZE[0]}x{MAX_SIZE[1]}", f"{width}x{height}")
+    g = model.vis.global_
+    g.offwidth, g.offheight = max(g.offwidth, width), max(g.offheight, height)
+    # Software OpenGL here (EGL on Mesa): shadows cost 15x, multisampling 3x; without them
+    # 640x480 renders at ~70 frames/s instead of ~4.
+    model.vis.quality.offsamples = 0
+    renderer = mujoco.Renderer(model, height=height, width=width)
+    for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION):
+        renderer.scene.flags[flag] = 0
+    return renderer
+
+
+def _camera(camera: "CameraSpec | str", model: mujoco.MjModel):
+    spec = camera_spec(camera, model)
+    return spec.mjv_camera() if isinstance(spec, CameraSpec) else spec
 
 
 def render_qpos_frames(
@@ -70,16 +134,21 @@ def render_qpos_frames(
     *,
     width: int = 320,
     height: int = 240,
-    camera: CameraSpec = CameraSpec(),
+    camera: "CameraSpec | str" = CameraSpec(),
     data: mujoco.MjData | None = None,
+    palette: bool = True,
 ) -> list[np.ndarray]:
     """Render one RGB frame (height, width, 3) uint8 per snapshot.
 
     A snapshot is ``qpos`` (``model.nq``,) or ``(qpos, mocap_pos)`` with mocap_pos
     (``model.nmocap``, 3). ``data`` is used as scratch (a fresh ``MjData`` by default).
+    ``camera``: a :class:`CameraSpec`, a preset of :data:`CAMERAS` or a model camera's name;
+    ``palette``: recolour the model by :data:`PALETTE` first (it changes ``model``'s colours).
     """
     data = mujoco.MjData(model) if data is None else data
-    cam = camera.mjv_camera()
+    cam = _camera(camera, model)
+    if palette:
+        apply_palette(model)
     frames = []
     with _renderer(model, width, height) as renderer:
         for i, snap in enumerate(snapshots):
@@ -107,12 +176,12 @@ def render_callback_frames(
     *,
     width: int = 320,
     height: int = 240,
-    camera: CameraSpec = CameraSpec(),
+    camera: "CameraSpec | str" = CameraSpec(),
 ) -> list[np.ndarray]:
     """Call ``advance(k)`` then render ``data``, for k = 0 .. n_frames - 1."""
     if int(n_frames) < 1:
         raise EvaluationError("render_callback_frames", "n_frames", "at least 1", str(n_frames))
-    cam = camera.mjv_camera()
+    cam = _camera(camera, model)
     frames = []
     with _renderer(model, width, height) as renderer:
         for k in range(int(n_frames)):
@@ -120,6 +189,65 @@ def render_callback_frames(
             renderer.update_scene(data, camera=cam)
             frames.append(renderer.render().copy())
     return frames
+
+
+@dataclass(frozen=True)
+class GeomTracks:
+    """The scene's visible geoms and their world poses over time (for a 3-D replay).
+
+    ``name`` (G,), ``type`` (G,) MuJoCo ``mjtGeom`` codes, ``size`` (G, 3) MuJoCo's geom
+    sizes [m], ``rgba`` (G, 4) after :func:`apply_palette`, ``position`` (F, G, 3) [m] and
+    ``quaternion`` (F, G, 4) (w, x, y, z) per frame, ``visible`` (F, G).
+    """
+
+    name: np.ndarray
+    type: np.ndarray
+    size: np.ndarray
+    rgba: np.ndarray
+    position: np.ndarray
+    quaternion: np.ndarray
+    visible: np.ndarray
+
+
+#: Obstacle slots not in use are parked this far below the floor (sim.scene's _PARKED).
+_PARKED_BELOW = -10.0
+
+
+def geom_tracks(model: mujoco.MjModel, snapshots: Sequence[Any], data: mujoco.MjData | None = None) -> GeomTracks:
+    """Forward kinematics of each snapshot (as :func:`render_qpos_frames`); the floor is left out."""
+    data = mujoco.MjData(model) if data is None else data
+    keep = [i for i in range(model.ngeom) if model.geom_type[i] != mujoco.mjtGeom.mjGEOM_PLANE]
+    rgba = model.geom_rgba[keep].copy()
+    apply_palette(model)
+    rgba[:, :3] = model.geom_rgba[keep, :3]
+    n = len(snapshots)
+    pos = np.empty((n, len(keep), 3))
+    quat = np.empty((n, len(keep), 4))
+    for f, snap in enumerate(snapshots):
+        qpos, mocap = (snap if isinstance(snap, tuple) else (snap, None))
+        data.qpos[:] = qpos
+        if mocap is not None:
+            data.mocap_pos[:] = mocap
+        mujoco.mj_forward(model, data)
+        pos[f] = data.geom_xpos[keep]
+        for j, g in enumerate(keep):
+            mujoco.mju_mat2Quat(quat[f, j], data.geom_xmat[g])
+    names = np.array([model.geom(i).name for i in keep])
+    # an obstacle's alpha is its state at the end of the run; where it is parked says more
+    rgba[np.char.startswith(names.astype(str), "obstacle_"), 3] = 1.0
+    visible = (pos[:, :, 2] > _PARKED_BELOW) & (rgba[None, :, 3] > 0)
+    return GeomTracks(names, model.geom_type[keep].astype(np.int32), model.geom_size[keep].copy(), rgba, pos, quat,
+                      visible)
+
+
+def save_geom_tracks(path: str | os.PathLike[str], t: np.ndarray, tracks: GeomTracks) -> Path:
+    """``replay.npz`` (compressed; no pickles): ``t`` (F,) s and the :class:`GeomTracks` fields."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, t=np.asarray(t, dtype=float), name=tracks.name.astype(str), type=tracks.type,
+                        size=tracks.size, rgba=tracks.rgba, position=tracks.position.astype(np.float32),
+                        quaternion=tracks.quaternion.astype(np.float32), visible=tracks.visible)
+    return path
 
 
 def mp4_available() -> bool:

@@ -65,7 +65,7 @@ def run_object_frame(task: Task, library: str | Path, out: str | Path, *, log: L
     skills = load_skills(task, lib)
     dmp = getattr(skills["task_dynamics"], "position", skills["task_dynamics"])
     rollouts = object_frame_rollouts(task, dmp, skills["obstacle_avoidance"])
-    files = write_rollouts(rollouts, out, title=f"{task.name}: object frame roll-outs")
+    files = write_rollouts(rollouts, out, title=f"{task.name}: object frame roll-outs", parcel_size=task.parcel.size)
     lines = [f"qpdual run '{task.name}': {len(rollouts)} object-frame roll-outs (no robot)", "",
              f"{'roll-out':<20}{'final error':>12}{'closest to obstacle':>21}"]
     for r in rollouts:
@@ -75,11 +75,44 @@ def run_object_frame(task: Task, library: str | Path, out: str | Path, *, log: L
     return "\n".join(lines)
 
 
+#: Files of a previous run in the same folder that this run may not rewrite: removed
+#: first, so that a rerun without ``--video`` leaves no old video beside new results.
+STALE_OUTPUTS = ("run.mp4", "run.gif", "replay.html", "replay.npz", "report.html", "paths_views.png")
+
+
+@dataclass(frozen=True)
+class VideoOptions:
+    """How to render a run's video: ``size`` (width, height) px, ``camera`` (a preset of
+    :data:`qpdual.evaluation.video.CAMERAS` or a model camera's name), frames per
+    simulated second, container (``auto``: MP4 when imageio-ffmpeg is installed, else GIF)."""
+
+    size: tuple[int, int] = (640, 480)
+    camera: str = "front"
+    fps: int = 25
+    format: str = "auto"
+
+
+def remove_stale_outputs(out: str | Path) -> list[Path]:
+    """Delete :data:`STALE_OUTPUTS` in ``out``; returns what was removed."""
+    removed = []
+    for name in STALE_OUTPUTS:
+        path = Path(out) / name
+        if path.is_file():
+            path.unlink()
+            removed.append(path)
+    return removed
+
+
 def run_task(task: Task | str | Path, library: str | Path, *, out: str | Path | None = None,
-             options: RunOptions | None = None, video: bool = False, plots: bool = True,
-             log: Log | None = None) -> TaskOutcome:
+             options: RunOptions | None = None, video: bool | VideoOptions = False, plots: bool = True,
+             log: Log | None = None, replay: bool = False) -> TaskOutcome:
     """Run ``task`` (a :class:`Task`, a task file or a bundled task's name) with the skills
-    of ``library`` (missing bundled skills are learned first); write the report to ``out``."""
+    of ``library`` (missing bundled skills are learned first); write the report to ``out``.
+
+    ``video``: ``True`` (default :class:`VideoOptions`) or the options; ``replay``: also
+    write ``replay.html`` (needs the ``replay`` extra, viser) and embed it in report.html.
+    ``out`` always gets ``replay.npz`` (the geometry's poses at 25 Hz, for ``qpdual replay``).
+    """
     if not isinstance(task, Task):
         task = load_task(task)
     lib = ensure_library(library, task_skill_names(task), parcel_width=task.parcel.size[1], log=log)
@@ -97,18 +130,53 @@ def run_task(task: Task | str | Path, library: str | Path, *, out: str | Path | 
     report = None
     video_path = None
     if out is not None:
-        report = write_report(out, result.log, metrics, plots=plots)
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        remove_stale_outputs(out)
+        save_replay(loop, result, out / "replay.npz")
         if video:
-            video_path = render_video(loop, result, Path(out) / "run")
+            video_path = render_video(loop, result, out / "run", video if isinstance(video, VideoOptions) else None,
+                                      log=log)
+        report = write_report(out, result.log, metrics, plots=plots, demonstration=demo)
+        if replay:
+            from qpdual.evaluation.html_report import write_html_report
+            from qpdual.evaluation.replay import write_replay_html
+
+            write_replay_html(out)
+            write_html_report(out)  # again, now with the replay embedded
     return TaskOutcome(result, metrics, report, video_path, loop.scene.model)
 
 
-def render_video(loop: ClosedLoop, result: RunResult, stem: Path, fps: int = 25) -> Path:
-    """Render the run headless (``MUJOCO_GL=egl``) at ``fps`` frames per simulated second."""
-    from qpdual.evaluation.video import CameraSpec, render_qpos_frames, write_video
-
+def _snapshots(loop: ClosedLoop, result: RunResult, fps: float) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
     every = max(1, int(round(1.0 / (fps * loop.dt))))
-    snapshots = [(q, m) for q, m in zip(result.qpos_trace[::every], result.mocap_trace[::every])]
-    camera = CameraSpec(lookat=(-0.25, 0.0, 0.0), distance=1.0, azimuth=25.0, elevation=-30.0)
-    frames = render_qpos_frames(loop.scene.model, snapshots, camera=camera)
-    return write_video(frames, stem, fps=fps)
+    snaps = [(q, m) for q, m in zip(result.qpos_trace[::every], result.mocap_trace[::every])]
+    return result.log.t[::every], snaps
+
+
+def save_replay(loop: ClosedLoop, result: RunResult, path: Path, fps: float = 25.0) -> Path:
+    """The scene's geoms and their poses at ``fps`` (``replay.npz``; see
+    :func:`qpdual.evaluation.video.geom_tracks`)."""
+    from qpdual.evaluation.video import geom_tracks, save_geom_tracks
+
+    t, snaps = _snapshots(loop, result, fps)
+    return save_geom_tracks(path, t, geom_tracks(loop.scene.model, snaps))
+
+
+def render_video(loop: ClosedLoop, result: RunResult, stem: Path, video: VideoOptions | None = None, *,
+                 log: Log | None = None) -> Path:
+    """Render the run headless (``MUJOCO_GL=egl``) with ``video``'s size, camera and rate."""
+    import time
+
+    from qpdual.evaluation.video import render_qpos_frames, write_video
+
+    video = video or VideoOptions()
+    _, snapshots = _snapshots(loop, result, video.fps)
+    start = time.perf_counter()
+    frames = render_qpos_frames(loop.scene.model, snapshots, width=video.size[0], height=video.size[1],
+                                camera=video.camera)
+    rendered = time.perf_counter()
+    path = write_video(frames, stem, fps=video.fps, format=video.format)  # type: ignore[arg-type]
+    if log is not None:
+        log(f"video: {len(frames)} frames at {video.size[0]}x{video.size[1]} rendered at "
+            f"{len(frames) / max(rendered - start, 1e-9):.0f} frames/s, encoded in {time.perf_counter() - rendered:.1f} s")
+    return path
