@@ -10,6 +10,8 @@
     qpdual reachability --width 0.24                map where a parcel can be held
     qpdual teach DEMO.csv                           drag the hand in the viewer, record it
     qpdual campaign TASK.yaml --scenes N --seed S   randomized scenes in parallel, summarized
+    qpdual figures [--out DIR]                      the paper's four figures (PNG, SVG, caption)
+    qpdual replay RUN_DIR                           a finished run in 3-D in the browser
 
 Errors in files or arguments exit with status 2 and a message naming the file, the field
 and what was expected.
@@ -23,6 +25,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 DEFAULT_LIBRARY = Path("qpdual-skills")
 DEMO_TASK = "pick_and_place_obstacle"
@@ -41,8 +44,9 @@ def _progress_printer(stream=sys.stderr):
     return progress
 
 
-def _run(task: str, library: Path, out: Path, *, seed: int | None, video: bool, viewer: bool,
-         force_sensing: bool | None, backend: str, solver: str, lock_torso: bool, quiet: bool) -> int:
+def _run(task: str, library: Path, out: Path, *, seed: int | None, video: Any, viewer: bool,
+         force_sensing: bool | None, backend: str, solver: str, lock_torso: bool, quiet: bool,
+         replay: bool = False) -> int:
     from qpdual.sim.closed_loop import RunOptions
     from qpdual.sim.runner import run_task
     from qpdual.sim.tasks import TaskError, load_task
@@ -59,13 +63,18 @@ def _run(task: str, library: Path, out: Path, *, seed: int | None, video: bool, 
     if spec.kind == "object_frame_only":
         from qpdual.sim.runner import run_object_frame
 
+        if video:
+            print(f"qpdual: error: --video: task {spec.name!r} is object_frame_only (no robot, nothing to render); "
+                  "its figure is object_frame.png", file=sys.stderr)
+            return 2
+
         print(run_object_frame(spec, library, out, log=say))
         return 0
     options = RunOptions(seed=seed, force_sensing=force_sensing, backend=backend, solver=solver,
                          lock_torso=lock_torso, progress=None if quiet else _progress_printer())
     start = time.perf_counter()
     try:
-        outcome = run_task(spec, library, out=out, options=options, video=video, log=say)
+        outcome = run_task(spec, library, out=out, options=options, video=video, log=say, replay=replay)
     except (DemonstrationError, LibraryError, ValueError) as exc:
         print(f"\nqpdual: error: {exc}", file=sys.stderr)
         return 2
@@ -78,6 +87,9 @@ def _run(task: str, library: Path, out: Path, *, seed: int | None, video: bool, 
           f"({r.real_time_factor:.1f}x real time); {wall:.1f} s in all")
     if outcome.video is not None:
         print(f"video: {outcome.video}")
+    html = outcome.report.extra_files.get("html") if outcome.report else None
+    if html is not None:
+        print(f"report: {html} (opens from disk; 3-D replay: qpdual replay {out})")
     if viewer:
         from qpdual.sim.viewer import replay_in_viewer
 
@@ -85,9 +97,81 @@ def _run(task: str, library: Path, out: Path, *, seed: int | None, video: bool, 
     return 0 if outcome.metrics.success else 1
 
 
+def _video_options(args: argparse.Namespace) -> Any:
+    """``--video`` with ``--video-size``/``--camera``/``--video-format`` as VideoOptions, or False;
+    ``None`` after an error message (bad size or camera)."""
+    size, camera = getattr(args, "video_size", None), getattr(args, "camera", None)
+    if not args.video:
+        if size or camera:
+            print("qpdual: error: --video-size/--camera: only with --video", file=sys.stderr)
+            return None
+        return False
+    from qpdual.errors import InputError
+    from qpdual.sim.runner import VideoOptions
+
+    try:
+        from qpdual.evaluation.video import CAMERAS, parse_size
+
+        opts = VideoOptions(size=parse_size(size) if size else (640, 480), camera=camera or "front",
+                            format=getattr(args, "video_format", None) or "auto")
+        if opts.camera not in CAMERAS:
+            raise InputError("arguments", "--camera", f"one of {sorted(CAMERAS)} (the iCub model has no named camera)",
+                             repr(opts.camera))
+    except InputError as exc:
+        print(f"qpdual: error: {exc}", file=sys.stderr)
+        return None
+    return opts
+
+
+def _add_video_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--video", action="store_true", help="render a video of the run (headless; MP4 when "
+                   "imageio-ffmpeg is installed, else GIF)")
+    p.add_argument("--video-size", help="video frame size WxH in pixels (default 640x480)")
+    p.add_argument("--camera", help="video camera: front (default), side, top")
+    p.add_argument("--video-format", choices=("auto", "mp4", "gif"), help="container (default auto: MP4 if possible)")
+
+
+def _cmd_figures(args: argparse.Namespace) -> int:
+    from qpdual.errors import InputError
+    from qpdual.evaluation.figures import write_figures
+
+    start = time.perf_counter()
+    try:
+        files = write_figures(args.out, args.library, only=args.only, log=lambda m: print(m, file=sys.stderr))
+    except InputError as exc:
+        print(f"qpdual figures: error: {exc}", file=sys.stderr)
+        return 2
+    for f in files:
+        print(f"{f.label}: {f.png} {f.svg.name} {f.caption.name} ({f.seconds:.1f} s)")
+    print(f"{len(files)} figures in {args.out} in {time.perf_counter() - start:.1f} s")
+    return 0
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from qpdual.errors import InputError
+
+    try:
+        from qpdual.evaluation.html_report import write_html_report
+        from qpdual.evaluation.replay import serve_replay, write_replay_html
+
+        path = write_replay_html(args.run_dir)
+        print(f"offline replay: {path} (opens from disk)")
+        if (Path(args.run_dir) / "metrics.json").is_file():
+            print(f"report with the replay embedded: {write_html_report(args.run_dir)}")
+        if not args.no_serve:
+            serve_replay(args.run_dir, port=args.port, open_browser=args.open, duration=args.duration)
+    except InputError as exc:
+        print(f"qpdual replay: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     out = args.out or Path("reports") / Path(args.task).stem
-    return _run(args.task, args.library, out, seed=args.seed, video=args.video, viewer=args.viewer,
+    video = _video_options(args)
+    if video is None:
+        return 2
+    return _run(args.task, args.library, out, seed=args.seed, video=video, viewer=args.viewer, replay=args.replay,
                 force_sensing=args.force_sensing, backend=args.backend, solver=args.solver,
                 lock_torso=args.lock_torso, quiet=args.quiet)
 
@@ -101,7 +185,10 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     ensure_library(args.library, ["pick_and_place", "avoid_conservative", "hold", "hold_distance"],
                    log=lambda m: print("    " + m, file=sys.stderr), force=True)
     print(f"2/3 roll-out: {DEMO_TASK} (an obstacle appears during the transport)", file=sys.stderr)
-    code = _run(DEMO_TASK, args.library, args.out, seed=None, video=args.video, viewer=False,
+    video = _video_options(args)
+    if video is None:
+        return 2
+    code = _run(DEMO_TASK, args.library, args.out, seed=None, video=video, viewer=False,
                 force_sensing=None, backend="pinocchio", solver="daqp", lock_torso=False, quiet=False)
     print(f"3/3 evaluation: metrics.json, plots and the run log are in {args.out}/; "
           f"to reteach a skill: qpdual reteach NAME DEMO --library {args.library}", file=sys.stderr)
@@ -228,7 +315,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="learn, roll out and evaluate the paper's pick-and-place with an obstacle")
     demo.add_argument("--library", type=Path, default=DEFAULT_LIBRARY, help="skill library folder")
     demo.add_argument("--out", type=Path, default=Path("reports") / "demo", help="report folder")
-    demo.add_argument("--video", action="store_true", help="also render a video (headless)")
+    _add_video_arguments(demo)
     demo.set_defaults(func=_cmd_demo)
 
     run = sub.add_parser("run", help="run a task file (or a bundled task's name) in MuJoCo")
@@ -237,7 +324,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", type=Path, help="report folder (default reports/<task>)")
     run.add_argument("--library", type=Path, default=DEFAULT_LIBRARY,
                      help="skill library folder (missing bundled skills are learned)")
-    run.add_argument("--video", action="store_true", help="render a video of the run (headless)")
+    _add_video_arguments(run)
+    run.add_argument("--replay", action="store_true", help="also write replay.html (3-D, offline; needs the "
+                     "'replay' extra) and embed it in report.html")
     run.add_argument("--viewer", action="store_true", help="replay the run in the MuJoCo viewer (needs a display)")
     sensing = run.add_mutually_exclusive_group()
     sensing.add_argument("--force-sensing", dest="force_sensing", action="store_true", default=None,
@@ -291,6 +380,21 @@ def build_parser() -> argparse.ArgumentParser:
     teach.add_argument("--rate", type=float, default=100.0, help="recording rate [Hz]")
     teach.add_argument("--duration", type=float, help="stop after this many seconds (default: when the viewer closes)")
     teach.set_defaults(func=_cmd_teach)
+
+    figures = sub.add_parser("figures", help="regenerate the paper's four figures (PNG + SVG + caption)")
+    figures.add_argument("--out", type=Path, default=Path("figures"), help="output folder (default figures/)")
+    figures.add_argument("--library", type=Path, default=DEFAULT_LIBRARY,
+                         help="skill library folder (missing bundled skills are learned)")
+    figures.add_argument("--only", action="append", help="only this figure (e.g. fig:main_result); repeatable")
+    figures.set_defaults(func=_cmd_figures)
+
+    replay = sub.add_parser("replay", help="a finished run in 3-D in the browser (viser; http://127.0.0.1 only)")
+    replay.add_argument("run_dir", type=Path, help="a run's report folder (from qpdual run)")
+    replay.add_argument("--port", type=int, default=8080, help="port on 127.0.0.1 (default 8080)")
+    replay.add_argument("--no-serve", action="store_true", help="only write replay.html (offline) and stop")
+    replay.add_argument("--open", action="store_true", help="open the browser")
+    replay.add_argument("--duration", type=float, help="stop serving after this many seconds")
+    replay.set_defaults(func=_cmd_replay)
 
     __import__("qpdual.skills.cli", fromlist=["add_learn_parser"]).add_learn_parser(sub)
     return parser

@@ -113,28 +113,96 @@ def avoidance_styles(library: Any, styles: Sequence[str] = ("reckless", "conserv
     with ``eq:oa_main`` (learned γ, β) coupled in, from the demonstration's start to its goal
     with its tempo, sampled at 1 kHz.
     """
-    from qpdual.skills.demonstrations import load_demonstration
     from qpdual.skills.make_bundled_demos import bundled_demonstration
-    from qpdual.skills.preprocessing import preprocess
 
     reference = library.load("pick_and_place")
-    out = []
-    for style in styles:
-        raw = load_demonstration(bundled_demonstration(f"obstacle_{style}.npz"))
-        filtered, _ = preprocess(raw, cutoff_hz=cutoff_hz)
-        planar, plane = preprocess(raw, cutoff_hz=cutoff_hz, planar=True)
-        skill = library.load(f"avoid_{style}")
-        t = raw.t - raw.t[0]
-        goal = np.asarray(raw.metadata["goal"], dtype=float) if "goal" in raw.metadata else filtered.position[-1]
-        tau = float(raw.metadata.get("tau_s", reference.demo_tau))
-        lt, ly, _, _ = reference.rollout(1e-3, float(t[-1]), y0=filtered.position[0], goal=goal, tau=tau,
-                                         coupling=skill.coupling_for(raw.obstacles))
-        at_demo = np.column_stack([np.interp(t, lt, ly[:, k]) for k in range(3)])
-        rms = float(np.sqrt(np.mean(np.sum((at_demo - filtered.position) ** 2, axis=1))))
-        out.append(AvoidanceStyle(style, t, raw.position, filtered.position, planar.position, plane.project(ly),
-                                  plane.project(raw.obstacles[0]), np.asarray(raw.obstacles[0], float),
-                                  float(skill.gamma), float(skill.beta), rms))
-    return out
+    return [avoidance_style(style, bundled_demonstration(f"obstacle_{style}.npz"), reference,
+                            library.load(f"avoid_{style}"), cutoff_hz) for style in styles]
+
+
+def avoidance_style(style: str, demonstration: str | os.PathLike[str], reference: Any, skill: Any,
+                    cutoff_hz: float | None = 5.0) -> AvoidanceStyle:
+    """One demonstration file with obstacles, preprocessed, and ``skill`` (γ, β) coupled
+    into the obstacle-free DMP ``reference``, rolled out from its start to its goal."""
+    from qpdual.skills.demonstrations import load_demonstration
+    from qpdual.skills.preprocessing import preprocess
+
+    raw = load_demonstration(demonstration)
+    filtered, _ = preprocess(raw, cutoff_hz=cutoff_hz)
+    planar, plane = preprocess(raw, cutoff_hz=cutoff_hz, planar=True)
+    t = raw.t - raw.t[0]
+    goal = np.asarray(raw.metadata["goal"], dtype=float) if "goal" in raw.metadata else filtered.position[-1]
+    tau = float(raw.metadata.get("tau_s", reference.demo_tau))
+    lt, ly, _, _ = reference.rollout(1e-3, float(t[-1]), y0=filtered.position[0], goal=goal, tau=tau,
+                                     coupling=skill.coupling_for(raw.obstacles))
+    at_demo = np.column_stack([np.interp(t, lt, ly[:, k]) for k in range(ly.shape[1])])
+    rms = float(np.sqrt(np.mean(np.sum((at_demo - filtered.position) ** 2, axis=1))))
+    return AvoidanceStyle(style, t, raw.position, filtered.position, planar.position, plane.project(ly),
+                          plane.project(raw.obstacles[0]), np.asarray(raw.obstacles[0], float),
+                          float(skill.gamma), float(skill.beta), rms)
+
+
+def plot_avoidance_fit(demonstration: str | os.PathLike[str], reference: Any, skill: Any, path: str | os.PathLike[str],
+                       *, name: str = "", cutoff_hz: float | None = 5.0) -> Path:
+    """``qpdual learn obstacle_avoidance --plot``: the raw demonstration, and the preprocessed
+    one (red) against the learned behaviour (blue) in its principal plane (PNG)."""
+    s = avoidance_style(name or Path(demonstration).stem, demonstration, reference, skill, cutoff_hz)
+    fig = _figure(11.0, 4.5)
+    _draw_raw(fig.add_subplot(1, 2, 1), s, "raw demonstration")
+    _draw_plane(fig.add_subplot(1, 2, 2), s, f"learned: γ = {s.gamma:.0f} 1/s, β = {s.beta:.2f} 1/rad, "
+                f"RMS {s.rms_error * 1e3:.1f} mm")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, format="png")
+    return path
+
+
+def plot_learned_skill(args: Any, report: dict[str, Any]) -> Path:
+    """``qpdual learn obstacle_avoidance ... --plot PNG`` (``args`` as parsed, ``report`` as
+    :func:`qpdual.skills.cli.learn` returned it)."""
+    from qpdual.skills.dmp import DMP
+    from qpdual.skills.library import SkillLibrary
+    from qpdual.skills.preprocessing import preprocess
+    from qpdual.skills.demonstrations import load_demonstration
+
+    library = SkillLibrary(args.library, create=False)
+    cutoff = args.cutoff if args.cutoff and args.cutoff > 0 else None
+    if args.reference:
+        ref, _ = preprocess(load_demonstration(args.reference), outliers=not args.no_outliers, cutoff_hz=cutoff)
+        reference = DMP(ref.dim, args.basis).fit(ref.t, ref.position, source=ref.source)
+    else:
+        reference = library.load(args.reference_skill)
+    target = args.plot or Path(args.library) / f"{report['name']}_learned.png"
+    return plot_avoidance_fit(args.demonstration, reference, library.load(report["name"]), target,
+                              name=report["name"], cutoff_hz=cutoff)
+
+
+_OBSTACLE_RADIUS = 0.008  # drawn size of the obstacle (the demonstrations give its centre only)
+
+
+def _draw_raw(ax, s: AvoidanceStyle, title: str) -> None:
+    for k, (name, colour) in enumerate(zip("xyz", ("tab:blue", "tab:green", "tab:orange"))):
+        ax.plot(s.raw_t, (s.raw[:, k] - s.raw[0, k]) * 1e3, ".", ms=1.5, color=colour, label=f"{name} (raw)")
+    ax.set_title(title, fontsize=9)
+    ax.set_xlabel("t [s]", fontsize=8)
+    ax.set_ylabel("displacement from start [mm]", fontsize=8)
+    ax.legend(fontsize=7, loc="best", markerscale=6)
+    ax.tick_params(labelsize=7)
+
+
+def _draw_plane(ax, s: AvoidanceStyle, title: str) -> None:
+    from matplotlib.patches import Circle
+
+    ax.plot(*(s.plane_demo * 1e3).T, color="tab:red", lw=2, label="preprocessed demonstration")
+    ax.plot(*(s.plane_learned * 1e3).T, color="tab:blue", lw=1.5, label="learned behaviour")
+    ax.add_patch(Circle(tuple(s.plane_obstacle * 1e3), _OBSTACLE_RADIUS * 1e3, color="red", alpha=0.7, label="obstacle (centre, projected)"))
+    ax.set_aspect("equal")
+    ax.set_title(title, fontsize=9)
+    ax.set_xlabel("first principal component [mm]", fontsize=8)
+    ax.set_ylabel("second principal component [mm]", fontsize=8)
+    ax.legend(fontsize=7, loc="best")
+    ax.tick_params(labelsize=7)
+    ax.grid(alpha=0.3)
 
 
 def fig_icub_oa_data(library: Any, folder: Path) -> tuple[Path, Path, Path]:
@@ -142,7 +210,7 @@ def fig_icub_oa_data(library: Any, folder: Path) -> tuple[Path, Path, Path]:
     fig = _figure(9.0, 11.0)
     grid = fig.add_gridspec(3, len(styles))
     letters = "abcdef"
-    radius = 0.012  # drawn size of the obstacle (the demonstrations give its centre only)
+    radius = _OBSTACLE_RADIUS
     for col, s in enumerate(styles):
         ax = fig.add_subplot(grid[0, col], projection="3d")
         ax.plot(*s.filtered.T, color="tab:red", lw=2, label=f"{s.style} demonstration")
@@ -155,26 +223,9 @@ def fig_icub_oa_data(library: Any, folder: Path) -> tuple[Path, Path, Path]:
         ax.set_ylabel("y [m]", fontsize=7)
         ax.set_zlabel("z [m]", fontsize=7)
         ax.tick_params(labelsize=6)
-        ax = fig.add_subplot(grid[1, col])
-        for k, (name, colour) in enumerate(zip("xyz", ("tab:blue", "tab:green", "tab:orange"))):
-            ax.plot(s.raw_t, (s.raw[:, k] - s.raw[0, k]) * 1e3, ".", ms=1.5, color=colour, label=f"{name} (raw)")
-        ax.set_title(f"({letters[col + 2]}) {s.style}: raw proprioception", fontsize=9)
-        ax.set_xlabel("t [s]", fontsize=8)
-        ax.set_ylabel("displacement from start [mm]", fontsize=8)
-        ax.legend(fontsize=7, loc="best", markerscale=6)
-        ax.tick_params(labelsize=7)
-        ax = fig.add_subplot(grid[2, col])
-        ax.plot(*(s.plane_demo * 1e3).T, color="tab:red", lw=2, label="preprocessed demonstration")
-        ax.plot(*(s.plane_learned * 1e3).T, color="tab:blue", lw=1.5, label="learned behaviour")
-        ax.add_patch(__import__("matplotlib.patches", fromlist=["Circle"]).Circle(
-            tuple(s.plane_obstacle * 1e3), radius * 1e3, color="red", alpha=0.7, label="obstacle"))
-        ax.set_aspect("equal")
-        ax.set_title(f"({letters[col + 4]}) {s.style}: γ = {s.gamma:.0f} 1/s, β = {s.beta:.2f} 1/rad", fontsize=9)
-        ax.set_xlabel("first principal component [mm]", fontsize=8)
-        ax.set_ylabel("second principal component [mm]", fontsize=8)
-        ax.legend(fontsize=7, loc="best")
-        ax.tick_params(labelsize=7)
-        ax.grid(alpha=0.3)
+        _draw_raw(fig.add_subplot(grid[1, col]), s, f"({letters[col + 2]}) {s.style}: raw proprioception")
+        _draw_plane(fig.add_subplot(grid[2, col]), s,
+                    f"({letters[col + 4]}) {s.style}: γ = {s.gamma:.0f} 1/s, β = {s.beta:.2f} 1/rad")
     lines = [f"{s.style}: gamma = {s.gamma:.1f} 1/s, beta = {s.beta:.3f} 1/rad; learned path vs preprocessed "
              f"demonstration: RMS {s.rms_error * 1e3:.1f} mm; closest approach to the obstacle centre "
              f"{1e3 * np.min(np.linalg.norm(s.filtered - s.obstacle, axis=1)):.1f} mm (demonstrated)"

@@ -50,6 +50,9 @@ def add_learn_parser(sub: Any) -> argparse.ArgumentParser:
     p.add_argument("--grasp-points", help="distance_grasp: 'x,y,z;x,y,z' left and right grasp points in the object frame [m]")
     p.add_argument("--squeeze-depth", type=float, default=0.0, help="distance_grasp: D_d this far inside the surface [m]")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--plot", nargs="?", const="", default=None, metavar="PNG",
+                   help="obstacle_avoidance: also draw the demonstration against the learned behaviour "
+                   "(default <library>/<name>_learned.png)")
     p.set_defaults(func=run_learn)
     return p
 
@@ -142,6 +145,13 @@ def run_learn(args: argparse.Namespace) -> int:
     except (DemonstrationError, LibraryError) as exc:
         print(f"qpdual learn: error: {exc}", file=sys.stderr)
         return 2
+    if getattr(args, "plot", None) is not None:
+        if args.kind != "obstacle_avoidance":
+            print("qpdual learn: error: --plot: only for obstacle_avoidance skills", file=sys.stderr)
+            return 2
+        from qpdual.evaluation.figures import plot_learned_skill  # the plot lives with the figures
+
+        report["plot"] = str(plot_learned_skill(args, report))
     if args.json:
         print(json.dumps(report, indent=1, sort_keys=True))
         return 0
@@ -155,4 +165,6 @@ def run_learn(args: argparse.Namespace) -> int:
         print(f"  {key:>18} : array {tuple(shape)}")
     for key, value in report["diagnostics"].items():
         print(f"  {key:>18} ~ {value}")
+    if "plot" in report:
+        print(f"  plot: {report['plot']}")
     return 0
