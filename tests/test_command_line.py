@@ -61,3 +61,50 @@ def test_teach_without_a_display_says_so(tmp_path, capsys, monkeypatch):
 def test_reachability_rejects_bad_arguments(args, message, capsys):
     assert main(["reachability", *args]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_video_is_refused_for_an_object_frame_run_before_anything_is_written(tmp_path, capsys):
+    code = main(["run", "object_frame_only", "--video", "--library", str(tmp_path / "skills"),
+                 "--out", str(tmp_path / "out"), "--quiet"])
+    assert code == 2
+    assert "--video" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("args, message", [(["--video-size", "640x480"], "only with --video"),
+                                           (["--video", "--video-size", "640by480"], "--video-size"),
+                                           (["--video", "--camera", "balcony"], "--camera")])
+def test_bad_video_options_exit_2_naming_the_option(args, message, tmp_path, capsys):
+    assert main(["run", "pick_and_raise", "--library", str(tmp_path / "skills"), "--quiet", *args]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "skills").exists()
+
+
+def test_figures_regenerates_one_figure_as_png_svg_and_caption(tmp_path, capsys):
+    code = main(["figures", "--only", "fig:dmp_generalisation", "--out", str(tmp_path / "figs"),
+                 "--library", str(tmp_path / "skills")])
+    out = capsys.readouterr()
+    assert code == 0, out.err
+    figs = tmp_path / "figs"
+    assert (figs / "fig_dmp_generalisation.png").read_bytes()[:4] == b"\x89PNG"
+    assert "<svg" in (figs / "fig_dmp_generalisation.svg").read_text()
+    caption = (figs / "fig_dmp_generalisation.txt").read_text()
+    assert caption.startswith("fig:dmp_generalisation") and "new goals" in caption
+    assert "1 figures in" in out.out and "learned dmp 'pick_and_place'" in out.err
+    assert main(["figures", "--only", "fig:nope", "--out", str(tmp_path / "figs")]) == 2
+
+
+def test_learn_obstacle_avoidance_plot_draws_demonstration_and_learned_behaviour(tmp_path, capsys):
+    code = main(["learn", "obstacle_avoidance", str(bundled_demonstration("obstacle_conservative.npz")),
+                 "--reference", str(bundled_demonstration("pick_and_place.csv")), "--library", str(tmp_path),
+                 "--name", "avoid", "--plot"])
+    out = capsys.readouterr().out
+    assert code == 0
+    png = tmp_path / "avoid_learned.png"
+    assert f"plot: {png}" in out and png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_replay_of_a_folder_without_a_run_exits_2_naming_replay_npz(tmp_path, capsys):
+    pytest.importorskip("viser")
+    assert main(["replay", str(tmp_path), "--no-serve"]) == 2
+    assert "replay.npz" in capsys.readouterr().err

@@ -35,9 +35,21 @@ def test_the_obstacle_bends_the_new_goal_roll_out_away_from_it(rollouts):
     by_name = {r.name: r for r in runs}
     bent, straight = by_name["new_goal_obstacle"], by_name["new_goal"]
     obstacle = bent.obstacles[0]
-    closest_straight = np.min(np.linalg.norm(straight.position - obstacle, axis=1))
-    assert bent.min_clearance > closest_straight + 0.02
-    assert np.linalg.norm(bent.position[-1] - bent.goal) < 0.01  # still reaches the goal
+    moving = bent.t <= bent.duration  # w_oa = 1 while the roll-out moves; the goal is 72 mm from the obstacle
+    closest = lambda r: np.min(np.linalg.norm(r.position[moving] - obstacle, axis=1))  # noqa: E731
+    assert closest(bent) > closest(straight) + 0.02
+    assert np.linalg.norm(bent.position[-1] - bent.goal) < 1e-3  # and settles on the goal
+
+
+def test_the_obstacle_roll_out_settles_without_a_hook_once_the_roll_out_has_ended(rollouts):
+    """With w_oa = 1 while settling, eq:oa_main (no distance term) kept turning the slow
+    final approach around the obstacle 72 mm away: 8 mm off the goal after 4.5 s."""
+    _, runs = rollouts
+    bent = {r.name: r for r in runs}["new_goal_obstacle"]
+    settling = bent.t > bent.duration + 0.5
+    error = np.linalg.norm(bent.position[settling] - bent.goal, axis=1)
+    assert np.all(np.diff(error) <= 1e-6)  # monotone approach, no hook
+    assert error[-1] < 1e-3
 
 
 def test_the_figure_and_data_are_written(rollouts, tmp_path):

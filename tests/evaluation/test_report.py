@@ -77,7 +77,8 @@ def test_report_folder_holds_metrics_plots_and_the_run_log(tmp_path):
     metrics = compute_metrics(log)
     report = write_report(tmp_path / "report", log, metrics)
     names = sorted(p.name for p in (tmp_path / "report").iterdir())
-    assert names == ["chain_error.png", "clearance.png", "force.png", "metrics.json", "paths_3d.png", "run.json", "run.npz"]
+    assert names == ["chain_error.png", "clearance.png", "force.png", "metrics.json", "paths_3d.png", "paths_views.png",
+                     "report.html", "run.json", "run.npz"]
     for path in report.plots.values():
         data = path.read_bytes()
         assert data[:8] == PNG_SIGNATURE and len(data) > 10_000

@@ -152,7 +152,7 @@ class ReplayScene:
         if data.force is not None:
             for side, colour in (("left", (30, 90, 255)), ("right", (230, 40, 40))):
                 self.arrows.append(scene.add_line_segments(f"/forces/{side}", np.zeros((1, 2, 3), np.float32),
-                                                           colour, line_width=4.0))
+                                                           colour, thickness=0.004))
         self.label = server.gui.add_markdown("") if hasattr(server, "gui") else None
 
     def show(self, k: int) -> None:

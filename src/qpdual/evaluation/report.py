@@ -187,14 +187,14 @@ def write_report(
     plots: bool = True,
     save_log: bool = True,
     demonstration: Any = None,
-    html: bool = True,
+    html: bool | None = None,
 ) -> Report:
     """Write the report folder of a run and return the :class:`Report`.
 
     ``skills`` (role -> name) defaults to ``log.metadata.skills``. ``plots=False`` skips
     the PNGs (fast); ``save_log=False`` skips ``run.npz``/``run.json``. ``demonstration``
-    (a Demonstration or (T, 3) positions [m]) is overlaid on the paths; ``html`` writes
-    ``report.html`` (:func:`qpdual.evaluation.html_report.write_html_report`).
+    (a Demonstration or (T, 3) positions [m]) is overlaid on the paths; ``html`` (default:
+    as ``plots``) writes ``report.html`` (:func:`qpdual.evaluation.html_report.write_html_report`).
     """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -220,7 +220,7 @@ def write_report(
     advice, others = reteach_advice(metrics, skills, safe_stop=extra.get("safe_stop"), faults=extra.get("faults"))
     summary = summary_table(log, metrics, advice, others, folder)
     extra_files: dict[str, Path] = {}
-    if html:
+    if plots if html is None else html:
         from qpdual.evaluation.html_report import write_html_report
 
         extra_files["html"] = write_html_report(folder, log=log, metrics=metrics, summary=summary)

@@ -1,0 +1,74 @@
+"""Headless Chromium for the HTML tests: screenshots, the DOM, and every network request."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
+needs_chromium = pytest.mark.skipif(CHROMIUM is None, reason="headless Chromium is not installed "
+                                    "(apt-get install -y chromium)")
+#: XML namespace identifiers look like URLs but are never fetched.
+_NAMESPACES = re.compile(r"https?://www\.w3\.org/[0-9]{4}/[A-Za-z/]+")
+_URL = re.compile(r"https?://[^\s\"'<>)]+")
+
+
+def _flags(tmp: Path) -> list[str]:
+    return [CHROMIUM, "--headless=new", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+            "--no-first-run", "--disable-extensions", f"--user-data-dir={tmp / 'profile'}",
+            # the browser's own traffic (updates, time, sync) is not the page's: switch it off
+            "--disable-background-networking", "--disable-component-update", "--disable-sync",
+            "--disable-domain-reliability", "--no-default-browser-check", "--disable-client-side-phishing-detection",
+            "--window-size=1000,700", "--virtual-time-budget=5000"]
+
+
+def remote_urls(text: str) -> list[str]:
+    """http(s) URLs in a page, XML namespaces left out."""
+    return [u for u in _URL.findall(_NAMESPACES.sub("", text))]
+
+
+def screenshot(page: Path, tmp: Path, *, net_log: Path | None = None) -> np.ndarray:
+    """RGB screenshot (H, W, 3) of ``page`` opened from disk."""
+    from PIL import Image
+
+    shot = tmp / "shot.png"
+    extra = [f"--log-net-log={net_log}", "--net-log-capture-mode=Default"] if net_log else []
+    subprocess.run(_flags(tmp) + extra + [f"--screenshot={shot}", page.resolve().as_uri()],
+                   check=True, capture_output=True, timeout=120)
+    return np.asarray(Image.open(shot).convert("RGB"))
+
+
+def dump_dom(page: Path, tmp: Path) -> str:
+    out = subprocess.run(_flags(tmp) + ["--dump-dom", page.resolve().as_uri()], check=True, capture_output=True,
+                         timeout=120, text=True)
+    return out.stdout
+
+
+def requested_urls(net_log: Path) -> list[str]:
+    """Every URL the page asked for, from the browser's net log: requests whose initiator
+    is an origin (the page's; the browser's own update, time and sync traffic has the
+    initiator "not an origin"), local schemes left out."""
+    events = json.loads(net_log.read_text(errors="replace")).get("events", [])
+    urls = set()
+    for ev in events:
+        params = ev.get("params") or {}
+        url = params.get("url", "")
+        if "initiator" in params and params["initiator"] != "not an origin" and \
+                not url.startswith(("chrome", "data:", "file:", "about:", "blob:")):
+            urls.add(url)
+    return sorted(urls)
+
+
+def non_blank_fraction(image: np.ndarray, background: tuple[int, int, int] | None = None) -> float:
+    """Fraction of pixels that differ from the background (the most common colour) by > 30."""
+    flat = image.reshape(-1, 3).astype(int)
+    if background is None:
+        values, counts = np.unique(flat, axis=0, return_counts=True)
+        background = tuple(values[np.argmax(counts)])
+    return float(np.mean(np.abs(flat - np.asarray(background)).sum(axis=1) > 30))
