@@ -19,13 +19,13 @@ _NAMESPACES = re.compile(r"https?://www\.w3\.org/[0-9]{4}/[A-Za-z/]+")
 _URL = re.compile(r"https?://[^\s\"'<>)]+")
 
 
-def _flags(tmp: Path) -> list[str]:
+def _flags(tmp: Path, budget_ms: int = 1000) -> list[str]:
     return [CHROMIUM, "--headless=new", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
             "--no-first-run", "--disable-extensions", f"--user-data-dir={tmp / 'profile'}",
             # the browser's own traffic (updates, time, sync) is not the page's: switch it off
             "--disable-background-networking", "--disable-component-update", "--disable-sync",
             "--disable-domain-reliability", "--no-default-browser-check", "--disable-client-side-phishing-detection",
-            "--window-size=1000,700", "--virtual-time-budget=5000"]
+            "--window-size=1000,700", f"--virtual-time-budget={budget_ms}"]
 
 
 def remote_urls(text: str) -> list[str]:
@@ -33,13 +33,14 @@ def remote_urls(text: str) -> list[str]:
     return [u for u in _URL.findall(_NAMESPACES.sub("", text))]
 
 
-def screenshot(page: Path, tmp: Path, *, net_log: Path | None = None) -> np.ndarray:
-    """RGB screenshot (H, W, 3) of ``page`` opened from disk."""
+def screenshot(page: Path, tmp: Path, *, net_log: Path | None = None, budget_ms: int = 1000) -> np.ndarray:
+    """RGB screenshot (H, W, 3) of ``page`` opened from disk, ``budget_ms`` of (virtual) time
+    after loading (WebGL in software needs ~2 s here)."""
     from PIL import Image
 
     shot = tmp / "shot.png"
     extra = [f"--log-net-log={net_log}", "--net-log-capture-mode=Default"] if net_log else []
-    subprocess.run(_flags(tmp) + extra + [f"--screenshot={shot}", page.resolve().as_uri()],
+    subprocess.run(_flags(tmp, budget_ms) + extra + [f"--screenshot={shot}", page.resolve().as_uri()],
                    check=True, capture_output=True, timeout=120)
     return np.asarray(Image.open(shot).convert("RGB"))
 

@@ -54,11 +54,10 @@ def test_offline_replay_html_renders_the_robot_in_headless_chromium(run_dir, tmp
 
     page = write_replay_html(out)
     assert remote_urls(page.read_text(encoding="utf-8")) == []
-    image = screenshot(page, tmp_path).astype(int)
-    assert non_blank_fraction(image) > 0.05
-    # the robot's light grey links and the brown parcel are both on screen
-    parcel = np.abs(image - np.array([153, 92, 31])).sum(axis=2) < 90
-    assert parcel.mean() > 0.002
+    image = screenshot(page, tmp_path, budget_ms=2000).astype(int)
+    assert non_blank_fraction(image) > 0.05  # the robot, the table and the playback bar
+    r, g, b = image[..., 0], image[..., 1], image[..., 2]
+    assert ((r > g + 20) & (g > b + 20)).mean() > 0.01  # the brown parcel, shaded, is on screen
     report = write_html_report(out)
     assert 'id="replay"' in report.read_text(encoding="utf-8")
 
@@ -82,7 +81,7 @@ def test_live_replay_server_listens_on_127_0_0_1_only(run_dir):
     from qpdual.evaluation.replay import _free_port, serve_replay
 
     port = _free_port()
-    thread = threading.Thread(target=serve_replay, args=(out,), kwargs=dict(port=port, duration=4.0), daemon=True)
+    thread = threading.Thread(target=serve_replay, args=(out,), kwargs=dict(port=port, duration=2.5), daemon=True)
     thread.start()
     deadline = time.monotonic() + 3.0
     while not _listening(port) and time.monotonic() < deadline:
@@ -111,10 +110,12 @@ def test_the_video_is_mp4_at_the_requested_size(run_dir):
 def test_a_rerun_without_video_removes_the_previous_video(run_dir, tmp_path):
     out, _ = run_dir
     assert (out / "run.mp4").exists() or (out / "run.gif").exists()
-    (out / "run.gif").write_bytes(b"GIF89a stale")
+    for stale in ("run.gif", "replay.html", "report.html"):
+        (out / stale).write_text("from the previous run")
+    before = np.load(out / "replay.npz")["t"].size
     outcome = run_task("pick_and_raise", out.parent / "skills", out=out, plots=False)
-    assert not (out / "run.mp4").exists() and not (out / "run.gif").exists()
     assert outcome.video is None
-    html = (out / "report.html").read_text(encoding="utf-8")
-    assert 'id="video"' not in html and 'id="replay"' not in html  # no stale video or replay either
-    assert (out / "replay.npz").exists()
+    for stale in ("run.mp4", "run.gif", "replay.html", "report.html"):  # plots=False writes no report.html
+        assert not (out / stale).exists(), stale
+    assert np.load(out / "replay.npz")["t"].size == before  # replaced by this run's (same length, 4 s)
+    assert outcome.result.log.metadata.task == "pick_and_raise"
