@@ -89,7 +89,7 @@ def _run(task: str, library: Path, out: Path, *, seed: int | None, video: Any, v
         print(f"video: {outcome.video}")
     html = outcome.report.extra_files.get("html") if outcome.report else None
     if html is not None:
-        print(f"report: {html} (opens from disk; 3-D replay: qpdual replay {out})")
+        print(f"html report: {html} (opens from disk; 3-D replay: qpdual replay {out})")
     if viewer:
         from qpdual.sim.viewer import replay_in_viewer
 

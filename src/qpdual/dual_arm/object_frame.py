@@ -87,7 +87,7 @@ def object_frame_rollouts(task: Any, dmp: Any, avoidance: Any | None, *, settle:
 
 #: The three views of :func:`plot_rollouts`: (title, horizontal axis, vertical axis,
 #: flip the vertical axis). root_link: x backward, y right, z up (forward is x < 0).
-VIEWS = (("top view (forward is up)", 1, 0, True), ("front view (from the robot)", 1, 2, False),
+VIEWS = (("top view (forward is up)", 1, 0, True), ("front view (as the robot sees it)", 1, 2, False),
          ("side view (forward is left)", 0, 2, False))
 _BOX_EDGES = [(a, b) for a in range(8) for b in range(a + 1, 8) if bin(a ^ b).count("1") == 1]
 PARCEL_COLOUR = "saddlebrown"

@@ -330,7 +330,7 @@ def _caption(folder: Path, label: str, caption: str) -> Path:
 # --------------------------------------------------------------------------- fig:icub_results
 #: Camera of fig:icub_results: from the robot's left side, slightly above, so that the
 #: raise (up and toward the robot) and the obstacle in front of it are both visible.
-ICUB_RESULTS_CAMERA = dict(lookat=(-0.27, 0.0, 0.0), distance=0.85, azimuth=90.0, elevation=-12.0)
+ICUB_RESULTS_CAMERA = dict(lookat=(-0.24, 0.0, 0.02), distance=0.7, azimuth=90.0, elevation=-10.0)
 
 
 def _icub_run(task_name: str, library: Path, runs: Path, width: int, height: int, n_frames: int):
@@ -341,9 +341,9 @@ def _icub_run(task_name: str, library: Path, runs: Path, width: int, height: int
     r = outcome.result
     log = r.log
     transport = np.flatnonzero(log.phase == 2)
-    ticks = [0, int(transport[0]) if transport.size else 0] + \
-        [int(i) for i in np.linspace(transport[0] if transport.size else 0, log.size - 1, n_frames - 1)[1:]]
-    ticks = sorted(set(ticks))[-n_frames:]
+    first = int(transport[0]) if transport.size else 0
+    # the raise begins, is under way (after the obstacle of (b) appeared at 2 s), ends
+    ticks = sorted({int(i) for i in np.linspace(first, log.size - 1, n_frames)})
     snaps = [(r.qpos_trace[i], r.mocap_trace[i]) for i in ticks]
     frames = render_qpos_frames(outcome.model, snaps, width=width, height=height,
                                 camera=CameraSpec(**ICUB_RESULTS_CAMERA))
@@ -361,6 +361,7 @@ def fig_icub_results(library: Any, folder: Path, *, width: int = 320, height: in
     fig = _figure(11.0, 8.0)
     grid = fig.add_gridspec(2, 2, height_ratios=(1.0, 1.25))
     lines = []
+    path_axes = []
     for col, (task_name, letter, what) in enumerate((("pick_and_raise", "a", "following the learned task dynamics"),
                                                      ("pick_and_raise_obstacle", "b", "avoiding the obstacle (blue cross)"))):
         outcome, ticks, frames = _icub_run(task_name, library.folder, runs, width, height, n_frames)
@@ -371,7 +372,9 @@ def fig_icub_results(library: Any, folder: Path, *, width: int = 320, height: in
                       [f"t = {log.t[i]:.1f} s" for i in ticks], fontsize=8)
         ax.set_yticks([])
         ax.set_title(f"({letter}) {task_name}: {what}", fontsize=10)
-        ax = fig.add_subplot(grid[1, col])
+        ax = fig.add_subplot(grid[1, col], sharex=path_axes[0] if path_axes else None,
+                             sharey=path_axes[0] if path_axes else None)
+        path_axes.append(ax)
         held = log.phase >= 2
         p = log.parcel_position
         shift = p[np.argmax(held)] - demo.position[0]  # the demonstration from where the raise began
@@ -387,8 +390,9 @@ def fig_icub_results(library: Any, folder: Path, *, width: int = 320, height: in
         for i in ticks:
             ax.annotate(f"{log.t[i]:.1f} s", (p[i, 0], p[i, 2]), fontsize=7, xytext=(4, -10), textcoords="offset points")
             ax.plot(p[i, 0], p[i, 2], "o", color="tab:red", ms=4)
-        ax.set_aspect("equal")
-        ax.invert_xaxis()  # forward (x < 0) to the right, as the camera looks from the robot's left
+        ax.set_aspect("equal", adjustable="box")
+        if col == 0:
+            ax.invert_xaxis()  # forward (x < 0) to the right, as the camera looks from the robot's left (shared)
         ax.set_xlabel("x (backward) [m]; forward is to the right")
         ax.set_ylabel("z (up) [m]")
         ax.grid(alpha=0.3)

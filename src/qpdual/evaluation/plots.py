@@ -17,6 +17,7 @@ from matplotlib.figure import Figure
 from qpdual.evaluation.log import PHASES, SIDES, ObstacleEvent, RunLog
 
 _SIDE_COLOUR = {"left": "tab:blue", "right": "tab:red"}
+_DEMO_COLOUR = "tab:green"
 
 
 def _figure(width: float, height: float) -> Figure:
@@ -38,7 +39,7 @@ def _shade_transport(ax, log: RunLog) -> None:
     if np.any(mask):
         t = log.t[mask]
         ax.axvspan(t[0], t[-1], color="0.9", zorder=0, label="transport")
-    changes = np.flatnonzero(np.diff(log.phase)) + 1
+    changes = np.concatenate([[0], np.flatnonzero(np.diff(log.phase)) + 1]) if log.size else []
     for i in changes:
         ax.axvline(log.t[i], color="0.5", linestyle=":", linewidth=0.8, zorder=0)
         ax.text(log.t[i], 1.0, " " + PHASES[int(log.phase[i])], transform=ax.get_xaxis_transform(), fontsize=6,
@@ -112,7 +113,7 @@ def plot_paths_3d(log: RunLog, path: str | os.PathLike[str], demonstration=None)
     ax.plot(*p.T, color="saddlebrown", linewidth=2.0, label="parcel")
     demo = demonstration_path(log, demonstration)
     if demo is not None:
-        ax.plot(*demo.T, color="tab:red", linestyle="-.", linewidth=1.2, label="demonstration")
+        ax.plot(*demo.T, color=_DEMO_COLOUR, linestyle="-.", linewidth=1.4, label="demonstration")
     if np.any(np.isfinite(log.desired_position[:, 0])):
         d = log.desired_position
         ax.plot(*d.T, color="k", linestyle="--", linewidth=1.0, label="desired object")
@@ -149,7 +150,7 @@ def plot_paths_3d(log: RunLog, path: str | os.PathLike[str], demonstration=None)
 
 #: Projections of :func:`plot_path_views`: (title, horizontal axis, vertical axis, flip vertical).
 PATH_VIEWS = (("top view (robot at the bottom, facing up)", 1, 0, True),
-              ("front view (from in front of the robot)", 1, 2, False),
+              ("front view (as the robot sees it: its right on the right)", 1, 2, False),
               ("side view (robot on the right, facing left)", 0, 2, False))
 
 
@@ -161,7 +162,7 @@ def _draw_robot_marker(ax, h: int, v: int) -> None:
         ax.annotate("", xy=d, xytext=(0.0, 0.0), arrowprops=dict(arrowstyle="->", color="0.2", lw=1.5), zorder=5)
         ax.annotate("robot faces", d, fontsize=7, color="0.2", xytext=(3, 3), textcoords="offset points")
     else:
-        ax.annotate("robot (faces the viewer)", (0.0, 0.0), fontsize=7, color="0.2", xytext=(5, 5),
+        ax.annotate("robot waist (facing into the page)", (0.0, 0.0), fontsize=7, color="0.2", xytext=(5, 5),
                     textcoords="offset points")
 
 
@@ -186,7 +187,7 @@ def plot_path_views(log: RunLog, path: str | os.PathLike[str], demonstration=Non
             ax.plot(log.hand_position[:, k, h], log.hand_position[:, k, v], color=_SIDE_COLOUR[side], lw=0.9,
                     label=f"{side} hand")
         if demo is not None:
-            ax.plot(demo[:, h], demo[:, v], color="tab:red", ls="-.", lw=1.2, label="demonstration")
+            ax.plot(demo[:, h], demo[:, v], color=_DEMO_COLOUR, ls="-.", lw=1.4, label="demonstration")
         ax.plot(goal[h], goal[v], "*", color="gold", mec="k", ms=14, label="goal")
         for ev, is_last in snaps:
             c = np.asarray(ev.position)
@@ -251,20 +252,25 @@ def plot_clearance(log: RunLog, path: str | os.PathLike[str], *, threshold: floa
     return _save(fig, path)
 
 
-def plot_chain_error(log: RunLog, path: str | os.PathLike[str], *, threshold: float | None = 0.002) -> Path:
-    """Closed-chain error (position mm, angle deg) and palm slip (mm) over time."""
+def plot_chain_error(log: RunLog, path: str | os.PathLike[str], *, threshold: float | None = 0.002,
+                     angle_threshold: float | None = None) -> Path:
+    """Closed-chain error (position mm, angle deg) and palm slip (mm) over time, with the
+    thresholds (``threshold`` [m], ``angle_threshold`` [rad]) when given."""
     fig = _figure(8.0, 6.0)
     axes = fig.subplots(3, 1, sharex=True)
     series = [
-        (log.chain_position_err * 1e3, "closed-chain position error [mm]", threshold),
-        (np.degrees(log.chain_angle_err), "closed-chain angle error [deg]", None),
+        (log.chain_position_err * 1e3, "closed-chain position error [mm]",
+         None if threshold is None else (threshold * 1e3, f"threshold {threshold * 1e3:.1f} mm")),
+        (np.degrees(log.chain_angle_err), "closed-chain angle error [deg]",
+         None if angle_threshold is None else (np.degrees(angle_threshold),
+                                               f"threshold {np.degrees(angle_threshold):.1f} deg")),
     ]
     for ax, (y, label, thr) in zip(axes[:2], series):
         _shade_transport(ax, log)
         if np.any(np.isfinite(y)):
             ax.plot(log.t, y, color="tab:orange")
             if thr is not None:
-                ax.axhline(thr * 1e3, color="k", linestyle="--", linewidth=1.0, label=f"threshold {thr * 1e3:.1f} mm")
+                ax.axhline(thr[0], color="k", linestyle="--", linewidth=1.0, label=thr[1])
                 ax.legend(loc="upper right", fontsize=8)
         else:
             ax.text(0.5, 0.5, "not recorded", transform=ax.transAxes, ha="center", va="center")

@@ -214,7 +214,8 @@ def write_report(
             "force": plotting.plot_force(log, folder / "force.png"),
             "clearance": plotting.plot_clearance(log, folder / "clearance.png", threshold=_threshold(metrics, "min_clearance")),
             "chain_error": plotting.plot_chain_error(log, folder / "chain_error.png",
-                                                     threshold=_threshold(metrics, "chain_position_error_max")),
+                                                     threshold=_threshold(metrics, "chain_position_error_max"),
+                                                     angle_threshold=_threshold(metrics, "chain_angle_error_max")),
         }
     extra = log.metadata.extra
     advice, others = reteach_advice(metrics, skills, safe_stop=extra.get("safe_stop"), faults=extra.get("faults"))
