@@ -284,7 +284,7 @@ def fig_dmp_generalisation(library: Any, folder: Path) -> tuple[Path, Path, Path
     ax2.set_aspect("equal")
     ax2.set_xlabel("y (robot's right) [m]")
     ax2.set_ylabel("z (up) [m]")
-    ax2.set_title("front view (from the robot)", fontsize=10)
+    ax2.set_title("front view (as the robot sees it)", fontsize=10)
     ax2.grid(alpha=0.3)
     ax2.legend(fontsize=8, loc="best")
     caption = (
@@ -297,24 +297,46 @@ def fig_dmp_generalisation(library: Any, folder: Path) -> tuple[Path, Path, Path
 
 
 # --------------------------------------------------------------------------- fig:main_result
+#: When the obstacle of fig:main_result appears [s into the roll-out]: unexpected, as in
+#: the paper ("generalise in real-time to the presence of unexpected obstacles").
+MAIN_RESULT_APPEAR = 0.6
+
+
+def _appearing(task: Any, t: float) -> Any:
+    """``task`` with each obstacle's first ``appear`` event at ``t`` s instead of its own."""
+    import dataclasses
+
+    obstacles = []
+    for ob in task.obstacles:
+        events = list(ob.events)
+        if events and events[0].action == "appear":
+            events[0] = dataclasses.replace(events[0], t=max(events[0].t, t))
+        obstacles.append(dataclasses.replace(ob, events=tuple(events)))
+    return dataclasses.replace(task, obstacles=tuple(obstacles))
+
+
 def fig_main_result(library: Any, folder: Path) -> tuple[Path, Path, Path]:
     from qpdual.dual_arm.object_frame import object_frame_rollouts, plot_rollouts
     from qpdual.sim.tasks import load_task
 
-    task = load_task("object_frame_only")
+    task = _appearing(load_task("object_frame_only"), MAIN_RESULT_APPEAR)
     rollouts = object_frame_rollouts(task, library.load("pick_and_place"), library.load("avoid_conservative"))
     png = plot_rollouts(rollouts, folder / "fig_main_result.png", "Dual-arm pick-and-place in the object frame",
                         parcel_size=task.parcel.size, formats=("png", "svg"))
     lines = []
     for r in rollouts:
         err = np.linalg.norm(r.position[-1] - r.goal)
-        near = "" if not np.isfinite(r.min_clearance) else f", closest to the obstacle centre {r.min_clearance * 1e3:.1f} mm"
+        moving = r.t <= r.duration
+        near = "" if not len(r.obstacles) else (
+            f", closest to the obstacle centre while moving {1e3 * np.min(np.linalg.norm(r.position[moving] - r.obstacles[0], axis=1)):.1f} mm"
+            f" (the goal is {1e3 * np.linalg.norm(r.goal - r.obstacles[0]):.1f} mm from it)")
         lines.append(f"{r.name}: final error {err * 1e3:.2f} mm after {r.t[-1]:.1f} s{near}")
     caption = (
         "fig:main_result - dual-arm pick-and-place of a parcel (brown outline, drawn at three instants of the "
         "roll-out with the obstacle) in the presence of an obstacle (grey prism), in the object frame (no robot). "
         "Demonstration (red), inference to a new start and goal (blue), inference with obstacle avoidance "
-        "(black: the avoid_conservative skill coupled in, eq:oa_main). 3-D view and top, front and side "
+        "(black: the avoid_conservative skill coupled in, eq:oa_main, from the moment the obstacle appears, "
+        f"{MAIN_RESULT_APPEAR:.1f} s into the roll-out). 3-D view and top, front and side "
         "projections in root_link (x backward, y to the robot's right, z up). Task object_frame_only; as in the "
         "closed loop, the obstacle-avoidance weight is 1 during the 2.5 s roll-out and 0 while the parcel "
         "settles on the goal.\n" + "\n".join(lines))
