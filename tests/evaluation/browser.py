@@ -45,10 +45,18 @@ def screenshot(page: Path, tmp: Path, *, net_log: Path | None = None, budget_ms:
     return np.asarray(Image.open(shot).convert("RGB"))
 
 
-def dump_dom(page: Path, tmp: Path) -> str:
-    out = subprocess.run(_flags(tmp) + ["--dump-dom", page.resolve().as_uri()], check=True, capture_output=True,
-                         timeout=120, text=True)
-    return out.stdout
+def dump_dom(page: Path, tmp: Path, budget_ms: int = 1000) -> tuple[str, list[str]]:
+    """The DOM after loading ``page``, and the page's console messages."""
+    out = subprocess.run(_flags(tmp, budget_ms) + ["--enable-logging=stderr", "--v=0", "--dump-dom",
+                                                   page.resolve().as_uri()],
+                         check=True, capture_output=True, timeout=120, text=True)
+    console = [line.split("] ", 1)[-1] for line in out.stderr.splitlines() if ":CONSOLE" in line]
+    return out.stdout, console
+
+
+def console_errors(console: list[str]) -> list[str]:
+    """Console messages that report an error (uncaught exceptions, failed loads, console.error text)."""
+    return [m for m in console if re.search(r"Uncaught|Error|Failed to load|net::ERR", m)]
 
 
 def requested_urls(net_log: Path) -> list[str]:

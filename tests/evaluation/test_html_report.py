@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import re
 
-from browser import dump_dom, needs_chromium, non_blank_fraction, remote_urls, requested_urls, screenshot
+from browser import console_errors, dump_dom, needs_chromium, non_blank_fraction, remote_urls, requested_urls, screenshot
 
 from qpdual.evaluation import compute_metrics, write_report
 from qpdual.evaluation.html_report import failure_reason, write_campaign_html
@@ -25,8 +25,9 @@ def test_report_html_embeds_every_plot_and_references_nothing_remote(good_log, t
 @needs_chromium
 def test_report_html_opens_from_disk_in_headless_chromium_without_network(good_log, tmp_path):
     page = write_report(tmp_path / "run", good_log, compute_metrics(good_log)).extra_files["html"]
-    dom = dump_dom(page, tmp_path)
+    dom, console = dump_dom(page, tmp_path)
     assert "goal_position_error" in dom and "force_in_band_fraction" in dom and "pass" in dom
+    assert console_errors(console) == []
     net = tmp_path / "net.json"
     image = screenshot(page, tmp_path, net_log=net)
     assert non_blank_fraction(image) > 0.05  # text, table rules and plots, not an empty page

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from browser import needs_chromium, non_blank_fraction, remote_urls, screenshot
+from browser import console_errors, dump_dom, needs_chromium, non_blank_fraction, remote_urls, screenshot
 
 from qpdual.sim.runner import VideoOptions, run_task
 
@@ -60,6 +60,9 @@ def test_offline_replay_html_renders_the_robot_in_headless_chromium(run_dir, tmp
     assert ((r > g + 20) & (g > b + 20)).mean() > 0.01  # the brown parcel, shaded, is on screen
     report = write_html_report(out)
     assert 'id="replay"' in report.read_text(encoding="utf-8")
+    dom, console = dump_dom(report, tmp_path, budget_ms=2000)  # the report with the replay inside
+    assert 'id="replay"' in dom and console_errors(console) == []
+    assert any("Embedded data loaded" in m for m in console)  # viser read the embedded recording
 
 
 def _listening(port: int) -> list[str]:
