@@ -9,6 +9,11 @@ which skill to reteach, and an optional headless video.
 - :mod:`~qpdual.evaluation.plots`       the report's PNG figures (matplotlib, Agg)
 - :mod:`~qpdual.evaluation.video`       headless MuJoCo rendering (the only MuJoCo import
   here; not imported by this package)
+- :mod:`~qpdual.evaluation.html_report` ``report.html`` (:func:`write_html_report`) and
+  ``campaign.html`` (:func:`write_campaign_html`): one self-contained file each
+- :mod:`~qpdual.evaluation.replay`      ``qpdual replay``: the run in 3-D with viser (the
+  ``replay`` extra), live on 127.0.0.1 or as an offline ``replay.html``
+- :mod:`~qpdual.evaluation.figures`     ``qpdual figures``: the paper's four figures
 """
 
 from qpdual.evaluation.log import (

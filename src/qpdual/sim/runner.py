@@ -162,13 +162,17 @@ def save_replay(loop: ClosedLoop, result: RunResult, path: Path, fps: float = 25
     return save_geom_tracks(path, t, geom_tracks(loop.scene.model, snaps))
 
 
-def render_video(loop: ClosedLoop, result: RunResult, stem: Path, video: VideoOptions | None = None, *,
+def render_video(loop: ClosedLoop, result: RunResult, stem: Path, video: VideoOptions | int | None = None, *,
                  log: Log | None = None) -> Path:
-    """Render the run headless (``MUJOCO_GL=egl``) with ``video``'s size, camera and rate."""
+    """Render the run headless (``MUJOCO_GL=egl``) with ``video``'s size, camera and rate
+    (an int: the frame rate alone, as before :class:`VideoOptions`)."""
+    import dataclasses
     import time
 
     from qpdual.evaluation.video import render_qpos_frames, write_video
 
+    if isinstance(video, int):
+        video = dataclasses.replace(VideoOptions(), fps=video)
     video = video or VideoOptions()
     _, snapshots = _snapshots(loop, result, video.fps)
     start = time.perf_counter()
