@@ -419,15 +419,7 @@ def fig_icub_results(library: Any, folder: Path, *, width: int = 320, height: in
         ax.set_ylabel("z (up) [m]")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="lower right")
-        m = outcome.metrics
-        val = lambda name: m[name].value if name in m else float("nan")  # noqa: E731
-        lines.append(f"({letter}) {task_name}: {'SUCCESS' if m.success else 'FAILED'}; goal error "
-                     f"{1e3 * val('goal_position_error'):.1f} mm; dropped: {bool(val('dropped'))}; force in band "
-                     f"{100 * val('force_in_band_fraction'):.0f} % of the hold; min clearance "
-                     f"{1e3 * val('min_clearance'):.1f} mm" if np.isfinite(val('min_clearance')) else
-                     f"({letter}) {task_name}: {'SUCCESS' if m.success else 'FAILED'}; goal error "
-                     f"{1e3 * val('goal_position_error'):.1f} mm; dropped: {bool(val('dropped'))}; force in band "
-                     f"{100 * val('force_in_band_fraction'):.0f} % of the hold")
+        lines.append(f"({letter}) " + _outcome_line(task_name, outcome.metrics))
     caption = (
         "fig:icub_results - the iCub (MuJoCo model) picking a parcel from the table and raising it with the "
         "learned dynamics (red trajectory) to a goal configuration (red star), in the closed loop (QP "
@@ -436,6 +428,21 @@ def fig_icub_results(library: Any, folder: Path, *, width: int = 320, height: in
         "raise (blue cross). Top: rendered frames (camera on the robot's left); bottom: side view of the "
         "parcel's path in root_link.\n" + "\n".join(lines))
     return _save(fig, folder, "fig_icub_results", caption)
+
+
+def _outcome_line(task_name: str, metrics: Any) -> str:
+    """One run's verdict and the numbers behind it, for a caption."""
+    value = lambda name: metrics[name].value if name in metrics else None  # noqa: E731
+    parts = [f"{task_name}: {'SUCCESS' if metrics.success else 'FAILED'}"]
+    if value("goal_position_error") is not None:
+        parts.append(f"goal error {1e3 * value('goal_position_error'):.1f} mm")
+    parts.append(f"dropped: {'yes' if value('dropped') else 'no'}")
+    if value("force_in_band_fraction") is not None:
+        parts.append(f"palm force in band {100 * value('force_in_band_fraction'):.0f} % of the hold")
+    clearance = value("min_clearance")
+    if clearance is not None and np.isfinite(clearance):
+        parts.append(f"min clearance to the obstacle {1e3 * clearance:.1f} mm")
+    return "; ".join(parts)
 
 
 _BUILDERS = {"fig_icub_oa_data": fig_icub_oa_data, "fig_dmp_generalisation": fig_dmp_generalisation,

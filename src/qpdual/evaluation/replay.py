@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from qpdual.evaluation.log import EvaluationError, RunLog
+from qpdual.files import atomic_write_text
 
 #: MuJoCo's mjtGeom codes used by the scene.
 _SPHERE, _CAPSULE, _ELLIPSOID, _CYLINDER, _BOX = 2, 3, 4, 5, 6
@@ -153,7 +154,6 @@ class ReplayScene:
             for side, colour in (("left", (30, 90, 255)), ("right", (230, 40, 40))):
                 self.arrows.append(scene.add_line_segments(f"/forces/{side}", np.zeros((1, 2, 3), np.float32),
                                                            colour, thickness=0.004))
-        self.label = server.gui.add_markdown("") if hasattr(server, "gui") else None
 
     def show(self, k: int) -> None:
         d = self.data
@@ -204,9 +204,14 @@ def _free_port() -> int:
 def write_replay_html(folder: str | os.PathLike[str], *, fps: float | None = None) -> Path:
     """``replay.html``: the replay as one offline HTML file (viser's playback, with its own
     time bar), playable from disk; returns its path."""
+    import contextlib
+    import io
+
     folder = Path(folder)
     data = load_replay(folder)
-    server = _server()
+    quiet = contextlib.redirect_stdout(io.StringIO())  # viser announces its (unused) URL
+    with quiet:
+        server = _server()
     try:
         scene = ReplayScene(server, data)
         scene.show(0)
@@ -216,9 +221,10 @@ def write_replay_html(folder: str | os.PathLike[str], *, fps: float | None = Non
             dt = (data.t[k + 1] - data.t[k]) if k + 1 < len(data.t) else 0.0
             serializer.insert_sleep(float(dt) if fps is None else 1.0 / fps)
         path = folder / "replay.html"
-        path.write_text(serializer.as_html(), encoding="utf-8")
+        atomic_write_text(path, serializer.as_html())
     finally:
-        server.stop()
+        with quiet:
+            server.stop()
     return path
 
 
