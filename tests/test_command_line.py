@@ -72,12 +72,20 @@ def test_video_is_refused_for_an_object_frame_run_before_anything_is_written(tmp
 
 
 @pytest.mark.parametrize("args, message", [(["--video-size", "640x480"], "only with --video"),
-                                           (["--video", "--video-size", "640by480"], "--video-size"),
-                                           (["--video", "--camera", "balcony"], "--camera")])
+                                           (["--video", "--video-size", "640by480"], "--video-size")])
 def test_bad_video_options_exit_2_naming_the_option(args, message, tmp_path, capsys):
     assert main(["run", "pick_and_raise", "--library", str(tmp_path / "skills"), "--quiet", *args]) == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "skills").exists()
+
+
+def test_a_camera_the_model_lacks_is_refused_before_the_robot_moves(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["run", "pick_and_raise", "--library", str(tmp_path / "skills"), "--quiet", "--out", str(out),
+                 "--video", "--camera", "balcony"]) == 2
+    err = capsys.readouterr().err
+    assert "--camera" in err and "front" in err and "it has none" in err  # presets, and the model's cameras
+    assert not out.exists()  # nothing ran, nothing written
 
 
 def test_figures_regenerates_one_figure_as_png_svg_and_caption(tmp_path, capsys):

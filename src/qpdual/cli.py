@@ -110,13 +110,11 @@ def _video_options(args: argparse.Namespace) -> Any:
     from qpdual.sim.runner import VideoOptions
 
     try:
-        from qpdual.evaluation.video import CAMERAS, parse_size
+        from qpdual.evaluation.video import parse_size
 
+        # a camera name that is not a preset is checked against the model before the robot moves
         opts = VideoOptions(size=parse_size(size) if size else (640, 480), camera=camera or "front",
                             format=getattr(args, "video_format", None) or "auto")
-        if opts.camera not in CAMERAS:
-            raise InputError("arguments", "--camera", f"one of {sorted(CAMERAS)} (the iCub model has no named camera)",
-                             repr(opts.camera))
     except InputError as exc:
         print(f"qpdual: error: {exc}", file=sys.stderr)
         return None
@@ -127,7 +125,7 @@ def _add_video_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--video", action="store_true", help="render a video of the run (headless; MP4 when "
                    "imageio-ffmpeg is installed, else GIF)")
     p.add_argument("--video-size", help="video frame size WxH in pixels (default 640x480)")
-    p.add_argument("--camera", help="video camera: front (default), side, top")
+    p.add_argument("--camera", help="video camera: front (default), side, top, or a camera of the model by name")
     p.add_argument("--video-format", choices=("auto", "mp4", "gif"), help="container (default auto: MP4 if possible)")
 
 

@@ -33,15 +33,20 @@ def remote_urls(text: str) -> list[str]:
     return [u for u in _URL.findall(_NAMESPACES.sub("", text))]
 
 
-def screenshot(page: Path, tmp: Path, *, net_log: Path | None = None, budget_ms: int = 1000) -> np.ndarray:
+def screenshot(page: Path, tmp: Path, *, net_log: Path | None = None, budget_ms: int = 1000,
+               console: list[str] | None = None) -> np.ndarray:
     """RGB screenshot (H, W, 3) of ``page`` opened from disk, ``budget_ms`` of (virtual) time
-    after loading (WebGL in software needs ~2 s here)."""
+    after loading (WebGL in software needs ~2 s here); the page's console messages are
+    appended to ``console`` when given."""
     from PIL import Image
 
     shot = tmp / "shot.png"
     extra = [f"--log-net-log={net_log}", "--net-log-capture-mode=Default"] if net_log else []
-    subprocess.run(_flags(tmp, budget_ms) + extra + [f"--screenshot={shot}", page.resolve().as_uri()],
-                   check=True, capture_output=True, timeout=120)
+    out = subprocess.run(_flags(tmp, budget_ms) + extra + ["--enable-logging=stderr", "--v=0", f"--screenshot={shot}",
+                                                           page.resolve().as_uri()],
+                         check=True, capture_output=True, timeout=120, text=True)
+    if console is not None:
+        console.extend(line.split("] ", 1)[-1] for line in out.stderr.splitlines() if ":CONSOLE" in line)
     return np.asarray(Image.open(shot).convert("RGB"))
 
 

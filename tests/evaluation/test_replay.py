@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from browser import console_errors, dump_dom, needs_chromium, non_blank_fraction, remote_urls, screenshot
+from browser import console_errors, needs_chromium, non_blank_fraction, remote_urls, screenshot
 
 from qpdual.sim.runner import VideoOptions, run_task
 
@@ -54,15 +54,16 @@ def test_offline_replay_html_renders_the_robot_in_headless_chromium(run_dir, tmp
 
     page = write_replay_html(out)
     assert remote_urls(page.read_text(encoding="utf-8")) == []
-    image = screenshot(page, tmp_path, budget_ms=2000).astype(int)
+    console: list[str] = []
+    image = screenshot(page, tmp_path, budget_ms=2000, console=console).astype(int)
+    assert console_errors(console) == []
+    assert any("Embedded data loaded" in m for m in console)  # viser read the embedded recording
     assert non_blank_fraction(image) > 0.05  # the robot, the table and the playback bar
     r, g, b = image[..., 0], image[..., 1], image[..., 2]
     assert ((r > g + 20) & (g > b + 20)).mean() > 0.01  # the brown parcel, shaded, is on screen
-    report = write_html_report(out)
-    assert 'id="replay"' in report.read_text(encoding="utf-8")
-    dom, console = dump_dom(report, tmp_path, budget_ms=2000)  # the report with the replay inside
-    assert 'id="replay"' in dom and console_errors(console) == []
-    assert any("Embedded data loaded" in m for m in console)  # viser read the embedded recording
+    text = write_html_report(out).read_text(encoding="utf-8")
+    frame = text[text.index('<iframe id="replay"'):]
+    assert "__VISER_EMBED_DATA__" in frame[:frame.index("></iframe>")]  # the same replay, inside the report
 
 
 def _listening(port: int) -> list[str]:

@@ -117,6 +117,10 @@ def run_task(task: Task | str | Path, library: str | Path, *, out: str | Path | 
         task = load_task(task)
     lib = ensure_library(library, task_skill_names(task), parcel_width=task.parcel.size[1], log=log)
     loop = ClosedLoop(task, load_skills(task, lib), options)
+    if video and out is not None:
+        from qpdual.evaluation.video import camera_spec
+
+        camera_spec(video.camera if isinstance(video, VideoOptions) else "front", loop.scene.model)  # before moving
     result = loop.run()
     demo = None
     demo_name = SKILL_DEMONSTRATION.get(task.skills.task_dynamics)
