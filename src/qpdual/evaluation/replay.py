@@ -53,6 +53,19 @@ class ReplayData:
     parcel_position: np.ndarray | None  # (F, 3)
     parcel_quaternion: np.ndarray | None  # (F, 4)
     force: np.ndarray | None  # (F, 2) N, NaN when not sensed
+    phase: np.ndarray | None = None  # (F,) index into qpdual.evaluation.log.PHASES
+    task: str = ""
+
+    def status(self, k: int) -> str:
+        """Frame ``k`` in words: time, phase, palm forces."""
+        from qpdual.evaluation.log import PHASES
+
+        words = [f"t = {self.t[k]:.2f} s"]
+        if self.phase is not None:
+            words.append(PHASES[int(self.phase[k])])
+        if self.force is not None and np.all(np.isfinite(self.force[k])):
+            words.append(f"palm forces {self.force[k, 0]:.1f} N (left), {self.force[k, 1]:.1f} N (right)")
+        return ", ".join(words)
 
 
 def load_replay(folder: str | os.PathLike[str]) -> ReplayData:
@@ -75,7 +88,7 @@ def load_replay(folder: str | os.PathLike[str]) -> ReplayData:
         idx = np.clip(np.searchsorted(log.t, d["t"] - 1e-9), 0, log.size - 1)
         extra = dict(hand_position=log.hand_position[idx], hand_quaternion=log.hand_quaternion[idx],
                      parcel_position=log.parcel_position[idx], parcel_quaternion=log.parcel_quaternion[idx],
-                     force=log.contact_force[idx])
+                     force=log.contact_force[idx], phase=log.phase[idx], task=log.metadata.task)
     return ReplayData(**d, **extra)
 
 
@@ -239,10 +252,15 @@ def serve_replay(folder: str | os.PathLike[str], *, port: int = 8080, open_brows
                                    step=float(np.min(np.diff(data.t))) if len(data.t) > 1 else 0.01,
                                    initial_value=float(data.t[0]))
     playing = server.gui.add_checkbox("play", initial_value=False)
+    status = server.gui.add_markdown(data.status(0))
+    server.gui.add_markdown(f"**{data.task or Path(folder).name}**: hands and object frames (RGB = xyz); "
+                            f"force arrows {FORCE_SCALE * 100:.0f} cm per N (left blue, right red)")
 
     @slider.on_update
     def _(_event) -> None:
-        scene.show(int(np.searchsorted(data.t, slider.value - 1e-9)))
+        k = int(np.searchsorted(data.t, slider.value - 1e-9))
+        scene.show(k)
+        status.content = data.status(min(k, len(data.t) - 1))
 
     scene.show(0)
     url = f"http://{LOCALHOST}:{server.get_port()}"
