@@ -188,7 +188,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         return 2
     code = _run(DEMO_TASK, args.library, args.out, seed=None, video=video, viewer=False,
                 force_sensing=None, backend="pinocchio", solver="daqp", lock_torso=False, quiet=False)
-    print(f"3/3 evaluation: report.html (open it from disk), metrics.json, plots and the run log are in {args.out}/; "
+    print(f"3/3 evaluation: report.html (open it from disk), metrics.json, plots and the run log are in "
+          f"{args.out}/; "
           f"to reteach a skill: qpdual reteach NAME DEMO --library {args.library}", file=sys.stderr)
     return code
 
