@@ -68,6 +68,9 @@ def add_learn_parser(sub: Any) -> argparse.ArgumentParser:
                    help=f"refuse coordinates beyond this [m] (default {DEFAULT_LIMITS.max_position_m:g}: an order of "
                         "magnitude beyond any arm's reach)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--plot", nargs="?", const="", default=None, metavar="PNG",
+                   help="obstacle_avoidance: also draw the demonstration against the learned behaviour "
+                   "(default <library>/<name>_learned.png)")
     p.set_defaults(func=run_learn)
     return p
 
@@ -210,6 +213,13 @@ def run_learn(args: argparse.Namespace) -> int:
     except (DemonstrationError, LibraryError) as exc:
         print(f"qpdual learn: error: {exc}", file=sys.stderr)
         return 2
+    if getattr(args, "plot", None) is not None:
+        if args.kind != "obstacle_avoidance":
+            print("qpdual learn: error: --plot: only for obstacle_avoidance skills", file=sys.stderr)
+            return 2
+        from qpdual.evaluation.figures import plot_learned_skill  # the plot lives with the figures
+
+        report["plot"] = str(plot_learned_skill(args, report))
     if args.json:
         print(json.dumps(report, indent=1, sort_keys=True))
         return 0
@@ -228,6 +238,8 @@ def run_learn(args: argparse.Namespace) -> int:
             print(f"  WARNING: {value}")
         else:
             print(f"  {key:>18} ~ {value}")
+    if "plot" in report:
+        print(f"  plot: {report['plot']}")
     return 0
 
 
