@@ -1,6 +1,6 @@
 """Robustness targets of the grasp and the run outcome, one campaign per row, in one run.
 
-    python benchmarks/bench_robustness.py                  # every row (about 30 min on 2 cores)
+    python benchmarks/bench_robustness.py --scenes 100     # every row, 400 default scenes
     python benchmarks/bench_robustness.py --rows default,widened --scenes 100
 
 Each row is an ordinary ``qpdual campaign`` (the same code, the same seeds: the command it
@@ -67,7 +67,8 @@ def command(row: Row, scenes: int, seed: int) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--scenes", type=int, default=200, help="scenes per row (default row: twice this)")
+    parser.add_argument("--scenes", type=int, default=200, help="scenes per row (but the default row)")
+    parser.add_argument("--default-scenes", type=int, default=400, help="scenes of the default row")
     parser.add_argument("--seed", type=int, default=11, help="campaign seed of every row")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--rows", default=",".join(r.name for r in ROWS), help="comma-separated row names")
@@ -84,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
     for row in ROWS:
         if row.name not in wanted:
             continue
-        scenes = 2 * args.scenes if row.name == "default" else args.scenes
+        scenes = args.default_scenes if row.name == "default" else args.scenes
         faults = tuple(parse_fault_option(f) for f in row.faults)
         ranges = tuple(parse_range_option(text) for text in row.ranges)
         start = time.perf_counter()

@@ -173,7 +173,8 @@ def plot_learned_skill(args: Any, report: dict[str, Any]) -> Path:
     else:
         reference = library.load(args.reference_skill)
     target = args.plot or Path(args.library) / f"{report['name']}_learned.png"
-    return plot_avoidance_fit(args.demonstration, reference, library.load(report["name"]), target,
+    demonstration = args.demonstration[0] if isinstance(args.demonstration, (list, tuple)) else args.demonstration
+    return plot_avoidance_fit(demonstration, reference, library.load(report["name"]), target,
                               name=report["name"], cutoff_hz=cutoff)
 
 
