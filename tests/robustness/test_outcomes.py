@@ -125,3 +125,46 @@ def test_a_run_without_stop_records_no_stop_and_every_tick_in_status_ticks(libra
     assert sum(extra["status_ticks"].values()) == result.log.size
     assert extra["tracking_degraded_fraction"] == pytest.approx(
         float(np.mean(result.log.status == StatusCode.TRACKING_DEGRADED)), abs=1e-12)
+
+
+def test_a_lasting_solver_failure_brakes_along_the_last_command_and_keeps_the_parcel_held(library):
+    """Campaign scene 213907198 (0.41 kg, 0.245 m): the QP fails for 0.5 s from t = 2.76 s.
+    Braking each joint on its own (a wrist clipped at its bound stopped at once, the rest
+    slowly) turned the hands 1.4 mm apart in height and dropped the parcel (5 of 100
+    campaign scenes); braking the whole last command keeps the hands' relative motion: the
+    palms keep squeezing and the parcel stays where it stopped."""
+    from qpdual.sim.campaign import sample_scene
+    from qpdual.sim.faults import SolverFailure
+
+    task = sample_scene(load_task("pick_and_place_obstacle"), 213907198).task
+    loop = ClosedLoop(task, load_skills(task, library),
+                      RunOptions(faults=(SolverFailure(start=2.759846728986667, duration=0.5),)))
+    log = loop.run().log
+    assert log.metadata.extra["safe_stop"]["reason"] == "solver_failure"
+    assert not log.dropped.any()
+    during = (log.t >= 2.76) & (log.t < 3.25)
+    assert np.all(log.status[during] == StatusCode.SAFE_STOP)
+    assert log.contact_force[during].min() > 4.0  # both palms keep pressing (F_d ~ 8 N)
+    held = log.parcel_position[during]
+    assert np.max(np.linalg.norm(held - held[0], axis=1)) < 0.003
+
+
+def test_the_braking_factor_keeps_the_command_inside_its_bounds_and_its_direction():
+    from qpdual.control.controller import _braking_scale
+
+    rng = np.random.default_rng(4)
+    for _ in range(200):
+        previous = rng.normal(0.0, 0.5, 17)
+        lower, upper = -rng.uniform(0.0, 1.0, 17), rng.uniform(0.0, 1.0, 17)
+        matrix = rng.normal(size=(5, 17))
+        row_lower, row_upper = -rng.uniform(0.0, 2.0, 5), rng.uniform(0.0, 2.0, 5)
+        bounds = np.vstack([np.concatenate([lower, row_lower]), np.concatenate([upper, row_upper])])
+        alpha = _braking_scale(previous, bounds, matrix, decay=0.1, step=0.05)
+        braked = alpha * previous
+        assert 0.0 <= alpha <= 1.0
+        assert np.all(braked >= lower - 1e-12) and np.all(braked <= upper + 1e-12)
+        assert np.all(matrix @ braked >= row_lower - 1e-12) and np.all(matrix @ braked <= row_upper + 1e-12)
+    inside = np.full((2, 17), [[-10.0], [10.0]])
+    assert _braking_scale(np.full(17, 0.2), inside, None, decay=0.1, step=1.0) == pytest.approx(0.9)
+    # the anti-jump step slows the decay of a fast command (no velocity jump)
+    assert _braking_scale(np.full(17, 2.0), inside, None, decay=0.1, step=0.05) == pytest.approx(1 - 0.05 / 2.0)

@@ -232,6 +232,40 @@ def _check_sensors(sensors: Mapping[str, Any] | None) -> Mapping[str, Any]:
     return sensors
 
 
+def _scale_limit(v: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:
+    """Largest :math:`\alpha \ge 0` with :math:`l \le \alpha v \le u` (0 inside the
+    bounds), capped at 1."""
+    alpha = 1.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        up = np.where(v > 0.0, upper / v, np.inf)
+        down = np.where(v < 0.0, lower / v, np.inf)
+    limit = float(min(up.min(initial=np.inf), down.min(initial=np.inf)))
+    return max(0.0, min(alpha, limit))
+
+
+def _braking_scale(previous: np.ndarray, bounds: np.ndarray, matrix: np.ndarray | None,
+                   decay: float, step: float) -> float:
+    r"""The safe stop's braking factor :math:`\alpha`: the command becomes
+    :math:`\alpha\,\dot q_{prev}`, the *whole* last command scaled, so that every hand keeps
+    the direction it was moving in and the two hands their relative motion (the closed
+    chain, and the squeeze on a held parcel: braking each joint on its own, clipped at its
+    bound, turned the hands apart and dropped the parcel in 5 of 100 campaign scenes).
+
+    :math:`\alpha = \min(\max(1 - \Delta t/T_b,\; 1 - s/\lVert\dot q_{prev}\rVert_\infty),\;
+    \alpha_{max})`: the geometric decay over the brake time :math:`T_b`, no faster than the
+    anti-jump step :math:`s` allows, and no larger than what keeps :math:`\alpha\,\dot
+    q_{prev}` inside this tick's bounds (box and linear rows; :math:`\dot q = 0` is always
+    inside them, so :math:`\alpha_{max} \ge 0` exists)."""
+    peak = float(np.abs(previous).max(initial=0.0))
+    alpha = max(0.0, 1.0 - decay)
+    if peak > 0.0:
+        alpha = max(alpha, 1.0 - step / peak)
+    alpha = min(alpha, _scale_limit(previous, bounds[0, :N_JOINTS], bounds[1, :N_JOINTS]))
+    if matrix is not None and matrix.shape[0]:
+        alpha = min(alpha, _scale_limit(matrix @ previous, bounds[0, N_JOINTS:], bounds[1, N_JOINTS:]))
+    return alpha
+
+
 def _failure_culprits(error: QPError) -> tuple[str, ...]:
     """Culprits of a safe stop: ``("solver",)`` when the solver gave up (iteration limit,
     numerical failure), ``("infeasible", *constraints)`` when the QP had no solution even
@@ -674,9 +708,9 @@ class DualArmController:
             matrix = self._linear.matrix if self._linear is not None else None
         if limited is None:
             previous = self._previous_command if self._previous_command is not None else dq
-            if velocity is None:  # safe stop: brake smoothly
-                velocity = previous * max(0.0, 1.0 - dt / self.config.brake_time)
             step = self.config.max_acceleration * dt
+            if velocity is None:  # safe stop: brake along the last command's direction
+                velocity = previous * _braking_scale(previous, bounds, matrix, dt / self.config.brake_time, step)
             limited = bool(np.abs(velocity - previous).max() > step)
             if limited:
                 velocity = np.minimum(np.maximum(velocity, previous - step), previous + step)
