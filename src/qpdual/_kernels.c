@@ -1219,7 +1219,7 @@ done:
 #define CL_MAX_JOINTS 17
 #define CL_MAX_PAIRS 64
 
-typedef struct { double d, dist; double c[3], s[3]; int body, joint; long order; } ClPair;
+typedef struct { double d, dist; double c[3], s[3]; int body, joint, obstacle; long order; } ClPair;
 
 enum { CL_PLACEMENTS, CL_PARENTS, CL_CAPSULES, CL_ARMS, CL_ENTRIES, CL_PARCEL, CL_ROWS,
        CL_LOWER, CL_UPPER, CL_PAIRS, CL_COUNT };
@@ -1240,6 +1240,11 @@ static void Clearance_dealloc(Clearance *self) {
 static Py_ssize_t rows_of(PyObject *obj) {
     Py_ssize_t rows, cols;
     return shape2(obj, &rows, &cols) ? -1 : rows;
+}
+
+static Py_ssize_t cols_of(PyObject *obj) {
+    Py_ssize_t rows, cols;
+    return shape2(obj, &rows, &cols) ? -1 : cols;
 }
 
 static int Clearance_init(Clearance *self, PyObject *args, PyObject *kwds) {
@@ -1334,7 +1339,8 @@ static void keep_pair(ClPair *kept, int *count, int capacity, const ClPair *pair
 }
 
 static PyObject *Clearance_fill(Clearance *self, PyObject *const *args, Py_ssize_t nargs) {
-    /* fill(q (17,), hand_pose (4, 4), obstacles (m, 4), dt, rows_used) -> count */
+    /* fill(q (17,), hand_pose (4, 4), obstacles (m, 4) or (m, 7), dt, rows_used) -> count
+     * obstacles: [x, y, z, radius] or [x, y, z, radius, vx, vy, vz] (velocity m/s) */
     if (nargs != 5) {
         PyErr_SetString(PyExc_TypeError, "fill: expected 5 arguments");
         return NULL;
@@ -1348,14 +1354,14 @@ static PyObject *Clearance_fill(Clearance *self, PyObject *const *args, Py_ssize
     Mat q, H, obs;
     double dt;
     long used;
-    Py_ssize_t m = rows_of(args[2]);
-    if (m < 0) {
-        PyErr_SetString(PyExc_ValueError, "obstacles: expected an (m, 4) float64 array");
+    Py_ssize_t m = rows_of(args[2]), ocols = cols_of(args[2]);
+    if (m < 0 || (ocols != 4 && ocols != 7)) {
+        PyErr_SetString(PyExc_ValueError, "obstacles: expected an (m, 4) or (m, 7) float64 array");
         return NULL;
     }
     if (get_array(&v, args[0], "q", 17, -1, 0, &q) ||
         get_array(&v, args[1], "hand_pose", 4, 4, 0, &H) ||
-        get_array(&v, args[2], "obstacles", m, 4, 0, &obs) ||
+        get_array(&v, args[2], "obstacles", m, ocols, 0, &obs) ||
         get_double(args[3], "dt", &dt) || get_int(args[4], "rows_used", &used))
         goto done;
     {
@@ -1456,6 +1462,7 @@ static PyObject *Clearance_fill(Clearance *self, PyObject *const *args, Py_ssize
                         memcpy(pair.s, point, sizeof(point));
                         pair.body = ci;
                         pair.joint = joint;
+                        pair.obstacle = (int)k;
                         pair.order = order++;
                         keep_pair(kept, &count, self->capacity, &pair);
                     }
@@ -1497,6 +1504,7 @@ static PyObject *Clearance_fill(Clearance *self, PyObject *const *args, Py_ssize
                     memcpy(pair.s, point, sizeof(point));
                     pair.body = -1;
                     pair.joint = self->hand_joint;
+                    pair.obstacle = (int)k;
                     pair.order = order++;
                     keep_pair(kept, &count, self->capacity, &pair);
                 }
@@ -1522,7 +1530,13 @@ static PyObject *Clearance_fill(Clearance *self, PyObject *const *args, Py_ssize
             double *out = rows.p + (Py_ssize_t)k * rows.rs;
             for (int j = 0; j < ncols; j++) out[j] = row[first + j];
             const double bound = -self->damping * (p->d - self->safety) / dt;
-            mm_[CL_LOWER].p[k] = bound < 0.0 ? bound : 0.0;
+            double approach = 0.0; /* the obstacle's speed toward the body, n . v_o, when > 0 */
+            if (ocols == 7) {
+                const Py_ssize_t o = p->obstacle;
+                approach = n[0] * AT(obs, o, 4) + n[1] * AT(obs, o, 5) + n[2] * AT(obs, o, 6);
+                if (approach < 0.0) approach = 0.0;
+            }
+            mm_[CL_LOWER].p[k] = (bound < 0.0 ? bound : 0.0) + approach;
             mm_[CL_UPPER].p[k] = INFINITY;
             AT(mm_[CL_PAIRS], k, 0) = p->d;
             AT(mm_[CL_PAIRS], k, 1) = p->body;

@@ -295,9 +295,10 @@ def test_pose_errors_equal_pinocchio_including_near_pi(grasp, grasp_configuratio
         np.testing.assert_allclose(out, expected, rtol=0, atol=1e-9)
 
 
+@pytest.mark.parametrize("moving", [False, True], ids=["still", "moving"])
 @pytest.mark.parametrize("lock_torso", [False, True], ids=["17dof", "14dof"])
 @pytest.mark.parametrize("parcel", [False, True], ids=["arms", "arms+parcel"])
-def test_clearance_rows_equal_python(grasp, grasp_configuration, lock_torso, parcel):
+def test_clearance_rows_equal_python(grasp, grasp_configuration, lock_torso, parcel, moving):
     """Obstacle rows from the kernel's own joint kinematics against the Python path on
     pinocchio's: obstacles scattered around both arms (and inside the parcel) and the
     chest, capacity reached, rows of the previous tick cleared; the rows cover every kind
@@ -323,6 +324,8 @@ def test_clearance_rows_equal_python(grasp, grasp_configuration, lock_torso, par
         around = PARCEL_CENTER if trial % 4 else np.array([-0.05, 0.0, -0.05])  # the chest
         obstacles = np.c_[around + rng.normal(0.0, 0.15, (m, 3)),
                           rng.uniform(0.0, 0.05, m)]
+        if moving:  # rows [x, y, z, r, vx, vy, vz]: the bound adds the approach speed
+            obstacles = np.c_[obstacles, rng.normal(0.0, 0.05, (m, 3))]
         outputs = []
         for b in backends:
             pin.computeJointJacobians(b.model, b.data, q)

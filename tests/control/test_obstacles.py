@@ -103,3 +103,39 @@ def test_obstacle_sensor_format_is_validated(grasp, grasp_configuration):
     command, status = controller.step(grasp_configuration, np.zeros(17),
                                       {"obstacles": np.full((3, 4), np.nan)}, 0.0)
     assert status.ok and controller.backend.clearance.rows_used == 0
+
+
+def test_an_obstacle_coming_at_a_body_raises_the_bound_by_its_approach_speed_and_one_leaving_does_not(
+        grasp, grasp_configuration):
+    """Rows ``[x, y, z, r, vx, vy, vz]``: the damper bounds the *relative* speed, so the body
+    must give way at the obstacle's approach speed along the pair normal; an obstacle moving
+    away leaves the bound of a still one (never loosened)."""
+    backend = PinocchioQPBackend(ControllerConfig(obstacle_influence_distance=0.1, max_obstacle_rows=1),
+                                 grasp_axis=np.array([0.0, 0.0, -1.0]))
+    model, data, clearance = backend.model, backend.data, backend.clearance
+    q = grasp_configuration
+    pin.computeJointJacobians(model, data, q)
+    hand = pin.updateFramePlacement(model, data, backend.frame_ids[0]).homogeneous
+    obstacle = np.array([*(hand[:3, 3] + [0.0, 0.0, 0.09]), 0.02])  # above the left hand
+    dt = 0.01
+
+    def bound(row):
+        count = clearance.fill(model, data, np.asarray([row]), hand, dt, backend._obstacle_rows,
+                               backend._obstacle_lower, backend._obstacle_upper, backend.active, q=q)
+        assert count == 1
+        return float(backend._obstacle_lower[0])
+
+    still = bound(obstacle)
+    d, gradient, _ = clearance.distance_jacobian(model, data, obstacle, hand)
+    # the pair normal from the obstacle to the body: d grows along it
+    eps = 1e-6
+    pair_point_moved = obstacle.copy()
+    pair_point_moved[:3] += eps * np.array([0.0, 0.0, 1.0])
+    d_up, _, _ = clearance.distance_jacobian(model, data, pair_point_moved, hand)
+    n_z = -(d_up - d) / eps  # moving the obstacle by +z changes d by -n_z
+    speed = 0.04
+    coming = bound(np.r_[obstacle, 0.0, 0.0, speed * np.sign(n_z)])  # along n: toward the hand (down)
+    leaving = bound(np.r_[obstacle, 0.0, 0.0, -speed * np.sign(n_z)])
+    assert coming == pytest.approx(still + speed * abs(n_z), abs=1e-7)  # n_z by finite differences
+    assert abs(n_z) > 0.5  # the normal is mostly vertical here: a real test of the term
+    assert leaving == pytest.approx(still, abs=1e-12)

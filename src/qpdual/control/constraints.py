@@ -254,6 +254,15 @@ class StackedLimits:
         return out
 
 
+def _approach(obstacles: np.ndarray, index: int, n: list[float]) -> float:
+    """:math:`\max(0, n^T v_o)`: how fast obstacle row ``index`` moves toward the body along
+    the pair's normal ``n`` (m/s); 0 for rows without a velocity (shape (m, 4))."""
+    if obstacles.shape[1] < 7:
+        return 0.0
+    vx, vy, vz = obstacles[index, 4:7].tolist()
+    return max(0.0, n[0] * vx + n[1] * vy + n[2] * vz)
+
+
 class ObstacleClearance:
     """Velocity dampers that keep the arms' links and the held parcel clear of obstacles.
 
@@ -264,7 +273,7 @@ class ObstacleClearance:
 
     .. math::
 
-        \\dot d = n^T J_c(q)\\,\\dot q \\;\\ge\\; \\min\\left(0,\\; -\\xi\\,\\frac{d - d_s}{\\Delta t}\\right),
+        \\dot d = n^T J_c(q)\\,\\dot q - n^T v_o \\;\\ge\\; \\min\\left(0,\\; -\\xi\\,\\frac{d - d_s}{\\Delta t}\\right),
         \\qquad J_c = J_v + [c - o]_\\times^T J_\\omega
 
     (:math:`J_v, J_\\omega` the ``LOCAL_WORLD_ALIGNED`` Jacobian of the body's joint frame at
@@ -273,7 +282,12 @@ class ObstacleClearance:
     :math:`d - d_s` the robot may close in one tick, so :math:`d` approaches :math:`d_s`
     geometrically and never crosses it (to first order). The ``min(0, .)`` keeps
     :math:`\\dot q = 0` feasible: a body already inside :math:`d_s` (an obstacle that
-    appeared there) may not get closer, it is not pushed out.
+    appeared there) may not get closer, it is not pushed out. A moving obstacle (rows
+    ``[x, y, z, r, vx, vy, vz]``, velocity :math:`v_o` in m/s) adds its approach speed
+    :math:`\\max(0, n^T v_o)` to the bound: the body gives way at the speed the obstacle comes
+    (an obstacle moving away does not loosen the bound). Without it, a slowly drifting
+    obstacle walked into a robot that had stopped in front of it (22 of 100 campaign scenes
+    with obstacles appearing just ahead of the hand touched).
 
     Bodies: the capsules of the robot's :class:`~qpdual.control.collision_cover.CollisionCover`
     (every collision shape of the URDF, torso and hands included, each inside its capsules:
@@ -418,7 +432,8 @@ class ObstacleClearance:
 
     def pairs_in_range(self, data, obstacles, hand_pose) -> list[tuple]:
         """Every (distance, closest point c, obstacle centre s, joint id or -1 for the parcel,
-        joint origin o, body name) within the influence distance, closest first.
+        joint origin o, body name, signed centre distance, obstacle row index) within the
+        influence distance, closest first.
 
         Arms, then links, whose bounding sphere (:meth:`_setup_culling`) is beyond the
         influence distance of an obstacle are skipped: a far obstacle costs two sphere
@@ -429,10 +444,10 @@ class ObstacleClearance:
         oMi = data.oMi
         influence = self.influence
         parcel = None
-        for row in obstacles:
+        for index, row in enumerate(obstacles):
             s = row[:3]
             r_o = row[3]
-            sx, sy, sz, r_f = row.tolist()
+            sx, sy, sz, r_f = row[:4].tolist()
             point = (sx, sy, sz)  # floats: numpy scalars would slow the arithmetic
             alive = None
             for root, reach, entries in self._arms:
@@ -467,7 +482,7 @@ class ObstacleClearance:
                     distance, c = self.segment_distance(a, b, point)
                     d = distance - r_o - radius
                     if d < influence and distance > 0.0:
-                        found.append((d, c, s, joint, o, name, distance))
+                        found.append((d, c, s, joint, o, name, distance, index))
             if self.parcel_half is not None:
                 if parcel is None:
                     (h0, h1, h2, hx), (h3, h4, h5, hy), (h6, h7, h8, hz), _ = hand_pose.tolist()
@@ -498,7 +513,7 @@ class ObstacleClearance:
                 d = (-distance if inside else distance) - r_o
                 if d < influence and distance > 0.0:
                     found.append((d, c, s, -1, hand_pose[:3, 3].tolist(), "parcel",
-                                  -distance if inside else distance))
+                                  -distance if inside else distance, index))
         found.sort(key=lambda pair: pair[0])
         return found[: self.capacity]
 
@@ -527,7 +542,7 @@ class ObstacleClearance:
         self._pairs = [(p[0], p[5]) for p in pairs]
         count = len(pairs)
         jacobians = {}
-        for k, (d, c, s, joint, o, _, distance) in enumerate(pairs):
+        for k, (d, c, s, joint, o, _, distance, index) in enumerate(pairs):
             J = jacobians.get(joint)
             if J is None:
                 J = jacobians[joint] = (
@@ -540,7 +555,7 @@ class ObstacleClearance:
             rxn = [r[1] * n[2] - r[2] * n[1], r[2] * n[0] - r[0] * n[2], r[0] * n[1] - r[1] * n[0]]
             row = np.dot(n + rxn, J)  # n^T J_v + (r x n)^T J_w
             rows[k] = row[columns]
-            lower[k] = min(0.0, -self.damping * (d - self.safety) / dt)
+            lower[k] = min(0.0, -self.damping * (d - self.safety) / dt) + _approach(obstacles, index, n)
             upper[k] = np.inf
         if count < self.rows_used:  # clear the rows of the previous tick
             rows[count:self.rows_used] = 0.0
@@ -558,7 +573,7 @@ class ObstacleClearance:
         import pinocchio as pin
 
         pairs = self.pairs_in_range(data, np.asarray([obstacle], dtype=float), hand_pose)
-        d, c, s, joint, o, name, distance = pairs[pair_index]
+        d, c, s, joint, o, name, distance, _ = pairs[pair_index]
         J = (pin.getFrameJacobian(model, data, self.left_hand_frame, pin.LOCAL_WORLD_ALIGNED)
              if joint < 0 else pin.getJointJacobian(model, data, joint, pin.LOCAL_WORLD_ALIGNED))
         n = (np.asarray(c) - s) / distance

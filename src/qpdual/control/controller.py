@@ -168,8 +168,10 @@ def _finite_twist(value, size: int, kernels) -> np.ndarray | None:
 
 #: Sensor key of the obstacles the QP keeps the robot clear of: an (m, 4) array, each row
 #: ``[x, y, z, radius]`` (m, root_link) of a sphere (give a box as spheres that cover it,
-#: e.g. :func:`qpdual.sim.closed_loop.obstacle_spheres`' eight octant spheres); an all-NaN
-#: row is an empty slot; an absent key or ``None``: no obstacle.
+#: e.g. :func:`qpdual.sim.closed_loop.obstacle_spheres`' eight octant spheres), or (m, 7)
+#: with the sphere's velocity ``[vx, vy, vz]`` (m/s) appended, so that the robot gives way to
+#: an obstacle coming at it; an all-NaN row is an empty slot; an absent key or ``None``: no
+#: obstacle.
 OBSTACLES_KEY = "obstacles"
 
 
@@ -179,15 +181,15 @@ def _obstacle_rows(value) -> np.ndarray | None:
         return None
     if _all_finite_rows(value):
         return value
-    rows = np.asarray(value, dtype=float).reshape(-1, 4)
+    rows = np.asarray(value, dtype=float)
     finite = ~np.isnan(rows[:, 0])
     return rows if finite.all() else rows[finite]
 
 
 def _all_finite_rows(value) -> bool:
-    """Fast path: a float (m, 4) array without NaN/inf (one sum tells) and radii >= 0."""
+    """Fast path: a float (m, 4) or (m, 7) array without NaN/inf (one sum tells) and radii >= 0."""
     return (type(value) is np.ndarray and value.dtype == np.float64 and value.ndim == 2
-            and value.shape[1] == 4 and value.shape[0] > 0
+            and value.shape[1] in (4, 7) and value.shape[0] > 0
             and math.isfinite(float(value.sum())) and float(value[:, 3].min()) >= 0.0)
 
 
@@ -197,10 +199,10 @@ def _check_obstacles(value) -> None:
     try:
         rows = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
-        raise ValueError(f"sensors[{OBSTACLES_KEY!r}]: expected an (m, 4) float array") from None
-    if rows.ndim != 2 or rows.shape[1] != 4:
+        raise ValueError(f"sensors[{OBSTACLES_KEY!r}]: expected an (m, 4) or (m, 7) float array") from None
+    if rows.ndim != 2 or rows.shape[1] not in (4, 7):
         raise ValueError(f"sensors[{OBSTACLES_KEY!r}]: expected shape (m, 4) rows [x, y, z, "
-                         f"radius], got {rows.shape}")
+                         f"radius] or (m, 7) rows [x, y, z, radius, vx, vy, vz], got {rows.shape}")
     empty = np.isnan(rows).all(axis=1)
     used = rows[~empty]
     if not np.all(np.isfinite(used)):

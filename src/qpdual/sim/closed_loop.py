@@ -71,6 +71,9 @@ DROP_DISTANCE = 0.03
 #: A phase target (goal, retreat) whose grasp the hands cannot reach within this (m) before
 #: the run is out of reach: the run is refused (half the goal tolerance of the metrics).
 TARGET_TOLERANCE = 0.005
+#: An obstacle displacement faster than this (m/s) between two ticks is a relocation (an
+#: event moving it elsewhere), not a motion the controller should give way to.
+MAX_OBSTACLE_SPEED = 0.5
 #: At most this many obstacle contacts are listed in a run's metadata (all are counted).
 MAX_RECORDED_CONTACTS = 50
 
@@ -236,6 +239,8 @@ class ClosedLoop:
         self.clearance = ClearanceMonitor(scene)
         #: Obstacle contacts seen by :meth:`_record_contacts` (the run fails with any).
         self.obstacle_contacts: list[dict[str, Any]] = []
+        #: Each present obstacle's velocity (m/s) as the controller is told it.
+        self._obstacle_velocity: dict[int, np.ndarray] = {}
         self.obstacle_contact_count = 0
         #: ``None`` while running; the :class:`~qpdual.sim.outcome.SafeStop` after a safe stop.
         self.stopped: SafeStop | None = None
@@ -344,7 +349,13 @@ class ClosedLoop:
                 if not was:
                     self.scene.set_obstacle(slot, ob.shape, size, position)
                     log.obstacle_event(t, slot, "appear", ob.shape, ob.size, position)
+                    self._obstacle_velocity[slot] = np.zeros(3)
                 elif np.any(self.scene.obstacles[slot].position != position):
+                    # the velocity a tracker would see: the last tick's displacement (a jump
+                    # faster than MAX_OBSTACLE_SPEED is a relocation, not a motion)
+                    velocity = (position - self.scene.obstacles[slot].position) / self.dt
+                    fast = float(np.linalg.norm(velocity)) > MAX_OBSTACLE_SPEED
+                    self._obstacle_velocity[slot] = np.zeros(3) if fast else velocity
                     self.scene.move_obstacle(slot, position)
                     if np.linalg.norm(position - log_last_position(log, slot)) > 0.005:
                         log.obstacle_event(t, slot, "move", ob.shape, ob.size, position)
@@ -423,7 +434,8 @@ class ClosedLoop:
                 self._enter_phase(phase_name, t)
             self._update_obstacles(t, log)
             if scene.obstacles:  # spheres [x, y, z, r] in root_link (boxes: covering spheres)
-                sensors["obstacles"] = obstacle_spheres(scene.obstacles.values())
+                sensors["obstacles"] = obstacle_spheres(
+                    scene.obstacles.values(), [self._obstacle_velocity[slot] for slot in scene.obstacles])
             else:
                 sensors.pop("obstacles", None)
             if self.options.progress is not None and t >= next_progress:
@@ -577,21 +589,26 @@ class _ReferenceHand:
 _OCTANTS = np.array([[sx, sy, sz] for sx in (-0.5, 0.5) for sy in (-0.5, 0.5) for sz in (-0.5, 0.5)])
 
 
-def obstacle_spheres(obstacles) -> np.ndarray:
+def obstacle_spheres(obstacles, velocities=None) -> np.ndarray:
     r"""The controller's obstacle spheres ``[x, y, z, r]`` (root_link, m) for the scene's
     obstacles: a sphere as it is; a box (half extents ``h``) as the eight spheres that
     cover its octants, centred at :math:`\pm h/2` with radius :math:`\lVert h \rVert / 2`.
     One bounding sphere of radius :math:`\lVert h \rVert` bulges about 1.7 cm past the faces
     of a 6 cm box and kept the parcel from goals beside it; the octant spheres bulge about
-    half as much and still cover the whole box. (Boxes are axis-aligned with root_link.)"""
+    half as much and still cover the whole box. (Boxes are axis-aligned with root_link.)
+
+    ``velocities`` (one (3,) m/s per obstacle, in the same order): rows
+    ``[x, y, z, r, vx, vy, vz]``, each sphere moving with its obstacle."""
     rows = []
-    for ob in obstacles:
+    moving = velocities is not None
+    for k, ob in enumerate(obstacles):
+        tail = list(velocities[k]) if moving else []
         if ob.shape == "sphere":
-            rows.append([*ob.position, float(ob.size[0])])
+            rows.append([*ob.position, float(ob.size[0]), *tail])
         else:
             h = np.asarray(ob.size, dtype=float)
             radius = 0.5 * float(np.linalg.norm(h))
-            rows.extend([*(ob.position + octant * h), radius] for octant in _OCTANTS)
+            rows.extend([*(ob.position + octant * h), radius, *tail] for octant in _OCTANTS)
     return np.array(rows)
 
 

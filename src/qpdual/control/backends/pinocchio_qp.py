@@ -407,7 +407,8 @@ class PinocchioQPBackend:
               closed_chain_mode: str | None = None,
               obstacles: np.ndarray | None = None) -> np.ndarray:
         """Joint velocities (17,) for this tick; raises :class:`~qpdual.control.qp.QPError`.
-        ``obstacles``: (m, 4) finite rows ``[x, y, z, radius]`` (m, root frame) or ``None``."""
+        ``obstacles``: (m, 4) finite rows ``[x, y, z, radius]`` (m, root frame), or (m, 7)
+        with the obstacle's velocity ``[vx, vy, vz]`` (m/s) appended, or ``None``."""
         mode = closed_chain_mode or self.config.closed_chain
         self.compose(q, references, mode, obstacles)
         dq = solve_qp(self.problem, self.solver, direct=self.config.direct,
