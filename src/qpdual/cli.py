@@ -10,6 +10,7 @@
     qpdual reachability --width 0.24                map where a parcel can be held
     qpdual teach DEMO.csv                           drag the hand in the viewer, record it
     qpdual campaign TASK.yaml --scenes N --seed S   randomized scenes in parallel, summarized
+    qpdual ros2 controller|sim|demo                 the controller as a ROS 2 node (qpdual[ros2])
 
 Errors in files or arguments exit with status 2 and a message naming the file, the field
 and what was expected.
@@ -293,6 +294,7 @@ def build_parser() -> argparse.ArgumentParser:
     teach.set_defaults(func=_cmd_teach)
 
     __import__("qpdual.skills.cli", fromlist=["add_learn_parser"]).add_learn_parser(sub)
+    __import__("qpdual.ros2.cli", fromlist=["add_parser"]).add_parser(sub)  # ROS 2 (optional extra)
     return parser
 
 

@@ -31,6 +31,10 @@ STOP_REASONS: dict[str, str] = {
     "slip": "the parcel slipped in the palms beyond the slip limit",
     "dropped": "the parcel fell out of the grasp",
     "obstacle_contact": "an obstacle touched the robot or the parcel",
+    "stale_joint_states": "the robot's joint states stopped arriving (older than the watchdog's limit): "
+                          "the controller stopped commanding (ROS 2 transport)",
+    "remote_stop": "the task was stopped from outside (a stop request to the controller, or the "
+                   "controller over the transport stopped commanding)",
 }
 #: Why a run was refused before it started.
 REFUSAL_REASONS: dict[str, str] = {

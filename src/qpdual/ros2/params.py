@@ -1,0 +1,132 @@
+"""The controller node's parameters: a ROS 2 parameter file (YAML), checked before start.
+
+The file is the standard ``--params-file`` layout::
+
+    qpdual_controller:            # or /** (any node)
+      ros__parameters:
+        task: pick_and_place_obstacle
+        library: qpdual-skills
+        rate: 100.0               # Hz; must be the task's control rate
+        tick: timer               # or joint_state
+        use_sim_time: true
+        joints: [torso_pitch, ...]
+        joint_states: /joint_states
+        command: /qpdual/joint_commands
+
+It is read with ``yaml.safe_load`` (no Python tags); an unknown key, a wrong type or a bad
+value raises :class:`qpdual.errors.InputError` naming the file and the parameter. The
+values then become the node's ROS parameters (``ros2 param get`` shows them).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from qpdual.errors import InputError
+from qpdual.robot import icub
+
+NODE_KEYS = ("qpdual_controller", "/qpdual_controller", "/**")
+
+
+@dataclass
+class ControllerParams:
+    task: str = "pick_and_place_obstacle"
+    library: str = "qpdual-skills"
+    robot: str = "icub"
+    rate: float = 100.0
+    tick: str = "timer"
+    use_sim_time: bool = False
+    autostart: bool = False
+    watchdog_ticks: int = 3
+    reject_unknown_joints: bool = False
+    backend: str = "pinocchio"
+    solver: str = "daqp"
+    joints: list[str] = field(default_factory=lambda: list(icub.JOINT_NAMES))
+    joint_states: str = "/joint_states"
+    left_wrench: str = "/left_palm/wrench"
+    right_wrench: str = "/right_palm/wrench"
+    obstacles: str = "/qpdual/obstacles"
+    command: str = "/qpdual/joint_commands"
+    velocity_command: str = ""
+
+    def check(self, source: str = "parameters") -> "ControllerParams":
+        def bad(name: str, expected: str, got: Any) -> InputError:
+            return InputError(f"{source}: {name}: expected {expected}, got {got!r}")
+
+        for f in fields(self):
+            value = getattr(self, f.name)
+            kind = type(f.default) if f.default is not dataclasses.MISSING else list
+            if kind is float and isinstance(value, int) and not isinstance(value, bool):
+                value = float(value)
+                setattr(self, f.name, value)
+            if kind is list:
+                if not (isinstance(value, list) and all(isinstance(v, str) for v in value)):
+                    raise bad(f.name, "a list of joint names", value)
+            elif not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
+                raise bad(f.name, f"a {kind.__name__}", value)
+        if self.robot != "icub":
+            raise bad("robot", "'icub' (the only robot description so far)", self.robot)
+        if self.tick not in ("timer", "joint_state"):
+            raise bad("tick", "'timer' or 'joint_state'", self.tick)
+        if not self.rate > 0:
+            raise bad("rate", "a rate > 0 Hz", self.rate)
+        if self.watchdog_ticks < 1:
+            raise bad("watchdog_ticks", "an integer >= 1 (control periods)", self.watchdog_ticks)
+        unknown = [j for j in self.joints if j not in icub.JOINT_NAMES]
+        missing = [j for j in icub.JOINT_NAMES if j not in self.joints]
+        if unknown or missing or len(set(self.joints)) != len(self.joints):
+            raise bad("joints", f"each of the robot's {len(icub.JOINT_NAMES)} joints once "
+                      f"(unknown {unknown}, missing {missing})", self.joints)
+        for name in ("joint_states", "left_wrench", "right_wrench", "obstacles", "command"):
+            if not getattr(self, name):
+                raise bad(name, "a topic name", getattr(self, name))
+        return self
+
+    def ros_parameters(self) -> list:
+        from rclpy.parameter import Parameter
+
+        return [Parameter(f.name, value=getattr(self, f.name)) for f in fields(self)]
+
+    @classmethod
+    def from_yaml(cls, path: str | Path, **overrides: Any) -> "ControllerParams":
+        path = Path(path)
+        try:
+            doc = yaml.safe_load(path.read_text())
+        except OSError as exc:
+            raise InputError(f"{path}: cannot read the parameter file ({exc.strerror})") from None
+        except yaml.YAMLError as exc:
+            raise InputError(f"{path}: not valid YAML ({exc})") from None
+        if not isinstance(doc, dict):
+            raise InputError(f"{path}: expected a mapping with the node's name ({NODE_KEYS[0]}) at the top")
+        node = next((doc[k] for k in NODE_KEYS if k in doc), None)
+        if not isinstance(node, dict) or not isinstance(node.get("ros__parameters"), dict):
+            raise InputError(f"{path}: expected '{NODE_KEYS[0]}: {{ros__parameters: {{...}}}}' (or '/**')")
+        values = dict(node["ros__parameters"])
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise InputError(f"{path}: ros__parameters: unknown parameters {unknown} (known: {sorted(known)})")
+        values.update({k: v for k, v in overrides.items() if v is not None})
+        return cls(**values).check(str(path))
+
+
+def build_sequencer(params: ControllerParams):
+    """The task, its skills (learned first if missing and bundled) and the sequencer."""
+    from qpdual.ros2.sequencer import TaskSequencer
+    from qpdual.sim.closed_loop import RunOptions
+    from qpdual.sim.runner import load_skills, task_skill_names
+    from qpdual.sim.tasks import load_task
+    from qpdual.skills.bundled import ensure_library
+
+    task = load_task(params.task)
+    if abs(params.rate * task.control_period - 1.0) > 1e-9:
+        raise InputError(f"parameters: rate: expected the task's control rate {1 / task.control_period:g} Hz "
+                         f"(task {task.name}), got {params.rate:g}")
+    library = ensure_library(params.library, task_skill_names(task), parcel_width=task.parcel.size[1])
+    options = RunOptions(backend=params.backend, solver=params.solver)
+    return TaskSequencer(task, load_skills(task, library), options)

@@ -1,0 +1,207 @@
+"""The task as the controller node runs it: phases, skills and the controller, no transport.
+
+:class:`TaskSequencer` is the controller side of :class:`qpdual.sim.closed_loop.ClosedLoop`
+reused, not copied: it builds the task's ``ClosedLoop`` (skills as controller sources, the
+pre-grasp posture, the phase targets' reach check) and drives its controller and its phase
+logic (``ClosedLoop._enter_phase``, ``ClosedLoop.safe_stop``) from whatever state arrives.
+(ClosedLoop also builds its MuJoCo scene, unused here: a scene-free sequencer factored out of
+ClosedLoop would drop MuJoCo from the controller node; closed_loop.py is being reworked on
+main, so that split is left to it.)
+
+States (``state``):
+
+- ``waiting``: no valid joint state yet: nothing is commanded;
+- ``holding``: the joint reference :math:`q_{ref}` was seeded from the *measured* state and
+  is held (a restarted controller starts here: no jump);
+- ``running``: the task's phases from ``t0``; :math:`q_{ref} \\leftarrow q_{ref} + \\dot q
+  \\Delta t` as in process;
+- ``homing``: a minimum-jerk joint motion to the task's start (pre-grasp) posture;
+- ``stopped``: safe stop (absolute skills halted, the grasp keeps squeezing);
+- ``stale``: the watchdog found the joint states too old: nothing is commanded until fresh
+  ones arrive, then :math:`q_{ref}` is re-seeded from them (``holding``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from qpdual.control.controller import StatusCode
+from qpdual.dual_arm.rollout import DISTANCE_KEY, FORCE_KEY
+from qpdual.ros2.messages import Obstacle
+from qpdual.sim.closed_loop import ClosedLoop, RunOptions, _controller_stop_reason, obstacle_spheres
+from qpdual.sim.tasks import Task
+
+#: The start service refuses when a measured joint is farther than this (rad) from the
+#: task's start posture (the grasp would not be where the controller plans it).
+START_TOLERANCE = 0.02
+#: Peak joint speed (rad/s) of the homing motion.
+HOMING_SPEED = 0.3
+
+
+class TaskSequencer:
+    """The controller node's logic for one task (see the module docstring)."""
+
+    def __init__(self, task: Task, skills: dict[str, Any], options: RunOptions | None = None) -> None:
+        self.loop = ClosedLoop(task, skills, options)
+        self.task = task
+        self.controller = self.loop.controller
+        self.dt = self.loop.dt
+        self.q_start = self.loop.q_start.copy()
+        self.state = "waiting"
+        self.reason = "waiting for joint states"
+        self.q_ref = np.zeros_like(self.q_start)
+        self.dq_ref = np.zeros_like(self.q_start)
+        self.t0: float | None = None
+        self.tau_prev = -math.inf
+        self.phase: str | None = None
+        self.sensors: dict[str, Any] = {}
+        self.status = None
+        self._degraded = self._braking = 0
+        self._obstacle_version = -1
+        self._home: tuple[float, float, np.ndarray, np.ndarray] | None = None
+        self.capacity = len(self.loop.transport.coupling.active) if self.loop.transport.coupling is not None else 1
+
+    # ------------------------------------------------------------------ transitions
+    def seed(self, q_measured: np.ndarray) -> None:
+        """Hold the measured posture (first state, or fresh states after the watchdog)."""
+        self.q_ref[:] = q_measured
+        self.dq_ref[:] = 0.0
+        self.state, self.reason = "holding", "holding the measured posture"
+
+    def start(self, t: float, q_measured: np.ndarray) -> tuple[bool, str]:
+        """Start the task at time ``t`` (s); refused unless holding at its start posture."""
+        if self.state != "holding":
+            return False, f"cannot start while {self.state} ({self.reason})"
+        if self.t0 is not None:
+            return False, "the task has run already: restart the node to run it again"
+        far = float(np.max(np.abs(q_measured - self.q_start)))
+        if far > START_TOLERANCE:
+            return False, (f"the robot is {far:.3f} rad from the task's start posture (limit "
+                           f"{START_TOLERANCE} rad): call home first")
+        self.q_ref[:] = q_measured
+        self.t0 = float(t)
+        self.state, self.reason = "running", f"running {self.task.name}"
+        return True, self.reason
+
+    def stop(self, t: float, reason: str, detail: str) -> None:
+        """Safe stop (recorded once by the task's closed loop; the first reason wins)."""
+        if self.state == "running":
+            self.loop.safe_stop(t - self.t0, reason, detail)
+            self.state, self.reason = "stopped", f"{reason}: {detail}"
+        elif self.state == "homing":
+            self.state, self.reason = "holding", f"homing interrupted: {detail}"
+
+    def home(self, t: float) -> tuple[bool, str]:
+        if self.state not in ("holding", "stopped"):
+            return False, f"cannot go home while {self.state} ({self.reason})"
+        if self.state == "stopped":
+            return False, "the task stopped holding the parcel: release it before homing"
+        distance = float(np.max(np.abs(self.q_start - self.q_ref)))
+        duration = max(0.5, 1.875 * distance / HOMING_SPEED)  # min-jerk peak speed 1.875 d / T
+        self._home = (float(t), duration, self.q_ref.copy(), self.q_start.copy())
+        self.state, self.reason = "homing", f"homing over {duration:.2f} s"
+        return True, self.reason
+
+    def watchdog(self, t: float, age: float, limit: float) -> bool:
+        """Joint states ``age`` s old (wall clock) against ``limit``: True when stale now."""
+        if age <= limit or self.state in ("waiting", "stale"):
+            return False
+        detail = f"no joint state for {1e3 * age:.0f} ms (limit {1e3 * limit:.0f} ms)"
+        if self.state == "running":
+            self.stop(t, "stale_joint_states", detail)
+        self.state, self.reason = "stale", f"stale_joint_states: {detail}; stopped commanding"
+        return True
+
+    # ------------------------------------------------------------------ one tick
+    def set_obstacles(self, items: dict, version: int) -> None:
+        if version == self._obstacle_version:
+            return
+        self._obstacle_version = version
+        obstacles = list(items.values())
+        transport = self.loop.transport
+        for slot in range(self.capacity):
+            transport.set_obstacle(slot, obstacles[slot].position if slot < len(obstacles) else None)
+        if obstacles:
+            self.sensors["obstacles"] = obstacle_spheres(obstacles)
+        else:
+            self.sensors.pop("obstacles", None)
+
+    def tick(self, t: float, force: float | None) -> bool:
+        """One control tick at time ``t`` (s). Returns True when :attr:`q_ref` /
+        :attr:`dq_ref` are a command to publish (False: command nothing)."""
+        if self.state in ("waiting", "stale"):
+            return False
+        if self.state == "holding":
+            self.dq_ref[:] = 0.0
+            return True
+        if self.state == "homing":
+            t_start, duration, q_from, q_to = self._home
+            s = min(1.0, max(0.0, (t - t_start) / duration))
+            blend = s ** 3 * (10 - 15 * s + 6 * s * s)
+            rate = 30 * s * s * (1 - s) ** 2 / duration
+            self.q_ref[:] = q_from + blend * (q_to - q_from)
+            self.dq_ref[:] = rate * (q_to - q_from)
+            if s >= 1.0:
+                self.state, self.reason = "holding", "at the task's start posture"
+                self.dq_ref[:] = 0.0
+            return True
+        tau = t - self.t0
+        if tau <= self.tau_prev:  # the same or an older time: the last command stands
+            return True
+        self.tau_prev = tau
+        loop = self.loop
+        phase = self.task.phase_at(tau)
+        if phase.name != self.phase and loop.stopped is None:
+            self.phase = loop._phase_name = phase.name
+            loop._enter_phase(phase.name, tau)
+        sensors = self.sensors
+        if force is not None and loop.force_sensing:
+            sensors[FORCE_KEY] = force
+        else:
+            sensors.pop(FORCE_KEY, None)
+        refs = self.controller.references
+        sensors[DISTANCE_KEY] = 0.5 * float(np.linalg.norm(refs.right_position - refs.left_position))
+        command, status = self.controller.step(self.q_ref, self.dq_ref, sensors, tau)
+        self.q_ref[:] = command.position
+        self.dq_ref[:] = command.velocity
+        self.status = status
+        # the closed loop's runtime stops that the controller itself can see
+        self._degraded = self._degraded + 1 if status.code == StatusCode.TRACKING_DEGRADED else 0
+        self._braking = self._braking + 1 if status.code == StatusCode.SAFE_STOP else 0
+        options = loop.options
+        if self.state == "running":
+            if self._degraded * self.dt >= options.stop_on_unreachable - 1e-9:
+                loop.safe_stop(tau, "unreachable", f"{status.message} for {self._degraded * self.dt:.2f} s",
+                               status.culprits)
+            elif self._braking * self.dt >= options.stop_on_controller_stop - 1e-9:
+                loop.safe_stop(tau, _controller_stop_reason(status.culprits),
+                               f"controller SAFE_STOP for {self._braking * self.dt:.2f} s: {status.message}",
+                               status.culprits)
+            if loop.stopped is not None:
+                self.state, self.reason = "stopped", f"{loop.stopped.reason}: {loop.stopped.detail}"
+        return True
+
+    def report(self) -> dict[str, Any]:
+        """The status topic's content (JSON-able)."""
+        s = self.status
+        doc: dict[str, Any] = {"state": self.state, "reason": self.reason, "phase": self.phase,
+                               "safe_stop": None if self.loop.stopped is None else self.loop.stopped.to_json()}
+        if s is not None:
+            doc.update(code=int(s.code), code_name=s.code.name, message=s.message, culprits=list(s.culprits),
+                       errors={"left_position": s.left_position_error, "left_orientation": s.left_orientation_error,
+                               "right_position": s.right_position_error,
+                               "right_orientation": s.right_orientation_error,
+                               "relative_position": s.relative_position_error,
+                               "relative_orientation": s.relative_orientation_error})
+        return doc
+
+
+def steady() -> float:
+    return time.monotonic()
+
+
+__all__ = ["TaskSequencer", "Obstacle", "START_TOLERANCE"]
