@@ -40,7 +40,7 @@ from geometry_msgs.msg import Pose, PoseArray, WrenchStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
@@ -54,6 +54,8 @@ from qpdual.ros2.sequencer import TaskSequencer
 NODE_NAME = "qpdual_controller"
 #: Keep only the newest sample: a controller wants the latest state, not a backlog.
 SENSOR_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+#: Obstacles: the last array published before this node started reaches it too.
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 class ControllerNode(Node):
@@ -79,10 +81,13 @@ class ControllerNode(Node):
             if params.velocity_command else None
         self.status_pub = self.create_publisher(String, "~/status", 10)
         self.frames_pub = self.create_publisher(PoseArray, "~/frames", 10)
-        self.create_subscription(JointState, params.joint_states, self._on_joint_state, SENSOR_QOS)
+        # The executor serves ready subscriptions in creation order: wrenches and obstacles
+        # first, so that a tick on a joint state uses the forces and obstacles published
+        # with it (the robot publishes the joint state last), as the in-process loop does.
         self.create_subscription(WrenchStamped, params.left_wrench, lambda m: self._on_wrench(0, m), SENSOR_QOS)
         self.create_subscription(WrenchStamped, params.right_wrench, lambda m: self._on_wrench(1, m), SENSOR_QOS)
-        self.create_subscription(MarkerArray, params.obstacles, self._on_obstacles, 10)
+        self.create_subscription(MarkerArray, params.obstacles, self._on_obstacles, LATCHED)
+        self.create_subscription(JointState, params.joint_states, self._on_joint_state, SENSOR_QOS)
         self.create_service(Trigger, "~/start", self._srv_start)
         self.create_service(Trigger, "~/stop", self._srv_stop)
         self.create_service(Trigger, "~/home", self._srv_home)
@@ -123,7 +128,7 @@ class ControllerNode(Node):
             self.get_logger().info(f"joint states {'back' if was == 'stale' else 'received'}: holding the "
                                    f"measured posture (no jump)")
             if self.params.autostart and self.seq.t0 is None:
-                ok, message = self.seq.start(self._now(), self.reader.q)
+                ok, message = self.seq.start(stamp, self.reader.q)
                 (self.get_logger().info if ok else self.get_logger().warning)(f"autostart: {message}")
         if self.params.tick == "joint_state":
             self._tick(stamp, t_in)
@@ -147,30 +152,37 @@ class ControllerNode(Node):
     def _on_timer(self) -> None:
         self._tick(self._now(), time.perf_counter())
 
-    def _on_watchdog(self) -> None:
+    def _check_watchdog(self, t: float) -> None:
+        """Stale joint states: older than ``watchdog_ticks`` periods of the node's clock
+        (stamp to now), or none received for that long on the steady clock; with
+        ``use_sim_time`` the steady-clock limit is ``watchdog_wall_timeout`` instead (a
+        simulator may run slower than real time; one that died stops /clock too)."""
         if self.last_receipt is None:
             return
-        age = time.monotonic() - self.last_receipt
-        if self.seq.watchdog(self._now(), age, self.limit):
+        wall_age = time.monotonic() - self.last_receipt
+        wall_limit = self.params.watchdog_wall_timeout if self.params.use_sim_time else self.limit
+        stamp_age = t - self.js_stamp
+        age, limit = (wall_age, wall_limit) if wall_age > wall_limit else (stamp_age, self.limit)
+        if self.seq.watchdog(t, age, limit):
             self.get_logger().error(f"watchdog: {self.seq.reason}")
             self._publish_status(math.nan, age)
 
+    def _on_watchdog(self) -> None:
+        self._check_watchdog(self._now())
+
     def _tick(self, t: float, t_in: float) -> None:
         seq = self.seq
-        if self.last_receipt is not None:
-            age = time.monotonic() - self.last_receipt
-            if seq.watchdog(t, age, self.limit):
-                self.get_logger().error(f"watchdog: {seq.reason}")
+        self._check_watchdog(t)
         seq.set_obstacles(self.obstacles.items, self.obstacles.version)
         forces = [w.force for w in self.wrenches]
         force = None if any(f is None for f in forces) else 0.5 * (forces[0] + forces[1])
         commanding = seq.tick(t, force)
-        if commanding:
-            self._cmd.data = seq.q_ref[self._order].tolist()
-            self.cmd_pub.publish(self._cmd)
+        if commanding:  # velocity first: a robot that waits for the position has both
             if self.vel_pub is not None:
                 self._vel.data = seq.dq_ref[self._order].tolist()
                 self.vel_pub.publish(self._vel)
+            self._cmd.data = seq.q_ref[self._order].tolist()
+            self.cmd_pub.publish(self._cmd)
         compute = time.perf_counter() - t_in
         age = t - self.js_stamp
         if commanding:

@@ -43,6 +43,8 @@ class ControllerParams:
     use_sim_time: bool = False
     autostart: bool = False
     watchdog_ticks: int = 3
+    #: with use_sim_time: steady-clock seconds without a joint state before the watchdog trips
+    watchdog_wall_timeout: float = 1.0
     reject_unknown_joints: bool = False
     backend: str = "pinocchio"
     solver: str = "daqp"
@@ -52,7 +54,8 @@ class ControllerParams:
     right_wrench: str = "/right_palm/wrench"
     obstacles: str = "/qpdual/obstacles"
     command: str = "/qpdual/joint_commands"
-    velocity_command: str = ""
+    #: joint velocity commands (rad/s, the servos' feed-forward); "" publishes none
+    velocity_command: str = "/qpdual/joint_velocity_commands"
 
     def check(self, source: str = "parameters") -> "ControllerParams":
         def bad(name: str, expected: str, got: Any) -> InputError:
@@ -77,6 +80,8 @@ class ControllerParams:
             raise bad("rate", "a rate > 0 Hz", self.rate)
         if self.watchdog_ticks < 1:
             raise bad("watchdog_ticks", "an integer >= 1 (control periods)", self.watchdog_ticks)
+        if not self.watchdog_wall_timeout > 0:
+            raise bad("watchdog_wall_timeout", "a time > 0 s", self.watchdog_wall_timeout)
         unknown = [j for j in self.joints if j not in icub.JOINT_NAMES]
         missing = [j for j in icub.JOINT_NAMES if j not in self.joints]
         if unknown or missing or len(set(self.joints)) != len(self.joints):

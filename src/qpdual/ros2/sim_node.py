@@ -97,12 +97,14 @@ class RemoteController:
         loop.force_sensor.read(out=self.forces)
         start = time.perf_counter()
         seen = node.commands_received
+        seen_frames, seen_status = node.frames_received, node.statuses_received
         node.publish_tick(t, self.q, self.dq, self.forces)
         if self.lockstep:
+            # the command, and the status and frames published with it (same tick)
             deadline = start + self.timeout
-            while node.commands_received == seen and time.perf_counter() < deadline and rclpy.ok():
+            while (node.commands_received == seen or node.frames_received == seen_frames
+                   or node.statuses_received == seen_status) and time.perf_counter() < deadline and rclpy.ok():
                 node.spinner.spin_once(timeout_sec=0.002)
-            node.spinner.spin_once(timeout_sec=0.0)  # the status published with the command
             if node.commands_received == seen:
                 self.missed += 1
         else:
@@ -111,8 +113,8 @@ class RemoteController:
                 self.missed += 1
         self.round_trip.append(time.perf_counter() - start)
         self.compute.append(node.last_compute)
-        if node.command is not None:
-            self.command = node.command
+        if node.command is not None:  # with the velocity feed-forward received with it
+            self.command = Command(node.velocity.copy(), node.command)
         if node.status is not None:
             self.status = node.status
         return self.command, self.status
@@ -125,12 +127,12 @@ class SimNode(Node):
         self.spinner = SingleThreadedExecutor()
         self.spinner.add_node(self)
         self.realtime = realtime
-        self.commands_received = 0
+        self.commands_received = self.frames_received = self.statuses_received = 0
         self.rejected = 0
-        self.command: Command | None = None
+        self.command: np.ndarray | None = None
         self.status: ControlStatus | None = None
         self.last_compute = math.nan
-        self._velocity = np.zeros(N)
+        self.velocity = np.zeros(N)
         self._wall0: float | None = None
         self.clock_pub = self.create_publisher(Clock, "/clock", 10)
         self.js_pub = self.create_publisher(JointState, "/joint_states", 10)
@@ -161,19 +163,20 @@ class SimNode(Node):
                                     f"positions (rad, icub.JOINT_NAMES order), got {q.size} values"
                                     f"{'' if q.shape != (N,) else ' with NaN/inf'}")
             return
-        self.command = Command(self._velocity.copy(), q)
+        self.command = q
         self.commands_received += 1
 
     def _on_velocity(self, msg: Float64MultiArray) -> None:
         dq = np.asarray(msg.data, dtype=float)
         if dq.shape == (N,) and np.all(np.isfinite(dq)):
-            self._velocity[:] = dq
+            self.velocity[:] = dq
 
     def _on_status(self, msg: String) -> None:
         try:
             doc = json.loads(msg.data)
         except ValueError:
             return
+        self.statuses_received += 1
         self.last_compute = float(doc.get("compute_s", math.nan))
         if "code" in doc:
             errors = doc.get("errors", {})
@@ -189,6 +192,7 @@ class SimNode(Node):
         remote = self.loop.controller
         if not isinstance(remote, RemoteController):
             return
+        self.frames_received += 1
         o, left, right = msg.poses
         R = quaternion_xyzw_to_matrix(o.orientation.x, o.orientation.y, o.orientation.z, o.orientation.w)
         remote._object = (np.array([o.position.x, o.position.y, o.position.z]), R)
