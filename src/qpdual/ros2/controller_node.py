@@ -40,7 +40,7 @@ from geometry_msgs.msg import Pose, PoseArray, WrenchStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
@@ -54,8 +54,6 @@ from qpdual.ros2.sequencer import TaskSequencer
 NODE_NAME = "qpdual_controller"
 #: Keep only the newest sample: a controller wants the latest state, not a backlog.
 SENSOR_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-#: Obstacles: the last array published before this node started reaches it too.
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 class ControllerNode(Node):
@@ -86,7 +84,7 @@ class ControllerNode(Node):
         # with it (the robot publishes the joint state last), as the in-process loop does.
         self.create_subscription(WrenchStamped, params.left_wrench, lambda m: self._on_wrench(0, m), SENSOR_QOS)
         self.create_subscription(WrenchStamped, params.right_wrench, lambda m: self._on_wrench(1, m), SENSOR_QOS)
-        self.create_subscription(MarkerArray, params.obstacles, self._on_obstacles, LATCHED)
+        self.create_subscription(MarkerArray, params.obstacles, self._on_obstacles, 10)
         self.create_subscription(JointState, params.joint_states, self._on_joint_state, SENSOR_QOS)
         self.create_service(Trigger, "~/start", self._srv_start)
         self.create_service(Trigger, "~/stop", self._srv_stop)

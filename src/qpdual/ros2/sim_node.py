@@ -6,13 +6,13 @@ obstacle schedule, its monitors and its log) runs unchanged, with its controller
 waits for the controller's command over topics. So the physics, the measurements and the
 report are exactly those of ``qpdual run``; only the controller is elsewhere.
 
-Publishes: ``/clock`` (``rosgraph_msgs/Clock``, the simulated time), ``joint_states``
-(``sensor_msgs/JointState``: measured positions and velocities, stamped with the simulated
-time), ``left_palm/wrench`` and ``right_palm/wrench`` (``geometry_msgs/WrenchStamped``, frames
+Publishes: ``/clock`` (``rosgraph_msgs/Clock``, the simulated time; lockstep only),
+``joint_states`` (``sensor_msgs/JointState``: measured positions and velocities, stamped
+with the simulated time, or in ``realtime`` with the wall clock), ``left_palm/wrench`` and ``right_palm/wrench`` (``geometry_msgs/WrenchStamped``, frames
 ``l_hand``/``r_hand``: the palm's normal contact force on ``force.z``, N),
 ``/qpdual/parcel_pose`` (``geometry_msgs/PoseStamped``, root_link), ``/qpdual/obstacles``
 (``visualization_msgs/MarkerArray``: the obstacles present in the scene, as a perception
-module would report them; transient local). Consumes ``/qpdual/joint_commands`` (and
+module would report them: on a change and every 50 ticks; transient local). Consumes ``/qpdual/joint_commands`` (and
 ``/qpdual/joint_velocity_commands``) ``std_msgs/Float64MultiArray`` in ``icub.JOINT_NAMES``
 order, checked (length, finite) before they reach the servos.
 
@@ -151,8 +151,9 @@ class SimNode(Node):
         self._wrenches[0].header.frame_id, self._wrenches[1].header.frame_id = "l_hand", "r_hand"
         self._parcel = PoseStamped()
         self._parcel.header.frame_id = "root_link"
-        self._clock = Clock()
+        self._clock_msg = Clock()
         self._obstacles_seen: tuple | None = None
+        self._obstacle_ticks = 0
 
     # ------------------------------------------------------------------ inputs
     def _on_command(self, msg: Float64MultiArray) -> None:
@@ -210,9 +211,13 @@ class SimNode(Node):
         return sec, int(round((t - sec) * 1e9))
 
     def publish_tick(self, t: float, q: np.ndarray, dq: np.ndarray, forces: np.ndarray) -> None:
-        sec, nsec = self._stamp(t)
-        self._clock.clock.sec, self._clock.clock.nanosec = sec, nsec
-        self.clock_pub.publish(self._clock)
+        if self.realtime:  # stamped with the wall clock (ROS time); no /clock
+            now = self.get_clock().now().seconds_nanoseconds()
+            sec, nsec = int(now[0]), int(now[1])
+        else:
+            sec, nsec = self._stamp(t)
+            self._clock_msg.clock.sec, self._clock_msg.clock.nanosec = sec, nsec
+            self.clock_pub.publish(self._clock_msg)
         self._publish_obstacles(sec, nsec)
         for msg, pub, f in zip(self._wrenches, self.wrench_pubs, forces):
             msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nsec
@@ -233,9 +238,10 @@ class SimNode(Node):
     def _publish_obstacles(self, sec: int, nsec: int) -> None:
         obstacles = self.loop.scene.obstacles
         seen = tuple((k, ob.shape, tuple(np.round(ob.position, 4))) for k, ob in sorted(obstacles.items()))
-        if seen == self._obstacles_seen:
-            return
-        self._obstacles_seen = seen
+        self._obstacle_ticks += 1
+        if seen == self._obstacles_seen and self._obstacle_ticks < 50:
+            return  # on a change, and every 50 ticks for a controller that joins late
+        self._obstacles_seen, self._obstacle_ticks = seen, 0
         array = MarkerArray()
         clear = Marker()
         clear.action = MARKER_DELETEALL
