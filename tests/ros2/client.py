@@ -106,6 +106,7 @@ def boundary() -> dict:
     feed(0.3)
     out["first_commands"] = [d for _, d in c.commands[:3]]
     out["start"] = c.call("/qpdual_controller/start", idle=send)
+    c.spin(0.3)  # the commands of the good states all in (the watchdog trips meanwhile)
     n_before = len(c.commands)
     bad = [
         dict(name=names[1:], position=q[1:]),                     # a missing joint

@@ -22,7 +22,8 @@ Services (``std_srvs/Trigger``): ``~/start`` (the task, from its start posture),
 Ticks: ``tick: timer`` on a timer at ``rate`` Hz on the node's clock (``/clock`` when
 ``use_sim_time``), or ``tick: joint_state`` on each accepted joint-state message (as a
 ros2_control update loop). A watchdog on the steady clock stops commanding when the last
-accepted joint state is older than ``watchdog_ticks`` control periods.
+accepted joint state is older than ``watchdog_ticks - 1/2`` control periods: at most
+``watchdog_ticks`` commands follow the last joint state.
 """
 
 from __future__ import annotations
@@ -57,7 +58,7 @@ SENSOR_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, history
 
 
 class ControllerNode(Node):
-    def __init__(self, params: ControllerParams, sequencer: TaskSequencer) -> None:
+    def __init__(self, params: ControllerParams, sequencer: TaskSequencer, *, record: bool = False) -> None:
         super().__init__(NODE_NAME, parameter_overrides=params.ros_parameters(),
                          automatically_declare_parameters_from_overrides=True)
         self.params = params
@@ -69,10 +70,13 @@ class ControllerNode(Node):
         self.wrenches = (WrenchReader(params.left_wrench), WrenchReader(params.right_wrench))
         self.obstacles = ObstacleTable("root_link", sequencer.capacity, params.obstacles)
         self.dt = sequencer.dt
-        self.limit = params.watchdog_ticks * self.dt
+        # stale past (n - 1/2) periods: the ticks that follow the last state are then at most
+        # n (the one answering it included), whatever the timer's phase
+        self.limit = (params.watchdog_ticks - 0.5) * self.dt
         self.last_receipt: float | None = None  # steady clock, s
         self.js_stamp = 0.0
-        self.stats: list[tuple[float, float, float]] = []  # (t, compute s, joint-state age s)
+        #: per commanded tick (steady clock s, compute s, joint-state age s) when recording
+        self.stats: list[tuple[float, float, float]] | None = [] if record else None
         self._errors_logged: dict[str, int] = {}
         self.cmd_pub = self.create_publisher(Float64MultiArray, params.command, 10)
         self.vel_pub = self.create_publisher(Float64MultiArray, params.velocity_command, 10) \
@@ -151,7 +155,7 @@ class ControllerNode(Node):
         self._tick(self._now(), time.perf_counter())
 
     def _check_watchdog(self, t: float) -> None:
-        """Stale joint states: older than ``watchdog_ticks`` periods of the node's clock
+        """Stale joint states: older than ``watchdog_ticks - 1/2`` periods of the node's clock
         (stamp to now), or none received for that long on the steady clock; with
         ``use_sim_time`` the steady-clock limit is ``watchdog_wall_timeout`` instead (a
         simulator may run slower than real time; one that died stops /clock too)."""
@@ -182,9 +186,10 @@ class ControllerNode(Node):
             self._cmd.data = seq.q_ref[self._order].tolist()
             self.cmd_pub.publish(self._cmd)
         compute = time.perf_counter() - t_in
-        age = t - self.js_stamp
+        age = self._now() - self.js_stamp  # the joint state's stamp to this tick (node clock)
         if commanding:
-            self.stats.append((t, compute, age))
+            if self.stats is not None:
+                self.stats.append((time.monotonic(), compute, age))
             self._publish_frames()
         self._publish_status(compute, age)
 
@@ -227,9 +232,9 @@ class ControllerNode(Node):
 
 
 def write_stats(path: Path, stats: list[tuple[float, float, float]]) -> None:
-    """Per-tick (t, compute s, joint-state age s), for the benchmark."""
+    """Per commanded tick (steady clock s, compute s, joint-state age s), for the benchmark."""
     np.savetxt(path, np.asarray(stats, dtype=float).reshape(-1, 3), delimiter=",",
-               header="t_s,compute_s,joint_state_age_s", comments="")
+               header="steady_s,compute_s,joint_state_age_s", comments="")
 
 
 def main(params: ControllerParams, stats_out: Path | None = None, duration: float | None = None) -> int:
@@ -237,7 +242,7 @@ def main(params: ControllerParams, stats_out: Path | None = None, duration: floa
 
     sequencer = build_sequencer(params)
     rclpy.init(args=None)
-    node = ControllerNode(params, sequencer)
+    node = ControllerNode(params, sequencer, record=stats_out is not None)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     end = None if duration is None else time.monotonic() + duration
@@ -247,7 +252,7 @@ def main(params: ControllerParams, stats_out: Path | None = None, duration: floa
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        if stats_out is not None:
+        if node.stats is not None:
             write_stats(stats_out, node.stats)
         node.destroy_node()
         if rclpy.ok():

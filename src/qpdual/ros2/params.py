@@ -59,7 +59,7 @@ class ControllerParams:
 
     def check(self, source: str = "parameters") -> "ControllerParams":
         def bad(name: str, expected: str, got: Any) -> InputError:
-            return InputError(f"{source}: {name}: expected {expected}, got {got!r}")
+            return InputError(source, name, expected, repr(got))
 
         for f in fields(self):
             value = getattr(self, f.name)
@@ -103,19 +103,21 @@ class ControllerParams:
         try:
             doc = yaml.safe_load(path.read_text())
         except OSError as exc:
-            raise InputError(f"{path}: cannot read the parameter file ({exc.strerror})") from None
+            raise InputError(str(path), "(file)", "a readable ROS 2 parameter file", exc.strerror) from None
         except yaml.YAMLError as exc:
-            raise InputError(f"{path}: not valid YAML ({exc})") from None
+            raise InputError(str(path), "(file)", "valid YAML (safe subset, no Python tags)",
+                             str(exc).splitlines()[0]) from None
         if not isinstance(doc, dict):
-            raise InputError(f"{path}: expected a mapping with the node's name ({NODE_KEYS[0]}) at the top")
+            raise InputError(str(path), "(top level)", f"a mapping with the node's name ({NODE_KEYS[0]})")
         node = next((doc[k] for k in NODE_KEYS if k in doc), None)
         if not isinstance(node, dict) or not isinstance(node.get("ros__parameters"), dict):
-            raise InputError(f"{path}: expected '{NODE_KEYS[0]}: {{ros__parameters: {{...}}}}' (or '/**')")
+            raise InputError(str(path), NODE_KEYS[0], f"'{NODE_KEYS[0]}: {{ros__parameters: {{...}}}}' (or '/**')")
         values = dict(node["ros__parameters"])
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:
-            raise InputError(f"{path}: ros__parameters: unknown parameters {unknown} (known: {sorted(known)})")
+            raise InputError(str(path), f"ros__parameters.{unknown[0]}", f"one of {sorted(known)}",
+                             f"unknown parameters {unknown}")
         values.update({k: v for k, v in overrides.items() if v is not None})
         return cls(**values).check(str(path))
 
@@ -130,8 +132,8 @@ def build_sequencer(params: ControllerParams):
 
     task = load_task(params.task)
     if abs(params.rate * task.control_period - 1.0) > 1e-9:
-        raise InputError(f"parameters: rate: expected the task's control rate {1 / task.control_period:g} Hz "
-                         f"(task {task.name}), got {params.rate:g}")
+        raise InputError("parameters", "rate", f"the task's control rate {1 / task.control_period:g} Hz "
+                         f"(task {task.name})", f"{params.rate:g}")
     library = ensure_library(params.library, task_skill_names(task), parcel_width=task.parcel.size[1])
     options = RunOptions(backend=params.backend, solver=params.solver)
     return TaskSequencer(task, load_skills(task, library), options)
