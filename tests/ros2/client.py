@@ -67,8 +67,12 @@ def listen(seconds: float) -> dict:
     """Listen until the joint states, once seen, stopped 2 s ago (or ``seconds`` passed)."""
     c = Client()
     end = time.monotonic() + seconds
+    ready = False
     while time.monotonic() < end and not (c.joint_states and time.monotonic() - c.joint_states[-1] > 2.0):
         c.spin(0.1)
+        if not ready and c.joint_states and c.commands:
+            ready = True
+            print("listening: joint states and commands seen", flush=True)
     return {"commands": [t for t, _ in c.commands], "joint_states": c.joint_states,
             "statuses": [(t, s.get("state"), s.get("reason")) for t, s in c.statuses]}
 

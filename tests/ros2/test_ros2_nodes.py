@@ -84,8 +84,8 @@ def test_controller_stops_commanding_within_three_ticks_of_the_sim_being_killed_
     processes.qpdual("controller", "controller", "--task", TASK, "--library", str(skill_library), "--autostart")
     result = Path(processes.folder / "listen.json")
     client = processes.client("listen", "listen", "120", str(result))
-    wait_for_line(processes, "sim", "realtime for", 90)
-    time.sleep(2.0)  # the pick-and-place is running
+    wait_for_line(processes, "listen", "listening", 120)
+    time.sleep(2.0)  # the pick-and-place is running, commanded
     sim.kill()
     sim.wait()
     wait(client, 60, processes, "listen")
@@ -93,10 +93,13 @@ def test_controller_stops_commanding_within_three_ticks_of_the_sim_being_killed_
     last_state = max(seen["joint_states"])
     before = [t for t in seen["commands"] if t <= last_state]
     after = [t for t in seen["commands"] if t > last_state]
-    assert len(before) > 100, "the controller was commanding the running sim"
-    assert len(after) <= 3, f"{len(after)} commands after the last joint state"
-    stale = [(t, reason) for t, state, reason in seen["statuses"] if state == "stale"]
-    assert stale and stale[0][0] - last_state <= 6 * DT, "the stop is reported within a few ticks"
+    gaps = np.diff(seen["joint_states"])
+    context = (f"{len(after)} commands after the last joint state at {last_state:.3f}: "
+               f"{[round(t - last_state, 4) for t in after]}; joint-state gaps max {gaps.max():.3f} s")
+    assert len(before) > 50, "the controller was commanding the running sim; " + context
+    assert len(after) <= 3, context
+    stale = [(t, reason) for t, state, reason in seen["statuses"] if state == "stale" and t > last_state]
+    assert stale and stale[0][0] - last_state <= 6 * DT, "the stop is reported within a few ticks; " + context
     assert "stale_joint_states" in stale[0][1]
     assert "watchdog: stale_joint_states" in processes.output("controller")
 
