@@ -35,12 +35,16 @@ class Client:
         self.commands: list[tuple[float, list[float]]] = []
         self.joint_states: list[float] = []
         self.statuses: list[tuple[float, dict]] = []
+        self.positions: list[list[float]] = []  # of each joint state (as sent: the sim's JOINT_NAMES order)
         self.node.create_subscription(Float64MultiArray, "/qpdual/joint_commands",
                                       lambda m: self.commands.append((time.monotonic(), list(m.data))), 100)
-        self.node.create_subscription(JointState, "/joint_states",
-                                      lambda m: self.joint_states.append(time.monotonic()), 100)
+        self.node.create_subscription(JointState, "/joint_states", self._on_state, 100)
         self.node.create_subscription(String, "/qpdual_controller/status",
                                       lambda m: self.statuses.append((time.monotonic(), json.loads(m.data))), 100)
+
+    def _on_state(self, msg: JointState) -> None:
+        self.joint_states.append(time.monotonic())
+        self.positions.append(list(msg.position))
 
     def spin(self, seconds: float) -> None:
         end = time.monotonic() + seconds
@@ -74,6 +78,7 @@ def listen(seconds: float) -> dict:
             ready = True
             print("listening: joint states and commands seen", flush=True)
     return {"commands": [t for t, _ in c.commands], "joint_states": c.joint_states,
+            "command_data": [d for _, d in c.commands], "positions": c.positions,
             "statuses": [(t, s.get("state"), s.get("reason")) for t, s in c.statuses]}
 
 

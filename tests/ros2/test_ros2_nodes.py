@@ -104,6 +104,37 @@ def test_controller_stops_commanding_within_three_ticks_of_the_sim_being_killed_
     assert "watchdog: stale_joint_states" in processes.output("controller")
 
 
+def test_restarted_controller_resumes_from_the_measured_state_without_a_jump(processes, skill_library):
+    """Kill the controller mid-transport (the servos hold its last command), start another:
+    it commands the measured posture first, not the task's start or a stale reference."""
+    processes.qpdual("sim", "sim", TASK, "--library", str(skill_library), "--realtime", "--duration", "60")
+    first = processes.qpdual("first", "controller", "--task", TASK, "--library", str(skill_library), "--autostart")
+    result = Path(processes.folder / "listen.json")
+    client = processes.client("listen", "listen", "120", str(result))
+    wait_for_line(processes, "listen", "listening", 120)
+    time.sleep(2.0)  # mid-transport
+    first.kill()
+    first.wait()
+    killed = time.monotonic()
+    processes.qpdual("second", "controller", "--task", TASK, "--library", str(skill_library), "--autostart")
+    wait_for_line(processes, "second", "joint states received", 120)
+    time.sleep(3.0)
+    processes.running["sim"].terminate()
+    wait(client, 60, processes, "listen")
+    seen = json.loads(result.read_text())
+    times = np.array(seen["commands"])
+    data = np.array(seen["command_data"])
+    old, new = data[times <= killed], data[times > killed]
+    assert len(old) > 50 and len(new) > 20
+    states, positions = np.array(seen["joint_states"]), np.array(seen["positions"])
+    measured = positions[np.searchsorted(states, times[times > killed][0]) - 1]  # the robot when it restarted
+    assert np.max(np.abs(new[0] - measured)) <= 2e-3  # rad: the measured posture (it settles meanwhile)
+    assert np.max(np.abs(new[0] - old[-1])) <= 0.02  # the servo error of the held command, no more
+    assert np.max(np.abs(np.diff(new, axis=0))) <= 2e-3  # then holds (re-seeded only if the watchdog trips)
+    assert np.max(np.abs(new[0] - old[0])) > 0.02  # (the arms had moved away from the task's start)
+    assert "autostart: the robot is" in processes.output("second")
+
+
 @pytest.fixture(scope="module")
 def boundary(netns, skill_library, tmp_path_factory):
     """A controller whose robot is the test client: states away from the task's start,

@@ -51,3 +51,15 @@ def test_core_package_and_command_line_never_import_rclpy():
             "print('rclpy' in sys.modules)")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert done.stdout.strip() == "False"
+
+
+def test_example_parameter_file_lists_every_parameter_at_its_default():
+    from dataclasses import fields
+    from pathlib import Path
+
+    import yaml
+
+    path = Path(__file__).resolve().parents[2] / "examples" / "ros2_controller.yaml"
+    written = yaml.safe_load(path.read_text())["qpdual_controller"]["ros__parameters"]
+    assert set(written) == {f.name for f in fields(ControllerParams)}
+    assert ControllerParams.from_yaml(path) == ControllerParams()

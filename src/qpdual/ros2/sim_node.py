@@ -19,7 +19,7 @@ order, checked (length, finite) before they reach the servos.
 Pacing: ``lockstep`` (the default) waits for the command of each tick before stepping the
 physics (up to ``lockstep_timeout`` s of wall time, then the servos keep the last command
 and the tick counts as missed); ``realtime`` steps at wall-clock rate with whatever command
-arrived last. When the controller stops commanding for good the robot holds its last
+arrived last. A tick without a fresh command holds the last position with zero velocity. When the controller stops commanding for good the robot holds its last
 command to the end of the task (a real servo would too).
 """
 
@@ -75,6 +75,7 @@ class RemoteController:
         self.forces = np.zeros(2)
         self.command = Command(np.zeros(N), loop.q_start.copy())
         self.status = ControlStatus(StatusCode.OK, "no controller status yet", (), *([0.0] * 6))
+        self._zero = np.zeros(N)
         self.compute: list[float] = []   # the controller's compute time reported for each tick
         self.round_trip: list[float] = []
         self.missed = 0
@@ -113,8 +114,13 @@ class RemoteController:
                 self.missed += 1
         self.round_trip.append(time.perf_counter() - start)
         self.compute.append(node.last_compute)
-        if node.command is not None:  # with the velocity feed-forward received with it
+        if node.command is not None and node.commands_received != seen:
+            # a fresh command, with the velocity feed-forward received with it
             self.command = Command(node.velocity.copy(), node.command)
+        elif node.command is not None:
+            # none this tick: the servos hold the last position at rest (a stale velocity
+            # feed-forward would make the arms creep while the controller is away)
+            self.command = Command(self._zero, node.command)
         if node.status is not None:
             self.status = node.status
         return self.command, self.status
@@ -315,7 +321,13 @@ def run(task_name: str, library: str, out: Path | None, *, realtime: bool = Fals
         while time.monotonic() < end:
             node.spinner.spin_once(timeout_sec=0.05)
         log(f"qpdual ros2 sim: {task.name}: {'realtime' if realtime else 'lockstep'} for {task.duration:.1f} s")
-        result = loop.run()
+        try:
+            result = loop.run()
+        except Exception:  # a signal shut the context down mid-tick: that is an interruption
+            if rclpy.ok():
+                raise
+            log("qpdual ros2 sim: interrupted (shut down) before the end of the task; no report")
+            return 130
         rt = np.asarray(remote.round_trip)
         compute = np.asarray(remote.compute, dtype=float)
         n = min(len(compute), result.log.size)
