@@ -12,6 +12,7 @@ qpdual_controller:
     watchdog_ticks: 3                  # stop commanding when joint states are older than 2.5 periods
     watchdog_wall_timeout: 1.0         # with use_sim_time: s without a joint state (steady clock)
     reject_unknown_joints: false       # false: joints not listed below are ignored
+    max_obstacles: 0                   # obstacles tracked at once (0: as many as the task has)
     backend: pinocchio
     solver: daqp
     joints: [torso_pitch, torso_roll, torso_yaw,

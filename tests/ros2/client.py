@@ -6,7 +6,8 @@ Scenarios:
   of receipt on the steady clock), for the watchdog test (the test kills the sim meanwhile);
 - ``boundary``: act as the robot toward a controller: publish joint states at a posture
   away from the task's start, with malformed messages in between, call the services, and
-  record what the controller commands.
+  record what the controller commands;
+- ``inject``: put an obstacle into the sim's scene over its injection topic mid-run.
 """
 
 from __future__ import annotations
@@ -152,8 +153,39 @@ def boundary() -> dict:
     return out
 
 
+def inject() -> dict:
+    """At simulated t = 1 s put a sphere into the sim's scene over its injection topic (and
+    try one in the wrong frame); follow the controller's status until the sim stops."""
+    from rosgraph_msgs.msg import Clock
+
+    c = Client()
+    clock: list[float] = []
+    c.node.create_subscription(Clock, "/clock", lambda m: clock.append(m.clock.sec + 1e-9 * m.clock.nanosec), 10)
+    pub = c.node.create_publisher(MarkerArray, "/qpdual/sim/inject_obstacles", 10)
+
+    def sphere(frame: str) -> MarkerArray:
+        m = Marker()
+        m.header.frame_id = frame
+        m.ns, m.id, m.type, m.action = "test", 7, Marker.SPHERE, Marker.ADD
+        m.pose.position.x, m.pose.position.y, m.pose.position.z = -0.28, -0.45, 0.0  # behind the motion, far
+        m.pose.orientation.w = 1.0
+        m.scale.x = m.scale.y = m.scale.z = 0.06
+        return MarkerArray(markers=[m])
+
+    print("waiting for the simulated clock", flush=True)
+    end = time.monotonic() + 120
+    while not (clock and clock[-1] >= 1.0) and time.monotonic() < end:
+        c.spin(0.01)
+    pub.publish(sphere("world"))
+    pub.publish(sphere("root_link"))
+    injected_at = clock[-1] if clock else None
+    while time.monotonic() < end and not (c.joint_states and time.monotonic() - c.joint_states[-1] > 2.0):
+        c.spin(0.05)
+    return {"injected_at": injected_at, "obstacles_seen": max((s.get("obstacles", 0) for _, s in c.statuses), default=0)}
+
+
 if __name__ == "__main__":
     scenario, path = sys.argv[1], sys.argv[-1]
-    result = listen(float(sys.argv[2])) if scenario == "listen" else boundary()
+    result = {"listen": lambda: listen(float(sys.argv[2])), "boundary": boundary, "inject": inject}[scenario]()
     with open(path, "w") as f:
         json.dump(result, f)

@@ -135,6 +135,28 @@ def test_restarted_controller_resumes_from_the_measured_state_without_a_jump(pro
     assert "autostart: the robot is" in processes.output("second")
 
 
+def test_obstacle_injected_on_the_sim_topic_enters_the_scene_and_reaches_the_controller(processes, skill_library,
+                                                                                       tmp_path):
+    out = tmp_path / "injected"
+    result = Path(processes.folder / "inject.json")
+    client = processes.client("inject", "inject", str(result))  # up first: it injects at t = 1 s
+    wait_for_line(processes, "inject", "waiting for the simulated clock", 60)
+    processes.qpdual("controller", "controller", "--task", TASK, "--library", str(skill_library), "--tick",
+                     "joint_state", "--use-sim-time", "--autostart", "--max-obstacles", "2")
+    sim = processes.qpdual("sim", "sim", TASK, "--library", str(skill_library), "--out", str(out),
+                           "--inject-slots", "1")
+    code = wait(sim, 180, processes, "sim")
+    wait(client, 60, processes, "inject")
+    seen = json.loads(result.read_text())
+    printed = processes.output("sim")
+    assert "obstacle events: 2" in printed  # the task's own, and the injected one
+    assert "inject_obstacles: markers[0].header.frame_id: expected 'root_link', got 'world'" in printed
+    assert seen["obstacles_seen"] == 2  # both perceived by the controller over its obstacle topic
+    assert 1.0 <= seen["injected_at"] < 3.0  # (the client reads a busy /clock with some lag)
+    # behind the motion and far from it, the injected sphere leaves the task a success
+    assert code == 0 and "SUCCESS, all metrics passed" in printed
+
+
 @pytest.fixture(scope="module")
 def boundary(netns, skill_library, tmp_path_factory):
     """A controller whose robot is the test client: states away from the task's start,

@@ -36,7 +36,8 @@ def _cmd_controller(args: argparse.Namespace) -> int:
         print(f"qpdual ros2 controller: error: {problem}", file=sys.stderr)
         return 2
     overrides = {"task": args.task, "library": str(args.library) if args.library else None, "tick": args.tick,
-                 "use_sim_time": True if args.use_sim_time else None, "autostart": True if args.autostart else None}
+                 "use_sim_time": True if args.use_sim_time else None, "autostart": True if args.autostart else None,
+                 "max_obstacles": args.max_obstacles}
     try:
         if args.params:
             params = ControllerParams.from_yaml(args.params, **overrides)
@@ -59,7 +60,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 
     try:
         return run(args.task, str(args.library), args.out, realtime=args.realtime, duration=args.duration,
-                   startup_timeout=args.startup_timeout)
+                   startup_timeout=args.startup_timeout, inject_slots=args.inject_slots)
     except ValueError as exc:
         print(f"qpdual ros2 sim: error: {exc}", file=sys.stderr)
         return 2
@@ -116,6 +117,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--tick", choices=("timer", "joint_state"), help="tick on a timer (default) or per joint state")
     c.add_argument("--use-sim-time", action="store_true", help="follow /clock")
     c.add_argument("--autostart", action="store_true", help="start the task at the first joint state")
+    c.add_argument("--max-obstacles", type=int, help="obstacles the avoidance skill tracks (default: the task's)")
     c.add_argument("--stats-out", type=Path, help="write per-tick latency and joint-state age (CSV) at exit")
     c.add_argument("--duration", type=float, help="exit after this many seconds (wall clock)")
     c.set_defaults(func=_cmd_controller)
@@ -126,6 +128,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--out", type=Path, help="report folder (metrics, plots, run log)")
     s.add_argument("--realtime", action="store_true", help="step at wall-clock rate (default: lockstep)")
     s.add_argument("--duration", type=float, help="run this long (s; the last phase is extended)")
+    s.add_argument("--inject-slots", type=int, default=0,
+                   help="scene slots for obstacles injected on /qpdual/sim/inject_obstacles")
     s.add_argument("--startup-timeout", type=float, default=120.0, help="wait this long for a controller (s)")
     s.set_defaults(func=_cmd_sim)
 

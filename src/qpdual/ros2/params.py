@@ -46,6 +46,8 @@ class ControllerParams:
     #: with use_sim_time: steady-clock seconds without a joint state before the watchdog trips
     watchdog_wall_timeout: float = 1.0
     reject_unknown_joints: bool = False
+    #: obstacles the avoidance skill and the QP track at once (0: as many as the task has)
+    max_obstacles: int = 0
     backend: str = "pinocchio"
     solver: str = "daqp"
     joints: list[str] = field(default_factory=lambda: list(icub.JOINT_NAMES))
@@ -80,6 +82,8 @@ class ControllerParams:
             raise bad("rate", "a rate > 0 Hz", self.rate)
         if self.watchdog_ticks < 1:
             raise bad("watchdog_ticks", "an integer >= 1 (control periods)", self.watchdog_ticks)
+        if not 0 <= self.max_obstacles <= 8:
+            raise bad("max_obstacles", "an integer in [0, 8] (0: the task's obstacle count)", self.max_obstacles)
         if not self.watchdog_wall_timeout > 0:
             raise bad("watchdog_wall_timeout", "a time > 0 s", self.watchdog_wall_timeout)
         unknown = [j for j in self.joints if j not in icub.JOINT_NAMES]
@@ -131,6 +135,12 @@ def build_sequencer(params: ControllerParams):
     from qpdual.skills.bundled import ensure_library
 
     task = load_task(params.task)
+    if params.max_obstacles > len(task.obstacles):  # never-present stand-ins: more skill slots
+        from qpdual.sim.tasks import Obstacle
+
+        spare = tuple(Obstacle(f"perceived_{i}", "sphere", (0.05,), ()) for i in range(
+            params.max_obstacles - len(task.obstacles)))
+        task = dataclasses.replace(task, obstacles=(*task.obstacles, *spare))
     if abs(params.rate * task.control_period - 1.0) > 1e-9:
         raise InputError("parameters", "rate", f"the task's control rate {1 / task.control_period:g} Hz "
                          f"(task {task.name})", f"{params.rate:g}")

@@ -62,6 +62,7 @@ class TaskSequencer:
         self.status = None
         self._degraded = self._braking = 0
         self._obstacle_version = -1
+        self.n_obstacles = 0
         self._home: tuple[float, float, np.ndarray, np.ndarray] | None = None
         self.capacity = len(self.loop.transport.coupling.active) if self.loop.transport.coupling is not None else 1
 
@@ -122,6 +123,7 @@ class TaskSequencer:
             return
         self._obstacle_version = version
         obstacles = list(items.values())
+        self.n_obstacles = len(obstacles)
         transport = self.loop.transport
         for slot in range(self.capacity):
             transport.set_obstacle(slot, obstacles[slot].position if slot < len(obstacles) else None)
@@ -189,6 +191,7 @@ class TaskSequencer:
         """The status topic's content (JSON-able)."""
         s = self.status
         doc: dict[str, Any] = {"state": self.state, "reason": self.reason, "phase": self.phase,
+                               "obstacles": self.n_obstacles,
                                "safe_stop": None if self.loop.stopped is None else self.loop.stopped.to_json()}
         if s is not None:
             doc.update(code=int(s.code), code_name=s.code.name, message=s.message, culprits=list(s.culprits),

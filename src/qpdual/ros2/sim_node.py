@@ -14,7 +14,9 @@ with the simulated time, or in ``realtime`` with the wall clock), ``left_palm/wr
 (``visualization_msgs/MarkerArray``: the obstacles present in the scene, as a perception
 module would report them: on a change and every 50 ticks; transient local). Consumes ``/qpdual/joint_commands`` (and
 ``/qpdual/joint_velocity_commands``) ``std_msgs/Float64MultiArray`` in ``icub.JOINT_NAMES``
-order, checked (length, finite) before they reach the servos.
+order, checked (length, finite) before they reach the servos; and, with ``inject_slots``,
+``/qpdual/sim/inject_obstacles`` (``visualization_msgs/MarkerArray``, spheres and cubes in
+root_link): obstacles put into the scene from outside, logged like the task's own.
 
 Pacing: ``lockstep`` (the default) waits for the command of each tick before stepping the
 physics (up to ``lockstep_timeout`` s of wall time, then the servos keep the last command
@@ -47,11 +49,28 @@ from visualization_msgs.msg import Marker, MarkerArray
 from qpdual.control.config import HandReferences
 from qpdual.control.controller import Command, ControlStatus, StatusCode
 from qpdual.robot import icub
-from qpdual.ros2.messages import MARKER_CUBE, MARKER_DELETEALL, MARKER_SPHERE, matrix_to_quaternion_xyzw, \
-    quaternion_xyzw_to_matrix
+from qpdual.ros2.messages import MARKER_CUBE, MARKER_DELETEALL, MARKER_SPHERE, MessageRejected, ObstacleTable, \
+    matrix_to_quaternion_xyzw, quaternion_xyzw_to_matrix
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 N = len(icub.JOINT_NAMES)
+
+
+class InjectedObstacle:
+    """A scene obstacle slot driven from the ``/qpdual/sim/inject_obstacles`` topic.
+
+    It stands in the task's obstacle list beside the scheduled ones, with the same
+    ``shape``, ``size`` and ``state_at(t)`` (present, position), so the closed loop places,
+    moves, removes and logs it exactly as a scheduled obstacle."""
+
+    def __init__(self, index: int) -> None:
+        self.name = f"injected_{index}"
+        self.shape, self.size = "sphere", (0.05,)
+        self.present = False
+        self.position = np.zeros(3)
+
+    def state_at(self, t: float) -> tuple[bool, np.ndarray | None]:
+        return (True, self.position.copy()) if self.present else (False, None)
 
 
 class RemoteController:
@@ -151,6 +170,13 @@ class SimNode(Node):
         self.create_subscription(String, "/qpdual_controller/status", self._on_status, 10)
         self.create_subscription(PoseArray, "/qpdual_controller/frames", self._on_frames, 10)
         self.stop_client = self.create_client(Trigger, "/qpdual_controller/stop")
+        #: injected obstacles: the slots after the task's own, and the markers' table
+        first = len(loop.task.obstacles) - sum(isinstance(o, InjectedObstacle) for o in loop.task.obstacles)
+        self.injected = [o for o in loop.task.obstacles if isinstance(o, InjectedObstacle)]
+        self._first_injected = first
+        self.injections = ObstacleTable("root_link", len(self.injected), f"{prefix}/sim/inject_obstacles")
+        self._injected_keys: dict[tuple[str, int], int] = {}
+        self.create_subscription(MarkerArray, f"{prefix}/sim/inject_obstacles", self._on_inject, 10)
         self._js = JointState()
         self._js.name = list(icub.JOINT_NAMES)
         self._wrenches = (WrenchStamped(), WrenchStamped())
@@ -172,6 +198,29 @@ class SimNode(Node):
             return
         self.command = q
         self.commands_received += 1
+
+    def _on_inject(self, msg: MarkerArray) -> None:
+        """Obstacles put into the scene from outside (checked as the controller checks its
+        perception input; a bad array is rejected whole, with the field named)."""
+        try:
+            self.injections.apply(msg)
+        except MessageRejected as error:
+            self.get_logger().error(f"rejected an obstacle injection on {error}")
+            return
+        items = self.injections.items
+        for key in [k for k in self._injected_keys if k not in items]:
+            self.injected[self._injected_keys.pop(key)].present = False
+        for key, ob in items.items():
+            if key not in self._injected_keys:
+                free = next(i for i in range(len(self.injected)) if i not in self._injected_keys.values())
+                self._injected_keys[key] = free
+            slot = self._injected_keys[key]
+            target = self.injected[slot]
+            if target.present and (target.shape != ob.shape or tuple(target.size) != tuple(ob.size)):
+                self.loop.scene.remove_obstacle(self._first_injected + slot)  # re-appears reshaped
+            target.shape, target.size = ob.shape, tuple(ob.size)
+            target.position[:] = ob.position
+            target.present = True
 
     def _on_velocity(self, msg: Float64MultiArray) -> None:
         dq = np.asarray(msg.data, dtype=float)
@@ -290,7 +339,7 @@ class SimNode(Node):
 
 
 def run(task_name: str, library: str, out: Path | None, *, realtime: bool = False, lockstep_timeout: float = 1.0,
-        startup_timeout: float = 120.0, duration: float | None = None, log=print) -> int:
+        startup_timeout: float = 120.0, duration: float | None = None, inject_slots: int = 0, log=print) -> int:
     """Run the task's closed loop with the controller over ROS 2; write the report to ``out``."""
     import dataclasses
 
@@ -300,6 +349,9 @@ def run(task_name: str, library: str, out: Path | None, *, realtime: bool = Fals
     from qpdual.skills.bundled import ensure_library
 
     task = load_task(task_name)
+    if inject_slots:  # slots for obstacles injected on the topic, after the task's own
+        task = dataclasses.replace(task, obstacles=(*task.obstacles, *(InjectedObstacle(i)
+                                                                      for i in range(inject_slots))))
     lib = ensure_library(library, task_skill_names(task), parcel_width=task.parcel.size[1])
     loop = ClosedLoop(task, load_skills(task, lib), RunOptions())
     if duration is not None:  # keep the last phase running (benchmarks)
