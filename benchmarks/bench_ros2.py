@@ -8,6 +8,7 @@ joint states with the wall clock):
 
 1. ``timer``: the controller ticks on its own 100 Hz timer for ``--seconds``;
 2. ``joint_state``: it ticks on each joint-state message (a ros2_control update loop);
+   either with ``+fifo``: both nodes at SCHED_FIFO priority 50, as a robot's control loop runs;
 3. ``kill``: the sim is killed (SIGKILL) mid-run, ``--kills`` times: how many commands the
    controller still sent after the last joint state, and when it reported why.
 
@@ -102,11 +103,13 @@ class Run:
 def timing(mode: str, seconds: float, folder: Path, domain: int, library: Path) -> dict:
     run = Run(folder, domain, library)
     stats = folder / f"ticks_{mode}.csv"
+    tick, _, fifo = mode.partition("+")
+    rt = ["--rt-priority", "50"] if fifo else []  # "+fifo": both nodes at SCHED_FIFO 50
     try:
-        run.start("controller", qpdual("controller", "--task", TASK, "--library", str(library), "--tick", mode,
-                                       "--autostart", "--stats-out", str(stats)))
+        run.start("controller", qpdual("controller", "--task", TASK, "--library", str(library), "--tick", tick,
+                                       "--autostart", "--stats-out", str(stats), *rt))
         sim = run.start("sim", qpdual("sim", TASK, "--library", str(library), "--realtime",
-                                      "--duration", str(seconds)))
+                                      "--duration", str(seconds), *rt))
         sim.wait(timeout=seconds + 300)
     finally:
         run.stop()
@@ -117,7 +120,7 @@ def timing(mode: str, seconds: float, folder: Path, domain: int, library: Path) 
     match = re.search(r"over ROS 2: (\d+) ticks without a fresh command", run.text("sim"))
     return {
         "mode": mode, "ticks": len(steady), "span": float(steady[-1] - steady[0]),
-        "missed": int(np.sum(periods - 1)) if mode == "timer" else None,
+        "missed": int(np.sum(periods - 1)) if tick == "timer" else None,
         "late": int(np.sum(intervals > 1.5 * DT)),
         "sim_missed": int(match.group(1)) if match else None,
         "compute": np.percentile(compute, [50, 99, 100]), "age": np.percentile(age, [50, 99]),
@@ -167,7 +170,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seconds", type=float, default=60.0, help="length of each timing run (s)")
     parser.add_argument("--kills", type=int, default=3, help="kill-the-sim repetitions")
-    parser.add_argument("--modes", default="timer,joint_state", help="timing modes to run")
+    parser.add_argument("--modes", default="timer,joint_state",
+                        help="timing modes: timer, joint_state, and either with +fifo (both nodes at SCHED_FIFO; root)")
     args = parser.parse_args()
     where = enter_netns()
     reexec_with_ros_libraries()
@@ -182,13 +186,14 @@ def main() -> int:
     domain = 50 + os.getpid() % 40
     print(f"ROS 2 transport, {TASK}, 100 Hz; nodes in {where}; load average {os.getloadavg()[0]:.1f} "
           f"on {os.cpu_count()} cores (shared machine: medians are the figures to quote)")
-    print(f"{'mode':<12}{'ticks':>7}{'missed':>8}{'late':>6}{'sim: no new cmd':>17}"
+    print(f"{'mode':<18}{'ticks':>7}{'missed':>8}{'late':>6}{'sim: no new cmd':>17}"
           f"{'compute med/p99/max ms':>25}{'js age med/p99 ms':>20}")
     for mode in [m for m in args.modes.split(",") if m]:
-        r = timing(mode, args.seconds, folder / mode if (folder / mode).mkdir() is None else folder, domain, library)
+        (folder / mode).mkdir()
+        r = timing(mode, args.seconds, folder / mode, domain, library)
         c, a = 1e3 * r["compute"], 1e3 * r["age"]
         missed = "-" if r["missed"] is None else str(r["missed"])
-        print(f"{mode:<12}{r['ticks']:>7}{missed:>8}{r['late']:>6}{str(r['sim_missed']):>17}"
+        print(f"{mode:<18}{r['ticks']:>7}{missed:>8}{r['late']:>6}{str(r['sim_missed']):>17}"
               f"{c[0]:>11.3f} / {c[1]:.3f} / {c[2]:.2f}{a[0]:>11.3f} / {a[1]:.3f}", flush=True)
         domain += 1
     for k in range(args.kills):

@@ -234,3 +234,17 @@ def test_home_moves_to_the_task_start_posture_without_a_jump(boundary):
     assert steps.max() <= HOMING_SPEED * 2 * DT  # rad per tick
     assert steps[0].max() <= 1e-4  # it starts at rest from the held posture
     assert steps.max() > 0.1 * HOMING_SPEED * DT  # and it does move
+
+
+def test_process_started_without_the_loader_path_reexecutes_itself_once_and_runs_rclpy(ros2_available, tmp_path):
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k not in ("LD_LIBRARY_PATH", "QPDUAL_ROS2_LOADER_PATH")}
+    env["_ROS_WHEELS_BOOTSTRAP_COMPLETE"] = "1"  # the ros-wheels-bootstrapper's own re-exec: off
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"], env["ROS_DOMAIN_ID"] = "LOCALHOST", "101"
+    code = ("import os, sys; print('start', flush=True); from qpdual.ros2.env import reexec_with_ros_libraries; "
+            "reexec_with_ros_libraries(); import rclpy; rclpy.init(); n = rclpy.create_node('probe'); "
+            "print('ok', os.environ['QPDUAL_ROS2_LOADER_PATH'], flush=True); rclpy.shutdown()")
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.split() == ["start", "start", "ok", "1"]  # one re-exec, then the node

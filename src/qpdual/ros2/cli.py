@@ -16,6 +16,20 @@ from pathlib import Path
 DEFAULT_TASK = "pick_and_place_obstacle"
 
 
+def set_realtime_priority(priority: int | None, who: str) -> str | None:
+    """SCHED_FIFO at ``priority`` (1-99) for this process, as a robot's control loop runs
+    (needs root or CAP_SYS_NICE); ``None`` when done or not asked, else why not."""
+    if priority is None:
+        return None
+    if not 1 <= priority <= 99:
+        return f"--rt-priority: expected 1 to 99, got {priority}"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError) as exc:
+        return f"--rt-priority: cannot run {who} at SCHED_FIFO {priority} ({exc.strerror}; needs root or CAP_SYS_NICE)"
+    return None
+
+
 def _prepare() -> str | None:
     from qpdual.ros2.env import reexec_with_ros_libraries
 
@@ -32,6 +46,10 @@ def _cmd_controller(args: argparse.Namespace) -> int:
     from qpdual.ros2.params import ControllerParams
 
     problem = _prepare()
+    if problem:
+        print(f"qpdual ros2 controller: error: {problem}", file=sys.stderr)
+        return 2
+    problem = set_realtime_priority(args.rt_priority, "the controller")
     if problem:
         print(f"qpdual ros2 controller: error: {problem}", file=sys.stderr)
         return 2
@@ -53,6 +71,10 @@ def _cmd_controller(args: argparse.Namespace) -> int:
 
 def _cmd_sim(args: argparse.Namespace) -> int:
     problem = _prepare()
+    if problem:
+        print(f"qpdual ros2 sim: error: {problem}", file=sys.stderr)
+        return 2
+    problem = set_realtime_priority(args.rt_priority, "the sim")
     if problem:
         print(f"qpdual ros2 sim: error: {problem}", file=sys.stderr)
         return 2
@@ -118,6 +140,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--use-sim-time", action="store_true", help="follow /clock")
     c.add_argument("--autostart", action="store_true", help="start the task at the first joint state")
     c.add_argument("--max-obstacles", type=int, help="obstacles the avoidance skill tracks (default: the task's)")
+    c.add_argument("--rt-priority", type=int, help="run at SCHED_FIFO with this priority (1-99; root)")
     c.add_argument("--stats-out", type=Path, help="write per-tick latency and joint-state age (CSV) at exit")
     c.add_argument("--duration", type=float, help="exit after this many seconds (wall clock)")
     c.set_defaults(func=_cmd_controller)
@@ -130,6 +153,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--duration", type=float, help="run this long (s; the last phase is extended)")
     s.add_argument("--inject-slots", type=int, default=0,
                    help="scene slots for obstacles injected on /qpdual/sim/inject_obstacles")
+    s.add_argument("--rt-priority", type=int, help="run at SCHED_FIFO with this priority (1-99; root)")
     s.add_argument("--startup-timeout", type=float, default=120.0, help="wait this long for a controller (s)")
     s.set_defaults(func=_cmd_sim)
 
