@@ -338,13 +338,31 @@ class SimNode(Node):
         return False
 
 
+def evaluate(task: Any, result: Any, out: Path | None) -> tuple[Any, Any]:
+    """The evaluation stage as ``qpdual run`` does it (:func:`qpdual.sim.runner.run_task`):
+    the metrics, with the similarity to the task skill's demonstration as it was learned,
+    and the report folder (the same summary, metrics.json, plots and run log)."""
+    from qpdual.evaluation import compute_metrics, write_report
+    from qpdual.sim.runner import SKILL_DEMONSTRATION
+    from qpdual.skills.demonstrations import load_demonstration
+    from qpdual.skills.make_bundled_demos import bundled_demonstration
+    from qpdual.skills.preprocessing import preprocess
+
+    demo = None
+    name = SKILL_DEMONSTRATION.get(task.skills.task_dynamics)
+    if name is not None:
+        demo, _ = preprocess(load_demonstration(bundled_demonstration(name)), cutoff_hz=5.0)
+    metrics = compute_metrics(result.log, demonstration=demo, similarity_goal=np.asarray(task.goal.position))
+    return metrics, (write_report(out, result.log, metrics) if out is not None else None)
+
+
 def run(task_name: str, library: str, out: Path | None, *, realtime: bool = False, lockstep_timeout: float = 1.0,
         startup_timeout: float = 120.0, duration: float | None = None, inject_slots: int = 0, log=print) -> int:
     """Run the task's closed loop with the controller over ROS 2; write the report to ``out``."""
     import dataclasses
 
     from qpdual.sim.closed_loop import ClosedLoop, RunOptions
-    from qpdual.sim.runner import evaluate_run, load_skills, task_skill_names
+    from qpdual.sim.runner import load_skills, task_skill_names
     from qpdual.sim.tasks import load_task
     from qpdual.skills.bundled import ensure_library
 
@@ -390,7 +408,7 @@ def run(task_name: str, library: str, out: Path | None, *, realtime: bool = Fals
         extra["ros2_round_trip_p99_s"] = float(np.percentile(rt, 99)) if rt.size else None
         extra["ros2_missed_ticks"] = remote.missed
         extra["ros2_rejected_commands"] = node.rejected
-        metrics, report = evaluate_run(task, result, out)
+        metrics, report = evaluate(task, result, out)
         if report is not None:
             log(report.summary)
         else:

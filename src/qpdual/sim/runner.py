@@ -85,18 +85,6 @@ def run_task(task: Task | str | Path, library: str | Path, *, out: str | Path | 
     lib = ensure_library(library, task_skill_names(task), parcel_width=task.parcel.size[1], log=log)
     loop = ClosedLoop(task, load_skills(task, lib), options)
     result = loop.run()
-    metrics, report = evaluate_run(task, result, out, plots=plots)
-    video_path = None
-    if out is not None and video:
-        video_path = render_video(loop, result, Path(out) / "run")
-    return TaskOutcome(result, metrics, report, video_path, loop.scene.model)
-
-
-def evaluate_run(task: Task, result: RunResult, out: str | Path | None, *,
-                 plots: bool = True) -> tuple[Metrics, Report | None]:
-    """The evaluation stage of a closed-loop run: metrics (with the similarity to the task
-    skill's demonstration) and, when ``out`` is given, the report folder. Shared by
-    :func:`run_task` and the ROS 2 sim node, so both print the same report."""
     demo = None
     demo_name = SKILL_DEMONSTRATION.get(task.skills.task_dynamics)
     if demo_name is not None:
@@ -106,8 +94,13 @@ def evaluate_run(task: Task, result: RunResult, out: str | Path | None, *,
         # as the skill learned it: outliers removed, proprioception noise filtered
         demo, _ = preprocess(load_demonstration(bundled_demonstration(demo_name)), cutoff_hz=5.0)
     metrics = compute_metrics(result.log, demonstration=demo, similarity_goal=np.asarray(task.goal.position))
-    report = write_report(out, result.log, metrics, plots=plots) if out is not None else None
-    return metrics, report
+    report = None
+    video_path = None
+    if out is not None:
+        report = write_report(out, result.log, metrics, plots=plots)
+        if video:
+            video_path = render_video(loop, result, Path(out) / "run")
+    return TaskOutcome(result, metrics, report, video_path, loop.scene.model)
 
 
 def render_video(loop: ClosedLoop, result: RunResult, stem: Path, fps: int = 25) -> Path:
