@@ -22,5 +22,6 @@ qpdual_controller:
     left_wrench: /left_palm/wrench
     right_wrench: /right_palm/wrench
     obstacles: /qpdual/obstacles
+    parcel_pose: /qpdual/parcel_pose                     # the held parcel's measured pose
     command: /qpdual/joint_commands                      # positions, in the order of `joints`
     velocity_command: /qpdual/joint_velocity_commands    # "" for none

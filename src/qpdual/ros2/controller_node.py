@@ -7,7 +7,9 @@ Subscribes (names are parameters, defaults shown):
 - ``left_palm/wrench``, ``right_palm/wrench`` ``geometry_msgs/WrenchStamped``: the palms'
   contact forces (eq:grasp_m reads their mean magnitude);
 - ``obstacles`` ``visualization_msgs/MarkerArray``: spheres and cubes in ``root_link``
-  (add, modify, delete, delete all).
+  (add, modify, delete, delete all);
+- ``/qpdual/parcel_pose`` ``geometry_msgs/PoseStamped`` (root_link): the held parcel's
+  measured pose, for the QP's clearance of it where the closed loop declares it.
 
 Publishes: ``joint_commands`` ``std_msgs/Float64MultiArray`` (joint positions in the order
 of the ``joints`` parameter: the ros2_control forward-command-controller convention; and
@@ -37,7 +39,7 @@ from typing import Any
 
 import numpy as np
 import rclpy
-from geometry_msgs.msg import Pose, PoseArray, WrenchStamped
+from geometry_msgs.msg import Pose, PoseArray, PoseStamped, WrenchStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -48,7 +50,8 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from qpdual.robot import icub
-from qpdual.ros2.messages import JointStateReader, MessageRejected, ObstacleTable, WrenchReader, matrix_to_quaternion_xyzw
+from qpdual.ros2.messages import (JointStateReader, MessageRejected, ObstacleTable, WrenchReader,
+                                   matrix_to_quaternion_xyzw, quaternion_xyzw_to_matrix)
 from qpdual.ros2.params import ControllerParams
 from qpdual.ros2.sequencer import TaskSequencer
 
@@ -89,6 +92,7 @@ class ControllerNode(Node):
         self.create_subscription(WrenchStamped, params.left_wrench, lambda m: self._on_wrench(0, m), SENSOR_QOS)
         self.create_subscription(WrenchStamped, params.right_wrench, lambda m: self._on_wrench(1, m), SENSOR_QOS)
         self.create_subscription(MarkerArray, params.obstacles, self._on_obstacles, 10)
+        self.create_subscription(PoseStamped, params.parcel_pose, self._on_parcel, SENSOR_QOS)
         self.create_subscription(JointState, params.joint_states, self._on_joint_state, SENSOR_QOS)
         self.create_service(Trigger, "~/start", self._srv_start)
         self.create_service(Trigger, "~/stop", self._srv_stop)
@@ -141,6 +145,20 @@ class ControllerNode(Node):
         except MessageRejected as error:
             self._reject(error)
 
+    def _on_parcel(self, msg: PoseStamped) -> None:
+        p, o = msg.pose.position, msg.pose.orientation
+        values = (p.x, p.y, p.z, o.x, o.y, o.z, o.w)
+        if msg.header.frame_id != "root_link" or not all(math.isfinite(v) for v in values) \
+                or o.x * o.x + o.y * o.y + o.z * o.z + o.w * o.w < 0.5:
+            field = "header.frame_id" if msg.header.frame_id != "root_link" else "pose"
+            self._reject(MessageRejected(self.params.parcel_pose, field,
+                                         "expected a finite pose with a unit quaternion in 'root_link'"))
+            return
+        T = np.eye(4)
+        T[:3, :3] = quaternion_xyzw_to_matrix(o.x, o.y, o.z, o.w)
+        T[:3, 3] = (p.x, p.y, p.z)
+        self.seq.parcel_pose = T
+
     def _on_obstacles(self, msg: MarkerArray) -> None:
         try:
             self.obstacles.apply(msg)
@@ -178,6 +196,8 @@ class ControllerNode(Node):
         seq.set_obstacles(self.obstacles.items, self.obstacles.version)
         forces = [w.force for w in self.wrenches]
         force = None if any(f is None for f in forces) else 0.5 * (forces[0] + forces[1])
+        for i, f in enumerate(forces):
+            seq.palm_forces[i] = math.nan if f is None else f
         commanding = seq.tick(t, force)
         if commanding:  # velocity first: a robot that waits for the position has both
             if self.vel_pub is not None:

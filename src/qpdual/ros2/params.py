@@ -55,6 +55,7 @@ class ControllerParams:
     left_wrench: str = "/left_palm/wrench"
     right_wrench: str = "/right_palm/wrench"
     obstacles: str = "/qpdual/obstacles"
+    parcel_pose: str = "/qpdual/parcel_pose"
     command: str = "/qpdual/joint_commands"
     #: joint velocity commands (rad/s, the servos' feed-forward); "" publishes none
     velocity_command: str = "/qpdual/joint_velocity_commands"
@@ -91,7 +92,7 @@ class ControllerParams:
         if unknown or missing or len(set(self.joints)) != len(self.joints):
             raise bad("joints", f"each of the robot's {len(icub.JOINT_NAMES)} joints once "
                       f"(unknown {unknown}, missing {missing})", self.joints)
-        for name in ("joint_states", "left_wrench", "right_wrench", "obstacles", "command"):
+        for name in ("joint_states", "left_wrench", "right_wrench", "obstacles", "parcel_pose", "command"):
             if not getattr(self, name):
                 raise bad(name, "a topic name", getattr(self, name))
         return self

@@ -63,6 +63,11 @@ class TaskSequencer:
         self._degraded = self._braking = 0
         self._obstacle_version = -1
         self.n_obstacles = 0
+        #: the palms' normal forces (N; NaN = not received) and the parcel's measured pose
+        #: (4x4, root_link; None until received), set by the transport
+        self.palm_forces = np.full(2, np.nan)
+        self.parcel_pose: np.ndarray | None = None
+        self._no_position = np.zeros(3)
         self._home: tuple[float, float, np.ndarray, np.ndarray] | None = None
         self.capacity = len(self.loop.transport.coupling.active) if self.loop.transport.coupling is not None else 1
 
@@ -161,10 +166,17 @@ class TaskSequencer:
             self.phase = loop._phase_name = phase.name
             loop._enter_phase(phase.name, tau)
         sensors = self.sensors
-        if force is not None and loop.force_sensing:
+        sensing = getattr(loop, "grasp_sensing", None)
+        if sensing is not None:  # the closed loop's own grasp sensing (per palm), as in process
+            sensing.fill(sensors, self.palm_forces, None, self._no_position, self._no_position)
+        elif force is not None and loop.force_sensing:
             sensors[FORCE_KEY] = force
         else:
             sensors.pop(FORCE_KEY, None)
+        declare = getattr(loop, "_declare_parcel", None)
+        if declare is not None and self.parcel_pose is not None and loop.stopped is None \
+                and phase.name in ("grasp", "transport", "place"):
+            declare(self.q_ref, self.parcel_pose)  # the measured parcel in the reference hand
         refs = self.controller.references
         sensors[DISTANCE_KEY] = 0.5 * float(np.linalg.norm(refs.right_position - refs.left_position))
         command, status = self.controller.step(self.q_ref, self.dq_ref, sensors, tau)

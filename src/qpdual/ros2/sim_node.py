@@ -107,6 +107,9 @@ class RemoteController:
     def set_weights(self, absolute=None, relative=None) -> None:
         pass
 
+    def set_parcel(self, size, parcel_in_left_hand=None) -> None:
+        """The controller node declares the held parcel itself, from ``/qpdual/parcel_pose``."""
+
     def step(self, q, dq, sensors, t: float):
         node, loop = self.node, self.loop
         if loop.stopped is not None and not self._stop_sent:
