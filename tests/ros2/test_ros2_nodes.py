@@ -107,8 +107,11 @@ def test_controller_stops_commanding_within_three_ticks_of_the_sim_being_killed_
 def test_restarted_controller_resumes_from_the_measured_state_without_a_jump(processes, skill_library):
     """Kill the controller mid-transport (the servos hold its last command), start another:
     it commands the measured posture first, not the task's start or a stale reference."""
+    params = processes.folder / "controller.yaml"  # a lenient watchdog: a late state must not abort the task here
+    params.write_text(f"qpdual_controller:\n  ros__parameters:\n    task: {TASK}\n    library: {skill_library}\n"
+                      f"    autostart: true\n    watchdog_ticks: 10\n")
     processes.qpdual("sim", "sim", TASK, "--library", str(skill_library), "--realtime", "--duration", "60")
-    first = processes.qpdual("first", "controller", "--task", TASK, "--library", str(skill_library), "--autostart")
+    first = processes.qpdual("first", "controller", "--params", str(params))
     result = Path(processes.folder / "listen.json")
     client = processes.client("listen", "listen", "120", str(result))
     wait_for_line(processes, "listen", "listening", 120)
@@ -116,7 +119,7 @@ def test_restarted_controller_resumes_from_the_measured_state_without_a_jump(pro
     first.kill()
     first.wait()
     killed = time.monotonic()
-    processes.qpdual("second", "controller", "--task", TASK, "--library", str(skill_library), "--autostart")
+    processes.qpdual("second", "controller", "--params", str(params))
     wait_for_line(processes, "second", "joint states received", 120)
     time.sleep(3.0)
     processes.running["sim"].terminate()

@@ -66,6 +66,7 @@ class InjectedObstacle:
     def __init__(self, index: int) -> None:
         self.name = f"injected_{index}"
         self.shape, self.size = "sphere", (0.05,)
+        self.events: tuple = ()  # no schedule: the topic moves it
         self.present = False
         self.position = np.zeros(3)
 
