@@ -57,6 +57,8 @@ from qpdual.ros2.sequencer import TaskSequencer
 
 NODE_NAME = "qpdual_controller"
 #: Keep only the newest sample: a controller wants the latest state, not a backlog.
+#: ``tick: joint_state``: longest wait (s) for the palm forces sent with a joint state.
+SYNC_TIMEOUT = 0.002
 SENSOR_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 
 
@@ -78,6 +80,8 @@ class ControllerNode(Node):
         self.limit = (params.watchdog_ticks - 0.5) * self.dt
         self.last_receipt: float | None = None  # steady clock, s
         self.js_stamp = 0.0
+        self._pending: tuple[float, float] | None = None  # (stamp, steady s) awaiting its forces
+        self.unsynchronized = 0  # joint-state ticks that went ahead without their forces
         #: per commanded tick (steady clock s, compute s, joint-state age s) when recording
         self.stats: list[tuple[float, float, float]] | None = [] if record else None
         self._errors_logged: dict[str, int] = {}
@@ -108,6 +112,8 @@ class ControllerNode(Node):
         if params.tick == "timer":
             self.create_timer(self.dt, self._on_timer)
         self.create_timer(self.dt, self._on_watchdog, clock=steady)
+        if params.tick == "joint_state":
+            self.create_timer(SYNC_TIMEOUT, lambda: self._tick_when_synchronized(timeout=True), clock=steady)
         self.get_logger().info(f"{params.task}: {params.tick} ticks at {1 / self.dt:.0f} Hz, watchdog "
                                f"{1e3 * self.limit:.0f} ms, commands on {params.command}")
 
@@ -137,13 +143,31 @@ class ControllerNode(Node):
                 ok, message = self.seq.start(stamp, self.reader.q)
                 (self.get_logger().info if ok else self.get_logger().warning)(f"autostart: {message}")
         if self.params.tick == "joint_state":
-            self._tick(stamp, t_in)
+            self._pending = (stamp, time.monotonic())
+            self._tick_when_synchronized()
 
     def _on_wrench(self, side: int, msg: WrenchStamped) -> None:
         try:
             self.wrenches[side].read(msg)
         except MessageRejected as error:
             self._reject(error)
+        self._tick_when_synchronized()
+
+    def _tick_when_synchronized(self, timeout: bool = False) -> None:
+        """``tick: joint_state``: tick on the pending joint state once the palm forces of
+        the same stamp are in (topics that never delivered are not waited for), or after
+        ``SYNC_TIMEOUT`` s (steady clock) with the latest; so a force that the robot sent
+        with a state but that arrives after it is not a tick late."""
+        if self._pending is None:
+            return
+        stamp, since = self._pending
+        ready = all(w.stamp is None or w.stamp >= stamp for w in self.wrenches)
+        if not ready and not (timeout and time.monotonic() - since >= SYNC_TIMEOUT):
+            return
+        if not ready:
+            self.unsynchronized += 1
+        self._pending = None
+        self._tick(stamp, time.perf_counter())
 
     def _on_parcel(self, msg: PoseStamped) -> None:
         p, o = msg.pose.position, msg.pose.orientation
@@ -227,7 +251,7 @@ class ControllerNode(Node):
     def _publish_status(self, compute: float, age: float) -> None:
         doc = self.seq.report()
         doc.update(compute_s=compute, joint_state_age_s=age, t=self._now(),
-                   rejected=dict(self._errors_logged))
+                   rejected=dict(self._errors_logged), unsynchronized_ticks=self.unsynchronized)
         self.status_pub.publish(String(data=json.dumps(doc, allow_nan=True)))
 
     # ------------------------------------------------------------------ services
