@@ -15,6 +15,7 @@
                                                     --scene-seed S --out DIR: one scene's report)
     qpdual figures [--out DIR]                      the paper's four figures (PNG, SVG, caption)
     qpdual replay RUN_DIR                           a finished run in 3-D in the browser
+    qpdual ros2 controller|sim|demo                 the controller as a ROS 2 node (qpdual[ros2])
 
 Errors in files or arguments exit with status 2 and a message naming the file, the field
 and what was expected.
@@ -505,6 +506,7 @@ def build_parser() -> argparse.ArgumentParser:
     replay.set_defaults(func=_cmd_replay)
 
     __import__("qpdual.skills.cli", fromlist=["add_learn_parser"]).add_learn_parser(sub)
+    __import__("qpdual.ros2.cli", fromlist=["add_parser"]).add_parser(sub)  # ROS 2 (optional extra)
     return parser
 
 
