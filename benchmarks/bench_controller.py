@@ -55,7 +55,7 @@ def stats(samples: list[float]) -> tuple[float, float]:
 
 def grasp_configuration(grasp: Grasp, lock_torso: bool) -> np.ndarray:
     controller = DualArmController(grasp=grasp, config=ControllerConfig(
-        closed_chain="off", hand_gain=20.0, lock_torso=lock_torso))
+        dt=DT, closed_chain="off", hand_gain=20.0, lock_torso=lock_torso))
     q, dq = icub.nominal_configuration(), np.zeros(17)
     for k in range(3000):
         command, _ = controller.step(q, dq, {}, k * DT)
@@ -145,7 +145,7 @@ def time_learned_ticks(grasp, q0, config, ticks, library_dir, qp_obstacle: bool)
 
 def qpdual_ik_step(grasp, q0, ticks, lock_torso, backend="pinocchio"):
     """backend.solve only (kinematics + QP build + solve) on the comparison task set."""
-    config = ControllerConfig(relative_task=True, closed_chain="off", linear_constraints=False,
+    config = ControllerConfig(dt=DT, relative_task=True, closed_chain="off", linear_constraints=False,
                               lock_torso=lock_torso, backend=backend)
     controller = DualArmController(grasp=grasp, config=config)
     controller.step(q0, np.zeros(17), {}, 0.0)  # references set from the grasp
@@ -292,7 +292,7 @@ def memory_check(grasp, q0, ticks, trace: bool = True, library_dir: str | None =
     import tempfile
 
     with tempfile.TemporaryDirectory() as folder:
-        controller, skills, sensors = learned_controller(grasp, ControllerConfig(), 5000,
+        controller, skills, sensors = learned_controller(grasp, ControllerConfig(dt=DT), 5000,
                                                          library_dir or folder, True)
         transport = skills[0][0]
         forces = palm_forces(library_dir or folder, 1000)  # one period
@@ -360,7 +360,7 @@ def main() -> None:
     # the fast configurations at about half speed here (measured: 63 against 35 us).
     start = time.perf_counter()
     while time.perf_counter() - start < 1.0:
-        time_full_ticks(grasp, q_grasp[False], ControllerConfig(), args.ticks)
+        time_full_ticks(grasp, q_grasp[False], ControllerConfig(dt=DT), args.ticks)
     configurations = [("pinocchio + daqp (direct)", dict(solver="daqp", direct=True)),
                       ("pinocchio + daqp (direct), pure Python", dict(solver="daqp", direct=True,
                                                                       kernels="python"))]
@@ -373,7 +373,7 @@ def main() -> None:
         for lock in (False, True):
             ticks = args.ticks if options.get("solver") not in ("osqp", "clarabel", "piqp") else args.ticks // 4
             slow = options.get("solver") in ("osqp", "clarabel", "piqp")
-            config = ControllerConfig(lock_torso=lock, **options)
+            config = ControllerConfig(dt=DT, lock_torso=lock, **options)
             row.append(median_of_runs([time_full_ticks(grasp, q_grasp[lock], config, ticks)
                                        for _ in range(1 if slow else args.repeats)]))
         results["full_tick"][label] = row
@@ -390,7 +390,7 @@ def main() -> None:
                                    ("learned skills + obstacle rows in the QP", True)):
             row, used, codes = [], 0, set()
             for lock in (False, True):
-                runs = [time_learned_ticks(grasp, q_grasp[lock], ControllerConfig(lock_torso=lock),
+                runs = [time_learned_ticks(grasp, q_grasp[lock], ControllerConfig(dt=DT, lock_torso=lock),
                                            args.ticks, library_dir, qp_obstacle)
                         for _ in range(args.repeats)]
                 timing = median_of_runs([run[0] for run in runs])

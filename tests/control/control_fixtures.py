@@ -13,7 +13,7 @@ PARCEL_WIDTH = 0.24
 def converge_to_grasp(grasp: Grasp, lock_torso: bool, ticks: int = 3000) -> np.ndarray:
     """Reach the grasp from the nominal pose with the controller itself (closed chain off)."""
     controller = DualArmController(
-        grasp=grasp, config=ControllerConfig(closed_chain="off", hand_gain=20.0,
+        grasp=grasp, config=ControllerConfig(dt=1e-3, closed_chain="off", hand_gain=20.0,
                                              lock_torso=lock_torso))
     q, dq = icub.nominal_configuration(), np.zeros(17)
     for k in range(ticks):

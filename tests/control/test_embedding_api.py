@@ -33,7 +33,7 @@ def test_locked_torso_never_moves_the_torso(grasp_configuration_torso_locked):
     grasp = control.Grasp.palms_facing(PARCEL_CENTER, width=PARCEL_WIDTH)
     carry = control.MinimumJerkObjectTrajectory(PARCEL_CENTER, PARCEL_CENTER + [0.0, 0.05, 0.0], 0.5)
     controller = control.DualArmController(grasp=grasp, skills=[(carry, 1.0)],
-                                           config=control.ControllerConfig(lock_torso=True))
+                                           config=control.ControllerConfig(dt=1e-3, lock_torso=True))
     q, dq = grasp_configuration_torso_locked.copy(), np.zeros(17)
     for k in range(300):
         command, status = controller.step(q, dq, {}, k * 1e-3)
@@ -60,7 +60,8 @@ def test_set_weights_skips_zero_weight_skills_and_reactivation_does_not_jump(gra
     mover = CountingPoseSkill()
     squeeze_calls = []
     squeeze = control.GraspMaintenance(lambda t, sensors: squeeze_calls.append(t) or 0.0)
-    controller = control.DualArmController(grasp=grasp, skills=[(mover, 1.0), (squeeze, 1.0)])
+    controller = control.DualArmController(grasp=grasp, skills=[(mover, 1.0), (squeeze, 1.0)],
+                                           config=control.ControllerConfig(dt=1e-3))
     q, dq = grasp_configuration.copy(), np.zeros(17)
     positions = []
     for k in range(300):
@@ -92,3 +93,52 @@ def test_set_weights_rejects_wrong_lengths_and_non_finite_weights():
         controller.set_weights(relative=[1.0])
     controller.set_weights(absolute=(0.5,))
     assert controller.absolute[0][1] == 0.5
+
+
+# --- ControllerConfig: documented, typed, 100 Hz by default --------------------------------
+
+def test_config_default_period_is_the_100_hz_control_rate():
+    assert control.ControllerConfig().dt == 0.01
+
+
+def test_help_of_the_config_documents_every_field_with_its_default():
+    import dataclasses
+    doc = control.ControllerConfig.__doc__
+    for field in dataclasses.fields(control.ControllerConfig):
+        assert f"        {field.name} :" in doc, field.name
+    assert "max_feedback_speed : float, m/s, default 0.2" in doc
+    assert "dt : float, s, default 0.01" in doc
+
+
+@pytest.mark.parametrize("options, message", [
+    ({"hand_gain": "50"}, r"config\.hand_gain: expected a number .*got '50' \(str\)"),
+    ({"dt": None}, r"config\.dt: expected a number"),
+    ({"lock_torso": "yes"}, r"config\.lock_torso: expected True or False"),
+    ({"backend": "mujoco"}, r"config\.backend: expected one of 'pinocchio', 'placo'"),
+    ({"kernels": "fortran"}, r"config\.kernels: expected one of 'auto', 'c', 'python'"),
+    ({"max_feedback_speed": float("nan")}, r"config\.max_feedback_speed: expected a value > 0"),
+    ({"closed_chain_rotation_weight": -1.0}, r"config\.closed_chain_rotation_weight"),
+    ({"rest_posture": (0.0,) * 16}, r"config\.rest_posture: expected 17"),
+    ({"solver": 3}, r"config\.solver: expected a solver name"),
+])
+def test_config_refuses_a_wrong_type_naming_the_field(options, message):
+    with pytest.raises(ValueError, match=message):
+        control.ControllerConfig(**options)
+
+
+def test_config_choices_are_literals_in_the_annotations():
+    from typing import get_args, get_type_hints
+    from qpdual.control import config
+    hints = get_type_hints(config.ControllerConfig)
+    assert get_args(hints["closed_chain"]) == ("hard", "soft", "off")
+    assert get_args(hints["backend"]) == ("pinocchio", "placo")
+    assert get_args(hints["kernels"]) == ("auto", "c", "python")
+
+
+def test_the_bundled_dh_table_is_read_once_and_cannot_be_altered():
+    assert icub.load_dh_table() is icub.load_dh_table()
+    with pytest.raises(ValueError):
+        icub.load_dh_table().H0[0, 0] = 2.0
+    lower, upper = icub.joint_limits()
+    lower[:] = 0.0  # a caller's copy: the next call is unchanged
+    assert icub.joint_limits()[0][0] < 0.0

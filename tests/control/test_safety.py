@@ -37,7 +37,7 @@ def roll_out(controller, q, ticks, sensors=None):
 def test_out_of_reach_object_motion_stops_the_hands_keeps_the_grasp_and_says_so(
         grasp, grasp_configuration):
     far = MinimumJerkObjectTrajectory(PARCEL_CENTER, PARCEL_CENTER + np.array([-0.5, 0.4, 0.4]), 1.0)
-    controller = DualArmController(grasp=grasp, skills=[(far, 1.0)], config=ControllerConfig())
+    controller = DualArmController(grasp=grasp, skills=[(far, 1.0)], config=ControllerConfig(dt=DT))
     _, statuses = roll_out(controller, grasp_configuration, 2000)
     degraded = [s for s in statuses if s.code == StatusCode.TRACKING_DEGRADED]
     assert degraded and set(degraded[-1].culprits) <= {"left_hand_task", "right_hand_task"}
@@ -50,7 +50,7 @@ def test_out_of_reach_object_motion_stops_the_hands_keeps_the_grasp_and_says_so(
 def test_infeasible_closed_chain_is_softened_and_the_conflicting_limits_are_named(grasp):
     # Start far from the grasp geometry with a hard closed chain: closing the relative
     # error at the chain's gain needs more than the velocity limits allow.
-    controller = DualArmController(grasp=grasp, config=ControllerConfig())
+    controller = DualArmController(grasp=grasp, config=ControllerConfig(dt=DT))
     _, statuses = roll_out(controller, icub.nominal_configuration(), 50)
     assert statuses[0].code == StatusCode.CLOSED_CHAIN_SOFTENED
     assert statuses[0].culprits[0] == "closed_chain"
@@ -60,7 +60,7 @@ def test_infeasible_closed_chain_is_softened_and_the_conflicting_limits_are_name
 def test_stretched_arms_near_singularity_stay_bounded_and_stop_moving(grasp_configuration):
     # Hands asked 1 m in front of the robot: both arms straighten (singular).
     far_grasp = Grasp.palms_facing(np.array([-1.0, 0.0, 0.1]), PARCEL_WIDTH)
-    controller = DualArmController(grasp=far_grasp, config=ControllerConfig(closed_chain="off"))
+    controller = DualArmController(grasp=far_grasp, config=ControllerConfig(dt=DT, closed_chain="off"))
     q, _ = roll_out(controller, grasp_configuration, 3000)
     command, _ = controller.step(q, np.zeros(17), {}, 3.0)
     assert np.abs(command.velocity).max() < 0.05  # settled, no chattering at the singularity
@@ -74,7 +74,7 @@ def test_joint_slightly_past_its_limit_is_handled_by_every_solver(grasp, grasp_c
         q[13] = lower[13] - 2e-7
         hold = MinimumJerkObjectTrajectory(PARCEL_CENTER, PARCEL_CENTER, 1.0)
         controller = DualArmController(grasp=grasp, skills=[(hold, 1.0)],
-                                       config=ControllerConfig(solver=solver, direct=False,
+                                       config=ControllerConfig(dt=DT, solver=solver, direct=False,
                                                                closed_chain="off"))
         command, status = controller.step(q, np.zeros(17), {}, 0.0)
         assert status.code <= StatusCode.TRACKING_DEGRADED, (solver, status)
@@ -82,7 +82,7 @@ def test_joint_slightly_past_its_limit_is_handled_by_every_solver(grasp, grasp_c
 
 
 def test_solver_failure_brakes_smoothly_to_a_safe_stop_and_says_so(grasp, grasp_configuration):
-    config = ControllerConfig(solver="osqp", direct=False,
+    config = ControllerConfig(dt=DT, solver="osqp", direct=False,
                               solver_settings={"max_iter": 1, "polishing": False, "verbose": False})
     controller = DualArmController(grasp=grasp, config=config)
     dq0 = np.full(17, 0.2)
@@ -148,7 +148,7 @@ def test_controller_is_deterministic_and_has_no_shared_state(grasp, grasp_config
     trajectory = MinimumJerkObjectTrajectory(PARCEL_CENTER, PARCEL_CENTER + 0.05, 0.2)
     runs = []
     for _ in range(2):
-        controller = DualArmController(grasp=grasp, skills=[(trajectory, 1.0)])
+        controller = DualArmController(grasp=grasp, skills=[(trajectory, 1.0)], config=ControllerConfig(dt=DT))
         q, _ = roll_out(controller, grasp_configuration, 200)
         runs.append(q)
     np.testing.assert_array_equal(runs[0], runs[1])
@@ -162,7 +162,7 @@ def test_commands_stay_inside_the_limits_shrunk_by_the_margin_when_pushed_agains
     assert margin == pytest.approx(np.deg2rad(2.0), abs=1e-4)
     for target in ([-0.5, 0.4, 0.4], [0.2, 0.0, -0.3]):
         far = MinimumJerkObjectTrajectory(PARCEL_CENTER, PARCEL_CENTER + np.array(target), 1.0)
-        controller = DualArmController(grasp=grasp, skills=[(far, 1.0)])
+        controller = DualArmController(grasp=grasp, skills=[(far, 1.0)], config=ControllerConfig(dt=DT))
         q, dq = grasp_configuration.copy(), np.zeros(17)
         closest = -np.inf  # > 0: a command outside the shrunk limits
         for k in range(2000):
@@ -175,7 +175,7 @@ def test_commands_stay_inside_the_limits_shrunk_by_the_margin_when_pushed_agains
 def test_joint_inside_the_margin_moves_back_smoothly_and_never_further_out(
         grasp, grasp_configuration):
     lower, _ = icub.joint_limits()
-    config = ControllerConfig(closed_chain="off")
+    config = ControllerConfig(dt=DT, closed_chain="off")
     margin = config.position_limit_margin
     q = grasp_configuration.copy()
     q[0] = lower[0] + 0.5 * margin  # torso pitch between the true and the shrunk limit

@@ -3,121 +3,256 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal, get_args
 
 import numpy as np
 
 
+#: Backends: ``"pinocchio"`` (a: Pinocchio + a QP solver) or ``"placo"`` (b: PlaCo).
+BackendName = Literal["pinocchio", "placo"]
+#: How the closed chain of the two hands enters the QP.
+ClosedChainMode = Literal["hard", "soft", "off"]
+#: Which implementation runs the per-tick arithmetic.
+KernelChoice = Literal["auto", "c", "python"]
+
+#: Fields by validation rule (see :meth:`ControllerConfig._check_types`).
+_POSITIVE = ("dt", "hand_position_weight", "hand_gain", "closed_chain_gain",
+             "closed_chain_weight", "damping", "max_acceleration", "obstacle_influence_distance",
+             "obstacle_damping", "tracking_tolerance", "tracking_tolerance_rotation",
+             "brake_time")
+_NON_NEGATIVE = ("hand_orientation_weight", "posture_weight", "posture_gain",
+                 "position_limit_margin", "obstacle_safety_distance")
+_OPTIONAL_POSITIVE = ("closed_chain_position_weight", "closed_chain_rotation_weight")
+_BOOLEANS = ("lock_torso", "direct", "relative_task", "linear_constraints")
+_CHOICES = {"backend": BackendName, "closed_chain": ClosedChainMode, "kernels": KernelChoice}
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(
+        value, (bool, np.bool_))
+
+
+def _expected_number(name: str, value, what: str) -> ValueError:
+    return ValueError(f"config.{name}: expected a number {what}, got {value!r} "
+                      f"({type(value).__name__})")
+
+
 @dataclass(frozen=True)
 class ControllerConfig:
-    """Every tunable of the roll-out controller, with units.
+    """Every tunable of the roll-out controller, with its unit.
 
-    Weights are relative ([cost] per squared residual unit); only ratios matter.
+    All fields are keyword arguments with the defaults below; a wrong type or value is a
+    ``ValueError`` naming the field (``config.<name>: expected ...``). Weights are
+    relative ([cost] per squared residual unit): only their ratios matter.
+
+    Timing
+        dt : float, s, default 0.01
+            Control period: the 100 Hz of the bundled tasks and the simulation. The QP
+            integrates the joint position limits over it and the anti-jump filter scales
+            with it. A controller stepped at another rate must be built with that rate:
+            ``step`` is called every ``dt`` (the first tick uses ``dt``, later ones the
+            measured ``t - t_prev``).
+        brake_time : float, s, default 0.1
+            Time to brake to rest on a safe stop.
+        max_acceleration : float, rad/s^2, default 200
+            Largest change of the velocity command per second (the anti-jump filter).
+
+    Backend and solver
+        backend : ``"pinocchio"`` | ``"placo"``, default ``"pinocchio"``
+            (a) Pinocchio kinematics + a QP solver, or (b) the same problem in PlaCo,
+            solved by PlaCo's own QP solver (no obstacle clearance, see
+            :mod:`qpdual.control.backends.placo_backend`). An option backend "placo"
+            cannot honour (``solver``, ``solver_settings``, ``direct=False``,
+            ``obstacle_clearance``, ``max_obstacle_rows > 0``) is a ``ValueError``
+            naming it, never ignored.
+        solver : str or None, default None
+            QP solver name for backend "pinocchio" (``qpdual.control.qp.SOLVERS``);
+            ``None``: ``"daqp"`` (backend "placo" takes no solver: stays ``None``).
+        solver_settings : dict or None, default None
+            Override of the solver's settings (default
+            ``qpdual.control.qp.SOLVER_SETTINGS``; backend "pinocchio" only).
+        direct : bool, default True
+            Call DAQP directly on the preallocated buffers (else through qpsolvers).
+        kernels : ``"auto"`` | ``"c"`` | ``"python"``, default ``"auto"``
+            Per-tick arithmetic: the compiled C kernels when installed, required, or the
+            pure-Python specification. Both give the same commands (tested to 1e-12).
+
+    Robot
+        lock_torso : bool, default False
+            Lock the three torso joints (14 controlled DoF, the arms only).
+        linear_constraints : bool, default True
+            Enforce the iCub's additional linear joint constraints (shoulder, elbow).
+        position_limit_margin : float, rad, default 0.0349 (2 deg)
+            Margin by which the QP's and the safety filter's joint position limits (and
+            the bounds of the linear rows, on the row value) are shrunk inside the URDF/DH
+            limits: the joints overshoot a position reference by up to ~0.5 deg. A
+            configuration already inside the margin may stay or move back, never further
+            out (no jump).
+        rest_posture : tuple of 17 floats (rad) or None, default None
+            Rest posture of the posture task; ``None``: the iCub nominal pose.
+
+    Hand tasks (eq:merge's hand twists tracked with pose feedback)
+        hand_position_weight : float, [cost]/[(m/s)^2], default 1
+        hand_orientation_weight : float, [cost]/[(rad/s)^2], default 0.1
+        hand_gain : float, 1/s, default 50
+            Pose-feedback gain K: the hand velocity asked is the skill twist plus
+            ``-K e``.
+        max_feedback_speed : float, m/s, default 0.2
+            Saturation of the feedback term ``||K e_pos||`` (the rotational part is
+            scaled by the same factor): a far or unreachable target asks a bounded hand
+            speed. ``float("inf")``: no saturation.
+
+    Closed chain (the parcel held between the palms)
+        closed_chain : ``"hard"`` | ``"soft"`` | ``"off"``, default ``"hard"``
+            An equality, a weighted task, or nothing.
+        closed_chain_gain : float, 1/s, default 50
+            Pose-feedback gain of the closed chain.
+        closed_chain_weight : float, default 1000
+            Weight of the softened closed chain, setting both of the next two when they
+            are ``None`` (the single weight of earlier versions).
+        closed_chain_position_weight : float or None, [cost]/[(m/s)^2], default None
+            Weight of the three relative-position rows when softened.
+        closed_chain_rotation_weight : float or None, [cost]/[(rad/s)^2], default None
+            Weight of the three relative-rotation rows when softened.
+        relative_task : bool, default False
+            Add the 6-D relative frame task as a soft task (the pink/mink comparison
+            task set).
+
+    Regularisation
+        posture_weight : float, [cost]/[(rad/s)^2], default 1e-4
+        posture_gain : float, 1/s, default 1
+        damping : float, [cost]/[(rad/s)^2], default 1e-3
+            > 0: a strictly convex QP, bounded near singularities.
+
+    Obstacles (the spheres of ``sensors["obstacles"]``, see
+    :class:`~qpdual.control.controller.DualArmController`)
+        obstacle_clearance : bool or None, default None
+            Keep the arms' links and the held parcel clear of the obstacles (velocity
+            dampers, :class:`~qpdual.control.constraints.ObstacleClearance`; backend
+            "pinocchio" only). ``None``: on for "pinocchio", off for "placo" (``True``
+            there is an error).
+        obstacle_influence_distance : float, m, default 0.08
+            Influence distance d_i: pairs farther apart add no row.
+        obstacle_safety_distance : float, m, default 0.01
+            Safety distance d_s the surfaces keep (below d_i).
+        obstacle_damping : float, dimensionless, default 0.1
+            Damper xi: the fraction of the clearance d - d_s closable per tick.
+        max_obstacle_rows : int or None, default None
+            Rows reserved for the closest obstacle-body pairs; ``None``: 8 with obstacle
+            clearance, 0 without (backend "placo" takes only 0).
+
+    Status
+        tracking_tolerance : float, m, default 5e-3
+        tracking_tolerance_rotation : float, rad, default 0.05
+            Hand errors above which the status reports TRACKING_DEGRADED.
     """
 
-    #: Control period (s); the QP integrates the joint limits over it.
-    dt: float = 1e-3
-    #: Lock the three torso joints (14 controlled DoF, arms only).
+    dt: float = 0.01
     lock_torso: bool = False
-    #: ``"pinocchio"`` (backend a: Pinocchio + QP solver) or ``"placo"`` (backend b: the
-    #: same problem in PlaCo, solved by its own QP solver; no obstacle clearance, see
-    #: :mod:`qpdual.control.backends.placo_backend`). An option backend "placo" cannot
-    #: honour (``solver``, ``solver_settings``, ``direct=False``, ``obstacle_clearance``,
-    #: ``max_obstacle_rows > 0``) is a ``ValueError`` naming it, never ignored.
-    backend: str = "pinocchio"
-    #: QP solver name for backend a (see ``qpdual.control.qp.SOLVERS``); ``None``:
-    #: ``"daqp"`` for backend "pinocchio" (backend "placo" takes no solver: stays ``None``).
+    backend: BackendName = "pinocchio"
     solver: str | None = None
-    #: Override of the solver's settings (default: ``qpdual.control.qp.SOLVER_SETTINGS``;
-    #: backend "pinocchio" only).
     solver_settings: dict | None = None
-    #: Call DAQP directly on the preallocated buffers (else through qpsolvers; backend
-    #: "pinocchio" only).
     direct: bool = True
-    #: Per-tick arithmetic: ``"auto"`` (the compiled C kernels when installed, else
-    #: Python), ``"c"`` (required) or ``"python"`` (the pure-Python specification).
-    #: Both give the same commands (tested to 1e-12); see :mod:`qpdual.kernels`.
-    kernels: str = "auto"
-    #: Hand task weights: [cost]/[(m/s)^2] and [cost]/[(rad/s)^2].
+    kernels: KernelChoice = "auto"
     hand_position_weight: float = 1.0
     hand_orientation_weight: float = 0.1
-    #: Hand pose-feedback gain (1/s).
     hand_gain: float = 50.0
-    #: Saturation of the hand pose feedback (m/s).
     max_feedback_speed: float = 0.2
-    #: Closed chain: ``"hard"`` (equality), ``"soft"`` (weighted task) or ``"off"``.
-    closed_chain: str = "hard"
-    #: Closed-chain pose-feedback gain (1/s).
+    closed_chain: ClosedChainMode = "hard"
     closed_chain_gain: float = 50.0
-    #: Weight of the closed chain when softened, [cost]/[(m/s)^2].
     closed_chain_weight: float = 1e3
-    #: Posture task weight [cost]/[(rad/s)^2] and gain (1/s).
     posture_weight: float = 1e-4
     posture_gain: float = 1.0
-    #: Damping weight [cost]/[(rad/s)^2] (> 0: strictly convex QP, bounded near singularities).
     damping: float = 1e-3
-    #: Add the 6-D relative frame task as a soft task (the pink/mink comparison task set).
     relative_task: bool = False
-    #: Enforce the iCub's additional linear joint constraints.
     linear_constraints: bool = True
-    #: Margin (rad) by which the QP's and the safety filter's joint position limits, and
-    #: the bounds of the iCub's linear rows (on the row value, rad), are shrunk inside the
-    #: URDF/DH limits. The simulated (or real) joints overshoot a position reference by up
-    #: to ~0.5 deg (soft joint limits, servo dynamics); 2 deg keeps them inside the true
-    #: limits. A configuration already inside the margin may stay there or move back
-    #: inside, never further out (no jump).
     position_limit_margin: float = 0.0349
-    #: Largest change of the velocity command per second (rad/s^2): the anti-jump filter.
     max_acceleration: float = 200.0
-    #: Keep the arms' links and the held parcel clear of the obstacles of
-    #: ``sensors["obstacles"]`` (velocity dampers, :class:`~qpdual.control.constraints.ObstacleClearance`;
-    #: backend "pinocchio" only). ``None``: on for backend "pinocchio", off for "placo"
-    #: (which cannot keep it: ``True`` there is an error).
     obstacle_clearance: bool | None = None
-    #: Influence distance d_i (m): pairs farther apart add no row.
     obstacle_influence_distance: float = 0.08
-    #: Safety distance d_s (m) the surfaces keep.
     obstacle_safety_distance: float = 0.01
-    #: Damper xi (dimensionless): fraction of the clearance d - d_s closable per tick.
     obstacle_damping: float = 0.1
-    #: Rows reserved for the closest obstacle-body pairs; ``None``: 8 with obstacle
-    #: clearance (backend "pinocchio"), 0 without (backend "placo" takes only 0).
     max_obstacle_rows: int | None = None
-    #: Hand errors above which the status reports TRACKING_DEGRADED (m, rad).
     tracking_tolerance: float = 5e-3
     tracking_tolerance_rotation: float = 0.05
-    #: Time to brake to rest on a safe stop (s).
     brake_time: float = 0.1
-    #: Rest posture of the posture task (17,) rad; ``None``: the iCub nominal pose.
     rest_posture: tuple[float, ...] | None = None
+    closed_chain_position_weight: float | None = None
+    closed_chain_rotation_weight: float | None = None
 
     def __post_init__(self) -> None:
-        def positive(name: str, value: float) -> None:
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"config.{name}: expected a finite value > 0, got {value!r}")
-
+        self._check_types()
         self._resolve_backend_options()
-        for name in ("obstacle_influence_distance", "obstacle_damping"):
-            positive(name, getattr(self, name))
         if self.obstacle_safety_distance >= self.obstacle_influence_distance:
             raise ValueError("config.obstacle_safety_distance: must be below "
                              "config.obstacle_influence_distance")
-        for name in ("dt", "hand_gain", "closed_chain_gain", "closed_chain_weight", "damping",
-                     "max_acceleration", "brake_time", "hand_position_weight"):
-            positive(name, getattr(self, name))
-        for name in ("hand_orientation_weight", "posture_weight", "posture_gain",
-                     "position_limit_margin", "obstacle_safety_distance"):
+
+    @property
+    def closed_chain_weights(self) -> tuple[float, float]:
+        """(position, rotation) weights of the softened closed chain: the per-part
+        fields, or ``closed_chain_weight`` for a part left ``None``."""
+        position, rotation = self.closed_chain_position_weight, self.closed_chain_rotation_weight
+        return (float(self.closed_chain_weight if position is None else position),
+                float(self.closed_chain_weight if rotation is None else rotation))
+
+    def _check_types(self) -> None:
+        """Every field against its type and range; the error names the field."""
+        for name in _POSITIVE:
             value = getattr(self, name)
+            if not _is_number(value):
+                raise _expected_number(name, value, "(finite, > 0)")
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"config.{name}: expected a finite value > 0, got {value!r}")
+        for name in _NON_NEGATIVE:
+            value = getattr(self, name)
+            if not _is_number(value):
+                raise _expected_number(name, value, "(finite, >= 0)")
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"config.{name}: expected a finite value >= 0, got {value!r}")
-        if self.closed_chain not in ("hard", "soft", "off"):
-            raise ValueError(
-                f"config.closed_chain: expected 'hard', 'soft' or 'off', got {self.closed_chain!r}")
-        if self.kernels not in ("auto", "c", "python"):
-            raise ValueError(
-                f"config.kernels: expected 'auto', 'c' or 'python', got {self.kernels!r}")
-        if self.rest_posture is not None and len(self.rest_posture) != 17:
-            raise ValueError(
-                f"config.rest_posture: expected 17 joint values, got {len(self.rest_posture)}")
+        for name in _OPTIONAL_POSITIVE:
+            value = getattr(self, name)
+            if value is None:
+                continue
+            if not _is_number(value):
+                raise _expected_number(name, value, "(finite, > 0) or None")
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"config.{name}: expected a finite value > 0, got {value!r}")
+        speed = self.max_feedback_speed
+        if not _is_number(speed):
+            raise _expected_number("max_feedback_speed", speed, "(> 0, inf allowed)")
+        if not speed > 0:  # NaN fails too
+            raise ValueError(f"config.max_feedback_speed: expected a value > 0 (m/s, inf "
+                             f"allowed), got {speed!r}")
+        for name in _BOOLEANS:
+            value = getattr(self, name)
+            if not isinstance(value, (bool, np.bool_)):
+                raise ValueError(f"config.{name}: expected True or False, got {value!r} "
+                                 f"({type(value).__name__})")
+        if self.obstacle_clearance is not None and not isinstance(
+                self.obstacle_clearance, (bool, np.bool_)):
+            raise ValueError(f"config.obstacle_clearance: expected True, False or None, got "
+                             f"{self.obstacle_clearance!r}")
+        for name, choice in _CHOICES.items():
+            allowed = get_args(choice)
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"config.{name}: expected one of "
+                                 f"{', '.join(map(repr, allowed))}, got {getattr(self, name)!r}")
+        if self.solver is not None and not isinstance(self.solver, str):
+            raise ValueError(f"config.solver: expected a solver name (str) or None, got "
+                             f"{self.solver!r}")
+        if self.solver_settings is not None and not isinstance(self.solver_settings, dict):
+            raise ValueError(f"config.solver_settings: expected a dict or None, got "
+                             f"{self.solver_settings!r}")
+        rest = self.rest_posture
+        if rest is not None:
+            if isinstance(rest, (str, bytes)) or not hasattr(rest, "__len__"):
+                raise ValueError(f"config.rest_posture: expected 17 joint values (rad), got "
+                                 f"{rest!r}")
+            if len(rest) != 17:
+                raise ValueError(
+                    f"config.rest_posture: expected 17 joint values, got {len(rest)}")
+            if not all(_is_number(v) and np.isfinite(v) for v in rest):
+                raise ValueError("config.rest_posture: expected 17 finite numbers (rad)")
 
     def _resolve_backend_options(self) -> None:
         """Fill the backend-dependent defaults (``None``) and refuse what the backend

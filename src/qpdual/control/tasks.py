@@ -92,7 +92,7 @@ class FrameTask:
     max_feedback_speed:
         Saturation of the feedback term :math:`\\|K e_{pos}\\|` (m/s; the rotational part
         is scaled by the same factor): a far or unreachable target asks a bounded hand
-        speed, so the arms do not chatter at the edge of the workspace.
+        speed, so the arms do not chatter at the edge of the workspace. ``inf``: none.
     """
 
     def __init__(self, frame: str, *, position_weight: float = 1.0,
@@ -100,7 +100,10 @@ class FrameTask:
                  max_feedback_speed: float = 0.2):
         self.frame = frame
         self.gain = _check_weight("gain", gain)
-        self.max_feedback_speed = _check_weight("max_feedback_speed", max_feedback_speed)
+        self.max_feedback_speed = float(max_feedback_speed)
+        if not self.max_feedback_speed > 0:  # inf (no saturation) is allowed, NaN is not
+            raise ValueError(f"max_feedback_speed: expected a value > 0 (m/s, inf allowed), "
+                             f"got {max_feedback_speed}")
         self.sqrt_weight = np.sqrt(np.repeat([
             _check_weight("position_weight", position_weight),
             _check_weight("orientation_weight", orientation_weight)], 3))[:, None]

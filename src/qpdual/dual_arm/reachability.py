@@ -37,6 +37,20 @@ GRASP_OFFSET_X = 0.03
 
 
 def grasp_for(centre, width: float, offset_x: float = GRASP_OFFSET_X) -> Grasp:
+    """The palms-facing two-hand grasp of a parcel the simulation and the CLI use.
+
+    ``centre`` (3,): the parcel centre in root_link (m); ``width`` (m): the parcel's
+    extent along root y, i.e. the distance between the palms. The object frame is the
+    parcel centre with root_link's axes (``Grasp.object_rotation`` = I); the left hand
+    frame sits at ``[offset_x, -width/2, 0]`` in it, the right at ``[offset_x, +width/2,
+    0]`` (root_link's y points to the robot's right), both with :data:`GRASP_ROTATION`
+    (palms facing, thumbs up). ``offset_x`` (m, default
+    :data:`GRASP_OFFSET_X`): how far the hand frames sit toward the robot from the centre
+    so the forearms clear the parcel's back face.
+
+    Unlike :meth:`Grasp.palms_facing` (hand frames at the centre's x), this is the grasp
+    of the bundled tasks; pass it to :class:`~qpdual.control.controller.DualArmController`.
+    """
     hands = []
     for sign in (-1.0, 1.0):
         T = np.eye(4)

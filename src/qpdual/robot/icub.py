@@ -18,6 +18,7 @@ DH convention (iKin, standard DH), with :math:`\\theta = q + \\text{offset}`:
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -125,8 +126,26 @@ def load_dh_table(path: str | Path | None = None) -> DHTable:
     Raises ``ValueError`` naming the file and the field when the file does not match
     the documented layout (``H0`` 4x4; ``left``/``right``: 10 rows of
     ``[a, d, alpha_deg, offset_deg, min_deg, max_deg]``).
+
+    The bundled table (``path`` ``None``) is read once per process and shared
+    (:func:`default_dh_table`); an explicit ``path`` is read every call.
     """
-    path = Path(path) if path is not None else default_dh_path()
+    if path is None:
+        return default_dh_table()
+    return _read_dh_table(Path(path))
+
+
+@functools.lru_cache(maxsize=1)
+def default_dh_table() -> DHTable:
+    """The bundled ``robots/icub/arm_dh_v2.yaml``, read once (a package data file that
+    does not change while the process runs). ``H0`` is read-only, the links frozen, so
+    the shared table cannot be altered by a caller."""
+    table = _read_dh_table(default_dh_path())
+    table.H0.setflags(write=False)
+    return table
+
+
+def _read_dh_table(path: Path) -> DHTable:
     with open(path, encoding="utf-8") as stream:
         raw = yaml.safe_load(stream)
     if not isinstance(raw, dict):
