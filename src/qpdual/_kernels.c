@@ -34,7 +34,7 @@
 #include <math.h>
 #include <string.h>
 
-#define KERNELS_ABI 5
+#define KERNELS_ABI 6
 #define MAX_VIEWS 24
 #define MAX_N 17
 #define MAX_KB 24
@@ -192,9 +192,9 @@ static int log3_jlog3(const double *R, double *w, double *jlog) {
 /* consts layout (float64), written once by PinocchioQPBackend:
  *  0 n, 1 first controlled joint (0 or 3), 2 r (0 or 6), 3 m_lin,
  *  4 wp, 5 wo, 6 hand gain, 7 max feedback speed, 8 chain gain, 9 rwp, 10 rwo,
- *  11 chain scale (soft), 12 posture factor (rhs = factor (q - rest)), 13 diag
+ *  11 chain position scale (soft), 12 posture factor (rhs = factor (q - rest)), 13 diag
  *  (sqrt(w_posture + damping)), 14..22 closed-chain basis (3x3 row-major),
- *  23..23+n rest posture. */
+ *  23..23+n rest posture, 23+n chain rotation scale (soft). */
 enum { C_N, C_OFFSET, C_R, C_MLIN, C_WP, C_WO, C_GAIN, C_VMAX, C_CG, C_RWP, C_RWO,
        C_SCALE, C_POSTURE, C_DIAG, C_BASIS, C_REST = C_BASIS + 9 };
 
@@ -327,8 +327,8 @@ static int compose_core(const double *c, int n, int off, int r, int m_lin, const
         for (int j = 0; j < n; j++) rhs_posture[j] = (qa[j] - c[C_REST + j]) * posture;
         int first = 6; /* first task row of A within the kb block */
         if (mode == 1) {
-            const double scale = c[C_SCALE];
             for (int i = 0; i < 6; i++) {
+                const double scale = i < 3 ? c[C_SCALE] : c[C_REST + n];
                 double *out = rows.p + (Py_ssize_t)(m_lin + i) * rows.rs;
                 for (int j = 0; j < n; j++) out[j] *= scale;
                 rhs.p[m_lin + i] *= scale;
@@ -437,7 +437,7 @@ static int Composer_init(Composer *self, PyObject *args, PyObject *kwds) {
     const double *c = (const double *)b->buf;
     const int n = (int)c[C_N], off = (int)c[C_OFFSET], r = (int)c[C_R], m_lin = (int)c[C_MLIN];
     if (n < 1 || n > MAX_N || off < 0 || off + n > 17 || (r != 0 && r != 6) || m_lin < 0 ||
-        b->shape[0] != C_REST + n) {
+        b->shape[0] != C_REST + n + 1) {
         PyErr_SetString(PyExc_ValueError, "consts: inconsistent layout");
         goto fail;
     }

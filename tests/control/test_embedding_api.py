@@ -142,3 +142,128 @@ def test_the_bundled_dh_table_is_read_once_and_cannot_be_altered():
     lower, upper = icub.joint_limits()
     lower[:] = 0.0  # a caller's copy: the next call is unchanged
     assert icub.joint_limits()[0][0] < 0.0
+
+
+# --- obstacles: one source of truth, sensors["obstacles"] ----------------------------------
+
+def _roll_dmp_skill(sensors, explicit=None, ticks=120):
+    from qpdual.dual_arm.rollout import DMPObjectSkill
+    from qpdual.skills.dmp import DMP
+    from qpdual.skills.obstacle_avoidance import ObstacleAvoidance
+    skill = DMPObjectSkill(DMP(n_dims=3, n_basis=10), ObstacleAvoidance(1000.0, 20.0 / np.pi),
+                           max_obstacles=2)
+    if explicit is not None:
+        skill.set_obstacle(0, explicit)
+    skill.start(0.0, [0.0, 0.0, 0.0], [0.2, 0.0, 0.0], tau=1.0)
+    path = [skill.object_motion(k * 0.01, sensors).position for k in range(1, ticks)]
+    return np.array(path)
+
+
+def test_dmp_skill_avoids_the_obstacles_of_the_sensors_as_if_set_explicitly():
+    centre = np.array([0.1, 0.01, 0.0])
+    rows = np.array([[np.nan] * 4, [*centre, 0.03]])  # an empty slot, then the sphere
+    from_sensors = _roll_dmp_skill({"obstacles": rows})
+    explicit = _roll_dmp_skill({}, explicit=centre)
+    free = _roll_dmp_skill({})
+    np.testing.assert_allclose(from_sensors, explicit, atol=1e-12)
+    assert np.abs(from_sensors - free).max() > 1e-3  # the obstacle did bend the path
+
+
+def test_dmp_skill_with_explicit_obstacles_ignores_the_sensors():
+    from qpdual.dual_arm.rollout import DMPObjectSkill
+    from qpdual.skills.dmp import DMP
+    from qpdual.skills.obstacle_avoidance import ObstacleAvoidance
+    rows = np.array([[0.1, 0.01, 0.0, 0.03]])
+    skill = DMPObjectSkill(DMP(n_dims=3, n_basis=10), ObstacleAvoidance(1000.0, 20.0 / np.pi))
+    skill.set_obstacle(0, None)  # the caller places the obstacles itself: none
+    skill.start(0.0, [0.0, 0.0, 0.0], [0.2, 0.0, 0.0], tau=1.0)
+    path = np.array([skill.object_motion(k * 0.01, {"obstacles": rows}).position
+                     for k in range(1, 120)])
+    np.testing.assert_allclose(path, _roll_dmp_skill({}), atol=1e-12)
+
+
+# --- the public IK-step layer -------------------------------------------------------------
+
+def _references_at(backend, q, shift):
+    """The current hand poses moved by ``shift`` (3,) m, as HandReferences."""
+    left, right = backend.hand_poses(q)
+    references = control.HandReferences(
+        left_position=left.translation + shift, left_rotation=left.rotation,
+        right_position=right.translation + shift, right_rotation=right.rotation)
+    references.update_relative()
+    return references
+
+
+def test_ik_step_is_exported_and_derives_the_palms_facing_grasp_axis(grasp_configuration):
+    assert {"PinocchioQPBackend", "PlacoBackend", "QPProblem"} <= set(control.__all__)
+    derived = control.PinocchioQPBackend(control.ControllerConfig())
+    explicit = control.PinocchioQPBackend(control.ControllerConfig(),
+                                          grasp_axis=np.array([0.0, 0.0, -1.0]))
+    from_grasp = control.PinocchioQPBackend(
+        control.ControllerConfig(), grasp=control.Grasp.palms_facing(PARCEL_CENTER, PARCEL_WIDTH))
+    np.testing.assert_allclose(derived.closed_chain.grasp_axis, [0.0, 0.0, -1.0], atol=1e-15)
+    references = _references_at(derived, grasp_configuration, np.array([0.0, 0.01, 0.0]))
+    dq = derived.solve(grasp_configuration, references)
+    np.testing.assert_array_equal(dq, explicit.solve(grasp_configuration, references))
+    np.testing.assert_array_equal(dq, from_grasp.solve(grasp_configuration, references))
+    assert np.abs(dq).max() > 1e-3  # a 1 cm shift asks a real motion
+    placo = control.PlacoBackend(control.ControllerConfig(backend="placo"))
+    assert np.abs(placo.solve(grasp_configuration, references) - dq).max() < 1e-3
+
+
+def test_infinite_feedback_speed_removes_the_saturation(grasp_configuration):
+    far = np.array([0.0, 0.05, 0.0])  # 5 cm: 50/s * 0.05 m = 2.5 m/s asked, > 0.2 m/s
+    steps = {}
+    for speed in (0.2, float("inf")):
+        backend = control.PinocchioQPBackend(control.ControllerConfig(
+            max_feedback_speed=speed, closed_chain="off", obstacle_clearance=False,
+            max_obstacle_rows=0))
+        references = _references_at(backend, grasp_configuration, far)
+        steps[speed] = np.abs(backend.solve(grasp_configuration, references)).max()
+    # unsaturated, a joint hits its velocity limit; saturated at 0.2 m/s, none comes near
+    assert steps[float("inf")] == pytest.approx(icub.VELOCITY_LIMIT, rel=1e-9)
+    assert steps[0.2] < 0.65 * icub.VELOCITY_LIMIT
+
+
+def test_closed_chain_weight_splits_into_position_and_rotation_weights(grasp_configuration):
+    def softened(**weights):
+        backend = control.PinocchioQPBackend(control.ControllerConfig(closed_chain="soft", **weights))
+        backend.compose(grasp_configuration, _references_at(backend, grasp_configuration,
+                                                            np.zeros(3)), "soft", None)
+        rows = backend._rows[backend.problem.n_linear:backend.problem.n_linear + 6]
+        return np.linalg.norm(rows, axis=1)
+
+    single = softened(closed_chain_weight=400.0)
+    both = softened(closed_chain_position_weight=400.0, closed_chain_rotation_weight=400.0)
+    split = softened(closed_chain_weight=400.0, closed_chain_rotation_weight=4.0)
+    np.testing.assert_allclose(single, both, rtol=1e-14)  # the old weight sets both
+    np.testing.assert_allclose(split[:3], single[:3], rtol=1e-14)
+    np.testing.assert_allclose(split[3:], single[3:] / 10.0, rtol=1e-12)  # sqrt(400/4)
+    assert control.ControllerConfig(closed_chain_weight=7.0).closed_chain_weights == (7.0, 7.0)
+
+
+@pytest.mark.parametrize("kernels", ["c", "python"])
+def test_soft_chain_weights_agree_between_the_kernels_and_the_reference(grasp_configuration, kernels):
+    config = control.ControllerConfig(kernels=kernels, closed_chain_position_weight=300.0,
+                                      closed_chain_rotation_weight=3.0)
+    backend = control.PinocchioQPBackend(config)
+    references = _references_at(backend, grasp_configuration, np.array([0.0, 0.01, 0.005]))
+    fast = backend.solve(grasp_configuration, references, closed_chain_mode="soft")
+    reference = backend.solve_reference(grasp_configuration, references, closed_chain_mode="soft")
+    np.testing.assert_allclose(fast, reference, atol=1e-9)
+
+
+def test_first_tick_anchors_a_skill_pose_at_the_grasp_as_documented(grasp_configuration):
+    grasp = control.Grasp.palms_facing(PARCEL_CENTER, width=PARCEL_WIDTH)
+    offset = np.array([0.0, 0.03, 0.0])  # the skill starts 3 cm away from the held parcel
+    carry = control.MinimumJerkObjectTrajectory(PARCEL_CENTER + offset,
+                                                PARCEL_CENTER + offset + [0.0, 0.05, 0.0], 1.0)
+    controller = control.DualArmController(grasp=grasp, skills=[(carry, 1.0)],
+                                           config=control.ControllerConfig())
+    q, dq = grasp_configuration.copy(), np.zeros(17)
+    t0 = 0.2
+    for k in range(30):
+        command, _ = controller.step(q, dq, {}, t0 + 0.01 * k)
+        q, dq = command.position, command.velocity
+        expected = PARCEL_CENTER + carry.pose(t0 + 0.01 * k)[0] - carry.pose(t0)[0]
+        np.testing.assert_allclose(controller.object_reference[0], expected, atol=1e-12)

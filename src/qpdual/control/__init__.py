@@ -7,6 +7,11 @@ Public API (see :mod:`qpdual.control.controller`):
 - :class:`Grasp` (``Grasp.palms_facing(center, width)``), :class:`ControllerConfig`;
 - skill protocol and sources: :mod:`qpdual.control.skill_sources`.
 
+The IK-step layer below the controller (one QP per call, for benchmarks or another
+controller making its own :class:`HandReferences`): :class:`PinocchioQPBackend` and
+:class:`PlacoBackend` (imported on first use: PlaCo is loaded only then),
+``backend.solve(q, references) -> dq``.
+
 Layout: ``tasks`` (FrameTask, RelativeFrameTask, PostureTask, Damping), ``constraints``
 (limits through the integration, velocity limits, iCub linear rows, closed chain), ``qp``
 (the one function composing the QP, solver dispatch), ``backends`` (Pinocchio + QP
@@ -21,7 +26,9 @@ from qpdual.control.controller import (
     Grasp,
     StatusCode,
 )
+from qpdual.control.backends.pinocchio_qp import PinocchioQPBackend
 from qpdual.control.qp import (
+    QPProblem,
     SOLVER_SETTINGS,
     SOLVERS,
     InfeasibleQPError,
@@ -49,7 +56,10 @@ __all__ = [
     "InfeasibleQPError",
     "MinimumJerkObjectTrajectory",
     "ObjectMotion",
+    "PinocchioQPBackend",
+    "PlacoBackend",
     "QPError",
+    "QPProblem",
     "RelativeSkill",
     "SOLVERS",
     "SOLVER_SETTINGS",
@@ -57,3 +67,13 @@ __all__ = [
     "StatusCode",
     "UnknownSolverError",
 ]
+
+
+def __getattr__(name: str):
+    """:class:`PlacoBackend` on first use (importing it does not import PlaCo, but keeps
+    ``import qpdual.control`` to the Pinocchio backend's modules)."""
+    if name == "PlacoBackend":
+        from qpdual.control.backends.placo_backend import PlacoBackend
+
+        return PlacoBackend
+    raise AttributeError(f"module 'qpdual.control' has no attribute {name!r}")

@@ -104,6 +104,15 @@ class Grasp:
     left_in_object: np.ndarray
     right_in_object: np.ndarray
 
+    def axis_in_left_hand(self) -> np.ndarray:
+        """Unit grasp axis (left contact to right contact) in the left-hand frame: the
+        direction the closed chain lets the hands move apart (3,)."""
+        offset = self.right_in_object[:3, 3] - self.left_in_object[:3, 3]
+        norm = np.linalg.norm(offset)
+        if norm < 1e-6:
+            raise ValueError("grasp: the two contact points coincide")
+        return self.left_in_object[:3, :3].T @ (offset / norm)
+
     @staticmethod
     def palms_facing(center, width: float, rotation=None) -> "Grasp":
         """Two-hand box grasp: palms facing, thumbs up, hands at ``center -/+ width/2 y``.
@@ -256,6 +265,24 @@ class DualArmController:
         :class:`~qpdual.control.config.ControllerConfig` (backend, solver, weights, dt).
     urdf:
         Robot model path (default: the bundled iCub upper body).
+
+    Sensors (the ``sensors`` mapping of :meth:`step`): passed to every skill as is (e.g.
+    ``{"grasp_force": 3.2}``); numbers must be finite. One key is the controller's own:
+    ``sensors["obstacles"]``, an (m, 4) float array of spheres ``[x, y, z, radius]`` (m,
+    root frame; an all-NaN row is an empty slot, m may vary between ticks). The QP keeps
+    the arms' links and the held parcel (:meth:`set_parcel`) at least
+    ``config.obstacle_safety_distance`` from every sphere (velocity dampers, backend
+    "pinocchio"), and a :class:`~qpdual.dual_arm.rollout.DMPObjectSkill` reads the same rows
+    for its obstacle-avoidance coupling (eq:oa_main).
+
+    The object reference: it starts at ``grasp.object_position`` /
+    ``grasp.object_rotation`` (where the parcel is held) and moves by the skills' motions.
+    An absolute skill giving a pose moves it by the change of that pose between ticks
+    (weighted), not to the pose itself: on the first tick (and when a skill is re-weighted
+    from 0) the pose only anchors, so a skill whose pose at ``t`` differs from the grasp
+    (a DMP started elsewhere) adds no jump; with one skill of weight 1 the reference is
+    ``grasp.object_position + p(t) - p(t_0)``. A skill giving only a velocity is
+    integrated from the second tick on.
     """
 
     def __init__(self, *, grasp: Grasp, skills: Sequence[tuple[Any, float]] = (),
@@ -279,12 +306,9 @@ class DualArmController:
                 raise ValueError(f"skills[{index}]: {type(skill).__name__} has neither "
                                  "object_motion(t, sensors) nor hand_velocities(t, sensors)")
         # Grasp axis (left contact to right contact), object frame and left-hand frame.
-        offset = grasp.right_in_object[:3, 3] - grasp.left_in_object[:3, 3]
-        if np.linalg.norm(offset) < 1e-6:
-            raise ValueError("grasp: the two contact points coincide")
-        self._axis_object = offset / np.linalg.norm(offset)
+        axis_left = grasp.axis_in_left_hand()
+        self._axis_object = grasp.left_in_object[:3, :3] @ axis_left
         self._axis_object_list = self._axis_object.tolist()
-        axis_left = grasp.left_in_object[:3, :3].T @ self._axis_object
         if self.config.backend == "pinocchio":
             from qpdual.control.backends.pinocchio_qp import PinocchioQPBackend
 

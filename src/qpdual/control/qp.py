@@ -186,7 +186,8 @@ def build_qp(problem: QPProblem, *, q: np.ndarray, dt: float, left: FrameState,
              posture: PostureTask, damping: Damping, position_limits: JointPositionLimits,
              velocity_limits: VelocityLimits, linear: LinearJointConstraints | None,
              closed_chain: ClosedChainConstraint | None,
-             closed_chain_mode: str = "hard", closed_chain_weight: float = 1e3,
+             closed_chain_mode: str = "hard",
+             closed_chain_weight: float | tuple[float, float] = 1e3,
              relative_task: RelativeFrameTask | None = None,
              stacked_limits: StackedLimits | None = None) -> QPProblem:
     """Compose the tick's QP into ``problem``'s buffers (the only place that does it).
@@ -194,7 +195,8 @@ def build_qp(problem: QPProblem, *, q: np.ndarray, dt: float, left: FrameState,
     ``q`` is the configuration of the controlled joints, already projected into the
     position limits. ``closed_chain_mode``: ``"hard"`` (equality), ``"soft"`` (the 5
     closed-chain rows become a task of weight ``closed_chain_weight`` [cost]/[(m/s)^2],
-    the graceful-degradation fallback) or ``"off"``. ``relative_task`` adds a soft
+    the graceful-degradation fallback; a pair ``(position, rotation)`` weighs the three
+    relative-position rows and the three relative-rotation rows apart) or ``"off"``. ``relative_task`` adds a soft
     6-D relative frame task (the task set pink/mink are compared on).
     """
     rows, rhs = problem.task_rows, problem.task_rhs
@@ -215,9 +217,13 @@ def build_qp(problem: QPProblem, *, q: np.ndarray, dt: float, left: FrameState,
             size = closed_chain.size
             block = rows[used:used + size]
             closed_chain.fill(block, rhs[used:used + size])
-            scale = np.sqrt(closed_chain_weight)
-            block *= scale
-            rhs[used:used + size] *= scale
+            position_weight, rotation_weight = (
+                closed_chain_weight if isinstance(closed_chain_weight, tuple)
+                else (closed_chain_weight, closed_chain_weight))
+            for part, weight in ((slice(0, 3), position_weight), (slice(3, 6), rotation_weight)):
+                scale = np.sqrt(weight)
+                block[part] *= scale
+                rhs[used + part.start:used + part.stop] *= scale
             used += size
             problem.equality_active = False
     else:

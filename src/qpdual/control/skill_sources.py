@@ -27,7 +27,10 @@ class ObjectMotion(NamedTuple):
 
     ``velocity`` (6,): object twist. ``position`` (3,) / ``rotation`` (3x3): the object
     pose of the skill at t, or ``None`` when the skill only gives a velocity (the
-    controller then integrates it).
+    controller then integrates it). The controller uses the pose's change between ticks,
+    anchored at the grasp's object pose on the first tick (see
+    :class:`~qpdual.control.controller.DualArmController`): the reference does not jump to
+    a pose that differs from where the parcel is held.
     """
 
     velocity: np.ndarray

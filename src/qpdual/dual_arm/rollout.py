@@ -12,7 +12,9 @@ protocol (:mod:`qpdual.control.skill_sources`) without either knowing the other:
   obstacle-avoidance coupling (``eq:oa_main``) added to its acceleration at every tick,
   scaled by the obstacle-avoidance weight :math:`w_{oa}`:
   :math:`\\tau^2 \\ddot y = \\ldots + \\tau^2 w_{oa} \\sum_m R\\,\\dot y\\,\\dot\\theta_m`.
-  Obstacles can appear, move and vanish between ticks (:meth:`DMPObjectSkill.set_obstacle`).
+  Obstacles can appear, move and vanish between ticks: read from the controller's
+  ``sensors["obstacles"]`` (the same (m, 4) rows the QP's obstacle clearance uses), or
+  set explicitly with :meth:`DMPObjectSkill.set_obstacle`.
 - :func:`force_closing_speed` / :func:`distance_closing_speed`: the grasp-maintenance
   skills ``eq:grasp_m`` and ``eq:grasp_m_d`` as closing speeds along the grasp axis for
   :class:`qpdual.control.skill_sources.GraspMaintenance` (their load-aware, sensor-loss
@@ -36,6 +38,8 @@ from qpdual.control.skill_sources import ObjectMotion, minimum_jerk
 #: Sensor keys this module reads.
 FORCE_KEY = "grasp_force"  # N, mean palm normal force; absent or NaN when not sensed
 DISTANCE_KEY = "grasp_distance"  # m, distance from {O} to each contact point (D_r)
+#: (m, 4) rows [x, y, z, radius] (m, root frame); the controller's key (controller.OBSTACLES_KEY).
+OBSTACLES_KEY = "obstacles"
 
 
 class DMPObjectSkill:
@@ -48,6 +52,14 @@ class DMPObjectSkill:
 
     The skill is idle (zero velocity, no pose) until :meth:`start`; it then advances the DMP
     by the time elapsed since the previous call, so the controller's tick defines the rate.
+
+    Obstacles (one source of truth): until :meth:`set_obstacle` is called, every tick reads
+    ``sensors["obstacles"]`` (:data:`OBSTACLES_KEY`, the rows ``[x, y, z, radius]`` (m,
+    root frame) the controller's obstacle clearance keeps the arms away from; an all-NaN
+    row is an empty slot): the first ``max_obstacles`` finite rows are the coupling's
+    point obstacles (eq:oa_main steers around the centres; the radius is the QP's). Once
+    :meth:`set_obstacle` is called, the slots it sets are the obstacles and the sensors'
+    rows are not read (a caller that places obstacles itself, as the simulation does).
     """
 
     def __init__(self, dmp: Any, avoidance: Any | None = None, *, max_obstacles: int = 4,
@@ -67,6 +79,7 @@ class DMPObjectSkill:
         self._t: float | None = None
         self._velocity = np.zeros(6)
         self._coupling_acc = [0.0, 0.0, 0.0]
+        self._obstacles_set = False  # set_obstacle called: the sensors' rows are not read
 
     @property
     def running(self) -> bool:
@@ -87,7 +100,9 @@ class DMPObjectSkill:
         self.dmp.set_goal(np.asarray(goal, dtype=float))
 
     def set_obstacle(self, slot: int, position) -> None:
-        """Obstacle ``slot`` is at ``position`` (3,) m; ``None`` removes it."""
+        """Obstacle ``slot`` is at ``position`` (3,) m; ``None`` removes it. From the first
+        call on, ``sensors["obstacles"]`` is no longer read (see the class docstring)."""
+        self._obstacles_set = True
         if self.coupling is None:
             return
         if position is None:
@@ -96,12 +111,31 @@ class DMPObjectSkill:
             self.coupling.obstacles[slot] = position
             self.coupling.active[slot] = True
 
+    def _read_obstacles(self, rows) -> None:
+        """The coupling's slots from ``sensors["obstacles"]`` rows (validated by the
+        controller): the first finite rows in order, the other slots inactive."""
+        active = self.coupling.active
+        active[:] = False
+        if rows is None:
+            return
+        positions = self.coupling.obstacles
+        slot = 0
+        for row in np.asarray(rows, dtype=float).reshape(-1, 4):
+            if slot == len(active):
+                break
+            if np.isfinite(row).all():
+                positions[slot] = row[:3]
+                active[slot] = True
+                slot += 1
+
     def object_motion(self, t: float, sensors: Mapping[str, Any]) -> ObjectMotion:
         if not self._running:
             return ObjectMotion(self._velocity.copy())
         dt = t - self._t
         self._t = t
         dmp = self.dmp
+        if not self._obstacles_set and self.coupling is not None and sensors:
+            self._read_obstacles(sensors.get(OBSTACLES_KEY))
         if dt > 0.0:
             acc = None
             w = self.avoidance_weight

@@ -68,18 +68,64 @@ def braking_deceleration(config: ControllerConfig) -> float:
     return 0.5 * config.max_acceleration
 
 
-class PinocchioQPBackend:
-    """Joint-velocity QP on the Pinocchio iCub model.
+def resolve_grasp_axis(grasp_axis: np.ndarray | None, grasp=None) -> np.ndarray:
+    """The grasp axis in the left-hand frame a backend's closed chain needs: ``grasp_axis``
+    when given, else ``grasp.axis_in_left_hand()`` of a
+    :class:`~qpdual.control.controller.Grasp`, else the palms-facing grasp's
+    (``Grasp.palms_facing``, the hands' y apart: ``[0, 0, -1]`` in the left-hand frame)."""
+    if grasp_axis is not None:
+        if grasp is not None:
+            raise ValueError("grasp_axis: give grasp_axis or grasp, not both")
+        return np.asarray(grasp_axis, dtype=float)
+    if grasp is not None:
+        return grasp.axis_in_left_hand()
+    from qpdual.control.controller import Grasp
 
-    ``solve(q, references, closed_chain_mode)`` returns the 17 joint velocities (rad/s,
-    :data:`qpdual.robot.icub.JOINT_NAMES` order; zero on locked joints).
+    return Grasp.palms_facing(np.zeros(3), 1.0).axis_in_left_hand()
+
+
+class PinocchioQPBackend:
+    """The IK step: one joint-velocity QP on the Pinocchio iCub model (backend "pinocchio").
+
+    This is the public layer below :class:`~qpdual.control.controller.DualArmController`
+    for a benchmark or another controller that makes its own hand references (no skills,
+    no eq:merge, no safety filter or anti-jump filter: those are the controller's)::
+
+        backend = PinocchioQPBackend(ControllerConfig())          # palms-facing grasp axis
+        references = HandReferences(left_position=..., left_rotation=..., ...)
+        references.update_relative()                              # the closed-chain target
+        dq = backend.solve(q, references)                         # (17,) rad/s
+
+    Parameters
+    ----------
+    config:
+        :class:`~qpdual.control.config.ControllerConfig`: weights, gains, ``dt`` (the
+        joint position limits are integrated over it), solver, torso lock.
+    grasp_axis:
+        (3,) direction left contact -> right contact in the left-hand frame: the only
+        relative motion the hard closed chain allows. ``None``: from ``grasp`` (a
+        :class:`~qpdual.control.controller.Grasp`), or the palms-facing grasp's
+        ``[0, 0, -1]`` (see :func:`resolve_grasp_axis`).
+    urdf:
+        Robot model (default: the bundled iCub upper body).
+
+    :meth:`solve` ``(q, references, closed_chain_mode=None, obstacles=None)``: ``q`` (17,)
+    rad in :data:`qpdual.robot.icub.JOINT_NAMES` order, ``references`` a
+    :class:`~qpdual.control.config.HandReferences` (poses and eq:merge twists, root
+    frame), ``closed_chain_mode`` ``"hard"``/``"soft"``/``"off"`` (default: the config's),
+    ``obstacles`` (m, 4) spheres ``[x, y, z, radius]`` (m). Returns the 17 joint
+    velocities (rad/s, zero on locked joints); raises
+    :class:`~qpdual.control.qp.InfeasibleQPError` (naming the conflicting constraints) or
+    :class:`~qpdual.control.qp.SolverFailedError`. The composed QP of the last call is
+    :attr:`problem` (:class:`~qpdual.control.qp.QPProblem`).
     """
 
     name = "pinocchio"
 
-    def __init__(self, config: ControllerConfig, grasp_axis: np.ndarray,
-                 urdf: str | Path | None = None):
+    def __init__(self, config: ControllerConfig, grasp_axis: np.ndarray | None = None,
+                 urdf: str | Path | None = None, *, grasp=None):
         self.config = config
+        grasp_axis = resolve_grasp_axis(grasp_axis, grasp)
         #: The compiled kernels (:mod:`qpdual.kernels`), or ``None``: pure Python.
         self.kernels = kernel_modules.resolve(config.kernels)
         self.solver = check_solver(config.solver)
@@ -237,7 +283,7 @@ class PinocchioQPBackend:
         self._hand_gain = self.hand_tasks[0].gain
         self._max_feedback = self.hand_tasks[0].max_feedback_speed
         self._chain_gain = self.relative.gain
-        self._chain_scale = math.sqrt(config.closed_chain_weight)
+        self._chain_scales = tuple(math.sqrt(w) for w in config.closed_chain_weights)
         self._posture_delta = np.zeros(n)
         self._error_norms: tuple[float, ...] | None = (0.0,) * 6
         self._norms = np.zeros(6)
@@ -245,8 +291,8 @@ class PinocchioQPBackend:
         first = self.active.start or 0
         self._consts = np.concatenate([
             [n, first, r, m_lin, wp, wo, self._hand_gain, self._max_feedback,
-             self._chain_gain, rwp, rwo, self._chain_scale, -self._posture_scale, diagonal],
-            np.asarray(self._basis, dtype=float).ravel(), self._rest])
+             self._chain_gain, rwp, rwo, self._chain_scales[0], -self._posture_scale, diagonal],
+            np.asarray(self._basis, dtype=float).ravel(), self._rest, self._chain_scales[1:]])
         offset = n + m_lin
         self._equality_bounds = problem.bounds[:, offset:offset + 6]
         #: The C composer holding this backend's buffers (None: the Python path).
@@ -393,9 +439,11 @@ class PinocchioQPBackend:
             problem.equality_active = True
         else:
             if mode == "soft":
-                scale = self._chain_scale
-                self._rows[m_lin:m_lin + 6] *= scale
-                rows_rhs[m_lin:m_lin + 6] *= scale
+                position_scale, rotation_scale = self._chain_scales
+                self._rows[m_lin:m_lin + 3] *= position_scale
+                rows_rhs[m_lin:m_lin + 3] *= position_scale
+                self._rows[m_lin + 3:m_lin + 6] *= rotation_scale
+                rows_rhs[m_lin + 3:m_lin + 6] *= rotation_scale
                 A, b = self._task_soft, self._rhs_soft
             else:
                 A, b = self._task_hard, self._rhs_hard
@@ -435,7 +483,7 @@ class PinocchioQPBackend:
                      hand_tasks=self.hand_tasks, posture=self.posture, damping=self.damping,
                      position_limits=self.position_limits, velocity_limits=self.velocity_limits,
                      linear=self.linear, closed_chain=self.closed_chain, closed_chain_mode=mode,
-                     closed_chain_weight=self.config.closed_chain_weight,
+                     closed_chain_weight=self.config.closed_chain_weights,
                      relative_task=self.relative if self.config.relative_task else None,
                      stacked_limits=self.stacked_limits)
             dq = solve_qp(problem, self.solver, direct=self.config.direct,

@@ -51,6 +51,7 @@ from qpdual.control.backends.pinocchio_qp import (
     braking_deceleration,
     controller_joint_limits,
     icub_linear_constraints,
+    resolve_grasp_axis,
 )
 from qpdual.control.config import ControllerConfig, HandReferences
 from qpdual.control.constraints import JointPositionLimits, StackedLimits, VelocityLimits
@@ -77,14 +78,17 @@ def _log3(R: list) -> list:
 
 
 class PlacoBackend:
-    """Joint-velocity step with PlaCo; same interface as
-    :class:`~qpdual.control.backends.pinocchio_qp.PinocchioQPBackend`."""
+    """The IK step with PlaCo (backend "placo"); the same interface and problem as
+    :class:`~qpdual.control.backends.pinocchio_qp.PinocchioQPBackend` (``grasp_axis`` is
+    accepted for symmetry: PlaCo's closed chain is the full relative frame task)."""
 
     name = "placo"
 
-    def __init__(self, config: ControllerConfig, grasp_axis: np.ndarray,
-                 urdf: str | Path | None = None):
+    def __init__(self, config: ControllerConfig, grasp_axis: np.ndarray | None = None,
+                 urdf: str | Path | None = None, *, grasp=None):
         import placo
+
+        grasp_axis = resolve_grasp_axis(grasp_axis, grasp)
 
         self.config = config
         #: The compiled kernels (targets, limits), or ``None``: pure Python.
@@ -171,13 +175,13 @@ class PlacoBackend:
         self._references: HandReferences | None = None
 
     def _configure_chain(self, mode: str) -> None:
-        """The closed-chain task hard (equality) or soft (weight ``closed_chain_weight`` on
-        position and rotation, as backend (a) scales its chain rows)."""
+        """The closed-chain task hard (equality) or soft (``config.closed_chain_weights``
+        on position and rotation, as backend (a) scales its chain rows)."""
         if mode == "hard":
             self.relative.configure("closed_chain", "hard", 1.0, 1.0)
         else:
-            weight = self.config.closed_chain_weight
-            self.relative.configure("closed_chain", "soft", weight, weight)
+            position_weight, rotation_weight = self.config.closed_chain_weights
+            self.relative.configure("closed_chain", "soft", position_weight, rotation_weight)
 
     def _setup_limits(self) -> None:
         """Backend (a)'s inequalities as one PlaCo half-space constraint, updated per tick.
