@@ -157,3 +157,155 @@ def test_replay_of_a_folder_without_a_run_exits_2_naming_replay_npz(tmp_path, ca
     pytest.importorskip("viser")
     assert main(["replay", str(tmp_path), "--no-serve"]) == 2
     assert "replay.npz" in capsys.readouterr().err
+
+
+# --- a CLI that behaves like the tools people know (issue 16) ------------------------------
+
+def test_every_subcommand_has_a_description_and_shows_its_defaults():
+    from qpdual.cli import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
+    for name, command in sub.choices.items():
+        text = command.format_help()
+        assert command.description and len(command.description) > 40, name
+        assert "-q, --quiet" in text and "-v, --verbose" in text, name
+    assert "(default: qpdual-skills)" in sub.choices["run"].format_help()
+    assert "(default: 200)" in sub.choices["campaign"].format_help()
+    top = parser.format_help()
+    assert "Exit status:" in top and "2  bad input" in top and "1  the run completed but failed" in top
+
+
+def test_exit_status_is_1_when_a_judged_metric_failed_even_if_the_parcel_was_placed():
+    from qpdual.cli import _exit_status, _failure_reason
+    from qpdual.evaluation.metrics import Metrics, _metric
+
+    metrics = Metrics("t", 0, {
+        "goal_position_error": _metric("goal_position_error", 0.001, "m", "", 0.01),
+        "goal_angle_error": _metric("goal_angle_error", 0.01, "rad", "", 0.1),
+        "dropped": _metric("dropped", 0.0, "", "", 0.5),
+        "max_chain_error": _metric("max_chain_error", 0.02, "m", "", 0.01)})
+    assert metrics.success and _exit_status(metrics) == 1
+    assert "1 judged metric(s) failed: max_chain_error" in _failure_reason(metrics)
+    metrics.items.pop("max_chain_error")
+    assert _exit_status(metrics) == 0
+
+
+def test_run_json_prints_one_metrics_document_on_stdout(tmp_path, capsys):
+    code = main(["run", "pick_and_place", "--json", "--library", str(tmp_path / "skills"),
+                 "--out", str(tmp_path / "report")])
+    out = capsys.readouterr()
+    document = json.loads(out.out)  # stdout is the JSON document alone
+    assert document["format"] == "qpdual-metrics" and document["exit_status"] == code == 0
+    assert document["metrics"]["goal_position_error"]["passed"] is True
+    assert "qpdual run 'pick_and_place'" in out.err  # the human summary went to stderr
+
+
+def test_quiet_run_refusal_prints_only_the_error(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: x\nkind: pick_and_fly\n")
+    assert main(["run", "-q", str(bad), "--library", str(tmp_path / "skills")]) == 2
+    assert capsys.readouterr().err.startswith("qpdual: error:")
+
+
+def test_viewer_without_a_display_is_refused_before_the_run(tmp_path, capsys, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert main(["run", "pick_and_place", "--viewer", "--library", str(tmp_path / "skills"),
+                 "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err
+    assert "--viewer" in err and "display" in err and "Traceback" not in err
+    assert not (tmp_path / "skills").exists() and not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("command", [["run", "pick_and_place"], ["campaign", "pick_and_place", "--scenes", "1"]])
+def test_a_negative_seed_is_refused_on_the_command_line_as_in_a_task_file(command, tmp_path, capsys):
+    assert main([*command, "--seed", "-1", "--library", str(tmp_path / "skills"),
+                 "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err
+    assert "--seed: expected a non-negative integer" in err and "Traceback" not in err
+    assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("options, message", [
+    (["--basis", "0"], "field '--basis': expected an integer number of basis functions >= 2; found 0"),
+    (["--cutoff", "1000"], "expected a sampling rate above twice the cutoff 1000 Hz (the low-pass cutoff, "
+                           "--cutoff); found 100 Hz: the cutoff must be in (0, 50) Hz"),
+    (["--cutoff", "-1"], "field '--cutoff': expected a cutoff >= 0 Hz"),
+    (["--name", "bad name"], "name: expected letters, digits"),
+])
+def test_learn_misuse_exits_2_with_one_clear_message_and_leaves_nothing(options, message, tmp_path, capsys):
+    library = tmp_path / "skills"
+    args = ["learn", "dmp", str(bundled_demonstration("pick_and_place.csv")), "--library", str(library),
+            "--name", "p", *options]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err and err.count("error") == 1
+    assert not library.exists()  # no folder holding only library.json
+
+
+def test_a_failed_save_removes_the_library_it_created(tmp_path, capsys, monkeypatch):
+    from qpdual.skills.library import LibraryError, SkillLibrary
+
+    def refuse(self, *args, **kwargs):
+        raise LibraryError("disk full (simulated)")
+
+    monkeypatch.setattr(SkillLibrary, "save", refuse)
+    library = tmp_path / "skills"
+    assert main(["learn", "dmp", str(bundled_demonstration("pick_and_place.csv")), "--library", str(library),
+                 "--name", "p"]) == 2
+    assert not library.exists()
+    existing = tmp_path / "mine"
+    existing.mkdir()
+    (existing / "notes.txt").write_text("mine")
+    assert main(["learn", "dmp", str(bundled_demonstration("pick_and_place.csv")), "--library", str(existing),
+                 "--name", "p"]) == 2
+    assert [p.name for p in existing.iterdir()] == ["notes.txt"]  # the user's folder stays, as it was
+
+
+def test_mujoco_warnings_go_to_logging_not_to_a_log_file_in_the_current_folder(tmp_path, monkeypatch, caplog):
+    import mujoco
+    import numpy as np
+
+    import qpdual.sim.scene  # noqa: F401 (installs the handler)
+
+    monkeypatch.chdir(tmp_path)
+    model = mujoco.MjModel.from_xml_string('<mujoco><worldbody><body><joint/><geom size=".1"/></body>'
+                                           '</worldbody></mujoco>')
+    data = mujoco.MjData(model)
+    data.qpos[0] = np.nan
+    with caplog.at_level("WARNING", logger="qpdual.mujoco"):
+        mujoco.mj_step(model, data)
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
+    assert any("Nan, Inf or huge value" in r.getMessage() for r in caplog.records)
+
+
+def test_video_from_python_without_mujoco_gl_renders_offscreen_or_says_why(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY")}
+    # qpdual's simulation imported first: it chooses EGL before mujoco's import
+    chosen = subprocess.run([sys.executable, "-c", "import qpdual.sim.runner, mujoco.gl_context as g; "
+                             "print(g.GLContext.__module__)"], env=env, capture_output=True, text=True, timeout=120)
+    assert chosen.stdout.strip() == "mujoco.egl", chosen.stderr
+    # mujoco imported first, with GLFW and no display: a clear error before the run
+    refused = subprocess.run([sys.executable, "-c", "import mujoco\nfrom qpdual.sim.runner import "
+                              "check_offscreen_rendering\ncheck_offscreen_rendering()"],
+                             env=env, capture_output=True, text=True, timeout=120)
+    assert refused.returncode == 1 and "set MUJOCO_GL=egl" in refused.stderr
+
+
+def test_demo_library_keeps_a_retaught_skill_and_says_it_was_reused(tmp_path):
+    from qpdual.skills.bundled import ensure_library
+
+    library = tmp_path / "skills"
+    assert main(["learn", "force_grasp", str(bundled_demonstration("grasp_hold.csv")), "--library",
+                 str(library), "--name", "hold", "--gain", "0.004"]) == 0
+    retaught = (library / "hold.skill.json").read_bytes()
+    messages = []
+    ensure_library(library, ["pick_and_place", "hold"], log=messages.append)
+    assert (library / "hold.skill.json").read_bytes() == retaught
+    assert any(m.startswith("reused 'hold'") for m in messages)
+    assert any(m.startswith("learned dmp 'pick_and_place'") for m in messages)

@@ -16,13 +16,26 @@
     qpdual figures [--out DIR]                      the paper's four figures (PNG, SVG, caption)
     qpdual replay RUN_DIR                           a finished run in 3-D in the browser
 
-Errors in files or arguments exit with status 2 and a message naming the file, the field
-and what was expected.
+Every subcommand takes ``-q/--quiet`` (warnings and errors only on stderr) and
+``-v/--verbose`` (debug messages too); progress goes to stderr through ``logging`` (logger
+``qpdual``), results to stdout. ``run`` and ``campaign`` take ``--json``: one JSON document
+on stdout (the run's metrics.json content / the campaign's summary.json content).
+
+Exit status:
+  0  success: the task succeeded and every judged metric passed (campaign: no crash, no
+     NaN command, success rate at least --min-success)
+  1  the run completed but failed: a judged metric failed (even when the parcel was
+     placed), a safe stop, or a run refused before the robot moved (campaign: a crash, a
+     NaN command, or a success rate below --min-success)
+  2  bad input: a file or an argument, named with the field and what was expected
+  130 interrupted (campaign; --resume continues it)
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import logging
 import os
 import sys
 import time
@@ -32,12 +45,45 @@ from typing import Any
 
 DEFAULT_LIBRARY = Path("qpdual-skills")
 DEMO_TASK = "pick_and_place_obstacle"
+#: The command line's progress and messages (stderr); -q: warnings only, -v: debug.
+log = logging.getLogger("qpdual")
+
+
+def _configure_logging(verbose: int, quiet: int) -> None:
+    """One stderr handler on the ``qpdual`` logger at the level -v/-q ask (INFO by default)."""
+    level = logging.DEBUG if verbose > 0 else logging.WARNING if quiet > 0 else logging.INFO
+    for handler in list(log.handlers):
+        if getattr(handler, "_qpdual_cli", False):
+            log.removeHandler(handler)
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("%(message)s"))
+    handler._qpdual_cli = True  # type: ignore[attr-defined]
+    log.addHandler(handler)
+    log.setLevel(level)
+    log.propagate = False
+
+
+def _say(message: str) -> None:
+    log.info("%s", message)
+
+
+def _fill(text: str) -> str:
+    """A subcommand's description wrapped for --help (the formatter keeps it as written)."""
+    import textwrap
+
+    return textwrap.fill(text, 88)
+
+
+def _has_display() -> bool:
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
 def _progress_printer(stream=sys.stderr):
     state = {"last": None}
 
     def progress(phase: str, t: float, duration: float) -> None:
+        if not log.isEnabledFor(logging.INFO):
+            return
         if not stream.isatty() and state["last"] == phase:
             return
         state["last"] = phase
@@ -56,14 +102,22 @@ def _parse_faults(texts: Sequence[str] | None) -> tuple:
 
 def _run(task: str, library: Path, out: Path, *, seed: int | None, video: Any, viewer: bool,
          force_sensing: bool | None, backend: str, solver: str, lock_torso: bool, quiet: bool,
-         faults: Sequence[str] | None = None, replay: bool = False) -> int:
+         faults: Sequence[str] | None = None, replay: bool = False, as_json: bool = False) -> int:
     from qpdual.sim.closed_loop import RunOptions
     from qpdual.sim.runner import run_task
     from qpdual.sim.tasks import TaskError, load_task
     from qpdual.skills.demonstrations import DemonstrationError
     from qpdual.skills.library import LibraryError
 
-    say = (lambda msg: None) if quiet else (lambda msg: print(msg, file=sys.stderr))
+    say = _say
+    if seed is not None and seed < 0:
+        print(f"qpdual: error: --seed: expected a non-negative integer (as a task file's seed), got {seed}",
+              file=sys.stderr)
+        return 2
+    if viewer and not _has_display():
+        print("qpdual: error: --viewer: the MuJoCo viewer needs a display (DISPLAY is not set); "
+              "record a video instead with --video", file=sys.stderr)
+        return 2
     try:
         spec = load_task(task)
         extra_faults = _parse_faults(faults)
@@ -82,7 +136,7 @@ def _run(task: str, library: Path, out: Path, *, seed: int | None, video: Any, v
         print(run_object_frame(spec, library, out, log=say))
         return 0
     options = RunOptions(seed=seed, force_sensing=force_sensing, backend=backend, solver=solver,
-                         lock_torso=lock_torso, progress=None if quiet else _progress_printer(),
+                         lock_torso=lock_torso, progress=_progress_printer(),
                          faults=extra_faults)
     start = time.perf_counter()
     try:
@@ -92,26 +146,45 @@ def _run(task: str, library: Path, out: Path, *, seed: int | None, video: Any, v
         return 2
     wall = time.perf_counter() - start
     r = outcome.result
-    if not quiet:
-        print(file=sys.stderr)
-    print(outcome.report.summary)
-    print(f"simulated {r.sim_time:.1f} s in {r.wall_time:.1f} s of closed loop "
-          f"({r.real_time_factor:.1f}x real time); {wall:.1f} s in all")
+    if log.isEnabledFor(logging.INFO) and sys.stderr.isatty():
+        print(file=sys.stderr)  # end the progress line
+    metrics = outcome.metrics
+    code = _exit_status(metrics)
+    # --json: the document alone on stdout, the human summary on stderr (not with -q)
+    show = say if as_json else print
+    show(outcome.report.summary)
+    show(f"simulated {r.sim_time:.1f} s in {r.wall_time:.1f} s of closed loop "
+         f"({r.real_time_factor:.1f}x real time); {wall:.1f} s in all")
     injected = r.log.metadata.extra.get("faults")
     if injected:
-        import json
-
-        print("faults: " + "; ".join(json.dumps(f, separators=(",", ":")) for f in injected))
+        show("faults: " + "; ".join(json.dumps(f, separators=(",", ":")) for f in injected))
     if outcome.video is not None:
-        print(f"video: {outcome.video}")
+        show(f"video: {outcome.video}")
     html = outcome.report.extra_files.get("html") if outcome.report else None
     if html is not None:
-        print(f"html report: {html} (opens from disk; 3-D replay: qpdual replay {out})")
+        show(f"html report: {html} (opens from disk; 3-D replay: qpdual replay {out})")
+    if code:
+        log.warning("exit status 1: %s", _failure_reason(metrics))
+    if as_json:
+        print(json.dumps({**metrics.to_json(), "exit_status": code, "report": str(out),
+                          "safe_stop": r.log.metadata.extra.get("safe_stop")}, indent=1, default=str))
     if viewer:
         from qpdual.sim.viewer import replay_in_viewer
 
         replay_in_viewer(outcome.result, outcome.model)
-    return 0 if outcome.metrics.success else 1
+    return code
+
+
+def _exit_status(metrics: Any) -> int:
+    """0 when the task succeeded and every judged metric passed, else 1 (module doc)."""
+    return 0 if metrics.all_passed else 1
+
+
+def _failure_reason(metrics: Any) -> str:
+    failed = [m.name for m in metrics.failed]
+    if metrics.success:
+        return f"the parcel was placed, but {len(failed)} judged metric(s) failed: {', '.join(failed)}"
+    return "the task failed" + (f" ({', '.join(failed)})" if failed else "")
 
 
 def _video_options(args: argparse.Namespace) -> Any:
@@ -188,26 +261,26 @@ def _cmd_run(args: argparse.Namespace) -> int:
         return 2
     return _run(args.task, args.library, out, seed=args.seed, video=video, viewer=args.viewer, replay=args.replay,
                 force_sensing=args.force_sensing, backend=args.backend, solver=args.solver,
-                lock_torso=args.lock_torso, quiet=args.quiet, faults=args.fault)
+                lock_torso=args.lock_torso, quiet=bool(args.quiet), faults=args.fault, as_json=args.json)
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
     from qpdual.skills.bundled import ensure_library
 
-    print("qpdual demo: the paper's three stages on the iCub in MuJoCo", file=sys.stderr)
-    print(f"1/3 learning: skills from the bundled synthetic demonstrations into {args.library}/",
-          file=sys.stderr)
+    _say("qpdual demo: the paper's three stages on the iCub in MuJoCo")
+    _say(f"1/3 learning: the skills missing from {args.library}/ from the bundled synthetic demonstrations "
+         "(skills already there, e.g. retaught ones, are kept)")
     ensure_library(args.library, ["pick_and_place", "avoid_conservative", "hold", "hold_distance"],
-                   log=lambda m: print("    " + m, file=sys.stderr), force=True)
-    print(f"2/3 roll-out: {DEMO_TASK} (an obstacle appears during the transport)", file=sys.stderr)
+                   log=lambda m: _say("    " + m))
+    _say(f"2/3 roll-out: {DEMO_TASK} (an obstacle appears during the transport)")
     video = _video_options(args)
     if video is None:
         return 2
     code = _run(DEMO_TASK, args.library, args.out, seed=None, video=video, viewer=False,
                 force_sensing=None, backend="pinocchio", solver="daqp", lock_torso=False, quiet=False)
-    print(f"3/3 evaluation: report.html (open it from disk), metrics.json, plots and the run log are in "
-          f"{args.out}/; "
-          f"to reteach a skill: qpdual reteach NAME DEMO --library {args.library}", file=sys.stderr)
+    _say(f"3/3 evaluation: report.html (open it from disk), metrics.json, plots and the run log are in "
+         f"{args.out}/; to reteach a skill: qpdual reteach NAME DEMO --library {args.library} "
+         "(qpdual demo keeps retaught skills)")
     return code
 
 
@@ -285,6 +358,9 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     out = args.out or Path("reports") / f"campaign_{Path(args.task).stem}_seed{args.seed}"
     seeds = args.scene_seed or None
     try:
+        for option, values in (("--seed", [args.seed]), ("--scene-seed", seeds or [])):
+            if any(v < 0 for v in values):
+                raise CampaignError(f"{option}: expected a non-negative integer, got {min(values)}")
         faults = _parse_faults(args.fault)
         cli_ranges = [parse_range_option(t) for t in (args.range or ())]
         if args.min_success is not None and not 0.0 <= args.min_success <= 1.0:
@@ -293,7 +369,7 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
             raise CampaignError("--video: only when replaying one scene (--scene-seed S)")
         if seeds is not None and len(seeds) == 1:
             return _replay(args, seeds[0], out, faults, cli_ranges)
-        progress, on_start, close = _campaign_progress(args.quiet)
+        progress, on_start, close = _campaign_progress(bool(args.quiet))
         try:
             result = run_campaign(args.task, scenes=args.scenes, seed=args.seed, library=args.library, out=out,
                                   backend=args.backend, workers=args.workers, address=args.address,
@@ -305,19 +381,26 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     except (CampaignError, TaskError, LibraryError) as exc:
         print(f"qpdual campaign: error: {exc}", file=sys.stderr)
         return 2
-    print(result.text)
-    print(f"per-scene table: {result.files['scenes']}; results: {result.files['results']}; "
-          f"summary: {result.files['summary_json']}")
+    show = _say if args.json else print
+    show(result.text)
+    show(f"per-scene table: {result.files['scenes']}; results: {result.files['results']}; "
+         f"summary: {result.files['summary_json']}")
     summary = result.summary
+    code = 0
     if result.interrupted:
-        return 130
-    if summary["crashes"] or summary["nan_commands"]:
-        return 1
-    rate = summary["feasible"]["success_rate"]
-    if args.min_success is not None and not (rate >= args.min_success):
-        print(f"qpdual campaign: success rate {rate:.4f} is below --min-success {args.min_success}", file=sys.stderr)
-        return 1
-    return 0
+        code = 130
+    elif summary["crashes"] or summary["nan_commands"]:
+        log.warning("exit status 1: %d crash(es), %d NaN command(s)", summary["crashes"], summary["nan_commands"])
+        code = 1
+    else:
+        rate = summary["feasible"]["success_rate"]
+        if args.min_success is not None and not (rate >= args.min_success):
+            log.warning("qpdual campaign: success rate %.4f is below --min-success %s", rate, args.min_success)
+            code = 1
+    if args.json:
+        print(json.dumps({**summary, "exit_status": code, "files": {k: str(v) for k, v in result.files.items()}},
+                         indent=1, default=str))
+    return code
 
 
 def _campaign_progress(quiet: bool):
@@ -358,7 +441,7 @@ def _replay(args: argparse.Namespace, seed: int, out: Path, faults: tuple, cli_r
     from qpdual.sim.tasks import load_task
 
     base = load_task(args.task)
-    say = (lambda msg: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr))
+    say = _say
     say(f"replaying scene {seed} of {base.name} into {out}/")
     from qpdual.sim.outcome import RunRefused
 
@@ -369,22 +452,27 @@ def _replay(args: argparse.Namespace, seed: int, out: Path, faults: tuple, cli_r
     except RunRefused as exc:
         print(f"scene {seed}: refused before the start ({exc.reason}): {exc}")
         return 1
-    print(outcome.report.summary)
+    show = say if args.json else print
+    show(outcome.report.summary)
     injected = outcome.result.log.metadata.extra.get("faults")
     if injected:
-        import json
-
-        print("faults: " + "; ".join(json.dumps(f, separators=(",", ":")) for f in injected))
+        show("faults: " + "; ".join(json.dumps(f, separators=(",", ":")) for f in injected))
     if outcome.video is not None:
-        print(f"video: {outcome.video}")
-    return 0 if outcome.metrics.success else 1
+        show(f"video: {outcome.video}")
+    code = _exit_status(outcome.metrics)
+    if code:
+        log.warning("exit status 1: %s", _failure_reason(outcome.metrics))
+    if args.json:
+        print(json.dumps({**outcome.metrics.to_json(), "exit_status": code, "report": str(out)}, indent=1,
+                         default=str))
+    return code
 
 
 def _cmd_teach(args: argparse.Namespace) -> int:
     from qpdual.sim.scene import ParcelSpec, Scene
     from qpdual.sim.teaching import teach_in_viewer
 
-    if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
+    if not _has_display():
         print("qpdual teach: error: the MuJoCo viewer needs a display (DISPLAY is not set); "
               "headless teaching is the qpdual.sim.teaching.KinestheticTeaching API", file=sys.stderr)
         return 2
@@ -398,18 +486,27 @@ def _cmd_teach(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     from qpdual import __version__
 
-    parser = argparse.ArgumentParser(prog="qpdual", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    from qpdual.skills.cli import HelpFormatter
+
+    parser = argparse.ArgumentParser(prog="qpdual", description=__doc__, formatter_class=HelpFormatter)
     parser.add_argument("--version", action="version", version=f"qpdual {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
+    # -v/-q on every subcommand (after its name: qpdual run -q TASK)
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("-v", "--verbose", action="count", default=0, help="debug messages too (stderr)")
+    common.add_argument("-q", "--quiet", action="count", default=0,
+                        help="only warnings and errors on stderr (no progress)")
+    kw = {"formatter_class": HelpFormatter, "parents": [common]}
 
-    demo = sub.add_parser("demo", help="learn, roll out and evaluate the paper's pick-and-place with an obstacle")
+    demo = sub.add_parser("demo", help="learn, roll out and evaluate the paper's pick-and-place with an obstacle",
+        description=_fill("The paper's three stages in one command: learn the bundled skills missing from --library (skills already there, e.g. retaught ones, are kept and named), run the pick-and-place with an obstacle appearing during the transport, and write the report (report.html, metrics.json, plots) to --out."), **kw)
     demo.add_argument("--library", type=Path, default=DEFAULT_LIBRARY, help="skill library folder")
     demo.add_argument("--out", type=Path, default=Path("reports") / "demo", help="report folder")
     _add_video_arguments(demo)
     demo.set_defaults(func=_cmd_demo)
 
-    run = sub.add_parser("run", help="run a task file (or a bundled task's name) in MuJoCo")
+    run = sub.add_parser("run", help="run a task file (or a bundled task's name) in MuJoCo",
+        description=_fill('Roll a task out in MuJoCo with the skills of --library (missing bundled skills are learned) and write its report to --out. Exit status 0 when the task succeeded and every judged metric passed, 1 otherwise (a failed metric, a safe stop), 2 on bad input. --json prints the metrics as JSON.'), **kw)
     run.add_argument("task", help="task file (YAML) or bundled task name, e.g. pick_and_raise")
     run.add_argument("--seed", type=int, help="override the task's seed")
     run.add_argument("--out", type=Path, help="report folder (default reports/<task>)")
@@ -424,17 +521,19 @@ def build_parser() -> argparse.ArgumentParser:
                          help="force-based grasp maintenance (eq:grasp_m)")
     sensing.add_argument("--no-force-sensing", dest="force_sensing", action="store_false",
                          help="distance-based grasp maintenance (eq:grasp_m_d)")
-    run.add_argument("--backend", choices=("pinocchio", "placo"), default="pinocchio")
+    run.add_argument("--backend", choices=("pinocchio", "placo"), default="pinocchio", help="IK-step backend")
     run.add_argument("--solver", default="daqp", help="QP solver of the pinocchio backend")
     run.add_argument("--lock-torso", action="store_true", help="arms only (14 DoF)")
-    run.add_argument("--quiet", action="store_true", help="no progress output")
+    run.add_argument("--json", action="store_true", help="print the metrics as one JSON document on stdout "
+                     "(the summary goes to stderr)")
     run.add_argument("--fault", action="append", metavar="'KIND: {...}'",
                      help="inject a fault (repeatable), one YAML mapping, e.g. 'force_dropout: {probability: 0.3}'; "
                           "kinds: force_dropout, force_loss, force_noise, force_bias, push, solver_failure "
                           "(qpdual.sim.faults)")
     run.set_defaults(func=_cmd_run)
 
-    reteach = sub.add_parser("reteach", help="replace one skill of a library from a new demonstration")
+    reteach = sub.add_parser("reteach", help='replace one skill of a library from a new demonstration',
+        description=_fill("Learn the skill NAME again, of the same kind and role, from a new demonstration; the library's other skills are untouched. A bundled demonstration to try: qpdual/data/demonstrations/ in the package."), **kw)
     reteach.add_argument("name", help="the skill to replace (as the report names it)")
     reteach.add_argument("demonstration", help="new demonstration file (.csv or .npz)")
     reteach.add_argument("--library", type=Path, default=DEFAULT_LIBRARY, help="skill library folder")
@@ -442,7 +541,8 @@ def build_parser() -> argparse.ArgumentParser:
     reteach.add_argument("--gain", type=float, help="grasp skills: the gain K")
     reteach.set_defaults(func=_cmd_reteach)
 
-    reach = sub.add_parser("reachability", help="map where the two-hand grasp of a parcel is reachable")
+    reach = sub.add_parser("reachability", help='map where the two-hand grasp of a parcel is reachable',
+        description=_fill('Run the controller kinematically toward the palms-facing grasp of a parcel at every point of a y-z grid and draw where both hands converge (o) or not (x).'), **kw)
     reach.add_argument("--width", type=float, default=0.24, help="parcel width between the palms [m]")
     reach.add_argument("--x", type=float, default=-0.28, help="parcel centre depth in root_link [m] (forward < 0)")
     reach.add_argument("--y", default="-0.16:0.16:0.04", help="sideways grid START:STOP:STEP [m]")
@@ -451,7 +551,8 @@ def build_parser() -> argparse.ArgumentParser:
     reach.add_argument("--out", type=Path, default=Path("reachability.png"), help="figure path (PNG)")
     reach.set_defaults(func=_cmd_reachability)
 
-    campaign = sub.add_parser("campaign", help="run many randomized scenes of a task in parallel and summarize them")
+    campaign = sub.add_parser("campaign", help='run many randomized scenes of a task in parallel and summarize them',
+        description=_fill('Randomized scenes of a task (parcel, goal, timing, faults) in parallel, summarized in --out (scenes.csv, summary.json). Exit status 1 on a crash, a NaN command or a success rate below --min-success. --json prints the summary as JSON. One --scene-seed replays that scene with a full report.'), **kw)
     campaign.add_argument("task", help="pick_and_place or pick_and_raise task file (YAML) or bundled task name")
     campaign.add_argument("--scenes", type=int, default=200, help="number of scenes")
     campaign.add_argument("--seed", type=int, default=0, help="campaign seed (per-scene seeds via SeedSequence)")
@@ -466,7 +567,7 @@ def build_parser() -> argparse.ArgumentParser:
     campaign.add_argument("--library", type=Path, default=DEFAULT_LIBRARY,
                           help="skill library folder (missing bundled skills are learned)")
     campaign.add_argument("--out", type=Path, help="output folder (default reports/campaign_<task>_seed<S>)")
-    campaign.add_argument("--quiet", action="store_true", help="no progress bar")
+    campaign.add_argument("--json", action="store_true", help="print the summary as one JSON document on stdout")
     campaign.add_argument("--fault", action="append", metavar="'KIND: {...}'",
                           help="add a fault to every scene (repeatable), one YAML mapping; a number may be a "
                                "range [lo, hi] drawn per scene, e.g. 'push: {body: parcel, force: [0, 0, [-40, -20]], "
@@ -481,7 +582,8 @@ def build_parser() -> argparse.ArgumentParser:
     campaign.add_argument("--video", action="store_true", help="with one --scene-seed: also render the video")
     campaign.set_defaults(func=_cmd_campaign)
 
-    teach = sub.add_parser("teach", help="kinesthetic teaching: drag the hand in the MuJoCo viewer, record a demonstration")
+    teach = sub.add_parser("teach", help='kinesthetic teaching: drag the hand in the MuJoCo viewer, record a demonstration',
+        description=_fill('Open the MuJoCo viewer (needs a display), drag the hand or the parcel with the mouse and record its path into a demonstration file for qpdual learn.'), **kw)
     teach.add_argument("out", type=Path, help="demonstration file to write (.csv or .npz)")
     teach.add_argument("--frame", choices=("right_hand", "left_hand", "object", "parcel"), default="right_hand",
                        help="what to record (default: the right hand)")
@@ -489,14 +591,16 @@ def build_parser() -> argparse.ArgumentParser:
     teach.add_argument("--duration", type=float, help="stop after this many seconds (default: when the viewer closes)")
     teach.set_defaults(func=_cmd_teach)
 
-    figures = sub.add_parser("figures", help="regenerate the paper's four figures (PNG + SVG + caption)")
+    figures = sub.add_parser("figures", help="regenerate the paper's four figures (PNG + SVG + caption)",
+        description=_fill("Regenerate the paper's four figures from runs of the bundled tasks, each as PNG, SVG and a caption."), **kw)
     figures.add_argument("--out", type=Path, default=Path("figures"), help="output folder (default figures/)")
     figures.add_argument("--library", type=Path, default=DEFAULT_LIBRARY,
                          help="skill library folder (missing bundled skills are learned)")
     figures.add_argument("--only", action="append", help="only this figure (e.g. fig:main_result); repeatable")
     figures.set_defaults(func=_cmd_figures)
 
-    replay = sub.add_parser("replay", help="a finished run in 3-D in the browser (viser; http://127.0.0.1 only)")
+    replay = sub.add_parser("replay", help='a finished run in 3-D in the browser (viser; http://127.0.0.1 only)',
+        description=_fill('Write an offline 3-D replay (replay.html) of a finished run and serve it on 127.0.0.1 with viser.'), **kw)
     replay.add_argument("run_dir", type=Path, help="a run's report folder (from qpdual run)")
     replay.add_argument("--port", type=int, default=8080, help="port on 127.0.0.1 (default 8080)")
     replay.add_argument("--no-serve", action="store_true", help="only write replay.html (offline) and stop")
@@ -504,7 +608,7 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument("--duration", type=float, help="stop serving after this many seconds")
     replay.set_defaults(func=_cmd_replay)
 
-    __import__("qpdual.skills.cli", fromlist=["add_learn_parser"]).add_learn_parser(sub)
+    __import__("qpdual.skills.cli", fromlist=["add_learn_parser"]).add_learn_parser(sub, parents=[common])
     return parser
 
 
@@ -513,6 +617,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     parser = build_parser()
     args = parser.parse_args(argv)
+    _configure_logging(args.verbose, args.quiet)
     try:
         code = int(args.func(args))
         sys.stdout.flush()  # inside the try: a closed pipe shows here, not at exit

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
+import qpdual.sim  # noqa: F401  (chooses MUJOCO_GL=egl without a display, before mujoco's import)
 import mujoco
 import numpy as np
 

@@ -12,6 +12,8 @@ The three stages of the paper in one call (:func:`run_task`):
 
 from __future__ import annotations
 
+import os
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -103,6 +105,20 @@ def remove_stale_outputs(out: str | Path) -> list[Path]:
     return removed
 
 
+def check_offscreen_rendering() -> None:
+    """Refuse a video before the run when MuJoCo cannot render: it was imported with the GLFW
+    back end (``MUJOCO_GL`` unset) and there is no display. (Importing :mod:`qpdual.sim` first
+    chooses EGL by itself; this is for a program that imported ``mujoco`` before.)"""
+    import mujoco.gl_context
+
+    backend = getattr(mujoco.gl_context, "GLContext", None)
+    display = os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+    if backend is not None and backend.__module__ == "mujoco.glfw" and not display and sys.platform.startswith("linux"):
+        raise ValueError("video: MuJoCo was imported with the GLFW back end (MUJOCO_GL unset) and there is no "
+                         "display to render on: set MUJOCO_GL=egl (or osmesa) in the environment before "
+                         "mujoco is first imported, e.g. MUJOCO_GL=egl python my_script.py")
+
+
 def run_task(task: Task | str | Path, library: str | Path, *, out: str | Path | None = None,
              options: RunOptions | None = None, video: bool | VideoOptions = False, plots: bool = True,
              log: Log | None = None, replay: bool = False) -> TaskOutcome:
@@ -120,6 +136,7 @@ def run_task(task: Task | str | Path, library: str | Path, *, out: str | Path | 
     if video and out is not None:
         from qpdual.evaluation.video import camera_spec
 
+        check_offscreen_rendering()
         camera_spec(video.camera if isinstance(video, VideoOptions) else "front", loop.scene.model)  # before moving
     result = loop.run()
     demo = None

@@ -15,6 +15,7 @@ Moving an obstacle is a mocap position write; removing it disables the slot agai
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -26,6 +27,20 @@ from qpdual.resources import icub_mjcf
 from qpdual.robot import icub
 
 ObstacleShape = Literal["box", "sphere"]
+
+#: Where MuJoCo's warnings go (``logging``): not MuJoCo's default ``MUJOCO_LOG.TXT`` in the
+#: current folder.
+MUJOCO_LOGGER = logging.getLogger("qpdual.mujoco")
+
+
+def _log_mujoco_warning(message: str) -> None:
+    MUJOCO_LOGGER.warning("MuJoCo: %s", message)
+
+
+# MuJoCo's default warning handler appends to MUJOCO_LOG.TXT in the working directory;
+# route its warnings to ``logging`` instead, unless the embedding program set its own.
+if mujoco.get_mju_user_warning() is None:
+    mujoco.set_mju_user_warning(_log_mujoco_warning)
 
 # Collision groups: robot geoms have contype 2 / conaffinity 1 (set in the generated
 # MJCF), world geoms contype 1 / conaffinity 3: robot-world and world-world collide,

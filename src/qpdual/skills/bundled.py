@@ -52,6 +52,8 @@ def ensure_library(folder: str | Path, names: list[str], *, parcel_width: float 
     library = SkillLibrary(folder)
     for name in names:
         if name in library and not force:
+            if log is not None:
+                log(f"reused '{name}' already in {library.folder} (kept as taught; delete its files to relearn it)")
             continue
         if name not in BUNDLED_SKILLS:
             raise ValueError(f"skill {name!r} is not in {folder} and no bundled demonstration teaches it; "

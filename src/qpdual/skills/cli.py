@@ -31,13 +31,27 @@ from typing import Any
 import numpy as np
 
 from qpdual.skills.demonstrations import DEFAULT_LIMITS, DemonstrationError, DemonstrationLimits, load_demonstration
-from qpdual.skills.library import KINDS, ROLES, LibraryError, SkillLibrary, to_record
+from qpdual.skills.library import KINDS, ROLES, LibraryError, SkillLibrary, check_skill_name, to_record
 
 
-def add_learn_parser(sub: Any) -> argparse.ArgumentParser:
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Descriptions as written, and every option's default in ``--help`` (``(default:
+    X)``) unless its help already names it; flags and options without a default say none."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        if ("default" in text or default is None or default is argparse.SUPPRESS
+                or isinstance(default, bool) or not action.option_strings
+                or isinstance(action, argparse._CountAction)):
+            return text
+        return text + " (default: %(default)s)"
+
+
+def add_learn_parser(sub: Any, parents: Any = ()) -> argparse.ArgumentParser:
     """Register the ``learn`` subcommand on an argparse subparsers object."""
     p = sub.add_parser("learn", help="learn a skill from a demonstration into a skill library",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+                       description=__doc__, formatter_class=HelpFormatter, parents=list(parents))
     p.add_argument("kind", choices=KINDS, help="skill kind")
     p.add_argument("demonstration", nargs="*", metavar="DEMONSTRATION",
                    help="demonstration file(s) (.csv or .npz); several for one dmp skill (time-normalised, their "
@@ -130,6 +144,13 @@ def learn(args: argparse.Namespace) -> dict[str, Any]:
     from qpdual.skills.spread import DemonstrationSpread
 
     kind = args.kind
+    check_skill_name(args.name)
+    basis = getattr(args, "basis", 50)
+    if isinstance(basis, bool) or not isinstance(basis, int) or basis < 2:
+        raise DemonstrationError("arguments", "--basis", "an integer number of basis functions >= 2", repr(basis))
+    cutoff = getattr(args, "cutoff", None)
+    if cutoff is not None and not (np.isfinite(cutoff) and cutoff >= 0):
+        raise DemonstrationError("arguments", "--cutoff", "a cutoff >= 0 Hz (0 disables the low-pass)", repr(cutoff))
     diagnostics: dict[str, Any] = {}
     provenance: dict[str, Any] = {}
     spread = None
@@ -192,9 +213,19 @@ def learn(args: argparse.Namespace) -> dict[str, Any]:
         provenance["demonstration" if len(files) == 1 else "demonstrations"] = files[0] if len(files) == 1 else files
         provenance["demonstration_sha256" if len(files) == 1 else "demonstrations_sha256"] = (
             _sha(files[0]) if len(files) == 1 else [_sha(f) for f in files])
-    # Only now, with a learned skill, touch the library.
-    library = SkillLibrary(args.library)
-    path = library.save(args.name, skill, role=args.role, provenance=provenance, spread=spread)
+    # Only now, with a learned skill, touch the library; a save that fails leaves no new
+    # library behind (no folder holding only library.json).
+    folder = Path(args.library)
+    folder_existed, marker_existed = folder.exists(), (folder / "library.json").exists()
+    try:
+        library = SkillLibrary(args.library)
+        path = library.save(args.name, skill, role=args.role, provenance=provenance, spread=spread)
+    except BaseException:
+        if not marker_existed:
+            (folder / "library.json").unlink(missing_ok=True)
+            if not folder_existed and folder.is_dir() and not any(folder.iterdir()):
+                folder.rmdir()
+        raise
     record = library.info(args.name)
     _, params, arrays = to_record(skill)
     return {

@@ -139,6 +139,13 @@ def from_record(kind: str, params: dict[str, Any], arrays: dict[str, np.ndarray]
     raise LibraryError(f"kind: expected one of {', '.join(KINDS)}; got {kind!r}")
 
 
+def check_skill_name(name: Any) -> str:
+    """``name`` if it is a valid skill name, else a :class:`LibraryError` saying what is."""
+    if not isinstance(name, str) or not _NAME.match(name):
+        raise LibraryError(f"name: expected letters, digits, '_' or '-' (1-64, starting alphanumeric); got {name!r}")
+    return name
+
+
 class SkillLibrary:
     """A folder of named skills (module doc for the format).
 
@@ -165,9 +172,7 @@ class SkillLibrary:
             raise LibraryError(f"{marker}: expected an existing skill library")
 
     def _json_path(self, name: str) -> Path:
-        if not isinstance(name, str) or not _NAME.match(name):
-            raise LibraryError(f"name: expected letters, digits, '_' or '-' (1-64, starting alphanumeric); got {name!r}")
-        return self.folder / f"{name}.skill.json"
+        return self.folder / f"{check_skill_name(name)}.skill.json"
 
     def names(self) -> list[str]:
         """Sorted skill names."""

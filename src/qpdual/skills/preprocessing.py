@@ -156,6 +156,11 @@ def preprocess(
     if outliers:
         y, _ = remove_outliers(y)
     if cutoff_hz is not None:
+        rate = (len(demo.t) - 1) / (demo.t[-1] - demo.t[0])
+        if not 0.0 < cutoff_hz < 0.5 * rate:
+            raise DemonstrationError(demo.source, "t", f"a sampling rate above twice the cutoff {cutoff_hz:g} Hz "
+                                     "(the low-pass cutoff, --cutoff)",
+                                     f"{rate:.4g} Hz: the cutoff must be in (0, {0.5 * rate:.4g}) Hz")
         try:
             y = lowpass(demo.t, y, cutoff_hz)
         except ValueError as exc:
