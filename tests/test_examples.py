@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
@@ -20,3 +22,27 @@ def test_the_controller_runs_without_mujoco(tmp_path):
     assert "status: ok" in out.stdout
     errors = [float(w) for w in out.stdout.split() if w.replace(".", "", 1).isdigit()]
     assert errors[-2:] and max(errors[-2:]) < 0.5  # both hands within 0.5 mm of their references
+
+
+TASK_EXAMPLES = sorted(p.name for p in EXAMPLES.glob("*.py") if p.name != "embed_controller.py")
+
+
+@pytest.fixture(scope="module")
+def shared_folder(tmp_path_factory):
+    """One working folder for all examples: the skill library is learned once."""
+    return tmp_path_factory.mktemp("examples")
+
+
+def test_every_example_script_is_run_by_a_test():
+    assert set(TASK_EXAMPLES) | {"embed_controller.py"} == {p.name for p in EXAMPLES.glob("*.py")}
+    assert len(TASK_EXAMPLES) >= 6
+
+
+@pytest.mark.parametrize("name", TASK_EXAMPLES)
+def test_example_script_runs_and_writes_what_it_says(name, shared_folder):
+    out = subprocess.run([sys.executable, str(EXAMPLES / name)], cwd=shared_folder, capture_output=True,
+                         text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "Traceback" not in out.stderr and out.stdout.strip(), out.stderr
+    if "out=" in (EXAMPLES / name).read_text():  # the scripts that write a report folder
+        assert any((shared_folder / "reports").glob(Path(name).stem + "*")), name
