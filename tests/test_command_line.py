@@ -309,3 +309,25 @@ def test_demo_library_keeps_a_retaught_skill_and_says_it_was_reused(tmp_path):
     assert (library / "hold.skill.json").read_bytes() == retaught
     assert any(m.startswith("reused 'hold'") for m in messages)
     assert any(m.startswith("learned dmp 'pick_and_place'") for m in messages)
+
+
+def test_solvers_compares_every_installed_solver_on_the_recorded_qps_of_a_run(tmp_path, capsys):
+    import qpsolvers
+
+    from qpdual.control.qp import SOLVERS
+
+    code = main(["solvers", "pick_and_place", "--ticks", "4", "--repeats", "1", "--json",
+                 "--library", str(tmp_path / "skills")])
+    out = capsys.readouterr()
+    document = json.loads(out.out)
+    rows = {row["solver"]: row for row in document["solvers"]}
+    installed = {s for s in SOLVERS if s in qpsolvers.available_solvers}
+    assert set(rows) == installed | {"daqp-direct"} and len(installed) >= 2
+    assert document["recorded_ticks"] == 601 and code == 0  # 6 s at 100 Hz, plus the first tick
+    assert rows["daqp-direct"]["max_disagreement_rad_s"] == 0.0  # the reference, solved again
+    for row in rows.values():
+        assert row["solves"] == 4 and row["failures"] == 0, row
+        assert row["max_disagreement_rad_s"] < 1e-6 and row["max_violation"] < 1e-7, row
+        assert row["median_time_us"] > 0
+    assert main(["solvers", "--ticks", "0"]) == 2
+    assert "--ticks/--repeats: expected >= 1" in capsys.readouterr().err

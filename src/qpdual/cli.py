@@ -15,6 +15,7 @@
                                                     --scene-seed S --out DIR: one scene's report)
     qpdual figures [--out DIR]                      the paper's four figures (PNG, SVG, caption)
     qpdual replay RUN_DIR                           a finished run in 3-D in the browser
+    qpdual solvers [TASK] [--ticks N] [--json]      a run's QPs solved by every installed solver
 
 Every subcommand takes ``-q/--quiet`` (warnings and errors only on stderr) and
 ``-v/--verbose`` (debug messages too); progress goes to stderr through ``logging`` (logger
@@ -468,6 +469,33 @@ def _replay(args: argparse.Namespace, seed: int, out: Path, faults: tuple, cli_r
     return code
 
 
+def _cmd_solvers(args: argparse.Namespace) -> int:
+    from qpdual.evaluation.solver_comparison import compare_solvers, format_table, record_qps, to_json
+    from qpdual.sim.tasks import TaskError, load_task
+    from qpdual.skills.library import LibraryError
+
+    if args.ticks < 1 or args.repeats < 1:
+        print(f"qpdual solvers: error: --ticks/--repeats: expected >= 1, got {args.ticks}/{args.repeats}",
+              file=sys.stderr)
+        return 2
+    try:
+        task = load_task(args.task)
+        if task.kind == "object_frame_only":
+            raise TaskError(f"{args.task}: field 'kind': expected a task with the robot (object_frame_only "
+                            "solves no QP)")
+        _say(f"recording the QPs of {task.name} ({task.duration:.1f} s) ...")
+        problems = record_qps(task, args.library, log=_say)
+    except (TaskError, LibraryError, ValueError) as exc:
+        print(f"qpdual solvers: error: {exc}", file=sys.stderr)
+        return 2
+    rows = compare_solvers(problems, ticks=args.ticks, repeats=args.repeats)
+    if args.json:
+        print(json.dumps(to_json(rows, task.name, len(problems)), indent=1))
+    else:
+        print(format_table(rows, task.name, len(problems)))
+    return 1 if any(r.failures for r in rows) else 0
+
+
 def _cmd_teach(args: argparse.Namespace) -> int:
     from qpdual.sim.scene import ParcelSpec, Scene
     from qpdual.sim.teaching import teach_in_viewer
@@ -607,6 +635,21 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument("--open", action="store_true", help="open the browser")
     replay.add_argument("--duration", type=float, help="stop serving after this many seconds")
     replay.set_defaults(func=_cmd_replay)
+
+    solvers = sub.add_parser("solvers", help="solve the QPs of a run with every installed QP solver and compare",
+        description=_fill("Roll TASK out (backend pinocchio, DAQP), record every tick's QP, and solve an evenly "
+                          "spaced sample of them with DAQP on the buffers (the reference) and every installed "
+                          "qpsolvers solver: agreement with the reference (max |dq - dq_ref|, rad/s), time per "
+                          "solve (median, p95), failures and the largest limit violation. Exit status 1 when a "
+                          "solver failed on a QP."), **kw)
+    solvers.add_argument("task", nargs="?", default="pick_and_place",
+                         help="task file (YAML) or bundled task name (default: pick_and_place)")
+    solvers.add_argument("--ticks", type=int, default=50, help="QPs to compare, evenly spaced over the run")
+    solvers.add_argument("--repeats", type=int, default=3, help="timed solves per QP (the fastest counts)")
+    solvers.add_argument("--library", type=Path, default=DEFAULT_LIBRARY,
+                         help="skill library folder (missing bundled skills are learned)")
+    solvers.add_argument("--json", action="store_true", help="print the comparison as one JSON document")
+    solvers.set_defaults(func=_cmd_solvers)
 
     __import__("qpdual.skills.cli", fromlist=["add_learn_parser"]).add_learn_parser(sub, parents=[common])
     return parser
