@@ -16,7 +16,7 @@ DT = 1e-3
 
 def hand_trajectory(backend_name, grasp, q0, trajectory, seconds=10.0):
     controller = DualArmController(grasp=grasp, skills=[(trajectory, 1.0)],
-                                   config=ControllerConfig(backend=backend_name))
+                                   config=ControllerConfig(dt=DT, backend=backend_name))
     model = pin.buildModelFromUrdf(str(icub_urdf()))
     data = model.createData()
     frames = [model.getFrameId(icub.HAND_FRAMES[s]) for s in ("left", "right")]

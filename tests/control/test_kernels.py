@@ -34,7 +34,7 @@ def relative_error(a: np.ndarray, b: np.ndarray) -> float:
 
 def pair(grasp, skills_factory=lambda: [], **options):
     return [DualArmController(grasp=grasp, skills=skills_factory(),
-                              config=ControllerConfig(kernels=k, **options))
+                              config=ControllerConfig(**{"dt": 1e-3, "kernels": k, **options}))
             for k in ("c", "python")]
 
 

@@ -58,7 +58,7 @@ def test_distance_jacobian_matches_finite_differences(grasp, grasp_configuration
 def run(grasp, q0, obstacle, clearance_on, ticks=2000):
     carry = MinimumJerkObjectTrajectory(PARCEL_CENTER, PARCEL_CENTER + np.array([0.0, 0.12, 0.04]), 1.5)
     controller = DualArmController(grasp=grasp, skills=[(carry, 1.0)],
-                                   config=ControllerConfig(obstacle_clearance=clearance_on))
+                                   config=ControllerConfig(dt=DT, obstacle_clearance=clearance_on))
     controller.set_parcel(PARCEL_SIZE)
     probe = PinocchioQPBackend(ControllerConfig(), grasp_axis=np.array([0.0, 0.0, -1.0]))
     probe.clearance.set_parcel(PARCEL_SIZE, np.linalg.inv(grasp.left_in_object))

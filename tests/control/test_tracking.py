@@ -77,7 +77,7 @@ def test_hands_track_a_10s_object_trajectory_within_1mm_and_half_a_degree(
     trajectory = MinimumJerkObjectTrajectory(
         PARCEL_CENTER, PARCEL_CENTER + np.array(move), 10.0, start_rotation=np.eye(3),
         goal_rotation=pin.exp3(np.array([0.0, 0.0, np.deg2rad(yaw_deg)])))
-    worst, _, _ = run(grasp, q0, [(trajectory, 1.0)], ControllerConfig(lock_torso=lock_torso),
+    worst, _, _ = run(grasp, q0, [(trajectory, 1.0)], ControllerConfig(dt=DT, lock_torso=lock_torso),
                       check=object_trajectory_references(grasp, trajectory))
     assert worst["hand_position"] <= 1e-3, worst
     assert worst["hand_orientation"] <= np.deg2rad(0.5), worst
@@ -93,7 +93,7 @@ def test_grasp_maintenance_squeezes_along_the_grasp_axis_while_the_closed_chain_
     squeeze = GraspMaintenance(lambda t, sensors: 0.01 if t < 1.0 else 0.0)  # 1 cm in 1 s
     hold = MinimumJerkObjectTrajectory(PARCEL_CENTER, PARCEL_CENTER, 1.0)
     worst, trajectory, controller = run(grasp, grasp_configuration, [(hold, 1.0), (squeeze, 1.0)],
-                                        ControllerConfig(), duration=1.5)
+                                        ControllerConfig(dt=DT), duration=1.5)
     pL0, RL0, pR0, _ = trajectory[0]
     pL, RL, pR, RR = trajectory[-1]
     width0 = np.linalg.norm(pR0 - pL0)
