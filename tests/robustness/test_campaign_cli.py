@@ -165,15 +165,17 @@ def test_one_scene_seed_replays_the_scene_with_the_full_report_of_qpdual_run(lib
     code = main(["campaign", TASK, "--scene-seed", str(seed), "--out", str(tmp_path / "replay"),
                  "--library", str(library.folder), "--fault", fault, "--quiet"])
     printed = capsys.readouterr().out
-    assert code == 0 and "faults: " in printed
     metrics = json.loads((tmp_path / "replay" / "metrics.json").read_text())
+    # exit 0 only when every judged metric passed (a noisy force sensor may cost the similarity)
+    assert metrics["success"] and code == (0 if metrics["all_passed"] else 1) and "faults: " in printed
     # the campaign's own row of that scene: the same physics
     row = run_scene(CampaignConfig(task=TASK, library=str(library.folder), faults=(parse_fault_option(fault),)), 0, seed)
     goal = metrics["metrics"]["goal_position_error"]["value"]
     assert goal == pytest.approx(row["goal_error_m"], rel=0, abs=1e-12)
     # the same report folder as 'qpdual run' writes
-    assert main(["run", TASK, "--out", str(tmp_path / "run"), "--library", str(library.folder), "--quiet",
-                 "--fault", fault]) == 0
+    code = main(["run", TASK, "--out", str(tmp_path / "run"), "--library", str(library.folder), "--quiet",
+                 "--fault", fault])
+    assert code == (0 if json.loads((tmp_path / "run" / "metrics.json").read_text())["all_passed"] else 1)
     assert sorted(p.name for p in (tmp_path / "replay").iterdir()) == sorted(p.name for p in (tmp_path / "run").iterdir())
 
 
