@@ -258,3 +258,133 @@ def _urdf_collision_names(urdf: str) -> dict[str, str]:
             if name:
                 out[f"{link.get('name')}_{k}"] = name
     return out
+
+
+def segment_closest_points(a0, a1, b0, b1) -> tuple[float, list[float], list[float]]:
+    """Distance (m) between the segments [a0, a1] and [b0, b1] and their closest points
+    (Ericson, *Real-Time Collision Detection*, 5.1.9): minimise
+    :math:`\\|a_0 + s u - b_0 - t v\\|` over :math:`s, t \\in [0, 1]` (a segment of zero
+    length is a point). Floats in, floats out (no numpy: a few dozen per tick)."""
+    ux, uy, uz = a1[0] - a0[0], a1[1] - a0[1], a1[2] - a0[2]
+    vx, vy, vz = b1[0] - b0[0], b1[1] - b0[1], b1[2] - b0[2]
+    wx, wy, wz = a0[0] - b0[0], a0[1] - b0[1], a0[2] - b0[2]
+    a = ux * ux + uy * uy + uz * uz
+    e = vx * vx + vy * vy + vz * vz
+    f = vx * wx + vy * wy + vz * wz
+    eps = 1e-18
+    if a <= eps and e <= eps:
+        s = t = 0.0
+    elif a <= eps:
+        s, t = 0.0, min(max(f / e, 0.0), 1.0)
+    else:
+        c = ux * wx + uy * wy + uz * wz
+        if e <= eps:
+            t, s = 0.0, min(max(-c / a, 0.0), 1.0)
+        else:
+            b = ux * vx + uy * vy + uz * vz
+            denominator = a * e - b * b
+            s = min(max((b * f - c * e) / denominator, 0.0), 1.0) if denominator > eps * a * e else 0.0
+            t = (b * s + f) / e
+            if t < 0.0:
+                t, s = 0.0, min(max(-c / a, 0.0), 1.0)
+            elif t > 1.0:
+                t, s = 1.0, min(max((b - c) / a, 0.0), 1.0)
+    p = [a0[0] + s * ux, a0[1] + s * uy, a0[2] + s * uz]
+    q = [b0[0] + t * vx, b0[1] + t * vy, b0[2] + t * vz]
+    return math.dist(p, q), p, q
+
+
+@dataclass(frozen=True)
+class DisabledPair:
+    """Two shapes (or capsules) the self-collision rows ignore, and why: ``adjacent``
+    (their joints are parent and child, or the same), ``same_chain`` (a hand and the
+    arm it ends), ``touching`` (closer than the safety distance at the nominal posture:
+    always in contact by design) or ``listed`` (the robot's explicit list)."""
+
+    a: str
+    b: str
+    reason: str
+
+
+@dataclass(frozen=True)
+class SelfCollisionPairs:
+    """Which capsule pairs of a :class:`CollisionCover` the self-collision rows check.
+
+    Each capsule belongs to a *branch*: ``hand:<joint>`` for the capsules of a hand's joint,
+    else ``chain:<root joint>``, the unbranched chain of the joint tree it lies on (on the
+    iCub: the torso up to the chest, each arm from its shoulder). A pair is checked when
+    its capsules lie on different branches and it is not disabled (:class:`DisabledPair`):
+    adjacent joints, a hand and its own arm, touching at the nominal posture, or listed.
+
+    This is data, computed once from the cover, the joint tree and the nominal posture
+    (:meth:`from_cover`), so that it can move into a robot description later.
+    """
+
+    #: Capsule index pairs (i < j) that get rows.
+    pairs: tuple[tuple[int, int], ...]
+    #: The branch of every capsule of the cover.
+    branches: tuple[str, ...]
+    #: Shape pairs left out and why (one entry per shape pair).
+    disabled: tuple[DisabledPair, ...]
+
+    @classmethod
+    def from_cover(cls, cover: CollisionCover, model, q_nominal, *, hand_joints: tuple[int, ...],
+                   touching: float, listed: tuple[tuple[str, str], ...] = ()) -> "SelfCollisionPairs":
+        """The pairs of ``cover`` (``model`` its Pinocchio model) to check: ``hand_joints``
+        the joints whose capsules form the hands, ``touching`` (m) the surface distance
+        at ``q_nominal`` below which a pair is always in contact, ``listed`` shape-name
+        pairs disabled explicitly."""
+        import pinocchio as pin
+
+        children = [0] * model.njoints
+        for j in range(1, model.njoints):
+            children[model.parents[j]] += 1
+
+        def root(joint: int) -> int:
+            while model.parents[joint] != 0 and children[model.parents[joint]] == 1:
+                joint = model.parents[joint]
+            return joint
+
+        hands = set(int(j) for j in hand_joints)
+        branches = tuple(f"hand:{model.names[c.joint]}" if c.joint in hands
+                         else f"chain:{model.names[root(c.joint)]}" for c in cover.capsules)
+        names = {c.name for c in cover.capsules} | {s.name for s in cover.shapes}
+        for a, b in listed:
+            for name in (a, b):
+                if name not in names:
+                    raise ValueError(f"self-collision disabled pairs: {name!r} is no shape or "
+                                     f"capsule of the collision cover")
+        listed_set = {frozenset(p) for p in listed}
+        data = model.createData()
+        pin.forwardKinematics(model, data, np.asarray(q_nominal, dtype=float))
+        world = []
+        for c in cover.capsules:
+            M = data.oMi[c.joint]
+            world.append(((M.act(np.asarray(c.a))).tolist(), (M.act(np.asarray(c.b))).tolist()))
+        pairs, disabled, seen = [], [], set()
+        capsules = cover.capsules
+        for i in range(len(capsules)):
+            for j in range(i + 1, len(capsules)):
+                ci, cj = capsules[i], capsules[j]
+                if branches[i] == branches[j]:
+                    continue
+                key = frozenset((ci.shape, cj.shape))
+                reason = None
+                if (ci.joint == cj.joint or model.parents[ci.joint] == cj.joint
+                        or model.parents[cj.joint] == ci.joint):
+                    reason = "adjacent"
+                elif (ci.joint in hands and root(ci.joint) == root(cj.joint)) or (
+                        cj.joint in hands and root(cj.joint) == root(ci.joint)):
+                    reason = "same_chain"
+                elif key in listed_set or frozenset((ci.name, cj.name)) in listed_set:
+                    reason = "listed"
+                else:
+                    distance = segment_closest_points(*world[i], *world[j])[0]
+                    if distance - ci.radius - cj.radius < touching:
+                        reason = "touching"
+                if reason is None:
+                    pairs.append((i, j))
+                elif (key, reason) not in seen:
+                    seen.add((key, reason))
+                    disabled.append(DisabledPair(ci.shape, cj.shape, reason))
+        return cls(tuple(pairs), branches, tuple(disabled))

@@ -82,6 +82,20 @@ class ControllerConfig:
     #: Rows reserved for the closest obstacle-body pairs; ``None``: 8 with obstacle
     #: clearance (backend "pinocchio"), 0 without (backend "placo" takes only 0).
     max_obstacle_rows: int | None = None
+    #: Keep the robot clear of itself: velocity dampers between capsules of different
+    #: branches (left arm, right arm, torso/chest, hands) and the held parcel against the
+    #: torso and the arms (:class:`~qpdual.control.constraints.SelfCollisionAvoidance`;
+    #: backend "pinocchio" only, ``True`` with backend "placo" is an error). Opt-in.
+    self_collision: bool = False
+    #: Influence distance d_i (m) of the self-collision rows: pairs farther apart add no row;
+    #: the rows' bound goes continuously to -inf as d -> d_i (no chatter).
+    self_collision_influence_distance: float = 0.06
+    #: Safety distance d_s (m) the robot's own surfaces keep.
+    self_collision_safety_distance: float = 0.01
+    #: Damper speed xi (m/s): near d_s a pair closes at most at xi (d - d_s)/(d_i - d_s).
+    self_collision_speed: float = 0.25
+    #: Rows reserved for the closest self-collision pairs (with ``self_collision`` on).
+    max_self_collision_rows: int = 8
     #: Hand errors above which the status reports TRACKING_DEGRADED (m, rad).
     tracking_tolerance: float = 5e-3
     tracking_tolerance_rotation: float = 0.05
@@ -96,11 +110,19 @@ class ControllerConfig:
                 raise ValueError(f"config.{name}: expected a finite value > 0, got {value!r}")
 
         self._resolve_backend_options()
-        for name in ("obstacle_influence_distance", "obstacle_damping"):
+        for name in ("obstacle_influence_distance", "obstacle_damping",
+                     "self_collision_influence_distance", "self_collision_speed"):
             positive(name, getattr(self, name))
         if self.obstacle_safety_distance >= self.obstacle_influence_distance:
             raise ValueError("config.obstacle_safety_distance: must be below "
                              "config.obstacle_influence_distance")
+        if not 0.0 <= self.self_collision_safety_distance < self.self_collision_influence_distance:
+            raise ValueError("config.self_collision_safety_distance: expected >= 0 m and below "
+                             "config.self_collision_influence_distance, got "
+                             f"{self.self_collision_safety_distance!r}")
+        rows = self.max_self_collision_rows
+        if isinstance(rows, bool) or not isinstance(rows, (int, np.integer)) or rows < 1:
+            raise ValueError(f"config.max_self_collision_rows: expected an integer >= 1, got {rows!r}")
         for name in ("dt", "hand_gain", "closed_chain_gain", "closed_chain_weight", "damping",
                      "max_acceleration", "brake_time", "hand_position_weight"):
             positive(name, getattr(self, name))
@@ -145,12 +167,16 @@ class ControllerConfig:
             ("solver_settings", self.solver_settings, self.solver_settings is None),
             ("direct", self.direct, self.direct is True),
             ("obstacle_clearance", self.obstacle_clearance, not self.obstacle_clearance),
-            ("max_obstacle_rows", rows, rows == 0)) if not honoured]
+            ("max_obstacle_rows", rows, rows == 0),
+            # PlaCo's AvoidSelfCollisionsConstraint checks the URDF's meshes through
+            # hpp-fcl with a hard margin: not this cover, no parcel, no smooth activation
+            ("self_collision", self.self_collision, not self.self_collision)) if not honoured]
         if refused:
             name, value = refused[0]
             raise ValueError(
                 f"config.{name}: config.backend 'placo' cannot honour {name}={value!r} "
-                "(it solves with PlaCo's own QP solver and keeps no obstacle clearance); "
+                "(it solves with PlaCo's own QP solver and keeps no obstacle clearance nor "
+                "self-collision rows); "
                 f"use backend 'pinocchio' or leave {name} at its default")
 
 

@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from qpdual.control.collision_cover import CollisionCover
+from qpdual.control.collision_cover import CollisionCover, segment_closest_points
 from qpdual.control.tasks import FrameState, RelativeFrameTask
 
 
@@ -564,3 +564,243 @@ class ObstacleClearance:
         n = (np.asarray(c) - s) / distance
         r = np.asarray(c) - np.asarray(o)
         return d, n @ J[:3] + np.cross(r, n) @ J[3:], name
+
+
+def self_collision_lower_bound(d: float, safety: float, influence: float, speed: float) -> float:
+    """The damper's bound (m/s) on :math:`\\dot d` of :class:`SelfCollisionAvoidance`:
+    :math:`\\min(0, -\\xi\\,\\rho/(1 - \\rho))` with :math:`\\rho = (d - d_s)/(d_i - d_s)`,
+    :math:`-\\infty` for :math:`d \\ge d_i` (no row)."""
+    if d >= influence:
+        return -math.inf
+    rho = (d - safety) / (influence - safety)
+    return min(0.0, -speed * rho / (1.0 - rho))
+
+
+class SelfCollisionAvoidance:
+    """Velocity dampers between the robot's own capsules: arm-arm, arm-torso, hand-hand,
+    hand-arm, hand-torso, and the held parcel against the torso and the arms (issue 17).
+
+    For every checked pair (:class:`~qpdual.control.collision_cover.SelfCollisionPairs`)
+    of capsules :math:`([a_i, b_i], r_i)`, :math:`([a_j, b_j], r_j)` with closest segment
+    points :math:`p_i, p_j`, surface distance :math:`d = \\|p_i - p_j\\| - r_i - r_j` and
+    normal :math:`n = (p_i - p_j)/\\|p_i - p_j\\|`:
+
+    .. math::
+
+        \\dot d = n^T (J_{p_i} - J_{p_j})\\,\\dot q \\;\\ge\\;
+        \\min\\left(0,\\; -\\xi\\,\\frac{\\rho}{1 - \\rho}\\right),\\qquad
+        \\rho = \\frac{d - d_s}{d_i - d_s}\\quad (d < d_i),
+
+    :math:`J_p = J_v + [p - o]_\\times^T J_\\omega` the point Jacobian on the capsule's
+    joint frame (origin :math:`o`, ``LOCAL_WORLD_ALIGNED``; the closest points may be held
+    fixed on the bodies, envelope theorem). Near the safety distance :math:`d_s` this is
+    the classic damper :math:`\\dot d \\ge -\\xi (d - d_s)/(d_i - d_s)`: the distance
+    decays at most exponentially toward :math:`d_s` (time constant
+    :math:`(d_i - d_s)/\\xi`) and never crosses it. Toward the influence distance
+    :math:`d_i` the bound goes continuously to :math:`-\\infty`, so a row entering or
+    leaving the active set changes nothing (no chatter, issue 17 item 2). The ``min(0, .)``
+    keeps :math:`\\dot q = 0` feasible: a pair already inside :math:`d_s` may not get
+    closer. :math:`\\xi` (m/s) is ``speed``.
+
+    Per shape pair only its closest capsule pair gives a row (a box covered by a grid of
+    capsules is one body); at most ``capacity`` rows, closest first.
+
+    Culling: every capsule's centre :math:`m` and half length :math:`h` are fixed on its
+    joint, so :math:`d \\ge \\|m_i - m_j\\| - h_i - h_j - r_i - r_j`: one vectorised pass over
+    all checked pairs per tick, the exact segment distance only for pairs whose bound is
+    below :math:`d_i`.
+
+    The held parcel (:meth:`set_parcel`) is covered by capsules
+    (:func:`~qpdual.control.collision_cover.box_capsules`) fixed on the left hand's joint;
+    it counts as part of both hands (no parcel-hand pair) and is checked against the
+    torso and both arms' links.
+    """
+
+    name = "self_collision"
+
+    def __init__(self, model, cover: CollisionCover, pairs, *, capacity: int, influence: float,
+                 safety: float, speed: float, left_hand_frame: int):
+        if not 0.0 <= safety < influence:
+            raise ValueError(f"self-collision distances: expected 0 <= d_s < d_i, got {safety}, {influence}")
+        if not (math.isfinite(speed) and speed > 0.0):
+            raise ValueError(f"self-collision speed: expected > 0 m/s, got {speed}")
+        self.capacity = int(capacity)
+        self.influence = float(influence)
+        self.safety = float(safety)
+        self.speed = float(speed)
+        self.cover = cover
+        self.pair_set = pairs
+        self.model = model
+        frame = model.frames[left_hand_frame]
+        self._hand_joint = int(frame.parentJoint)
+        self._hand_in_joint = frame.placement.homogeneous.copy()
+        self._robot = self._capsule_arrays([(c.joint, c.a, c.b, c.radius, c.name, c.shape)
+                                            for c in cover.capsules])
+        self._hand_branches = {b for b in pairs.branches if b.startswith("hand:")}
+        self._robot_pairs = np.array(pairs.pairs, dtype=int).reshape(-1, 2)
+        self._parcel_capsules: list = []
+        self._set_tables(self._robot_pairs, self._robot)
+        self.rows_used = 0
+        self._labels: list[str] = []
+        self._pairs: list[tuple[float, str]] = []
+
+    @staticmethod
+    def _capsule_arrays(capsules) -> dict:
+        joints = np.array([c[0] for c in capsules], dtype=int)
+        a = np.array([c[1] for c in capsules], dtype=float).reshape(-1, 3)
+        b = np.array([c[2] for c in capsules], dtype=float).reshape(-1, 3)
+        return {"joint": joints, "a": a, "b": b, "radius": np.array([c[3] for c in capsules]),
+                "name": [c[4] for c in capsules], "shape": [c[5] for c in capsules],
+                "mid": 0.5 * (a + b), "half": 0.5 * np.linalg.norm(b - a, axis=1)}
+
+    def _set_tables(self, pair_index: np.ndarray, capsules: dict) -> None:
+        self._caps = capsules
+        self._pi, self._pj = pair_index[:, 0].copy(), pair_index[:, 1].copy()
+        self._slack = (capsules["half"][self._pi] + capsules["half"][self._pj]
+                       + capsules["radius"][self._pi] + capsules["radius"][self._pj])
+        self._joints = sorted(set(capsules["joint"].tolist()))
+        self._rotations = np.zeros((self.model.njoints, 3, 3))
+        self._origins = np.zeros((self.model.njoints, 3))
+        shape_pairs: dict[tuple[str, str], int] = {}
+        self._shape_pair = [shape_pairs.setdefault(
+            (capsules["shape"][i], capsules["shape"][j]), len(shape_pairs))
+            for i, j in pair_index.tolist()]
+        capsules["radius_list"] = capsules["radius"].tolist()
+        capsules["points"] = np.stack([capsules["a"], capsules["b"], capsules["mid"]], axis=1)
+
+    def set_parcel(self, size, parcel_in_left_hand) -> None:
+        """The held parcel: ``size`` (3,) edge lengths (m), ``parcel_in_left_hand`` its 4x4
+        pose in the left-hand frame; ``size=None`` removes it."""
+        from qpdual.control.collision_cover import box_capsules
+
+        if size is None:
+            self._set_tables(self._robot_pairs, self._robot)
+            return
+        size = np.asarray(size, dtype=float)
+        T = np.asarray(parcel_in_left_hand, dtype=float)
+        if size.shape != (3,) or not np.all(size > 0) or T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise ValueError("set_parcel: expected size (3,) > 0 m and a finite 4x4 pose")
+        segments, radius, _ = box_capsules(0.5 * size)
+        M = self._hand_in_joint @ T  # parcel in the hand joint's frame
+        R, t = M[:3, :3], M[:3, 3]
+        robot = self._robot
+        n = len(robot["joint"])
+        parcel = [(self._hand_joint, R @ a + t, R @ b + t, radius, f"parcel[{k}]", "parcel")
+                  for k, (a, b) in enumerate(segments)]
+        rows = [(robot["joint"][k], robot["a"][k], robot["b"][k], robot["radius"][k],
+                 robot["name"][k], robot["shape"][k]) for k in range(n)]
+        capsules = self._capsule_arrays(rows + parcel)
+        extra = [(k, n + p) for p in range(len(parcel)) for k in range(n)
+                 if self.pair_set.branches[k] not in self._hand_branches]
+        self._set_tables(np.vstack([self._robot_pairs, np.array(extra, dtype=int).reshape(-1, 2)]),
+                         capsules)
+
+    @property
+    def pairs(self) -> list[tuple[float, str]]:
+        """This tick's rows: (distance m, ``"shape_a|shape_b"``), closest first."""
+        return self._pairs
+
+    @property
+    def labels(self) -> list[str]:
+        """The pair named by each row in use (``"self_collision:shape_a|shape_b"``)."""
+        return self._labels
+
+    def pairs_in_range(self, data) -> list[tuple]:
+        """Every checked shape pair within the influence distance, closest first (at most
+        ``capacity``): (d, capsule i, capsule j, p_i, p_j, centre distance)."""
+        oMi = data.oMi
+        R, o = self._rotations, self._origins
+        for j in self._joints:
+            M = oMi[j]
+            R[j] = M.rotation
+            o[j] = M.translation
+        caps = self._caps
+        joint = caps["joint"]
+        # [a; b; m] of every capsule in the root frame: P R^T + o, one product
+        points = np.matmul(caps["points"], R[joint].transpose(0, 2, 1))
+        points += o[joint][:, None, :]
+        mid = points[:, 2]
+        gap = mid[self._pi] - mid[self._pj]
+        bound = np.sqrt(np.einsum("ki,ki->k", gap, gap)) - self._slack
+        near = np.flatnonzero(bound < self.influence)
+        if near.size == 0:
+            return []
+        a = points[:, 0].tolist()
+        b = points[:, 1].tolist()
+        radius = caps["radius_list"]
+        best: dict[int, tuple] = {}
+        shape_pair = self._shape_pair
+        for k, i, j in zip(near.tolist(), self._pi[near].tolist(), self._pj[near].tolist()):
+            distance, p, q = segment_closest_points(a[i], b[i], a[j], b[j])
+            d = distance - radius[i] - radius[j]
+            if d < self.influence and distance > 0.0:
+                key = shape_pair[k]
+                if key not in best or d < best[key][0]:
+                    best[key] = (float(d), i, j, p, q, distance)
+        found = sorted(best.values(), key=lambda pair: pair[0])
+        return found[: self.capacity]
+
+    def _row(self, model, data, i: int, j: int, p, q, distance: float, jacobians: dict) -> np.ndarray:
+        """:math:`n^T (J_{p_i} - J_{p_j})` (nv,)."""
+        import pinocchio as pin
+
+        inv = 1.0 / distance
+        n = [(p[0] - q[0]) * inv, (p[1] - q[1]) * inv, (p[2] - q[2]) * inv]
+        row = None
+        for k, point, sign in ((i, p, 1.0), (j, q, -1.0)):
+            joint = int(self._caps["joint"][k])
+            J = jacobians.get(joint)
+            if J is None:
+                J = jacobians[joint] = pin.getJointJacobian(model, data, joint, pin.LOCAL_WORLD_ALIGNED)
+            o = self._origins[joint]
+            r = [point[0] - o[0], point[1] - o[1], point[2] - o[2]]
+            rxn = [r[1] * n[2] - r[2] * n[1], r[2] * n[0] - r[0] * n[2], r[0] * n[1] - r[1] * n[0]]
+            term = np.dot(n + rxn, J)
+            row = term if row is None else row - term
+        return row
+
+    def fill(self, model, data, dt: float, rows: np.ndarray, lower: np.ndarray,
+             upper: np.ndarray, columns: slice) -> int:
+        """Write this tick's rows (after ``computeJointJacobians`` at q); returns how many.
+        Unused rows become the harmless :math:`-\\infty \\le \\dot q_0 \\le \\infty`."""
+        pairs = self.pairs_in_range(data)
+        shapes = self._caps["shape"]
+        self._pairs = [(d, f"{shapes[i]}|{shapes[j]}") for d, i, j, *_ in pairs]
+        self._labels = [f"{self.name}:{name}" for _, name in self._pairs]
+        jacobians: dict = {}
+        count = len(pairs)
+        for k, (d, i, j, p, q, distance) in enumerate(pairs):
+            rows[k] = self._row(model, data, i, j, p, q, distance, jacobians)[columns]
+            lower[k] = self_collision_lower_bound(d, self.safety, self.influence, self.speed)
+            upper[k] = np.inf
+        if count < self.rows_used:
+            rows[count:self.rows_used] = 0.0
+            rows[count:self.rows_used, 0] = 1.0
+            lower[count:self.rows_used] = -np.inf
+            upper[count:self.rows_used] = np.inf
+        self.rows_used = count
+        return count
+
+    def distance_jacobian(self, model, data, pair_index: int = 0) -> tuple[float, np.ndarray, str]:
+        """Distance (m), its gradient row (nv,) and the ``"shape|shape"`` name of the
+        ``pair_index``-th closest pair at the current kinematics (after
+        ``computeJointJacobians``); for tests and tools."""
+        d, i, j, p, q, distance = self.pairs_in_range(data)[pair_index]
+        row = self._row(model, data, i, j, p, q, distance, {})
+        return d, row, f"{self._caps['shape'][i]}|{self._caps['shape'][j]}"
+
+    def distance_of(self, data, name: str) -> float:
+        """Surface distance (m) of the shape pair ``"shape_a|shape_b"`` at the current
+        kinematics (inf when beyond the influence distance); for tests and tools."""
+        for d, i, j, *_ in self.pairs_in_range_all(data):
+            if f"{self._caps['shape'][i]}|{self._caps['shape'][j]}" == name:
+                return d
+        return math.inf
+
+    def pairs_in_range_all(self, data) -> list[tuple]:
+        capacity = self.capacity
+        self.capacity = 10 ** 9
+        try:
+            return self.pairs_in_range(data)
+        finally:
+            self.capacity = capacity

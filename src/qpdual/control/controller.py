@@ -376,13 +376,14 @@ class DualArmController:
         """Declare the held parcel for obstacle clearance: a box of edge lengths ``size``
         (3,) m whose centre pose in the left-hand frame is the 4x4 ``parcel_in_left_hand``
         (default: the grasp's, the object frame seen from the left hand); ``size=None``
-        removes it. The box moves rigidly with the left hand (backend "pinocchio")."""
-        clearance = getattr(self.backend, "clearance", None)
-        if clearance is None:
-            return
+        removes it. The box moves rigidly with the left hand (backend "pinocchio"); with
+        ``config.self_collision`` it also counts as part of both hands."""
         if size is not None and parcel_in_left_hand is None:
             parcel_in_left_hand = np.linalg.inv(self.grasp.left_in_object)
-        clearance.set_parcel(size, parcel_in_left_hand)
+        for rows in (getattr(self.backend, "clearance", None),
+                     getattr(self.backend, "self_collision", None)):
+            if rows is not None:  # obstacle clearance, self-collision (part of both hands)
+                rows.set_parcel(size, parcel_in_left_hand)
 
     def set_weights(self, absolute: Sequence[float] | None = None,
                     relative: Sequence[float] | None = None) -> None:

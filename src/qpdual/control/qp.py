@@ -132,6 +132,9 @@ class QPProblem:
     row_names: list[str] = field(default_factory=list)
     #: Named groups of the linear rows, for the infeasibility diagnosis.
     linear_groups: list[tuple[str, slice]] = field(default_factory=list)
+    #: Per group, a callable giving the label of each of its rows in use this tick (e.g.
+    #: the self-collision pair), so that the diagnosis names the rows, not only the group.
+    row_labels: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         n, m_lin, m_eq = self.n, self.n_linear, self.n_equality
@@ -452,5 +455,26 @@ def diagnose_infeasibility(problem: QPProblem) -> tuple[str, ...]:
             np.r_[-big, problem.linear_lower[rows], rhs],
             np.r_[np.zeros(n + k, np.int32), np.full(len(rhs), 5, np.int32)])
         if flag != 1:
-            culprits.append(name)
+            labels = problem.row_labels.get(name)
+            culprits += _name_rows(problem, rows, labels(), eq, rhs) if labels else [name]
     return ("closed_chain",) + tuple(culprits or ["all limits together"])
+
+
+def _name_rows(problem: QPProblem, rows: slice, labels, eq: np.ndarray, rhs: np.ndarray) -> list[str]:
+    """The labels of the rows of a conflicting group that conflict with the closed chain
+    alone (each tested with the equality), else all of its rows in use."""
+    import daqp
+
+    n = problem.n
+    start = rows.start or 0
+    H, f = np.eye(n), np.zeros(n)
+    big = np.full(n, _DAQP_INF)
+    sense = np.r_[np.zeros(n + 1, np.int32), np.full(len(rhs), 5, np.int32)]
+    named = []
+    for k, label in enumerate(labels):
+        A = np.vstack([problem.linear_matrix[start + k], eq])
+        _, _, flag, _ = daqp.solve(H, f, A, np.r_[big, problem.linear_upper[start + k], rhs],
+                                   np.r_[-big, problem.linear_lower[start + k], rhs], sense)
+        if flag != 1:
+            named.append(label)
+    return named or list(labels)

@@ -18,6 +18,7 @@ from qpdual.control.config import ControllerConfig, HandReferences
 from qpdual.control.constraints import (
     ClosedChainConstraint,
     ObstacleClearance,
+    SelfCollisionAvoidance,
     JointPositionLimits,
     LinearJointConstraints,
     StackedLimits,
@@ -126,12 +127,18 @@ class PinocchioQPBackend:
             left_hand_frame=self.frame_ids[0], kernels=self.kernels)
             if config.obstacle_clearance else None)
         m_obstacle = config.max_obstacle_rows if self.clearance is not None else 0
+        self.self_collision = (self._self_collision(urdf) if config.self_collision else None)
+        m_self = config.max_self_collision_rows if self.self_collision is not None else 0
         self._m_icub = m_icub
-        n_linear = m_icub + m_obstacle
+        self._m_obstacle = m_obstacle
+        n_linear = m_icub + m_obstacle + m_self
         self.problem = QPProblem(n=self.n, n_linear=n_linear, n_equality=ClosedChainConstraint.size,
                                  n_soft_rows=12 + 6 + 6)
         self.problem.linear_groups = [("icub_linear_joint_constraints", slice(0, m_icub)),
-                                      ("obstacle_clearance", slice(m_icub, n_linear))]
+                                      ("obstacle_clearance", slice(m_icub, m_icub + m_obstacle)),
+                                      ("self_collision", slice(m_icub + m_obstacle, n_linear))]
+        if self.self_collision is not None:
+            self.problem.row_labels["self_collision"] = lambda: self.self_collision.labels
         if self.linear is not None:
             self.problem.linear_matrix[:m_icub] = self.linear.matrix
         self.stacked_limits = StackedLimits(self.position_limits, self.velocity_limits,
@@ -144,6 +151,22 @@ class PinocchioQPBackend:
         self.full_bounds: np.ndarray | None = (
             self.problem.bounds[:, :self.n + self.problem.n_linear] if self.n == 17 else None)
         self._setup_fused()
+
+    def _self_collision(self, urdf) -> SelfCollisionAvoidance:
+        """The self-collision rows on the collision cover (the obstacle rows' own, when
+        built) and the iCub's pairs (:func:`qpdual.robot.icub.self_collision_pairs`)."""
+        from qpdual.control.collision_cover import CollisionCover
+
+        config = self.config
+        cover = (self.clearance.cover if self.clearance is not None else
+                 CollisionCover.from_urdf(self.model, str(urdf or icub_urdf())))
+        pairs = icub.self_collision_pairs(cover, self.model,
+                                          touching=config.self_collision_safety_distance)
+        return SelfCollisionAvoidance(
+            self.model, cover, pairs, capacity=config.max_self_collision_rows,
+            influence=config.self_collision_influence_distance,
+            safety=config.self_collision_safety_distance, speed=config.self_collision_speed,
+            left_hand_frame=self.frame_ids[0])
 
     def compute_frames(self, q: np.ndarray) -> tuple[FrameState, FrameState]:
         """Both hands' poses and Jacobians at ``q`` (17,), from one kinematics pass."""
@@ -198,9 +221,13 @@ class PinocchioQPBackend:
         self._rows[m_icub:m_lin, 0] = 1.0
         problem.lower[n + m_icub:n + m_lin] = -np.inf
         problem.upper[n + m_icub:n + m_lin] = np.inf
-        self._obstacle_rows = self._rows[m_icub:m_lin]
-        self._obstacle_lower = problem.lower[n + m_icub:n + m_lin]
-        self._obstacle_upper = problem.upper[n + m_icub:n + m_lin]
+        m_obs = m_icub + self._m_obstacle
+        self._obstacle_rows = self._rows[m_icub:m_obs]
+        self._obstacle_lower = problem.lower[n + m_icub:n + m_obs]
+        self._obstacle_upper = problem.upper[n + m_icub:n + m_obs]
+        self._self_rows = self._rows[m_obs:m_lin]
+        self._self_lower = problem.lower[n + m_obs:n + m_lin]
+        self._self_upper = problem.upper[n + m_obs:n + m_lin]
         self._no_obstacles = np.zeros((0, 4))
         #: The linear rows (iCub rows, then obstacle rows) the safety filter projects on.
         self.safety_rows = self._rows[:m_lin]
@@ -297,6 +324,9 @@ class PinocchioQPBackend:
             clearance.fill(model, data, self._no_obstacles if obstacles is None else obstacles,
                            TL, self.config.dt, self._obstacle_rows,
                            self._obstacle_lower, self._obstacle_upper, self.active, q=q)
+        if self.self_collision is not None:
+            self.self_collision.fill(model, data, self.config.dt, self._self_rows,
+                                     self._self_lower, self._self_upper, self.active)
 
     def _compose_python(self, q_active: np.ndarray, references: HandReferences, mode: str,
                         TL: list, TR: list) -> None:
