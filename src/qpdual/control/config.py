@@ -94,8 +94,8 @@ class ControllerConfig:
     self_collision_safety_distance: float = 0.01
     #: Damper speed xi (m/s): near d_s a pair closes at most at xi (d - d_s)/(d_i - d_s).
     self_collision_speed: float = 0.25
-    #: Rows reserved for the closest self-collision pairs (with ``self_collision`` on).
-    max_self_collision_rows: int = 8
+    #: Rows reserved for the closest self-collision capsule pairs (``self_collision`` on).
+    max_self_collision_rows: int = 16
     #: Hand errors above which the status reports TRACKING_DEGRADED (m, rad).
     tracking_tolerance: float = 5e-3
     tracking_tolerance_rotation: float = 0.05

@@ -602,8 +602,18 @@ class SelfCollisionAvoidance:
     keeps :math:`\\dot q = 0` feasible: a pair already inside :math:`d_s` may not get
     closer. :math:`\\xi` (m/s) is ``speed``.
 
-    Per shape pair only its closest capsule pair gives a row (a box covered by a grid of
-    capsules is one body); at most ``capacity`` rows, closest first.
+    Nearly parallel segments (two palm pads facing) have many closest point pairs, and
+    :math:`d` has a kink there: turning one way brings one end closer, turning the other
+    way the other end, while the row of one closest pair sees a zero rate. So each end
+    point of either segment whose distance to the other segment is within
+    :data:`END_TOLERANCE` of :math:`d` (and that is not the closest point itself) adds its
+    own row, the point-to-segment distance: :math:`d = \min` of these distances, and the
+    rows of all the nearly active ones bound its rate on either side of the kink.
+
+    Every capsule pair gives its own row, at most ``capacity`` rows, closest first (one row
+    per shape pair, its closest capsules, is not enough: two parallel palm pads, each a
+    grid of capsules, then trade the closest pair tick after tick and creep inside
+    :math:`d_s`, the other capsules closing while one is held).
 
     Culling: every capsule's centre :math:`m` and half length :math:`h` are fixed on its
     joint, so :math:`d \\ge \\|m_i - m_j\\| - h_i - h_j - r_i - r_j`: one vectorised pass over
@@ -617,6 +627,8 @@ class SelfCollisionAvoidance:
     """
 
     name = "self_collision"
+    #: (m) An end point this much farther than the closest points still adds a row.
+    END_TOLERANCE = 0.002
 
     def __init__(self, model, cover: CollisionCover, pairs, *, capacity: int, influence: float,
                  safety: float, speed: float, left_hand_frame: int):
@@ -728,16 +740,22 @@ class SelfCollisionAvoidance:
         a = points[:, 0].tolist()
         b = points[:, 1].tolist()
         radius = caps["radius_list"]
-        best: dict[int, tuple] = {}
-        shape_pair = self._shape_pair
-        for k, i, j in zip(near.tolist(), self._pi[near].tolist(), self._pj[near].tolist()):
+        found = []
+        influence = self.influence
+        ends = self.END_TOLERANCE
+        for i, j in zip(self._pi[near].tolist(), self._pj[near].tolist()):
             distance, p, q = segment_closest_points(a[i], b[i], a[j], b[j])
             d = distance - radius[i] - radius[j]
-            if d < self.influence and distance > 0.0:
-                key = shape_pair[k]
-                if key not in best or d < best[key][0]:
-                    best[key] = (float(d), i, j, p, q, distance)
-        found = sorted(best.values(), key=lambda pair: pair[0])
+            if d < influence and distance > 0.0:
+                found.append((d, i, j, p, q, distance))
+                # the end points as well, when (nearly) as close: see the class docstring
+                for point, (s0, s1), first in ((a[i], (a[j], b[j]), True), (b[i], (a[j], b[j]), True),
+                                               (a[j], (a[i], b[i]), False), (b[j], (a[i], b[i]), False)):
+                    e, _, other = segment_closest_points(point, point, s0, s1)
+                    if e - distance < ends and e > 0.0 and math.dist(point, p if first else q) > ends:
+                        found.append((e - radius[i] - radius[j], i, j, point, other, e) if first
+                                     else (e - radius[i] - radius[j], i, j, other, point, e))
+        found.sort(key=lambda pair: pair[0])
         return found[: self.capacity]
 
     def _row(self, model, data, i: int, j: int, p, q, distance: float, jacobians: dict) -> np.ndarray:
