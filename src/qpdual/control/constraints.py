@@ -607,7 +607,7 @@ class SelfCollisionAvoidance:
     way the other end, while the row of one closest pair sees a zero rate. So each end
     point of either segment whose distance to the other segment is within
     :data:`END_TOLERANCE` of :math:`d` (and that is not the closest point itself) adds its
-    own row, the point-to-segment distance: :math:`d = \min` of these distances, and the
+    own row, the point-to-segment distance: :math:`d = \\min` of these distances, and the
     rows of all the nearly active ones bound its rate on either side of the kink.
 
     Every capsule pair gives its own row, at most ``capacity`` rows, closest first (one row
@@ -622,8 +622,10 @@ class SelfCollisionAvoidance:
 
     The held parcel (:meth:`set_parcel`) is covered by capsules
     (:func:`~qpdual.control.collision_cover.box_capsules`) fixed on the left hand's joint;
-    it counts as part of both hands (no parcel-hand pair) and is checked against the
-    torso and both arms' links.
+    it counts as part of both hands: no pair with either hand nor with the two forearm
+    links that end in a hand (the wrists lie against the parcel's sides by the grasp
+    itself, inside its cover), so holding it never pushes one arm away from the other;
+    it is checked against the torso and both arms' elbows, upper arms and shoulders.
     """
 
     name = "self_collision"
@@ -648,7 +650,11 @@ class SelfCollisionAvoidance:
         self._hand_in_joint = frame.placement.homogeneous.copy()
         self._robot = self._capsule_arrays([(c.joint, c.a, c.b, c.radius, c.name, c.shape)
                                             for c in cover.capsules])
-        self._hand_branches = {b for b in pairs.branches if b.startswith("hand:")}
+        hands = {c.joint for c, b in zip(cover.capsules, pairs.branches) if b.startswith("hand:")}
+        #: The joints holding the parcel: both hands and their two forearm links (the
+        #: wrists touch the parcel's sides by the grasp itself).
+        self._holding_joints = hands | {model.parents[j] for j in hands} | {
+            model.parents[model.parents[j]] for j in hands}
         self._robot_pairs = np.array(pairs.pairs, dtype=int).reshape(-1, 2)
         self._parcel_capsules: list = []
         self._set_tables(self._robot_pairs, self._robot)
@@ -703,7 +709,7 @@ class SelfCollisionAvoidance:
                  robot["name"][k], robot["shape"][k]) for k in range(n)]
         capsules = self._capsule_arrays(rows + parcel)
         extra = [(k, n + p) for p in range(len(parcel)) for k in range(n)
-                 if self.pair_set.branches[k] not in self._hand_branches]
+                 if int(robot["joint"][k]) not in self._holding_joints]
         self._set_tables(np.vstack([self._robot_pairs, np.array(extra, dtype=int).reshape(-1, 2)]),
                          capsules)
 
@@ -717,9 +723,24 @@ class SelfCollisionAvoidance:
         """The pair named by each row in use (``"self_collision:shape_a|shape_b"``)."""
         return self._labels
 
+    @property
+    def capsule_names(self) -> list[str]:
+        """Every capsule (the cover's, then the parcel's) by index."""
+        return list(self._caps["name"])
+
+    def capsule_in_world(self, data, index: int) -> tuple[np.ndarray, np.ndarray, float, str]:
+        """Capsule ``index``'s end points (m, root frame) at the kinematics of ``data``, its
+        radius (m) and shape name; for tests and tools."""
+        caps = self._caps
+        M = data.oMi[int(caps["joint"][index])]
+        return (M.act(caps["a"][index]), M.act(caps["b"][index]), float(caps["radius"][index]),
+                caps["shape"][index])
+
     def pairs_in_range(self, data) -> list[tuple]:
-        """Every checked shape pair within the influence distance, closest first (at most
-        ``capacity``): (d, capsule i, capsule j, p_i, p_j, centre distance)."""
+        """Every row candidate within the influence distance, closest first (at most
+        ``capacity``): (d, capsule i, capsule j, p_i, p_j, |p_i - p_j|), the points in the
+        root frame (the closest points of the two segments, or an end point and its
+        closest point on the other segment)."""
         oMi = data.oMi
         R, o = self._rotations, self._origins
         for j in self._joints:
