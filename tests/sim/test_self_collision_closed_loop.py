@@ -1,0 +1,90 @@
+"""Self-collision rows in the closed loop: MuJoCo's iCub driven to cross its forearms.
+
+The controller reads q and dq from MuJoCo and commands its position servos (gravity
+compensated, as in :class:`qpdual.sim.closed_loop.ClosedLoop`). The MJCF excludes
+robot-robot contacts (robot geoms: contype 2, conaffinity 1), so contact is measured by
+``mj_geomDistance`` between the robot's own geoms of every checked shape pair (geoms and
+cover shapes share their names).
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from qpdual.control.config import ControllerConfig
+from qpdual.control.controller import PALMS_FACING_ROTATION, DualArmController, Grasp
+from qpdual.sim.scene import Scene
+
+SAFETY = ControllerConfig().self_collision_safety_distance
+
+
+def crossing_grasp(reach: float, center=(-0.25, 0.0, 0.08)) -> Grasp:
+    """Hand targets each ``reach`` m on the other side of the sagittal plane."""
+    hands = []
+    for y in (reach, -reach):
+        T = np.eye(4)
+        T[:3, :3] = PALMS_FACING_ROTATION
+        T[:3, 3] = (0.0, y, 0.0)
+        hands.append(T)
+    return Grasp(np.asarray(center, dtype=float), np.eye(3), hands[0], hands[1])
+
+
+def checked_geom_pairs(scene: Scene, controller: DualArmController) -> list[tuple[int, int]]:
+    """MuJoCo geom pairs of the shape pairs the self-collision rows check."""
+    sc = controller.backend.self_collision
+    cover = sc.cover
+    shapes = {frozenset((cover.capsules[i].shape, cover.capsules[j].shape)) for i, j in sc.pair_set.pairs}
+    m = scene.model
+    robot = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g): g
+             for g in np.flatnonzero(m.geom_contype == 2).tolist()}
+    pairs = []
+    for pair in shapes:
+        a, b = sorted(pair)
+        assert a in robot and b in robot, f"cover shape {a!r} or {b!r} is no MuJoCo geom"
+        pairs.append((robot[a], robot[b]))
+    return pairs
+
+
+def smallest_distance(scene: Scene, pairs, distmax: float = 0.05) -> float:
+    m, d = scene.model, scene.data
+    best = distmax
+    for a, b in pairs:
+        if np.linalg.norm(d.geom_xpos[a] - d.geom_xpos[b]) - m.geom_rbound[a] - m.geom_rbound[b] < best:
+            best = min(best, mujoco.mj_geomDistance(m, d, a, b, distmax, None))
+    return best
+
+
+def run(reach: float, self_collision: bool, ticks: int = 3000) -> tuple[float, object]:
+    scene = Scene(parcel=None, table=None, gravity_compensation=True)
+    substeps = round(1e-3 / scene.model.opt.timestep)
+    controller = DualArmController(grasp=crossing_grasp(reach), config=ControllerConfig(
+        closed_chain="off", hand_gain=5.0, self_collision=True))
+    pairs = checked_geom_pairs(scene, controller)  # the pairs, from a controller with rows
+    if not self_collision:
+        controller = DualArmController(grasp=crossing_grasp(reach), config=ControllerConfig(
+            closed_chain="off", hand_gain=5.0))
+    worst = np.inf
+    status = None
+    for k in range(ticks):
+        command, status = controller.step(scene.joint_positions(), scene.joint_velocities(), {},
+                                          k * 1e-3)
+        assert np.all(np.isfinite(command.velocity))
+        scene.set_position_targets(command.position, command.velocity)
+        scene.step(substeps)
+        if k % 5 == 0:
+            worst = min(worst, smallest_distance(scene, pairs))
+    return worst, status
+
+
+@pytest.mark.parametrize("reach", [0.12, 0.2])
+def test_forearms_driven_across_the_body_never_touch_in_mujoco(reach):
+    without, _ = run(reach, self_collision=False)
+    assert without < -0.02  # the same motion drives the forearms through each other
+    with_rows, status = run(reach, self_collision=True)
+    # The MuJoCo geoms lie inside the cover: their distance is at least the cover's,
+    # which the rows keep at d_s (less the servos' lag behind the command).
+    assert with_rows > 0.5 * SAFETY
+    assert with_rows < 3 * SAFETY  # stopped short of it, not kept far away
+    assert status.culprits in (("left_hand_task", "right_hand_task"),)  # honestly out of reach
