@@ -31,8 +31,10 @@ def crossing_grasp(reach: float, center=(-0.25, 0.0, 0.08)) -> Grasp:
     return Grasp(np.asarray(center, dtype=float), np.eye(3), hands[0], hands[1])
 
 
-def checked_geom_pairs(scene: Scene, controller: DualArmController) -> list[tuple[int, int]]:
-    """MuJoCo geom pairs of the shape pairs the self-collision rows check."""
+def checked_geom_pairs(scene: Scene, controller: DualArmController,
+                       arms_only: bool = False) -> list[tuple[int, int]]:
+    """MuJoCo geom pairs of the shape pairs the self-collision rows check (``arms_only``:
+    left arm or hand against right arm or hand)."""
     sc = controller.backend.self_collision
     cover = sc.cover
     shapes = {frozenset((cover.capsules[i].shape, cover.capsules[j].shape)) for i, j in sc.pair_set.pairs}
@@ -43,7 +45,8 @@ def checked_geom_pairs(scene: Scene, controller: DualArmController) -> list[tupl
     for pair in shapes:
         a, b = sorted(pair)
         assert a in robot and b in robot, f"cover shape {a!r} or {b!r} is no MuJoCo geom"
-        pairs.append((robot[a], robot[b]))
+        if not arms_only or {a[:2], b[:2]} == {"l_", "r_"}:
+            pairs.append((robot[a], robot[b]))
     return pairs
 
 
@@ -56,16 +59,19 @@ def smallest_distance(scene: Scene, pairs, distmax: float = 0.05) -> float:
     return best
 
 
-def run(reach: float, self_collision: bool, ticks: int = 3000) -> tuple[float, object]:
+def run(reach: float, self_collision: bool, ticks: int = 3000) -> tuple[float, float, object]:
+    """Smallest MuJoCo distance (m) over the run of every checked pair, of the arm-arm
+    pairs, and the last status."""
     scene = Scene(parcel=None, table=None, gravity_compensation=True)
     substeps = round(1e-3 / scene.model.opt.timestep)
     controller = DualArmController(grasp=crossing_grasp(reach), config=ControllerConfig(
         closed_chain="off", hand_gain=5.0, self_collision=True))
     pairs = checked_geom_pairs(scene, controller)  # the pairs, from a controller with rows
+    arms = checked_geom_pairs(scene, controller, arms_only=True)
     if not self_collision:
         controller = DualArmController(grasp=crossing_grasp(reach), config=ControllerConfig(
             closed_chain="off", hand_gain=5.0))
-    worst = np.inf
+    worst = worst_arms = np.inf
     status = None
     for k in range(ticks):
         command, status = controller.step(scene.joint_positions(), scene.joint_velocities(), {},
@@ -75,16 +81,19 @@ def run(reach: float, self_collision: bool, ticks: int = 3000) -> tuple[float, o
         scene.step(substeps)
         if k % 5 == 0:
             worst = min(worst, smallest_distance(scene, pairs))
-    return worst, status
+            worst_arms = min(worst_arms, smallest_distance(scene, arms))
+    return worst, worst_arms, status
 
 
 @pytest.mark.parametrize("reach", [0.12, 0.2])
 def test_forearms_driven_across_the_body_never_touch_in_mujoco(reach):
-    without, _ = run(reach, self_collision=False)
+    _, without, _ = run(reach, self_collision=False)
     assert without < -0.02  # the same motion drives the forearms through each other
-    with_rows, status = run(reach, self_collision=True)
+    every, arms, status = run(reach, self_collision=True)
     # The MuJoCo geoms lie inside the cover: their distance is at least the cover's,
     # which the rows keep at d_s (less the servos' lag behind the command).
-    assert with_rows > 0.5 * SAFETY
-    assert with_rows < 3 * SAFETY  # stopped short of it, not kept far away
+    assert every > 0.5 * SAFETY and arms > 0.5 * SAFETY
+    # stopped short of d_s, not kept far away: the palm pads' covers bulge up to 5.4 mm
+    # past the boxes on each side
+    assert arms < SAFETY + 2 * 0.0054 + 0.003
     assert status.culprits in (("left_hand_task", "right_hand_task"),)  # honestly out of reach
