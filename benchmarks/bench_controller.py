@@ -6,7 +6,9 @@ Run:  python benchmarks/bench_controller.py [--ticks 2000] [--repeats 5] [--memo
 Tables (median / p99 in microseconds, same run, same machine):
 
 1. Full control tick (skill roll-out, eq:merge, kinematics, QP build and solve, safety
-   filter) of ``DualArmController.step`` at 17 and 14 DoF, per backend and solver.
+   filter) of ``DualArmController.step`` at 17 and 14 DoF, per backend and solver;
+   1b driven by the learned skills (with obstacle rows, and with obstacle and
+   self-collision rows); 1c the crossing motion held at the self-collision safety distance.
 2. One IK step on the identical task set for every library: two hand frame tasks, a
    relative frame task (right hand in left hand), a posture task, joint position and
    velocity limits (no iCub linear rows, no hard closed chain: pink/mink lack them),
@@ -137,10 +139,45 @@ def time_learned_ticks(grasp, q0, config, ticks, library_dir, qp_obstacle: bool)
         command, status = controller.step(q, dq, sensors, k * DT)
         samples.append(clock() - start)
         q, dq = command.position, command.velocity
-        clearance = getattr(controller.backend, "clearance", None)
-        rows = max(rows, clearance.rows_used if clearance is not None else 0)
+        rows = max(rows, sum(getattr(getattr(controller.backend, name, None), "rows_used", 0)
+                             for name in ("clearance", "self_collision")))
         codes.add(status.code.name)
     return stats(samples[10:]), rows, codes
+
+
+def crossing_grasp(reach: float = 0.12) -> Grasp:
+    """Hand targets swapped across the sagittal plane (the left hand ``reach`` m to the
+    robot's right, the right hand to its left): the forearms would cross."""
+    from qpdual.control.controller import PALMS_FACING_ROTATION
+
+    hands = []
+    for y in (reach, -reach):
+        T = np.eye(4)
+        T[:3, :3] = PALMS_FACING_ROTATION
+        T[:3, 3] = (0.0, y, 0.0)
+        hands.append(T)
+    return Grasp(np.array([-0.25, 0.0, 0.08]), np.eye(3), hands[0], hands[1])
+
+
+def time_crossing_ticks(lock_torso: bool, ticks: int):
+    """Full ticks of the crossing motion (closed chain off), from the start until the palms
+    and forearms are held at d_s, with an obstacle sphere near the right forearm: obstacle
+    and self-collision rows in use. Returns ((median, p99) µs, largest rows in use)."""
+    config = ControllerConfig(closed_chain="off", hand_gain=5.0, self_collision=True,
+                              lock_torso=lock_torso)
+    controller = DualArmController(grasp=crossing_grasp(), config=config)
+    sensors = {"obstacles": np.array([[-0.2, 0.1, 0.0, 0.03]])}
+    q, dq = icub.nominal_configuration(), np.zeros(17)
+    samples, rows = [], [0, 0]
+    clock = time.perf_counter
+    for k in range(ticks):
+        start = clock()
+        command, _ = controller.step(q, dq, sensors, k * DT)
+        samples.append(clock() - start)
+        q, dq = command.position, command.velocity
+        rows[0] = max(rows[0], controller.backend.clearance.rows_used)
+        rows[1] = max(rows[1], controller.backend.self_collision.rows_used)
+    return stats(samples[10:]), rows
 
 
 def qpdual_ik_step(grasp, q0, ticks, lock_torso, backend="pinocchio"):
@@ -386,11 +423,14 @@ def main() -> None:
               f"(direct), {args.ticks} ticks, µs")
         print(f"{'configuration':42s} {'17 DoF med':>10s} {'p99':>8s} {'14 DoF med':>10s} {'p99':>8s}")
         results["learned_tick"] = {}
-        for label, qp_obstacle in (("learned skills", False),
-                                   ("learned skills + obstacle rows in the QP", True)):
+        for label, qp_obstacle, self_collision in (
+                ("learned skills", False, False),
+                ("learned skills + obstacle rows in the QP", True, False),
+                ("full tick with obstacle and self-collision rows", True, True)):
             row, used, codes = [], 0, set()
             for lock in (False, True):
-                runs = [time_learned_ticks(grasp, q_grasp[lock], ControllerConfig(lock_torso=lock),
+                config = ControllerConfig(lock_torso=lock, self_collision=self_collision)
+                runs = [time_learned_ticks(grasp, q_grasp[lock], config,
                                            args.ticks, library_dir, qp_obstacle)
                         for _ in range(args.repeats)]
                 timing = median_of_runs([run[0] for run in runs])
@@ -398,9 +438,24 @@ def main() -> None:
                 row.append(timing)
                 used, codes = max(used, rows), codes | seen
             results["learned_tick"][label] = row
-            suffix = (f"  ({used} clearance rows)" if qp_obstacle else "") + \
+            suffix = (f"  ({used} clearance{' + self-collision' if self_collision else ''} rows)"
+                      if qp_obstacle else "") + \
                 f"  status: {', '.join(sorted(codes))}"
             print(f"{label:42s} {row[0][0]:10.1f} {row[0][1]:8.1f} {row[1][0]:10.1f} {row[1][1]:8.1f}{suffix}")
+
+    print(f"\n1c. Full tick with obstacle and self-collision rows: the crossing motion (both "
+          f"hands driven across the body, held at d_s), {args.ticks} ticks, µs")
+    print(f"{'configuration':42s} {'17 DoF med':>10s} {'p99':>8s} {'14 DoF med':>10s} {'p99':>8s}")
+    row, used = [], [0, 0]
+    for lock in (False, True):
+        runs = [time_crossing_ticks(lock, args.ticks) for _ in range(args.repeats)]
+        row.append(median_of_runs([run[0] for run in runs]))
+        used = [max(used[i], *(run[1][i] for run in runs)) for i in range(2)]
+    results["crossing_tick"] = {"full tick with obstacle and self-collision rows": row,
+                                "rows_in_use": used}
+    print(f"{'full tick with obstacle and self-collision rows':42s} {row[0][0]:10.1f} "
+          f"{row[0][1]:8.1f} {row[1][0]:10.1f} {row[1][1]:8.1f}  (up to {used[0]} clearance, "
+          f"{used[1]} self-collision rows)")
 
     print("\n2. IK step on the identical task set (2 frame tasks, relative frame task, posture,"
           " position + velocity limits; DAQP), µs")

@@ -388,3 +388,40 @@ class SelfCollisionPairs:
                     seen.add((key, reason))
                     disabled.append(DisabledPair(ci.shape, cj.shape, reason))
         return cls(tuple(pairs), branches, tuple(disabled))
+
+
+def segment_closest_points_batch(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray,
+                                 b1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`segment_closest_points` on ``(k, 3)`` arrays of segments at once: distances
+    (k,) and closest points (k, 3), (k, 3) (the same clamping, vectorised; tested equal)."""
+    u, v, w = a1 - a0, b1 - b0, a0 - b0
+    a = np.einsum("ki,ki->k", u, u)
+    e = np.einsum("ki,ki->k", v, v)
+    f = np.einsum("ki,ki->k", v, w)
+    c = np.einsum("ki,ki->k", u, w)
+    b = np.einsum("ki,ki->k", u, v)
+    eps = 1e-18
+    point_a, point_b = a <= eps, e <= eps
+    safe_a = np.where(point_a, 1.0, a)
+    safe_e = np.where(point_b, 1.0, e)
+    denominator = a * e - b * b
+    general = denominator > eps * a * e
+    s = np.where(general, np.clip((b * f - c * e) / np.where(general, denominator, 1.0), 0.0, 1.0), 0.0)
+    t = (b * s + f) / safe_e
+    low, high = t < 0.0, t > 1.0
+    s = np.where(low, np.clip(-c / safe_a, 0.0, 1.0), np.where(high, np.clip((b - c) / safe_a, 0.0, 1.0), s))
+    t = np.clip(t, 0.0, 1.0)
+    # degenerate segments (points)
+    only_b = point_b & ~point_a
+    s = np.where(only_b, np.clip(-c / safe_a, 0.0, 1.0), s)
+    t = np.where(only_b, 0.0, t)
+    only_a = point_a & ~point_b
+    s = np.where(only_a, 0.0, s)
+    t = np.where(only_a, np.clip(f / safe_e, 0.0, 1.0), t)
+    both = point_a & point_b
+    s = np.where(both, 0.0, s)
+    t = np.where(both, 0.0, t)
+    p = a0 + s[:, None] * u
+    q = b0 + t[:, None] * v
+    gap = p - q
+    return np.sqrt(np.einsum("ki,ki->k", gap, gap)), p, q

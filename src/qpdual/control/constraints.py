@@ -15,7 +15,11 @@ import math
 
 import numpy as np
 
-from qpdual.control.collision_cover import CollisionCover, segment_closest_points
+from qpdual.control.collision_cover import (
+    CollisionCover,
+    segment_closest_points,
+    segment_closest_points_batch,
+)
 from qpdual.control.tasks import FrameState, RelativeFrameTask
 
 
@@ -684,6 +688,7 @@ class SelfCollisionAvoidance:
             (capsules["shape"][i], capsules["shape"][j]), len(shape_pairs))
             for i, j in pair_index.tolist()]
         capsules["radius_list"] = capsules["radius"].tolist()
+        capsules["joint_list"] = capsules["joint"].tolist()
         capsules["points"] = np.stack([capsules["a"], capsules["b"], capsules["mid"]], axis=1)
 
     def set_parcel(self, size, parcel_in_left_hand) -> None:
@@ -758,25 +763,43 @@ class SelfCollisionAvoidance:
         near = np.flatnonzero(bound < self.influence)
         if near.size == 0:
             return []
-        a = points[:, 0].tolist()
-        b = points[:, 1].tolist()
-        radius = caps["radius_list"]
-        found = []
-        influence = self.influence
+        pi, pj = self._pi[near], self._pj[near]
+        distance, p_all, q_all = segment_closest_points_batch(points[pi, 0], points[pi, 1],
+                                                              points[pj, 0], points[pj, 1])
+        d_all = distance - caps["radius"][pi] - caps["radius"][pj]
+        keep = np.flatnonzero((d_all < self.influence) & (distance > 0.0))
+        if keep.size == 0:
+            return []
+        order = keep[np.argsort(d_all[keep], kind="stable")]
+        found = [(d, i, j, p, q, e) for d, i, j, p, q, e in zip(
+            d_all[order].tolist(), pi[order].tolist(), pj[order].tolist(),
+            p_all[order].tolist(), q_all[order].tolist(), distance[order].tolist())]
+        # The end points as well, when (nearly) as close (class docstring). An end point is
+        # no closer than its pair, so only pairs up to the capacity-th closest can add one
+        # that makes the cut.
         ends = self.END_TOLERANCE
-        for i, j in zip(self._pi[near].tolist(), self._pj[near].tolist()):
-            distance, p, q = segment_closest_points(a[i], b[i], a[j], b[j])
-            d = distance - radius[i] - radius[j]
-            if d < influence and distance > 0.0:
-                found.append((d, i, j, p, q, distance))
-                # the end points as well, when (nearly) as close: see the class docstring
-                for point, (s0, s1), first in ((a[i], (a[j], b[j]), True), (b[i], (a[j], b[j]), True),
-                                               (a[j], (a[i], b[i]), False), (b[j], (a[i], b[i]), False)):
-                    e, _, other = segment_closest_points(point, point, s0, s1)
-                    if e - distance < ends and e > 0.0 and math.dist(point, p if first else q) > ends:
-                        found.append((e - radius[i] - radius[j], i, j, point, other, e) if first
-                                     else (e - radius[i] - radius[j], i, j, other, point, e))
-        found.sort(key=lambda pair: pair[0])
+        last = found[self.capacity - 1][0] if len(found) >= self.capacity else math.inf
+        top = order[: int(np.searchsorted(d_all[order], last, side="right"))]
+        ti, tj = pi[top], pj[top]
+        # 4 queries per pair: a_i, b_i against segment j, a_j, b_j against segment i
+        ends_points = np.concatenate([points[ti, 0], points[ti, 1], points[tj, 0], points[tj, 1]])
+        seg0 = np.concatenate([points[tj, 0], points[tj, 0], points[ti, 0], points[ti, 0]])
+        seg1 = np.concatenate([points[tj, 1], points[tj, 1], points[ti, 1], points[ti, 1]])
+        e_all, _, other_all = segment_closest_points_batch(ends_points, ends_points, seg0, seg1)
+        m = top.size
+        base = np.tile(distance[top], 4)
+        own = np.concatenate([p_all[top], p_all[top], q_all[top], q_all[top]])
+        moved = ends_points - own
+        add = np.flatnonzero((e_all - base < ends) & (e_all > 0.0)
+                             & (np.einsum("ki,ki->k", moved, moved) > ends * ends))
+        if add.size:
+            r_pair = np.tile(caps["radius"][ti] + caps["radius"][tj], 4)
+            for k, e, point, other in zip(add.tolist(), e_all[add].tolist(),
+                                          ends_points[add].tolist(), other_all[add].tolist()):
+                i, j = int(ti[k % m]), int(tj[k % m])
+                d = e - float(r_pair[k])
+                found.append((d, i, j, point, other, e) if k < 2 * m else (d, i, j, other, point, e))
+            found.sort(key=lambda pair: pair[0])
         return found[: self.capacity]
 
     def _row(self, model, data, i: int, j: int, p, q, distance: float, jacobians: dict) -> np.ndarray:
@@ -786,12 +809,15 @@ class SelfCollisionAvoidance:
         inv = 1.0 / distance
         n = [(p[0] - q[0]) * inv, (p[1] - q[1]) * inv, (p[2] - q[2]) * inv]
         row = None
-        for k, point, sign in ((i, p, 1.0), (j, q, -1.0)):
-            joint = int(self._caps["joint"][k])
+        joints = self._caps["joint_list"]
+        for k, point in ((i, p), (j, q)):
+            joint = joints[k]
             J = jacobians.get(joint)
             if J is None:
-                J = jacobians[joint] = pin.getJointJacobian(model, data, joint, pin.LOCAL_WORLD_ALIGNED)
-            o = self._origins[joint]
+                J = jacobians[joint] = (
+                    pin.getJointJacobian(model, data, joint, pin.LOCAL_WORLD_ALIGNED),
+                    self._origins[joint].tolist())
+            J, o = J
             r = [point[0] - o[0], point[1] - o[1], point[2] - o[2]]
             rxn = [r[1] * n[2] - r[2] * n[1], r[2] * n[0] - r[0] * n[2], r[0] * n[1] - r[1] * n[0]]
             term = np.dot(n + rxn, J)
