@@ -326,3 +326,31 @@ def test_self_collision_is_opt_in_validated_and_refused_by_placo():
         ControllerConfig(max_self_collision_rows=0)
     with pytest.raises(ValueError, match="config.self_collision_speed"):
         ControllerConfig(self_collision_speed=-1.0)
+
+
+def test_the_vectorised_segment_distance_equals_the_scalar_one_including_degenerate_segments():
+    from qpdual.control.collision_cover import segment_closest_points_batch
+
+    rng = np.random.default_rng(3)
+    k = 4000
+    a0, a1, b0, b1 = (rng.normal(size=(k, 3)) for _ in range(4))
+    a1[:400] = a0[:400]  # points
+    b1[400:800] = b0[400:800]
+    a1[800:900], b1[800:900] = a0[800:900], b0[800:900]
+    b0[900:1300] = a0[900:1300] + (0.1, 0.0, 0.0)  # parallel, overlapping
+    b1[900:1300] = a1[900:1300] + (0.1, 0.0, 0.0)
+    distance, p, q = segment_closest_points_batch(a0, a1, b0, b1)
+    for n in range(k):
+        d, p_n, q_n = segment_closest_points(a0[n].tolist(), a1[n].tolist(), b0[n].tolist(), b1[n].tolist())
+        assert distance[n] == pytest.approx(d, abs=1e-12)
+        np.testing.assert_allclose(np.linalg.norm(p[n] - q[n]), d, atol=1e-12)
+        if not 900 <= n < 1300:  # parallel segments: many closest pairs, any one will do
+            np.testing.assert_allclose(p[n], p_n, atol=1e-12)
+            np.testing.assert_allclose(q[n], q_n, atol=1e-12)
+    # the distance is the minimum: no sampled pair of points is closer
+    s = np.linspace(0.0, 1.0, 41)
+    for n in rng.choice(k, 50, replace=False):
+        pa = a0[n] + s[:, None] * (a1[n] - a0[n])
+        pb = b0[n] + s[:, None] * (b1[n] - b0[n])
+        sampled = np.linalg.norm(pa[:, None] - pb[None], axis=2).min()
+        assert distance[n] <= sampled + 1e-12
