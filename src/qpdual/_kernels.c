@@ -21,6 +21,7 @@
  *                   forcing term) on the DMP's own float lists.
  *   oa_coupling     ObstacleCoupling.coupling (eq:oa_main) in 3-D.
  *   Clearance       ObstacleClearance.fill: the obstacle rows of the QP.
+ *   SelfCollision   SelfCollisionAvoidance.fill: the self-collision rows of the QP.
  *   finite_joint_vectors  the fast path of the controller's input check.
  *
  * Arrays cross by the buffer protocol (float64; any strides for read-only matrices, unit
@@ -34,7 +35,7 @@
 #include <math.h>
 #include <string.h>
 
-#define KERNELS_ABI 5
+#define KERNELS_ABI 6
 #define MAX_VIEWS 24
 #define MAX_N 17
 #define MAX_KB 24
@@ -1560,6 +1561,374 @@ static PyTypeObject ClearanceType = {
 
 /* ---- input check ------------------------------------------------------------------------ */
 /* 1 when obj is a float64 buffer of shape (n,) with finite entries, else 0 (no error). */
+/* SelfCollision: SelfCollisionAvoidance.fill for a tree of revolute-z joints (the iCub
+ * model): the joint frames from q as in Clearance, the checked capsule pairs (cover and
+ * parcel capsules, SelfCollisionPairs) within the influence distance with the same
+ * culling (|m_i - m_j| - slack < d_i), segment distance (Ericson, the clamping of
+ * collision_cover.segment_closest_points), order (stable by d, then the end-point rows in
+ * their Python order), the closest `capacity`, and their rows
+ * n . (z_j x (p - o_j)) over the ancestors j of body i minus the same for body j, bounds
+ * min(0, -xi rho / (1 - rho)) <= row dq, rho = (d - d_s) / (d_i - d_s). */
+typedef struct { double d, dist; double p[3], q[3]; int i, j; long order; } ScPair;
+
+enum { SC_PLACEMENTS, SC_PARENTS, SC_CAPSULES, SC_PAIRS, SC_ROWS, SC_LOWER, SC_UPPER,
+       SC_OUT, SC_COUNT };
+
+typedef struct {
+    PyObject_HEAD
+    Views views;
+    Mat m[SC_COUNT];
+    double influence, safety, speed, ends;
+    int capacity, first, ncols, ncaps, npairs;
+    ScPair *buffer; /* npairs + 4 capacity candidates */
+    double *points; /* ncaps x 9: a, b, mid in the root frame */
+    double *slack;  /* per pair */
+} SelfCollision;
+
+static void SelfCollision_dealloc(SelfCollision *self) {
+    release_views(&self->views);
+    PyMem_Free(self->buffer);
+    PyMem_Free(self->points);
+    PyMem_Free(self->slack);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+static int SelfCollision_init(SelfCollision *self, PyObject *args, PyObject *kwds) {
+    /* SelfCollision(placements (17, 12), parents (17,), capsules (nc, 8), pairs (np, 2),
+     *               rows (capacity, ncols), lower (capacity,), upper (capacity,),
+     *               out (capacity, 3), influence, safety, speed, end_tolerance, first_column)
+     * capsules: joint, a (3), b (3) in the joint frame, radius; pairs: capsule indices;
+     * out: d, i, j of the rows. */
+    PyObject *o[SC_COUNT];
+    double influence, safety, speed, ends;
+    int first;
+    release_views(&self->views);
+    if (!PyArg_ParseTuple(args, "OOOOOOOOddddi", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5],
+                          &o[6], &o[7], &influence, &safety, &speed, &ends, &first))
+        return -1;
+    Py_ssize_t nc = rows_of(o[SC_CAPSULES]), np_ = rows_of(o[SC_PAIRS]), cap = rows_of(o[SC_ROWS]);
+    if (nc < 0 || np_ < 0 || cap < 0) {
+        PyErr_SetString(PyExc_ValueError, "SelfCollision: capsules, pairs and rows must be 2-D arrays");
+        return -1;
+    }
+    Py_ssize_t cap_rows = 0, ncols = 0;
+    if (shape2(o[SC_ROWS], &cap_rows, &ncols)) return -1;
+    if (first < 0 || first + ncols > 17 || cap < 1 || !(safety < influence)) {
+        PyErr_SetString(PyExc_ValueError, "SelfCollision: inconsistent columns, capacity or distances");
+        return -1;
+    }
+    Views *v = &self->views;
+    if (get_array(v, o[SC_PLACEMENTS], "placements", CL_MAX_JOINTS, 12, 0, &self->m[SC_PLACEMENTS]) ||
+        get_array(v, o[SC_PARENTS], "parents", CL_MAX_JOINTS, -1, 0, &self->m[SC_PARENTS]) ||
+        get_array(v, o[SC_CAPSULES], "capsules", nc, 8, 0, &self->m[SC_CAPSULES]) ||
+        get_array(v, o[SC_PAIRS], "pairs", np_, 2, 0, &self->m[SC_PAIRS]) ||
+        get_array(v, o[SC_ROWS], "rows", cap, ncols, 1, &self->m[SC_ROWS]) ||
+        get_array(v, o[SC_LOWER], "lower", cap, -1, 1, &self->m[SC_LOWER]) ||
+        get_array(v, o[SC_UPPER], "upper", cap, -1, 1, &self->m[SC_UPPER]) ||
+        get_array(v, o[SC_OUT], "out", cap, 3, 1, &self->m[SC_OUT])) {
+        release_views(v);
+        return -1;
+    }
+    for (int j = 0; j < CL_MAX_JOINTS; j++) {
+        double parent = V(self->m[SC_PARENTS], j);
+        if (!(parent >= 0 && parent <= j)) {
+            PyErr_SetString(PyExc_ValueError, "parents: expected a topologically ordered tree");
+            release_views(v);
+            return -1;
+        }
+    }
+    for (Py_ssize_t c = 0; c < nc; c++) {
+        const double joint = AT(self->m[SC_CAPSULES], c, 0);
+        if (!(joint >= 1 && joint <= CL_MAX_JOINTS)) {
+            PyErr_SetString(PyExc_ValueError, "capsules: joint out of range");
+            release_views(v);
+            return -1;
+        }
+    }
+    for (Py_ssize_t k = 0; k < np_; k++) {
+        const double i = AT(self->m[SC_PAIRS], k, 0), j = AT(self->m[SC_PAIRS], k, 1);
+        if (!(i >= 0 && i < nc && j >= 0 && j < nc)) {
+            PyErr_SetString(PyExc_ValueError, "pairs: capsule index out of range");
+            release_views(v);
+            return -1;
+        }
+    }
+    PyMem_Free(self->buffer);
+    PyMem_Free(self->points);
+    PyMem_Free(self->slack);
+    self->buffer = PyMem_Malloc(sizeof(ScPair) * (size_t)(np_ + 4 * cap + 1));
+    self->points = PyMem_Malloc(sizeof(double) * 9 * (size_t)(nc + 1));
+    self->slack = PyMem_Malloc(sizeof(double) * (size_t)(np_ + 1));
+    if (!self->buffer || !self->points || !self->slack) {
+        PyErr_NoMemory();
+        release_views(v);
+        return -1;
+    }
+    for (Py_ssize_t k = 0; k < np_; k++) {
+        double s = 0.0;
+        for (int side = 0; side < 2; side++) {
+            const int c = (int)AT(self->m[SC_PAIRS], k, side);
+            double u[3];
+            for (int x = 0; x < 3; x++) u[x] = AT(self->m[SC_CAPSULES], c, 4 + x) - AT(self->m[SC_CAPSULES], c, 1 + x);
+            s += 0.5 * sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2]) + AT(self->m[SC_CAPSULES], c, 7);
+        }
+        self->slack[k] = s;
+    }
+    self->influence = influence;
+    self->safety = safety;
+    self->speed = speed;
+    self->ends = ends;
+    self->capacity = (int)cap;
+    self->first = first;
+    self->ncols = (int)ncols;
+    self->ncaps = (int)nc;
+    self->npairs = (int)np_;
+    return 0;
+}
+
+static double clamp01(double x) { return x < 0.0 ? 0.0 : (x > 1.0 ? 1.0 : x); }
+
+/* collision_cover.segment_closest_points */
+static double segment_points(const double *a0, const double *a1, const double *b0,
+                             const double *b1, double *p, double *q) {
+    const double u[3] = {a1[0] - a0[0], a1[1] - a0[1], a1[2] - a0[2]};
+    const double v[3] = {b1[0] - b0[0], b1[1] - b0[1], b1[2] - b0[2]};
+    const double w[3] = {a0[0] - b0[0], a0[1] - b0[1], a0[2] - b0[2]};
+    const double a = u[0] * u[0] + u[1] * u[1] + u[2] * u[2];
+    const double e = v[0] * v[0] + v[1] * v[1] + v[2] * v[2];
+    const double f = v[0] * w[0] + v[1] * w[1] + v[2] * w[2];
+    const double eps = 1e-18;
+    double s, t;
+    if (a <= eps && e <= eps) {
+        s = t = 0.0;
+    } else if (a <= eps) {
+        s = 0.0;
+        t = clamp01(f / e);
+    } else {
+        const double c = u[0] * w[0] + u[1] * w[1] + u[2] * w[2];
+        if (e <= eps) {
+            t = 0.0;
+            s = clamp01(-c / a);
+        } else {
+            const double b = u[0] * v[0] + u[1] * v[1] + u[2] * v[2];
+            const double den = a * e - b * b;
+            s = den > eps * a * e ? clamp01((b * f - c * e) / den) : 0.0;
+            t = (b * s + f) / e;
+            if (t < 0.0) {
+                t = 0.0;
+                s = clamp01(-c / a);
+            } else if (t > 1.0) {
+                t = 1.0;
+                s = clamp01((b - c) / a);
+            }
+        }
+    }
+    for (int x = 0; x < 3; x++) {
+        p[x] = a0[x] + s * u[x];
+        q[x] = b0[x] + t * v[x];
+    }
+    return dist3(p, q);
+}
+
+static int sc_before(const ScPair *x, const ScPair *y) {
+    return x->d < y->d || (x->d == y->d && x->order < y->order);
+}
+
+static void sc_sort(ScPair *items, int n) { /* insertion sort: stable, n small */
+    for (int k = 1; k < n; k++) {
+        ScPair item = items[k];
+        int m = k;
+        while (m > 0 && sc_before(&item, &items[m - 1])) {
+            items[m] = items[m - 1];
+            m--;
+        }
+        items[m] = item;
+    }
+}
+
+static void sc_row_side(const double R[][9], const double t[][3], const Mat parents,
+                        int joint, const double *point, const double *n, double sign,
+                        double *row) {
+    for (int j = joint; j >= 1; j = (int)V(parents, j - 1)) {
+        const double *Rj = R[j - 1], *oj = t[j - 1];
+        const double z[3] = {Rj[2], Rj[5], Rj[8]};
+        const double r[3] = {point[0] - oj[0], point[1] - oj[1], point[2] - oj[2]};
+        const double zx[3] = {z[1] * r[2] - z[2] * r[1], z[2] * r[0] - z[0] * r[2],
+                              z[0] * r[1] - z[1] * r[0]};
+        row[j - 1] += sign * (n[0] * zx[0] + n[1] * zx[1] + n[2] * zx[2]);
+    }
+}
+
+static PyObject *SelfCollision_fill(SelfCollision *self, PyObject *const *args, Py_ssize_t nargs) {
+    /* fill(q (17,), rows_used) -> count */
+    if (nargs != 2) {
+        PyErr_SetString(PyExc_TypeError, "fill: expected 2 arguments");
+        return NULL;
+    }
+    if (self->views.count == 0) {
+        PyErr_SetString(PyExc_RuntimeError, "SelfCollision: not initialised");
+        return NULL;
+    }
+    Views v = {.count = 0};
+    PyObject *result = NULL;
+    Mat q;
+    long used;
+    if (get_array(&v, args[0], "q", 17, -1, 0, &q) || get_int(args[1], "rows_used", &used))
+        goto done;
+    {
+        const Mat *mm_ = self->m;
+        double R[CL_MAX_JOINTS][9], t[CL_MAX_JOINTS][3];
+        for (int j = 0; j < CL_MAX_JOINTS; j++) {
+            const int parent = (int)V(mm_[SC_PARENTS], j) - 1;
+            double P[9], pt[3], Rp[9], tp[3];
+            for (int i = 0; i < 9; i++) P[i] = AT(mm_[SC_PLACEMENTS], j, i);
+            for (int i = 0; i < 3; i++) pt[i] = AT(mm_[SC_PLACEMENTS], j, 9 + i);
+            if (parent < 0) {
+                memcpy(Rp, P, sizeof(Rp));
+                memcpy(tp, pt, sizeof(tp));
+            } else {
+                mm(R[parent], P, Rp);
+                mv(R[parent], pt, tp);
+                for (int i = 0; i < 3; i++) tp[i] += t[parent][i];
+            }
+            const double c = cos(V(q, j)), sn = sin(V(q, j));
+            for (int i = 0; i < 3; i++) {
+                const double x = Rp[3 * i], y = Rp[3 * i + 1];
+                R[j][3 * i] = c * x + sn * y;
+                R[j][3 * i + 1] = -sn * x + c * y;
+                R[j][3 * i + 2] = Rp[3 * i + 2];
+            }
+            memcpy(t[j], tp, sizeof(tp));
+        }
+        const Mat caps = mm_[SC_CAPSULES];
+        for (int c = 0; c < self->ncaps; c++) {
+            const int joint = (int)AT(caps, c, 0);
+            const double *Rj = R[joint - 1], *oj = t[joint - 1];
+            double al[3], bl[3], ml[3];
+            for (int i = 0; i < 3; i++) {
+                al[i] = AT(caps, c, 1 + i);
+                bl[i] = AT(caps, c, 4 + i);
+                ml[i] = 0.5 * (al[i] + bl[i]);
+            }
+            double *P = self->points + 9 * c;
+            mv(Rj, al, P);
+            mv(Rj, bl, P + 3);
+            mv(Rj, ml, P + 6);
+            for (int i = 0; i < 3; i++) {
+                P[i] += oj[i];
+                P[3 + i] += oj[i];
+                P[6 + i] += oj[i];
+            }
+        }
+        const double influence = self->influence;
+        ScPair *found = self->buffer;
+        int count = 0;
+        for (int k = 0; k < self->npairs; k++) {
+            const int i = (int)AT(mm_[SC_PAIRS], k, 0), j = (int)AT(mm_[SC_PAIRS], k, 1);
+            const double *Pi = self->points + 9 * i, *Pj = self->points + 9 * j;
+            if (dist3(Pi + 6, Pj + 6) - self->slack[k] >= influence) continue;
+            ScPair pair;
+            const double distance = segment_points(Pi, Pi + 3, Pj, Pj + 3, pair.p, pair.q);
+            const double d = distance - AT(caps, i, 7) - AT(caps, j, 7);
+            if (d < influence && distance > 0.0) {
+                pair.d = d;
+                pair.dist = distance;
+                pair.i = i;
+                pair.j = j;
+                pair.order = k;
+                found[count++] = pair;
+            }
+        }
+        sc_sort(found, count);
+        for (int k = 0; k < count; k++) found[k].order = k;
+        /* end points of the pairs that can make the budget, in the Python order */
+        const double last = count >= self->capacity ? found[self->capacity - 1].d : INFINITY;
+        int top = 0;
+        while (top < count && found[top].d <= last) top++;
+        const double ends = self->ends;
+        int total = count;
+        for (int block = 0; block < 4; block++) {
+            for (int k = 0; k < top; k++) {
+                const ScPair *pair = &found[k];
+                const double *Pi = self->points + 9 * pair->i, *Pj = self->points + 9 * pair->j;
+                const double *point = block == 0 ? Pi : block == 1 ? Pi + 3 : block == 2 ? Pj : Pj + 3;
+                const double *s0 = block < 2 ? Pj : Pi, *s1 = block < 2 ? Pj + 3 : Pi + 3;
+                const double *own = block < 2 ? pair->p : pair->q;
+                double self_point[3], other[3];
+                const double e = segment_points(point, point, s0, s1, self_point, other);
+                const double mx = point[0] - own[0], my = point[1] - own[1], mz = point[2] - own[2];
+                if (e - pair->dist < ends && e > 0.0 && mx * mx + my * my + mz * mz > ends * ends) {
+                    ScPair extra;
+                    extra.d = e - (AT(caps, pair->i, 7) + AT(caps, pair->j, 7));
+                    extra.dist = e;
+                    extra.i = pair->i;
+                    extra.j = pair->j;
+                    extra.order = total;
+                    for (int x = 0; x < 3; x++) {
+                        extra.p[x] = block < 2 ? point[x] : other[x];
+                        extra.q[x] = block < 2 ? other[x] : point[x];
+                    }
+                    found[total++] = extra;
+                }
+            }
+        }
+        if (total > count) sc_sort(found, total);
+        if (total > self->capacity) total = self->capacity;
+        Mat rows = mm_[SC_ROWS];
+        const int first = self->first, ncols = self->ncols;
+        for (int k = 0; k < total; k++) {
+            const ScPair *p = &found[k];
+            const double inv = 1.0 / p->dist;
+            const double n[3] = {(p->p[0] - p->q[0]) * inv, (p->p[1] - p->q[1]) * inv,
+                                 (p->p[2] - p->q[2]) * inv};
+            double row[CL_MAX_JOINTS] = {0.0};
+            sc_row_side(R, t, mm_[SC_PARENTS], (int)AT(caps, p->i, 0), p->p, n, 1.0, row);
+            sc_row_side(R, t, mm_[SC_PARENTS], (int)AT(caps, p->j, 0), p->q, n, -1.0, row);
+            double *out = rows.p + (Py_ssize_t)k * rows.rs;
+            for (int j = 0; j < ncols; j++) out[j] = row[first + j];
+            double bound = -INFINITY;
+            if (p->d < influence) {
+                const double rho = (p->d - self->safety) / (influence - self->safety);
+                bound = -self->speed * rho / (1.0 - rho);
+                bound = bound < 0.0 ? bound : 0.0;
+            }
+            mm_[SC_LOWER].p[k] = bound;
+            mm_[SC_UPPER].p[k] = INFINITY;
+            AT(mm_[SC_OUT], k, 0) = p->d;
+            AT(mm_[SC_OUT], k, 1) = p->i;
+            AT(mm_[SC_OUT], k, 2) = p->j;
+        }
+        for (int k = total; k < used && k < self->capacity; k++) {
+            double *out = rows.p + (Py_ssize_t)k * rows.rs;
+            for (int j = 0; j < ncols; j++) out[j] = 0.0;
+            out[0] = 1.0;
+            mm_[SC_LOWER].p[k] = -INFINITY;
+            mm_[SC_UPPER].p[k] = INFINITY;
+        }
+        result = PyLong_FromLong(total);
+    }
+done:
+    release_views(&v);
+    return result;
+}
+
+static PyMethodDef SelfCollision_methods[] = {
+    {"fill", (PyCFunction)(void (*)(void))SelfCollision_fill, METH_FASTCALL,
+     "fill(q, rows_used) -> count"},
+    {NULL, NULL, 0, NULL}};
+
+static PyTypeObject SelfCollisionType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "qpdual._kernels.SelfCollision",
+    .tp_basicsize = sizeof(SelfCollision),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "Self-collision rows; fill() writes one tick's.",
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)SelfCollision_init,
+    .tp_dealloc = (destructor)SelfCollision_dealloc,
+    .tp_methods = SelfCollision_methods,
+};
+
 static int finite_vector_buffer(PyObject *obj, Py_ssize_t n) {
     Py_buffer b;
     if (PyObject_GetBuffer(obj, &b, PyBUF_STRIDES | PyBUF_FORMAT) != 0) {
@@ -1626,20 +1995,23 @@ static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_kernels",
 
 PyMODINIT_FUNC PyInit__kernels(void) {
     if (PyType_Ready(&ComposerType) < 0 || PyType_Ready(&SafetyFilterType) < 0 ||
-        PyType_Ready(&ClearanceType) < 0)
+        PyType_Ready(&ClearanceType) < 0 || PyType_Ready(&SelfCollisionType) < 0)
         return NULL;
     PyObject *m = PyModule_Create(&module);
     if (m == NULL) return NULL;
     Py_INCREF(&ComposerType);
     Py_INCREF(&SafetyFilterType);
     Py_INCREF(&ClearanceType);
+    Py_INCREF(&SelfCollisionType);
     if (PyModule_AddObject(m, "Composer", (PyObject *)&ComposerType) != 0 ||
         PyModule_AddObject(m, "Clearance", (PyObject *)&ClearanceType) != 0 ||
+        PyModule_AddObject(m, "SelfCollision", (PyObject *)&SelfCollisionType) != 0 ||
         PyModule_AddObject(m, "SafetyFilter", (PyObject *)&SafetyFilterType) != 0 ||
         PyModule_AddIntConstant(m, "ABI", KERNELS_ABI) != 0) {
         Py_DECREF(&ComposerType);
         Py_DECREF(&SafetyFilterType);
         Py_DECREF(&ClearanceType);
+        Py_DECREF(&SelfCollisionType);
         Py_DECREF(m);
         return NULL;
     }

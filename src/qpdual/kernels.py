@@ -10,7 +10,7 @@ available), ``"c"`` (an error if not compiled) or ``"python"``.
 from __future__ import annotations
 
 #: ABI version the Python side expects (``KERNELS_ABI`` in ``_kernels.c``).
-ABI = 5
+ABI = 6
 
 try:
     from qpdual import _kernels as _module

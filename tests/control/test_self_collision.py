@@ -354,3 +354,78 @@ def test_the_vectorised_segment_distance_equals_the_scalar_one_including_degener
         pb = b0[n] + s[:, None] * (b1[n] - b0[n])
         sampled = np.linalg.norm(pa[:, None] - pb[None], axis=2).min()
         assert distance[n] <= sampled + 1e-12
+
+
+def test_the_c_kernel_writes_the_python_rows_to_1e_12(crossing_runs, grasp_configuration):
+    """Same rows, bounds and pairs from the C kernel (its own kinematics from q) as from
+    the Python path, at the nominal pose, the stopped crossing, the grasp with the parcel
+    held, and random postures; rows matched by (capsule pair, distance): symmetric pairs
+    tie in distance and may swap places."""
+    from qpdual import kernels
+
+    if not kernels.AVAILABLE:
+        pytest.skip(f"C kernels not compiled: {kernels.UNAVAILABLE_REASON}")
+    config = ControllerConfig(self_collision=True, max_self_collision_rows=64)
+    controller = DualArmController(grasp=crossing_grasp(), config=config)
+    sc = controller.backend.self_collision
+    assert sc._kernel_module is not None
+    model, data = sc.model, sc.model.createData()
+    rng = np.random.default_rng(12)
+    lower, upper = icub.joint_limits()
+    postures = [(icub.nominal_configuration(), None), (crossing_runs[True][1], None),
+                (grasp_configuration, (0.2, 0.24, 0.2))]
+    postures += [(rng.uniform(lower, upper), None) for _ in range(20)]
+    used = 0
+    for q, parcel in postures:
+        sc.set_parcel(parcel, np.linalg.inv(Grasp.palms_facing([-0.28, 0, 0.08], 0.24).left_in_object)
+                      if parcel else None)
+        out = {}
+        for path in ("python", "c"):
+            rows, lo, up = np.zeros((64, 17)), np.zeros(64), np.zeros(64)
+            pin.computeJointJacobians(model, data, q)
+            sc.rows_used = 0
+            count = sc.fill(model, data, 1e-3, rows, lo, up, slice(0, 17),
+                            q=q if path == "c" else None)
+            pairs = sc.pairs
+            order = sorted(range(count), key=lambda k: (pairs[k][1], round(pairs[k][0], 9), round(lo[k], 6)))
+            out[path] = (count, [pairs[k] for k in order], rows[order], lo[order], up[:count])
+        (n_p, pairs_p, rows_p, lo_p, up_p), (n_c, pairs_c, rows_c, lo_c, up_c) = out["python"], out["c"]
+        assert n_p == n_c
+        assert [name for _, name in pairs_p] == [name for _, name in pairs_c]
+        np.testing.assert_allclose([d for d, _ in pairs_c], [d for d, _ in pairs_p], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(rows_c, rows_p, rtol=0, atol=1e-12)
+        # the bound grows as 1/(1 - rho) toward d_i: equal to 1e-12 relative there
+        np.testing.assert_allclose(lo_c, lo_p, rtol=1e-12, atol=1e-12)
+        assert np.all(np.isinf(up_c)) and np.all(np.isinf(up_p))
+        used += n_c
+    assert used > 100  # the postures gave rows to compare
+
+
+def test_the_c_and_python_paths_command_the_same_crossing():
+    """The whole controller, kernels on and off, on the crossing motion: equal commands
+    (1e-9 rad/s) while the hands close in (rows in use), both held at d_s at the end.
+    Beyond ~2.1 s over a hundred nearly parallel palm rows bind at once: DAQP's active set
+    on that degenerate set then differs by ~1e-8 between the two (equal to 1e-12) row
+    sets, and the trajectories part; the row budget holds every candidate so that no
+    tie at the budget's edge decides which row is kept."""
+    from qpdual import kernels
+
+    if not kernels.AVAILABLE:
+        pytest.skip(f"C kernels not compiled: {kernels.UNAVAILABLE_REASON}")
+    commands, finals, rows = {}, {}, {}
+    sc = probe()
+    model, data = sc.model, sc.model.createData()
+    for choice in ("c", "python"):
+        controller = DualArmController(grasp=crossing_grasp(), config=ControllerConfig(
+            closed_chain="off", hand_gain=5.0, self_collision=True, kernels=choice,
+            max_self_collision_rows=200))
+        used = []
+        q, commands[choice], _ = roll_out(controller, 3000, check=lambda k, q, c, s: used.append(
+            controller.backend.self_collision.rows_used), every=100)
+        finals[choice] = min(closest_pairs(sc, model, data, q).values())
+        rows[choice] = used
+        assert max(used) < 200
+    assert np.abs(commands["c"][:2000]).max() > 0.05 and max(rows["c"][:20]) > 10
+    np.testing.assert_allclose(commands["c"][:2000], commands["python"][:2000], rtol=0, atol=1e-9)
+    assert finals["c"] == pytest.approx(finals["python"], abs=1e-4)
+    assert finals["c"] >= SAFETY - 1e-4

@@ -637,7 +637,7 @@ class SelfCollisionAvoidance:
     END_TOLERANCE = 0.002
 
     def __init__(self, model, cover: CollisionCover, pairs, *, capacity: int, influence: float,
-                 safety: float, speed: float, left_hand_frame: int):
+                 safety: float, speed: float, left_hand_frame: int, kernels=None):
         if not 0.0 <= safety < influence:
             raise ValueError(f"self-collision distances: expected 0 <= d_s < d_i, got {safety}, {influence}")
         if not (math.isfinite(speed) and speed > 0.0):
@@ -661,10 +661,27 @@ class SelfCollisionAvoidance:
             model.parents[model.parents[j]] for j in hands}
         self._robot_pairs = np.array(pairs.pairs, dtype=int).reshape(-1, 2)
         self._parcel_capsules: list = []
+        self._setup_kernel(model, kernels)
         self._set_tables(self._robot_pairs, self._robot)
         self.rows_used = 0
-        self._labels: list[str] = []
-        self._pairs: list[tuple[float, str]] = []
+        self._labels: list[str] | None = []
+        self._pairs: list[tuple[float, str]] | None = []
+
+    def _setup_kernel(self, model, kernels) -> None:
+        """The C kernel's description of the model (``SelfCollision`` in ``_kernels.c``):
+        every joint revolute about its z axis (else the Python path runs)."""
+        self._kernel_module = None
+        self._kernel = None
+        if kernels is None or model.nq != 17 or model.njoints != 18 or any(
+                model.joints[j].shortname() != "JointModelRZ" for j in range(1, 18)):
+            return
+        self._kernel_module = kernels
+        self._placements = np.array([np.r_[model.jointPlacements[j].rotation.ravel(),
+                                           model.jointPlacements[j].translation]
+                                     for j in range(1, 18)])
+        self._parents = np.array([float(model.parents[j]) for j in range(1, 18)])
+        self._kernel_out = np.zeros((self.capacity, 3))
+        self._kernel_rows = None
 
     @staticmethod
     def _capsule_arrays(capsules) -> dict:
@@ -689,6 +706,10 @@ class SelfCollisionAvoidance:
             for i, j in pair_index.tolist()]
         capsules["radius_list"] = capsules["radius"].tolist()
         capsules["joint_list"] = capsules["joint"].tolist()
+        self._kernel = None  # rebuilt on the new tables at the next fill
+        self._capsule_table = np.column_stack([capsules["joint"].astype(float), capsules["a"],
+                                               capsules["b"], capsules["radius"]])
+        self._pair_table = np.column_stack([self._pi, self._pj]).astype(float).reshape(-1, 2)
         capsules["points"] = np.stack([capsules["a"], capsules["b"], capsules["mid"]], axis=1)
 
     def set_parcel(self, size, parcel_in_left_hand) -> None:
@@ -721,11 +742,17 @@ class SelfCollisionAvoidance:
     @property
     def pairs(self) -> list[tuple[float, str]]:
         """This tick's rows: (distance m, ``"shape_a|shape_b"``), closest first."""
+        if self._pairs is None:  # written by the kernel
+            shapes = self._caps["shape"]
+            self._pairs = [(d, f"{shapes[int(i)]}|{shapes[int(j)]}")
+                           for d, i, j in self._kernel_out[:self.rows_used].tolist()]
         return self._pairs
 
     @property
     def labels(self) -> list[str]:
         """The pair named by each row in use (``"self_collision:shape_a|shape_b"``)."""
+        if self._labels is None:
+            self._labels = [f"{self.name}:{name}" for _, name in self.pairs]
         return self._labels
 
     @property
@@ -825,9 +852,21 @@ class SelfCollisionAvoidance:
         return row
 
     def fill(self, model, data, dt: float, rows: np.ndarray, lower: np.ndarray,
-             upper: np.ndarray, columns: slice) -> int:
+             upper: np.ndarray, columns: slice, q: np.ndarray | None = None) -> int:
         """Write this tick's rows (after ``computeJointJacobians`` at q); returns how many.
-        Unused rows become the harmless :math:`-\\infty \\le \\dot q_0 \\le \\infty`."""
+        Unused rows become the harmless :math:`-\\infty \\le \\dot q_0 \\le \\infty`.
+        With ``q`` (17,) given and the kernels compiled, the C kernel computes the same rows
+        from its own kinematics of the joint frames (tested equal)."""
+        if q is not None and self._kernel_module is not None:
+            if self._kernel is None or self._kernel_rows is not rows:
+                self._kernel = self._kernel_module.SelfCollision(
+                    self._placements, self._parents, self._capsule_table, self._pair_table,
+                    rows, lower, upper, self._kernel_out, self.influence, self.safety,
+                    self.speed, self.END_TOLERANCE, columns.start or 0)
+                self._kernel_rows = rows
+            self.rows_used = self._kernel.fill(q, self.rows_used)
+            self._pairs = self._labels = None
+            return self.rows_used
         pairs = self.pairs_in_range(data)
         shapes = self._caps["shape"]
         self._pairs = [(d, f"{shapes[i]}|{shapes[j]}") for d, i, j, *_ in pairs]

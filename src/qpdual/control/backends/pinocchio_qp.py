@@ -166,7 +166,7 @@ class PinocchioQPBackend:
             self.model, cover, pairs, capacity=config.max_self_collision_rows,
             influence=config.self_collision_influence_distance,
             safety=config.self_collision_safety_distance, speed=config.self_collision_speed,
-            left_hand_frame=self.frame_ids[0])
+            left_hand_frame=self.frame_ids[0], kernels=self.kernels)
 
     def compute_frames(self, q: np.ndarray) -> tuple[FrameState, FrameState]:
         """Both hands' poses and Jacobians at ``q`` (17,), from one kinematics pass."""
@@ -326,7 +326,7 @@ class PinocchioQPBackend:
                            self._obstacle_lower, self._obstacle_upper, self.active, q=q)
         if self.self_collision is not None:
             self.self_collision.fill(model, data, self.config.dt, self._self_rows,
-                                     self._self_lower, self._self_upper, self.active)
+                                     self._self_lower, self._self_upper, self.active, q=q)
 
     def _compose_python(self, q_active: np.ndarray, references: HandReferences, mode: str,
                         TL: list, TR: list) -> None:
