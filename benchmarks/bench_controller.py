@@ -9,6 +9,8 @@ Tables (median / p99 in microseconds, same run, same machine):
    filter) of ``DualArmController.step`` at 17 and 14 DoF, per backend and solver;
    1b driven by the learned skills (with obstacle rows, and with obstacle and
    self-collision rows); 1c the crossing motion held at the self-collision safety distance.
+2b. The same IK step with self-collision avoidance at the crossing posture: qpdual's
+   rows, pink's SelfCollisionBarrier, mink's CollisionAvoidanceLimit, on the same pairs.
 2. One IK step on the identical task set for every library: two hand frame tasks, a
    relative frame task (right hand in left hand), a posture task, joint position and
    velocity limits (no iCub linear rows, no hard closed chain: pink/mink lack them),
@@ -268,6 +270,135 @@ def mink_ik_step(q0, ticks, lock_torso):
     return stats(samples[10:])
 
 
+def checked_shape_pairs() -> list[tuple[str, str]]:
+    """The shape pairs qpdual's self-collision rows check (names shared by the URDF's
+    collisions, the MJCF's geoms and the cover), for the peers' pair lists."""
+    controller = DualArmController(grasp=crossing_grasp(), config=ControllerConfig(self_collision=True))
+    sc = controller.backend.self_collision
+    capsules = sc.cover.capsules
+    return sorted({tuple(sorted((capsules[i].shape, capsules[j].shape))) for i, j in sc.pair_set.pairs})
+
+
+def crossing_posture() -> np.ndarray:
+    """The crossing motion after 2.5 s: palms and forearms held at d_s (qpdual's rows)."""
+    controller = DualArmController(grasp=crossing_grasp(), config=ControllerConfig(
+        closed_chain="off", hand_gain=5.0, self_collision=True))
+    q, dq = icub.nominal_configuration(), np.zeros(17)
+    for k in range(2500):
+        command, _ = controller.step(q, dq, {}, k * DT)
+        q, dq = command.position, command.velocity
+    return q
+
+
+def qpdual_self_collision_ik_step(q0, ticks):
+    """backend.solve with self-collision rows on the comparison task set, at ``q0``; returns
+    ((median, p99) µs, rows in use)."""
+    config = ControllerConfig(relative_task=True, closed_chain="off", linear_constraints=False,
+                              self_collision=True, obstacle_clearance=False, max_obstacle_rows=0)
+    controller = DualArmController(grasp=crossing_grasp(), config=config)
+    controller.step(q0, np.zeros(17), {}, 0.0)
+    refs, solve = controller.references, controller.backend.solve
+    q = q0.copy()
+    samples = []
+    clock = time.perf_counter
+    for _ in range(ticks):
+        start = clock()
+        velocity = solve(q, refs)
+        samples.append(clock() - start)
+        q = q + DT * velocity
+    return stats(samples[10:]), controller.backend.self_collision.rows_used
+
+
+def pink_self_collision_ik_step(q0, ticks, pairs, n_pairs: int = 16):
+    """pink's IK step on the comparison task set with its SelfCollisionBarrier (hpp-fcl
+    distances over the same shape pairs, the ``n_pairs`` closest kept), at ``q0``."""
+    import pinocchio as pin
+    import pink
+    from pink.barriers import SelfCollisionBarrier
+    from pink.limits import ConfigurationLimit, VelocityLimit
+    from pink.tasks import FrameTask, PostureTask, RelativeFrameTask
+
+    model = pin.buildModelFromUrdf(str(icub_urdf()))
+    lower, upper = icub.joint_limits()
+    model.lowerPositionLimit[:] = lower
+    model.upperPositionLimit[:] = upper
+    model.velocityLimit[:] = icub.VELOCITY_LIMIT
+    geometry = pin.buildGeomFromUrdf(model, str(icub_urdf()), pin.GeometryType.COLLISION)
+    from qpdual.control.collision_cover import _urdf_collision_names
+
+    labels = _urdf_collision_names(str(icub_urdf()))
+    shapes = {name for pair in pairs for name in pair}
+
+    def shape_of(obj):
+        label = labels.get(obj.name, obj.name)
+        return max((s for s in shapes if label.startswith(s)), key=len, default=None)
+
+    objects = [shape_of(obj) for obj in geometry.geometryObjects]
+    wanted = {frozenset(p) for p in pairs}
+    for a in range(len(objects)):
+        for b in range(a + 1, len(objects)):
+            if objects[a] and objects[b] and frozenset((objects[a], objects[b])) in wanted:
+                geometry.addCollisionPair(pin.CollisionPair(a, b))
+    data, collision_data = model.createData(), pin.GeometryData(geometry)
+    configuration = pink.Configuration(model, data, q0.copy(), collision_model=geometry,
+                                       collision_data=collision_data)
+    left = FrameTask("l_hand", position_cost=1.0, orientation_cost=0.1)
+    right = FrameTask("r_hand", position_cost=1.0, orientation_cost=0.1)
+    relative = RelativeFrameTask("r_hand", "l_hand", position_cost=1.0, orientation_cost=0.1)
+    posture = PostureTask(cost=1e-2)
+    for task in (left, right, relative, posture):
+        task.set_target_from_configuration(configuration)
+    barrier = SelfCollisionBarrier(n_collision_pairs=min(n_pairs, len(geometry.collisionPairs)),
+                                   d_min=0.01)
+    limits = [ConfigurationLimit(model), VelocityLimit(model)]
+    samples = []
+    clock = time.perf_counter
+    for _ in range(ticks):
+        start = clock()
+        velocity = pink.solve_ik(configuration, [left, right, relative, posture], DT,
+                                 solver="daqp", damping=1e-3, limits=limits,
+                                 barriers=[barrier], safety_break=False)
+        configuration.integrate_inplace(velocity, DT)
+        samples.append(clock() - start)
+    return stats(samples[10:]), len(geometry.collisionPairs)
+
+
+def mink_self_collision_ik_step(q0, ticks, pairs):
+    """mink's IK step on the comparison task set with its CollisionAvoidanceLimit over the
+    same geom pairs (detection at 6 cm, minimum 1 cm), at ``q0``. The MJCF excludes
+    robot-robot contacts (contype 2, conaffinity 1), which mink's limit honours: the
+    robot geoms get conaffinity 3 here so that the pairs are checked at all."""
+    import mink
+    import mujoco
+
+    model = mujoco.MjModel.from_xml_path(str(icub_mjcf()))
+    robot = model.geom_contype == 2
+    model.geom_conaffinity[robot] |= 2
+    configuration = mink.Configuration(model)
+    configuration.update(q0.copy())
+    left = mink.FrameTask("l_hand", "site", position_cost=1.0, orientation_cost=0.1)
+    right = mink.FrameTask("r_hand", "site", position_cost=1.0, orientation_cost=0.1)
+    relative = mink.RelativeFrameTask("r_hand", "site", "l_hand", "site",
+                                      position_cost=1.0, orientation_cost=0.1)
+    posture = mink.PostureTask(model, cost=1e-2)
+    for task in (left, right, relative, posture):
+        task.set_target_from_configuration(configuration)
+    velocities = {name: icub.VELOCITY_LIMIT for name in icub.JOINT_NAMES}
+    collision = mink.CollisionAvoidanceLimit(model, geom_pairs=[([a], [b]) for a, b in pairs],
+                                             minimum_distance_from_collisions=0.01,
+                                             collision_detection_distance=0.06)
+    limits = [mink.ConfigurationLimit(model), mink.VelocityLimit(model, velocities), collision]
+    samples = []
+    clock = time.perf_counter
+    for _ in range(ticks):
+        start = clock()
+        velocity = mink.solve_ik(configuration, [left, right, relative, posture], DT,
+                                 solver="daqp", damping=1e-3, limits=limits)
+        configuration.integrate_inplace(velocity, DT)
+        samples.append(clock() - start)
+    return stats(samples[10:]), len(collision.geom_id_pairs)
+
+
 def bare_placo_ik_step(grasp, q0, ticks, lock_torso):
     """PlaCo alone on the same tasks, each tick: set the state, update the kinematics, set
     the targets, solve."""
@@ -475,6 +606,27 @@ def main() -> None:
         print(f"{name:20s} {row[0][0]:10.1f} {row[0][1]:8.1f} {row[0][0] / base[0][0]:6.2f} "
               f"{row[1][0]:10.1f} {row[1][1]:8.1f} {row[1][0] / base[1][0]:6.2f}")
     results["ik_step"] = ik
+
+    print("\n2b. IK step on the same task set with self-collision avoidance, at the crossing "
+          "posture (palms and forearms at d_s), 17 DoF, µs; ratio = library / qpdual")
+    print(f"{'library':20s} {'med':>10s} {'p99':>8s} {'ratio':>6s}  pairs")
+    q_cross = crossing_posture()
+    pairs = checked_shape_pairs()
+    runs = [qpdual_self_collision_ik_step(q_cross, args.ticks) for _ in range(args.repeats)]
+    base = median_of_runs([run[0] for run in runs])
+    results["self_collision_ik_step"] = {"qpdual": base}
+    print(f"{'qpdual':20s} {base[0]:10.1f} {base[1]:8.1f} {1.0:6.2f}  {len(pairs)} shape pairs "
+          f"({runs[0][1]} rows in use)")
+    for name, step in (("pink", pink_self_collision_ik_step), ("mink", mink_self_collision_ik_step)):
+        try:
+            runs = [step(q_cross, args.ticks, pairs) for _ in range(args.repeats)]
+        except ImportError as error:
+            print(f"  {name}: not installed ({error}); pip install qpdual[bench]")
+            continue
+        row = median_of_runs([run[0] for run in runs])
+        results["self_collision_ik_step"][name] = row
+        print(f"{name:20s} {row[0]:10.1f} {row[1]:8.1f} {row[0] / base[0]:6.2f}  {runs[0][1]} "
+              f"{'geometry' if name == 'pink' else 'geom'} pairs")
 
     print("\n3. PlaCo backend IK step vs bare PlaCo (same tasks), µs")
     placo_rows = {
