@@ -429,3 +429,23 @@ def test_the_c_and_python_paths_command_the_same_crossing():
     np.testing.assert_allclose(commands["c"][:2000], commands["python"][:2000], rtol=0, atol=1e-9)
     assert finals["c"] == pytest.approx(finals["python"], abs=1e-4)
     assert finals["c"] >= SAFETY - 1e-4
+
+
+@pytest.mark.parametrize("lock_torso, center, reach", [(True, (-0.25, 0.0, 0.12), 0.15),
+                                                       (False, (-0.22, 0.03, 0.02), 0.2)])
+def test_other_crossings_stop_at_the_safety_distance_too(lock_torso, center, reach):
+    """Past the tuned motion: higher or lower, off-centre, farther across, torso locked
+    (14 DoF: the rows' columns are the arms' only)."""
+    sc = probe()
+    model, data = sc.model, sc.model.createData()
+    controller = DualArmController(grasp=crossing_grasp(center, reach), config=ControllerConfig(
+        closed_chain="off", hand_gain=5.0, self_collision=True, lock_torso=lock_torso))
+    worst = [math.inf]
+
+    def check(k, q, command, status):
+        worst[0] = min(worst[0], min(closest_pairs(sc, model, data, q).values()))
+
+    q, _, _ = roll_out(controller, 3000, check=check, every=20)
+    assert SAFETY - 1e-4 <= worst[0] < SAFETY + 1e-3
+    if lock_torso:
+        np.testing.assert_array_equal(q[:3], icub.nominal_configuration()[:3])
