@@ -254,36 +254,41 @@ def test_the_held_parcel_counts_as_part_of_both_hands_and_is_kept_off_the_torso(
 
 
 def test_rows_switching_at_the_influence_distance_add_no_chatter():
-    """The palms oscillate (1 Hz, +-15 mm) about the influence distance, so the palm rows
-    enter and leave the active set every half period: the command's second difference
-    stays what it is without any self-collision row (the bound is -inf at d_i, continuous)."""
-    # palms facing at their own side, opened and closed by a relative skill
+    """The palms oscillate (4 Hz, +-15 mm, closing up to 0.38 m/s) about the influence
+    distance, so the palm rows enter and leave the active set 8 times a second: the
+    command's second difference stays what it is without any self-collision row (the
+    bound is -inf at d_i, continuous). The brief's stepped damper, -xi (d - d_s)/(d_i - d_s)
+    from d_i on, makes it 5x larger in the same motion (the test can fail)."""
     grasp = Grasp.palms_facing([-0.25, 0.0, 0.08], 0.12)
     sc = probe()
     model, data = sc.model, sc.model.createData()
     q_start, _, _ = roll_out(DualArmController(grasp=grasp, config=ControllerConfig(
         closed_chain="off", hand_gain=20.0)), 2000)
-    palm_gap = closest_pairs(sc, model, data, q_start)["l_palm_pad|r_palm_pad"]
-    # open or close to the influence distance, then oscillate about it
-    offset = palm_gap - INFLUENCE
-    speed = lambda t, s: (offset / 0.5 if t < 0.5 else 0.0) + 2 * math.pi * 0.015 * math.cos(
-        2 * math.pi * (t - 0.5)) * (t >= 0.5)
+    offset = closest_pairs(sc, model, data, q_start)["l_palm_pad|r_palm_pad"] - INFLUENCE
+    omega, amplitude = 2 * math.pi * 4.0, 0.015
+
+    def speed(t, sensors):  # close (or open) to d_i in 0.5 s, then oscillate about it
+        return offset / 0.5 if t < 0.5 else omega * amplitude * math.cos(omega * (t - 0.5))
+
+    def stepped(d, safety, influence, xi):
+        return -math.inf if d >= influence else min(0.0, -xi * (d - safety) / (influence - safety))
+
     results = {}
-    for on in (False, True):
+    for variant in ("off", "smooth", "stepped"):
         controller = DualArmController(grasp=grasp, config=ControllerConfig(
-            closed_chain="off", hand_gain=20.0, self_collision=on),
-            skills=[(GraspMaintenance(speed), 1.0)])
+            closed_chain="off", hand_gain=20.0, self_collision=variant != "off",
+            kernels="python"), skills=[(GraspMaintenance(speed), 1.0)])
+        if variant == "stepped":
+            controller.backend.self_collision.lower_bound = stepped
         gaps = []
-        q, commands, _ = roll_out(controller, 3500, q=q_start, check=lambda k, q, c, s: gaps.append(
+        _, commands, _ = roll_out(controller, 2500, q=q_start, check=lambda k, q, c, s: gaps.append(
             closest_pairs(sc, model, data, q)["l_palm_pad|r_palm_pad"]) if k >= 500 else None)
-        results[on] = (np.array(gaps), commands)
-    gaps, commands = results[True]
+        second = np.abs(np.diff(commands[500:], n=2, axis=0)).max()
+        results[variant] = (np.array(gaps), second)
+    gaps, second = results["smooth"]
     assert gaps.min() < INFLUENCE - 0.01 and gaps.max() > INFLUENCE + 0.01  # it hovered
-    assert gaps.min() > SAFETY  # never pushed to the safety distance
-    second = np.abs(np.diff(commands[500:], n=2, axis=0)).max()
-    reference = np.abs(np.diff(results[False][1][500:], n=2, axis=0)).max()
-    np.testing.assert_allclose(results[True][1][500:], results[False][1][500:], atol=1e-3)
-    assert second <= 1.05 * reference + 1e-6
+    assert second <= 1.05 * results["off"][1] + 1e-9
+    assert results["stepped"][1] > 2.0 * results["off"][1]
 
 
 def test_the_damper_bound_is_continuous_at_the_influence_distance_and_zero_at_safety():

@@ -635,6 +635,9 @@ class SelfCollisionAvoidance:
     name = "self_collision"
     #: (m) An end point this much farther than the closest points still adds a row.
     END_TOLERANCE = 0.002
+    #: The damper's bound ``(d, d_s, d_i, xi) -> m/s`` of the Python path (the C kernel
+    #: writes the same); an instance may set another one to study activations.
+    lower_bound = staticmethod(self_collision_lower_bound)
 
     def __init__(self, model, cover: CollisionCover, pairs, *, capacity: int, influence: float,
                  safety: float, speed: float, left_hand_frame: int, kernels=None):
@@ -875,7 +878,7 @@ class SelfCollisionAvoidance:
         count = len(pairs)
         for k, (d, i, j, p, q, distance) in enumerate(pairs):
             rows[k] = self._row(model, data, i, j, p, q, distance, jacobians)[columns]
-            lower[k] = self_collision_lower_bound(d, self.safety, self.influence, self.speed)
+            lower[k] = self.lower_bound(d, self.safety, self.influence, self.speed)
             upper[k] = np.inf
         if count < self.rows_used:
             rows[count:self.rows_used] = 0.0
