@@ -19,11 +19,11 @@ KernelChoice = Literal["auto", "c", "python"]
 _POSITIVE = ("dt", "hand_position_weight", "hand_gain", "closed_chain_gain",
              "closed_chain_weight", "damping", "max_acceleration", "obstacle_influence_distance",
              "obstacle_damping", "tracking_tolerance", "tracking_tolerance_rotation",
-             "brake_time")
+             "brake_time", "self_collision_influence_distance", "self_collision_speed")
 _NON_NEGATIVE = ("hand_orientation_weight", "posture_weight", "posture_gain",
-                 "position_limit_margin", "obstacle_safety_distance")
+                 "position_limit_margin", "obstacle_safety_distance", "self_collision_safety_distance")
 _OPTIONAL_POSITIVE = ("closed_chain_position_weight", "closed_chain_rotation_weight")
-_BOOLEANS = ("lock_torso", "direct", "relative_task", "linear_constraints")
+_BOOLEANS = ("lock_torso", "direct", "relative_task", "linear_constraints", "self_collision")
 _CHOICES = {"backend": BackendName, "closed_chain": ClosedChainMode, "kernels": KernelChoice}
 
 
@@ -141,6 +141,22 @@ class ControllerConfig:
             Rows reserved for the closest obstacle-body pairs; ``None``: 8 with obstacle
             clearance, 0 without (backend "placo" takes only 0).
 
+    Self-collision (the robot's own links, beyond the paper; issue 17)
+        self_collision : bool, default False
+            Keep the robot clear of itself: velocity dampers between capsules of different
+            branches (left arm, right arm, torso/chest, hands) and the held parcel against
+            the torso and the arms (:class:`~qpdual.control.constraints.SelfCollisionAvoidance`;
+            backend "pinocchio" only, ``True`` with backend "placo" is an error). Opt-in.
+        self_collision_influence_distance : float, m, default 0.06
+            Influence distance d_i: pairs farther apart add no row; the rows' bound goes
+            continuously to -inf as d -> d_i (no chatter).
+        self_collision_safety_distance : float, m, default 0.01
+            Safety distance d_s the robot's own surfaces keep (below d_i).
+        self_collision_speed : float, m/s, default 0.25
+            Damper speed xi: near d_s a pair closes at most at xi (d - d_s)/(d_i - d_s).
+        max_self_collision_rows : int, default 16
+            Rows reserved for the closest self-collision capsule pairs.
+
     Status
         tracking_tolerance : float, m, default 5e-3
         tracking_tolerance_rotation : float, rad, default 0.05
@@ -173,6 +189,11 @@ class ControllerConfig:
     obstacle_safety_distance: float = 0.01
     obstacle_damping: float = 0.1
     max_obstacle_rows: int | None = None
+    self_collision: bool = False
+    self_collision_influence_distance: float = 0.06
+    self_collision_safety_distance: float = 0.01
+    self_collision_speed: float = 0.25
+    max_self_collision_rows: int = 16
     tracking_tolerance: float = 5e-3
     tracking_tolerance_rotation: float = 0.05
     brake_time: float = 0.1
@@ -186,6 +207,13 @@ class ControllerConfig:
         if self.obstacle_safety_distance >= self.obstacle_influence_distance:
             raise ValueError("config.obstacle_safety_distance: must be below "
                              "config.obstacle_influence_distance")
+        if not self.self_collision_safety_distance < self.self_collision_influence_distance:
+            raise ValueError("config.self_collision_safety_distance: expected below "
+                             "config.self_collision_influence_distance, got "
+                             f"{self.self_collision_safety_distance!r}")
+        rows = self.max_self_collision_rows
+        if isinstance(rows, bool) or not isinstance(rows, (int, np.integer)) or rows < 1:
+            raise ValueError(f"config.max_self_collision_rows: expected an integer >= 1, got {rows!r}")
 
     @property
     def closed_chain_weights(self) -> tuple[float, float]:
@@ -280,12 +308,16 @@ class ControllerConfig:
             ("solver_settings", self.solver_settings, self.solver_settings is None),
             ("direct", self.direct, self.direct is True),
             ("obstacle_clearance", self.obstacle_clearance, not self.obstacle_clearance),
-            ("max_obstacle_rows", rows, rows == 0)) if not honoured]
+            ("max_obstacle_rows", rows, rows == 0),
+            # PlaCo's AvoidSelfCollisionsConstraint checks the URDF's meshes through
+            # hpp-fcl with a hard margin: not this cover, no parcel, no smooth activation
+            ("self_collision", self.self_collision, not self.self_collision)) if not honoured]
         if refused:
             name, value = refused[0]
             raise ValueError(
                 f"config.{name}: config.backend 'placo' cannot honour {name}={value!r} "
-                "(it solves with PlaCo's own QP solver and keeps no obstacle clearance); "
+                "(it solves with PlaCo's own QP solver and keeps no obstacle clearance nor "
+                "self-collision rows); "
                 f"use backend 'pinocchio' or leave {name} at its default")
 
 
