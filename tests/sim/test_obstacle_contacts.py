@@ -226,3 +226,29 @@ def test_the_held_parcel_the_rows_keep_clear_is_where_the_real_parcel_is(library
     planned = parcel_outside_declared(library, task, declare=False)
     assert planned > 0.0025
     assert parcel_outside_declared(library, task, declare=True) < 0.0005
+
+
+@pytest.mark.parametrize("half", [(0.015, 0.03, 0.03), (0.03, 0.03, 0.03), (0.015, 0.015, 0.015), (0.1, 0.02, 0.05)])
+def test_a_box_obstacle_is_covered_by_its_cell_spheres_with_a_small_bulge(half):
+    """Sampled points of the box (corners, faces, inside) lie in some cell sphere; the
+    spheres bulge at most (sqrt 3 - 1) x the cell size past the faces (5.5 mm for the
+    campaign's boxes, half extents 15-30 mm; the octant spheres bulged 15 mm)."""
+    from qpdual.sim.closed_loop import BOX_CELL, box_cells
+
+    half = np.asarray(half)
+    centres, radius = box_cells(half)
+    rng = np.random.default_rng(3)
+    points = rng.uniform(-half, half, (4000, 3))
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half
+    faces = points.copy()
+    axis = rng.integers(0, 3, len(faces))
+    faces[np.arange(len(faces)), axis] = np.sign(rng.normal(size=len(faces))) * half[axis]
+    for p in (points, corners, faces):
+        gaps = np.linalg.norm(p[:, None, :] - centres[None], axis=2).min(axis=1)
+        assert gaps.max() <= radius + 1e-12
+    # bulge past each face: the spheres' reach beyond the box along each axis
+    bulge = (np.abs(centres) + radius).max(axis=0) - half
+    cell = half / np.minimum(np.maximum(np.ceil(half / BOX_CELL - 1e-9), 1), 4)
+    assert np.all(bulge <= np.linalg.norm(cell) - cell.min() + 1e-12)
+    if np.all(half <= 4 * BOX_CELL):
+        assert bulge.max() <= (np.sqrt(3) - 1) * BOX_CELL + 1e-9

@@ -170,7 +170,7 @@ class ClosedLoop:
         # passed on for ControllerConfig to refuse, and a task with obstacles is refused.
         options = self.options
         if options.backend == "pinocchio":
-            backend_options = {"solver": options.solver, "max_obstacle_rows": 16}
+            backend_options = {"solver": options.solver, "max_obstacle_rows": 32}
         else:
             backend_options = {"solver": options.solver} if options.solver != "daqp" else {}
             if task.obstacles:
@@ -366,6 +366,16 @@ class ClosedLoop:
                 self.transport.set_obstacle(slot, None)
                 log.obstacle_event(t, slot, "vanish", ob.shape, ob.size, last)
 
+    def _blocking_obstacle(self) -> tuple[str, float, float] | None:
+        """``(body, distance m, safety distance m)`` when this tick's closest obstacle pair
+        sits at the QP's safety distance (within 3 mm): the clearance rows, not the reach,
+        hold the hands back."""
+        clearance = getattr(self.controller.backend, "clearance", None)
+        if clearance is None or not clearance.rows_used:
+            return None
+        distance, body = clearance.pairs[0]
+        return (body, distance, clearance.safety) if distance < clearance.safety + 0.003 else None
+
     def _record_contacts(self, t: float) -> None:
         """Every MuJoCo contact between an obstacle and a robot geom or the parcel at this
         tick's state: counted (one per contact and tick) in ``obstacle_contact_count``, the
@@ -509,8 +519,13 @@ class ClosedLoop:
                 elif dropped:
                     self.safe_stop(t, "dropped", "the parcel left the hands")
                 elif degraded_ticks * self.dt >= self.options.stop_on_unreachable - 1e-9:
-                    self.safe_stop(t, "unreachable", f"{status.message} for {degraded_ticks * self.dt:.2f} s",
-                                   status.culprits)
+                    detail, culprits = f"{status.message} for {degraded_ticks * self.dt:.2f} s", status.culprits
+                    blocking = self._blocking_obstacle()
+                    if blocking is not None:  # held back by the clearance rows, not by reach
+                        detail += (f"; blocked by an obstacle: the {blocking[0]} is {1e3 * blocking[1]:.1f} mm "
+                                   f"from it (the QP keeps {1e3 * blocking[2]:.0f} mm)")
+                        culprits = (*culprits, "obstacle_clearance")
+                    self.safe_stop(t, "unreachable", detail, culprits)
                 elif braking_ticks * self.dt >= self.options.stop_on_controller_stop - 1e-9:
                     self.safe_stop(t, _controller_stop_reason(status.culprits),
                                    f"controller SAFE_STOP for {braking_ticks * self.dt:.2f} s: {status.message}",
@@ -606,10 +621,31 @@ def obstacle_spheres(obstacles, velocities=None) -> np.ndarray:
         if ob.shape == "sphere":
             rows.append([*ob.position, float(ob.size[0]), *tail])
         else:
-            h = np.asarray(ob.size, dtype=float)
-            radius = 0.5 * float(np.linalg.norm(h))
-            rows.extend([*(ob.position + octant * h), radius, *tail] for octant in _OCTANTS)
+            centres, radius = box_cells(np.asarray(ob.size, dtype=float))
+            rows.extend([*(ob.position + c), radius, *tail] for c in centres)
     return np.array(rows)
+
+
+#: Target half size (m) of the cells a box obstacle is cut into (obstacle_spheres): each
+#: cell's covering sphere bulges (sqrt(3) - 1) x 7.5 mm = 5.5 mm past the box at most.
+BOX_CELL = 0.0075
+#: At most this many cells along one axis (a large box bulges more instead of using more rows).
+BOX_MAX_CELLS = 4
+
+
+def box_cells(half: np.ndarray) -> tuple[np.ndarray, float]:
+    r"""Cover a box of half extents ``half`` (m, centred at 0) with equal spheres: cut it
+    into :math:`n_i = \min(\lceil h_i / c \rceil, n_{max})` cells per axis (``c`` =
+    :data:`BOX_CELL`), one sphere per cell through its corners (radius the cell's half
+    diagonal). Returns the centres (k, 3) and the radius. The worst bulge past a face is the
+    radius minus the cell's half size along that axis: 5.5 mm for cells of 7.5 mm (the
+    eight octant spheres of a 3 x 6 x 6 cm box bulged 15 mm through its thin faces, and
+    kept parcels from goals beside such boxes: 7 of 1000 campaign scenes)."""
+    n = np.minimum(np.maximum(np.ceil(half / BOX_CELL - 1e-9), 1), BOX_MAX_CELLS).astype(int)
+    cell = half / n
+    axes = [(-half[i] + cell[i] * (2 * np.arange(n[i]) + 1)) for i in range(3)]
+    centres = np.array([[x, y, z] for x in axes[0] for y in axes[1] for z in axes[2]])
+    return centres, float(np.linalg.norm(cell))
 
 
 def log_last_position(log: RunLog, slot: int) -> np.ndarray:
