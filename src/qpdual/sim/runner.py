@@ -147,7 +147,11 @@ def run_task(task: Task | str | Path, library: str | Path, *, out: str | Path | 
 
         # as the skill learned it: outliers removed, proprioception noise filtered
         demo, _ = preprocess(load_demonstration(bundled_demonstration(demo_name)), cutoff_hz=5.0)
-    metrics = compute_metrics(result.log, demonstration=demo, similarity_goal=np.asarray(task.goal.position))
+    # the similarity is measured against what the skill in the library was taught from
+    # (its demonstrations' stored spread: a retaught skill is judged by its own teacher)
+    spread = lib.spread(task.skills.task_dynamics)
+    similar_to = spread.trajectories() if spread is not None else demo
+    metrics = compute_metrics(result.log, demonstration=similar_to, similarity_goal=np.asarray(task.goal.position))
     report = None
     video_path = None
     if out is not None:
