@@ -40,7 +40,7 @@ def crossing_grasp(center=(-0.25, 0.0, 0.08), reach: float = 0.12) -> Grasp:
 
 def probe(urdf_model=None) -> SelfCollisionAvoidance:
     """Every checked pair, however far (distances of the whole robot, for the checks)."""
-    config = ControllerConfig(self_collision=True, self_collision_influence_distance=1.0,
+    config = ControllerConfig(dt=1e-3, self_collision=True, self_collision_influence_distance=1.0,
                               max_self_collision_rows=10_000)
     return DualArmController(grasp=crossing_grasp(), config=config).backend.self_collision
 
@@ -85,7 +85,7 @@ def crossing_runs():
     data = model.createData()
     runs = {}
     for on in (False, True):
-        controller = DualArmController(grasp=crossing_grasp(), config=ControllerConfig(
+        controller = DualArmController(grasp=crossing_grasp(), config=ControllerConfig(dt=1e-3, 
             closed_chain="off", hand_gain=5.0, self_collision=on))
         worst: dict[str, float] = {}
 
@@ -127,7 +127,7 @@ def test_culling_keeps_exactly_the_pairs_of_the_full_check(crossing_runs):
     """The per-pair bound drops only pairs that are beyond d_i: the rows found with it
     equal those of the exact distance over every checked capsule pair."""
     worst, q_final, *_ = crossing_runs[True]
-    sc = DualArmController(grasp=crossing_grasp(), config=ControllerConfig(
+    sc = DualArmController(grasp=crossing_grasp(), config=ControllerConfig(dt=1e-3, 
         self_collision=True, max_self_collision_rows=10_000)).backend.self_collision
     model, data = sc.model, sc.model.createData()
     rng = np.random.default_rng(17)
@@ -153,7 +153,7 @@ def test_pair_distance_jacobian_matches_finite_differences(crossing_runs):
     every candidate (closest points and end points) is the rate of its distance: central
     differences of the same feature, the points moving with their bodies."""
     q0 = crossing_runs[True][1]
-    sc = DualArmController(grasp=crossing_grasp(), config=ControllerConfig(
+    sc = DualArmController(grasp=crossing_grasp(), config=ControllerConfig(dt=1e-3, 
         self_collision=True, max_self_collision_rows=40)).backend.self_collision
     model, data = sc.model, sc.model.createData()
     pin.computeJointJacobians(model, data, q0)
@@ -213,7 +213,7 @@ def test_the_held_parcel_counts_as_part_of_both_hands_and_is_kept_off_the_torso(
 
     size = (0.3, 0.24, 0.2)
     goal = grasp.object_position + np.array([0.3, 0.0, 0.0])  # 0.3 m toward the body
-    config = ControllerConfig(self_collision=True, hand_gain=20.0)
+    config = ControllerConfig(dt=1e-3, self_collision=True, hand_gain=20.0)
     controller = DualArmController(grasp=grasp, config=config, skills=[
         (MinimumJerkObjectTrajectory(grasp.object_position, goal, 2.0), 1.0)])
     controller.set_parcel(size)
@@ -262,7 +262,7 @@ def test_rows_switching_at_the_influence_distance_add_no_chatter():
     grasp = Grasp.palms_facing([-0.25, 0.0, 0.08], 0.12)
     sc = probe()
     model, data = sc.model, sc.model.createData()
-    q_start, _, _ = roll_out(DualArmController(grasp=grasp, config=ControllerConfig(
+    q_start, _, _ = roll_out(DualArmController(grasp=grasp, config=ControllerConfig(dt=1e-3, 
         closed_chain="off", hand_gain=20.0)), 2000)
     offset = closest_pairs(sc, model, data, q_start)["l_palm_pad|r_palm_pad"] - INFLUENCE
     omega, amplitude = 2 * math.pi * 4.0, 0.015
@@ -275,7 +275,7 @@ def test_rows_switching_at_the_influence_distance_add_no_chatter():
 
     results = {}
     for variant in ("off", "smooth", "stepped"):
-        controller = DualArmController(grasp=grasp, config=ControllerConfig(
+        controller = DualArmController(grasp=grasp, config=ControllerConfig(dt=1e-3, 
             closed_chain="off", hand_gain=20.0, self_collision=variant != "off",
             kernels="python"), skills=[(GraspMaintenance(speed), 1.0)])
         if variant == "stepped":
@@ -307,7 +307,7 @@ def test_an_infeasible_squeeze_names_the_pair_of_palm_pads(grasp, grasp_configur
     """Both hands squeezed together along the grasp axis (5 cm/s, closed chain hard, no
     parcel): the palms reach d_s, the closed chain's width rate conflicts with the palm
     rows, and the status names the pair."""
-    controller = DualArmController(grasp=grasp, config=ControllerConfig(self_collision=True),
+    controller = DualArmController(grasp=grasp, config=ControllerConfig(dt=1e-3, self_collision=True),
                                    skills=[(GraspMaintenance(lambda t, s: 0.05), 1.0)])
     seen = []
     roll_out(controller, 6000, q=grasp_configuration,
@@ -324,13 +324,13 @@ def test_self_collision_is_opt_in_validated_and_refused_by_placo():
     assert ControllerConfig().self_collision is False
     assert DualArmController(grasp=crossing_grasp()).backend.self_collision is None
     with pytest.raises(ValueError, match="config.self_collision.*backend 'placo'"):
-        ControllerConfig(backend="placo", self_collision=True)
+        ControllerConfig(dt=1e-3, backend="placo", self_collision=True)
     with pytest.raises(ValueError, match="config.self_collision_safety_distance"):
-        ControllerConfig(self_collision_safety_distance=0.07, self_collision_influence_distance=0.06)
+        ControllerConfig(dt=1e-3, self_collision_safety_distance=0.07, self_collision_influence_distance=0.06)
     with pytest.raises(ValueError, match="config.max_self_collision_rows"):
-        ControllerConfig(max_self_collision_rows=0)
+        ControllerConfig(dt=1e-3, max_self_collision_rows=0)
     with pytest.raises(ValueError, match="config.self_collision_speed"):
-        ControllerConfig(self_collision_speed=-1.0)
+        ControllerConfig(dt=1e-3, self_collision_speed=-1.0)
 
 
 def test_the_vectorised_segment_distance_equals_the_scalar_one_including_degenerate_segments():
@@ -370,7 +370,7 @@ def test_the_c_kernel_writes_the_python_rows_to_1e_12(crossing_runs, grasp_confi
 
     if not kernels.AVAILABLE:
         pytest.skip(f"C kernels not compiled: {kernels.UNAVAILABLE_REASON}")
-    config = ControllerConfig(self_collision=True, max_self_collision_rows=64)
+    config = ControllerConfig(dt=1e-3, self_collision=True, max_self_collision_rows=64)
     controller = DualArmController(grasp=crossing_grasp(), config=config)
     sc = controller.backend.self_collision
     assert sc._kernel_module is not None
@@ -421,7 +421,7 @@ def test_the_c_and_python_paths_command_the_same_crossing():
     sc = probe()
     model, data = sc.model, sc.model.createData()
     for choice in ("c", "python"):
-        controller = DualArmController(grasp=crossing_grasp(), config=ControllerConfig(
+        controller = DualArmController(grasp=crossing_grasp(), config=ControllerConfig(dt=1e-3, 
             closed_chain="off", hand_gain=5.0, self_collision=True, kernels=choice,
             max_self_collision_rows=200))
         used = []
@@ -443,7 +443,7 @@ def test_other_crossings_stop_at_the_safety_distance_too(lock_torso, center, rea
     (14 DoF: the rows' columns are the arms' only)."""
     sc = probe()
     model, data = sc.model, sc.model.createData()
-    controller = DualArmController(grasp=crossing_grasp(center, reach), config=ControllerConfig(
+    controller = DualArmController(grasp=crossing_grasp(center, reach), config=ControllerConfig(dt=1e-3, 
         closed_chain="off", hand_gain=5.0, self_collision=True, lock_torso=lock_torso))
     worst = [math.inf]
 
