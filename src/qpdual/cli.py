@@ -653,7 +653,7 @@ def build_parser() -> argparse.ArgumentParser:
     solvers.set_defaults(func=_cmd_solvers)
 
     __import__("qpdual.skills.cli", fromlist=["add_learn_parser"]).add_learn_parser(sub, parents=[common])
-    __import__("qpdual.ros2.cli", fromlist=["add_parser"]).add_parser(sub)  # ROS 2 (optional extra)
+    __import__("qpdual.ros2.cli", fromlist=["add_parser"]).add_parser(sub, parents=[common])  # ROS 2 (optional extra)
     return parser
 
 
@@ -662,7 +662,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     parser = build_parser()
     args = parser.parse_args(argv)
-    _configure_logging(args.verbose, args.quiet)
+    _configure_logging(getattr(args, "verbose", 0), getattr(args, "quiet", False))  # ros2 has its own
     try:
         code = int(args.func(args))
         sys.stdout.flush()  # inside the try: a closed pipe shows here, not at exit

@@ -9,7 +9,6 @@ skip, saying why.
 
 from __future__ import annotations
 
-import itertools
 import os
 import shutil
 import subprocess
@@ -18,10 +17,9 @@ from pathlib import Path
 
 import pytest
 
-from qpdual.ros2.env import node_environment, ros_import_error
+from qpdual.ros2.env import ros_import_error
+from ros2_rig import Processes  # noqa: F401  (the fixtures' node processes)
 
-HERE = Path(__file__).resolve().parent
-_domains = itertools.count(1 + os.getpid() % 40)
 
 
 @pytest.fixture(scope="session")
@@ -47,48 +45,6 @@ def netns(ros2_available) -> str | None:
         yield name
     finally:
         subprocess.run(["ip", "netns", "delete", name], capture_output=True)
-
-
-class Processes:
-    """Node processes of one test, in the namespace, on the test's own domain."""
-
-    def __init__(self, netns: str | None, folder: Path) -> None:
-        self.netns = netns
-        self.folder = folder
-        self.domain = next(_domains)
-        self.env = node_environment(self.domain)
-        self.env["MUJOCO_GL"] = "egl"
-        self.running: dict[str, subprocess.Popen] = {}
-
-    def command(self, argv: list[str]) -> list[str]:
-        return (["ip", "netns", "exec", self.netns] if self.netns else []) + argv
-
-    def start(self, name: str, argv: list[str]) -> subprocess.Popen:
-        out = open(self.folder / f"{name}.out", "w")
-        err = open(self.folder / f"{name}.err", "w")
-        p = subprocess.Popen(self.command(argv), env=self.env, stdout=out, stderr=err)
-        self.running[name] = p
-        return p
-
-    def qpdual(self, name: str, *args: str) -> subprocess.Popen:
-        return self.start(name, [sys.executable, "-m", "qpdual.cli", "ros2", *args])
-
-    def client(self, name: str, *args: str) -> subprocess.Popen:
-        return self.start(name, [sys.executable, str(HERE / "client.py"), *args])
-
-    def output(self, name: str) -> str:
-        return (self.folder / f"{name}.out").read_text() + (self.folder / f"{name}.err").read_text()
-
-    def stop_all(self) -> None:
-        for p in self.running.values():
-            if p.poll() is None:
-                p.terminate()
-        for p in self.running.values():
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
 
 
 @pytest.fixture

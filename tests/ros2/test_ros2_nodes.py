@@ -164,7 +164,7 @@ def test_obstacle_injected_on_the_sim_topic_enters_the_scene_and_reaches_the_con
 def boundary(netns, skill_library, tmp_path_factory):
     """A controller whose robot is the test client: states away from the task's start,
     malformed messages in between, the start and home services called."""
-    from conftest import Processes
+    from ros2_rig import Processes
 
     procs = Processes(netns, tmp_path_factory.mktemp("boundary"))
     try:

@@ -140,18 +140,20 @@ def test_an_obstacle_that_appears_moves_and_vanishes_mid_transport_is_avoided(li
     assert np.isinf(result.log.clearance[t >= 3.25]).all()
 
 
-def test_a_box_obstacle_is_covered_by_eight_octant_spheres_that_bulge_less_than_one():
-    from qpdual.sim.closed_loop import obstacle_spheres
+def test_a_box_obstacle_reaches_the_controller_as_cell_spheres_that_cover_it():
+    from qpdual.sim.closed_loop import box_cells, obstacle_spheres
     from qpdual.sim.scene import Obstacle
 
     box = Obstacle(0, "box", np.array([0.03, 0.028, 0.024]), np.array([-0.4, 0.0, 0.0]))
     spheres = obstacle_spheres([box])
-    assert spheres.shape == (8, 4)
-    # every point of the box lies in some sphere (corners and face centres checked)
+    centres, radius = box_cells(box.size)
+    assert spheres.shape == (len(centres), 4) == (64, 4)  # 4 cells a side of 15/14/12 mm
+    np.testing.assert_allclose(spheres[:, :3], box.position + centres)
+    # every point of the box lies in some sphere
     rng = np.random.default_rng(0)
     points = box.position + rng.uniform(-1, 1, size=(2000, 3)) * box.size
     inside = np.linalg.norm(points[:, None, :] - spheres[None, :, :3], axis=2) <= spheres[None, :, 3] + 1e-12
     assert inside.any(axis=1).all()
-    # and they reach past the faces half as far as the one bounding sphere would
-    bulge = max(np.max(np.abs(spheres[:, k] - box.position[k]) + spheres[:, 3]) - box.size[k] for k in range(3))
-    assert bulge < 0.5 * (np.linalg.norm(box.size) - box.size.min()) + 1e-12
+    # a moving box: every sphere carries its velocity
+    moving = obstacle_spheres([box], [np.array([0.0, 0.01, 0.0])])
+    assert moving.shape == (64, 7) and np.all(moving[:, 5] == 0.01)

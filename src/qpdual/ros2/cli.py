@@ -11,6 +11,7 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 DEFAULT_TASK = "pick_and_place_obstacle"
@@ -127,9 +128,14 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return code
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``qpdual ros2 ...`` on the main parser's subcommands."""
-    ros2 = sub.add_parser("ros2", help="the controller as a ROS 2 node, the MuJoCo iCub as its robot")
+def add_parser(sub: argparse._SubParsersAction, parents: Sequence[argparse.ArgumentParser] = ()) -> None:
+    """Register ``qpdual ros2 ...`` on the main parser's subcommands (``parents``: the
+    options every subcommand shares, ``-v``/``-q``)."""
+    ros2 = sub.add_parser("ros2", parents=list(parents), help="the controller as a ROS 2 node, the MuJoCo iCub as its robot",
+                          description="The controller as a ROS 2 node (controller), the MuJoCo iCub as its "
+                                      "robot (sim), or both running the pick-and-place over topics (demo). "
+                                      "Needs the ros2 extra: pip install 'qpdual[ros2]'.",
+                          formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     group = ros2.add_subparsers(dest="ros2_command", required=True)
 
     c = group.add_parser("controller", help="run the task's skills and the QP controller as a ROS 2 node")
