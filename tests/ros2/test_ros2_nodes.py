@@ -155,7 +155,9 @@ def test_obstacle_injected_on_the_sim_topic_enters_the_scene_and_reaches_the_con
     assert "obstacle events: 2" in printed  # the task's own, and the injected one
     assert "inject_obstacles: markers[0].header.frame_id: expected 'root_link', got 'world'" in printed
     assert seen["obstacles_seen"] == 2  # both perceived by the controller over its obstacle topic
-    assert 1.0 <= seen["injected_at"] < 3.0  # (the client reads a busy /clock with some lag)
+    # injected during the run (6 s): the sim in lockstep outruns the client's /clock reading by
+    # seconds on a busy machine (5.8 s seen in CI), so only the order is a property
+    assert 1.0 <= seen["injected_at"] < 6.0
     # behind the motion and far from it, the injected sphere leaves the task a success
     assert code == 0 and "SUCCESS, all metrics passed" in printed
 
