@@ -258,6 +258,18 @@ class StackedLimits:
         return out
 
 
+def _revolute_z_frames(model) -> tuple[np.ndarray, np.ndarray] | None:
+    """The joint tree as the C kernels' own forward kinematics reads it: per joint 1..17 its
+    constant placement in its parent (R row-major, t: (17, 12)) and its parent (17,); ``None``
+    unless the model is 17 joints all revolute about z (the kernels' assumption)."""
+    if model.nq != 17 or model.njoints != 18 or any(
+            model.joints[j].shortname() != "JointModelRZ" for j in range(1, 18)):
+        return None
+    placements = np.array([np.r_[model.jointPlacements[j].rotation.ravel(), model.jointPlacements[j].translation]
+                           for j in range(1, 18)])
+    return placements, np.array([float(model.parents[j]) for j in range(1, 18)])
+
+
 def _approach(obstacles: np.ndarray, index: int, n: list[float]) -> float:
     """:math:`\max(0, n^T v_o)`: how fast obstacle row ``index`` moves toward the body along
     the pair's normal ``n`` (m/s); 0 for rows without a velocity (shape (m, 4))."""
@@ -343,14 +355,11 @@ class ObstacleClearance:
         joint revolute about its z axis, at most 64 rows (else the Python path runs)."""
         self._kernel_module = None
         self._kernel = None
-        if kernels is None or self.capacity > 64 or model.nq != 17 or model.njoints != 18 or any(
-                model.joints[j].shortname() != "JointModelRZ" for j in range(1, 18)):
+        frames = _revolute_z_frames(model)
+        if kernels is None or self.capacity > 64 or frames is None:
             return
         self._kernel_module = kernels
-        self._placements = np.array([np.r_[model.jointPlacements[j].rotation.ravel(),
-                                           model.jointPlacements[j].translation]
-                                     for j in range(1, 18)])
-        self._parents = np.array([float(model.parents[j]) for j in range(1, 18)])
+        self._placements, self._parents = frames
         self._capsule_table = self.cover.table()
         self._arm_table = np.array([[root, reach] for root, reach, _ in self._arms],
                                    dtype=float).reshape(-1, 2)
@@ -690,14 +699,11 @@ class SelfCollisionAvoidance:
         every joint revolute about its z axis (else the Python path runs)."""
         self._kernel_module = None
         self._kernel = None
-        if kernels is None or model.nq != 17 or model.njoints != 18 or any(
-                model.joints[j].shortname() != "JointModelRZ" for j in range(1, 18)):
+        frames = _revolute_z_frames(model)
+        if kernels is None or frames is None:
             return
         self._kernel_module = kernels
-        self._placements = np.array([np.r_[model.jointPlacements[j].rotation.ravel(),
-                                           model.jointPlacements[j].translation]
-                                     for j in range(1, 18)])
-        self._parents = np.array([float(model.parents[j]) for j in range(1, 18)])
+        self._placements, self._parents = frames
         self._kernel_out = np.zeros((self.capacity, 3))
         self._kernel_rows = None
 
