@@ -209,6 +209,12 @@ def joint_limits(table: DHTable | None = None) -> tuple[np.ndarray, np.ndarray]:
     return np.array([l.lower for l in links]), np.array([l.upper for l in links])
 
 
+def dh_joint_limits(table: DHTable) -> dict[str, tuple[float, float]]:
+    """Joint name -> (lower, upper) limits (rad) of a DH table (the iCub's limits as iKin
+    has them; a robot description's ``dh_limits`` reads them through this)."""
+    return dict(zip(JOINT_NAMES, zip(*(a.tolist() for a in joint_limits(table)))))
+
+
 def nominal_configuration() -> np.ndarray:
     """The ready pose in :data:`JOINT_NAMES` order (rad)."""
     deg = np.array(NOMINAL_TORSO_DEG + NOMINAL_ARM_DEG + NOMINAL_ARM_DEG)
