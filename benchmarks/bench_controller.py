@@ -37,7 +37,7 @@ import numpy as np
 from qpdual.control.config import ControllerConfig
 from qpdual.control.controller import DualArmController, Grasp, StatusCode
 from qpdual.control.qp import SOLVER_SETTINGS, SOLVERS
-from qpdual.control.skill_sources import MinimumJerkObjectTrajectory
+from qpdual.dual_arm.skill_sources import MinimumJerkObjectTrajectory
 from qpdual.resources import icub_mjcf, icub_urdf
 from qpdual.robot import icub
 
@@ -86,7 +86,7 @@ def learned_skills(ticks: int, library_dir: str, obstacle=None):
     """The task's skills from the bundled library (learned from the bundled demonstrations on
     first use): the pick-and-place position DMP with the learned obstacle-avoidance coupling
     (eq:oa_main, one obstacle near the path) and force grasp maintenance (eq:grasp_m)."""
-    from qpdual.control.skill_sources import GraspMaintenance
+    from qpdual.dual_arm.skill_sources import GraspMaintenance
     from qpdual.dual_arm.rollout import DMPObjectSkill, force_closing_speed
     from qpdual.skills.bundled import ensure_library
 

@@ -7,8 +7,8 @@ import numpy as np
 
 from qpdual.control.config import ControllerConfig
 from qpdual.control.controller import DualArmController
-from qpdual.control.skill_sources import GraspMaintenance
-from qpdual.dual_arm.reachability import grasp_for
+from qpdual.dual_arm.skill_sources import GraspMaintenance
+from qpdual.control.reachability import grasp_for
 from qpdual.dual_arm.rollout import FORCE_KEY, DMPObjectSkill, force_closing_speed
 from qpdual.robot import icub
 from qpdual.skills.bundled import ensure_library

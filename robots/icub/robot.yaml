@@ -55,3 +55,8 @@ self_collision:
     - [chest_shoulders, r_shoulder_roll_link]
 # A box grasp every arm posture of the tasks reaches (examples, tests)
 demo_grasp: {center: [-0.3, 0.0, 0.05], width: 0.24}
+# The hand frames sit 3 cm toward the robot (root x) from the parcel centre: with them at
+# the centre of a 0.12 m deep parcel the wrist is 2.5 mm behind its back face and the
+# forearm capsules (radius 26 mm) press on its sides harder than the palms (measured 6 N
+# per forearm vs 2 N per palm): offset >= depth/2 + 0.026 - 0.0625 (0.0235 m for 0.12 m).
+grasp_offset_x: 0.03

@@ -104,7 +104,8 @@ def _parse_faults(texts: Sequence[str] | None) -> tuple:
 
 def _run(task: str, library: Path, out: Path, *, seed: int | None, video: Any, viewer: bool,
          force_sensing: bool | None, backend: str, solver: str, lock_torso: bool, quiet: bool,
-         faults: Sequence[str] | None = None, replay: bool = False, as_json: bool = False) -> int:
+         faults: Sequence[str] | None = None, replay: bool = False, as_json: bool = False,
+         robot: str | None = None) -> int:
     from qpdual.sim.closed_loop import RunOptions
     from qpdual.sim.runner import run_task
     from qpdual.sim.tasks import TaskError, load_task
@@ -139,7 +140,7 @@ def _run(task: str, library: Path, out: Path, *, seed: int | None, video: Any, v
         return 0
     options = RunOptions(seed=seed, force_sensing=force_sensing, backend=backend, solver=solver,
                          lock_torso=lock_torso, progress=_progress_printer(),
-                         faults=extra_faults)
+                         faults=extra_faults, robot=robot)
     start = time.perf_counter()
     try:
         outcome = run_task(spec, library, out=out, options=options, video=video, log=say, replay=replay)
@@ -263,7 +264,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         return 2
     return _run(args.task, args.library, out, seed=args.seed, video=video, viewer=args.viewer, replay=args.replay,
                 force_sensing=args.force_sensing, backend=args.backend, solver=args.solver,
-                lock_torso=args.lock_torso, quiet=bool(args.quiet), faults=args.fault, as_json=args.json)
+                lock_torso=args.lock_torso, quiet=bool(args.quiet), faults=args.fault, as_json=args.json,
+                robot=args.robot)
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
@@ -279,7 +281,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     if video is None:
         return 2
     code = _run(DEMO_TASK, args.library, args.out, seed=None, video=video, viewer=False,
-                force_sensing=None, backend="pinocchio", solver="daqp", lock_torso=False, quiet=False)
+                force_sensing=None, backend="pinocchio", solver="daqp", lock_torso=False, quiet=False,
+                robot=args.robot)
     _say(f"3/3 evaluation: report.html (open it from disk), metrics.json, plots and the run log are in "
          f"{args.out}/; to reteach a skill: qpdual reteach NAME DEMO --library {args.library} "
          "(qpdual demo keeps retaught skills)")
@@ -334,7 +337,7 @@ def _grid(text: str, name: str) -> list[float] | None:
 
 
 def _cmd_reachability(args: argparse.Namespace) -> int:
-    from qpdual.dual_arm.reachability import plot_map, reachability_map
+    from qpdual.control.reachability import plot_map, reachability_map
 
     if not args.width > 0:
         print(f"qpdual reachability: error: --width: expected a parcel width > 0 m, got {args.width}", file=sys.stderr)
@@ -343,7 +346,7 @@ def _cmd_reachability(args: argparse.Namespace) -> int:
     if ys is None or zs is None:
         return 2
     print(f"mapping {len(ys) * len(zs)} parcel positions ...", file=sys.stderr)
-    m = reachability_map(args.width, args.x, ys, zs, lock_torso=args.lock_torso)
+    m = reachability_map(args.width, args.x, ys, zs, lock_torso=args.lock_torso, robot=args.robot)
     path = plot_map(m, args.out)
     for i in range(len(zs) - 1, -1, -1):
         print(f"z = {zs[i]:+.3f}  " + " ".join("o" if r else "x" for r in m.reachable[i]))
@@ -377,7 +380,7 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
                                   backend=args.backend, workers=args.workers, address=args.address,
                                   infeasible_fraction=args.infeasible_fraction, scene_seeds_override=seeds,
                                   faults=faults, cli_ranges=cli_ranges, resume=args.resume,
-                                  progress=progress, on_start=on_start)
+                                  progress=progress, on_start=on_start, robot=args.robot)
         finally:
             close()
     except (CampaignError, TaskError, LibraryError) as exc:
@@ -450,7 +453,7 @@ def _replay(args: argparse.Namespace, seed: int, out: Path, faults: tuple, cli_r
     try:
         outcome = replay_scene(args.task, seed, library=args.library, out=out, video=args.video,
                                ranges=plan_ranges(base, cli_ranges), infeasible_fraction=args.infeasible_fraction,
-                               faults=faults, log=say)
+                               faults=faults, log=say, robot=args.robot)
     except RunRefused as exc:
         print(f"scene {seed}: refused before the start ({exc.reason}): {exc}")
         return 1
@@ -505,11 +508,30 @@ def _cmd_teach(args: argparse.Namespace) -> int:
         print("qpdual teach: error: the MuJoCo viewer needs a display (DISPLAY is not set); "
               "headless teaching is the qpdual.sim.teaching.KinestheticTeaching API", file=sys.stderr)
         return 2
-    scene = Scene(parcel=ParcelSpec() if args.frame in ("object", "parcel") else None, gravity_compensation=True)
+    scene = Scene(parcel=ParcelSpec() if args.frame in ("object", "parcel") else None, gravity_compensation=True,
+                  **({"robot": args.robot} if args.robot else {}))
     demo = teach_in_viewer(scene, args.out, frame=args.frame, rate=args.rate, duration=args.duration)
     print(f"recorded {len(demo.t)} samples ({demo.t[-1]:.1f} s) of the {args.frame} into {args.out}; "
           f"teach it with: qpdual learn dmp {args.out} --library {DEFAULT_LIBRARY} --name NAME")
     return 0
+
+
+def _robot_argument(text: str) -> str:
+    """``--robot NAME|FILE.yaml``: checked (and loaded once) before the command runs."""
+    from qpdual.robot.description import load_robot
+
+    try:
+        load_robot(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+    return text
+
+
+def _add_robot_argument(p: argparse.ArgumentParser) -> None:
+    from qpdual.robot.description import bundled_robots
+
+    p.add_argument("--robot", type=_robot_argument, default=None, metavar="NAME|FILE.yaml",
+                   help=f"robot description: {', '.join(bundled_robots())} (default icub), or a file")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -529,6 +551,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser("demo", help="learn, roll out and evaluate the paper's pick-and-place with an obstacle",
         description=_fill("The paper's three stages in one command: learn the bundled skills missing from --library (skills already there, e.g. retaught ones, are kept and named), run the pick-and-place with an obstacle appearing during the transport, and write the report (report.html, metrics.json, plots) to --out."), **kw)
+    _add_robot_argument(demo)
     demo.add_argument("--library", type=Path, default=DEFAULT_LIBRARY, help="skill library folder")
     demo.add_argument("--out", type=Path, default=Path("reports") / "demo", help="report folder")
     _add_video_arguments(demo)
@@ -536,6 +559,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser("run", help="run a task file (or a bundled task's name) in MuJoCo",
         description=_fill('Roll a task out in MuJoCo with the skills of --library (missing bundled skills are learned) and write its report to --out. Exit status 0 when the task succeeded and every judged metric passed, 1 otherwise (a failed metric, a safe stop), 2 on bad input. --json prints the metrics as JSON.'), **kw)
+    _add_robot_argument(run)
     run.add_argument("task", help="task file (YAML) or bundled task name, e.g. pick_and_raise")
     run.add_argument("--seed", type=int, help="override the task's seed")
     run.add_argument("--out", type=Path, help="report folder (default reports/<task>)")
@@ -572,6 +596,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     reach = sub.add_parser("reachability", help='map where the two-hand grasp of a parcel is reachable',
         description=_fill('Run the controller kinematically toward the palms-facing grasp of a parcel at every point of a y-z grid and draw where both hands converge (o) or not (x).'), **kw)
+    _add_robot_argument(reach)
     reach.add_argument("--width", type=float, default=0.24, help="parcel width between the palms [m]")
     reach.add_argument("--x", type=float, default=-0.28, help="parcel centre depth in root_link [m] (forward < 0)")
     reach.add_argument("--y", default="-0.16:0.16:0.04", help="sideways grid START:STOP:STEP [m]")
@@ -582,6 +607,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     campaign = sub.add_parser("campaign", help='run many randomized scenes of a task in parallel and summarize them',
         description=_fill('Randomized scenes of a task (parcel, goal, timing, faults) in parallel, summarized in --out (scenes.csv, summary.json). Exit status 1 on a crash, a NaN command or a success rate below --min-success. --json prints the summary as JSON. One --scene-seed replays that scene with a full report.'), **kw)
+    _add_robot_argument(campaign)
     campaign.add_argument("task", help="pick_and_place or pick_and_raise task file (YAML) or bundled task name")
     campaign.add_argument("--scenes", type=int, default=200, help="number of scenes")
     campaign.add_argument("--seed", type=int, default=0, help="campaign seed (per-scene seeds via SeedSequence)")
@@ -613,6 +639,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     teach = sub.add_parser("teach", help='kinesthetic teaching: drag the hand in the MuJoCo viewer, record a demonstration',
         description=_fill('Open the MuJoCo viewer (needs a display), drag the hand or the parcel with the mouse and record its path into a demonstration file for qpdual learn.'), **kw)
+    _add_robot_argument(teach)
     teach.add_argument("out", type=Path, help="demonstration file to write (.csv or .npz)")
     teach.add_argument("--frame", choices=("right_hand", "left_hand", "object", "parcel"), default="right_hand",
                        help="what to record (default: the right hand)")

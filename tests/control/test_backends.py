@@ -5,7 +5,7 @@ import pinocchio as pin
 
 from qpdual.control.config import ControllerConfig
 from qpdual.control.controller import DualArmController, StatusCode
-from qpdual.control.skill_sources import MinimumJerkObjectTrajectory
+from qpdual.dual_arm.skill_sources import MinimumJerkObjectTrajectory
 from qpdual.resources import icub_urdf
 from qpdual.robot import icub
 

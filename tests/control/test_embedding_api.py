@@ -118,12 +118,19 @@ def test_help_of_the_config_documents_every_field_with_its_default():
     ({"kernels": "fortran"}, r"config\.kernels: expected one of 'auto', 'c', 'python'"),
     ({"max_feedback_speed": float("nan")}, r"config\.max_feedback_speed: expected a value > 0"),
     ({"closed_chain_rotation_weight": -1.0}, r"config\.closed_chain_rotation_weight"),
-    ({"rest_posture": (0.0,) * 16}, r"config\.rest_posture: expected 17"),
+    ({"rest_posture": (0.0, float("nan"))}, r"config\.rest_posture: expected finite"),
     ({"solver": 3}, r"config\.solver: expected a solver name"),
 ])
 def test_config_refuses_a_wrong_type_naming_the_field(options, message):
     with pytest.raises(ValueError, match=message):
         control.ControllerConfig(**options)
+
+
+def test_rest_posture_of_the_wrong_length_is_refused_naming_the_robot():
+    config = control.ControllerConfig(rest_posture=(0.0,) * 16)
+    with pytest.raises(ValueError, match=r"config\.rest_posture: expected 17 joint values .*"
+                                         r"robot 'icub', got 16"):
+        control.PinocchioQPBackend(config)
 
 
 def test_config_choices_are_literals_in_the_annotations():

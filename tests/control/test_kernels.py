@@ -16,8 +16,9 @@ from qpdual import kernels
 from qpdual.control.config import ControllerConfig, HandReferences
 from qpdual.control.constraints import JointPositionLimits, StackedLimits, VelocityLimits
 from qpdual.control.controller import DualArmController, StatusCode
-from qpdual.control.backends.pinocchio_qp import icub_linear_constraints
-from qpdual.control.skill_sources import GraspMaintenance, MinimumJerkObjectTrajectory
+from qpdual.control.backends.pinocchio_qp import robot_linear_constraints
+from qpdual.robot.description import load_robot
+from qpdual.dual_arm.skill_sources import GraspMaintenance, MinimumJerkObjectTrajectory
 from qpdual.robot import icub
 
 from control_fixtures import PARCEL_CENTER
@@ -101,7 +102,7 @@ def test_stacked_limits_equal_numpy(braking):
     lower, upper = icub.joint_limits()
     position = JointPositionLimits(lower + 0.03, upper - 0.03, braking=braking)
     velocity = VelocityLimits(np.full(17, icub.VELOCITY_LIMIT))
-    linear = icub_linear_constraints(slice(0, 17), braking, 0.03)
+    linear = robot_linear_constraints(load_robot("icub"), slice(0, 17), braking, 0.03)
     stacks = [StackedLimits(position, velocity, linear, 1e-3, kernels=k)
               for k in (kernels._module, None)]
     rng = np.random.default_rng(3)

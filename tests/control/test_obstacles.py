@@ -7,7 +7,7 @@ import pytest
 from qpdual.control.backends.pinocchio_qp import PinocchioQPBackend
 from qpdual.control.config import ControllerConfig
 from qpdual.control.controller import DualArmController, StatusCode
-from qpdual.control.skill_sources import MinimumJerkObjectTrajectory
+from qpdual.dual_arm.skill_sources import MinimumJerkObjectTrajectory
 from qpdual.robot import icub
 
 from control_fixtures import PARCEL_CENTER

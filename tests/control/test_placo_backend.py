@@ -67,7 +67,7 @@ def test_tracking_errors_are_those_of_the_input_configuration_as_in_backend_a(
         kinematics, grasp_configuration):
     options = dict(relative_task=True, closed_chain="off", linear_constraints=False)
     backend, reference = placo_backend(**options), pinocchio_backend(**options)
-    _, upper = controller_joint_limits(backend.config.position_limit_margin)
+    _, upper = controller_joint_limits(backend.description, backend.config.position_limit_margin)
     rng = np.random.default_rng(7)
     q = grasp_configuration.copy()
     q[0] = upper[0] + 0.05  # outside the limits: measured at q itself, as backend (a) does

@@ -5,7 +5,7 @@ import pytest
 
 from qpdual.control.config import ControllerConfig
 from qpdual.control.controller import DualArmController, Grasp, StatusCode
-from qpdual.control.skill_sources import MinimumJerkObjectTrajectory, ObjectMotion
+from qpdual.dual_arm.skill_sources import MinimumJerkObjectTrajectory, ObjectMotion
 from qpdual.robot import icub
 
 from control_fixtures import PARCEL_CENTER, PARCEL_WIDTH
@@ -195,9 +195,10 @@ def test_joint_inside_the_margin_moves_back_smoothly_and_never_further_out(
 
 
 def test_linear_rows_are_shrunk_by_the_margin_on_the_row_value():
-    from qpdual.control.backends.pinocchio_qp import icub_linear_constraints
+    from qpdual.control.backends.pinocchio_qp import robot_linear_constraints
+    from qpdual.robot.description import load_robot
 
     _, lb, ub = icub.additional_arm_constraints()
-    rows = icub_linear_constraints(slice(0, 17), margin=0.01)
+    rows = robot_linear_constraints(load_robot("icub"), slice(0, 17), margin=0.01)
     np.testing.assert_array_equal(rows.lower, np.r_[lb, lb] + 0.01)
     np.testing.assert_array_equal(rows.upper, np.r_[ub, ub] - 0.01)

@@ -4,7 +4,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from qpdual.control.backends.pinocchio_qp import PinocchioQPBackend, icub_linear_constraints
+from qpdual.control.backends.pinocchio_qp import PinocchioQPBackend, robot_linear_constraints
+from qpdual.robot.description import load_robot
 from qpdual.control.config import ControllerConfig
 from qpdual.control.constraints import ClosedChainConstraint
 from qpdual.control.tasks import FrameTask, PostureTask, RelativeFrameTask
@@ -106,7 +107,7 @@ def test_posture_task_jacobian_is_identity_and_pulls_toward_rest():
 
 def test_icub_linear_constraint_rows_reproduce_the_arm_constraint_table():
     rng = np.random.default_rng(18)
-    constraints = icub_linear_constraints(slice(0, 17))
+    constraints = robot_linear_constraints(load_robot("icub"), slice(0, 17))
     C, lower, upper = icub.additional_arm_constraints()
     q = rng.normal(size=17)
     np.testing.assert_allclose(constraints.matrix @ q, np.r_[C @ q[3:8], C @ q[10:15]], atol=1e-14)
@@ -121,7 +122,7 @@ def test_stacked_limits_give_the_same_bounds_as_the_separate_limit_constraints()
     lower, upper = icub.joint_limits()
     position = JointPositionLimits(lower, upper, braking=100.0)
     velocity = VelocityLimits(np.full(17, icub.VELOCITY_LIMIT))
-    linear = icub_linear_constraints(slice(0, 17), braking=100.0)
+    linear = robot_linear_constraints(load_robot("icub"), slice(0, 17), braking=100.0)
     stacked = StackedLimits(position, velocity, linear, dt=1e-3)
     for _ in range(50):
         q = np.clip(icub.nominal_configuration() + rng.normal(scale=0.5, size=17), lower, upper)

@@ -6,7 +6,7 @@ import pytest
 
 from qpdual.control.config import ControllerConfig
 from qpdual.control.controller import DualArmController, StatusCode
-from qpdual.control.skill_sources import GraspMaintenance, MinimumJerkObjectTrajectory
+from qpdual.dual_arm.skill_sources import GraspMaintenance, MinimumJerkObjectTrajectory
 from qpdual.resources import icub_urdf
 from qpdual.robot import icub
 

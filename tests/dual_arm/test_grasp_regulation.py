@@ -247,8 +247,8 @@ def test_the_regulator_drives_the_embedded_controller_without_mujoco_on_per_palm
     finite and continuous."""
     from qpdual.control.config import ControllerConfig
     from qpdual.control.controller import DualArmController, StatusCode
-    from qpdual.control.skill_sources import GraspMaintenance
-    from qpdual.dual_arm.reachability import grasp_for
+    from qpdual.dual_arm.skill_sources import GraspMaintenance
+    from qpdual.control.reachability import grasp_for
     from qpdual.robot import icub
 
     grasp = LoadAwareGrasp(FORCE, DISTANCE, grip(declared_half_width=0.12), dt=DT)

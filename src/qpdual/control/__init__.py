@@ -5,7 +5,7 @@ Public API (see :mod:`qpdual.control.controller`):
 - :class:`DualArmController` ``(grasp=..., skills=[(skill, weight), ...], config=...)``
   with ``step(q, dq, sensors, t) -> (Command, ControlStatus)``;
 - :class:`Grasp` (``Grasp.palms_facing(center, width)``), :class:`ControllerConfig`;
-- skill protocol and sources: :mod:`qpdual.control.skill_sources`.
+- skill protocol and sources: :mod:`qpdual.dual_arm.skill_sources`.
 
 The IK-step layer below the controller (one QP per call, for benchmarks or another
 controller making its own :class:`HandReferences`): :class:`PinocchioQPBackend` and
@@ -36,7 +36,7 @@ from qpdual.control.qp import (
     SolverFailedError,
     UnknownSolverError,
 )
-from qpdual.control.skill_sources import (
+from qpdual.dual_arm.skill_sources import (
     AbsoluteSkill,
     GraspMaintenance,
     MinimumJerkObjectTrajectory,

@@ -79,17 +79,19 @@ class ControllerConfig:
 
     Robot
         lock_torso : bool, default False
-            Lock the three torso joints (14 controlled DoF, the arms only).
+            Lock the robot description's ``locked_joints`` (the iCub's three torso joints:
+            14 controlled DoF, the arms only).
         linear_constraints : bool, default True
-            Enforce the iCub's additional linear joint constraints (shoulder, elbow).
+            Enforce the description's extra linear joint rows (the iCub's shoulder and
+            elbow constraints); a robot without rows has none.
         position_limit_margin : float, rad, default 0.0349 (2 deg)
             Margin by which the QP's and the safety filter's joint position limits (and
             the bounds of the linear rows, on the row value) are shrunk inside the URDF/DH
             limits: the joints overshoot a position reference by up to ~0.5 deg. A
             configuration already inside the margin may stay or move back, never further
             out (no jump).
-        rest_posture : tuple of 17 floats (rad) or None, default None
-            Rest posture of the posture task; ``None``: the iCub nominal pose.
+        rest_posture : tuple of floats (rad), one per joint, or None, default None
+            Rest posture of the posture task; ``None``: the robot description's nominal pose.
 
     Hand tasks (eq:merge's hand twists tracked with pose feedback)
         hand_position_weight : float, [cost]/[(m/s)^2], default 1
@@ -274,13 +276,11 @@ class ControllerConfig:
         rest = self.rest_posture
         if rest is not None:
             if isinstance(rest, (str, bytes)) or not hasattr(rest, "__len__"):
-                raise ValueError(f"config.rest_posture: expected 17 joint values (rad), got "
-                                 f"{rest!r}")
-            if len(rest) != 17:
-                raise ValueError(
-                    f"config.rest_posture: expected 17 joint values, got {len(rest)}")
+                raise ValueError(f"config.rest_posture: expected one value per joint (rad), "
+                                 f"got {rest!r}")
             if not all(_is_number(v) and np.isfinite(v) for v in rest):
-                raise ValueError("config.rest_posture: expected 17 finite numbers (rad)")
+                raise ValueError("config.rest_posture: expected finite numbers (rad)")
+            # the count (one per joint of the robot) is checked by the backend
 
     def _resolve_backend_options(self) -> None:
         """Fill the backend-dependent defaults (``None``) and refuse what the backend

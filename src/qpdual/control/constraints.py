@@ -104,7 +104,7 @@ class LinearJointConstraints:
     ``names`` labels each row for the status.
     """
 
-    name = "icub_linear_joint_constraints"
+    name = "linear_joint_constraints"
 
     def __init__(self, matrix: np.ndarray, lower: np.ndarray, upper: np.ndarray,
                  names: list[str] | None = None, braking: float = np.inf):

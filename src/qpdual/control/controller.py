@@ -6,7 +6,7 @@ sensors -> skills -> eq:merge -> hand references -> one QP -> joint commands.
 >>> controller = DualArmController(grasp=Grasp.palms_facing(center, width=0.24),
 ...                                skills=[(trajectory, 1.0)], config=ControllerConfig())
 >>> command, status = controller.step(q, dq, sensors={}, t=0.0)
->>> command.velocity, command.position   # (17,) rad/s and rad, JOINT_NAMES order
+>>> command.velocity, command.position   # (n,) rad/s and rad, robot.joint_names order
 
 No global state, no simulator import, deterministic. Twists: linear first, angular
 second, root-frame axes (:mod:`qpdual.dual_arm.grasp_matrix`).
@@ -27,16 +27,10 @@ from qpdual.control import so3
 from qpdual.control.config import ControllerConfig, HandReferences
 from qpdual.control.constraints import JointPositionLimits, StackedLimits, VelocityLimits
 from qpdual.control.qp import InfeasibleQPError, QPError, project_velocity
-from qpdual.control.skill_sources import AbsoluteSkill, GraspMaintenance, RelativeSkill
+from qpdual.dual_arm.skill_sources import AbsoluteSkill, GraspMaintenance, RelativeSkill
+from qpdual.dual_arm.grasp import PALMS_FACING_ROTATION, Grasp  # noqa: F401 (re-exported)
 from qpdual.dual_arm.merge import merge_hand_velocities, merge_object_velocities
-from qpdual.robot import icub
-
-N_JOINTS = len(icub.JOINT_NAMES)
-
-#: Palms-facing, thumbs-up two-hand grasp rotation of both hands in the root frame
-#: (FACTS.md): fingers forward, hand y down, hand z toward the robot's left.
-PALMS_FACING_ROTATION = np.array([[-1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, -1.0, 0.0]])
-
+from qpdual.robot.description import RobotDescription, load_robot
 
 class StatusCode(enum.IntEnum):
     """Outcome of a tick, from best to worst."""
@@ -56,9 +50,9 @@ class StatusCode(enum.IntEnum):
 
 
 class Command(NamedTuple):
-    """Joint commands for the next tick, :data:`qpdual.robot.icub.JOINT_NAMES` order.
+    """Joint commands for the next tick, in the robot description's ``joint_names`` order.
 
-    ``velocity`` (17,) rad/s; ``position`` (17,) rad: the position reference
+    ``velocity`` (n,) rad/s; ``position`` (n,) rad: the position reference
     :math:`q + \\dot q\\,\\Delta t`, always inside the joint limits shrunk by
     ``config.position_limit_margin`` (or, for a joint that starts inside that margin, no
     farther out than it was).
@@ -90,57 +84,6 @@ class ControlStatus(NamedTuple):
         return self.code <= StatusCode.RATE_LIMITED
 
 
-@dataclass(frozen=True)
-class Grasp:
-    """The grasp geometry: object pose at the start and each hand's pose in the object frame.
-
-    ``object_position`` (3,) m and ``object_rotation`` (3x3) in the root frame;
-    ``left_in_object`` / ``right_in_object``: 4x4 homogeneous hand poses in the object
-    frame. The grasp offsets :math:`r_i` of the grasp matrices are their translations.
-    """
-
-    object_position: np.ndarray
-    object_rotation: np.ndarray
-    left_in_object: np.ndarray
-    right_in_object: np.ndarray
-
-    def axis_in_left_hand(self) -> np.ndarray:
-        """Unit grasp axis (left contact to right contact) in the left-hand frame: the
-        direction the closed chain lets the hands move apart (3,)."""
-        offset = self.right_in_object[:3, 3] - self.left_in_object[:3, 3]
-        norm = np.linalg.norm(offset)
-        if norm < 1e-6:
-            raise ValueError("grasp: the two contact points coincide")
-        return self.left_in_object[:3, :3].T @ (offset / norm)
-
-    @staticmethod
-    def palms_facing(center, width: float, rotation=None) -> "Grasp":
-        """Two-hand box grasp: palms facing, thumbs up, hands at ``center -/+ width/2 y``.
-
-        ``center`` (3,) m, root frame; ``width`` m between the palms; the object frame is
-        root-aligned (or ``rotation``)."""
-        center = np.asarray(center, dtype=float)
-        if center.shape != (3,) or not np.all(np.isfinite(center)):
-            raise ValueError(f"center: expected a finite 3-vector, got {center!r}")
-        if not (np.isfinite(width) and width > 0):
-            raise ValueError(f"width: expected > 0 m, got {width!r}")
-        R_o = np.eye(3) if rotation is None else np.asarray(rotation, dtype=float)
-        hands = []
-        for sign in (-1.0, 1.0):
-            T = np.eye(4)
-            T[:3, :3] = R_o.T @ PALMS_FACING_ROTATION
-            T[:3, 3] = R_o.T @ np.array([0.0, sign * 0.5 * width, 0.0])
-            hands.append(T)
-        return Grasp(center, R_o, hands[0], hands[1])
-
-    def hand_poses(self) -> tuple[np.ndarray, np.ndarray]:
-        """Both hands' 4x4 poses in the root frame at the start."""
-        T_o = np.eye(4)
-        T_o[:3, :3] = self.object_rotation
-        T_o[:3, 3] = self.object_position
-        return T_o @ self.left_in_object, T_o @ self.right_in_object
-
-
 def _check_array(name: str, value, shape: tuple[int, ...], labels: Sequence[str] | None = None):
     if (type(value) is np.ndarray and value.shape == shape and value.dtype == np.float64
             and math.isfinite(value @ value)):
@@ -151,7 +94,7 @@ def _check_array(name: str, value, shape: tuple[int, ...], labels: Sequence[str]
         raise ValueError(f"{name}: expected a float array of shape {shape}, got {value!r}") from None
     if array.shape != shape:
         raise ValueError(f"{name}: expected shape {shape}"
-                         f"{' in JOINT_NAMES order' if labels else ''}, got {array.shape}")
+                         f"{' in the robot joint order' if labels else ''}, got {array.shape}")
     bad = ~np.isfinite(array)
     if bad.any():
         index = int(np.flatnonzero(bad)[0])
@@ -267,13 +210,14 @@ def _braking_scale(previous: np.ndarray, bounds: np.ndarray, matrix: np.ndarray 
     anti-jump step :math:`s` allows, and no larger than what keeps :math:`\alpha\,\dot
     q_{prev}` inside this tick's bounds (box and linear rows; :math:`\dot q = 0` is always
     inside them, so :math:`\alpha_{max} \ge 0` exists)."""
+    n = previous.shape[0]
     peak = float(np.abs(previous).max(initial=0.0))
     alpha = max(0.0, 1.0 - decay)
     if peak > 0.0:
         alpha = max(alpha, 1.0 - step / peak)
-    alpha = min(alpha, _scale_limit(previous, bounds[0, :N_JOINTS], bounds[1, :N_JOINTS]))
+    alpha = min(alpha, _scale_limit(previous, bounds[0, :n], bounds[1, :n]))
     if matrix is not None and matrix.shape[0]:
-        alpha = min(alpha, _scale_limit(matrix @ previous, bounds[0, N_JOINTS:], bounds[1, N_JOINTS:]))
+        alpha = min(alpha, _scale_limit(matrix @ previous, bounds[0, n:], bounds[1, n:]))
     return alpha
 
 
@@ -295,12 +239,16 @@ class DualArmController:
         :class:`Grasp`: the parcel's start pose and the hands' grasp poses on it.
     skills:
         Skill library: ``[(skill, weight), ...]``; each skill an
-        :class:`~qpdual.control.skill_sources.AbsoluteSkill` (weight :math:`w_j`) or a
-        :class:`~qpdual.control.skill_sources.RelativeSkill` (weight :math:`w_k`).
+        :class:`~qpdual.dual_arm.skill_sources.AbsoluteSkill` (weight :math:`w_j`) or a
+        :class:`~qpdual.dual_arm.skill_sources.RelativeSkill` (weight :math:`w_k`).
     config:
         :class:`~qpdual.control.config.ControllerConfig` (backend, solver, weights, dt).
+    robot:
+        The robot: a :class:`~qpdual.robot.description.RobotDescription`, a bundled name
+        (``"icub"``, ``"icub-official"``, ``"baxter"``) or a description file; default
+        ``"icub"``. Joint count, names, limits, hands and posture all come from it.
     urdf:
-        Robot model path (default: the bundled iCub upper body).
+        Override of the description's URDF (same joints; e.g. a modified model in a test).
 
     Sensors (the ``sensors`` mapping of :meth:`step`): passed to every skill as is (e.g.
     ``{"grasp_force": 3.2}``); numbers must be finite. One key is the controller's own:
@@ -322,8 +270,11 @@ class DualArmController:
     """
 
     def __init__(self, *, grasp: Grasp, skills: Sequence[tuple[Any, float]] = (),
-                 config: ControllerConfig | None = None, urdf=None):
+                 config: ControllerConfig | None = None,
+                 robot: RobotDescription | str | None = None, urdf=None):
         self.config = config or ControllerConfig()
+        self.robot = robot = load_robot(robot)
+        n = self.n_joints = robot.n_joints
         self.grasp = grasp
         self.absolute: list[tuple[AbsoluteSkill, float]] = []
         self.relative: list[tuple[RelativeSkill, float]] = []
@@ -348,42 +299,42 @@ class DualArmController:
         if self.config.backend == "pinocchio":
             from qpdual.control.backends.pinocchio_qp import PinocchioQPBackend
 
-            self.backend = PinocchioQPBackend(self.config, axis_left, urdf=urdf)
+            self.backend = PinocchioQPBackend(self.config, axis_left, urdf=urdf, robot=robot)
         else:
             from qpdual.control.backends.placo_backend import PlacoBackend
 
-            self.backend = PlacoBackend(self.config, axis_left, urdf=urdf)
+            self.backend = PlacoBackend(self.config, axis_left, urdf=urdf, robot=robot)
         from qpdual.control.backends.pinocchio_qp import (
             braking_deceleration,
             controller_joint_limits,
-            icub_linear_constraints,
+            robot_linear_constraints,
         )
 
         braking = braking_deceleration(self.config)
         margin = self.config.position_limit_margin
-        self._true_lower, self._true_upper = icub.joint_limits()
-        lower, upper = controller_joint_limits(margin)
+        self._true_lower, self._true_upper = robot.lower.copy(), robot.upper.copy()
+        lower, upper = controller_joint_limits(robot, margin)
         self._limits = JointPositionLimits(lower, upper, braking=braking)
-        velocity_limit = np.full(N_JOINTS, icub.VELOCITY_LIMIT)
+        velocity_limit = robot.velocity_limit.copy()
         if self.config.lock_torso:
-            velocity_limit[:3] = 1e-300  # locked: the box collapses to 0
+            velocity_limit[:robot.n_locked] = 1e-300  # locked: the box collapses to 0
         self._velocity_limits = VelocityLimits(velocity_limit)
-        self._linear = (icub_linear_constraints(slice(0, 17), braking, margin)
-                        if self.config.linear_constraints else None)
+        self._linear = (robot_linear_constraints(robot, slice(0, n), braking, margin)
+                        if self.config.linear_constraints and robot.linear is not None else None)
         self._kernels = kernel_modules.resolve(self.config.kernels)
         self._stacked = StackedLimits(self._limits, self._velocity_limits, self._linear,
                                       self.config.dt, kernels=self._kernels)
-        self._no_rows = np.zeros((0, N_JOINTS))
+        self._no_rows = np.zeros((0, n))
         self._object_twist = np.zeros(6)
         self._zero_twist = np.zeros(12)
         self._bounds = np.empty((2, self._stacked.size))
-        self._q_projected = np.empty(N_JOINTS)
-        self._position_lower = np.empty(N_JOINTS)
-        self._position_upper = np.empty(N_JOINTS)
+        self._q_projected = np.empty(n)
+        self._position_lower = np.empty(n)
+        self._position_upper = np.empty(n)
         self._hand_velocities = np.zeros(12)
         self.references = HandReferences()
         # The C safety filter on this controller's fixed arrays: the backend's bounds of
-        # the tick when it has them for all 17 joints, else this controller's own.
+        # the tick when it has them for all the joints, else this controller's own.
         self._filter = None
         self._own_bounds = getattr(self.backend, "full_bounds", None) is None
         if self._kernels is not None:
@@ -479,15 +430,16 @@ class DualArmController:
              t: float = 0.0) -> tuple[Command, ControlStatus]:
         """One control tick.
 
-        ``q``, ``dq`` (17,): measured joint positions (rad) and velocities (rad/s) in
-        :data:`qpdual.robot.icub.JOINT_NAMES` order; ``sensors``: mapping passed to the
+        ``q``, ``dq`` (n,): measured joint positions (rad) and velocities (rad/s) in
+        ``robot.joint_names`` order; ``sensors``: mapping passed to the
         skills; ``t`` (s): time, strictly increasing between calls. Returns the
         :class:`Command` for the next tick and a :class:`ControlStatus`. Raises
         ``ValueError`` naming the argument on malformed input.
         """
         if self._kernels is None or not self._kernels.finite_joint_vectors(q, dq):
-            q = _check_array("q", q, (N_JOINTS,), icub.JOINT_NAMES)
-            dq = _check_array("dq", dq, (N_JOINTS,), icub.JOINT_NAMES)
+            names = self.robot.joint_names
+            q = _check_array("q", q, (len(names),), names)
+            dq = _check_array("dq", dq, (len(names),), names)
         sensors = _check_sensors(sensors)
         obstacles = _obstacle_rows(sensors.get(OBSTACLES_KEY)) if sensors else None
         if not math.isfinite(t):
@@ -708,7 +660,7 @@ class DualArmController:
                                          out=self._q_projected)
                 self._stacked.compute(q_projected, self._bounds)
             previous = self._previous_command if self._previous_command is not None else dq
-            out_velocity, out_position = np.empty(N_JOINTS), np.empty(N_JOINTS)
+            out_velocity, out_position = np.empty(self.n_joints), np.empty(self.n_joints)
             limited, rows_ok = safety.filter(q, previous, velocity, out_velocity, out_position)
             if rows_ok:
                 self._previous_command = out_velocity
@@ -742,12 +694,13 @@ class DualArmController:
             if limited:
                 velocity = np.minimum(np.maximum(velocity, previous - step), previous + step)
         if matrix is not None and matrix.shape[0]:
-            velocity = project_velocity(velocity, bounds[0, :N_JOINTS], bounds[1, :N_JOINTS],
-                                        matrix, bounds[0, N_JOINTS:], bounds[1, N_JOINTS:])
+            n = self.n_joints
+            velocity = project_velocity(velocity, bounds[0, :n], bounds[1, :n],
+                                        matrix, bounds[0, n:], bounds[1, n:])
         else:
             velocity = np.minimum(np.maximum(velocity, bounds[0]), bounds[1])
         if self.config.lock_torso:
-            velocity[:3] = 0.0
+            velocity[:self.robot.n_locked] = 0.0
         position = q_projected + dt * velocity
         lower = np.minimum(limits.lower, q_projected, out=self._position_lower)
         upper = np.maximum(limits.upper, q_projected, out=self._position_upper)

@@ -451,7 +451,7 @@ def diagnose_infeasibility(problem: QPProblem) -> tuple[str, ...]:
                                np.r_[np.zeros(n, np.int32), np.full(len(rhs), 5, np.int32)])
     if flag != 1:
         culprits.append("joint_position_limits/joint_velocity_limits")
-    groups = problem.linear_groups or [("icub_linear_joint_constraints", slice(0, m_lin))]
+    groups = problem.linear_groups or [("linear_joint_constraints", slice(0, m_lin))]
     for name, rows in (groups if m_lin else []):
         C = problem.linear_matrix[rows]
         A = np.vstack([C, eq])

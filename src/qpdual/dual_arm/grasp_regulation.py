@@ -176,7 +176,7 @@ class ForceReadingCheck:
 
 
 class LoadAwareGrasp:
-    """The closing speed (m/s, > 0 squeezes) of :class:`qpdual.control.skill_sources.GraspMaintenance`
+    """The closing speed (m/s, > 0 squeezes) of :class:`qpdual.dual_arm.skill_sources.GraspMaintenance`
     from ``eq:grasp_m`` with the load-aware set-point and ``eq:grasp_m_d`` as a blended,
     measured fallback (module doc). Call it as ``closing_speed(t, sensors)``.
 

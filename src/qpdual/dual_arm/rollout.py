@@ -6,7 +6,7 @@ skill :math:`\\mathcal{S}_a` rolls out ``eq:dmp_1_c`` and gives the object-frame
 velocities :math:`\\dot x_{C_i,k}` in the object space; ``eq:merge``
 (:func:`qpdual.dual_arm.merge.merge_hand_velocities`, called by the controller) weights and
 merges them. This module adapts the learning module's skills to the controller's skill
-protocol (:mod:`qpdual.control.skill_sources`) without either knowing the other:
+protocol (:mod:`qpdual.dual_arm.skill_sources`) without either knowing the other:
 
 - :class:`DMPObjectSkill`: the task-dynamics DMP on the object position, with the
   obstacle-avoidance coupling (``eq:oa_main``) added to its acceleration at every tick,
@@ -17,7 +17,7 @@ protocol (:mod:`qpdual.control.skill_sources`) without either knowing the other:
   set explicitly with :meth:`DMPObjectSkill.set_obstacle`.
 - :func:`force_closing_speed` / :func:`distance_closing_speed`: the grasp-maintenance
   skills ``eq:grasp_m`` and ``eq:grasp_m_d`` as closing speeds along the grasp axis for
-  :class:`qpdual.control.skill_sources.GraspMaintenance` (their load-aware, sensor-loss
+  :class:`qpdual.dual_arm.skill_sources.GraspMaintenance` (their load-aware, sensor-loss
   tolerant combination is :class:`qpdual.dual_arm.grasp_regulation.LoadAwareGrasp`).
 - :class:`OpeningMotion`: a scripted change of the hands' separation (approach and release),
   minimum-jerk in time.
@@ -33,7 +33,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from qpdual.control.skill_sources import ObjectMotion, minimum_jerk
+from qpdual.dual_arm.skill_sources import ObjectMotion, minimum_jerk
 
 #: Sensor keys this module reads.
 FORCE_KEY = "grasp_force"  # N, mean palm normal force; absent or NaN when not sensed

@@ -33,6 +33,8 @@ File layout (``robots/icub/robot.yaml`` is the annotated example)::
     self_collision:
       disabled_pairs: [[link_a, link_b], ...]
     demo_grasp: {center: [x, y, z], width: 0.2}   # a reachable box grasp, for examples
+    grasp_offset_x: 0.03               # hand frames this far toward the robot (root x)
+                                       #   from the parcel centre (default 0)
 
 Units in the file are degrees (as robot data sheets give them); in memory, radians.
 """
@@ -112,6 +114,7 @@ class RobotDescription:
     self_collision_disabled: tuple[tuple[str, str], ...]
     demo_grasp_center: np.ndarray
     demo_grasp_width: float
+    grasp_offset_x: float = 0.0
     package_dirs: tuple[Path, ...] = field(default_factory=tuple)
 
     @property
@@ -196,7 +199,7 @@ def read_description(path: str | Path) -> RobotDescription:
     known = {"name", "urdf", "mjcf", "root_frame", "joints", "fixed_joints_deg",
              "locked_joints", "hands", "grasp_rotation", "velocity_limit_deg",
              "position_limits_deg", "dh_limits", "linear_rows", "nominal_deg",
-             "self_collision", "demo_grasp", "package_dirs", "notes"}
+             "self_collision", "demo_grasp", "grasp_offset_x", "package_dirs", "notes"}
     unknown = sorted(set(raw) - known)
     if unknown:
         raise InputError(src, unknown[0], f"one of {sorted(known)}", "an unknown field")
@@ -308,6 +311,8 @@ def read_description(path: str | Path) -> RobotDescription:
         lower=np.zeros(n), upper=np.zeros(n), velocity_limit=np.zeros(n), linear=rows,
         nominal=_ro(nominal), self_collision_disabled=tuple(disabled),
         demo_grasp_center=_ro(demo_center), demo_grasp_width=float(demo_width),
+        grasp_offset_x=(reader.number(raw, "grasp_offset_x")
+                        if raw.get("grasp_offset_x") is not None else 0.0),
         package_dirs=package_dirs)
     model = _build_model(description)
     frames = [model.frames[i].name for i in range(model.nframes)]

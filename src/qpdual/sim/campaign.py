@@ -383,6 +383,8 @@ class CampaignConfig:
     solver: str = "daqp"
     #: faults added to the task's own (``--fault``), drawn per scene
     faults: tuple[Fault, ...] = ()
+    #: the robot (bundled name or description file; ``None``: icub)
+    robot: str | None = None
 
 
 #: Per-process caches (a worker loads the base task and the skills once).
@@ -459,7 +461,7 @@ def run_scene(config: CampaignConfig, index: int, seed: int) -> dict[str, Any]:
         library = _cached("library", config.library, lambda: SkillLibrary(config.library, create=False))
         skills = load_skills(task, library)  # fresh skill objects per scene (they carry roll-out state)
         loop = ClosedLoop(task, skills, RunOptions(seed=seed, backend=config.backend, solver=config.solver,
-                                                   on_tick=check_command))
+                                                   on_tick=check_command, robot=config.robot))
         result = loop.run()
         log = result.log
         metrics = compute_metrics(log)
@@ -543,7 +545,8 @@ def _describe(task: Task) -> dict[str, Any]:
 def replay_scene(task: str | os.PathLike[str], seed: int, *, library: str | os.PathLike[str],
                  out: str | os.PathLike[str], video: bool = False, ranges: RangePlan | SceneRanges | None = None,
                  infeasible_fraction: float = 0.0, faults: Sequence[Fault] = (), controller_backend: str = "pinocchio",
-                 solver: str = "daqp", log: Callable[[str], None] | None = None) -> Any:
+                 solver: str = "daqp", log: Callable[[str], None] | None = None,
+                 robot: str | None = None) -> Any:
     """Rerun the campaign scene of ``seed`` with the full report of ``qpdual run``
     (:func:`qpdual.sim.runner.run_task`) in ``out``; returns its ``TaskOutcome``."""
     from qpdual.sim.closed_loop import RunOptions
@@ -551,7 +554,7 @@ def replay_scene(task: str | os.PathLike[str], seed: int, *, library: str | os.P
 
     base = load_task(task)
     scene = sample_scene(base, seed, ranges, infeasible_fraction=infeasible_fraction, faults=faults)
-    options = RunOptions(seed=seed, backend=controller_backend, solver=solver)
+    options = RunOptions(seed=seed, backend=controller_backend, solver=solver, robot=robot)
     return run_task(scene.task, library, out=out, options=options, video=video, log=log)
 
 
@@ -860,7 +863,7 @@ def run_campaign(task: str | os.PathLike[str], *, scenes: int, seed: int, librar
                  solver: str = "daqp", progress: Callable[[int, int, dict[str, Any]], None] | None = None,
                  faults: Sequence[Fault] = (), cli_ranges: Sequence[tuple[str, Any]] = (), resume: bool = False,
                  address: str | None = None, on_start: Callable[[int, int], None] | None = None,
-                 ) -> CampaignResult:
+                 robot: str | None = None) -> CampaignResult:
     """Run ``scenes`` sampled scenes of ``task`` and summarize them (module doc).
 
     ``library``: skill folder (missing bundled skills are learned first, here, once);
@@ -886,14 +889,14 @@ def run_campaign(task: str | os.PathLike[str], *, scenes: int, seed: int, librar
     task_path = str(Path(task).resolve()) if Path(task).exists() else str(task)
     config = CampaignConfig(task=task_path, library=str(Path(library).resolve()), ranges=plan,
                             infeasible_fraction=infeasible_fraction, backend=controller_backend, solver=solver,
-                            faults=tuple(faults))
+                            faults=tuple(faults), robot=None if robot is None else str(robot))
     runner = make_backend(backend, workers, address=address) if isinstance(backend, str) else backend
     header = {
         "task": base.name, "task_file": base.source, "task_sha256": _file_hash(base.source),
         "campaign_seed": seed if scene_seeds_override is None else None, "scene_seeds": seeds,
         "infeasible_fraction": infeasible_fraction, "range_plan": plan.to_json(),
         "faults": faults_json(tuple(base.faults) + tuple(faults)),
-        "controller_backend": controller_backend, "solver": solver,
+        "controller_backend": controller_backend, "solver": solver, "robot": robot or "icub",
     }
     header = _jsonable(header)
     folder = Path(out) if out is not None else None

@@ -44,13 +44,12 @@ import numpy as np
 
 from qpdual.control.config import ControllerConfig
 from qpdual.control.controller import DualArmController, Grasp, StatusCode
-from qpdual.control.skill_sources import GraspMaintenance
+from qpdual.dual_arm.skill_sources import GraspMaintenance
 from qpdual.dual_arm.grasp_regulation import LoadAwareGrasp
 from qpdual.dual_arm.rollout import DISTANCE_KEY, DMPObjectSkill, LinearObjectMotion, OpeningMotion
 from qpdual.evaluation.log import RunLog, RunMetadata
-from qpdual.robot import icub
-from qpdual.dual_arm.reachability import Convergence, converge_to, grasp_for
-from qpdual.sim.placement import GRASP_OFFSET_X
+from qpdual.robot.description import load_robot
+from qpdual.control.reachability import Convergence, converge_to, grasp_for
 from qpdual.sim.faults import FaultInjector
 from qpdual.sim.outcome import RunRefused, SafeStop
 from qpdual.sim.grasp_io import GraspSensing, check_grip, grip_model, reading_check
@@ -99,6 +98,9 @@ class RunOptions:
     backend: str = "pinocchio"
     solver: str = "daqp"
     lock_torso: bool = False
+    #: The robot: a bundled name (``icub``, ``icub-official``, ``baxter``), a description
+    #: file, a :class:`~qpdual.robot.description.RobotDescription`, or ``None`` (``icub``).
+    robot: Any = None
     #: A force-sensor fault (dropout, noise, bias) for robustness tests.
     force_fault: ForceFault | None = None
     #: Faults (qpdual.sim.faults: force dropout/loss/noise/bias, pushes, solver failures),
@@ -154,9 +156,11 @@ class ClosedLoop:
         self.force_sensing = task.force_sensing if self.options.force_sensing is None else self.options.force_sensing
         dmp = skills["task_dynamics"]
         dmp = getattr(dmp, "position", dmp)  # a pose DMP: its position part
+        self.robot = robot = load_robot(self.options.robot)
         self.scene = Scene(
             parcel=task.parcel.spec(), table=task.table, physics=task.physics(),
             obstacle_slots=max(1, len(task.obstacles)), gravity_compensation=True,
+            **({"robot": robot} if robot.name != "icub" else {}),
         )
         scene = self.scene
         self.dt = task.control_period
@@ -181,14 +185,14 @@ class ClosedLoop:
                                   **{**backend_options, **options.controller})
         # Pre-grasp posture: palms facing, PREGRASP_GAP off the parcel's sides, found by the
         # controller itself from the nominal pose (so it respects its limits and margins).
-        self.grasp = grasp_for(centre, 2.0 * (self.half_width + PREGRASP_GAP))
-        start = converge_to(self.grasp, icub.nominal_configuration(), lock_torso=config.lock_torso,
-                            ticks=400, config=config)
+        self.grasp = grasp_for(centre, 2.0 * (self.half_width + PREGRASP_GAP), robot=robot)
+        start = converge_to(self.grasp, robot.nominal.copy(), lock_torso=config.lock_torso,
+                            ticks=400, config=config, robot=robot)
         _refuse_solver_failure(task, start, "finding the pre-grasp posture")
         if start.position_error > 1e-3:
             locked = " with the torso locked (option lock_torso)" if config.lock_torso else ""
             raise UnreachableStart(
-                task.source, f"the pre-grasp of a parcel at {_mm3(centre)} is out of the iCub's reach{locked} "
+                task.source, f"the pre-grasp of a parcel at {_mm3(centre)} is out of {robot.name}'s reach{locked} "
                 f"(hands {1e3 * start.position_error:.1f} mm short); see 'qpdual reachability"
                 f"{' --lock-torso' if config.lock_torso else ''}'")
         grip = grip_model(task, scene.contact.torsional_friction)
@@ -219,13 +223,13 @@ class ClosedLoop:
         self.controller = DualArmController(
             grasp=self.grasp,
             skills=[(self.transport, 0.0), (self.retreat, 0.0), (self.grasp_skill, 0.0), (self.scripted, 0.0)],
-            config=config,
+            config=config, robot=robot,
         )
         # The parcel for the QP's obstacle clearance: held with the left palm on its side.
         palm_on_parcel = self.grasp.left_in_object.copy()
         palm_on_parcel[1, 3] = -self.half_width
         self.controller.set_parcel(parcel.size, np.linalg.inv(palm_on_parcel))
-        self._parcel_kinematics = _ReferenceHand(icub.HAND_FRAMES["left"])
+        self._parcel_kinematics = _ReferenceHand(robot, robot.hand_frame("left"))
         self.force_sensor = PalmContactForce.from_scene(scene)
         self.faulty = (FaultyForceSensor(self.force_sensor, self.options.force_fault)
                        if self.options.force_fault is not None else None)
@@ -269,12 +273,13 @@ class ClosedLoop:
         holding_width = 2.0 * self.half_width
         if "transport" in phases:
             target = goal + ([0.0, 0.0, PLACE_HEIGHT] if "place" in phases else 0.0)
-            reach = converge_to(grasp_for(target, holding_width), self.q_start, lock_torso=config.lock_torso,
-                                ticks=400, config=config)
+            reach = converge_to(grasp_for(target, holding_width, robot=self.robot), self.q_start,
+                                lock_torso=config.lock_torso, ticks=400, config=config,
+                                robot=self.robot)
             _refuse_solver_failure(task, reach, "checking the goal's reach")
             if reach.position_error > TARGET_TOLERANCE:
                 raise RunRefused(task.source, "goal.position", "unreachable_goal",
-                                 f"the grasp of the parcel at the goal {_mm3(target)} is out of the iCub's reach "
+                                 f"the grasp of the parcel at the goal {_mm3(target)} is out of {self.robot.name}'s reach "
                                  f"(hands {1e3 * reach.position_error:.1f} mm short); see 'qpdual reachability'")
             q_goal = reach.q
         else:
@@ -284,8 +289,9 @@ class ClosedLoop:
             return displacement
         open_width = 2.0 * (self.half_width + PREGRASP_GAP)
         for scale in (1.0, 0.5, 0.0):
-            reach = converge_to(grasp_for(goal + scale * displacement, open_width), q_goal,
-                                lock_torso=config.lock_torso, ticks=400, config=config)
+            reach = converge_to(grasp_for(goal + scale * displacement, open_width, robot=self.robot),
+                                q_goal, lock_torso=config.lock_torso, ticks=400, config=config,
+                                robot=self.robot)
             if reach.position_error <= TARGET_TOLERANCE:
                 return scale * displacement
         raise RunRefused(task.source, "goal.position", "unreachable_goal",
@@ -403,14 +409,15 @@ class ClosedLoop:
         self.obstacle_contacts, self.obstacle_contact_count = [], 0
         seed = task.seed if self.options.seed is None else self.options.seed
         n_ticks = int(round(task.duration / self.dt)) + 1
-        lower, upper = icub.joint_limits()
+        lower, upper = self.robot.lower, self.robot.upper
         meta = RunMetadata(
             task=task.name, seed=int(seed), goal_position=tuple(task.goal.position),
             goal_quaternion=tuple(task.goal.orientation), desired_force=self.desired_force,
             skills=self.skill_names, control_dt=self.dt, force_sensing=self.force_sensing,
-            joint_names=icub.JOINT_NAMES, joint_lower=tuple(lower), joint_upper=tuple(upper),
+            joint_names=self.robot.joint_names, joint_lower=tuple(lower), joint_upper=tuple(upper),
             extra={"backend": self.options.backend, "solver": self.options.solver,
-                   "lock_torso": self.options.lock_torso, "pregrasp_gap_m": PREGRASP_GAP},
+                   "lock_torso": self.options.lock_torso, "pregrasp_gap_m": PREGRASP_GAP,
+                   "robot": self.robot.name},
         )
         log = RunLog(meta, capacity=n_ticks)
         qpos_trace = np.empty((n_ticks, scene.model.nq))
@@ -420,7 +427,7 @@ class ClosedLoop:
         forces = np.zeros(2)
         sensed_buffer = np.zeros(2)
         world_forces = np.zeros((2, 3))
-        q_meas = np.empty(len(icub.JOINT_NAMES))
+        q_meas = np.empty(self.robot.n_joints)
         sensors: dict[str, float] = {}
         phase_name = None
         held = False
@@ -502,7 +509,7 @@ class ClosedLoop:
             held = in_hold
             midpoint = 0.5 * (T_left[:3, 3] + T_right[:3, 3])
             if held and phase_name != "grasp":
-                gap = float(np.linalg.norm(T_parcel[:3, 3] - midpoint - (T_parcel[:3, :3] @ -np.array([GRASP_OFFSET_X, 0, 0]))))
+                gap = float(np.linalg.norm(T_parcel[:3, 3] - midpoint - (T_parcel[:3, :3] @ -np.array([self.robot.grasp_offset_x, 0, 0]))))
                 if gap > DROP_DISTANCE:
                     dropped = True
             if T_parcel[2, 3] < parcel_start_z - DROP_DISTANCE:
@@ -585,13 +592,11 @@ class _ReferenceHand:
     """Forward kinematics of one hand frame (root_link, 4x4) at a reference
     configuration, on its own Pinocchio model and data (the controller's stay untouched)."""
 
-    def __init__(self, frame: str) -> None:
+    def __init__(self, robot, frame: str) -> None:
         import pinocchio as pin
 
-        from qpdual.resources import icub_urdf
-
         self._pin = pin
-        self.model = pin.buildModelFromUrdf(str(icub_urdf()))
+        self.model = robot.build_model()
         self.data = self.model.createData()
         self.frame = self.model.getFrameId(frame)
 

@@ -20,7 +20,7 @@ Friction: the parcel geom has ``priority = 1`` (:class:`qpdual.sim.scene.Contact
 MuJoCo takes the parcel's friction vector for every pad-parcel contact, not the maximum of the
 two geoms': sliding :math:`\mu` = the task's ``parcel.friction``, torsional :math:`\mu_t` =
 ``ContactSpec.torsional_friction``. The lever is the grasp's offset from the parcel centre
-(:data:`qpdual.dual_arm.reachability.GRASP_OFFSET_X`). The declared load is
+(:data:`qpdual.control.reachability.GRASP_OFFSET_X`). The declared load is
 :math:`m (g + a_{max})` with :data:`TRANSPORT_ACCELERATION` (measured, see there).
 
 :class:`GraspSensing` turns the palms' readings into the controller's ``sensors`` each tick
@@ -44,7 +44,7 @@ from qpdual.dual_arm.grasp_regulation import (
     GripModel,
     LoadAwareGrasp,
 )
-from qpdual.dual_arm.reachability import GRASP_OFFSET_X
+from qpdual.control.reachability import GRASP_OFFSET_X
 from qpdual.dual_arm.rollout import FORCE_KEY
 from qpdual.evaluation.log import FORCE_BAND_FACTORS
 from qpdual.sim.outcome import RunRefused

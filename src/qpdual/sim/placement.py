@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 import mujoco
 import numpy as np
 
-from qpdual.dual_arm.reachability import GRASP_OFFSET_X, GRASP_ROTATION  # noqa: F401 (re-exported)
+from qpdual.control.reachability import GRASP_OFFSET_X, GRASP_ROTATION  # noqa: F401 (re-exported)
 from qpdual.robot import icub
 
 if TYPE_CHECKING:

@@ -15,6 +15,7 @@ import numpy as np
 import pinocchio as pin
 
 from qpdual.control.config import ControllerConfig, HandReferences
+from qpdual.control.collision_cover import SelfCollisionPairs
 from qpdual.control.constraints import (
     ClosedChainConstraint,
     ObstacleClearance,
@@ -28,15 +29,14 @@ from qpdual.control.qp import QPProblem, build_qp, check_solver, solve_qp
 from qpdual import kernels as kernel_modules
 from qpdual.control import so3
 from qpdual.control.tasks import Damping, FrameState, FrameTask, PostureTask, RelativeFrameTask
-from qpdual.resources import icub_urdf
-from qpdual.robot import icub
+from qpdual.robot.description import RobotDescription, load_robot
 
 
-def controller_joint_limits(margin: float) -> tuple[np.ndarray, np.ndarray]:
-    """The position limits the controller plans with (rad, :data:`JOINT_NAMES` order): the
-    URDF/DH limits shrunk by ``margin`` rad on each side
+def controller_joint_limits(robot: RobotDescription, margin: float) -> tuple[np.ndarray, np.ndarray]:
+    """The position limits the controller plans with (rad, ``robot.joint_names`` order):
+    the description's limits (URDF, or its overrides) shrunk by ``margin`` rad on each side
     (:attr:`ControllerConfig.position_limit_margin`)."""
-    lower, upper = icub.joint_limits()
+    lower, upper = robot.lower, robot.upper
     if np.any(upper - lower <= 2.0 * margin):
         raise ValueError(f"config.position_limit_margin: {margin} rad leaves an empty joint range")
     return lower + margin, upper - margin
@@ -47,20 +47,17 @@ _LWA = pin.LOCAL_WORLD_ALIGNED
 _MODES = {"hard": 0, "soft": 1, "off": 2}
 
 
-def icub_linear_constraints(active: slice, braking: float = np.inf,
-                            margin: float = 0.0) -> LinearJointConstraints:
-    """Both arms' additional constraints as rows over the controlled joints; finite row
-    bounds are shrunk by ``margin`` (rad on the row value) as the joint limits are."""
-    C, lower, upper = icub.additional_arm_constraints()
-    lower, upper = lower + margin, upper - margin  # inf stays inf
-    n_rows = C.shape[0]
-    matrix = np.zeros((2 * n_rows, 17))
-    names = []
-    for k, start in enumerate((3, 10)):
-        matrix[k * n_rows:(k + 1) * n_rows, start:start + 5] = C
-        names += [f"{'left' if k == 0 else 'right'}_arm_row{i}" for i in range(n_rows)]
-    return LinearJointConstraints(matrix[:, active], np.r_[lower, lower], np.r_[upper, upper],
-                                  names, braking=braking)
+def robot_linear_constraints(robot: RobotDescription, active: slice, braking: float = np.inf,
+                             margin: float = 0.0) -> LinearJointConstraints:
+    """The description's extra linear joint rows (the iCub's shoulder and elbow rows) over
+    the controlled joints ``active``; finite row bounds are shrunk by ``margin`` (rad on
+    the row value) as the joint limits are. Raises ``ValueError`` without rows."""
+    rows = robot.linear
+    if rows is None:
+        raise ValueError(f"robot {robot.name!r}: the description has no linear_rows")
+    lower, upper = rows.lower + margin, rows.upper - margin  # inf stays inf
+    return LinearJointConstraints(np.array(rows.matrix[:, active]), lower, upper,
+                                  list(rows.names), braking=braking)
 
 
 def braking_deceleration(config: ControllerConfig) -> float:
@@ -95,7 +92,7 @@ class PinocchioQPBackend:
         backend = PinocchioQPBackend(ControllerConfig())          # palms-facing grasp axis
         references = HandReferences(left_position=..., left_rotation=..., ...)
         references.update_relative()                              # the closed-chain target
-        dq = backend.solve(q, references)                         # (17,) rad/s
+        dq = backend.solve(q, references)                         # (n,) rad/s
 
     Parameters
     ----------
@@ -108,13 +105,16 @@ class PinocchioQPBackend:
         :class:`~qpdual.control.controller.Grasp`), or the palms-facing grasp's
         ``[0, 0, -1]`` (see :func:`resolve_grasp_axis`).
     urdf:
-        Robot model (default: the bundled iCub upper body).
+        Override of the description's URDF (same joints).
+    robot:
+        :class:`~qpdual.robot.description.RobotDescription`, bundled name or file
+        (default ``"icub"``): joints, limits, hands, linear rows, posture.
 
-    :meth:`solve` ``(q, references, closed_chain_mode=None, obstacles=None)``: ``q`` (17,)
-    rad in :data:`qpdual.robot.icub.JOINT_NAMES` order, ``references`` a
+    :meth:`solve` ``(q, references, closed_chain_mode=None, obstacles=None)``: ``q`` (n,)
+    rad in ``robot.joint_names`` order, ``references`` a
     :class:`~qpdual.control.config.HandReferences` (poses and eq:merge twists, root
     frame), ``closed_chain_mode`` ``"hard"``/``"soft"``/``"off"`` (default: the config's),
-    ``obstacles`` (m, 4) spheres ``[x, y, z, radius]`` (m). Returns the 17 joint
+    ``obstacles`` (m, 4) spheres ``[x, y, z, radius]`` (m). Returns the n joint
     velocities (rad/s, zero on locked joints); raises
     :class:`~qpdual.control.qp.InfeasibleQPError` (naming the conflicting constraints) or
     :class:`~qpdual.control.qp.SolverFailedError`. The composed QP of the last call is
@@ -124,50 +124,65 @@ class PinocchioQPBackend:
     name = "pinocchio"
 
     def __init__(self, config: ControllerConfig, grasp_axis: np.ndarray | None = None,
-                 urdf: str | Path | None = None, *, grasp=None):
+                 urdf: str | Path | None = None, *, grasp=None,
+                 robot: RobotDescription | str | None = None):
         self.config = config
+        #: The robot description (:mod:`qpdual.robot.description`).
+        self.description = robot = load_robot(robot)
+        self.urdf = str(urdf or robot.urdf)
         grasp_axis = resolve_grasp_axis(grasp_axis, grasp)
         #: The compiled kernels (:mod:`qpdual.kernels`), or ``None``: pure Python.
         self.kernels = kernel_modules.resolve(config.kernels)
         self.solver = check_solver(config.solver)
-        self.model = pin.buildModelFromUrdf(str(urdf or icub_urdf()))
-        if tuple(self.model.names[1:]) != icub.JOINT_NAMES:
-            raise ValueError("urdf: joint order differs from qpdual.robot.icub.JOINT_NAMES")
+        self.model = robot.build_model() if urdf is None else pin.buildModelFromUrdf(self.urdf)
+        if tuple(self.model.names[1:]) != robot.joint_names:
+            raise ValueError(f"urdf: {self.urdf}: joint order differs from robot "
+                             f"{robot.name!r}'s joints {list(robot.joint_names)}")
         self.data = self.model.createData()
-        self.active = slice(3, 17) if config.lock_torso else slice(0, 17)
-        self.n = 14 if config.lock_torso else 17
-        self.frame_ids = (self.model.getFrameId(icub.HAND_FRAMES["left"]),
-                          self.model.getFrameId(icub.HAND_FRAMES["right"]))
+        #: Joints of the model (the command's length) and the controlled ones.
+        self.n_model = n_model = robot.n_joints
+        first = robot.n_locked if config.lock_torso else 0
+        self.active = slice(first, n_model)
+        self.n = n_model - first
+        self.frame_ids = (self.model.getFrameId(robot.hand_frame("left")),
+                          self.model.getFrameId(robot.hand_frame("right")))
+        if n_model != 17 and self.kernels is not None:
+            # The compiled kernels are sized for 17 joints (issue 12: any model size is
+            # the kernels' next step); this model runs the Python specification.
+            self.kernels = None
         # q is projected into the true limits; the bounds use the shrunk ones (their
         # distances are clamped at 0, so a joint inside the margin may not go further out).
-        true_lower, true_upper = icub.joint_limits()
+        true_lower, true_upper = robot.lower, robot.upper
         self._true_lower = true_lower[self.active].copy()
         self._true_upper = true_upper[self.active].copy()
-        lower, upper = controller_joint_limits(config.position_limit_margin)
+        lower, upper = controller_joint_limits(robot, config.position_limit_margin)
         braking = braking_deceleration(config)
         self.position_limits = JointPositionLimits(lower[self.active], upper[self.active],
                                                    braking=braking)
-        self.velocity_limits = VelocityLimits(np.full(self.n, icub.VELOCITY_LIMIT))
-        self.linear = (icub_linear_constraints(self.active, braking,
-                                               config.position_limit_margin)
-                       if config.linear_constraints else None)
+        self.velocity_limits = VelocityLimits(np.array(robot.velocity_limit[self.active]))
+        self.linear = (robot_linear_constraints(robot, self.active, braking,
+                                                config.position_limit_margin)
+                       if config.linear_constraints and robot.linear is not None else None)
         self.hand_tasks = tuple(
-            FrameTask(icub.HAND_FRAMES[side], position_weight=config.hand_position_weight,
+            FrameTask(robot.hand_frame(side), position_weight=config.hand_position_weight,
                       orientation_weight=config.hand_orientation_weight, gain=config.hand_gain,
                       max_feedback_speed=config.max_feedback_speed)
             for side in ("left", "right"))
         self.relative = RelativeFrameTask(
-            "l_hand", "r_hand", position_weight=config.hand_position_weight,
+            robot.hand_frame("left"), robot.hand_frame("right"), position_weight=config.hand_position_weight,
             orientation_weight=config.hand_orientation_weight, gain=config.closed_chain_gain)
         self.closed_chain = ClosedChainConstraint(self.relative, grasp_axis)
         rest = (np.asarray(config.rest_posture) if config.rest_posture is not None
-                else icub.nominal_configuration())
+                else robot.nominal)
+        if rest.shape != (n_model,):
+            raise ValueError(f"config.rest_posture: expected {n_model} joint values (rad) for "
+                             f"robot {robot.name!r}, got {rest.shape[0]}")
         self.posture = PostureTask(rest[self.active], weight=config.posture_weight,
                                    gain=config.posture_gain)
         self.damping = Damping(config.damping)
-        m_icub = self.linear.size if self.linear is not None else 0
+        m_rows = self.linear.size if self.linear is not None else 0
         self.clearance = (ObstacleClearance(
-            self.model, str(urdf or icub_urdf()), capacity=config.max_obstacle_rows,
+            self.model, self.urdf, capacity=config.max_obstacle_rows,
             influence=config.obstacle_influence_distance,
             safety=config.obstacle_safety_distance, damping=config.obstacle_damping,
             left_hand_frame=self.frame_ids[0], kernels=self.kernels)
@@ -175,39 +190,45 @@ class PinocchioQPBackend:
         m_obstacle = config.max_obstacle_rows if self.clearance is not None else 0
         self.self_collision = (self._self_collision(urdf) if config.self_collision else None)
         m_self = config.max_self_collision_rows if self.self_collision is not None else 0
-        self._m_icub = m_icub
+        self._m_rows = m_rows
         self._m_obstacle = m_obstacle
-        n_linear = m_icub + m_obstacle + m_self
+        n_linear = m_rows + m_obstacle + m_self
         self.problem = QPProblem(n=self.n, n_linear=n_linear, n_equality=ClosedChainConstraint.size,
                                  n_soft_rows=12 + 6 + 6)
-        self.problem.linear_groups = [("icub_linear_joint_constraints", slice(0, m_icub)),
-                                      ("obstacle_clearance", slice(m_icub, m_icub + m_obstacle)),
-                                      ("self_collision", slice(m_icub + m_obstacle, n_linear))]
+        self.problem.linear_groups = [("linear_joint_constraints", slice(0, m_rows)),
+                                      ("obstacle_clearance", slice(m_rows, m_rows + m_obstacle)),
+                                      ("self_collision", slice(m_rows + m_obstacle, n_linear))]
         if self.self_collision is not None:
             self.problem.row_labels["self_collision"] = lambda: self.self_collision.labels
         if self.linear is not None:
-            self.problem.linear_matrix[:m_icub] = self.linear.matrix
+            self.problem.linear_matrix[:m_rows] = self.linear.matrix
         self.stacked_limits = StackedLimits(self.position_limits, self.velocity_limits,
                                             self.linear, config.dt, kernels=self.kernels)
         self._q_projected = np.empty(self.n)
-        self._velocity = np.zeros(17)
+        self._velocity = np.zeros(n_model)
         self.states: tuple[FrameState, FrameState] | None = None
-        #: This tick's bounds over all 17 joints + linear rows (2, 17 + m), when the backend
+        #: This tick's bounds over all n joints + linear rows (2, n + m), when the backend
         #: controls all joints: the controller's safety filter reuses them.
         self.full_bounds: np.ndarray | None = (
-            self.problem.bounds[:, :self.n + self.problem.n_linear] if self.n == 17 else None)
+            self.problem.bounds[:, :self.n + self.problem.n_linear] if self.n == n_model else None)
         self._setup_fused()
 
     def _self_collision(self, urdf) -> SelfCollisionAvoidance:
         """The self-collision rows on the collision cover (the obstacle rows' own, when
-        built) and the iCub's pairs (:func:`qpdual.robot.icub.self_collision_pairs`)."""
+        built) and the robot's pairs (adjacent, hand-own-arm, touching at the nominal pose,
+        and the description's ``self_collision.disabled_pairs`` ignored)."""
         from qpdual.control.collision_cover import CollisionCover
 
         config = self.config
         cover = (self.clearance.cover if self.clearance is not None else
-                 CollisionCover.from_urdf(self.model, str(urdf or icub_urdf())))
-        pairs = icub.self_collision_pairs(cover, self.model,
-                                          touching=config.self_collision_safety_distance)
+                 CollisionCover.from_urdf(self.model, self.urdf))
+        robot = self.description
+        hands = tuple(self.model.getJointId(robot.hands[side].wrist_joint)
+                      for side in ("left", "right"))
+        pairs = SelfCollisionPairs.from_cover(
+            cover, self.model, robot.nominal, hand_joints=hands,
+            touching=config.self_collision_safety_distance,
+            listed=robot.self_collision_disabled)
         return SelfCollisionAvoidance(
             self.model, cover, pairs, capacity=config.max_self_collision_rows,
             influence=config.self_collision_influence_distance,
@@ -215,11 +236,11 @@ class PinocchioQPBackend:
             left_hand_frame=self.frame_ids[0], kernels=self.kernels)
 
     def compute_frames(self, q: np.ndarray) -> tuple[FrameState, FrameState]:
-        """Both hands' poses and Jacobians at ``q`` (17,), from one kinematics pass."""
+        """Both hands' poses and Jacobians at ``q`` (n,), from one kinematics pass."""
         model, data = self.model, self.data
         pin.computeJointJacobians(model, data, q)
         states = []
-        full = self.n == 17
+        full = self.n == self.n_model
         for fid in self.frame_ids:
             placement = pin.updateFramePlacement(model, data, fid)
             jacobian = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)
@@ -260,17 +281,17 @@ class PinocchioQPBackend:
         k_b = 18 + r  # rows of B
         self._rows = np.zeros((m_lin + k_b + n, n))
         self._rhs = np.zeros(m_lin + k_b + n)
-        m_icub = self._m_icub
-        if m_icub:
-            self._rows[:m_icub] = self.linear.matrix
+        m_rows = self._m_rows
+        if m_rows:
+            self._rows[:m_rows] = self.linear.matrix
         # Obstacle rows start unused: the harmless -inf <= dq_0 <= inf.
-        self._rows[m_icub:m_lin, 0] = 1.0
-        problem.lower[n + m_icub:n + m_lin] = -np.inf
-        problem.upper[n + m_icub:n + m_lin] = np.inf
-        m_obs = m_icub + self._m_obstacle
-        self._obstacle_rows = self._rows[m_icub:m_obs]
-        self._obstacle_lower = problem.lower[n + m_icub:n + m_obs]
-        self._obstacle_upper = problem.upper[n + m_icub:n + m_obs]
+        self._rows[m_rows:m_lin, 0] = 1.0
+        problem.lower[n + m_rows:n + m_lin] = -np.inf
+        problem.upper[n + m_rows:n + m_lin] = np.inf
+        m_obs = m_rows + self._m_obstacle
+        self._obstacle_rows = self._rows[m_rows:m_obs]
+        self._obstacle_lower = problem.lower[n + m_rows:n + m_obs]
+        self._obstacle_upper = problem.upper[n + m_rows:n + m_obs]
         self._self_rows = self._rows[m_obs:m_lin]
         self._self_lower = problem.lower[n + m_obs:n + m_lin]
         self._self_upper = problem.upper[n + m_obs:n + m_lin]
@@ -304,7 +325,7 @@ class PinocchioQPBackend:
                        index[21:24, 3:6], index[21:24, 9:12]]
         self._B_index = np.concatenate([b.ravel() for b in blocks])
         self._B_flat = B.reshape(-1)
-        self._jacobians = np.zeros((12, 17))
+        self._jacobians = np.zeros((12, self.n_model))
         self._basis = self.closed_chain._basis.tolist()
         self._rest = self.posture.rest
         self._hand_gain = self.hand_tasks[0].gain
@@ -337,7 +358,7 @@ class PinocchioQPBackend:
                 obstacles: np.ndarray | None = None) -> None:
         """Kinematics and the QP of this tick into ``self.problem`` (see :meth:`_setup_fused`).
 
-        ``q`` (17,) is projected into the true limits first. One kinematics pass, then the
+        ``q`` (n,) is projected into the true limits first. One kinematics pass, then the
         composition: the C kernel when compiled (``_kernels.c``, ``Composer``), else
         :meth:`_compose_python`, its specification (tested equal). The kernel leaves
         near-pi rotation errors to Python.
@@ -358,7 +379,7 @@ class PinocchioQPBackend:
         else:
             q_active = self._q_projected
             if composer is None:  # (else the kernel projected q and wrote the limits)
-                np.minimum(np.maximum(q[self.active] if self.n != 17 else q, self._true_lower),
+                np.minimum(np.maximum(q[self.active] if self.n != self.n_model else q, self._true_lower),
                            self._true_upper, out=q_active)
                 self.stacked_limits.compute(q_active,
                                             problem.bounds[:, :self.stacked_limits.size])
@@ -456,7 +477,7 @@ class PinocchioQPBackend:
         rows_rhs = self._rhs
         m_lin = problem.n_linear
         rows_rhs[m_lin:m_lin + 18 + self._r] = [-x for x in chain_rhs] + rhs + rel_rhs
-        J = self._jacobians if self.n == 17 else self._jacobians[:, self.active]
+        J = self._jacobians if self.n == self.n_model else self._jacobians[:, self.active]
         np.dot(self._B, J, out=self._product)
         # posture: rhs of the diagonal rows, -(w_p K / sqrt(w_p + lambda)) (q - q_rest)
         np.subtract(q_active, self._rest, out=self._posture_delta)
@@ -484,16 +505,16 @@ class PinocchioQPBackend:
     def solve(self, q: np.ndarray, references: HandReferences,
               closed_chain_mode: str | None = None,
               obstacles: np.ndarray | None = None) -> np.ndarray:
-        """Joint velocities (17,) for this tick; raises :class:`~qpdual.control.qp.QPError`.
+        """Joint velocities (n,) for this tick; raises :class:`~qpdual.control.qp.QPError`.
         ``obstacles``: (m, 4) finite rows ``[x, y, z, radius]`` (m, root frame), or (m, 7)
         with the obstacle's velocity ``[vx, vy, vz]`` (m/s) appended, or ``None``."""
         mode = closed_chain_mode or self.config.closed_chain
         self.compose(q, references, mode, obstacles)
         dq = solve_qp(self.problem, self.solver, direct=self.config.direct,
                       settings=self.config.solver_settings, exact_limits=False)
-        if self.n == 17:
+        if self.n == self.n_model:
             return dq
-        velocity = np.zeros(17)
+        velocity = np.zeros(self.n_model)
         velocity[self.active] = dq
         return velocity
 
@@ -523,7 +544,7 @@ class PinocchioQPBackend:
             self.reference_problem = (problem.hessian.copy(), problem.gradient.copy(),
                                       problem.constraint_matrix.copy(), problem.bounds.copy())
             problem.constraint_matrix = saved
-        velocity = np.zeros(17)
+        velocity = np.zeros(self.n_model)
         velocity[self.active] = dq
         return velocity
 
@@ -534,6 +555,6 @@ class PinocchioQPBackend:
         return self._error_norms
 
     def hand_poses(self, q: np.ndarray) -> tuple[pin.SE3, pin.SE3]:
-        """Forward kinematics of both hands at ``q`` (17,) (for tests and tools)."""
+        """Forward kinematics of both hands at ``q`` (n,) (for tests and tools)."""
         pin.framesForwardKinematics(self.model, self.data, q)
         return (self.data.oMf[self.frame_ids[0]].copy(), self.data.oMf[self.frame_ids[1]].copy())

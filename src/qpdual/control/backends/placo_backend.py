@@ -50,14 +50,13 @@ from qpdual.control import so3
 from qpdual.control.backends.pinocchio_qp import (
     braking_deceleration,
     controller_joint_limits,
-    icub_linear_constraints,
+    robot_linear_constraints,
     resolve_grasp_axis,
 )
 from qpdual.control.config import ControllerConfig, HandReferences
 from qpdual.control.constraints import JointPositionLimits, StackedLimits, VelocityLimits
 from qpdual.control.qp import SolverFailedError
-from qpdual.resources import icub_urdf
-from qpdual.robot import icub
+from qpdual.robot.description import RobotDescription, load_robot
 
 
 def _log3(R: list) -> list:
@@ -85,18 +84,25 @@ class PlacoBackend:
     name = "placo"
 
     def __init__(self, config: ControllerConfig, grasp_axis: np.ndarray | None = None,
-                 urdf: str | Path | None = None, *, grasp=None):
+                 urdf: str | Path | None = None, *, grasp=None,
+                 robot: RobotDescription | str | None = None):
         import placo
+
+        #: The robot description (:mod:`qpdual.robot.description`).
+        self.description = description = load_robot(robot)
+        n_model = self.n_model = description.n_joints
 
         grasp_axis = resolve_grasp_axis(grasp_axis, grasp)
 
         self.config = config
         #: The compiled kernels (targets, limits), or ``None``: pure Python.
         self.kernels = kernel_modules.resolve(config.kernels)
-        self.robot = placo.RobotWrapper(str(urdf or icub_urdf()), placo.Flags.ignore_collisions)
+        self.urdf = str(urdf or description.urdf)
+        self.robot = placo.RobotWrapper(self.urdf, placo.Flags.ignore_collisions)
         names = list(self.robot.joint_names())
-        if tuple(names) != icub.JOINT_NAMES:
-            raise ValueError("urdf: PlaCo's joint order differs from qpdual.robot.icub.JOINT_NAMES")
+        if tuple(names) != description.joint_names:
+            raise ValueError(f"urdf: {self.urdf}: PlaCo's joint order {names} differs from "
+                             f"robot {description.name!r}'s joints")
         self.offset = self.robot.get_joint_offset(names[0])  # floating base (7) first
         solver = self.solver = placo.KinematicsSolver(self.robot)
         solver.mask_fbase(True)
@@ -105,12 +111,13 @@ class PlacoBackend:
         solver.enable_joint_limits(False)
         solver.enable_velocity_limits(False)
         if config.lock_torso:
-            for name in icub.TORSO_JOINTS:
+            for name in description.locked_joints:
                 solver.mask_dof(name)
         eye = np.eye(4)
+        self._hand_frames = (description.hand_frame("left"), description.hand_frame("right"))
         self.hand_tasks = []
         for side in ("left", "right"):
-            task = solver.add_frame_task(icub.HAND_FRAMES[side], eye)
+            task = solver.add_frame_task(description.hand_frame(side), eye)
             task.configure(f"{side}_hand", "soft", config.hand_position_weight,
                            config.hand_orientation_weight)
             self.hand_tasks.append(task)
@@ -118,14 +125,17 @@ class PlacoBackend:
         # the optional soft relative task with the hand weights: two tasks on one target.
         self.relative = self.relative_task = None
         if config.closed_chain != "off":
-            self.relative = solver.add_relative_frame_task("l_hand", "r_hand", eye)
+            self.relative = solver.add_relative_frame_task(*self._hand_frames, eye)
             self._configure_chain(config.closed_chain)
         if config.relative_task:
-            self.relative_task = solver.add_relative_frame_task("l_hand", "r_hand", eye)
+            self.relative_task = solver.add_relative_frame_task(*self._hand_frames, eye)
             self.relative_task.configure("relative", "soft", config.hand_position_weight,
                                          config.hand_orientation_weight)
         rest = (np.asarray(config.rest_posture) if config.rest_posture is not None
-                else icub.nominal_configuration())
+                else description.nominal)
+        if rest.shape != (n_model,):
+            raise ValueError(f"config.rest_posture: expected {n_model} joint values (rad) for "
+                             f"robot {description.name!r}, got {rest.shape[0]}")
         # Backend (a)'s costs times dt^2, in displacements dx = dt dq: w_h |J dx - dt r|^2
         # + lambda |dx|^2 + w_p |dx + K dt (q - q_rest)|^2. PlaCo's joints task asks
         # dx = q_rest - q: with weight w_p' = w_p K dt it gives the same linear term, and
@@ -142,10 +152,10 @@ class PlacoBackend:
         solver.add_regularization_task(regularization)
         self._q = np.zeros(self.robot.model.nq)
         self._q[6] = 1.0  # identity floating-base quaternion
-        self._q_joints = self._q[self.offset:self.offset + 17]  # view: q is written here
+        self._q_joints = self._q[self.offset:self.offset + n_model]  # view: q is written here
         self._setup_limits()
         v_offset = self.robot.get_joint_v_offset(names[0])  # floating base (6) first
-        self._v_slice = slice(v_offset, v_offset + 17)
+        self._v_slice = slice(v_offset, v_offset + n_model)
         # Per-tick handles, looked up once. ``robot.state`` is a reference to PlaCo's state
         # (its setter copies); its ``q`` array is NOT cached: solve(True) would move-assign
         # the Eigen vector and a cached view would dangle. FrameTask/RelativeFrameTask's
@@ -157,8 +167,7 @@ class PlacoBackend:
         self._relative_targets = [(task.position(), task.orientation())
                                   for task in (self.relative, self.relative_task)
                                   if task is not None]
-        self._frames = (icub.HAND_FRAMES["left"],
-                        icub.HAND_FRAMES["right"])
+        self._frames = self._hand_frames
         self._frame_pose = self.robot.get_T_world_frame
         #: :meth:`_targets` in C (``placo_targets`` of ``_kernels.c``; ``None``: Python,
         #: also for kernels compiled before it existed); it leaves near-pi errors to Python.
@@ -194,15 +203,18 @@ class PlacoBackend:
         rows :math:`A = [M; -M]` take :math:`b = \\Delta t\\,[u; -l] + A q` (rows whose
         bound is infinite, some linear rows, are left out)."""
         config = self.config
-        active = slice(3, 17) if config.lock_torso else slice(0, 17)
+        description = self.description
+        n_model = description.n_joints
+        active = slice(description.n_locked if config.lock_torso else 0, n_model)
         self._active = active
         n = active.stop - active.start
-        true_lower, true_upper = icub.joint_limits()
+        true_lower, true_upper = description.lower, description.upper
         self._true_lower, self._true_upper = true_lower[active].copy(), true_upper[active].copy()
-        lower, upper = controller_joint_limits(config.position_limit_margin)
+        lower, upper = controller_joint_limits(description, config.position_limit_margin)
         braking = braking_deceleration(config)
-        linear = (icub_linear_constraints(active, braking, config.position_limit_margin)
-                  if config.linear_constraints else None)
+        linear = (robot_linear_constraints(description, active, braking,
+                                           config.position_limit_margin)
+                  if config.linear_constraints and description.linear is not None else None)
         finite = [np.ones(n, dtype=bool)] * 2
         if linear is not None:
             finite = [np.r_[finite[0], np.isfinite(linear.lower)],
@@ -213,7 +225,7 @@ class PlacoBackend:
             linear.upper[~np.isfinite(linear.upper)] = 0.0
         self.limits = StackedLimits(
             JointPositionLimits(lower[active], upper[active], braking=braking),
-            VelocityLimits(np.full(n, icub.VELOCITY_LIMIT)), linear, config.dt,
+            VelocityLimits(np.array(description.velocity_limit[active])), linear, config.dt,
             kernels=self.kernels)
         m = self.limits.size
         M = self.limits.matrix
@@ -235,7 +247,7 @@ class PlacoBackend:
         A = np.zeros((k, self.robot.model.nq))
         A[:, self.offset + active.start:self.offset + active.stop] = rows
         self.half_spaces = self.solver.add_joint_space_half_spaces_constraint(A, np.zeros(k))
-        self.half_spaces.configure("joint_limits/velocity_limits/icub_linear_joint_constraints",
+        self.half_spaces.configure("joint_limits/velocity_limits/linear_joint_constraints",
                                    "hard", 1.0)
 
     def _update_limits(self, q: np.ndarray) -> None:
@@ -298,7 +310,7 @@ class PlacoBackend:
     def solve(self, q: np.ndarray, references: HandReferences,
               closed_chain_mode: str | None = None,
               obstacles: np.ndarray | None = None) -> np.ndarray:
-        """Joint velocities (17,) for this tick. ``obstacles``: this backend keeps no
+        """Joint velocities (n,) for this tick. ``obstacles``: this backend keeps no
         clearance, so any obstacle row is a ``ValueError`` naming ``config.backend`` (use
         backend "pinocchio"); ``None`` or no row is fine."""
         if obstacles is not None and len(obstacles):

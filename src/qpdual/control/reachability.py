@@ -23,38 +23,38 @@ import numpy as np
 
 from qpdual.control.config import ControllerConfig
 from qpdual.control.controller import PALMS_FACING_ROTATION, ControlStatus, DualArmController, Grasp
-from qpdual.robot import icub
+from qpdual.robot.description import RobotDescription, load_robot
 
-#: The palms-facing, thumbs-up rotation of both hands in root_link (FACTS.md).
+#: The palms-facing, thumbs-up rotation of both hands in root_link (FACTS.md), the iCub's.
 GRASP_ROTATION = PALMS_FACING_ROTATION
-#: Where the hand frames sit relative to the parcel centre along root x (m): 3 cm toward
-#: the robot. With the hand frame at the centre of a 0.12 m deep parcel the wrist is
-#: only 2.5 mm behind the parcel's back face, and the forearm capsules (radius 26 mm,
-#: 0.02 mm proud of the palm plane) press on the parcel's sides harder than the palms
-#: (measured: 6 N per forearm vs 2 N per palm). The wrist must clear the back face by
-#: the forearm radius: offset >= depth/2 + 0.026 - 0.0625 (= 0.0235 m for 0.12 m).
+#: The iCub's ``grasp_offset_x`` (robots/icub/robot.yaml, which says why), for callers of
+#: the iCub-only API; :func:`grasp_for` reads the robot's own.
 GRASP_OFFSET_X = 0.03
 
 
-def grasp_for(centre, width: float, offset_x: float = GRASP_OFFSET_X) -> Grasp:
+def grasp_for(centre, width: float, offset_x: float | None = None, *,
+              robot: RobotDescription | str | None = None) -> Grasp:
     """The palms-facing two-hand grasp of a parcel the simulation and the CLI use.
 
     ``centre`` (3,): the parcel centre in root_link (m); ``width`` (m): the parcel's
     extent along root y, i.e. the distance between the palms. The object frame is the
     parcel centre with root_link's axes (``Grasp.object_rotation`` = I); the left hand
     frame sits at ``[offset_x, -width/2, 0]`` in it, the right at ``[offset_x, +width/2,
-    0]`` (root_link's y points to the robot's right), both with :data:`GRASP_ROTATION`
-    (palms facing, thumbs up). ``offset_x`` (m, default
-    :data:`GRASP_OFFSET_X`): how far the hand frames sit toward the robot from the centre
-    so the forearms clear the parcel's back face.
+    0]`` (root_link's y points to the robot's right), with the robot description's
+    ``grasp_rotation`` (the iCub's: palms facing, thumbs up). ``offset_x`` (m, default
+    the description's ``grasp_offset_x``): how far the hand frames sit toward the robot
+    from the centre so the forearms clear the parcel's back face.
 
     Unlike :meth:`Grasp.palms_facing` (hand frames at the centre's x), this is the grasp
     of the bundled tasks; pass it to :class:`~qpdual.control.controller.DualArmController`.
     """
+    description = load_robot(robot)
+    if offset_x is None:
+        offset_x = description.grasp_offset_x
     hands = []
-    for sign in (-1.0, 1.0):
+    for side, sign in (("left", -1.0), ("right", 1.0)):
         T = np.eye(4)
-        T[:3, :3] = GRASP_ROTATION
+        T[:3, :3] = description.grasp_rotation[side]
         T[:3, 3] = [offset_x, sign * width / 2, 0.0]
         hands.append(T)
     return Grasp(np.asarray(centre, dtype=float), np.eye(3), hands[0], hands[1])
@@ -88,14 +88,15 @@ class Convergence:
 
 
 def converge_to(grasp: Grasp, q0: np.ndarray, *, lock_torso: bool, ticks: int, dt: float = 0.01,
-                config: ControllerConfig | None = None) -> Convergence:
+                config: ControllerConfig | None = None,
+                robot: RobotDescription | str | None = None) -> Convergence:
     """Run the controller kinematically toward ``grasp`` for ``ticks`` ticks.
 
     ``config`` (default: the defaults at ``dt``, ``lock_torso``) sets the limits, margins and
     gains, so the posture found respects exactly what the controller will enforce."""
     config = config or ControllerConfig(dt=dt, lock_torso=lock_torso)
     dt = config.dt
-    controller = DualArmController(grasp=grasp, config=config)
+    controller = DualArmController(grasp=grasp, config=config, robot=robot)
     q, dq = q0.copy(), np.zeros_like(q0)
     worst = None
     for k in range(ticks):
@@ -113,28 +114,34 @@ def converge_to(grasp: Grasp, q0: np.ndarray, *, lock_torso: bool, ticks: int, d
 
 
 def converge(grasp: Grasp, q0: np.ndarray, *, lock_torso: bool, ticks: int, dt: float = 0.01,
-             config: ControllerConfig | None = None) -> tuple[np.ndarray, float, float]:
+             config: ControllerConfig | None = None,
+             robot: RobotDescription | str | None = None) -> tuple[np.ndarray, float, float]:
     """:func:`converge_to` as ``(q, position error, angle error)``."""
-    result = converge_to(grasp, q0, lock_torso=lock_torso, ticks=ticks, dt=dt, config=config)
+    result = converge_to(grasp, q0, lock_torso=lock_torso, ticks=ticks, dt=dt, config=config,
+                         robot=robot)
     return result.q, result.position_error, result.angle_error
 
 
 def reachability_map(width: float, x: float, ys, zs, *, lock_torso: bool = False, ticks: int = 300,
-                     tolerance: tuple[float, float] = (1e-3, math.radians(1.0))) -> ReachabilityMap:
+                     tolerance: tuple[float, float] = (1e-3, math.radians(1.0)),
+                     robot: RobotDescription | str | None = None) -> ReachabilityMap:
     """The map over the grid ``ys`` x ``zs`` at depth ``x`` for a parcel ``width`` m wide."""
     ys, zs = np.asarray(ys, dtype=float), np.asarray(zs, dtype=float)
     shape = (len(zs), len(ys))
     reachable = np.zeros(shape, dtype=bool)
     pos_err, ang_err = np.full(shape, np.nan), np.full(shape, np.nan)
-    seed = icub.nominal_configuration()
+    description = load_robot(robot)
+    seed = description.nominal.copy()
     row_seed = seed
     for i, z in enumerate(zs):
         q_prev = row_seed
         for j, y in enumerate(ys):
-            q, p, a = converge(grasp_for((x, y, z), width), q_prev, lock_torso=lock_torso, ticks=ticks)
+            q, p, a = converge(grasp_for((x, y, z), width, robot=description), q_prev,
+                               lock_torso=lock_torso, ticks=ticks, robot=description)
             ok = p <= tolerance[0] and a <= tolerance[1]
             if not ok and q_prev is not seed:  # a warm start can sit in a bad branch: retry
-                q2, p2, a2 = converge(grasp_for((x, y, z), width), seed, lock_torso=lock_torso, ticks=ticks)
+                q2, p2, a2 = converge(grasp_for((x, y, z), width, robot=description), seed,
+                                      lock_torso=lock_torso, ticks=ticks, robot=description)
                 if max(p2, 0) < p:
                     q, p, a = q2, p2, a2
                 ok = p <= tolerance[0] and a <= tolerance[1]

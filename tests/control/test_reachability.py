@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from qpdual.dual_arm.reachability import plot_map, reachability_map
+from qpdual.control.reachability import plot_map, reachability_map
 
 
 def test_a_parcel_in_front_of_the_waist_is_reachable_and_one_far_to_the_side_is_not(tmp_path):
