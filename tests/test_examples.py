@@ -8,18 +8,23 @@ from pathlib import Path
 
 import pytest
 
+from qpdual.robot.description import bundled_robots
+
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
-def test_the_controller_runs_without_mujoco(tmp_path):
+@pytest.mark.parametrize("robot", sorted(bundled_robots()))
+def test_the_controller_runs_without_mujoco_on_every_bundled_robot(tmp_path, robot):
     prelude = (
         "import sys, runpy; sys.modules['mujoco'] = None; "  # any 'import mujoco' now fails
+        f"sys.argv = ['embed_controller.py', '--robot', {robot!r}]; "
         f"runpy.run_path({str(EXAMPLES / 'embed_controller.py')!r}, run_name='__main__'); "
         "assert 'mujoco' not in [m for m, v in sys.modules.items() if v is not None]"
     )
     out = subprocess.run([sys.executable, "-c", prelude], cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert "status: ok" in out.stdout
+    assert out.stdout.startswith(f"{robot} (")
     errors = [float(w) for w in out.stdout.split() if w.replace(".", "", 1).isdigit()]
     assert errors[-2:] and max(errors[-2:]) < 0.5  # both hands within 0.5 mm of their references
 

@@ -322,6 +322,8 @@ class DualArmController:
         self._linear = (robot_linear_constraints(robot, slice(0, n), braking, margin)
                         if self.config.linear_constraints and robot.linear is not None else None)
         self._kernels = kernel_modules.resolve(self.config.kernels)
+        if n != 17:  # the compiled kernels are sized for 17 joints (see the backend)
+            self._kernels = None
         self._stacked = StackedLimits(self._limits, self._velocity_limits, self._linear,
                                       self.config.dt, kernels=self._kernels)
         self._no_rows = np.zeros((0, n))
