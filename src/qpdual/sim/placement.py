@@ -20,7 +20,6 @@ import mujoco
 import numpy as np
 
 from qpdual.dual_arm.reachability import GRASP_OFFSET_X, GRASP_ROTATION  # noqa: F401 (re-exported)
-from qpdual.robot import icub
 
 if TYPE_CHECKING:
     from qpdual.sim.scene import Scene
@@ -37,17 +36,19 @@ class PlacementError(RuntimeError):
 
 
 def grasp_hand_targets(
-    centre: np.ndarray, half_width: float, offset_x: float = GRASP_OFFSET_X
+    centre: np.ndarray, half_width: float, offset_x: float = GRASP_OFFSET_X,
+    rotation: dict[str, np.ndarray] | None = None,
 ) -> dict[str, np.ndarray]:
     r"""4x4 hand targets (root frame) of the palms-facing grasp of a box centred at ``centre``.
 
     Left hand at :math:`c + o\,x - h\,y`, right hand at :math:`c + o\,x + h\,y`
-    (:math:`o` = ``offset_x``, see :data:`GRASP_OFFSET_X`), both at :data:`GRASP_ROTATION`.
+    (:math:`o` = ``offset_x``, see :data:`GRASP_OFFSET_X`), at ``rotation[side]`` (a
+    description's ``grasp_rotation``; default :data:`GRASP_ROTATION` for both).
     """
     out = {}
     for side, sign in (("left", -1.0), ("right", 1.0)):
         T = np.eye(4)
-        T[:3, :3] = GRASP_ROTATION
+        T[:3, :3] = GRASP_ROTATION if rotation is None else rotation[side]
         T[:3, 3] = np.asarray(centre, dtype=float) + np.array([offset_x, sign * half_width, 0.0])
         out[side] = T
     return out
@@ -84,7 +85,7 @@ def solve_hand_poses(
     Raises :class:`PlacementError` otherwise.
     """
     m, d = scene.model, scene.data
-    q = icub.nominal_configuration() if q0 is None else np.asarray(q0, dtype=float).copy()
+    q = np.array(scene.robot.nominal) if q0 is None else np.asarray(q0, dtype=float).copy()
     lower = m.jnt_range[scene.joint_ids, 0] + margin
     upper = m.jnt_range[scene.joint_ids, 1] - margin
     q = np.clip(q, lower, upper)
@@ -134,8 +135,9 @@ def place_in_grasp(
     """
     centre = scene.parcel_pose()[:3, 3]
     half = scene.parcel_spec.size[1] / 2
-    q_contact = solve_hand_poses(scene, grasp_hand_targets(centre, half, offset_x), q0)
-    q_squeeze = solve_hand_poses(scene, grasp_hand_targets(centre, half - squeeze, offset_x), q_contact)
+    rotation = dict(scene.robot.grasp_rotation)
+    q_contact = solve_hand_poses(scene, grasp_hand_targets(centre, half, offset_x, rotation), q0)
+    q_squeeze = solve_hand_poses(scene, grasp_hand_targets(centre, half - squeeze, offset_x, rotation), q_contact)
     scene.data.qpos[scene.qpos_index] = q_contact
     scene.data.qvel[:] = 0.0
     scene.set_position_targets(q_squeeze)

@@ -23,8 +23,8 @@ from typing import Literal
 import mujoco
 import numpy as np
 
-from qpdual.resources import icub_mjcf
-from qpdual.robot import icub
+from qpdual.robot.description import SIDES, RobotDescription, load_robot
+from qpdual.sim.robot_model import robot_spec
 
 ObstacleShape = Literal["box", "sphere"]
 
@@ -174,9 +174,15 @@ class Obstacle:
 class Scene:
     """A compiled MuJoCo model and its data, with handles on the robot, parcel and obstacles.
 
-    Joint order: :attr:`qpos_index` and :attr:`qvel_index` map qpdual's canonical
-    :data:`qpdual.robot.icub.JOINT_NAMES` onto MuJoCo's ``qpos``/``qvel`` addresses, and
-    :attr:`actuator_index` onto ``ctrl``; nothing assumes the two orders coincide.
+    ``robot``: the robot description (:func:`qpdual.robot.description.load_robot`: a
+    description, a bundled name or a file; ``None`` is the iCub); its MuJoCo model is
+    :func:`qpdual.sim.robot_model.robot_spec`, or the MJCF file ``robot_mjcf`` when given
+    (it must use the description's joint, site and pad names).
+
+    Joint order: :attr:`qpos_index` and :attr:`qvel_index` map the description's
+    :attr:`~qpdual.robot.description.RobotDescription.joint_names` onto MuJoCo's
+    ``qpos``/``qvel`` addresses, and :attr:`actuator_index` onto ``ctrl``; nothing assumes
+    the two orders coincide.
     """
 
     def __init__(
@@ -188,19 +194,22 @@ class Scene:
         robot_mjcf: str | Path | None = None,
         contact: ContactSpec | None = None,
         gravity_compensation: bool = False,
+        robot: "RobotDescription | str | Path | None" = None,
     ) -> None:
         """``gravity_compensation``: compile the robot's bodies with ``gravcomp = 1`` (MuJoCo
         applies :math:`-m_b g` at each body's centre of mass), as the iCub does in
         kinesthetic teaching (:mod:`qpdual.sim.teaching`). It must be chosen at build
         time: MuJoCo only evaluates gravity compensation for bodies compiled with it.
         """
+        self.robot = load_robot(robot)
         self.gravity_compensation = bool(gravity_compensation)
         self.parcel_spec = parcel
         self.table_spec = table
         self.physics = physics or PhysicsSpec()
         self.contact = contact or ContactSpec()
         self.n_obstacle_slots = int(obstacle_slots)
-        spec = mujoco.MjSpec.from_file(str(robot_mjcf or icub_mjcf()))
+        spec = mujoco.MjSpec.from_file(str(robot_mjcf)) if robot_mjcf is not None else robot_spec(self.robot)
+        self._robot_source = str(robot_mjcf) if robot_mjcf is not None else str(self.robot.mjcf or self.robot.urdf)
         self._configure(spec)
         self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
@@ -226,18 +235,17 @@ class Scene:
         spec.option.gravity = list(ph.gravity)
         world = spec.worldbody
         if self.gravity_compensation:
-            root = spec.body(icub.ROOT_FRAME)
-            if root is None:
-                raise ValueError(f"robot MJCF: body {icub.ROOT_FRAME!r} is missing")
-            stack = [root]
+            stack = list(world.bodies)  # the robot alone, before the world is added
             while stack:
                 body = stack.pop()
                 body.gravcomp = 1.0
                 stack.extend(body.bodies)
-        for side in ("left", "right"):
-            pad = spec.geom(f"{icub.PREFIX[side]}palm_pad")
+        for side in SIDES:
+            name = self.robot.hands[side].pad
+            pad = spec.geom(name)
             if pad is None:
-                raise ValueError(f"robot MJCF: geom {icub.PREFIX[side]}palm_pad is missing")
+                raise ValueError(f"robot model {self._robot_source}: geom {name!r} (hands.{side}.pad of "
+                                 f"{self.robot.source}) is missing")
             self._contact_geom(pad)
         light = world.add_light()
         light.pos = [0.0, 0.0, 1.5]
@@ -309,11 +317,12 @@ class Scene:
 
     def _index_model(self) -> None:
         m = self.model
+        robot, where = self.robot, f"robot model {self._robot_source}"
         jids = []
-        for name in icub.JOINT_NAMES:
+        for name in robot.joint_names:
             jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
             if jid < 0:
-                raise ValueError(f"robot MJCF: joint {name!r} is missing")
+                raise ValueError(f"{where}: joint {name!r} is missing")
             jids.append(jid)
         self.joint_ids = np.array(jids)
         self.qpos_index = m.jnt_qposadr[self.joint_ids].copy()
@@ -322,25 +331,20 @@ class Scene:
         # velocity actuator (ctrl = dq_ref, named <joint>_vel): together a PD servo with
         # velocity feed-forward.
         act, vel = [], []
-        for jid, name in zip(self.joint_ids, icub.JOINT_NAMES):
+        for jid, name in zip(self.joint_ids, robot.joint_names):
             for suffix, bucket in (("", act), ("_vel", vel)):
                 aid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, name + suffix)
                 if aid < 0 or m.actuator_trnid[aid, 0] != jid:
-                    raise ValueError(f"robot MJCF: joint {name!r} needs an actuator named {name + suffix!r}")
+                    raise ValueError(f"{where}: joint {name!r} needs an actuator named {name + suffix!r}")
                 bucket.append(aid)
         self.actuator_index = np.array(act)
         self.velocity_actuator_index = np.array(vel)
-        self.hand_site = {
-            side: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, frame)
-            for side, frame in icub.HAND_FRAMES.items()
-        }
-        self.root_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, icub.ROOT_FRAME)
+        self.hand_site = {side: self._site_id(robot.hands[side].frame, f"hands.{side}.frame") for side in SIDES}
+        self.root_site = self._site_id(robot.root_frame, "root_frame")
         self.parcel_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "parcel")
         self.parcel_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "parcel")
-        self.pad_geom = {
-            side: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{icub.PREFIX[side]}palm_pad")
-            for side in ("left", "right")
-        }
+        self.pad_geom = {side: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, robot.hands[side].pad)
+                         for side in SIDES}
         self._obstacle_geoms: list[dict[str, int]] = []
         self._obstacle_bodies: list[dict[str, int]] = []
         for k in range(self.n_obstacle_slots):
@@ -360,13 +364,21 @@ class Scene:
             self.parcel_qpos = int(m.jnt_qposadr[jnt])
             self.parcel_qvel = int(m.jnt_dofadr[jnt])
 
+    def _site_id(self, name: str, field: str) -> int:
+        sid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, name)
+        if sid < 0:
+            raise ValueError(f"robot model {self._robot_source}: site {name!r} ({field} of "
+                             f"{self.robot.source}) is missing")
+        return sid
+
     # ------------------------------------------------------------------ state
     def reset(self, q: np.ndarray | None = None) -> None:
         """Reset the simulation with the robot at ``q`` (canonical order; default nominal)."""
         mujoco.mj_resetData(self.model, self.data)
-        q = icub.nominal_configuration() if q is None else np.asarray(q, dtype=float)
-        if q.shape != (len(icub.JOINT_NAMES),):
-            raise ValueError(f"q must have shape ({len(icub.JOINT_NAMES)},), got {q.shape}")
+        n = self.robot.n_joints
+        q = np.array(self.robot.nominal) if q is None else np.asarray(q, dtype=float)
+        if q.shape != (n,):
+            raise ValueError(f"q must have shape ({n},), got {q.shape}")
         self.data.qpos[self.qpos_index] = q
         self.data.ctrl[self.actuator_index] = q
         self.data.ctrl[self.velocity_actuator_index] = 0.0
@@ -415,8 +427,9 @@ class Scene:
         out[:3, 3] = R.T @ (T_world[:3, 3] - T_root[:3, 3])
         return out
 
-    def hand_pose(self, side: icub.Side) -> np.ndarray:
-        """4x4 pose of ``l_hand``/``r_hand`` in ``root_link`` (current ``mj_forward`` state)."""
+    def hand_pose(self, side: str) -> np.ndarray:
+        """4x4 pose of the hand frame of ``side`` in the root frame (current ``mj_forward``
+        state)."""
         return self.pose_in_root(self._site_pose(self.hand_site[side]))
 
     def fill_pose_in_root(self, out: np.ndarray, xpos: np.ndarray, xmat: np.ndarray) -> np.ndarray:

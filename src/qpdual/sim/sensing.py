@@ -20,18 +20,23 @@ from typing import TYPE_CHECKING
 import mujoco
 import numpy as np
 
-from qpdual.robot import icub
+from qpdual.robot.description import SIDES
 
 if TYPE_CHECKING:
     from qpdual.sim.scene import Scene
 
-SIDES: tuple[icub.Side, icub.Side] = ("left", "right")
+#: Collision bits of the robot's geoms (``qpdual.sim.robot_model``, the iCub MJCF's classes).
+ROBOT_CONTYPE = 2
 
 
 def hand_geoms(model: mujoco.MjModel, pad_geom: int) -> np.ndarray:
-    """All geoms of the body that carries ``pad_geom`` (palm pad, hand back, fingers)."""
-    body = model.geom_bodyid[pad_geom]
-    return np.flatnonzero(model.geom_bodyid == body)
+    """All collision geoms rigidly attached to the body that carries ``pad_geom`` (palm
+    pad, hand back, fingers): the geoms of every body welded to it (MuJoCo's
+    ``body_weldid``: static child bodies such as a hand frame count); visual-only geoms
+    (contype and conaffinity 0) are left out."""
+    weld = model.body_weldid[model.geom_bodyid[pad_geom]]
+    collides = (model.geom_contype != 0) | (model.geom_conaffinity != 0)
+    return np.flatnonzero((model.body_weldid[model.geom_bodyid] == weld) & collides)
 
 
 # ---------------------------------------------------------------------------- force
@@ -267,7 +272,7 @@ class ClearanceMonitor:
         self.distmax = float(distmax)
         m = scene.model
         if robot_geoms is None:
-            robot_geoms = np.flatnonzero(m.geom_contype == 2)  # robot collision group
+            robot_geoms = np.flatnonzero(m.geom_contype == ROBOT_CONTYPE)  # robot collision geoms
         self.robot_geoms = np.asarray(robot_geoms, dtype=np.int64)
         self._robot_rbound = m.geom_rbound[self.robot_geoms].copy()
         self._fromto = np.zeros(6)

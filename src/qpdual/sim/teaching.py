@@ -32,7 +32,6 @@ from typing import Literal
 import mujoco
 import numpy as np
 
-from qpdual.robot import icub
 from qpdual.sim.scene import Scene
 from qpdual.sim.sensing import PalmContactForce
 from qpdual.skills.demonstrations import Demonstration, save_demonstration
@@ -101,7 +100,7 @@ class KinestheticTeaching:
         self.scene.data.xfrc_applied[:] = 0.0
         self.active = False
 
-    def hand_body(self, side: icub.Side) -> int:
+    def hand_body(self, side: str) -> int:
         """The body carrying the hand's geoms (where a drag force is applied)."""
         return int(self.scene.model.geom_bodyid[self.scene.pad_geom[side]])
 
