@@ -212,3 +212,46 @@ def test_unreadable_meshes_drop_a_visual_and_refuse_a_collision(tmp_path):
         prepared_urdf(_tiny_urdf(tmp_path, '<sphere radius="0.05"/>', f'<mesh filename="{dae}"/>'))
     with pytest.raises(InputError, match="package"):
         prepared_urdf(_tiny_urdf(tmp_path, '<mesh filename="package://nowhere/a.stl"/>'))
+
+
+# -- icub-official: icub-models' iCubGazeboV2_5 (mesh visuals, capsule collisions) ----------
+def _bundled(name: str):
+    from qpdual.robot.description import bundled_robots
+
+    if name not in bundled_robots():
+        pytest.skip(f"robot description {name!r} is not bundled on this branch")
+    return load_robot(name)
+
+
+def test_the_official_icub_scene_compiles_with_visible_meshes_and_sites_on_pinocchio_frames():
+    official = _bundled("icub-official")
+    scene = Scene(parcel=None, table=None, robot=official)
+    m = scene.model
+    meshes = np.flatnonzero(m.geom_type == mujoco.mjtGeom.mjGEOM_MESH)
+    assert meshes.size > 0
+    visual = meshes[(m.geom_contype[meshes] == 0) & (m.geom_conaffinity[meshes] == 0)]
+    assert visual.size > 0 and np.all(m.geom_group[visual] == 1)
+    rng = np.random.default_rng(1)
+    for _ in range(10):
+        q = rng.uniform(official.lower, official.upper)
+        _set(scene, q)
+        for side in ("left", "right"):
+            np.testing.assert_allclose(scene.hand_pose(side), frame_placement(official, q, official.hands[side].frame),
+                                       atol=1e-9)
+
+
+def test_the_official_icub_renders_a_frame_that_is_not_blank():
+    official = _bundled("icub-official")
+    scene = Scene(parcel=None, table=None, robot=official)
+    try:
+        renderer = mujoco.Renderer(scene.model, height=120, width=160)
+    except Exception as error:  # noqa: BLE001 - no GL context on this machine
+        pytest.skip(f"no offscreen OpenGL (MUJOCO_GL=egl): {error}")
+    camera = mujoco.MjvCamera()
+    camera.lookat[:] = [0.0, 0.0, -0.1]
+    camera.distance, camera.azimuth, camera.elevation = 1.2, 0.0, -20.0
+    renderer.update_scene(scene.data, camera=camera)
+    image = renderer.render()
+    renderer.close()
+    assert image.shape == (120, 160, 3)
+    assert image.std() > 10.0 and len(np.unique(image.reshape(-1, 3), axis=0)) > 50

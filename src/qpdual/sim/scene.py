@@ -1,5 +1,6 @@
-"""The MuJoCo scene of the paper's task: the iCub upper body fixed at its waist in front of a
-table, a parcel on the table, and obstacles that can appear, move and vanish at run time.
+"""The MuJoCo scene of the paper's task: a dual-arm robot (a robot description; the iCub upper
+body by default) fixed at its root in front of a table, a parcel on the table, and obstacles
+that can appear, move and vanish at run time.
 
 This is the only place (with the rest of :mod:`qpdual.sim`) that imports MuJoCo. The world
 frame is chosen equal to the robot's ``root_link`` (waist: x backward, y right, z up), so a
