@@ -509,7 +509,7 @@ def _cmd_teach(args: argparse.Namespace) -> int:
               "headless teaching is the qpdual.sim.teaching.KinestheticTeaching API", file=sys.stderr)
         return 2
     scene = Scene(parcel=ParcelSpec() if args.frame in ("object", "parcel") else None, gravity_compensation=True,
-                  **({"robot": args.robot} if args.robot else {}))
+                  robot=args.robot)
     demo = teach_in_viewer(scene, args.out, frame=args.frame, rate=args.rate, duration=args.duration)
     print(f"recorded {len(demo.t)} samples ({demo.t[-1]:.1f} s) of the {args.frame} into {args.out}; "
           f"teach it with: qpdual learn dmp {args.out} --library {DEFAULT_LIBRARY} --name NAME")

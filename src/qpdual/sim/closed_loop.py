@@ -160,7 +160,7 @@ class ClosedLoop:
         self.scene = Scene(
             parcel=task.parcel.spec(), table=task.table, physics=task.physics(),
             obstacle_slots=max(1, len(task.obstacles)), gravity_compensation=True,
-            **({"robot": robot} if robot.name != "icub" else {}),
+            robot=robot,
         )
         scene = self.scene
         self.dt = task.control_period
@@ -195,7 +195,7 @@ class ClosedLoop:
                 task.source, f"the pre-grasp of a parcel at {_mm3(centre)} is out of {robot.name}'s reach{locked} "
                 f"(hands {1e3 * start.position_error:.1f} mm short); see 'qpdual reachability"
                 f"{' --lock-torso' if config.lock_torso else ''}'")
-        grip = grip_model(task, scene.contact.torsional_friction)
+        grip = grip_model(task, scene.contact.torsional_friction, lever=robot.grasp_offset_x)
         check_grip(task, grip)  # RunRefused: a load no allowed squeeze holds
         self.q_start = start.q
         #: the retreat's displacement, shortened before the run when the full one is out of reach

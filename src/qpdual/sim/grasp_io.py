@@ -59,11 +59,12 @@ MAX_SQUEEZE = 40.0
 TRANSPORT_ACCELERATION = 1.5
 
 
-def grip_model(task: Any, torsional_friction: float) -> GripModel:
-    """The grip of ``task``'s parcel in the simulated iCub's palms (module doc)."""
+def grip_model(task: Any, torsional_friction: float, lever: float = GRASP_OFFSET_X) -> GripModel:
+    """The grip of ``task``'s parcel in the simulated palms (module doc); ``lever`` (m): the
+    hands' offset from the parcel centre (the robot description's ``grasp_offset_x``)."""
     parcel = task.parcel
     return GripModel(
-        friction=float(parcel.friction), torsional_friction=float(torsional_friction), lever=GRASP_OFFSET_X,
+        friction=float(parcel.friction), torsional_friction=float(torsional_friction), lever=lever,
         max_force=MAX_SQUEEZE, stiffness=SQUEEZE_STIFFNESS,
         declared_load=float(parcel.mass) * (GRAVITY + TRANSPORT_ACCELERATION),
         declared_half_width=0.5 * float(parcel.size[1]),
