@@ -20,7 +20,10 @@ $(VENV)/.bench-installed: $(VENV)/.installed
 demo: $(VENV)/.installed
 	MUJOCO_GL=egl $(VENV)/bin/qpdual demo
 
+# Lint (ruff) and type-check (mypy, configured in pyproject.toml) first: seconds, then the tests.
 test: $(VENV)/.installed
+	$(PY) -m ruff check src
+	$(PY) -m mypy
 	MUJOCO_GL=egl $(PY) -m pytest -q
 
 # The speed benchmarks, side by side with the peers (pink, mink, movement_primitives).
