@@ -28,8 +28,22 @@ from qpdual.evaluation.log import (
     quaternion_angle,
     quaternion_from_matrix,
 )
-from qpdual.evaluation.metrics import Metric, Metrics, Thresholds, compute_metrics, read_metrics_json, write_metrics_json
-from qpdual.evaluation.report import RETEACH_MAP, Report, ReteachAdvice, reteach_advice, summary_table, write_report
+from qpdual.evaluation.metrics import (
+    Metric,
+    Metrics,
+    Thresholds,
+    compute_metrics,
+    read_metrics_json,
+    write_metrics_json,
+)
+from qpdual.evaluation.report import (
+    RETEACH_MAP,
+    Report,
+    ReteachAdvice,
+    reteach_advice,
+    summary_table,
+    write_report,
+)
 from qpdual.evaluation.similarity import Similarity, Trajectory, behaviour_features, kl_similarity
 
 __all__ = [

@@ -160,10 +160,10 @@ def plot_avoidance_fit(demonstration: str | os.PathLike[str], reference: Any, sk
 def plot_learned_skill(args: Any, report: dict[str, Any]) -> Path:
     """``qpdual learn obstacle_avoidance ... --plot PNG`` (``args`` as parsed, ``report`` as
     :func:`qpdual.skills.cli.learn` returned it)."""
+    from qpdual.skills.demonstrations import load_demonstration
     from qpdual.skills.dmp import DMP
     from qpdual.skills.library import SkillLibrary
     from qpdual.skills.preprocessing import preprocess
-    from qpdual.skills.demonstrations import load_demonstration
 
     library = SkillLibrary(args.library, create=False)
     cutoff = args.cutoff if args.cutoff and args.cutoff > 0 else None

@@ -602,7 +602,7 @@ class RunLog:
         if self.size == 0:
             raise EvaluationError(source, "t", "at least one recorded tick", "an empty log")
         self._flush()
-        for name, (shape, dtype, _, finite) in self._specs.items():
+        for name, (_shape, _dtype, _, finite) in self._specs.items():
             arr = self._arrays[name][: self.size]
             if finite and arr.dtype.kind == "f":
                 bad = ~np.isfinite(arr)

@@ -27,6 +27,8 @@ from pathlib import Path
 from typing import Any, Literal
 
 import qpdual.sim  # noqa: F401  (chooses MUJOCO_GL=egl without a display, before mujoco's import)
+
+# isort: split
 import mujoco
 import numpy as np
 

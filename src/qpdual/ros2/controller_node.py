@@ -50,8 +50,14 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from qpdual.robot import icub
-from qpdual.ros2.messages import (JointStateReader, MessageRejected, ObstacleTable, WrenchReader,
-                                   matrix_to_quaternion_xyzw, quaternion_xyzw_to_matrix)
+from qpdual.ros2.messages import (
+    JointStateReader,
+    MessageRejected,
+    ObstacleTable,
+    WrenchReader,
+    matrix_to_quaternion_xyzw,
+    quaternion_xyzw_to_matrix,
+)
 from qpdual.ros2.params import ControllerParams
 from qpdual.ros2.sequencer import TaskSequencer
 
@@ -126,7 +132,6 @@ class ControllerNode(Node):
                                     f"{error.field}); it did not reach the controller")
 
     def _on_joint_state(self, msg: JointState) -> None:
-        t_in = time.perf_counter()
         try:
             stamp = self.reader.read(msg)
         except MessageRejected as error:

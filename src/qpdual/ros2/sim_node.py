@@ -46,11 +46,17 @@ from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
-from qpdual.control.config import HandReferences
 from qpdual.control.controller import Command, ControlStatus, StatusCode
 from qpdual.robot import icub
-from qpdual.ros2.messages import MARKER_CUBE, MARKER_DELETEALL, MARKER_SPHERE, MessageRejected, ObstacleTable, \
-    matrix_to_quaternion_xyzw, quaternion_xyzw_to_matrix
+from qpdual.ros2.messages import (
+    MARKER_CUBE,
+    MARKER_DELETEALL,
+    MARKER_SPHERE,
+    MessageRejected,
+    ObstacleTable,
+    matrix_to_quaternion_xyzw,
+    quaternion_xyzw_to_matrix,
+)
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 N = len(icub.JOINT_NAMES)

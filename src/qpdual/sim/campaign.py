@@ -111,7 +111,7 @@ from typing import Any, Callable, Iterable, Iterator, Protocol, Sequence
 import numpy as np
 
 from qpdual.sim.faults import Fault, draw_faults, faults_json
-from qpdual.sim.tasks import Obstacle, ObstacleEvent, Parcel, Pose, Task, TaskError, load_task
+from qpdual.sim.tasks import Obstacle, ObstacleEvent, Parcel, Pose, Task, load_task
 
 BACKENDS = ("process", "serial", "ray")
 #: Wilson interval z for 95 % (two-sided).

@@ -110,7 +110,7 @@ class Fault:
                             for f in dataclasses.fields(self)}}
 
     def window(self) -> tuple[float, float]:
-        start, duration = getattr(self, "start"), getattr(self, "duration")
+        start, duration = self.start, self.duration
         return float(start), float(start) + float(duration)
 
 

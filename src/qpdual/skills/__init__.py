@@ -21,7 +21,12 @@ from qpdual.skills.demonstrations import (
     save_demonstration,
 )
 from qpdual.skills.dmp import DMP, Coupling, learn_dmp
-from qpdual.skills.grasp_maintenance import DistanceGraspSkill, ForceGraspSkill, learn_distance_grasp, learn_force_grasp
+from qpdual.skills.grasp_maintenance import (
+    DistanceGraspSkill,
+    ForceGraspSkill,
+    learn_distance_grasp,
+    learn_force_grasp,
+)
 from qpdual.skills.library import LibraryError, SkillLibrary
 from qpdual.skills.obstacle_avoidance import (
     ObstacleAvoidance,
@@ -30,7 +35,12 @@ from qpdual.skills.obstacle_avoidance import (
     learn_obstacle_avoidance,
     min_clearance,
 )
-from qpdual.skills.quaternion_dmp import PoseDMP, QuaternionDMP, learn_pose_dmp, learn_quaternion_dmp
+from qpdual.skills.quaternion_dmp import (
+    PoseDMP,
+    QuaternionDMP,
+    learn_pose_dmp,
+    learn_quaternion_dmp,
+)
 from qpdual.skills.spread import DemonstrationSpread
 
 __all__ = [

@@ -30,8 +30,20 @@ from typing import Any
 
 import numpy as np
 
-from qpdual.skills.demonstrations import DEFAULT_LIMITS, DemonstrationError, DemonstrationLimits, load_demonstration
-from qpdual.skills.library import KINDS, ROLES, LibraryError, SkillLibrary, check_skill_name, to_record
+from qpdual.skills.demonstrations import (
+    DEFAULT_LIMITS,
+    DemonstrationError,
+    DemonstrationLimits,
+    load_demonstration,
+)
+from qpdual.skills.library import (
+    KINDS,
+    ROLES,
+    LibraryError,
+    SkillLibrary,
+    check_skill_name,
+    to_record,
+)
 
 
 class HelpFormatter(argparse.RawDescriptionHelpFormatter):
@@ -140,7 +152,6 @@ def learn(args: argparse.Namespace) -> dict[str, Any]:
     from qpdual.skills.grasp_maintenance import learn_distance_grasp, learn_force_grasp
     from qpdual.skills.obstacle_avoidance import learn_obstacle_avoidance
     from qpdual.skills.quaternion_dmp import learn_pose_dmp, learn_quaternion_dmp
-
     from qpdual.skills.spread import DemonstrationSpread
 
     kind = args.kind

@@ -512,7 +512,7 @@ def identifiability(
         log_b = math.log(b0)
         for k in order:
             g = gammas[k]
-            res = minimize_scalar(lambda lb: evaluate(g, math.exp(lb))[0], method="bounded",
+            res = minimize_scalar(lambda lb, g=g: evaluate(g, math.exp(lb))[0], method="bounded",
                                   bounds=(max(b_lo, log_b - 1.2), min(b_hi, log_b + 1.2)), options={"xatol": 0.03, "maxiter": 14})
             log_b = float(res.x)
             profile[g] = (math.exp(log_b), *evaluate(g, math.exp(log_b)))

@@ -31,11 +31,11 @@ import numpy as np
 
 from qpdual.skills.demonstrations import DemonstrationError
 from qpdual.skills.dmp import (
-    RBFForcing,
     DEFAULT_ALPHA,
     DEFAULT_ALPHA_K,
     TABLE_S_MAX,
     TABLE_STEPS_PER_UNIT,
+    RBFForcing,
     basis_centres_widths,
     canonical_phase,
     fit_weights,
