@@ -172,7 +172,7 @@ def learn(args: argparse.Namespace) -> dict[str, Any]:
             points = np.array([[float(v) for v in row.split(",")] for row in args.grasp_points.split(";")])
         except ValueError:
             raise DemonstrationError("--grasp-points", "grasp_points", "'x,y,z;x,y,z' numbers", repr(args.grasp_points)) from None
-        skill = learn_distance_grasp(args.parcel_width, points, squeeze_depth=args.squeeze_depth,
+        skill: Any = learn_distance_grasp(args.parcel_width, points, squeeze_depth=args.squeeze_depth,
                                      **({} if args.gain is None else {"K": args.gain}))
         diagnostics = skill.diagnostics
         provenance = {"parcel_width_m": args.parcel_width, "grasp_points_m": points.tolist()}

@@ -152,7 +152,7 @@ class Demonstration:
     def with_position(self, position: np.ndarray, t: np.ndarray | None = None, **changes: Any) -> Demonstration:
         """A copy with new positions (e.g. after preprocessing)."""
         t_new = self.t if t is None else t
-        fields = dict(
+        fields: dict[str, Any] = dict(
             t=np.asarray(t_new, dtype=float),
             position=np.asarray(position, dtype=float),
             orientation=self.orientation,
@@ -566,7 +566,7 @@ def save_demonstration(path: str | os.PathLike[str], demo: Demonstration, *, dec
             arrays["orientation"] = demo.orientation
         if demo.force is not None:
             arrays["force"] = demo.force
-        np.savez_compressed(buf, **arrays)
+        np.savez_compressed(buf, **arrays)  # type: ignore[arg-type]  # (mypy matches **arrays to allow_pickle)
         atomic_write_bytes(p, buf.getvalue())
         return
     if p.suffix.lower() != ".csv":

@@ -57,7 +57,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, Protocol, overload
 
 import numpy as np
 
@@ -113,6 +113,10 @@ class Coupling(Protocol):
 # ----------------------------------------------------------------------------- pure functions
 
 
+@overload
+def canonical_phase(s: np.ndarray, alpha_k: float = ...) -> np.ndarray: ...
+@overload
+def canonical_phase(s: float, alpha_k: float = ...) -> float: ...
 def canonical_phase(s: np.ndarray | float, alpha_k: float = DEFAULT_ALPHA_K) -> np.ndarray | float:
     r"""Phase :math:`k = \exp(-\alpha_k s)` solving ``eq:canonicalsystem`` at normalised time :math:`s = t/\tau`."""
     return np.exp(-alpha_k * np.asarray(s, dtype=float))
@@ -254,6 +258,11 @@ class RBFForcing:
     widths: np.ndarray
     weights: np.ndarray
     _table: list[float] | None
+    # set by the subclass (annotations only, for the type checker)
+    alpha: float
+    beta: float
+    _tau: float
+    _step: Callable[..., Any]
 
     def forcing(self, s: np.ndarray | float) -> np.ndarray:
         """Exact forcing term ``eq:dmp_rbf`` at normalised times ``s``; shape (len(s), n)."""
@@ -395,7 +404,7 @@ class DMP(RBFForcing):
 
     def fit_many(
         self,
-        demonstrations: Sequence[tuple[np.ndarray, ...]],
+        demonstrations: Sequence[tuple[np.ndarray | None, ...]],
         *,
         sources: Sequence[str] | None = None,
         smoothing: str = "auto",

@@ -208,7 +208,7 @@ class SkillLibrary:
         old = self.info(name) if path.exists() else None
         if arrays:
             buf = io.BytesIO()
-            np.savez(buf, **arrays)
+            np.savez(buf, **arrays)  # type: ignore[arg-type]  # (mypy matches **arrays to allow_pickle)
             data = buf.getvalue()
             digest = hashlib.sha256(data).hexdigest()
             record["arrays"] = f"{name}.{digest[:12]}.npz"

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -49,7 +50,7 @@ def make_bundled_demos(folder: str | Path = BUNDLED_FOLDER, seed: int = BUNDLED_
     folder.mkdir(parents=True, exist_ok=True)
     demonstrator = SyntheticDemonstrator(seed, frame="root_link")
     out = []
-    pick = dict(start=ICUB_PICK_START, goal=ICUB_PICK_GOAL, duration=ICUB_DURATION, lift=ICUB_LIFT,
+    pick: dict[str, Any] = dict(start=ICUB_PICK_START, goal=ICUB_PICK_GOAL, duration=ICUB_DURATION, lift=ICUB_LIFT,
                 lift_rise=ICUB_LIFT_RISE)
     demo = demonstrator.reach(**pick, noise_std=NOISE_STD, outlier_rate=OUTLIER_RATE, skill="pick_and_place")
     demo.metadata["description"] = "synthetic pick-and-place, left to right, obstacle-free"
@@ -80,5 +81,5 @@ def bundled_demonstration(name: str) -> Path:
 
 
 if __name__ == "__main__":
-    for p in make_bundled_demos(*(sys.argv[1:2] or [BUNDLED_FOLDER])):
+    for p in make_bundled_demos(sys.argv[1] if len(sys.argv) > 1 else BUNDLED_FOLDER):
         print(p)

@@ -476,6 +476,8 @@ def identifiability(
     t = demo.t - demo.t[0]
     y = demo.position
     obstacles = demo.obstacles
+    if obstacles is None:  # (as learn_obstacle_avoidance says it; a None would fail below)
+        raise DemonstrationError(demo.source, "obstacles", "obstacle positions in the metadata ('obstacles')", "none")
     skill = ObstacleAvoidance(*optimum)
     coupling = skill.coupling_for(obstacles)
     free_t, free_y, _, free_ydd = reference.rollout(dt, duration, y0=y[0], goal=goal, tau=tau)

@@ -33,6 +33,7 @@ from qpdual.skills.demonstrations import DemonstrationError
 from qpdual.skills.dmp import (
     DEFAULT_ALPHA,
     DEFAULT_ALPHA_K,
+    DMP,
     TABLE_S_MAX,
     TABLE_STEPS_PER_UNIT,
     RBFForcing,
@@ -182,7 +183,7 @@ class QuaternionDMP(RBFForcing):  # forcing term [rad], 3 columns
         """
         return self.fit_many([(t, q)], sources=[source], smoothing=smoothing)
 
-    def fit_many(self, demonstrations, *, sources=None, smoothing: str = "auto") -> QuaternionDMP:  # type: ignore[no-untyped-def]
+    def fit_many(self, demonstrations, *, sources=None, smoothing: str = "auto") -> QuaternionDMP:
         """Fit one orientation DMP to several demonstrations ``[(t, q), ...]`` (time-normalised, each
         with its own start, goal and duration, rows weighted by ``1 / T_d``; see
         :meth:`qpdual.skills.dmp.DMP.fit_many`). Start, goal: the demonstrations' normalised mean
@@ -209,7 +210,7 @@ class QuaternionDMP(RBFForcing):  # forcing term [rad], 3 columns
         self.reset()
         return self
 
-    def _forcing_rows(self, t, q, source: str, smoothing: str):  # type: ignore[no-untyped-def]
+    def _forcing_rows(self, t, q, source: str, smoothing: str):
         """Design rows, forcing targets, start, goal, duration and fit info of one demonstration."""
         t = np.asarray(t, dtype=float).reshape(-1)
         q = np.asarray(q, dtype=float)
@@ -349,7 +350,7 @@ class QuaternionDMP(RBFForcing):  # forcing term [rad], 3 columns
         e0 = self._e0
         for j in range(3):
             f = 0.0
-            if use_table:
+            if use_table and table is not None:  # (use_table implies it; narrows the type)
                 a = table[i * 3 + j]
                 f = a + (table[i * 3 + 3 + j] - a) * frac
             acc = (alpha * (beta * e[j] - tau * w[j]) - ab * e0[j] * k + f) * inv_tau2
@@ -447,7 +448,7 @@ def _integrate(q: list[float], rx: float, ry: float, rz: float) -> None:
     q[0], q[1], q[2], q[3] = w * n, x * n, y * n, z * n
 
 
-def learn_quaternion_dmp(demo, n_basis: int = 50, **kwargs) -> QuaternionDMP:  # type: ignore[no-untyped-def]
+def learn_quaternion_dmp(demo, n_basis: int = 50, **kwargs) -> QuaternionDMP:
     """Fit a quaternion DMP to a demonstration's ``orientation`` (errors name its file), or to a list
     of demonstrations (:meth:`QuaternionDMP.fit_many`)."""
     demos = list(demo) if isinstance(demo, (list, tuple)) else [demo]
@@ -461,24 +462,24 @@ class PoseDMP:
     """A full 6-D pose skill: a 3-D position :class:`~qpdual.skills.dmp.DMP` and a :class:`QuaternionDMP`
     sharing the canonical time (same ``tau``)."""
 
-    def __init__(self, position: "DMP", orientation: QuaternionDMP) -> None:  # noqa: F821 - forward ref
+    def __init__(self, position: DMP, orientation: QuaternionDMP) -> None:
         if position.n_dims != 3:
             raise ValueError(f"position: expected a 3-D DMP; got {position.n_dims}-D")
         self.position = position
         self.orientation = orientation
 
-    def reset(self, y0=None, q0=None, goal=None, goal_q=None, *, tau: float | None = None) -> None:  # type: ignore[no-untyped-def]
+    def reset(self, y0=None, q0=None, goal=None, goal_q=None, *, tau: float | None = None) -> None:
         """Start both parts; ``tau`` [s] defaults to the position DMP's demonstrated duration."""
         tau = self.position.demo_tau if tau is None else tau
         self.position.reset(y0, goal, tau=tau)
         self.orientation.reset(q0, goal_q, tau=tau)
 
-    def step(self, dt: float, coupling_acc=None, coupling=None):  # type: ignore[no-untyped-def]
+    def step(self, dt: float, coupling_acc=None, coupling=None):
         """One tick: returns ``((y, yd, ydd), (q, omega, omega_dot))``."""
         return self.position.step(dt, coupling_acc, coupling), self.orientation.step(dt)
 
 
-def learn_pose_dmp(demo, n_basis: int = 50) -> PoseDMP:  # type: ignore[no-untyped-def]
+def learn_pose_dmp(demo, n_basis: int = 50) -> PoseDMP:
     """Fit a :class:`PoseDMP` to a 3-D demonstration with orientation, or to a list of them."""
     from qpdual.skills.dmp import learn_dmp
 
