@@ -130,6 +130,7 @@ def avoidance_style(style: str, demonstration: str | os.PathLike[str], reference
     raw = load_demonstration(demonstration)
     filtered, _ = preprocess(raw, cutoff_hz=cutoff_hz)
     planar, plane = preprocess(raw, cutoff_hz=cutoff_hz, planar=True)
+    assert plane is not None and raw.obstacles is not None  # (planar=True; an avoidance demonstration)
     t = raw.t - raw.t[0]
     goal = np.asarray(raw.metadata["goal"], dtype=float) if "goal" in raw.metadata else filtered.position[-1]
     tau = float(raw.metadata.get("tau_s", reference.demo_tau))
@@ -353,7 +354,7 @@ def _caption(folder: Path, label: str, caption: str) -> Path:
 # --------------------------------------------------------------------------- fig:icub_results
 #: Camera of fig:icub_results: from the robot's left side, slightly above, so that the
 #: raise (up and toward the robot) and the obstacle in front of it are both visible.
-ICUB_RESULTS_CAMERA = dict(lookat=(-0.24, 0.0, 0.02), distance=0.7, azimuth=90.0, elevation=-10.0)
+ICUB_RESULTS_CAMERA: dict[str, Any] = dict(lookat=(-0.24, 0.0, 0.02), distance=0.7, azimuth=90.0, elevation=-10.0)
 
 
 def _icub_run(task_name: str, library: Path, runs: Path, width: int, height: int, n_frames: int):
@@ -384,7 +385,7 @@ def fig_icub_results(library: Any, folder: Path, *, width: int = 320, height: in
     fig = _figure(11.0, 8.0)
     grid = fig.add_gridspec(2, 2, height_ratios=(1.0, 1.25))
     lines = []
-    path_axes = []
+    path_axes: list[Any] = []
     for col, (task_name, letter, what) in enumerate((("pick_and_raise", "a", "following the learned task dynamics"),
                                                      ("pick_and_raise_obstacle", "b", "avoiding the obstacle (blue cross)"))):
         outcome, ticks, frames = _icub_run(task_name, library.folder, runs, width, height, n_frames)
@@ -435,11 +436,13 @@ def _outcome_line(task_name: str, metrics: Any) -> str:
     """One run's verdict and the numbers behind it, for a caption."""
     value = lambda name: metrics[name].value if name in metrics else None  # noqa: E731
     parts = [f"{task_name}: {'SUCCESS' if metrics.success else 'FAILED'}"]
-    if value("goal_position_error") is not None:
-        parts.append(f"goal error {1e3 * value('goal_position_error'):.1f} mm")
+    goal_error = value("goal_position_error")
+    if goal_error is not None:
+        parts.append(f"goal error {1e3 * goal_error:.1f} mm")
     parts.append(f"dropped: {'yes' if value('dropped') else 'no'}")
-    if value("force_in_band_fraction") is not None:
-        parts.append(f"palm force in band {100 * value('force_in_band_fraction'):.0f} % of the hold")
+    in_band = value("force_in_band_fraction")
+    if in_band is not None:
+        parts.append(f"palm force in band {100 * in_band:.0f} % of the hold")
     clearance = value("min_clearance")
     if clearance is not None and np.isfinite(clearance):
         parts.append(f"min clearance to the obstacle {1e3 * clearance:.1f} mm")

@@ -82,7 +82,7 @@ def write_html_report(folder: str | os.PathLike[str], *, log: RunLog | None = No
     ok = bool(metrics.success)
     parts = [f"<h1>qpdual run <code>{html.escape(task)}</code>: "
              f"<span class=\"{'verdict-ok' if ok else 'verdict-bad'}\">{'SUCCESS' if ok else 'FAILED'}</span></h1>"]
-    if meta is not None:
+    if meta is not None and log is not None:  # (meta is log's)
         stop = meta.extra.get("safe_stop")
         parts.append(f"<p>seed {meta.seed}; {log.size} ticks over {log.t[-1] - log.t[0]:.2f} s; "
                      f"obstacle events: {len(meta.obstacle_events)}"

@@ -184,11 +184,11 @@ class RunMetadata:
         goal = np.asarray(self.goal_position, dtype=float).reshape(-1)
         if goal.shape != (3,) or not np.all(np.isfinite(goal)):
             raise EvaluationError(source, "goal_position", "3 finite coordinates [m]", repr(self.goal_position))
-        self.goal_position = tuple(float(g) for g in goal)
+        self.goal_position = (float(goal[0]), float(goal[1]), float(goal[2]))
         quat = np.asarray(self.goal_quaternion, dtype=float).reshape(-1)
         if quat.shape != (4,) or not np.all(np.isfinite(quat)) or abs(np.linalg.norm(quat) - 1.0) > 1e-6:
             raise EvaluationError(source, "goal_quaternion", "a unit quaternion (w, x, y, z)", repr(self.goal_quaternion))
-        self.goal_quaternion = tuple(float(g) for g in quat)
+        self.goal_quaternion = (float(quat[0]), float(quat[1]), float(quat[2]), float(quat[3]))
         if self.desired_force is not None:
             fd = float(self.desired_force)
             if not (math.isfinite(fd) and fd > 0):
@@ -268,7 +268,7 @@ class RunMetadata:
             elif f.default is not MISSING:
                 value = f.default
             else:
-                value = f.default_factory()  # type: ignore[misc]
+                value = f.default_factory()  # type: ignore[operator]  # (a field with a factory)
             setattr(meta, f.name, value)
         meta.validate(source)
         return meta
@@ -639,7 +639,7 @@ class RunLog:
         arrays = {name: arr[: self.size] for name, arr in self._arrays.items()}
         arrays["format_version"] = np.array(FORMAT_VERSION, dtype=np.int64)
         buffer = io.BytesIO()
-        np.savez_compressed(buffer, **arrays)
+        np.savez_compressed(buffer, **arrays)  # type: ignore[arg-type]  # (mypy matches **arrays to allow_pickle)
         atomic_write_bytes(npz_path, buffer.getvalue())
         doc = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "size": self.size,
                "phases": list(PHASES), "metadata": self.metadata.to_json()}

@@ -39,7 +39,7 @@ def _shade_transport(ax, log: RunLog) -> None:
     if np.any(mask):
         t = log.t[mask]
         ax.axvspan(t[0], t[-1], color="0.9", zorder=0, label="transport")
-    changes = np.concatenate([[0], np.flatnonzero(np.diff(log.phase)) + 1]) if log.size else []
+    changes: np.ndarray | list[int] = np.concatenate([[0], np.flatnonzero(np.diff(log.phase)) + 1]) if log.size else []
     for i in changes:
         ax.axvline(log.t[i], color="0.5", linestyle=":", linewidth=0.8, zorder=0)
         ax.text(log.t[i], 1.0, " " + PHASES[int(log.phase[i])], transform=ax.get_xaxis_transform(), fontsize=6,

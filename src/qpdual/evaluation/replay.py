@@ -147,7 +147,7 @@ class ReplayScene:
         if camera is not None:  # in front of the robot, to its right, looking at the parcel
             camera.position = (-1.0, 0.45, 0.35)
             camera.look_at = (-0.27, 0.0, -0.02)
-        self.geoms = []
+        self.geoms: list[Any] = []
         for g in range(len(data.name)):
             mesh = geom_mesh(int(data.type[g]), data.size[g])
             if mesh is None:
@@ -178,13 +178,16 @@ class ReplayScene:
             if handle.visible:
                 handle.position = tuple(float(v) for v in d.position[k, g])
                 handle.wxyz = tuple(float(v) for v in d.quaternion[k, g])
-        if self.frames:
+        if self.frames:  # (built when the recording has the hands' and the parcel's poses)
+            assert d.hand_position is not None and d.hand_quaternion is not None
+            assert d.parcel_position is not None and d.parcel_quaternion is not None
             for i in range(2):
                 self.frames[i].position = tuple(float(v) for v in d.hand_position[k, i])
                 self.frames[i].wxyz = tuple(float(v) for v in d.hand_quaternion[k, i])
             self.frames[2].position = tuple(float(v) for v in d.parcel_position[k])
             self.frames[2].wxyz = tuple(float(v) for v in d.parcel_quaternion[k])
-        if self.arrows:
+        if self.arrows:  # (built when the recording has the forces, with the hands' poses)
+            assert d.force is not None and d.hand_position is not None and d.hand_quaternion is not None
             for i, sign in enumerate((-1.0, 1.0)):  # palm normal: -z (left), +z (right) of the hand frame
                 f = float(d.force[k, i])
                 w, x, y, z = d.hand_quaternion[k, i]

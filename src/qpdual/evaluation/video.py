@@ -287,6 +287,7 @@ def write_video(
         import imageio.v2 as imageio  # optional dependency
 
         out = path.with_suffix(".mp4")
+        writer: Any  # imageio's stubs type it as a reader-or-writer base without append_data
         with imageio.get_writer(out, fps=fps, codec="libx264", macro_block_size=1) as writer:
             for f in frames:
                 writer.append_data(np.asarray(f))

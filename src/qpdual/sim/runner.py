@@ -119,7 +119,8 @@ def check_offscreen_rendering() -> None:
                          "mujoco is first imported, e.g. MUJOCO_GL=egl python my_script.py")
 
 
-def run_task(task: Task | str | Path, library: str | Path, *, out: str | Path | None = None,
+def run_task(task: Task | str | Path, library: str | os.PathLike[str], *,
+             out: str | os.PathLike[str] | None = None,
              options: RunOptions | None = None, video: bool | VideoOptions = False, plots: bool = True,
              log: Log | None = None, replay: bool = False) -> TaskOutcome:
     """Run ``task`` (a :class:`Task`, a task file or a bundled task's name) with the skills

@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 from typing import Any, Callable
 
@@ -40,7 +41,7 @@ def learn_args(kind: str, demonstration: str | None, library: Path, name: str, *
     return args
 
 
-def ensure_library(folder: str | Path, names: list[str], *, parcel_width: float = 0.24,
+def ensure_library(folder: str | os.PathLike[str], names: list[str], *, parcel_width: float = 0.24,
                    log: Log | None = None, force: bool = False) -> SkillLibrary:
     """Make sure the library at ``folder`` has ``names``, learning missing bundled skills.
 
