@@ -169,7 +169,7 @@ class SceneRanges:
 
 
 #: Per range name: unit, and the bounds a range must lie in (None: any number).
-RANGE_UNITS: dict[str, tuple[str, float | None, float | None]] = {
+RANGE_UNITS: dict[str, tuple[str, float, float]] = {
     "parcel_depth": ("m", 0.01, 1.0), "parcel_width": ("m", 0.01, 1.0), "parcel_height": ("m", 0.01, 1.0),
     "parcel_mass": ("kg", 0.001, 100.0), "parcel_friction": ("", 0.01, 10.0),
     "table_top": ("m", -1.0, 1.0), "x": ("m", -1.0, 1.0), "y": ("m", -1.0, 1.0), "min_travel": ("m", 0.0, 1.0),
@@ -301,7 +301,7 @@ def sample_scene(base: Task, seed: int, ranges: SceneRanges | RangePlan | None =
         drawn = u(getattr(r, name) if lo_hi is None else lo_hi)
         return kept_value if name in kept else drawn
 
-    size = tuple(pick(n, bp.size[i]) for i, n in enumerate(("parcel_depth", "parcel_width", "parcel_height")))
+    size = (pick("parcel_depth", bp.size[0]), pick("parcel_width", bp.size[1]), pick("parcel_height", bp.size[2]))
     base_top = base.table.top if base.table is not None else bp.start.position[2] - bp.size[2] / 2
     top = pick("table_top", base_top)
     z = top + size[2] / 2
@@ -342,7 +342,7 @@ def _sample_obstacle(base: Task, rng: np.random.Generator, r: SceneRanges, size:
     appear = transport.start + u(r.obstacle_delay)
     box = rng.random() < 0.5
     if box:
-        half = (u(r.box_half_extent), u(r.box_half_extent), u(r.box_half_extent))
+        half: tuple[float, ...] = (u(r.box_half_extent), u(r.box_half_extent), u(r.box_half_extent))
         shape, ob_size, reach_x = "box", half, half[0]
     else:
         radius = u(r.sphere_radius)
@@ -476,7 +476,7 @@ def run_scene(config: CampaignConfig, index: int, seed: int) -> dict[str, Any]:
     stop = safe_stop_record(extra.get("safe_stop"), task)
     value = lambda name: metrics[name].value  # noqa: E731
     nan_command = nan_ticks[0] > 0 or not np.all(np.isfinite(log.q))
-    clearance = value("min_clearance")
+    clearance = float(value("min_clearance"))  # type: ignore[arg-type]  # (always a number: inf without obstacles)
     contacts = extra.get("obstacle_contacts")
     if "obstacle_contact" in metrics:
         touched = bool(metrics["obstacle_contact"].passed is False or (contacts or False))
@@ -818,7 +818,8 @@ class _Signals:
 
     def __enter__(self) -> "_Signals":
         self.saved: dict[int, Any] = {}
-        self._depth, self._held = 0, None
+        self._depth = 0
+        self._held: int | None = None
         if threading.current_thread() is threading.main_thread():
             for s in (signal.SIGINT, signal.SIGTERM):
                 self.saved[s] = signal.signal(s, self._raise)

@@ -83,7 +83,7 @@ class Fault:
 
     def draw(self, rng: np.random.Generator) -> "Fault":
         """This fault with every range replaced by a value drawn from ``rng`` (in field order)."""
-        changes = {}
+        changes: dict[str, Any] = {}
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             if f.name == "force":
@@ -110,7 +110,8 @@ class Fault:
                             for f in dataclasses.fields(self)}}
 
     def window(self) -> tuple[float, float]:
-        start, duration = self.start, self.duration
+        # the fault types have these fields, the base has none (a dataclass field there would be inherited)
+        start, duration = getattr(self, "start"), getattr(self, "duration")  # noqa: B009
         return float(start), float(start) + float(duration)
 
 
@@ -379,9 +380,9 @@ class FaultInjector:
             if isinstance(f, ForceBias):
                 self._bias += (f.left, f.right)
             elif isinstance(f, ForceNoise):
-                self._noise = math.hypot(self._noise, float(f.std))
+                self._noise = math.hypot(self._noise, float(f.std))  # type: ignore[arg-type]  # (drawn)
             elif isinstance(f, ForceDropout):
-                self._keep *= 1.0 - float(f.probability)
+                self._keep *= 1.0 - float(f.probability)  # type: ignore[arg-type]  # (drawn)
             elif isinstance(f, ForceLoss):
                 mask = np.array([f.palms in ("left", "both"), f.palms in ("right", "both")])
                 self._losses.append((*f.window(), mask))

@@ -206,7 +206,7 @@ class Obstacle:
                 position = np.asarray(ev.position, dtype=float)
             velocity = None if ev.velocity is None else np.asarray(ev.velocity, dtype=float)
             since = ev.t
-        if present and velocity is not None:
+        if present and position is not None and velocity is not None:
             position = position + velocity * (t - since)
         return present, (None if position is None else np.array(position, dtype=float))
 
@@ -360,12 +360,12 @@ class _Reader:
         obj = self.mapping(value, field, {"position", "orientation"})
         position = self.vector(self.require(obj, "position", field, "a list of 3 numbers in m"), f"{field}.position", 3)
         if obj.get("orientation") is None:
-            return Pose(position)
+            return Pose(position)  # type: ignore[arg-type]  # (3 numbers)
         q = np.array(self.vector(obj["orientation"], f"{field}.orientation", 4, unit="(w, x, y, z)"))
         norm = float(np.linalg.norm(q))
         if abs(norm - 1.0) > 1e-3:
             raise self.error(f"{field}.orientation", "a unit quaternion (w, x, y, z), |q| = 1 within 1e-3", obj["orientation"])
-        return Pose(position, tuple(float(v) for v in q / norm))
+        return Pose(position, tuple(float(v) for v in q / norm))  # type: ignore[arg-type]  # (3 and 4 numbers)
 
 
 def _join(prefix: str, key: str) -> str:
@@ -614,7 +614,7 @@ def _parse_campaign(r: _Reader, value: Any) -> CampaignSection:
     unranged = r.choice(obj.get("unranged", "keep"), "campaign.unranged", ("keep", "default"))
     raw = obj.get("ranges") or {}
     ranges = r.mapping(raw, "campaign.ranges", set(RANGE_UNITS))
-    out = []
+    out: list[tuple[str, Any]] = []
     for name, v in ranges.items():
         f = f"campaign.ranges.{name}"
         unit, low, high = RANGE_UNITS[name]
