@@ -224,7 +224,7 @@ class ControllerNode(Node):
         self._check_watchdog(t)
         seq.set_obstacles(self.obstacles.items, self.obstacles.version)
         forces = [w.force for w in self.wrenches]
-        force = None if any(f is None for f in forces) else 0.5 * (forces[0] + forces[1])
+        force = None if any(f is None for f in forces) else 0.5 * (forces[0] + forces[1])  # type: ignore[operator]
         for i, f in enumerate(forces):
             seq.palm_forces[i] = math.nan if f is None else f
         commanding = seq.tick(t, force)
@@ -301,7 +301,7 @@ def main(params: ControllerParams, stats_out: Path | None = None, duration: floa
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        if node.stats is not None:
+        if node.stats is not None and stats_out is not None:  # (stats are recorded for stats_out)
             write_stats(stats_out, node.stats)
         node.destroy_node()
         if rclpy.ok():

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from qpdual.control.controller import StatusCode
+from qpdual.control.controller import ControlStatus, StatusCode
 from qpdual.dual_arm.rollout import DISTANCE_KEY, FORCE_KEY
 from qpdual.ros2.messages import Obstacle
 from qpdual.sim.closed_loop import ClosedLoop, RunOptions, _controller_stop_reason, obstacle_spheres
@@ -59,7 +59,7 @@ class TaskSequencer:
         self.tau_prev = -math.inf
         self.phase: str | None = None
         self.sensors: dict[str, Any] = {}
-        self.status = None
+        self.status: ControlStatus | None = None
         self._degraded = self._braking = 0
         self._obstacle_version = -1
         self.n_obstacles = 0
@@ -96,7 +96,7 @@ class TaskSequencer:
     def stop(self, t: float, reason: str, detail: str) -> None:
         """Safe stop (recorded once by the task's closed loop; the first reason wins)."""
         if self.state == "running":
-            self.loop.safe_stop(t - self.t0, reason, detail)
+            self.loop.safe_stop(t - self.t0, reason, detail)  # type: ignore[operator]  # (running: started)
             self.state, self.reason = "stopped", f"{reason}: {detail}"
         elif self.state == "homing":
             self.state, self.reason = "holding", f"homing interrupted: {detail}"
@@ -146,7 +146,7 @@ class TaskSequencer:
             self.dq_ref[:] = 0.0
             return True
         if self.state == "homing":
-            t_start, duration, q_from, q_to = self._home
+            t_start, duration, q_from, q_to = self._home  # type: ignore[misc]  # (homing: set)
             s = min(1.0, max(0.0, (t - t_start) / duration))
             blend = s ** 3 * (10 - 15 * s + 6 * s * s)
             rate = 30 * s * s * (1 - s) ** 2 / duration
@@ -156,7 +156,7 @@ class TaskSequencer:
                 self.state, self.reason = "holding", "at the task's start posture"
                 self.dq_ref[:] = 0.0
             return True
-        tau = t - self.t0
+        tau = t - self.t0  # type: ignore[operator]  # (past the start)
         if tau <= self.tau_prev:  # the same or an older time: the last command stands
             return True
         self.tau_prev = tau

@@ -228,7 +228,7 @@ class SimNode(Node):
             target = self.injected[slot]
             if target.present and (target.shape != ob.shape or tuple(target.size) != tuple(ob.size)):
                 self.loop.scene.remove_obstacle(self._first_injected + slot)  # re-appears reshaped
-            target.shape, target.size = ob.shape, tuple(ob.size)
+            target.shape, target.size = ob.shape, tuple(ob.size)  # type: ignore[assignment]  # (ob's size)
             target.position[:] = ob.position
             target.present = True
 
@@ -378,7 +378,7 @@ def run(task_name: str, library: str, out: Path | None, *, realtime: bool = Fals
 
     task = load_task(task_name)
     if inject_slots:  # slots for obstacles injected on the topic, after the task's own
-        task = dataclasses.replace(task, obstacles=(*task.obstacles, *(InjectedObstacle(i)
+        task = dataclasses.replace(task, obstacles=(*task.obstacles, *(InjectedObstacle(i)  # type: ignore[arg-type]
                                                                       for i in range(inject_slots))))
     lib = ensure_library(library, task_skill_names(task), parcel_width=task.parcel.size[1])
     loop = ClosedLoop(task, load_skills(task, lib), RunOptions())
@@ -390,7 +390,7 @@ def run(task_name: str, library: str, out: Path | None, *, realtime: bool = Fals
     rclpy.init(args=None)
     node = SimNode(loop, realtime=realtime)
     remote = RemoteController(node, loop, lockstep=not realtime, timeout=lockstep_timeout)
-    loop.controller = remote
+    loop.controller = remote  # type: ignore[assignment]  # (it stands in for the controller)
     code = 1
     try:
         if not node.wait_for_controller(startup_timeout):
@@ -412,19 +412,19 @@ def run(task_name: str, library: str, out: Path | None, *, realtime: bool = Fals
         compute = np.asarray(remote.compute, dtype=float)
         n = min(len(compute), result.log.size)
         result.log.tick_time[:n] = compute[:n]  # the controller node's own compute time per tick
-        extra = result.log.metadata.extra
-        extra["transport"] = "ros2"
-        extra["ros2_round_trip_median_s"] = float(np.median(rt)) if rt.size else None
-        extra["ros2_round_trip_p99_s"] = float(np.percentile(rt, 99)) if rt.size else None
-        extra["ros2_missed_ticks"] = remote.missed
-        extra["ros2_rejected_commands"] = node.rejected
+        run_extra = result.log.metadata.extra
+        run_extra["transport"] = "ros2"
+        run_extra["ros2_round_trip_median_s"] = float(np.median(rt)) if rt.size else None
+        run_extra["ros2_round_trip_p99_s"] = float(np.percentile(rt, 99)) if rt.size else None
+        run_extra["ros2_missed_ticks"] = remote.missed
+        run_extra["ros2_rejected_commands"] = node.rejected
         metrics, report = evaluate(task, result, out)
         if report is not None:
             log(report.summary)
         else:
             log(f"{'SUCCESS' if metrics.success else 'FAILED'}")
         log(f"over ROS 2: {remote.missed} ticks without a fresh command, round trip median "
-            f"{1e3 * extra['ros2_round_trip_median_s']:.2f} ms, p99 {1e3 * extra['ros2_round_trip_p99_s']:.2f} ms; "
+            f"{1e3 * run_extra['ros2_round_trip_median_s']:.2f} ms, p99 {1e3 * run_extra['ros2_round_trip_p99_s']:.2f} ms; "
             f"simulated {result.sim_time:.1f} s in {result.wall_time:.1f} s")
         code = 0 if metrics.success else 1
     except KeyboardInterrupt:
