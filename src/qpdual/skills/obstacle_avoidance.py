@@ -476,6 +476,8 @@ def identifiability(
     t = demo.t - demo.t[0]
     y = demo.position
     obstacles = demo.obstacles
+    if obstacles is None:  # (as learn_obstacle_avoidance says it; a None would fail below)
+        raise DemonstrationError(demo.source, "obstacles", "obstacle positions in the metadata ('obstacles')", "none")
     skill = ObstacleAvoidance(*optimum)
     coupling = skill.coupling_for(obstacles)
     free_t, free_y, _, free_ydd = reference.rollout(dt, duration, y0=y[0], goal=goal, tau=tau)
@@ -512,7 +514,7 @@ def identifiability(
         log_b = math.log(b0)
         for k in order:
             g = gammas[k]
-            res = minimize_scalar(lambda lb: evaluate(g, math.exp(lb))[0], method="bounded",
+            res = minimize_scalar(lambda lb, g=g: evaluate(g, math.exp(lb))[0], method="bounded",
                                   bounds=(max(b_lo, log_b - 1.2), min(b_hi, log_b + 1.2)), options={"xatol": 0.03, "maxiter": 14})
             log_b = float(res.x)
             profile[g] = (math.exp(log_b), *evaluate(g, math.exp(log_b)))
