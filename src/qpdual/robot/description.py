@@ -528,9 +528,18 @@ def _resolve(value: str, folder: Path) -> Path:
         module, _, rest = value[4:].partition("/")
         import importlib.util
 
-        spec = importlib.util.find_spec(module)
-        if spec is None or not spec.submodule_search_locations:
-            return Path("/nonexistent") / value
-        return Path(list(spec.submodule_search_locations)[0]) / rest
+        try:
+            spec = importlib.util.find_spec(module) if module.isidentifier() else None
+        except (ImportError, ValueError):
+            spec = None
+        if spec is not None and spec.submodule_search_locations:
+            return Path(list(spec.submodule_search_locations)[0]) / rest
+        import sys
+
+        for entry in sys.path:  # a cmeel package (no module): <site>/cmeel.prefix/share/<name>
+            share = Path(entry or ".") / "cmeel.prefix" / "share" / module
+            if share.is_dir():
+                return share / rest
+        return Path("/nonexistent") / value
     path = Path(value)
     return path if path.is_absolute() else (folder / path).resolve()
