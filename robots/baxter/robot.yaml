@@ -22,13 +22,13 @@ locked_joints: []
 # 'palm' is the face of the closed finger tips, its normal +z (out of the gripper), the
 # same for both hands; the pad is the two closed finger paddles (42 x 40 mm).
 hands:
-  left: {frame: left_gripper, palm_normal: [0.0, 0.0, 1.0], pad: l_palm_pad, pad_half_size: [0.021, 0.02, 0.004], wrist_joint: left_w2}
-  right: {frame: right_gripper, palm_normal: [0.0, 0.0, 1.0], pad: r_palm_pad, pad_half_size: [0.021, 0.02, 0.004], wrist_joint: right_w2}
+  left: {frame: left_gripper, palm_normal: [0.0, 0.0, 1.0], pad: l_palm_pad, pad_half_size: [0.021, 0.02, 0.004], wrist_joint: left_w2, grasp_side: 1}
+  right: {frame: right_gripper, palm_normal: [0.0, 0.0, 1.0], pad: r_palm_pad, pad_half_size: [0.021, 0.02, 0.004], wrist_joint: right_w2, grasp_side: -1}
 # Grippers horizontal, fingers' x forward (base x), approach axes facing each other:
 # left z = -y of base (the left hand is at +y), right z = +y.
 grasp_rotation:
-  left: [[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]
-  right: [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]
+  left: [[-1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, -1.0, 0.0]]
+  right: [[-1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]]
 # velocity limits: the URDF's (1.5 rad/s shoulder and elbow, 4 rad/s wrist)
 # position limits: the URDF's
 # The ready pose: Baxter's 'untucked' arms (baxter_tools tuck_arms.py, rounded)

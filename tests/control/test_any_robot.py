@@ -49,8 +49,10 @@ def test_the_robot_carries_a_held_box_within_1mm_and_half_a_degree(name):
     config = ControllerConfig(dt=DT)
     centre = robot.demo_grasp_center
     grasp = grasp_for(centre, robot.demo_grasp_width, robot=robot)
-    start = converge_to(grasp, robot.nominal.copy(), lock_torso=False, ticks=4000,
-                        config=config, robot=robot)
+    # the hands onto the grasp without the closed chain first (Baxter's grippers turn by
+    # 180 deg relative to each other from its ready pose: a relative error near pi)
+    start = converge_to(grasp, robot.nominal.copy(), lock_torso=False, ticks=800,
+                        config=ControllerConfig(dt=0.01, closed_chain="off"), robot=robot)
     assert start.position_error < 1e-4 and start.angle_error < 1e-3, start
     trajectory = MinimumJerkObjectTrajectory(
         centre, centre + np.array([0.0, 0.06, 0.04]), 4.0, start_rotation=np.eye(3),

@@ -39,8 +39,9 @@ def grasp_for(centre, width: float, offset_x: float | None = None, *,
     ``centre`` (3,): the parcel centre in root_link (m); ``width`` (m): the parcel's
     extent along root y, i.e. the distance between the palms. The object frame is the
     parcel centre with root_link's axes (``Grasp.object_rotation`` = I); the left hand
-    frame sits at ``[offset_x, -width/2, 0]`` in it, the right at ``[offset_x, +width/2,
-    0]`` (root_link's y points to the robot's right), with the robot description's
+    frame sits at ``[offset_x, s_L width/2, 0]`` in it, the right at ``[offset_x, s_R
+    width/2, 0]`` (``s`` the hands' ``grasp_side``: -1, +1 on the iCub, whose root_link y
+    points to its right), with the robot description's
     ``grasp_rotation`` (the iCub's: palms facing, thumbs up). ``offset_x`` (m, default
     the description's ``grasp_offset_x``): how far the hand frames sit toward the robot
     from the centre so the forearms clear the parcel's back face.
@@ -52,7 +53,8 @@ def grasp_for(centre, width: float, offset_x: float | None = None, *,
     if offset_x is None:
         offset_x = description.grasp_offset_x
     hands = []
-    for side, sign in (("left", -1.0), ("right", 1.0)):
+    for side in ("left", "right"):
+        sign = description.hands[side].grasp_side
         T = np.eye(4)
         T[:3, :3] = description.grasp_rotation[side]
         T[:3, 3] = [offset_x, sign * width / 2, 0.0]

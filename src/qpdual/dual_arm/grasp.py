@@ -56,10 +56,13 @@ class Grasp:
         if not (np.isfinite(width) and width > 0):
             raise ValueError(f"width: expected > 0 m, got {width!r}")
         R_o = np.eye(3) if rotation is None else np.asarray(rotation, dtype=float)
-        grasp_rotation = (load_robot(robot).grasp_rotation if robot is not None
+        description = load_robot(robot) if robot is not None else None
+        grasp_rotation = (description.grasp_rotation if description is not None
                           else {"left": PALMS_FACING_ROTATION, "right": PALMS_FACING_ROTATION})
         hands = []
-        for side, sign in (("left", -1.0), ("right", 1.0)):
+        for side in ("left", "right"):
+            sign = (description.hands[side].grasp_side if description is not None
+                    else (-1.0 if side == "left" else 1.0))
             T = np.eye(4)
             T[:3, :3] = R_o.T @ grasp_rotation[side]
             T[:3, 3] = R_o.T @ np.array([0.0, sign * 0.5 * width, 0.0])

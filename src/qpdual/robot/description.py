@@ -19,7 +19,8 @@ File layout (``robots/icub/robot.yaml`` is the annotated example)::
     locked_joints: [torso_pitch, ...]  # what config.lock_torso locks: leading joints
     hands:
       left:  {frame: l_hand, palm_normal: [0, 0, -1], pad: l_palm_pad,
-              pad_half_size: [0.035, 0.03, 0.004], wrist_joint: l_wrist_yaw}
+              pad_half_size: [0.035, 0.03, 0.004], wrist_joint: l_wrist_yaw,
+              grasp_side: -1}          # the hand's side of a held box along root y
       right: {...}
     grasp_rotation: [[...], [...], [...]]   # both hands' rotation (root frame) in the
                                             #   palms-facing grasp; or {left: R, right: R}
@@ -65,13 +66,16 @@ class HandSpec:
     (out of the palm, in that frame), the MuJoCo contact ``pad`` geom name and its
     ``pad_half_size`` (m, along the hand's x, y, z; the pad's outer face is the frame's
     palm-side plane), and the ``wrist_joint`` whose link carries the hand (self-collision
-    treats its capsules as the hand)."""
+    treats its capsules as the hand). ``grasp_side`` (-1 or +1): which side of a held box
+    the hand is on, along the root frame's y (the iCub's root y points to its right, so its
+    left hand is at -y; Baxter's base y points left, so its left hand is at +y)."""
 
     frame: str
     palm_normal: np.ndarray
     pad: str
     pad_half_size: tuple[float, float, float]
     wrist_joint: str
+    grasp_side: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -244,14 +248,21 @@ def read_description(path: str | Path) -> RobotDescription:
         half = reader.vector(h, "pad_half_size", 3, where)
         if np.any(half <= 0):
             raise InputError(src, f"{where}.pad_half_size", "three positive half sizes (m)")
+        default_sign = -1.0 if side == "left" else 1.0
+        side_sign = reader.number(h, "grasp_side", where) if "grasp_side" in h else default_sign
+        if side_sign not in (-1.0, 1.0):
+            raise InputError(src, f"{where}.grasp_side", "-1 or +1 (the hand's side of a held "
+                             "box along the root y)", repr(h.get("grasp_side")))
         wrist = reader.string(h, "wrist_joint", where)
         if wrist not in joints:
             raise InputError(src, f"{where}.wrist_joint", "one of 'joints'", repr(wrist))
         hands[side] = HandSpec(frame=reader.string(h, "frame", where), palm_normal=_ro(normal),
                                pad=reader.string(h, "pad", where),
                                pad_half_size=tuple(float(x) for x in half),  # type: ignore[arg-type]
-                               wrist_joint=wrist)
+                               wrist_joint=wrist, grasp_side=side_sign)
 
+    if hands["left"].grasp_side == hands["right"].grasp_side:
+        raise InputError(src, "hands.right.grasp_side", "the opposite of hands.left.grasp_side")
     grasp_raw = raw.get("grasp_rotation")
     if isinstance(grasp_raw, dict):
         rotations = {side: reader.rotation(grasp_raw, side, "grasp_rotation") for side in SIDES}

@@ -37,16 +37,17 @@ class PlacementError(RuntimeError):
 
 def grasp_hand_targets(
     centre: np.ndarray, half_width: float, offset_x: float = GRASP_OFFSET_X,
-    rotation: dict[str, np.ndarray] | None = None,
+    rotation: dict[str, np.ndarray] | None = None, sides: tuple[float, float] = (-1.0, 1.0),
 ) -> dict[str, np.ndarray]:
     r"""4x4 hand targets (root frame) of the palms-facing grasp of a box centred at ``centre``.
 
     Left hand at :math:`c + o\,x - h\,y`, right hand at :math:`c + o\,x + h\,y`
     (:math:`o` = ``offset_x``, see :data:`GRASP_OFFSET_X`), at ``rotation[side]`` (a
-    description's ``grasp_rotation``; default :data:`GRASP_ROTATION` for both).
+    description's ``grasp_rotation``; default :data:`GRASP_ROTATION` for both); ``sides``: the
+    hands' ``grasp_side`` (-1, +1: the iCub's, left at -y).
     """
     out = {}
-    for side, sign in (("left", -1.0), ("right", 1.0)):
+    for side, sign in (("left", sides[0]), ("right", sides[1])):
         T = np.eye(4)
         T[:3, :3] = GRASP_ROTATION if rotation is None else rotation[side]
         T[:3, 3] = np.asarray(centre, dtype=float) + np.array([offset_x, sign * half_width, 0.0])
@@ -136,8 +137,10 @@ def place_in_grasp(
     centre = scene.parcel_pose()[:3, 3]
     half = scene.parcel_spec.size[1] / 2
     rotation = dict(scene.robot.grasp_rotation)
-    q_contact = solve_hand_poses(scene, grasp_hand_targets(centre, half, offset_x, rotation), q0)
-    q_squeeze = solve_hand_poses(scene, grasp_hand_targets(centre, half - squeeze, offset_x, rotation), q_contact)
+    sides = (scene.robot.hands["left"].grasp_side, scene.robot.hands["right"].grasp_side)
+    q_contact = solve_hand_poses(scene, grasp_hand_targets(centre, half, offset_x, rotation, sides), q0)
+    q_squeeze = solve_hand_poses(scene, grasp_hand_targets(centre, half - squeeze, offset_x, rotation, sides),
+                                 q_contact)
     scene.data.qpos[scene.qpos_index] = q_contact
     scene.data.qvel[:] = 0.0
     scene.set_position_targets(q_squeeze)
