@@ -35,9 +35,10 @@
 #include <math.h>
 #include <string.h>
 
-#define KERNELS_ABI 7
+#define KERNELS_ABI 8
 #define MAX_VIEWS 24
-#define MAX_N 17
+/* at most this many joints in a model (stack buffers are sized by it) */
+#define MAX_N 64
 #define MAX_KB 24
 
 typedef struct {
@@ -142,6 +143,25 @@ static int get_double(PyObject *obj, const char *name, double *out) {
     return 0;
 }
 
+/* Constructors take keyword arguments only: two same-shaped arrays cannot be swapped. */
+static int keywords_only(PyObject *args, const char *type) {
+    if (PyTuple_GET_SIZE(args) != 0) {
+        PyErr_Format(PyExc_TypeError, "%s() takes keyword arguments only (%zd positional given)",
+                     type, PyTuple_GET_SIZE(args));
+        return -1;
+    }
+    return 0;
+}
+
+/* The joint count of a model: 1 .. MAX_N. */
+static int check_joints(long joints, const char *name) {
+    if (joints < 1 || joints > MAX_N) {
+        PyErr_Format(PyExc_ValueError, "%s: expected 1 to %d joints, got %ld", name, MAX_N, joints);
+        return -1;
+    }
+    return 0;
+}
+
 /* ---- 3x3 algebra (row-major double[9]) ------------------------------------------ */
 static void mm(const double *a, const double *b, double *c) { /* c = a b */
     for (int i = 0; i < 3; i++)
@@ -190,17 +210,68 @@ static int log3_jlog3(const double *R, double *w, double *jlog) {
 }
 
 /* ---- compose ------------------------------------------------------------------------- */
-/* consts layout (float64), written once by PinocchioQPBackend:
- *  0 n, 1 first controlled joint (0 or 3), 2 r (0 or 6), 3 m_lin,
- *  4 wp, 5 wo, 6 hand gain, 7 max feedback speed, 8 chain gain, 9 rwp, 10 rwo,
- *  11 chain position scale (soft), 12 posture factor (rhs = factor (q - rest)), 13 diag
- *  (sqrt(w_posture + damping)), 14..22 closed-chain basis (3x3 row-major),
- *  23..23+n rest posture, 23+n chain rotation scale (soft). */
-enum { C_N, C_OFFSET, C_R, C_MLIN, C_WP, C_WO, C_GAIN, C_VMAX, C_CG, C_RWP, C_RWO,
-       C_SCALE, C_POSTURE, C_DIAG, C_BASIS, C_REST = C_BASIS + 9 };
+/* ---- data layouts ---------------------------------------------------------------------
+ * The flat float64 vectors Python fills for the kernels. Each is defined once, here: the
+ * enums are what the C code indexes with, and the tables below (exported as
+ * _kernels.LAYOUTS, {layout: {field: (offset, size)}}, size an int or the name of the
+ * field holding it) are what qpdual.kernels.pack builds the vectors from. */
+typedef struct { const char *name; int offset, size; const char *size_of; } LayoutField;
 
-/* refs layout (54,): left p(3) R(9) v(6), right p R v, relative p R v. */
+/* consts (C_REST + n,), written once by PinocchioQPBackend: n controlled joints, first
+ * controlled joint, r (0 or 6 relative-task rows), m_lin linear rows; hand weights wp,
+ * wo, hand gain, max feedback speed, chain gain, relative weights rwp, rwo, chain position
+ * and rotation scales (soft), posture factor (rhs = factor (q - rest)), diag
+ * (sqrt(w_posture + damping)), closed-chain basis (3x3 row-major), rest posture (n). */
+enum { C_N, C_OFFSET, C_R, C_MLIN, C_WP, C_WO, C_GAIN, C_VMAX, C_CG, C_RWP, C_RWO,
+       C_SCALE, C_POSTURE, C_DIAG, C_BASIS, C_SCALE_ROT = C_BASIS + 9, C_REST };
+static const LayoutField consts_layout[] = {
+    {"n", C_N, 1, NULL}, {"first", C_OFFSET, 1, NULL}, {"relative_rows", C_R, 1, NULL},
+    {"linear_rows", C_MLIN, 1, NULL}, {"hand_position_weight", C_WP, 1, NULL},
+    {"hand_orientation_weight", C_WO, 1, NULL}, {"hand_gain", C_GAIN, 1, NULL},
+    {"max_feedback_speed", C_VMAX, 1, NULL}, {"chain_gain", C_CG, 1, NULL},
+    {"relative_position_weight", C_RWP, 1, NULL}, {"relative_orientation_weight", C_RWO, 1, NULL},
+    {"chain_position_scale", C_SCALE, 1, NULL}, {"posture_factor", C_POSTURE, 1, NULL},
+    {"diagonal", C_DIAG, 1, NULL}, {"chain_basis", C_BASIS, 9, NULL},
+    {"chain_rotation_scale", C_SCALE_ROT, 1, NULL}, {"rest", C_REST, 0, "n"}, {NULL, 0, 0, NULL}};
+
+/* refs (54,): left p(3) R(9) v(6), right p R v, relative p R v (HandReferences.data). */
 enum { R_LEFT = 0, R_RIGHT = 18, R_REL = 36, R_P = 0, R_R = 3, R_V = 12, R_SIZE = 54 };
+static const LayoutField references_layout[] = {
+    {"left_position", R_LEFT + R_P, 3, NULL}, {"left_rotation", R_LEFT + R_R, 9, NULL},
+    {"left_velocity", R_LEFT + R_V, 6, NULL}, {"right_position", R_RIGHT + R_P, 3, NULL},
+    {"right_rotation", R_RIGHT + R_R, 9, NULL}, {"right_velocity", R_RIGHT + R_V, 6, NULL},
+    {"relative_position", R_REL + R_P, 3, NULL}, {"relative_rotation", R_REL + R_R, 9, NULL},
+    {"relative_velocity", R_REL + R_V, 6, NULL}, {NULL, 0, 0, NULL}};
+
+/* grasp (30,) of references(): offsets r_L, r_R (object frame), hand rotations in the
+ * object frame (row-major), grasp axis (object frame), 3 unused. */
+enum { G_LEFT_OFFSET = 0, G_RIGHT_OFFSET = 3, G_LEFT_ROT = 6, G_RIGHT_ROT = 15, G_AXIS = 24,
+       G_UNUSED = 27, G_SIZE = 30 };
+static const LayoutField grasp_layout[] = {
+    {"left_offset", G_LEFT_OFFSET, 3, NULL}, {"right_offset", G_RIGHT_OFFSET, 3, NULL},
+    {"left_rotation", G_LEFT_ROT, 9, NULL}, {"right_rotation", G_RIGHT_ROT, 9, NULL},
+    {"axis", G_AXIS, 3, NULL}, {"unused", G_UNUSED, 3, NULL}, {NULL, 0, 0, NULL}};
+
+/* parcel (P_SIZE = 17,) of Clearance: present (0/1), half sizes (3), pose in the hand frame
+ * (R row-major 9, t 3), bounding radius. */
+enum { P_PRESENT = 0, P_HALF = 1, P_ROT = 4, P_T = 13, P_BOUND = 16, P_SIZE = 17 };
+static const LayoutField parcel_layout[] = {
+    {"present", P_PRESENT, 1, NULL}, {"half", P_HALF, 3, NULL}, {"rotation", P_ROT, 9, NULL},
+    {"translation", P_T, 3, NULL}, {"bound", P_BOUND, 1, NULL}, {NULL, 0, 0, NULL}};
+
+/* consts (4,) of placo_targets: dt, hand gain, max feedback speed, closed-chain gain. */
+enum { PL_DT, PL_GAIN, PL_VMAX, PL_CG, PL_SIZE };
+static const LayoutField placo_layout[] = {
+    {"dt", PL_DT, 1, NULL}, {"hand_gain", PL_GAIN, 1, NULL},
+    {"max_feedback_speed", PL_VMAX, 1, NULL}, {"chain_gain", PL_CG, 1, NULL}, {NULL, 0, 0, NULL}};
+
+/* joint table (joints, J_SIZE) of Clearance and SelfCollision: per joint 1..joints its
+ * constant placement in its parent (R row-major, t), its parent joint (0 = root; parents
+ * come first) and its unit axis in its own frame (a revolute joint). */
+enum { J_ROT = 0, J_T = 9, J_PARENT = 12, J_AXIS = 13, J_SIZE = 16 };
+static const LayoutField joint_layout[] = {
+    {"rotation", J_ROT, 9, NULL}, {"translation", J_T, 3, NULL}, {"parent", J_PARENT, 1, NULL},
+    {"axis", J_AXIS, 3, NULL}, {NULL, 0, 0, NULL}};
 
 /* The composition of one tick (PinocchioQPBackend._compose_python): returns 0, or 1
  * near pi (nothing of rows/rhs/H/c/norms written yet; the caller falls back). */
@@ -329,7 +400,7 @@ static int compose_core(const double *c, int n, int off, int r, int m_lin, const
         int first = 6; /* first task row of A within the kb block */
         if (mode == 1) {
             for (int i = 0; i < 6; i++) {
-                const double scale = i < 3 ? c[C_SCALE] : c[C_REST + n];
+                const double scale = i < 3 ? c[C_SCALE] : c[C_SCALE_ROT];
                 double *out = rows.p + (Py_ssize_t)(m_lin + i) * rows.rs;
                 for (int j = 0; j < n; j++) out[j] *= scale;
                 rhs.p[m_lin + i] *= scale;
@@ -403,7 +474,7 @@ typedef struct {
     Views views;
     Mat m[W_COUNT];
     double inv_dt, two_braking;
-    int n, off, r, m_lin, m_limits;
+    int n, off, r, m_lin, m_limits, joints;
 } Composer;
 
 static void Composer_dealloc(Composer *self) {
@@ -412,15 +483,25 @@ static void Composer_dealloc(Composer *self) {
 }
 
 static int Composer_init(Composer *self, PyObject *args, PyObject *kwds) {
-    /* Composer(consts, rows, rhs, hessian, gradient, equality_bounds, norms, q_active,
+    /* Composer(*, consts, rows, rhs, hessian, gradient, equality_bounds, norms, q_active,
      *          true_lower, true_upper, limits_matrix, limits_lower, limits_upper,
-     *          limits_speed, bounds_lower, bounds_upper, inv_dt, two_braking) */
+     *          limits_speed, bounds_lower, bounds_upper, inv_dt, two_braking, joints)
+     * joints: the model's joint count (q and the Jacobians' columns); the consts' n
+     * controlled joints are joints first .. first + n - 1. */
+    static char *kwlist[] = {"consts", "rows", "rhs", "hessian", "gradient", "equality_bounds",
+                             "norms", "q_active", "true_lower", "true_upper", "limits_matrix",
+                             "limits_lower", "limits_upper", "limits_speed", "bounds_lower",
+                             "bounds_upper", "inv_dt", "two_braking", "joints", NULL};
     PyObject *o[W_COUNT];
     double inv_dt, two_braking;
+    int joints;
     release_views(&self->views);
-    if (!PyArg_ParseTuple(args, "OOOOOOOOOOOOOOOOdd", &o[0], &o[1], &o[2], &o[3], &o[4],
-                          &o[5], &o[6], &o[7], &o[8], &o[9], &o[10], &o[11], &o[12], &o[13],
-                          &o[14], &o[15], &inv_dt, &two_braking))
+    if (keywords_only(args, "Composer") ||
+        !PyArg_ParseTupleAndKeywords(args, kwds, "OOOOOOOOOOOOOOOOddi", kwlist, &o[0], &o[1],
+                                     &o[2], &o[3], &o[4], &o[5], &o[6], &o[7], &o[8], &o[9],
+                                     &o[10], &o[11], &o[12], &o[13], &o[14], &o[15], &inv_dt,
+                                     &two_braking, &joints) ||
+        check_joints(joints, "joints"))
         return -1;
     Views *v = &self->views;
     Py_buffer *b = &v->views[0];
@@ -437,9 +518,11 @@ static int Composer_init(Composer *self, PyObject *args, PyObject *kwds) {
     }
     const double *c = (const double *)b->buf;
     const int n = (int)c[C_N], off = (int)c[C_OFFSET], r = (int)c[C_R], m_lin = (int)c[C_MLIN];
-    if (n < 1 || n > MAX_N || off < 0 || off + n > 17 || (r != 0 && r != 6) || m_lin < 0 ||
-        b->shape[0] != C_REST + n + 1) {
-        PyErr_SetString(PyExc_ValueError, "consts: inconsistent layout");
+    if (n < 1 || n > joints || off < 0 || off + n > joints || (r != 0 && r != 6) || m_lin < 0 ||
+        b->shape[0] != C_REST + n) {
+        PyErr_Format(PyExc_ValueError, "consts: inconsistent layout (n %d, first %d, relative "
+                     "rows %d, linear rows %d, size %zd, for %d joints)", n, off, r, m_lin,
+                     b->shape[0], joints);
         goto fail;
     }
     self->m[W_CONSTS].p = (double *)b->buf;
@@ -466,6 +549,7 @@ static int Composer_init(Composer *self, PyObject *args, PyObject *kwds) {
     self->r = r;
     self->m_lin = m_lin;
     self->m_limits = (int)m_limits;
+    self->joints = joints;
     return 0;
 fail:
     release_views(v);
@@ -473,8 +557,8 @@ fail:
 }
 
 static PyObject *Composer_compose(Composer *self, PyObject *const *args, Py_ssize_t nargs) {
-    /* compose(q (17,), J_left (6, 17), J_right (6, 17), T_left (4, 4), T_right (4, 4),
-     *         refs (54,), mode) -> bool
+    /* compose(q (joints,), J_left (6, joints), J_right (6, joints), T_left (4, 4),
+     *         T_right (4, 4), refs (54,), mode) -> bool
      * Projects q into the true limits (q_active), writes the stacked limits, then the
      * composition; False: near pi, the composition is left to Python. */
     if (nargs != 7) {
@@ -489,9 +573,10 @@ static PyObject *Composer_compose(Composer *self, PyObject *const *args, Py_ssiz
     PyObject *result = NULL;
     Mat q, JL, JR, TL, TR, refs;
     long mode;
-    if (get_array(&v, args[0], "q", 17, -1, 0, &q) ||
-        get_array(&v, args[1], "J_left", 6, 17, 0, &JL) ||
-        get_array(&v, args[2], "J_right", 6, 17, 0, &JR) ||
+    const int joints = self->joints;
+    if (get_array(&v, args[0], "q", joints, -1, 0, &q) ||
+        get_array(&v, args[1], "J_left", 6, joints, 0, &JL) ||
+        get_array(&v, args[2], "J_right", 6, joints, 0, &JR) ||
         get_array(&v, args[3], "T_left", 4, 4, 0, &TL) ||
         get_array(&v, args[4], "T_right", 4, 4, 0, &TR) ||
         get_array(&v, args[5], "refs", R_SIZE, -1, 0, &refs) ||
@@ -569,9 +654,9 @@ static PyObject *k_stacked_limits(PyObject *self, PyObject *const *args, Py_ssiz
         get_array(&v, args[8], "out_upper", m, -1, 1, &out_up))
         goto done;
     {
-        double qv[MAX_N > 17 ? MAX_N : 17];
-        if (n > 17) {
-            PyErr_SetString(PyExc_ValueError, "q: at most 17 joints");
+        double qv[MAX_N];
+        if (n > MAX_N) {
+            PyErr_Format(PyExc_ValueError, "q: at most %d joints, got %zd", MAX_N, n);
             goto done;
         }
         for (Py_ssize_t j = 0; j < n; j++) qv[j] = V(q, j);
@@ -588,9 +673,10 @@ done:
 #define ROW_TOLERANCE 1e-12
 
 /* SafetyFilter: the controller's fixed arrays held for its lifetime.
- * SafetyFilter(true_lower, true_upper, limit_lower, limit_upper (17,), box (2, >= 17+m)
- *   [lower; upper] of the 17 joints then the m rows, matrix (m, 17), q_projected (17,),
- *   dt, step, lock_torso)
+ * SafetyFilter(*, true_lower, true_upper, limit_lower, limit_upper (joints,),
+ *   box (2, >= joints + m) [lower; upper] of the joints then the m rows, matrix
+ *   (m, joints), q_projected (joints,), dt, step, locked, joints)
+ * locked: how many leading joints are locked (their command is 0 when the rows hold).
  * filter(q, previous, velocity, out_velocity, out_position) -> (limited, rows_ok):
  * rows_ok False: a linear row is violated after clipping; out_velocity then holds the
  * clipped velocity (anti-jump and box) and out_position is not written. */
@@ -601,7 +687,7 @@ typedef struct {
     Views views;
     Mat m[F_COUNT];
     double dt, step;
-    int lock, rows;
+    int lock, rows, joints;
 } SafetyFilter;
 
 static void SafetyFilter_dealloc(SafetyFilter *self) {
@@ -610,27 +696,36 @@ static void SafetyFilter_dealloc(SafetyFilter *self) {
 }
 
 static int SafetyFilter_init(SafetyFilter *self, PyObject *args, PyObject *kwds) {
+    static char *kwlist[] = {"true_lower", "true_upper", "limit_lower", "limit_upper", "box",
+                             "matrix", "q_projected", "dt", "step", "locked", "joints", NULL};
     PyObject *o[F_COUNT];
     double dt, step;
-    int lock;
+    int lock, joints;
     release_views(&self->views);
-    if (!PyArg_ParseTuple(args, "OOOOOOOddp", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6],
-                          &dt, &step, &lock))
+    if (keywords_only(args, "SafetyFilter") ||
+        !PyArg_ParseTupleAndKeywords(args, kwds, "OOOOOOOddii", kwlist, &o[F_TLO], &o[F_TUP],
+                                     &o[F_LLO], &o[F_LUP], &o[F_BOX], &o[F_C], &o[F_QP], &dt,
+                                     &step, &lock, &joints) ||
+        check_joints(joints, "joints"))
         return -1;
+    if (lock < 0 || lock > joints) {
+        PyErr_Format(PyExc_ValueError, "locked: expected 0 to %d leading joints, got %d", joints, lock);
+        return -1;
+    }
     Views *v = &self->views;
     Py_ssize_t m, matrix_cols;
     if (shape2(o[F_C], &m, &matrix_cols)) {
         PyErr_SetString(PyExc_ValueError, "matrix: expected a 2-D float64 array");
         return -1;
     }
-    if (get_array(v, o[F_TLO], "true_lower", 17, -1, 0, &self->m[F_TLO]) ||
-        get_array(v, o[F_TUP], "true_upper", 17, -1, 0, &self->m[F_TUP]) ||
-        get_array(v, o[F_LLO], "limit_lower", 17, -1, 0, &self->m[F_LLO]) ||
-        get_array(v, o[F_LUP], "limit_upper", 17, -1, 0, &self->m[F_LUP]) ||
-        get_array(v, o[F_C], "matrix", m, 17, 0, &self->m[F_C]) ||
-        get_array(v, o[F_QP], "q_projected", 17, -1, 1, &self->m[F_QP]))
+    if (get_array(v, o[F_TLO], "true_lower", joints, -1, 0, &self->m[F_TLO]) ||
+        get_array(v, o[F_TUP], "true_upper", joints, -1, 0, &self->m[F_TUP]) ||
+        get_array(v, o[F_LLO], "limit_lower", joints, -1, 0, &self->m[F_LLO]) ||
+        get_array(v, o[F_LUP], "limit_upper", joints, -1, 0, &self->m[F_LUP]) ||
+        get_array(v, o[F_C], "matrix", m, joints, 0, &self->m[F_C]) ||
+        get_array(v, o[F_QP], "q_projected", joints, -1, 1, &self->m[F_QP]))
         goto fail;
-    /* box: (2, k) with k >= 17 + m, any strides */
+    /* box: (2, k) with k >= joints + m, any strides */
     Py_buffer *bb = &v->views[v->count];
     if (PyObject_GetBuffer(o[F_BOX], bb, PyBUF_STRIDES | PyBUF_FORMAT) != 0) {
         PyErr_Clear();
@@ -638,9 +733,9 @@ static int SafetyFilter_init(SafetyFilter *self, PyObject *args, PyObject *kwds)
         goto fail;
     }
     v->count++;
-    if (bb->ndim != 2 || bb->shape[0] != 2 || bb->shape[1] < 17 + m || bb->itemsize != 8 ||
+    if (bb->ndim != 2 || bb->shape[0] != 2 || bb->shape[1] < joints + m || bb->itemsize != 8 ||
         strcmp(bb->format, "d") != 0 || bb->strides[0] % 8 || bb->strides[1] % 8) {
-        PyErr_Format(PyExc_ValueError, "box: expected a (2, >= %zd) float64 array", 17 + m);
+        PyErr_Format(PyExc_ValueError, "box: expected a (2, >= %zd) float64 array", joints + m);
         goto fail;
     }
     self->m[F_BOX].p = (double *)bb->buf;
@@ -650,6 +745,7 @@ static int SafetyFilter_init(SafetyFilter *self, PyObject *args, PyObject *kwds)
     self->step = step;
     self->lock = lock;
     self->rows = (int)m;
+    self->joints = joints;
     return 0;
 fail:
     release_views(v);
@@ -668,27 +764,28 @@ static PyObject *SafetyFilter_filter(SafetyFilter *self, PyObject *const *args, 
     Views v = {.count = 0};
     PyObject *result = NULL;
     Mat q, prev, vel, out_v, out_p;
-    if (get_array(&v, args[0], "q", 17, -1, 0, &q) ||
-        get_array(&v, args[1], "previous", 17, -1, 0, &prev) ||
-        get_array(&v, args[2], "velocity", 17, -1, 0, &vel) ||
-        get_array(&v, args[3], "out_velocity", 17, -1, 1, &out_v) ||
-        get_array(&v, args[4], "out_position", 17, -1, 1, &out_p))
+    const int nj = self->joints;
+    if (get_array(&v, args[0], "q", nj, -1, 0, &q) ||
+        get_array(&v, args[1], "previous", nj, -1, 0, &prev) ||
+        get_array(&v, args[2], "velocity", nj, -1, 0, &vel) ||
+        get_array(&v, args[3], "out_velocity", nj, -1, 1, &out_v) ||
+        get_array(&v, args[4], "out_position", nj, -1, 1, &out_p))
         goto done;
     {
         const Mat *m = self->m;
         const Mat box = m[F_BOX], C = m[F_C];
         const double step = self->step, dt = self->dt;
         double *qp = m[F_QP].p;
-        double x[17];
+        double x[MAX_N];
         int limited = 0;
-        for (int i = 0; i < 17; i++) {
+        for (int i = 0; i < nj; i++) {
             double qi = V(q, i);
             qi = qi > V(m[F_TLO], i) ? qi : V(m[F_TLO], i);
             qi = qi < V(m[F_TUP], i) ? qi : V(m[F_TUP], i);
             qp[i] = qi;
             if (fabs(V(vel, i) - V(prev, i)) > step) limited = 1;
         }
-        for (int i = 0; i < 17; i++) {
+        for (int i = 0; i < nj; i++) {
             double xi = V(vel, i);
             if (limited) {
                 double a = V(prev, i) - step, b = V(prev, i) + step;
@@ -703,15 +800,16 @@ static PyObject *SafetyFilter_filter(SafetyFilter *self, PyObject *const *args, 
         int rows_ok = 1;
         for (int k = 0; k < self->rows && rows_ok; k++) {
             double value = 0.0;
-            for (int j = 0; j < 17; j++) value += AT(C, k, j) * x[j];
-            double below = AT(box, 0, 17 + k) - value, above = value - AT(box, 1, 17 + k);
+            for (int j = 0; j < nj; j++) value += AT(C, k, j) * x[j];
+            double below = AT(box, 0, nj + k) - value, above = value - AT(box, 1, nj + k);
             double worst = below > above ? below : above;
             if (!(worst <= ROW_TOLERANCE)) rows_ok = 0;
         }
-        if (self->lock && rows_ok) x[0] = x[1] = x[2] = 0.0;
-        for (int i = 0; i < 17; i++) out_v.p[i] = x[i];
+        if (rows_ok)
+            for (int i = 0; i < self->lock; i++) x[i] = 0.0;
+        for (int i = 0; i < nj; i++) out_v.p[i] = x[i];
         if (rows_ok) {
-            for (int i = 0; i < 17; i++) {
+            for (int i = 0; i < nj; i++) {
                 double p = qp[i] + dt * x[i];
                 double lo_ = V(m[F_LLO], i) < qp[i] ? V(m[F_LLO], i) : qp[i];
                 double hi_ = V(m[F_LUP], i) > qp[i] ? V(m[F_LUP], i) : qp[i];
@@ -1208,29 +1306,107 @@ done:
     return result;
 }
 
+/* ---- joint kinematics of Clearance and SelfCollision ----------------------------------- */
+/* A joint table (joints, J_SIZE) checked: parents first, unit axes. */
+static int check_joint_table(Mat table, const char *name) {
+    for (Py_ssize_t j = 0; j < table.rows; j++) {
+        const double parent = AT(table, j, J_PARENT);
+        if (!(parent >= 0 && parent <= j && parent == (double)(long)parent)) {
+            PyErr_Format(PyExc_ValueError, "%s: row %zd: expected a topologically ordered tree "
+                         "(parent 0 .. %zd)", name, j, j);
+            return -1;
+        }
+        const double ax = AT(table, j, J_AXIS), ay = AT(table, j, J_AXIS + 1),
+                     az = AT(table, j, J_AXIS + 2);
+        if (!(fabs(ax * ax + ay * ay + az * az - 1.0) < 1e-9)) {
+            PyErr_Format(PyExc_ValueError, "%s: row %zd: expected a unit joint axis", name, j);
+            return -1;
+        }
+    }
+    return 0;
+}
+
+/* The joint frames at q: o_M_j = o_M_parent M_j Rot(a_j, q_j) (R row-major, origin t) and
+ * the joints' axes in the root frame w_j = R_j a_j. Axes along x, y or z turn by their
+ * exact cos/sin entries (the Rz arithmetic of the revolute-z kernels), others by
+ * Rodrigues' formula. */
+static void joint_frames(Mat table, Mat q, double R[][9], double t[][3], double w[][3]) {
+    for (Py_ssize_t j = 0; j < table.rows; j++) {
+        const int parent = (int)AT(table, j, J_PARENT) - 1;
+        double P[9], pt[3], Rp[9], tp[3], a[3];
+        for (int i = 0; i < 9; i++) P[i] = AT(table, j, J_ROT + i);
+        for (int i = 0; i < 3; i++) {
+            pt[i] = AT(table, j, J_T + i);
+            a[i] = AT(table, j, J_AXIS + i);
+        }
+        if (parent < 0) {
+            memcpy(Rp, P, sizeof(Rp));
+            memcpy(tp, pt, sizeof(tp));
+        } else {
+            mm(R[parent], P, Rp);
+            mv(R[parent], pt, tp);
+            for (int i = 0; i < 3; i++) tp[i] += t[parent][i];
+        }
+        const double c = cos(V(q, j)), sn = sin(V(q, j));
+        double *Rj = R[j];
+        if (a[0] == 0.0 && a[1] == 0.0 && (a[2] == 1.0 || a[2] == -1.0)) {
+            const double s_ = a[2] * sn;
+            for (int i = 0; i < 3; i++) {
+                const double x = Rp[3 * i], y = Rp[3 * i + 1];
+                Rj[3 * i] = c * x + s_ * y;
+                Rj[3 * i + 1] = -s_ * x + c * y;
+                Rj[3 * i + 2] = Rp[3 * i + 2];
+            }
+        } else if (a[1] == 0.0 && a[2] == 0.0 && (a[0] == 1.0 || a[0] == -1.0)) {
+            const double s_ = a[0] * sn;
+            for (int i = 0; i < 3; i++) {
+                const double y = Rp[3 * i + 1], z = Rp[3 * i + 2];
+                Rj[3 * i] = Rp[3 * i];
+                Rj[3 * i + 1] = c * y + s_ * z;
+                Rj[3 * i + 2] = -s_ * y + c * z;
+            }
+        } else if (a[0] == 0.0 && a[2] == 0.0 && (a[1] == 1.0 || a[1] == -1.0)) {
+            const double s_ = a[1] * sn;
+            for (int i = 0; i < 3; i++) {
+                const double x = Rp[3 * i], z = Rp[3 * i + 2];
+                Rj[3 * i] = c * x - s_ * z;
+                Rj[3 * i + 1] = Rp[3 * i + 1];
+                Rj[3 * i + 2] = s_ * x + c * z;
+            }
+        } else { /* Rot = c I + s [a]x + (1 - c) a a^T */
+            const double k = 1.0 - c;
+            const double Rot[9] = {c + k * a[0] * a[0], k * a[0] * a[1] - sn * a[2], k * a[0] * a[2] + sn * a[1],
+                                   k * a[1] * a[0] + sn * a[2], c + k * a[1] * a[1], k * a[1] * a[2] - sn * a[0],
+                                   k * a[2] * a[0] - sn * a[1], k * a[2] * a[1] + sn * a[0], c + k * a[2] * a[2]};
+            mm(Rp, Rot, Rj);
+        }
+        memcpy(t[j], tp, sizeof(tp));
+        mv(Rj, a, w[j]);
+    }
+}
+
 /* ---- obstacle clearance ---------------------------------------------------------------- */
-/* Clearance: ObstacleClearance.fill for a tree of revolute-z joints (the iCub model): its
- * own forward kinematics of the joint frames from q (o_M_j = o_M_parent M_j Rz(q_j)),
+/* Clearance: ObstacleClearance.fill for a tree of revolute joints (any axes): its
+ * own forward kinematics of the joint frames from q (o_M_j = o_M_parent M_j Rot(a_j, q_j)),
  * the pairs (obstacle sphere, capsule of the collision cover - qpdual.control.collision_cover,
  * every collision shape of the robot - or held parcel box) within the influence
  * distance with the same culling and order, the closest `capacity` (stable sort), and
- * their rows n . (z_j x (c - o_j)) over the ancestors j of the body (the rows
+ * their rows n . (w_j x (c - o_j)) over the ancestors j of the body (w_j its axis) (the rows
  * n^T J_v + (r x n)^T J_w of the Python path, written out), bounds
  * min(0, -xi (d - d_s) / dt) <= row dq. */
-#define CL_MAX_JOINTS 17
 #define CL_MAX_PAIRS 64
 
 typedef struct { double d, dist; double c[3], s[3]; int body, joint, obstacle; long order; } ClPair;
 
-enum { CL_PLACEMENTS, CL_PARENTS, CL_CAPSULES, CL_ARMS, CL_ENTRIES, CL_PARCEL, CL_ROWS,
-       CL_LOWER, CL_UPPER, CL_PAIRS, CL_COUNT };
+enum { CL_JOINTS, CL_CAPSULES, CL_ARMS, CL_ENTRIES, CL_PARCEL, CL_ROWS, CL_LOWER, CL_UPPER,
+       CL_PAIRS, CL_COUNT };
 
 typedef struct {
     PyObject_HEAD
     Views views;
     Mat m[CL_COUNT];
     double influence, safety, damping;
-    int capacity, first, ncols, hand_joint, ncaps, narms, nentries;
+    int capacity, first, ncols, hand_joint, ncaps, narms, nentries, njoints;
 } Clearance;
 
 static void Clearance_dealloc(Clearance *self) {
@@ -1248,63 +1424,86 @@ static Py_ssize_t cols_of(PyObject *obj) {
     return shape2(obj, &rows, &cols) ? -1 : cols;
 }
 
+/* Every capsule's joint in 1 .. joints. */
+static int check_capsule_joints(Mat caps, int joints) {
+    for (Py_ssize_t c = 0; c < caps.rows; c++) {
+        const double joint = AT(caps, c, 0);
+        if (!(joint >= 1 && joint <= joints)) {
+            PyErr_Format(PyExc_ValueError, "capsules: row %zd: joint out of range 1 .. %d", c, joints);
+            return -1;
+        }
+    }
+    return 0;
+}
+
 static int Clearance_init(Clearance *self, PyObject *args, PyObject *kwds) {
-    /* Clearance(placements (17, 12), parents (17,), capsules (nc, 8), arms (na, 2),
-     *           entries (ne, 3), parcel (17,), rows (capacity, ncols), lower (capacity,),
+    /* Clearance(*, joints (nj, J_SIZE), capsules (nc, 8), arms (na, 2), entries (ne, 3),
+     *           parcel (P_SIZE,), rows (capacity, ncols), lower (capacity,),
      *           upper (capacity,), pairs (capacity, 2), influence, safety, damping,
      *           first_column, hand_joint)
-     * placements: per joint 1..17 the constant placement in its parent (R row-major, t);
-     * parents: parent joint (0 = root); capsules: the cover, CollisionCover.table(): joint,
-     * a (3), b (3) in the joint frame, radius; arms: per unbranched chain (torso, each arm)
-     * its first joint and reach; entries: chain index, joint, bound radius; parcel:
-     * [present, half (3), T in the hand frame (R 9, t 3), bound]; pairs (out): d, body
-     * (capsule index, -1 parcel) of the rows. */
+     * joints: the joint table (LAYOUTS["joint"]) of the model's nj joints, q (nj,);
+     * capsules: the cover, CollisionCover.table(): joint, a (3), b (3) in the joint frame,
+     * radius; arms: per unbranched chain (torso, each arm) its first joint and reach;
+     * entries: chain index, joint, bound radius; parcel: LAYOUTS["parcel"]; pairs (out):
+     * d, body (capsule index, -1 parcel) of the rows. */
+    static char *kwlist[] = {"joints", "capsules", "arms", "entries", "parcel", "rows", "lower",
+                             "upper", "pairs", "influence", "safety", "damping", "first_column",
+                             "hand_joint", NULL};
     PyObject *o[CL_COUNT];
     double influence, safety, damping;
     int first, hand_joint;
     release_views(&self->views);
-    if (!PyArg_ParseTuple(args, "OOOOOOOOOOdddii", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5],
-                          &o[6], &o[7], &o[8], &o[9], &influence, &safety, &damping, &first,
-                          &hand_joint))
+    if (keywords_only(args, "Clearance") ||
+        !PyArg_ParseTupleAndKeywords(args, kwds, "OOOOOOOOOdddii", kwlist, &o[CL_JOINTS],
+                                     &o[CL_CAPSULES], &o[CL_ARMS], &o[CL_ENTRIES], &o[CL_PARCEL],
+                                     &o[CL_ROWS], &o[CL_LOWER], &o[CL_UPPER], &o[CL_PAIRS],
+                                     &influence, &safety, &damping, &first, &hand_joint))
         return -1;
-    Py_ssize_t nc = rows_of(o[CL_CAPSULES]), na = rows_of(o[CL_ARMS]),
-               ne = rows_of(o[CL_ENTRIES]), cap = rows_of(o[CL_ROWS]);
-    if (nc < 0 || na < 0 || ne < 0 || cap < 0) {
-        PyErr_SetString(PyExc_ValueError, "Clearance: capsules, arms, entries and rows must be 2-D arrays");
+    Py_ssize_t nj = rows_of(o[CL_JOINTS]), nc = rows_of(o[CL_CAPSULES]),
+               na = rows_of(o[CL_ARMS]), ne = rows_of(o[CL_ENTRIES]), cap = rows_of(o[CL_ROWS]);
+    if (nj < 0 || nc < 0 || na < 0 || ne < 0 || cap < 0) {
+        PyErr_SetString(PyExc_ValueError, "Clearance: joints, capsules, arms, entries and rows must be 2-D arrays");
         return -1;
     }
+    if (check_joints((long)nj, "joints")) return -1;
     if (cap > CL_MAX_PAIRS) {
         PyErr_Format(PyExc_ValueError, "rows: at most %d obstacle rows", CL_MAX_PAIRS);
         return -1;
     }
     Py_ssize_t cap_rows = 0, ncols = 0;
     if (shape2(o[CL_ROWS], &cap_rows, &ncols)) return -1; /* (a 2-D buffer: checked above) */
-    if (first < 0 || first + ncols > 17 || hand_joint < 1 || hand_joint > CL_MAX_JOINTS) {
-        PyErr_SetString(PyExc_ValueError, "Clearance: inconsistent columns or hand joint");
+    if (first < 0 || first + ncols > nj || hand_joint < 1 || hand_joint > nj) {
+        PyErr_Format(PyExc_ValueError, "Clearance: inconsistent columns (first %d, %zd columns) "
+                     "or hand joint %d for %zd joints", first, ncols, hand_joint, nj);
         return -1;
     }
     Views *v = &self->views;
-    if (get_array(v, o[CL_PLACEMENTS], "placements", CL_MAX_JOINTS, 12, 0, &self->m[CL_PLACEMENTS]) ||
-        get_array(v, o[CL_PARENTS], "parents", CL_MAX_JOINTS, -1, 0, &self->m[CL_PARENTS]) ||
+    if (get_array(v, o[CL_JOINTS], "joints", nj, J_SIZE, 0, &self->m[CL_JOINTS]) ||
         get_array(v, o[CL_CAPSULES], "capsules", nc, 8, 0, &self->m[CL_CAPSULES]) ||
         get_array(v, o[CL_ARMS], "arms", na, 2, 0, &self->m[CL_ARMS]) ||
         get_array(v, o[CL_ENTRIES], "entries", ne, 3, 0, &self->m[CL_ENTRIES]) ||
-        get_array(v, o[CL_PARCEL], "parcel", 17, -1, 0, &self->m[CL_PARCEL]) ||
+        get_array(v, o[CL_PARCEL], "parcel", P_SIZE, -1, 0, &self->m[CL_PARCEL]) ||
         get_array(v, o[CL_ROWS], "rows", cap, ncols, 1, &self->m[CL_ROWS]) ||
         get_array(v, o[CL_LOWER], "lower", cap, -1, 1, &self->m[CL_LOWER]) ||
         get_array(v, o[CL_UPPER], "upper", cap, -1, 1, &self->m[CL_UPPER]) ||
-        get_array(v, o[CL_PAIRS], "pairs", cap, 2, 1, &self->m[CL_PAIRS])) {
+        get_array(v, o[CL_PAIRS], "pairs", cap, 2, 1, &self->m[CL_PAIRS]) ||
+        check_joint_table(self->m[CL_JOINTS], "joints") ||
+        check_capsule_joints(self->m[CL_CAPSULES], (int)nj)) {
         release_views(v);
         return -1;
     }
-    for (int j = 0; j < CL_MAX_JOINTS; j++) {
-        double parent = V(self->m[CL_PARENTS], j);
-        if (!(parent >= 0 && parent <= j)) { /* parents come first */
-            PyErr_SetString(PyExc_ValueError, "parents: expected a topologically ordered tree");
+    for (Py_ssize_t a = 0; a < na; a++)
+        if (!(AT(self->m[CL_ARMS], a, 0) >= 1 && AT(self->m[CL_ARMS], a, 0) <= nj)) {
+            PyErr_Format(PyExc_ValueError, "arms: row %zd: joint out of range", a);
             release_views(v);
             return -1;
         }
-    }
+    for (Py_ssize_t e = 0; e < ne; e++)
+        if (!(AT(self->m[CL_ENTRIES], e, 1) >= 1 && AT(self->m[CL_ENTRIES], e, 1) <= nj)) {
+            PyErr_Format(PyExc_ValueError, "entries: row %zd: joint out of range", e);
+            release_views(v);
+            return -1;
+        }
     self->influence = influence;
     self->safety = safety;
     self->damping = damping;
@@ -1315,6 +1514,7 @@ static int Clearance_init(Clearance *self, PyObject *args, PyObject *kwds) {
     self->ncaps = (int)nc;
     self->narms = (int)na;
     self->nentries = (int)ne;
+    self->njoints = (int)nj;
     return 0;
 }
 
@@ -1340,7 +1540,7 @@ static void keep_pair(ClPair *kept, int *count, int capacity, const ClPair *pair
 }
 
 static PyObject *Clearance_fill(Clearance *self, PyObject *const *args, Py_ssize_t nargs) {
-    /* fill(q (17,), hand_pose (4, 4), obstacles (m, 4) or (m, 7), dt, rows_used) -> count
+    /* fill(q (joints,), hand_pose (4, 4), obstacles (m, 4) or (m, 7), dt, rows_used) -> count
      * obstacles: [x, y, z, radius] or [x, y, z, radius, vx, vy, vz] (velocity m/s) */
     if (nargs != 5) {
         PyErr_SetString(PyExc_TypeError, "fill: expected 5 arguments");
@@ -1360,7 +1560,7 @@ static PyObject *Clearance_fill(Clearance *self, PyObject *const *args, Py_ssize
         PyErr_SetString(PyExc_ValueError, "obstacles: expected an (m, 4) or (m, 7) float64 array");
         return NULL;
     }
-    if (get_array(&v, args[0], "q", 17, -1, 0, &q) ||
+    if (get_array(&v, args[0], "q", self->njoints, -1, 0, &q) ||
         get_array(&v, args[1], "hand_pose", 4, 4, 0, &H) ||
         get_array(&v, args[2], "obstacles", m, ocols, 0, &obs) ||
         get_double(args[3], "dt", &dt) || get_int(args[4], "rows_used", &used))
@@ -1368,35 +1568,14 @@ static PyObject *Clearance_fill(Clearance *self, PyObject *const *args, Py_ssize
     {
         const Mat *mm_ = self->m;
         /* forward kinematics of the joint frames (index j = joint j + 1) */
-        double R[CL_MAX_JOINTS][9], t[CL_MAX_JOINTS][3];
-        for (int j = 0; j < CL_MAX_JOINTS; j++) {
-            const int parent = (int)V(mm_[CL_PARENTS], j) - 1;
-            double P[9], pt[3], Rp[9], tp[3];
-            for (int i = 0; i < 9; i++) P[i] = AT(mm_[CL_PLACEMENTS], j, i);
-            for (int i = 0; i < 3; i++) pt[i] = AT(mm_[CL_PLACEMENTS], j, 9 + i);
-            if (parent < 0) {
-                memcpy(Rp, P, sizeof(Rp));
-                memcpy(tp, pt, sizeof(tp));
-            } else {
-                mm(R[parent], P, Rp);
-                mv(R[parent], pt, tp);
-                for (int i = 0; i < 3; i++) tp[i] += t[parent][i];
-            }
-            const double c = cos(V(q, j)), sn = sin(V(q, j));
-            for (int i = 0; i < 3; i++) {
-                const double x = Rp[3 * i], y = Rp[3 * i + 1];
-                R[j][3 * i] = c * x + sn * y;
-                R[j][3 * i + 1] = -sn * x + c * y;
-                R[j][3 * i + 2] = Rp[3 * i + 2];
-            }
-            memcpy(t[j], tp, sizeof(tp));
-        }
+        double R[MAX_N][9], t[MAX_N][3], axes[MAX_N][3];
+        joint_frames(mm_[CL_JOINTS], q, R, t, axes);
         const double influence = self->influence;
         ClPair kept[CL_MAX_PAIRS];
         int count = 0;
         long order = 0;
         const Mat parcel = mm_[CL_PARCEL];
-        const int has_parcel = V(parcel, 0) != 0.0;
+        const int has_parcel = V(parcel, P_PRESENT) != 0.0;
         double hand_R[9], hand_t[3], box_R[9] = {0.0}, box_c[3] = {0.0}, centre[3] = {0.0};
         for (int i = 0; i < 3; i++) {
             for (int j = 0; j < 3; j++) hand_R[3 * i + j] = AT(H, i, j);
@@ -1404,8 +1583,8 @@ static PyObject *Clearance_fill(Clearance *self, PyObject *const *args, Py_ssize
         }
         if (has_parcel) {
             double PR[9], Pt[3];
-            for (int i = 0; i < 9; i++) PR[i] = V(parcel, 4 + i);
-            for (int i = 0; i < 3; i++) Pt[i] = V(parcel, 13 + i);
+            for (int i = 0; i < 9; i++) PR[i] = V(parcel, P_ROT + i);
+            for (int i = 0; i < 3; i++) Pt[i] = V(parcel, P_T + i);
             mv(hand_R, Pt, centre);
             for (int i = 0; i < 3; i++) centre[i] += hand_t[i];
             mm(hand_R, PR, box_R);
@@ -1414,7 +1593,7 @@ static PyObject *Clearance_fill(Clearance *self, PyObject *const *args, Py_ssize
         for (Py_ssize_t k = 0; k < m; k++) {
             const double point[3] = {AT(obs, k, 0), AT(obs, k, 1), AT(obs, k, 2)};
             const double r_o = AT(obs, k, 3);
-            unsigned char alive[CL_MAX_JOINTS + 1] = {0};
+            unsigned char alive[MAX_N + 1] = {0};
             int any = 0;
             for (int a = 0; a < self->narms; a++) {
                 const int root = (int)AT(mm_[CL_ARMS], a, 0);
@@ -1470,13 +1649,13 @@ static PyObject *Clearance_fill(Clearance *self, PyObject *const *args, Py_ssize
                 }
             }
             if (has_parcel) {
-                if (dist3(centre, point) - V(parcel, 16) - r_o >= influence) continue;
+                if (dist3(centre, point) - V(parcel, P_BOUND) - r_o >= influence) continue;
                 double w[3] = {point[0] - box_c[0], point[1] - box_c[1], point[2] - box_c[2]};
                 double local[3], clamped[3];
                 mv_t(box_R, w, local);
                 int inside = 1;
                 for (int i = 0; i < 3; i++) {
-                    const double h = V(parcel, 1 + i);
+                    const double h = V(parcel, P_HALF + i);
                     double x = local[i] > -h ? local[i] : -h;
                     x = x < h ? x : h;
                     clamped[i] = x;
@@ -1484,15 +1663,15 @@ static PyObject *Clearance_fill(Clearance *self, PyObject *const *args, Py_ssize
                 }
                 if (inside) {
                     int axis = 0;
-                    double best = V(parcel, 1) - fabs(local[0]);
+                    double best = V(parcel, P_HALF) - fabs(local[0]);
                     for (int i = 1; i < 3; i++) {
-                        const double gap = V(parcel, 1 + i) - fabs(local[i]);
+                        const double gap = V(parcel, P_HALF + i) - fabs(local[i]);
                         if (gap < best) {
                             best = gap;
                             axis = i;
                         }
                     }
-                    clamped[axis] = local[axis] >= 0.0 ? V(parcel, 1 + axis) : -V(parcel, 1 + axis);
+                    clamped[axis] = local[axis] >= 0.0 ? V(parcel, P_HALF + axis) : -V(parcel, P_HALF + axis);
                 }
                 ClPair pair;
                 mv(box_R, clamped, pair.c);
@@ -1519,10 +1698,9 @@ static PyObject *Clearance_fill(Clearance *self, PyObject *const *args, Py_ssize
             const double inv = 1.0 / p->dist;
             const double n[3] = {(p->c[0] - p->s[0]) * inv, (p->c[1] - p->s[1]) * inv,
                                  (p->c[2] - p->s[2]) * inv};
-            double row[CL_MAX_JOINTS] = {0.0};
-            for (int j = p->joint; j >= 1; j = (int)V(mm_[CL_PARENTS], j - 1)) {
-                const double *Rj = R[j - 1], *oj = t[j - 1];
-                const double z[3] = {Rj[2], Rj[5], Rj[8]};
+            double row[MAX_N] = {0.0};
+            for (int j = p->joint; j >= 1; j = (int)AT(mm_[CL_JOINTS], j - 1, J_PARENT)) {
+                const double *z = axes[j - 1], *oj = t[j - 1];
                 const double r[3] = {p->c[0] - oj[0], p->c[1] - oj[1], p->c[2] - oj[2]};
                 const double zx[3] = {z[1] * r[2] - z[2] * r[1], z[2] * r[0] - z[0] * r[2],
                                       z[0] * r[1] - z[1] * r[0]};
@@ -1575,25 +1753,24 @@ static PyTypeObject ClearanceType = {
 
 /* ---- input check ------------------------------------------------------------------------ */
 /* 1 when obj is a float64 buffer of shape (n,) with finite entries, else 0 (no error). */
-/* SelfCollision: SelfCollisionAvoidance.fill for a tree of revolute-z joints (the iCub
- * model): the joint frames from q as in Clearance, the checked capsule pairs (cover and
+/* SelfCollision: SelfCollisionAvoidance.fill for a tree of revolute joints (any axes):
+ * the joint frames from q as in Clearance, the checked capsule pairs (cover and
  * parcel capsules, SelfCollisionPairs) within the influence distance with the same
  * culling (|m_i - m_j| - slack < d_i), segment distance (Ericson, the clamping of
  * collision_cover.segment_closest_points), order (stable by d, then the end-point rows in
  * their Python order), the closest `capacity`, and their rows
- * n . (z_j x (p - o_j)) over the ancestors j of body i minus the same for body j, bounds
+ * n . (w_j x (p - o_j)) over the ancestors j of body i minus the same for body j, bounds
  * min(0, -xi rho / (1 - rho)) <= row dq, rho = (d - d_s) / (d_i - d_s). */
 typedef struct { double d, dist; double p[3], q[3]; int i, j; long order; } ScPair;
 
-enum { SC_PLACEMENTS, SC_PARENTS, SC_CAPSULES, SC_PAIRS, SC_ROWS, SC_LOWER, SC_UPPER,
-       SC_OUT, SC_COUNT };
+enum { SC_JOINTS, SC_CAPSULES, SC_PAIRS, SC_ROWS, SC_LOWER, SC_UPPER, SC_OUT, SC_COUNT };
 
 typedef struct {
     PyObject_HEAD
     Views views;
     Mat m[SC_COUNT];
     double influence, safety, speed, ends;
-    int capacity, first, ncols, ncaps, npairs;
+    int capacity, first, ncols, ncaps, npairs, njoints;
     ScPair *buffer; /* npairs + 4 capacity candidates */
     double *points; /* ncaps x 9: a, b, mid in the root frame */
     double *slack;  /* per pair */
@@ -1608,56 +1785,50 @@ static void SelfCollision_dealloc(SelfCollision *self) {
 }
 
 static int SelfCollision_init(SelfCollision *self, PyObject *args, PyObject *kwds) {
-    /* SelfCollision(placements (17, 12), parents (17,), capsules (nc, 8), pairs (np, 2),
+    /* SelfCollision(*, joints (nj, J_SIZE), capsules (nc, 8), pairs (np, 2),
      *               rows (capacity, ncols), lower (capacity,), upper (capacity,),
      *               out (capacity, 3), influence, safety, speed, end_tolerance, first_column)
-     * capsules: joint, a (3), b (3) in the joint frame, radius; pairs: capsule indices;
-     * out: d, i, j of the rows. */
+     * joints: the joint table (LAYOUTS["joint"]), q (nj,); capsules: joint, a (3), b (3) in
+     * the joint frame, radius; pairs: capsule indices; out: d, i, j of the rows. */
+    static char *kwlist[] = {"joints", "capsules", "pairs", "rows", "lower", "upper", "out",
+                             "influence", "safety", "speed", "end_tolerance", "first_column",
+                             NULL};
     PyObject *o[SC_COUNT];
     double influence, safety, speed, ends;
     int first;
     release_views(&self->views);
-    if (!PyArg_ParseTuple(args, "OOOOOOOOddddi", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5],
-                          &o[6], &o[7], &influence, &safety, &speed, &ends, &first))
+    if (keywords_only(args, "SelfCollision") ||
+        !PyArg_ParseTupleAndKeywords(args, kwds, "OOOOOOOddddi", kwlist, &o[SC_JOINTS],
+                                     &o[SC_CAPSULES], &o[SC_PAIRS], &o[SC_ROWS], &o[SC_LOWER],
+                                     &o[SC_UPPER], &o[SC_OUT], &influence, &safety, &speed,
+                                     &ends, &first))
         return -1;
-    Py_ssize_t nc = rows_of(o[SC_CAPSULES]), np_ = rows_of(o[SC_PAIRS]), cap = rows_of(o[SC_ROWS]);
-    if (nc < 0 || np_ < 0 || cap < 0) {
-        PyErr_SetString(PyExc_ValueError, "SelfCollision: capsules, pairs and rows must be 2-D arrays");
+    Py_ssize_t nj = rows_of(o[SC_JOINTS]), nc = rows_of(o[SC_CAPSULES]),
+               np_ = rows_of(o[SC_PAIRS]), cap = rows_of(o[SC_ROWS]);
+    if (nj < 0 || nc < 0 || np_ < 0 || cap < 0) {
+        PyErr_SetString(PyExc_ValueError, "SelfCollision: joints, capsules, pairs and rows must be 2-D arrays");
         return -1;
     }
+    if (check_joints((long)nj, "joints")) return -1;
     Py_ssize_t cap_rows = 0, ncols = 0;
     if (shape2(o[SC_ROWS], &cap_rows, &ncols)) return -1;
-    if (first < 0 || first + ncols > 17 || cap < 1 || !(safety < influence)) {
-        PyErr_SetString(PyExc_ValueError, "SelfCollision: inconsistent columns, capacity or distances");
+    if (first < 0 || first + ncols > nj || cap < 1 || !(safety < influence)) {
+        PyErr_Format(PyExc_ValueError, "SelfCollision: inconsistent columns (first %d, %zd "
+                     "columns for %zd joints), capacity or distances", first, ncols, nj);
         return -1;
     }
     Views *v = &self->views;
-    if (get_array(v, o[SC_PLACEMENTS], "placements", CL_MAX_JOINTS, 12, 0, &self->m[SC_PLACEMENTS]) ||
-        get_array(v, o[SC_PARENTS], "parents", CL_MAX_JOINTS, -1, 0, &self->m[SC_PARENTS]) ||
+    if (get_array(v, o[SC_JOINTS], "joints", nj, J_SIZE, 0, &self->m[SC_JOINTS]) ||
         get_array(v, o[SC_CAPSULES], "capsules", nc, 8, 0, &self->m[SC_CAPSULES]) ||
         get_array(v, o[SC_PAIRS], "pairs", np_, 2, 0, &self->m[SC_PAIRS]) ||
         get_array(v, o[SC_ROWS], "rows", cap, ncols, 1, &self->m[SC_ROWS]) ||
         get_array(v, o[SC_LOWER], "lower", cap, -1, 1, &self->m[SC_LOWER]) ||
         get_array(v, o[SC_UPPER], "upper", cap, -1, 1, &self->m[SC_UPPER]) ||
-        get_array(v, o[SC_OUT], "out", cap, 3, 1, &self->m[SC_OUT])) {
+        get_array(v, o[SC_OUT], "out", cap, 3, 1, &self->m[SC_OUT]) ||
+        check_joint_table(self->m[SC_JOINTS], "joints") ||
+        check_capsule_joints(self->m[SC_CAPSULES], (int)nj)) {
         release_views(v);
         return -1;
-    }
-    for (int j = 0; j < CL_MAX_JOINTS; j++) {
-        double parent = V(self->m[SC_PARENTS], j);
-        if (!(parent >= 0 && parent <= j)) {
-            PyErr_SetString(PyExc_ValueError, "parents: expected a topologically ordered tree");
-            release_views(v);
-            return -1;
-        }
-    }
-    for (Py_ssize_t c = 0; c < nc; c++) {
-        const double joint = AT(self->m[SC_CAPSULES], c, 0);
-        if (!(joint >= 1 && joint <= CL_MAX_JOINTS)) {
-            PyErr_SetString(PyExc_ValueError, "capsules: joint out of range");
-            release_views(v);
-            return -1;
-        }
     }
     for (Py_ssize_t k = 0; k < np_; k++) {
         const double i = AT(self->m[SC_PAIRS], k, 0), j = AT(self->m[SC_PAIRS], k, 1);
@@ -1697,6 +1868,7 @@ static int SelfCollision_init(SelfCollision *self, PyObject *args, PyObject *kwd
     self->ncols = (int)ncols;
     self->ncaps = (int)nc;
     self->npairs = (int)np_;
+    self->njoints = (int)nj;
     return 0;
 }
 
@@ -1760,12 +1932,11 @@ static void sc_sort(ScPair *items, int n) { /* insertion sort: stable, n small *
     }
 }
 
-static void sc_row_side(const double R[][9], const double t[][3], const Mat parents,
+static void sc_row_side(const double axes[][3], const double t[][3], const Mat table,
                         int joint, const double *point, const double *n, double sign,
                         double *row) {
-    for (int j = joint; j >= 1; j = (int)V(parents, j - 1)) {
-        const double *Rj = R[j - 1], *oj = t[j - 1];
-        const double z[3] = {Rj[2], Rj[5], Rj[8]};
+    for (int j = joint; j >= 1; j = (int)AT(table, j - 1, J_PARENT)) {
+        const double *z = axes[j - 1], *oj = t[j - 1];
         const double r[3] = {point[0] - oj[0], point[1] - oj[1], point[2] - oj[2]};
         const double zx[3] = {z[1] * r[2] - z[2] * r[1], z[2] * r[0] - z[0] * r[2],
                               z[0] * r[1] - z[1] * r[0]};
@@ -1774,7 +1945,7 @@ static void sc_row_side(const double R[][9], const double t[][3], const Mat pare
 }
 
 static PyObject *SelfCollision_fill(SelfCollision *self, PyObject *const *args, Py_ssize_t nargs) {
-    /* fill(q (17,), rows_used) -> count */
+    /* fill(q (joints,), rows_used) -> count */
     if (nargs != 2) {
         PyErr_SetString(PyExc_TypeError, "fill: expected 2 arguments");
         return NULL;
@@ -1787,33 +1958,12 @@ static PyObject *SelfCollision_fill(SelfCollision *self, PyObject *const *args, 
     PyObject *result = NULL;
     Mat q;
     long used;
-    if (get_array(&v, args[0], "q", 17, -1, 0, &q) || get_int(args[1], "rows_used", &used))
+    if (get_array(&v, args[0], "q", self->njoints, -1, 0, &q) || get_int(args[1], "rows_used", &used))
         goto done;
     {
         const Mat *mm_ = self->m;
-        double R[CL_MAX_JOINTS][9], t[CL_MAX_JOINTS][3];
-        for (int j = 0; j < CL_MAX_JOINTS; j++) {
-            const int parent = (int)V(mm_[SC_PARENTS], j) - 1;
-            double P[9], pt[3], Rp[9], tp[3];
-            for (int i = 0; i < 9; i++) P[i] = AT(mm_[SC_PLACEMENTS], j, i);
-            for (int i = 0; i < 3; i++) pt[i] = AT(mm_[SC_PLACEMENTS], j, 9 + i);
-            if (parent < 0) {
-                memcpy(Rp, P, sizeof(Rp));
-                memcpy(tp, pt, sizeof(tp));
-            } else {
-                mm(R[parent], P, Rp);
-                mv(R[parent], pt, tp);
-                for (int i = 0; i < 3; i++) tp[i] += t[parent][i];
-            }
-            const double c = cos(V(q, j)), sn = sin(V(q, j));
-            for (int i = 0; i < 3; i++) {
-                const double x = Rp[3 * i], y = Rp[3 * i + 1];
-                R[j][3 * i] = c * x + sn * y;
-                R[j][3 * i + 1] = -sn * x + c * y;
-                R[j][3 * i + 2] = Rp[3 * i + 2];
-            }
-            memcpy(t[j], tp, sizeof(tp));
-        }
+        double R[MAX_N][9], t[MAX_N][3], axes[MAX_N][3];
+        joint_frames(mm_[SC_JOINTS], q, R, t, axes);
         const Mat caps = mm_[SC_CAPSULES];
         for (int c = 0; c < self->ncaps; c++) {
             const int joint = (int)AT(caps, c, 0);
@@ -1895,9 +2045,9 @@ static PyObject *SelfCollision_fill(SelfCollision *self, PyObject *const *args, 
             const double inv = 1.0 / p->dist;
             const double n[3] = {(p->p[0] - p->q[0]) * inv, (p->p[1] - p->q[1]) * inv,
                                  (p->p[2] - p->q[2]) * inv};
-            double row[CL_MAX_JOINTS] = {0.0};
-            sc_row_side(R, t, mm_[SC_PARENTS], (int)AT(caps, p->i, 0), p->p, n, 1.0, row);
-            sc_row_side(R, t, mm_[SC_PARENTS], (int)AT(caps, p->j, 0), p->q, n, -1.0, row);
+            double row[MAX_N] = {0.0};
+            sc_row_side(axes, t, mm_[SC_JOINTS], (int)AT(caps, p->i, 0), p->p, n, 1.0, row);
+            sc_row_side(axes, t, mm_[SC_JOINTS], (int)AT(caps, p->j, 0), p->q, n, -1.0, row);
             double *out = rows.p + (Py_ssize_t)k * rows.rs;
             for (int j = 0; j < ncols; j++) out[j] = row[first + j];
             double bound = -INFINITY;
@@ -1961,13 +2111,15 @@ static int finite_vector_buffer(PyObject *obj, Py_ssize_t n) {
 }
 
 static PyObject *k_finite_joint_vectors(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
-    /* finite_joint_vectors(q, dq) -> True when both are float64 arrays of shape (17,) with
+    /* finite_joint_vectors(q, dq, n) -> True when both are float64 arrays of shape (n,) with
      * finite entries; False otherwise (the caller then names the problem). */
-    if (nargs != 2) {
-        PyErr_SetString(PyExc_TypeError, "finite_joint_vectors: expected 2 arguments");
+    if (nargs != 3) {
+        PyErr_SetString(PyExc_TypeError, "finite_joint_vectors: expected 3 arguments");
         return NULL;
     }
-    return PyBool_FromLong(finite_vector_buffer(args[0], 17) && finite_vector_buffer(args[1], 17));
+    long n;
+    if (get_int(args[2], "n", &n)) return NULL;
+    return PyBool_FromLong(finite_vector_buffer(args[0], n) && finite_vector_buffer(args[1], n));
 }
 
 static PyObject *k_finite_vector(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
@@ -1996,13 +2148,42 @@ static PyMethodDef methods[] = {
      "placo_targets(T_left, T_right, refs, consts, out, errors) -> bool: the PlaCo "
      "backend's targets and status norms (False near pi: use the Python path)"},
     {"finite_joint_vectors", (PyCFunction)(void (*)(void))k_finite_joint_vectors, METH_FASTCALL,
-     "finite_joint_vectors(q, dq) -> bool: both float64 (17,) arrays with finite entries"},
+     "finite_joint_vectors(q, dq, n) -> bool: both float64 (n,) arrays with finite entries"},
     {"stacked_limits", (PyCFunction)(void (*)(void))k_stacked_limits, METH_FASTCALL,
      "stacked_limits(matrix, lower, upper, speed, inv_dt, two_braking, q, out_lower, out_upper)"},
     {"references", (PyCFunction)(void (*)(void))k_references, METH_FASTCALL,
      "references(grasp, object_position, object_rotation, object_twist, relative_twist, refs, "
      "project, dt)"},
     {NULL, NULL, 0, NULL}};
+
+/* LAYOUTS: {layout: {field: (offset, size)}} from the tables next to the enums. */
+static PyObject *layouts_dict(void) {
+    static const struct { const char *name; const LayoutField *fields; } all[] = {
+        {"consts", consts_layout}, {"references", references_layout}, {"grasp", grasp_layout},
+        {"parcel", parcel_layout}, {"placo", placo_layout}, {"joint", joint_layout}};
+    PyObject *out = PyDict_New();
+    if (out == NULL) return NULL;
+    for (size_t k = 0; k < sizeof(all) / sizeof(all[0]); k++) {
+        PyObject *fields = PyDict_New();
+        if (fields == NULL || PyDict_SetItemString(out, all[k].name, fields) != 0) {
+            Py_XDECREF(fields);
+            Py_DECREF(out);
+            return NULL;
+        }
+        Py_DECREF(fields);
+        for (const LayoutField *f = all[k].fields; f->name != NULL; f++) {
+            PyObject *entry = f->size_of ? Py_BuildValue("(is)", f->offset, f->size_of)
+                                         : Py_BuildValue("(ii)", f->offset, f->size);
+            if (entry == NULL || PyDict_SetItemString(fields, f->name, entry) != 0) {
+                Py_XDECREF(entry);
+                Py_DECREF(out);
+                return NULL;
+            }
+            Py_DECREF(entry);
+        }
+    }
+    return out;
+}
 
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_kernels",
                                     "qpdual's per-tick controller arithmetic in C.", -1, methods};
@@ -2021,7 +2202,9 @@ PyMODINIT_FUNC PyInit__kernels(void) {
         PyModule_AddObject(m, "Clearance", (PyObject *)&ClearanceType) != 0 ||
         PyModule_AddObject(m, "SelfCollision", (PyObject *)&SelfCollisionType) != 0 ||
         PyModule_AddObject(m, "SafetyFilter", (PyObject *)&SafetyFilterType) != 0 ||
-        PyModule_AddIntConstant(m, "ABI", KERNELS_ABI) != 0) {
+        PyModule_AddIntConstant(m, "ABI", KERNELS_ABI) != 0 ||
+        PyModule_AddIntConstant(m, "MAX_N", MAX_N) != 0 ||
+        PyModule_AddObject(m, "LAYOUTS", layouts_dict()) != 0) {
         Py_DECREF(&ComposerType);
         Py_DECREF(&SafetyFilterType);
         Py_DECREF(&ClearanceType);

@@ -199,22 +199,31 @@ def test_kernels_reject_bad_arrays_by_name(grasp, grasp_configuration):
     backend = controller.backend
     problem = backend.problem
     limits = backend.stacked_limits
-    buffers = [backend._consts, backend._rows, backend._rhs, problem.hessian, problem.gradient,
-               backend._equality_bounds, backend._norms, backend._q_projected,
-               backend._true_lower, backend._true_upper, limits.matrix, limits.bounds[0],
-               limits.bounds[1], limits.speed, problem.bounds[0, :limits.size],
-               problem.bounds[1, :limits.size], limits.inv_dt, limits.two_braking]
-    kernels._module.Composer(*buffers)  # the backend's own: accepted
+    buffers = dict(consts=backend._consts, rows=backend._rows, rhs=backend._rhs,
+                   hessian=problem.hessian, gradient=problem.gradient,
+                   equality_bounds=backend._equality_bounds, norms=backend._norms,
+                   q_active=backend._q_projected, true_lower=backend._true_lower,
+                   true_upper=backend._true_upper, limits_matrix=limits.matrix,
+                   limits_lower=limits.bounds[0], limits_upper=limits.bounds[1],
+                   limits_speed=limits.speed, bounds_lower=problem.bounds[0, :limits.size],
+                   bounds_upper=problem.bounds[1, :limits.size], inv_dt=limits.inv_dt,
+                   two_braking=limits.two_braking, joints=17)
+    kernels._module.Composer(**buffers)  # the backend's own: accepted
     readonly = backend._norms.copy()
     readonly.flags.writeable = False
-    for index, bad, message in ((6, readonly, "norms: expected a writable float64 array"),
-                                (3, np.zeros((17, 17)).T[:, ::2], "hessian: expected shape"),
-                                (1, np.zeros((3, 17)), "rows: expected shape"),
-                                (0, backend._consts[:-1], "consts: inconsistent layout")):
-        args = list(buffers)
-        args[index] = bad
+    for name, bad, message in (("norms", readonly, "norms: expected a writable float64 array"),
+                               ("hessian", np.zeros((17, 17)).T[:, ::2], "hessian: expected shape"),
+                               ("rows", np.zeros((3, 17)), "rows: expected shape"),
+                               ("consts", backend._consts[:-1], "consts: inconsistent layout"),
+                               ("joints", 65, "joints: expected 1 to 64 joints, got 65"),
+                               ("joints", 16, r"consts: inconsistent layout .*for 16 joints")):
         with pytest.raises(ValueError, match=message):
-            kernels._module.Composer(*args)
+            kernels._module.Composer(**{**buffers, name: bad})
+    # keywords only: two same-shaped arrays (true_lower, true_upper) cannot be swapped
+    with pytest.raises(TypeError, match="keyword arguments only"):
+        kernels._module.Composer(*buffers.values())
+    with pytest.raises(TypeError, match="two_braking"):
+        kernels._module.Composer(**{k: v for k, v in buffers.items() if k != "two_braking"})
 
 
 def test_config_kernels_choice(monkeypatch, grasp):
@@ -242,7 +251,10 @@ def test_hand_references_are_views_of_one_buffer():
 
 
 def test_finite_joint_vectors_accepts_only_finite_float64_17_vectors(grasp, grasp_configuration):
-    check = kernels._module.finite_joint_vectors
+    def check(a, b):
+        return kernels._module.finite_joint_vectors(a, b, 17)
+
+    assert kernels._module.finite_joint_vectors(np.zeros(14), np.zeros(14), 14) is True
     q = np.zeros(17)
     assert check(q, q) is True
     assert check(np.zeros(34)[::2], q) is True  # strided is fine

@@ -11,6 +11,7 @@ All velocities in rad/s, positions in rad, ``dt`` in s.
 
 from __future__ import annotations
 
+import logging
 import math
 
 import numpy as np
@@ -21,6 +22,7 @@ from qpdual.control.collision_cover import (
     segment_closest_points_batch,
 )
 from qpdual.control.tasks import FrameState, RelativeFrameTask
+from qpdual.kernels import LAYOUTS, layout_size, pack
 
 
 
@@ -258,16 +260,49 @@ class StackedLimits:
         return out
 
 
-def _revolute_z_frames(model) -> tuple[np.ndarray, np.ndarray] | None:
-    """The joint tree as the C kernels' own forward kinematics reads it: per joint 1..17 its
-    constant placement in its parent (R row-major, t: (17, 12)) and its parent (17,); ``None``
-    unless the model is 17 joints all revolute about z (the kernels' assumption)."""
-    if model.nq != 17 or model.njoints != 18 or any(
-            model.joints[j].shortname() != "JointModelRZ" for j in range(1, 18)):
-        return None
-    placements = np.array([np.r_[model.jointPlacements[j].rotation.ravel(), model.jointPlacements[j].translation]
-                           for j in range(1, 18)])
-    return placements, np.array([float(model.parents[j]) for j in range(1, 18)])
+#: Pinocchio's 1-DoF revolute joint models, which the C kernels' own kinematics handles.
+REVOLUTE_JOINTS = ("JointModelRX", "JointModelRY", "JointModelRZ", "JointModelRevoluteUnaligned")
+
+
+def revolute_joint_table(model) -> tuple[np.ndarray | None, str]:
+    """The joint tree as the C kernels' own forward kinematics reads it (the ``"joint"``
+    layout of :data:`qpdual.kernels.LAYOUTS`): per joint 1..n its constant placement in
+    its parent (R row-major, t), its parent joint (0 = root) and its unit axis in its own
+    frame, shape (n, 16); and ``""``. ``(None, reason)`` when the model has a joint the
+    kernels do not handle (only 1-DoF revolute joints about any axis, one configuration
+    entry each, in joint order, at most :data:`qpdual.kernels.MAX_N`)."""
+    import pinocchio as pin
+
+    from qpdual import kernels
+
+    joints = model.njoints - 1
+    if joints > kernels.MAX_N:
+        return None, f"{joints} joints (the kernels take at most {kernels.MAX_N})"
+    if model.nq != joints or model.nv != joints:
+        return None, (f"nq {model.nq}, nv {model.nv} for {joints} joints (every joint must "
+                      "have one configuration entry)")
+    if "joint" not in kernels.LAYOUTS:
+        return None, kernels.UNAVAILABLE_REASON or "the kernels export no joint layout"
+    data = model.createData()
+    pin.forwardKinematics(model, data, pin.neutral(model))
+    rows = []
+    for j in range(1, model.njoints):
+        joint = model.joints[j]
+        if joint.shortname() not in REVOLUTE_JOINTS or joint.idx_q != j - 1 or joint.idx_v != j - 1:
+            return None, (f"joint {model.names[j]!r} is a {joint.shortname()} (the kernels take "
+                          f"revolute joints: {', '.join(REVOLUTE_JOINTS)})")
+        axis = np.asarray(data.joints[j].S).reshape(6)[3:]
+        placement = model.jointPlacements[j]
+        rows.append(kernels.pack("joint", rotation=placement.rotation,
+                                 translation=placement.translation, parent=model.parents[j],
+                                 axis=axis / np.linalg.norm(axis)))
+    return np.array(rows).reshape(-1, kernels.layout_size("joint")), ""
+
+
+def _kernel_fallback(constraint: str, reason: str) -> None:
+    """Say why a constraint's C kernel is not used (its Python path runs, ~4x slower)."""
+    logging.getLogger("qpdual.kernels").warning(
+        "%s: the C kernel is not used, the Python path runs: %s", constraint, reason)
 
 
 def _approach(obstacles: np.ndarray, index: int, n: list[float]) -> float:
@@ -352,21 +387,30 @@ class ObstacleClearance:
 
     def _setup_kernel(self, model, kernels) -> None:
         """The C kernel's description of the model (``Clearance`` in ``_kernels.c``): every
-        joint revolute about its z axis, at most 64 rows (else the Python path runs)."""
+        joint revolute (:func:`revolute_joint_table`), at most 64 rows; else the Python path
+        runs, and :attr:`kernel_fallback` (logged) says why."""
         self._kernel_module = None
         self._kernel = None
-        frames = _revolute_z_frames(model)
-        if kernels is None or self.capacity > 64 or frames is None:
+        #: Why the C kernel is not used ("" when it is, or when kernels are off).
+        self.kernel_fallback = ""
+        if kernels is None:
+            return
+        table, reason = revolute_joint_table(model)
+        if table is not None and self.capacity > 64:
+            reason = f"max_obstacle_rows {self.capacity} (the kernel takes at most 64)"
+        if reason:
+            self.kernel_fallback = reason
+            _kernel_fallback(self.name, reason)
             return
         self._kernel_module = kernels
-        self._placements, self._parents = frames
+        self._joint_table = table
         self._capsule_table = self.cover.table()
         self._arm_table = np.array([[root, reach] for root, reach, _ in self._arms],
                                    dtype=float).reshape(-1, 2)
         self._entry_table = np.array([[k, joint, radius]
                                       for k, (_, _, entries) in enumerate(self._arms)
                                       for joint, radius in entries], dtype=float).reshape(-1, 3)
-        self._parcel_table = np.zeros(17)
+        self._parcel_table = np.zeros(layout_size("parcel"))
         self._kernel_pairs = np.zeros((self.capacity, 2))
         self._hand_joint = int(model.frames[self.left_hand_frame].parentJoint)
         self._kernel_rows = None
@@ -377,7 +421,7 @@ class ObstacleClearance:
         if size is None:
             self.parcel_half = self.parcel_in_hand = None
             if self._kernel_module is not None:
-                self._parcel_table[0] = 0.0
+                self._parcel_table[LAYOUTS["parcel"]["present"][0]] = 0.0
             return
         size = np.asarray(size, dtype=float)
         T = np.asarray(parcel_in_left_hand, dtype=float)
@@ -389,8 +433,8 @@ class ObstacleClearance:
         self._parcel_centre_in_hand = T[:3, 3].tolist()
         self._parcel_bound = math.sqrt(sum(h * h for h in self.parcel_half)) + 1e-9
         if self._kernel_module is not None:
-            self._parcel_table[:] = np.r_[1.0, self.parcel_half, T[:3, :3].ravel(), T[:3, 3],
-                                          self._parcel_bound]
+            pack("parcel", self._parcel_table, present=1.0, half=self.parcel_half,
+                 rotation=T[:3, :3], translation=T[:3, 3], bound=self._parcel_bound)
 
     def _setup_culling(self, model) -> None:
         """Bounding spheres for the early exit of :meth:`pairs_in_range`, two levels.
@@ -535,17 +579,18 @@ class ObstacleClearance:
              columns: slice, q: np.ndarray | None = None) -> int:
         """Write this tick's rows (after ``computeJointJacobians`` at q); returns how many.
         Unused rows become the harmless :math:`-\\infty \\le \\dot q_0 \\le \\infty`.
-        With ``q`` (17,) given and the kernels compiled, the C kernel computes the same rows
-        from its own kinematics of the joint frames (tested equal)."""
+        With ``q`` (the model's configuration) given and the kernels compiled, the C kernel
+        computes the same rows from its own kinematics of the joint frames (tested equal)."""
         import pinocchio as pin
 
         if q is not None and self._kernel_module is not None:
             if self._kernel is None or self._kernel_rows is not rows:
                 self._kernel = self._kernel_module.Clearance(
-                    self._placements, self._parents, self._capsule_table, self._arm_table,
-                    self._entry_table, self._parcel_table, rows, lower, upper,
-                    self._kernel_pairs, self.influence, self.safety, self.damping,
-                    columns.start or 0, self._hand_joint)
+                    joints=self._joint_table, capsules=self._capsule_table,
+                    arms=self._arm_table, entries=self._entry_table, parcel=self._parcel_table,
+                    rows=rows, lower=lower, upper=upper, pairs=self._kernel_pairs,
+                    influence=self.influence, safety=self.safety, damping=self.damping,
+                    first_column=columns.start or 0, hand_joint=self._hand_joint)
                 self._kernel_rows = rows
             self.rows_used = self._kernel.fill(q, hand_pose, obstacles, dt, self.rows_used)
             self._pairs = None
@@ -696,14 +741,21 @@ class SelfCollisionAvoidance:
 
     def _setup_kernel(self, model, kernels) -> None:
         """The C kernel's description of the model (``SelfCollision`` in ``_kernels.c``):
-        every joint revolute about its z axis (else the Python path runs)."""
+        every joint revolute (:func:`revolute_joint_table`); else the Python path runs, and
+        :attr:`kernel_fallback` (logged) says why."""
         self._kernel_module = None
         self._kernel = None
-        frames = _revolute_z_frames(model)
-        if kernels is None or frames is None:
+        #: Why the C kernel is not used ("" when it is, or when kernels are off).
+        self.kernel_fallback = ""
+        if kernels is None:
+            return
+        table, reason = revolute_joint_table(model)
+        if reason:
+            self.kernel_fallback = reason
+            _kernel_fallback(self.name, reason)
             return
         self._kernel_module = kernels
-        self._placements, self._parents = frames
+        self._joint_table = table
         self._kernel_out = np.zeros((self.capacity, 3))
         self._kernel_rows = None
 
@@ -879,14 +931,16 @@ class SelfCollisionAvoidance:
              upper: np.ndarray, columns: slice, q: np.ndarray | None = None) -> int:
         """Write this tick's rows (after ``computeJointJacobians`` at q); returns how many.
         Unused rows become the harmless :math:`-\\infty \\le \\dot q_0 \\le \\infty`.
-        With ``q`` (17,) given and the kernels compiled, the C kernel computes the same rows
-        from its own kinematics of the joint frames (tested equal)."""
+        With ``q`` (the model's configuration) given and the kernels compiled, the C kernel
+        computes the same rows from its own kinematics of the joint frames (tested equal)."""
         if q is not None and self._kernel_module is not None:
             if self._kernel is None or self._kernel_rows is not rows:
                 self._kernel = self._kernel_module.SelfCollision(
-                    self._placements, self._parents, self._capsule_table, self._pair_table,
-                    rows, lower, upper, self._kernel_out, self.influence, self.safety,
-                    self.speed, self.END_TOLERANCE, columns.start or 0)
+                    joints=self._joint_table, capsules=self._capsule_table,
+                    pairs=self._pair_table, rows=rows, lower=lower, upper=upper,
+                    out=self._kernel_out, influence=self.influence, safety=self.safety,
+                    speed=self.speed, end_tolerance=self.END_TOLERANCE,
+                    first_column=columns.start or 0)
                 self._kernel_rows = rows
             self.rows_used = self._kernel.fill(q, self.rows_used)
             self._pairs = self._labels = None

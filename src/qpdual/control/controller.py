@@ -393,9 +393,12 @@ class DualArmController:
             else:
                 box, rows = self.backend.full_bounds, self.backend.safety_rows
             self._filter = self._kernels.SafetyFilter(
-                self._true_lower, self._true_upper, self._limits.lower, self._limits.upper,
-                box, rows, self._q_projected, self.config.dt,
-                self.config.max_acceleration * self.config.dt, self.config.lock_torso)
+                true_lower=self._true_lower, true_upper=self._true_upper,
+                limit_lower=self._limits.lower, limit_upper=self._limits.upper, box=box,
+                matrix=rows, q_projected=self._q_projected, dt=self.config.dt,
+                step=self.config.max_acceleration * self.config.dt,
+                locked=3 if self.config.lock_torso else 0,  # as velocity[:3] = 0 below
+                joints=N_JOINTS)
         self.reset()
 
     # -- state -------------------------------------------------------------------------
@@ -485,7 +488,7 @@ class DualArmController:
         :class:`Command` for the next tick and a :class:`ControlStatus`. Raises
         ``ValueError`` naming the argument on malformed input.
         """
-        if self._kernels is None or not self._kernels.finite_joint_vectors(q, dq):
+        if self._kernels is None or not self._kernels.finite_joint_vectors(q, dq, N_JOINTS):
             q = _check_array("q", q, (N_JOINTS,), icub.JOINT_NAMES)
             dq = _check_array("dq", dq, (N_JOINTS,), icub.JOINT_NAMES)
         sensors = _check_sensors(sensors)

@@ -314,24 +314,35 @@ class PinocchioQPBackend:
         self._posture_delta = np.zeros(n)
         self._error_norms: tuple[float, ...] | None = (0.0,) * 6
         self._norms = np.zeros(6)
-        # The C kernel's constants (layout in _kernels.c, "consts").
-        first = self.active.start or 0
-        self._consts = np.concatenate([
-            [n, first, r, m_lin, wp, wo, self._hand_gain, self._max_feedback,
-             self._chain_gain, rwp, rwo, self._chain_scales[0], -self._posture_scale, diagonal],
-            np.asarray(self._basis, dtype=float).ravel(), self._rest, self._chain_scales[1:]])
         offset = n + m_lin
         self._equality_bounds = problem.bounds[:, offset:offset + 6]
         #: The C composer holding this backend's buffers (None: the Python path).
         self._composer = None
         if self.kernels is not None:
-            limits = self.stacked_limits
-            self._composer = self.kernels.Composer(
-                self._consts, self._rows, self._rhs, problem.hessian, problem.gradient,
-                self._equality_bounds, self._norms, self._q_projected, self._true_lower,
-                self._true_upper, limits.matrix, limits.bounds[0], limits.bounds[1],
-                limits.speed, problem.bounds[0, :limits.size], problem.bounds[1, :limits.size],
-                limits.inv_dt, limits.two_braking)
+            self._composer = self._make_composer(r, m_lin, wp, wo, rwp, rwo, diagonal)
+
+    def _make_composer(self, r: int, m_lin: int, wp: float, wo: float, rwp: float, rwo: float,
+                       diagonal: float):
+        """The C composer (``Composer`` in ``_kernels.c``) on this backend's buffers, with
+        its constants packed by name (``LAYOUTS["consts"]``)."""
+        problem, limits = self.problem, self.stacked_limits
+        self._consts = kernel_modules.pack(
+            "consts", n=self.n, first=self.active.start or 0, relative_rows=r, linear_rows=m_lin,
+            hand_position_weight=wp, hand_orientation_weight=wo, hand_gain=self._hand_gain,
+            max_feedback_speed=self._max_feedback, chain_gain=self._chain_gain,
+            relative_position_weight=rwp, relative_orientation_weight=rwo,
+            chain_position_scale=self._chain_scales[0], posture_factor=-self._posture_scale,
+            diagonal=diagonal, chain_basis=self._basis, chain_rotation_scale=self._chain_scales[1],
+            rest=self._rest)
+        return self.kernels.Composer(
+            consts=self._consts, rows=self._rows, rhs=self._rhs, hessian=problem.hessian,
+            gradient=problem.gradient, equality_bounds=self._equality_bounds, norms=self._norms,
+            q_active=self._q_projected, true_lower=self._true_lower, true_upper=self._true_upper,
+            limits_matrix=limits.matrix, limits_lower=limits.bounds[0],
+            limits_upper=limits.bounds[1], limits_speed=limits.speed,
+            bounds_lower=problem.bounds[0, :limits.size],
+            bounds_upper=problem.bounds[1, :limits.size], inv_dt=limits.inv_dt,
+            two_braking=limits.two_braking, joints=self.model.nq)
 
     def compose(self, q: np.ndarray, references: HandReferences, mode: str,
                 obstacles: np.ndarray | None = None) -> None:
