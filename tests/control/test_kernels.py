@@ -363,3 +363,413 @@ def test_clearance_rows_equal_python(grasp, grasp_configuration, lock_torso, par
     assert bodies & {"chest_trunk", "chest_shoulders", "torso_pitch_link", "torso_roll_link"}
     assert bodies & {"l_hand_back", "r_hand_back"} and bodies & {"l_fingers", "r_fingers"}
     assert (parcel_rows > 20) == parcel
+
+
+# -- models that are not the 17 revolute-z joints of the bundled iCub ------------------------
+def turned_joint_urdf(tmp_path, turn: str) -> str:
+    """The bundled iCub URDF with every revolute joint's frame turned by Q (``"x90"``: 90 deg
+    about x, its axis then y; ``"tilted"``: a random rotation per joint, its axis then
+    unaligned), the joint's child link contents and child joints turned back by Q^T: the
+    same kinematics and geometry in the root frame, other joint axes."""
+    import xml.etree.ElementTree as ET
+    from qpdual.resources import icub_urdf
+
+    tree = ET.parse(str(icub_urdf()))
+    root = tree.getroot()
+    rng = np.random.default_rng(21)
+
+    def read(element):
+        origin = element.find("origin")
+        if origin is None:
+            origin = ET.SubElement(element, "origin", xyz="0 0 0", rpy="0 0 0")
+        xyz = np.array([float(x) for x in origin.get("xyz", "0 0 0").split()])
+        rpy = np.array([float(x) for x in origin.get("rpy", "0 0 0").split()])
+        return origin, pin.rpy.rpyToMatrix(rpy), xyz
+
+    def write(origin, R, t):
+        origin.set("xyz", " ".join(repr(float(x)) for x in t))
+        origin.set("rpy", " ".join(repr(float(x)) for x in pin.rpy.matrixToRpy(R)))
+
+    links = {link.get("name"): link for link in root.findall("link")}
+    joints = root.findall("joint")
+    turns = {}
+    for joint in joints:
+        if joint.get("type") not in ("revolute", "continuous"):
+            continue
+        Q = pin.exp3(np.array([np.pi / 2, 0.0, 0.0]) if turn == "x90" else rng.normal(0.0, 1.0, 3))
+        origin, R, t = read(joint)
+        write(origin, R @ Q, t)
+        axis = np.array([float(x) for x in joint.find("axis").get("xyz").split()])
+        joint.find("axis").set("xyz", " ".join(repr(float(x)) for x in Q.T @ axis))
+        turns[joint.find("child").get("link")] = Q
+    for name, Q in turns.items():
+        for element in list(links[name]):
+            if element.tag in ("inertial", "visual", "collision"):
+                origin, R, t = read(element)
+                write(origin, Q.T @ R, Q.T @ t)
+        for joint in joints:
+            if joint.find("parent").get("link") == name:
+                origin, R, t = read(joint)
+                write(origin, Q.T @ R, Q.T @ t)
+    path = tmp_path / f"icub_{turn}.urdf"
+    tree.write(path)
+    return str(path)
+
+
+@pytest.fixture(scope="module", params=["x90", "tilted"])
+def turned_urdf(request, tmp_path_factory):
+    return request.param, turned_joint_urdf(tmp_path_factory.mktemp("urdf"), request.param)
+
+
+def test_the_turned_models_are_the_same_robot_on_other_axes(turned_urdf):
+    from qpdual.resources import icub_urdf
+
+    turn, path = turned_urdf
+    original, turned = pin.buildModelFromUrdf(str(icub_urdf())), pin.buildModelFromUrdf(path)
+    kinds = {turned.joints[j].shortname() for j in range(1, turned.njoints)}
+    assert kinds == ({"JointModelRY"} if turn == "x90" else {"JointModelRevoluteUnaligned"})
+    rng = np.random.default_rng(4)
+    data_o, data_t = original.createData(), turned.createData()
+    for _ in range(20):
+        q = rng.uniform(-1.0, 1.0, 17)
+        pin.framesForwardKinematics(original, data_o, q)
+        pin.framesForwardKinematics(turned, data_t, q)
+        for name in ("l_hand", "r_hand"):
+            a = data_o.oMf[original.getFrameId(name)]
+            b = data_t.oMf[turned.getFrameId(name)]
+            np.testing.assert_allclose(b.homogeneous, a.homogeneous, atol=1e-12)
+
+
+def test_rows_equal_python_on_turned_joint_axes(grasp, grasp_configuration, turned_urdf):
+    """Obstacle and self-collision rows of the kernels' own kinematics (revolute-y and
+    unaligned axes) against the Python path on pinocchio's, to 1e-12."""
+    from qpdual.control.backends.pinocchio_qp import PinocchioQPBackend
+
+    _, path = turned_urdf
+    config = dict(obstacle_influence_distance=0.1, max_obstacle_rows=8, self_collision=True,
+                  max_self_collision_rows=64)
+    backends = [PinocchioQPBackend(ControllerConfig(kernels=k, **config), urdf=path,
+                                   grasp_axis=np.array([0.0, 0.0, -1.0])) for k in ("c", "python")]
+    assert backends[0].clearance._kernel_module is not None
+    assert backends[0].self_collision._kernel_module is not None
+    assert backends[0].clearance.kernel_fallback == ""
+    rng = np.random.default_rng(9)
+    obstacle_rows = self_rows = 0
+    for trial in range(60):
+        q = grasp_configuration + rng.normal(0.0, 0.3 if trial % 2 else 0.1, 17)
+        m = int(rng.integers(1, 6))
+        obstacles = np.c_[PARCEL_CENTER + rng.normal(0.0, 0.15, (m, 3)), rng.uniform(0.0, 0.05, m),
+                          rng.normal(0.0, 0.05, (m, 3))]
+        if trial % 3 == 0:
+            for b in backends:
+                b.clearance.set_parcel((0.12, 0.24, 0.12), np.linalg.inv(grasp.left_in_object))
+        out = []
+        for b in backends:
+            pin.computeJointJacobians(b.model, b.data, q)
+            hand = pin.updateFramePlacement(b.model, b.data, b.frame_ids[0]).homogeneous
+            count = b.clearance.fill(b.model, b.data, obstacles, hand, 1e-3, b._obstacle_rows,
+                                     b._obstacle_lower, b._obstacle_upper, b.active, q=q)
+            # rows matched by (distance, body): capsules sharing an end sphere tie in distance
+            cp = b.clearance.pairs
+            ko = sorted(range(count), key=lambda k: (round(cp[k][0], 9), cp[k][1]))
+            sc = b.self_collision
+            sc.rows_used = 0
+            n_self = sc.fill(b.model, b.data, 1e-3, b._self_rows, b._self_lower, b._self_upper,
+                             b.active, q=q)
+            pairs = sc.pairs
+            order = sorted(range(n_self), key=lambda k: (pairs[k][1], round(pairs[k][0], 9),
+                                                         round(b._self_lower[k], 6)))
+            out.append((count, b._obstacle_rows[ko], b._obstacle_lower[ko],
+                        [cp[k][1] for k in ko], n_self, b._self_rows[order], b._self_lower[order]))
+        (c0, r0, l0, p0, s0, sr0, sl0), (c1, r1, l1, p1, s1, sr1, sl1) = out
+        assert c0 == c1 and p0 == p1 and s0 == s1
+        np.testing.assert_allclose(r0, r1, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(l0, l1, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(sr0, sr1, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(sl0, sl1, rtol=1e-12, atol=1e-12)
+        obstacle_rows += c0
+        self_rows += s0
+    assert obstacle_rows > 50 and self_rows > 50
+
+
+def test_commands_equal_python_on_turned_joint_axes(grasp, grasp_configuration, turned_urdf):
+    """The whole tick (Composer, obstacle and self-collision rows, SafetyFilter) on the
+    turned model, an obstacle beside the right forearm: the same commands as Python."""
+    _, path = turned_urdf
+
+    def skills():
+        return [(MinimumJerkObjectTrajectory(PARCEL_CENTER, PARCEL_CENTER + np.array([0.0, 0.1, 0.05]),
+                                             0.4), 1.0)]
+
+    controllers = [DualArmController(grasp=grasp, skills=skills(), urdf=path, config=ControllerConfig(
+        dt=1e-3, kernels=k, self_collision=True)) for k in ("c", "python")]
+    assert controllers[0]._filter is not None and controllers[0].backend._composer is not None
+    sensors = {"obstacles": np.array([[-0.22, 0.26, 0.10, 0.03]])}
+    q, dq = grasp_configuration.copy(), np.zeros(17)
+    worst = 0.0
+    for k in range(500):
+        (c0, s0), (c1, s1) = [c.step(q, dq, sensors, k * 1e-3) for c in controllers]
+        assert s0.code == s1.code
+        worst = max(worst, float(np.abs(c0.velocity - c1.velocity).max()),
+                    float(np.abs(c0.position - c1.position).max()))
+        q, dq = c0.position, c0.velocity
+    assert worst < 1e-9
+    assert controllers[0].backend.clearance.rows_used > 0
+
+
+def test_rows_equal_python_on_a_14_joint_model(grasp, grasp_configuration):
+    """The torso joints locked out of the model (pinocchio's buildReducedModel): 14 joints,
+    q (14,); the kernels' rows equal the Python path's, to 1e-12."""
+    from qpdual.control.collision_cover import CollisionCover, SelfCollisionPairs
+    from qpdual.control.constraints import ObstacleClearance, SelfCollisionAvoidance
+    from qpdual.resources import icub_urdf
+
+    urdf = str(icub_urdf())
+    full = pin.buildModelFromUrdf(urdf)
+    q_torso = grasp_configuration.copy()
+    model = pin.buildReducedModel(full, [1, 2, 3], q_torso)
+    assert model.nq == 14
+    hand = model.getFrameId("l_hand")
+    cover = CollisionCover.from_urdf(model, urdf)
+    names = {c.name for c in cover.capsules} | {s.name for s in cover.shapes}
+    pairs = SelfCollisionPairs.from_cover(
+        cover, model, icub.nominal_configuration()[3:],
+        hand_joints=(model.getJointId("l_wrist_yaw"), model.getJointId("r_wrist_yaw")),
+        touching=0.01, listed=tuple(p for p in icub.SELF_COLLISION_DISABLED
+                                    if p[0] in names and p[1] in names))
+    assert len(pairs.pairs) > 100
+    built = {}
+    for k in ("c", "python"):
+        module = kernels._module if k == "c" else None
+        built[k] = (ObstacleClearance(model, urdf, capacity=8, influence=0.1, safety=0.01,
+                                      damping=0.5, left_hand_frame=hand, kernels=module,
+                                      cover=cover),
+                    SelfCollisionAvoidance(model, cover, pairs, capacity=32, influence=0.08,
+                                           safety=0.01, speed=0.2, left_hand_frame=hand,
+                                           kernels=module))
+    assert built["c"][0]._kernel_module is not None and built["c"][1]._kernel_module is not None
+    data = model.createData()
+    rng = np.random.default_rng(14)
+    totals = [0, 0]
+    for trial in range(40):
+        q = grasp_configuration[3:] + rng.normal(0.0, 0.3, 14)
+        m = int(rng.integers(1, 6))
+        obstacles = np.c_[PARCEL_CENTER + rng.normal(0.0, 0.15, (m, 3)), rng.uniform(0.0, 0.05, m)]
+        pin.computeJointJacobians(model, data, q)
+        pose = pin.updateFramePlacement(model, data, hand).homogeneous
+        out = {}
+        for k, (clearance, sc) in built.items():
+            rows, lo, up = np.zeros((8, 14)), np.zeros(8), np.zeros(8)
+            n_obs = clearance.fill(model, data, obstacles, pose, 1e-3, rows, lo, up,
+                                   slice(0, 14), q=q if k == "c" else None)
+            cp = clearance.pairs
+            ko = sorted(range(n_obs), key=lambda i: (round(cp[i][0], 9), cp[i][1]))
+            srows, slo, sup = np.zeros((32, 14)), np.zeros(32), np.zeros(32)
+            sc.rows_used = 0
+            n_self = sc.fill(model, data, 1e-3, srows, slo, sup, slice(0, 14),
+                             q=q if k == "c" else None)
+            p = sc.pairs
+            order = sorted(range(n_self), key=lambda i: (p[i][1], round(p[i][0], 9), round(slo[i], 6)))
+            out[k] = (n_obs, rows[ko], lo[ko], n_self, srows[order], slo[order])
+        a, b = out["c"], out["python"]
+        assert a[0] == b[0] and a[3] == b[3]
+        for x, y in zip(a, b):
+            np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
+        totals[0] += a[0]
+        totals[1] += a[3]
+    assert totals[0] > 30 and totals[1] > 30
+
+
+def test_composer_and_safety_filter_take_the_models_joint_count(grasp, grasp_configuration):
+    """Joints past the controlled ones (q and Jacobians of 20 joints, 3 of them idle) change
+    nothing; more than MAX_N joints, or a box too short for them, is refused by name."""
+    controller = DualArmController(grasp=grasp, config=ControllerConfig(kernels="c"))
+    controller.step(grasp_configuration, np.zeros(17), {}, 0.0)
+    backend = controller.backend
+    problem = backend.problem
+    limits = backend.stacked_limits
+    buffers = dict(consts=backend._consts, rows=backend._rows, rhs=backend._rhs,
+                   hessian=problem.hessian, gradient=problem.gradient,
+                   equality_bounds=backend._equality_bounds, norms=backend._norms,
+                   q_active=backend._q_projected, true_lower=backend._true_lower,
+                   true_upper=backend._true_upper, limits_matrix=limits.matrix,
+                   limits_lower=limits.bounds[0], limits_upper=limits.bounds[1],
+                   limits_speed=limits.speed, bounds_lower=problem.bounds[0, :limits.size],
+                   bounds_upper=problem.bounds[1, :limits.size], inv_dt=limits.inv_dt,
+                   two_braking=limits.two_braking)
+    wide = kernels._module.Composer(**buffers, joints=20)
+    rng = np.random.default_rng(2)
+    refs = controller.references.data
+    for _ in range(10):
+        q = grasp_configuration + rng.normal(0.0, 0.2, 17)
+        pin.computeJointJacobians(backend.model, backend.data, q)
+        TL = pin.updateFramePlacement(backend.model, backend.data, backend.frame_ids[0]).homogeneous
+        TR = pin.updateFramePlacement(backend.model, backend.data, backend.frame_ids[1]).homogeneous
+        JL = pin.getFrameJacobian(backend.model, backend.data, backend.frame_ids[0], pin.LOCAL_WORLD_ALIGNED)
+        JR = pin.getFrameJacobian(backend.model, backend.data, backend.frame_ids[1], pin.LOCAL_WORLD_ALIGNED)
+        assert backend._composer.compose(q, JL, JR, TL, TR, refs, 0)
+        expected = (problem.hessian.copy(), problem.gradient.copy(), problem.bounds.copy())
+        pad = rng.normal(size=(6, 3))
+        assert wide.compose(np.r_[q, 1.0, 2.0, 3.0], np.c_[JL, pad], np.c_[JR, pad], TL, TR, refs, 0)
+        for a, b in zip(expected, (problem.hessian, problem.gradient, problem.bounds)):
+            np.testing.assert_array_equal(a, b)
+        with pytest.raises(ValueError, match=r"q: expected shape \(20,\)"):
+            wide.compose(q, JL, JR, TL, TR, refs, 0)
+    # the safety filter on 17 joints and on the same 17 plus 3 idle ones
+    c = controller
+    box, rows = c.backend.full_bounds, c.backend.safety_rows
+    m = rows.shape[0]
+    step = c.config.max_acceleration * c.config.dt
+    narrow = dict(true_lower=c._true_lower, true_upper=c._true_upper,
+                  limit_lower=c._limits.lower, limit_upper=c._limits.upper, box=box,
+                  matrix=rows, q_projected=np.empty(17), dt=c.config.dt, step=step, locked=0)
+    big = np.full(3, 10.0)
+    wide_box = np.c_[box[:, :17], [[-1.0] * 3, [1.0] * 3], box[:, 17:17 + m]]
+    filters = [kernels._module.SafetyFilter(**narrow, joints=17),
+               kernels._module.SafetyFilter(
+                   true_lower=np.r_[c._true_lower, -big], true_upper=np.r_[c._true_upper, big],
+                   limit_lower=np.r_[c._limits.lower, -big], limit_upper=np.r_[c._limits.upper, big],
+                   box=wide_box, matrix=np.c_[rows, np.zeros((m, 3))], q_projected=np.empty(20),
+                   dt=c.config.dt, step=step, locked=0, joints=20)]
+    for _ in range(100):
+        q = grasp_configuration + rng.normal(0.0, 0.2, 17)
+        previous = rng.normal(0.0, 0.5, 17)
+        velocity = previous + rng.normal(0.0, 0.3, 17)
+        out17, pos17, out20, pos20 = np.zeros(17), np.zeros(17), np.zeros(20), np.zeros(20)
+        flags17 = filters[0].filter(q, previous, velocity, out17, pos17)
+        flags20 = filters[1].filter(np.r_[q, 0, 0, 0], np.r_[previous, 0, 0, 0],
+                                    np.r_[velocity, 0, 0, 0], out20, pos20)
+        assert flags17 == flags20
+        np.testing.assert_array_equal(out20[:17], out17)
+        if flags17[1]:
+            np.testing.assert_array_equal(pos20[:17], pos17)
+    with pytest.raises(ValueError, match="joints: expected 1 to 64 joints, got 65"):
+        kernels._module.SafetyFilter(**narrow, joints=65)
+    with pytest.raises(ValueError, match=r"true_lower: expected shape \(18,\)"):
+        kernels._module.SafetyFilter(**narrow, joints=18)
+    with pytest.raises(ValueError, match="locked: expected 0 to 17"):
+        kernels._module.SafetyFilter(**{**narrow, "locked": 18}, joints=17)
+    with pytest.raises(TypeError, match="keyword arguments only"):
+        kernels._module.SafetyFilter(*narrow.values(), 17)
+
+
+def test_clearance_and_self_collision_kernels_take_keywords_and_check_the_joint_table(
+        grasp, grasp_configuration):
+    from qpdual.control.backends.pinocchio_qp import PinocchioQPBackend
+
+    backend = PinocchioQPBackend(ControllerConfig(kernels="c", self_collision=True))
+    sc = backend.self_collision
+    table = sc._joint_table
+    assert table.shape == (17, kernels.layout_size("joint"))
+    arguments = dict(joints=table, capsules=sc._capsule_table, pairs=sc._pair_table,
+                     rows=np.zeros((4, 17)), lower=np.zeros(4), upper=np.zeros(4),
+                     out=np.zeros((4, 3)), influence=0.05, safety=0.01, speed=0.1,
+                     end_tolerance=0.002, first_column=0)
+    kernels._module.SelfCollision(**arguments)
+    with pytest.raises(TypeError, match="keyword arguments only"):
+        kernels._module.SelfCollision(*arguments.values())
+    axis = kernels.LAYOUTS["joint"]["axis"][0]
+    bad = table.copy()
+    bad[4, axis:axis + 3] = [0.0, 0.0, 2.0]
+    with pytest.raises(ValueError, match="joints: row 4: expected a unit joint axis"):
+        kernels._module.SelfCollision(**{**arguments, "joints": bad})
+    bad = table.copy()
+    bad[2, kernels.LAYOUTS["joint"]["parent"][0]] = 5.0
+    with pytest.raises(ValueError, match="joints: row 2: expected a topologically ordered tree"):
+        kernels._module.SelfCollision(**{**arguments, "joints": bad})
+    with pytest.raises(ValueError, match="joints: expected 1 to 64 joints, got 65"):
+        kernels._module.SelfCollision(**{**arguments, "joints": np.zeros((65, table.shape[1]))})
+    with pytest.raises(ValueError, match="capsules: row 0: joint out of range 1 .. 3"):
+        kernels._module.SelfCollision(**{**arguments, "joints": table[:3],
+                                         "rows": np.zeros((4, 3))})
+    clearance = backend.clearance
+    with pytest.raises(TypeError, match="keyword arguments only"):
+        kernels._module.Clearance(table, clearance._capsule_table)
+
+
+def test_a_model_the_kernels_do_not_take_runs_python_and_says_why(tmp_path, caplog):
+    """A prismatic joint (the obstacle rows' culling assumes revolute chains): the Python
+    path runs for both constraints, and the log names the joint."""
+    import logging
+    from qpdual.control.collision_cover import CollisionCover
+    from qpdual.control.constraints import ObstacleClearance, revolute_joint_table
+    from qpdual.resources import icub_urdf
+
+    text = open(icub_urdf(), encoding="utf-8").read()
+    text = text.replace('<joint name="l_elbow" type="revolute">', '<joint name="l_elbow" type="prismatic">')
+    path = tmp_path / "prismatic.urdf"
+    path.write_text(text, encoding="utf-8")
+    model = pin.buildModelFromUrdf(str(path))
+    table, reason = revolute_joint_table(model)
+    assert table is None and "'l_elbow' is a JointModelP" in reason
+    with caplog.at_level(logging.WARNING, logger="qpdual.kernels"):
+        clearance = ObstacleClearance(model, str(path), capacity=8, influence=0.1, safety=0.01,
+                                      damping=0.5, left_hand_frame=model.getFrameId("l_hand"),
+                                      kernels=kernels._module,
+                                      cover=CollisionCover.from_urdf(model, str(path)))
+    assert clearance._kernel_module is None and clearance.kernel_fallback == reason
+    assert "obstacle_clearance: the C kernel is not used" in caplog.text and "l_elbow" in caplog.text
+
+
+def test_layouts_set_every_entry_exactly_once():
+    """Every exported layout covers its vector without gaps or overlaps; pack() sets each
+    field once, by name, and refuses missing, unknown and wrongly sized ones; the Python
+    HandReferences views agree with the kernels' "references" layout."""
+    from qpdual.control.config import _REFERENCE_FIELDS
+
+    assert set(kernels.LAYOUTS) >= {"consts", "references", "grasp", "parcel", "placo", "joint"}
+    for name, spec in kernels.LAYOUTS.items():
+        counts = {size: 5 for _, size in spec.values() if isinstance(size, str)}
+        length = kernels.layout_size(name, **counts)
+        hits = np.zeros(length, dtype=int)
+        for offset, size in spec.values():
+            hits[offset:offset + (counts[size] if isinstance(size, str) else size)] += 1
+        np.testing.assert_array_equal(hits, 1, err_msg=name)
+        # pack: distinct values per field land where the layout says
+        fields = {}
+        for k, (field, (offset, size)) in enumerate(spec.items()):
+            size = counts[size] if isinstance(size, str) else size
+            fields[field] = 5 if field in counts else 100.0 * (k + 1) + np.arange(size)
+        packed = kernels.pack(name, **fields)
+        assert packed.shape == (length,)
+        for field, (offset, size) in spec.items():
+            size = counts[size] if isinstance(size, str) else size
+            np.testing.assert_array_equal(packed[offset:offset + size], np.ravel(fields[field]))
+        with pytest.raises(ValueError, match="missing fields"):
+            kernels.pack(name, **dict(list(fields.items())[1:]))
+        with pytest.raises(ValueError, match=r"unknown fields \['extra'\]"):
+            kernels.pack(name, **fields, extra=1.0)
+    with pytest.raises(ValueError, match="chain_basis: expected 9 values, got 4"):
+        kernels.pack("consts", **{**{f: 1 for f in kernels.LAYOUTS["consts"]}, "rest": np.zeros(1),
+                                  "chain_basis": np.zeros(4)})
+    references = kernels.LAYOUTS["references"]
+    assert {f: (o, s) for f, (o, s) in references.items()} == {
+        f: (start, int(np.prod(shape))) for f, (start, shape) in _REFERENCE_FIELDS.items()}
+
+
+def test_one_switch_config_and_environment(monkeypatch, grasp):
+    """config.kernels "auto" defers to QPDUAL_KERNELS; "c"/"python" in the config win."""
+    monkeypatch.setenv("QPDUAL_KERNELS", "python")
+    assert kernels.resolve("auto") is None
+    assert kernels.resolve("c") is kernels._module
+    controller = DualArmController(grasp=grasp, config=ControllerConfig())
+    assert controller.backend.kernels is None and controller._filter is None
+    assert controller.backend.clearance is None or controller.backend.clearance._kernel_module is None
+    monkeypatch.setenv("QPDUAL_KERNELS", "C")
+    assert kernels.resolve("auto") is kernels._module
+    assert DualArmController(grasp=grasp, config=ControllerConfig()).backend._composer is not None
+    monkeypatch.setenv("QPDUAL_KERNELS", "auto")
+    assert kernels.resolve() is kernels._module
+    monkeypatch.delenv("QPDUAL_KERNELS")
+    assert kernels.resolve() is kernels._module
+    assert kernels.resolve("python") is None
+    monkeypatch.setenv("QPDUAL_KERNELS", "fortran")
+    with pytest.raises(ValueError, match="QPDUAL_KERNELS='fortran': expected one of auto, c, python"):
+        kernels.resolve("auto")
+    assert kernels.resolve("python") is None  # the config's explicit choice does not read it
+    with pytest.raises(ValueError, match="config.kernels"):
+        kernels.resolve("fast")
+    monkeypatch.setenv("QPDUAL_KERNELS", "c")
+    monkeypatch.setattr(kernels, "_module", None)
+    with pytest.raises(RuntimeError, match="QPDUAL_KERNELS: 'c' requested"):
+        kernels.resolve("auto")

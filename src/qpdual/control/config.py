@@ -76,6 +76,8 @@ class ControllerConfig:
         kernels : ``"auto"`` | ``"c"`` | ``"python"``, default ``"auto"``
             Per-tick arithmetic: the compiled C kernels when installed, required, or the
             pure-Python specification. Both give the same commands (tested to 1e-12).
+            ``"auto"`` defers to the environment variable ``QPDUAL_KERNELS`` (same values;
+            :func:`qpdual.kernels.resolve`, the one switch every kernel user goes through).
 
     Robot
         lock_torso : bool, default False
