@@ -322,8 +322,6 @@ class DualArmController:
         self._linear = (robot_linear_constraints(robot, slice(0, n), braking, margin)
                         if self.config.linear_constraints and robot.linear is not None else None)
         self._kernels = kernel_modules.resolve(self.config.kernels)
-        if n != 17:  # the compiled kernels are sized for 17 joints (see the backend)
-            self._kernels = None
         self._stacked = StackedLimits(self._limits, self._velocity_limits, self._linear,
                                       self.config.dt, kernels=self._kernels)
         self._no_rows = np.zeros((0, n))
@@ -346,9 +344,12 @@ class DualArmController:
             else:
                 box, rows = self.backend.full_bounds, self.backend.safety_rows
             self._filter = self._kernels.SafetyFilter(
-                self._true_lower, self._true_upper, self._limits.lower, self._limits.upper,
-                box, rows, self._q_projected, self.config.dt,
-                self.config.max_acceleration * self.config.dt, self.config.lock_torso)
+                true_lower=self._true_lower, true_upper=self._true_upper,
+                limit_lower=self._limits.lower, limit_upper=self._limits.upper, box=box,
+                matrix=rows, q_projected=self._q_projected, dt=self.config.dt,
+                step=self.config.max_acceleration * self.config.dt,
+                locked=robot.n_locked if self.config.lock_torso else 0,
+                joints=n)
         self.reset()
 
     # -- state -------------------------------------------------------------------------
@@ -438,7 +439,7 @@ class DualArmController:
         :class:`Command` for the next tick and a :class:`ControlStatus`. Raises
         ``ValueError`` naming the argument on malformed input.
         """
-        if self._kernels is None or not self._kernels.finite_joint_vectors(q, dq):
+        if self._kernels is None or not self._kernels.finite_joint_vectors(q, dq, self.n_joints):
             names = self.robot.joint_names
             q = _check_array("q", q, (len(names),), names)
             dq = _check_array("dq", dq, (len(names),), names)
