@@ -63,3 +63,9 @@ def test_example_parameter_file_lists_every_parameter_at_its_default():
     written = yaml.safe_load(path.read_text())["qpdual_controller"]["ros__parameters"]
     assert set(written) == {f.name for f in fields(ControllerParams)}
     assert ControllerParams.from_yaml(path) == ControllerParams()
+
+
+def test_the_controller_nodes_sequencer_never_imports_mujoco():
+    code = "import sys, qpdual.ros2.sequencer, qpdual.control.phases; print('mujoco' in sys.modules)"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "False"

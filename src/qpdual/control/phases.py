@@ -38,6 +38,7 @@ scripted opening stops; no later phase is entered. Recorded once, the first reas
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping, MutableMapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -55,12 +56,17 @@ from qpdual.control.controller import (
 from qpdual.control.outcome import RunRefused, SafeStop
 from qpdual.control.reachability import Convergence, converge_to, grasp_for
 from qpdual.dual_arm.grasp_regulation import (
+    FORCE_LEFT_KEY,
+    FORCE_RIGHT_KEY,
+    LOAD_KEY,
+    SLIP_KEY,
     ForceReadingCheck,
     GripModel,
     LoadAwareGrasp,
 )
 from qpdual.dual_arm.rollout import (
     DISTANCE_KEY,
+    FORCE_KEY,
     DMPObjectSkill,
     LinearObjectMotion,
     OpeningMotion,
@@ -455,6 +461,27 @@ class PhaseSequencer:
         sensors[DISTANCE_KEY] = 0.5 * float(np.linalg.norm(refs.right_position - refs.left_position))
         command, status = self.controller.step(q, dq, sensors, t)
         return command, status, self.phase  # type: ignore[return-value]
+
+
+def set_palm_forces(sensors: MutableMapping[str, Any], forces: Sequence[float], force_sensing: bool,
+                    slip: float = 0.0) -> None:
+    """The grasp regulator's sensor keys from the palms' normal forces ``forces`` (2,) N,
+    left then right (NaN: lost): each finite one as its palm's key, their mean as
+    ``FORCE_KEY`` when both are; a lost reading is an absent key (the controller refuses
+    NaN). No load key (no contact force vectors) and ``SLIP_KEY`` = ``slip`` (m). Without
+    ``force_sensing`` only the slip key is set. (The MuJoCo loop's
+    :class:`qpdual.sim.grasp_io.GraspSensing` fills the same keys, and the load.)"""
+    for key in (FORCE_KEY, FORCE_LEFT_KEY, FORCE_RIGHT_KEY, LOAD_KEY):
+        sensors.pop(key, None)
+    if force_sensing:
+        left, right = float(forces[0]), float(forces[1])
+        if math.isfinite(left):
+            sensors[FORCE_LEFT_KEY] = left
+        if math.isfinite(right):
+            sensors[FORCE_RIGHT_KEY] = right
+        if math.isfinite(left) and math.isfinite(right):
+            sensors[FORCE_KEY] = 0.5 * (left + right)
+    sensors[SLIP_KEY] = slip
 
 
 def _schedule(phases: Sequence[PhaseLike], source: str) -> tuple[ScheduledPhase, ...]:

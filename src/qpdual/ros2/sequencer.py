@@ -1,12 +1,10 @@
 """The task as the controller node runs it: phases, skills and the controller, no transport.
 
-:class:`TaskSequencer` is the controller side of :class:`qpdual.sim.closed_loop.ClosedLoop`
-reused, not copied: it builds the task's ``ClosedLoop`` (skills as controller sources, the
-pre-grasp posture, the phase targets' reach check) and drives its controller and its phase
-logic (``ClosedLoop._enter_phase``, ``ClosedLoop.safe_stop``) from whatever state arrives.
-(ClosedLoop also builds its MuJoCo scene, unused here: a scene-free sequencer factored out of
-ClosedLoop would drop MuJoCo from the controller node; closed_loop.py is being reworked on
-main, so that split is left to it.)
+:class:`TaskSequencer` drives the task's :class:`qpdual.control.phases.PhaseSequencer`, the
+scene-free sequencer the MuJoCo closed loop (:class:`qpdual.sim.closed_loop.ClosedLoop`) drives
+too, built the same way (:func:`qpdual.sim.options.task_sequencer`: skills as controller
+sources, the pre-grasp posture, the grip's and the phase targets' checks), from whatever state
+arrives. Neither this module nor the sequencer imports MuJoCo.
 
 States (``state``):
 
@@ -25,15 +23,17 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from qpdual.control.controller import StatusCode
-from qpdual.dual_arm.rollout import DISTANCE_KEY, FORCE_KEY
+from qpdual.control.obstacle_rows import obstacle_spheres
+from qpdual.control.phases import StatusWatch, set_palm_forces
 from qpdual.ros2.messages import Obstacle
-from qpdual.sim.closed_loop import ClosedLoop, RunOptions, _controller_stop_reason, obstacle_spheres
-from qpdual.sim.tasks import Task
+from qpdual.sim.options import RunOptions, task_sequencer
+
+if TYPE_CHECKING:
+    from qpdual.sim.tasks import Task
 
 #: The start service refuses when a measured joint is farther than this (rad) from the
 #: task's start posture (the grasp would not be where the controller plans it).
@@ -45,12 +45,24 @@ HOMING_SPEED = 0.3
 class TaskSequencer:
     """The controller node's logic for one task (see the module docstring)."""
 
-    def __init__(self, task: Task, skills: dict[str, Any], options: RunOptions | None = None) -> None:
-        self.loop = ClosedLoop(task, skills, options)
+    def __init__(self, task: Task, skills: dict[str, Any], options: RunOptions | None = None, *,
+                 torsional_friction: float | None = None) -> None:
+        """``torsional_friction`` (m): the pad-parcel contact's, for the grip the grasp
+        regulator assumes (default: the simulated contact's, as the closed loop uses)."""
+        self.options = options = options or RunOptions()
+        self.force_sensing = task.force_sensing if options.force_sensing is None else options.force_sensing
+        if torsional_friction is None:
+            # the simulated contact's default (a plain dataclass; it lives with the scene)
+            from qpdual.sim.scene import ContactSpec
+
+            torsional_friction = ContactSpec().torsional_friction
+        #: the task's phases, skills and controller (scene-free)
+        self.phases = task_sequencer(task, skills, options, force_sensing=self.force_sensing,
+                                     torsional_friction=torsional_friction)
         self.task = task
-        self.controller = self.loop.controller
-        self.dt = self.loop.dt
-        self.q_start = self.loop.q_start.copy()
+        self.controller = self.phases.controller
+        self.dt = self.phases.dt
+        self.q_start = self.phases.q_start.copy()
         self.state = "waiting"
         self.reason = "waiting for joint states"
         self.q_ref = np.zeros_like(self.q_start)
@@ -60,16 +72,16 @@ class TaskSequencer:
         self.phase: str | None = None
         self.sensors: dict[str, Any] = {}
         self.status = None
-        self._degraded = self._braking = 0
+        self._watch = StatusWatch(self.dt, options.stop_on_unreachable, options.stop_on_controller_stop)
         self._obstacle_version = -1
         self.n_obstacles = 0
         #: the palms' normal forces (N; NaN = not received) and the parcel's measured pose
         #: (4x4, root_link; None until received), set by the transport
         self.palm_forces = np.full(2, np.nan)
         self.parcel_pose: np.ndarray | None = None
-        self._no_position = np.zeros(3)
         self._home: tuple[float, float, np.ndarray, np.ndarray] | None = None
-        self.capacity = len(self.loop.transport.coupling.active) if self.loop.transport.coupling is not None else 1
+        transport = self.phases.transport
+        self.capacity = len(transport.coupling.active) if transport.coupling is not None else 1
 
     # ------------------------------------------------------------------ transitions
     def seed(self, q_measured: np.ndarray) -> None:
@@ -94,9 +106,9 @@ class TaskSequencer:
         return True, self.reason
 
     def stop(self, t: float, reason: str, detail: str) -> None:
-        """Safe stop (recorded once by the task's closed loop; the first reason wins)."""
+        """Safe stop (recorded once by the phase sequencer; the first reason wins)."""
         if self.state == "running":
-            self.loop.safe_stop(t - self.t0, reason, detail)
+            self.phases.safe_stop(t - self.t0, reason, detail)
             self.state, self.reason = "stopped", f"{reason}: {detail}"
         elif self.state == "homing":
             self.state, self.reason = "holding", f"homing interrupted: {detail}"
@@ -129,7 +141,7 @@ class TaskSequencer:
         self._obstacle_version = version
         obstacles = list(items.values())
         self.n_obstacles = len(obstacles)
-        transport = self.loop.transport
+        transport = self.phases.transport
         for slot in range(self.capacity):
             transport.set_obstacle(slot, obstacles[slot].position if slot < len(obstacles) else None)
         if obstacles:
@@ -139,7 +151,8 @@ class TaskSequencer:
 
     def tick(self, t: float, force: float | None) -> bool:
         """One control tick at time ``t`` (s). Returns True when :attr:`q_ref` /
-        :attr:`dq_ref` are a command to publish (False: command nothing)."""
+        :attr:`dq_ref` are a command to publish (False: command nothing). The grasp reads
+        the per-palm :attr:`palm_forces`; ``force`` (their mean, or ``None``) is not used."""
         if self.state in ("waiting", "stale"):
             return False
         if self.state == "holding":
@@ -160,43 +173,25 @@ class TaskSequencer:
         if tau <= self.tau_prev:  # the same or an older time: the last command stands
             return True
         self.tau_prev = tau
-        loop = self.loop
-        phase = self.task.phase_at(tau)
-        if phase.name != self.phase and loop.stopped is None:
-            self.phase = loop._phase_name = phase.name
-            loop._enter_phase(phase.name, tau)
+        seq = self.phases
+        seq.advance(tau)
+        self.phase = seq.phase
         sensors = self.sensors
-        sensing = getattr(loop, "grasp_sensing", None)
-        if sensing is not None:  # the closed loop's own grasp sensing (per palm), as in process
-            sensing.fill(sensors, self.palm_forces, None, self._no_position, self._no_position)
-        elif force is not None and loop.force_sensing:
-            sensors[FORCE_KEY] = force
-        else:
-            sensors.pop(FORCE_KEY, None)
-        declare = getattr(loop, "_declare_parcel", None)
-        if declare is not None and self.parcel_pose is not None and loop.stopped is None \
-                and phase.name in ("grasp", "transport", "place"):
-            declare(self.q_ref, self.parcel_pose)  # the measured parcel in the reference hand
-        refs = self.controller.references
-        sensors[DISTANCE_KEY] = 0.5 * float(np.linalg.norm(refs.right_position - refs.left_position))
-        command, status = self.controller.step(self.q_ref, self.dq_ref, sensors, tau)
+        # the palms' forces as the closed loop gives them (per palm; a lost one is absent)
+        set_palm_forces(sensors, self.palm_forces, self.force_sensing)
+        if self.parcel_pose is not None and seq.stopped is None and seq.holding:
+            seq.declare_parcel(self.q_ref, self.parcel_pose)  # the measured parcel in the reference hand
+        command, status, _ = seq.step(tau, self.q_ref, self.dq_ref, sensors)
         self.q_ref[:] = command.position
         self.dq_ref[:] = command.velocity
         self.status = status
         # the closed loop's runtime stops that the controller itself can see
-        self._degraded = self._degraded + 1 if status.code == StatusCode.TRACKING_DEGRADED else 0
-        self._braking = self._braking + 1 if status.code == StatusCode.SAFE_STOP else 0
-        options = loop.options
+        due = self._watch.update(status)
         if self.state == "running":
-            if self._degraded * self.dt >= options.stop_on_unreachable - 1e-9:
-                loop.safe_stop(tau, "unreachable", f"{status.message} for {self._degraded * self.dt:.2f} s",
-                               status.culprits)
-            elif self._braking * self.dt >= options.stop_on_controller_stop - 1e-9:
-                loop.safe_stop(tau, _controller_stop_reason(status.culprits),
-                               f"controller SAFE_STOP for {self._braking * self.dt:.2f} s: {status.message}",
-                               status.culprits)
-            if loop.stopped is not None:
-                self.state, self.reason = "stopped", f"{loop.stopped.reason}: {loop.stopped.detail}"
+            if due is not None:
+                seq.safe_stop(tau, *due)
+            if seq.stopped is not None:
+                self.state, self.reason = "stopped", f"{seq.stopped.reason}: {seq.stopped.detail}"
         return True
 
     def report(self) -> dict[str, Any]:
@@ -204,7 +199,7 @@ class TaskSequencer:
         s = self.status
         doc: dict[str, Any] = {"state": self.state, "reason": self.reason, "phase": self.phase,
                                "obstacles": self.n_obstacles,
-                               "safe_stop": None if self.loop.stopped is None else self.loop.stopped.to_json()}
+                               "safe_stop": None if self.phases.stopped is None else self.phases.stopped.to_json()}
         if s is not None:
             doc.update(code=int(s.code), code_name=s.code.name, message=s.message, culprits=list(s.culprits),
                        errors={"left_position": s.left_position_error, "left_orientation": s.left_orientation_error,
@@ -219,4 +214,4 @@ def steady() -> float:
     return time.monotonic()
 
 
-__all__ = ["TaskSequencer", "Obstacle", "START_TOLERANCE"]
+__all__ = ["START_TOLERANCE", "Obstacle", "TaskSequencer"]

@@ -41,7 +41,6 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from qpdual.control.config import ControllerConfig
 from qpdual.control.controller import StatusCode
 from qpdual.control.obstacle_rows import (  # noqa: F401 (re-exported)
     BOX_CELL,
@@ -61,9 +60,9 @@ from qpdual.control.phases import (  # noqa: F401 (re-exported: their home befor
 from qpdual.evaluation.log import RunLog, RunMetadata
 from qpdual.robot.description import load_robot
 from qpdual.sim.faults import FaultInjector
-from qpdual.sim.grasp_io import GraspSensing, check_grip, grip_model, reading_check
-from qpdual.sim.options import Progress, RunOptions  # noqa: F401 (re-exported)
-from qpdual.sim.outcome import RunRefused, SafeStop
+from qpdual.sim.grasp_io import GraspSensing
+from qpdual.sim.options import Progress, RunOptions, task_sequencer  # noqa: F401 (re-exported)
+from qpdual.sim.outcome import SafeStop
 from qpdual.sim.scene import Scene
 from qpdual.sim.sensing import (
     ClearanceMonitor,
@@ -126,30 +125,11 @@ class ClosedLoop:
         parcel = task.parcel
         self.half_width = parcel.size[1] / 2
 
-        # Backend "pinocchio": the solver and 16 obstacle rows (8 spheres a box). Backend
-        # "placo" takes neither (its own QP solver, no clearance): a non-default solver is
-        # passed on for ControllerConfig to refuse, and a task with obstacles is refused.
-        options = self.options
-        if options.backend == "pinocchio":
-            backend_options = {"solver": options.solver, "max_obstacle_rows": 32}
-        else:
-            backend_options = {"solver": options.solver} if options.solver != "daqp" else {}
-            if task.obstacles:
-                raise RunRefused(task.source, "obstacles", "unsupported_by_backend",
-                                 f"option backend {options.backend!r} keeps no obstacle clearance "
-                                 f"({len(task.obstacles)} obstacle(s)); run it with backend 'pinocchio'")
-        config = ControllerConfig(dt=self.dt, backend=options.backend, lock_torso=options.lock_torso,
-                                  **{**backend_options, **options.controller})
         # The phases, the skills as controller sources and the controller (control.phases):
-        # the pre-grasp posture, the grip's check (RunRefused: a load no allowed squeeze
-        # holds) and the phase targets' reach are checked there, in that order.
-        grip = grip_model(task, scene.contact.torsional_friction)
-        self.sequencer = PhaseSequencer(
-            task.phases, skills, start_position=parcel.start.position, goal_position=task.goal.position,
-            parcel_size=parcel.size, grip=grip, force_sensing=self.force_sensing, config=config, robot=robot,
-            reading_check=reading_check(), max_obstacles=len(task.obstacles),
-            check_targets=options.check_targets, validate_grip=lambda g: check_grip(task, g), source=task.source,
-        )
+        # refused, in order, for the backend, the pre-grasp posture, the grip (a load no
+        # allowed squeeze holds) and the phase targets' reach (sim.options.task_sequencer).
+        self.sequencer = task_sequencer(task, skills, self.options, force_sensing=self.force_sensing,
+                                        torsional_friction=scene.contact.torsional_friction, robot=robot)
         seq = self.sequencer
         self.q_start = seq.q_start
         scene.reset(self.q_start)
@@ -223,6 +203,11 @@ class ClosedLoop:
     def stopped(self) -> SafeStop | None:
         """``None`` while running; the :class:`~qpdual.control.outcome.SafeStop` after a safe stop."""
         return self.sequencer.stopped
+
+    @property
+    def _parcel_kinematics(self):
+        """The reference hand's kinematics the parcel is declared in (the sequencer's)."""
+        return self.sequencer._parcel_kinematics
 
     @property
     def _phase_name(self) -> str | None:

@@ -1,4 +1,4 @@
-"""How to run a task (:class:`RunOptions`), apart from the MuJoCo loop that reads them.
+"""How to run a task (:class:`RunOptions`) and its phase sequencer, apart from the MuJoCo loop.
 
 MuJoCo-free, so that a controller that runs a task without the simulator (the ROS 2
 controller node's :class:`qpdual.ros2.sequencer.TaskSequencer`) takes the same options.
@@ -6,13 +6,19 @@ controller node's :class:`qpdual.ros2.sequencer.TaskSequencer`) takes the same o
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
+
+from qpdual.control.config import ControllerConfig
+from qpdual.control.outcome import RunRefused
+from qpdual.control.phases import PhaseSequencer
+from qpdual.sim.grasp_io import check_grip, grip_model, reading_check
 
 if TYPE_CHECKING:
     from qpdual.sim.closed_loop import ClosedLoop
     from qpdual.sim.sensing import ForceFault
+    from qpdual.sim.tasks import Task
 
 Progress = Callable[[str, float, float], None]
 
@@ -55,3 +61,39 @@ class RunOptions:
     #: it brakes to rest) this long (s); shorter outages are ridden through, counted in
     #: ``extra["status_ticks"]``.
     stop_on_controller_stop: float = 0.1
+
+
+def controller_config(task: Task, options: RunOptions) -> ControllerConfig:
+    """The controller's settings for ``task`` run with ``options``.
+
+    Backend ``pinocchio``: the solver and 32 obstacle rows (a box is several spheres).
+    Backend ``placo`` takes neither (its own QP solver, no clearance): a non-default solver
+    is passed on for :class:`ControllerConfig` to refuse, and a task with obstacles is
+    refused (:class:`~qpdual.control.outcome.RunRefused`, ``unsupported_by_backend``)."""
+    if options.backend == "pinocchio":
+        backend_options: dict[str, Any] = {"solver": options.solver, "max_obstacle_rows": 32}
+    else:
+        backend_options = {"solver": options.solver} if options.solver != "daqp" else {}
+        if task.obstacles:
+            raise RunRefused(task.source, "obstacles", "unsupported_by_backend",
+                             f"option backend {options.backend!r} keeps no obstacle clearance "
+                             f"({len(task.obstacles)} obstacle(s)); run it with backend 'pinocchio'")
+    return ControllerConfig(dt=task.control_period, backend=options.backend, lock_torso=options.lock_torso,
+                            **{**backend_options, **options.controller})
+
+
+def task_sequencer(task: Task, skills: Mapping[str, Any], options: RunOptions, *, force_sensing: bool,
+                   torsional_friction: float, robot: Any = None) -> PhaseSequencer:
+    """The :class:`~qpdual.control.phases.PhaseSequencer` of a task file: its phases, parcel
+    and goal, the simulated iCub's grip (:func:`qpdual.sim.grasp_io.grip_model`, with the
+    pad-parcel ``torsional_friction``, m) and palm-force checks. Refusals, in order: the
+    backend (:func:`controller_config`), the pre-grasp posture, the grip, the phase targets."""
+    config = controller_config(task, options)
+    parcel = task.parcel
+    return PhaseSequencer(
+        task.phases, skills, start_position=parcel.start.position, goal_position=task.goal.position,
+        parcel_size=parcel.size, grip=grip_model(task, torsional_friction), force_sensing=force_sensing,
+        config=config, robot=options.robot if robot is None else robot, reading_check=reading_check(),
+        max_obstacles=len(task.obstacles), check_targets=options.check_targets,
+        validate_grip=lambda grip: check_grip(task, grip), source=task.source,
+    )
