@@ -28,7 +28,10 @@ Phases (``task.phases``): *approach* closes the hands from the pre-grasp posture
 grasp-maintenance skill build the force; *transport* rolls out the task-dynamics DMP from
 the parcel's pose to the goal, with the obstacle-avoidance coupling; *place* lets the DMP
 converge; *release* opens the hands; *retreat* backs them toward the robot. The merge
-weights of each phase come from the task file.
+weights of each phase come from the task file. The phases, the skills as controller sources,
+the controller and the safe stop are a scene-free
+:class:`~qpdual.control.phases.PhaseSequencer` (the ROS 2 controller node drives the same);
+this loop senses, steps the physics, records and watches for slip, drops and contacts.
 """
 
 from __future__ import annotations
