@@ -14,7 +14,7 @@ import numpy as np
 
 from qpdual.control.config import ControllerConfig
 from qpdual.control.controller import DualArmController
-from qpdual.control.reachability import grasp_for
+from qpdual.control.reachability import converge_to, grasp_for
 from qpdual.dual_arm.rollout import FORCE_KEY, DMPObjectSkill, force_closing_speed
 from qpdual.dual_arm.skill_sources import GraspMaintenance
 from qpdual.robot.description import load_robot
@@ -34,9 +34,13 @@ grasp = grasp_for(centre, width=robot.demo_grasp_width, robot=robot)
 controller = DualArmController(grasp=grasp, skills=[(transport, 1.0), (squeeze, 1.0)],
                                config=ControllerConfig(dt=0.01), robot=robot)
 
-# Your robot would report q, dq and the palm force; here the commands are integrated.
-q, dq = robot.nominal.copy(), np.zeros(robot.n_joints)
-for k in range(300):  # bring the hands onto the grasp first
+# Your robot would report q, dq and the palm force; here the commands are integrated. It
+# starts with its hands at the box: the posture found kinematically from the ready pose,
+# hands free (Baxter's grippers turn 180 deg relative to each other on the way).
+start = converge_to(grasp, robot.nominal.copy(), lock_torso=False, ticks=800, robot=robot,
+                    config=ControllerConfig(dt=0.01, closed_chain="off"))
+q, dq = start.q, np.zeros(robot.n_joints)
+for k in range(300):  # the grasp settles
     command, status = controller.step(q, dq, {FORCE_KEY: 8.0}, 0.01 * k)
     q, dq = command.position.copy(), command.velocity.copy()
 transport.start(3.0, centre, centre + [0.0, 0.06, 0.04], tau=2.5)
