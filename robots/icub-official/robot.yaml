@@ -62,3 +62,8 @@ self_collision:
     - [chest, r_shoulder_2]
 # A box grasp every arm posture of the tasks reaches (examples, tests)
 demo_grasp: {center: [-0.3, 0.0, 0.05], width: 0.24}
+# The hand frames sit 6 cm toward the robot (root x) from the parcel centre: at the icub's
+# 3 cm the fitted forearm capsules of this model touch the parcel's back edge and push it
+# into one palm (measured: left palm 0 N, right 117 N, a slip stop at 2.6 s); at 5 cm
+# force in band 97.2 %, at 6 cm 98.4 % (pick_and_place, seed 0).
+grasp_offset_x: 0.06

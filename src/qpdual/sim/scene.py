@@ -248,6 +248,8 @@ class Scene:
                 raise ValueError(f"robot model {self._robot_source}: geom {name!r} (hands.{side}.pad of "
                                  f"{self.robot.source}) is missing")
             self._contact_geom(pad)
+        if self.parcel_spec is not None:
+            self._pads_alone_touch_the_parcel(spec)
         light = world.add_light()
         light.pos = [0.0, 0.0, 1.5]
         light.dir = [0.0, 0.0, -1.0]
@@ -302,6 +304,22 @@ class Scene:
                 # (a body without collidable geoms gets none, and set_obstacle could not
                 # size it); disabled right after compilation (_index_model).
                 self._world_geom(geom)
+
+    def _pads_alone_touch_the_parcel(self, spec: mujoco.MjSpec) -> None:
+        """When a hand's pad sits in a body of its own (a model built from a URDF: the hand
+        frame is a fixed child of the hand link), the hand link's collision capsules (a cover
+        fitted to the hand's meshes, fingers included, bulges past the palm plane) do not
+        touch the parcel: the pad is the palm's contact surface, as on the hand-written iCub.
+        They still meet the table and the obstacles."""
+        for side in SIDES:
+            hand = self.robot.hands[side]
+            pad_body = spec.geom(hand.pad).parent
+            wrist = spec.joint(hand.wrist_joint)
+            if wrist is None or pad_body.name == wrist.parent.name:
+                continue
+            exclude = spec.add_exclude()
+            exclude.bodyname1 = "parcel"
+            exclude.bodyname2 = wrist.parent.name
 
     def _contact_geom(self, geom, sliding_friction: float | None = None) -> None:
         c = self.contact
