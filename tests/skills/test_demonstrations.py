@@ -121,7 +121,10 @@ def test_bundled_demonstrations_are_reproducible_from_their_seed(tmp_path):
     bundled.make_bundled_demos(tmp_path)
     for name in bundled.FILES:
         shipped, fresh = load_demonstration(bundled.bundled_demonstration(name)), load_demonstration(tmp_path / name)
-        assert np.array_equal(shipped.t, fresh.t) and np.array_equal(shipped.position, fresh.position)
+        # to the last bit of a double: another numpy/LAPACK build differs by ~1e-16 (seen
+        # on the .npz files, which keep full precision; the CSVs round and stay byte-exact)
+        assert np.array_equal(shipped.t, fresh.t)
+        np.testing.assert_allclose(fresh.position, shipped.position, rtol=0, atol=1e-12)
         if name.endswith(".csv"):
             assert (tmp_path / name).read_bytes() == bundled.bundled_demonstration(name).read_bytes()
     total = sum(bundled.bundled_demonstration(n).stat().st_size for n in bundled.FILES)
