@@ -62,8 +62,29 @@ self_collision:
     - [chest, r_shoulder_2]
 # A box grasp every arm posture of the tasks reaches (examples, tests)
 demo_grasp: {center: [-0.3, 0.0, 0.05], width: 0.24}
-# The hand frames sit 6 cm toward the robot (root x) from the parcel centre: at the icub's
-# 3 cm the fitted forearm capsules of this model touch the parcel's back edge and push it
-# into one palm (measured: left palm 0 N, right 117 N, a slip stop at 2.6 s); at 5 cm
-# force in band 97.2 %, at 6 cm 98.4 % (pick_and_place, seed 0).
-grasp_offset_x: 0.06
+# The hand frames sit 3 cm toward the robot (root x) from the parcel centre, as on the
+# icub (robots/icub/robot.yaml says why).
+grasp_offset_x: 0.03
+# icub-models' URDF efforts are 50000 N m placeholders: the iCub's actuator torque limits
+# (those of robots/icub/generate.py) set the MuJoCo servos' gains and force ranges, as on
+# the generated model. With the placeholders the servos came out 3.6x stiffer and the
+# squeeze chattered between 4 and 15 N while grasping (force in band 98.4 %), or pushed
+# the parcel into one palm (0 N left, 117 N right, a slip stop at 2.6 s).
+effort_limit_nm:
+  torso_pitch: 60.0
+  torso_roll: 60.0
+  torso_yaw: 60.0
+  l_shoulder_pitch: 40.0
+  l_shoulder_roll: 40.0
+  l_shoulder_yaw: 30.0
+  l_elbow: 30.0
+  l_wrist_prosup: 10.0
+  l_wrist_pitch: 10.0
+  l_wrist_yaw: 10.0
+  r_shoulder_pitch: 40.0
+  r_shoulder_roll: 40.0
+  r_shoulder_yaw: 30.0
+  r_elbow: 30.0
+  r_wrist_prosup: 10.0
+  r_wrist_pitch: 10.0
+  r_wrist_yaw: 10.0

@@ -25,6 +25,8 @@ File layout (``robots/icub/robot.yaml`` is the annotated example)::
     grasp_rotation: [[...], [...], [...]]   # both hands' rotation (root frame) in the
                                             #   palms-facing grasp; or {left: R, right: R}
     velocity_limit_deg: 100            # number, or {joint: deg/s}; default: the URDF's
+    effort_limit_nm: {joint: N m}      # optional: the joints' torque limits where the
+                                       #   URDF's are placeholders (MuJoCo servo gains)
     position_limits_deg: {joint: [lo, hi]}   # optional overrides of the URDF limits
     dh_limits: arm_dh_v2.yaml          # optional: limits from an iKin DH table (iCub)
     linear_rows:                       # optional: lower <= sum_j c_j q_j <= upper
@@ -119,6 +121,9 @@ class RobotDescription:
     demo_grasp_center: np.ndarray
     demo_grasp_width: float
     grasp_offset_x: float = 0.0
+    #: Torque limits (N m) overriding the URDF's, by joint (the MuJoCo servos' gains and
+    #: force ranges are derived from them); empty: the URDF's.
+    effort_limit: Mapping[str, float] = field(default_factory=dict)
     package_dirs: tuple[Path, ...] = field(default_factory=tuple)
 
     @property
@@ -203,7 +208,8 @@ def read_description(path: str | Path) -> RobotDescription:
     known = {"name", "urdf", "mjcf", "root_frame", "joints", "fixed_joints_deg",
              "locked_joints", "hands", "grasp_rotation", "velocity_limit_deg",
              "position_limits_deg", "dh_limits", "linear_rows", "nominal_deg",
-             "self_collision", "demo_grasp", "grasp_offset_x", "package_dirs", "notes"}
+             "self_collision", "demo_grasp", "grasp_offset_x", "package_dirs", "notes",
+             "effort_limit_nm"}
     unknown = sorted(set(raw) - known)
     if unknown:
         raise InputError(src, unknown[0], f"one of {sorted(known)}", "an unknown field")
@@ -324,6 +330,7 @@ def read_description(path: str | Path) -> RobotDescription:
         demo_grasp_center=_ro(demo_center), demo_grasp_width=float(demo_width),
         grasp_offset_x=(reader.number(raw, "grasp_offset_x")
                         if raw.get("grasp_offset_x") is not None else 0.0),
+        effort_limit=_effort_limits(reader, raw, joints),
         package_dirs=package_dirs)
     model = _build_model(description)
     frames = [model.frames[i].name for i in range(model.nframes)]
@@ -376,6 +383,17 @@ def _ro(array: np.ndarray) -> np.ndarray:
     array = np.array(array, dtype=float)
     array.setflags(write=False)
     return array
+
+
+def _effort_limits(reader: "_Reader", raw: dict, joints: list[str]) -> dict[str, float]:
+    values = reader.number_map(raw, "effort_limit_nm", required=False)
+    for joint, value in values.items():
+        if joint not in joints:
+            raise InputError(reader.src, f"effort_limit_nm.{joint}", "a joint of 'joints'")
+        if not value > 0:
+            raise InputError(reader.src, f"effort_limit_nm.{joint}", "a torque > 0 (N m)",
+                             repr(value))
+    return values
 
 
 def _limit_pairs(reader: "_Reader", raw: dict) -> dict[str, tuple[float, float]]:

@@ -403,7 +403,8 @@ class _UrdfBuilder:
     def _add_actuators(self) -> None:
         d = self.d
         inertia = joint_inertia(self.spec, d)
-        effort = np.array([self.reduced.effortLimit[self.reduced.joints[k + 1].idx_v] for k in range(d.n_joints)])
+        effort = np.array([d.effort_limit.get(name, self.reduced.effortLimit[self.reduced.joints[k + 1].idx_v])
+                           for k, name in enumerate(d.joint_names)])
         kp, kv = servo_gains(inertia, effort)
         for k, name in enumerate(d.joint_names):
             limited = bool(np.isfinite(effort[k]) and effort[k] > 0)
