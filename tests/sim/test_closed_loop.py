@@ -157,3 +157,14 @@ def test_a_box_obstacle_reaches_the_controller_as_cell_spheres_that_cover_it():
     # a moving box: every sphere carries its velocity
     moving = obstacle_spheres([box], [np.array([0.0, 0.01, 0.0])])
     assert moving.shape == (64, 7) and np.all(moving[:, 5] == 0.01)
+
+@pytest.mark.parametrize("task_name", ["pick_and_place_obstacle", "pick_and_raise"])
+def test_the_official_icub_model_runs_the_bundled_tasks(library, task_name):
+    """icub-models' iCubGazeboV2_5 (its meshes drawn, its own kinematics: up to 10.5 mm from
+    the DH table at the hands, its own limits) through the same tasks and targets."""
+    task, result, metrics = run(library, task_name, robot="icub-official")
+    assert result.log.metadata.extra["robot"] == "icub-official"
+    assert_issue_targets(task, result, metrics)
+    assert metrics.success
+    # every judged metric but the machine's tick time (shared CI machines)
+    assert [m.name for m in metrics.failed if m.name != "tick_time_p99"] == []
