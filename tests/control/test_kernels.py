@@ -18,6 +18,7 @@ from qpdual.control.constraints import JointPositionLimits, StackedLimits, Veloc
 from qpdual.control.controller import DualArmController, StatusCode
 from qpdual.control.backends.pinocchio_qp import robot_linear_constraints
 from qpdual.robot.description import load_robot
+from qpdual.dual_arm.merge import GraspMerge, merge_object_velocities, merge_relative_velocities
 from qpdual.dual_arm.skill_sources import GraspMaintenance, MinimumJerkObjectTrajectory
 from qpdual.robot import icub
 
@@ -140,6 +141,85 @@ def test_references_and_commands_equal_python_over_a_closed_loop(grasp, grasp_co
     assert worst_reference < 1e-12
     assert worst_command < 1e-9
     assert StatusCode.OK in codes
+
+
+@pytest.mark.parametrize("closed_chain", [True, False], ids=["closed_chain", "open_chain"])
+def test_references_kernel_equals_grasp_merge(grasp, closed_chain):
+    """eq:merge in C (kernel ``references``) against its specification
+    (:meth:`GraspMerge.hand_references` and :meth:`HandReferences.update_relative`), tick
+    by tick from the first (offsets only anchored) over 300 ticks of a rotating, translating
+    object with three weighted absolute and three weighted relative skills (weights outside
+    [0, 1] too) and varying dt: the references and the integrated grasp offsets."""
+    rng = np.random.default_rng(12)
+    axis = grasp.left_in_object[:3, :3] @ grasp.axis_in_left_hand()
+    merges = [GraspMerge(grasp.left_in_object, grasp.right_in_object, axis,
+                         closed_chain=closed_chain) for _ in range(2)]
+    references = [HandReferences(), HandReferences()]
+    position, rotation = grasp.object_position.copy(), grasp.object_rotation.copy()
+    start = merges[0].offsets.copy()
+    worst = 0.0
+    for k in range(300):
+        rotation = pin.exp3(rng.normal(0.0, 0.05, 3)) @ rotation
+        position = position + rng.normal(0.0, 1e-3, 3)
+        object_twist = merge_object_velocities([rng.normal(0.0, 0.2, 6) for _ in range(3)],
+                                               rng.uniform(-0.5, 1.5, 3))
+        relative_twist = merge_relative_velocities([rng.normal(0.0, 0.05, 12) for _ in range(3)],
+                                                   rng.uniform(-0.5, 1.5, 3))
+        given = relative_twist.copy()
+        dt = 0.0 if k == 0 else float(rng.uniform(5e-4, 5e-3))
+        kernels._module.references(merges[0].data, position, rotation, object_twist,
+                                   relative_twist, references[0].data, closed_chain, dt)
+        merges[1].hand_references(position, rotation, object_twist, relative_twist, dt,
+                                  references[1])
+        references[1].update_relative()
+        np.testing.assert_array_equal(relative_twist, given)  # inputs are not modified
+        if k == 0:
+            for merge in merges:
+                np.testing.assert_array_equal(merge.offsets, start)
+        worst = max(worst, relative_error(references[0].data, references[1].data),
+                    relative_error(merges[0].data, merges[1].data))
+    assert worst < 1e-12
+    assert np.abs(merges[1].offsets - start).max() > 1e-3  # the offsets did move
+
+
+def test_references_and_commands_equal_python_with_weighted_relative_skills_open_chain(
+        grasp, grasp_configuration):
+    """The controller's two paths with the closed chain off: two weighted squeezing skills and
+    a relative skill moving the hands freely (not along the grasp axis), on a rotating object."""
+    def skills():
+        trajectory = MinimumJerkObjectTrajectory(
+            PARCEL_CENTER, PARCEL_CENTER + np.array([0.0, 0.05, 0.03]), 0.5,
+            goal_rotation=pin.exp3(np.array([0.2, 0.0, 0.4])))
+        squeeze = GraspMaintenance(lambda t, sensors: 0.002 * np.sin(3.0 * t))
+        release = GraspMaintenance(lambda t, sensors: -0.001)
+        return [(trajectory, 1.0), (squeeze, 0.7), (release, 1.3),
+                (RelativeTwist(np.array([0.0, 0.0, 0.01, 0.0, 0.02, 0.0,
+                                         0.0, 0.0, 0.01, 0.0, 0.0, -0.02])), 0.5)]
+
+    controllers = pair(grasp, skills, closed_chain="off")
+    q, dq = grasp_configuration.copy(), np.zeros(17)
+    worst = worst_command = 0.0
+    for k in range(400):
+        (c0, _), (c1, _) = [c.step(q, dq, {}, k * 1e-3) for c in controllers]
+        worst = max(worst, relative_error(controllers[0].references.data,
+                                          controllers[1].references.data),
+                    relative_error(controllers[0].merge.data, controllers[1].merge.data))
+        worst_command = max(worst_command, float(np.abs(c0.velocity - c1.velocity).max()))
+        q, dq = c0.position, c0.velocity
+    assert worst < 1e-12
+    assert worst_command < 1e-9
+    moved = controllers[0].merge.offsets[0] - grasp.left_in_object[:3, 3]
+    assert np.abs(moved).max() > 1e-3  # the free relative motion did move the contact
+
+
+class RelativeTwist:
+    """A relative skill asking constant hand twists (12,), root axes."""
+
+    def __init__(self, twist: np.ndarray):
+        self.twist = twist
+
+    def hand_velocities(self, t, sensors):
+        return self.twist
 
 
 @pytest.mark.parametrize("lock_torso", [False, True], ids=["17dof", "14dof"])

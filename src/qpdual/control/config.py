@@ -345,6 +345,15 @@ class HandReferences:
     """
 
     data: np.ndarray
+    left_position: np.ndarray
+    left_rotation: np.ndarray
+    left_velocity: np.ndarray
+    right_position: np.ndarray
+    right_rotation: np.ndarray
+    right_velocity: np.ndarray
+    relative_position: np.ndarray
+    relative_rotation: np.ndarray
+    relative_velocity: np.ndarray
 
     def __init__(self, **values) -> None:
         data = np.zeros(54)

@@ -23,13 +23,12 @@ import numpy as np
 import pinocchio as pin
 
 from qpdual import kernels as kernel_modules
-from qpdual.control import so3
 from qpdual.control.config import ControllerConfig, HandReferences
 from qpdual.control.constraints import JointPositionLimits, StackedLimits, VelocityLimits
 from qpdual.control.qp import InfeasibleQPError, QPError, project_velocity
 from qpdual.dual_arm.skill_sources import AbsoluteSkill, GraspMaintenance, RelativeSkill
 from qpdual.dual_arm.grasp import PALMS_FACING_ROTATION, Grasp  # noqa: F401 (re-exported)
-from qpdual.dual_arm.merge import merge_hand_velocities, merge_object_velocities
+from qpdual.dual_arm.merge import GraspMerge, merge_object_velocities, merge_relative_velocities
 from qpdual.robot.description import RobotDescription, load_robot
 
 class StatusCode(enum.IntEnum):
@@ -294,8 +293,10 @@ class DualArmController:
                                  "object_motion(t, sensors) nor hand_velocities(t, sensors)")
         # Grasp axis (left contact to right contact), object frame and left-hand frame.
         axis_left = grasp.axis_in_left_hand()
-        self._axis_object = grasp.left_in_object[:3, :3] @ axis_left
-        self._axis_object_list = self._axis_object.tolist()
+        #: eq:merge on this grasp (its state: the grasp offsets the relative skills move).
+        self.merge = GraspMerge(grasp.left_in_object, grasp.right_in_object,
+                                grasp.left_in_object[:3, :3] @ axis_left,
+                                closed_chain=self.config.closed_chain != "off")
         if self.config.backend == "pinocchio":
             from qpdual.control.backends.pinocchio_qp import PinocchioQPBackend
 
@@ -326,12 +327,11 @@ class DualArmController:
                                       self.config.dt, kernels=self._kernels)
         self._no_rows = np.zeros((0, n))
         self._object_twist = np.zeros(6)
-        self._zero_twist = np.zeros(12)
+        self._relative_twist = np.zeros(12)
         self._bounds = np.empty((2, self._stacked.size))
         self._q_projected = np.empty(n)
         self._position_lower = np.empty(n)
         self._position_upper = np.empty(n)
-        self._hand_velocities = np.zeros(12)
         self.references = HandReferences()
         # The C safety filter on this controller's fixed arrays: the backend's bounds of
         # the tick when it has them for all the joints, else this controller's own.
@@ -355,23 +355,9 @@ class DualArmController:
         self._t_prev: float | None = None
         self._object_position = np.array(self.grasp.object_position, dtype=float)
         self._object_rotation = np.array(self.grasp.object_rotation, dtype=float)
-        # grasp offsets r_L, r_R (object frame, m) as float lists: updated per tick
-        self._left_offset = self.grasp.left_in_object[:3, 3].tolist()
-        self._right_offset = self.grasp.right_in_object[:3, 3].tolist()
-        self._left_rotation = self.grasp.left_in_object[:3, :3].copy()
-        self._right_rotation = self.grasp.right_in_object[:3, :3].copy()
-        self._left_rotation_list = self._left_rotation.tolist()
-        self._right_rotation_list = self._right_rotation.tolist()
-        # The same grasp data for the C kernel (layout in _kernels.c, "references").
-        # (the offsets are integrated in place there when relative skills move the hands)
-        self._grasp_data = np.concatenate([self._left_offset, self._right_offset,
-                                           self._left_rotation.ravel(),
-                                           self._right_rotation.ravel(), self._axis_object,
-                                           np.zeros(3)])
+        self.merge.reset()  # the grasp offsets r_L, r_R back to the grasp's
         self._previous_poses: list[tuple[np.ndarray, np.ndarray] | None] = [None] * len(self.absolute)
         self._previous_command: np.ndarray | None = None
-        self._frame_cache: tuple | None = None
-        self._axis_cache: tuple = (None, None)
 
     @property
     def object_reference(self) -> tuple[np.ndarray, np.ndarray]:
@@ -381,7 +367,7 @@ class DualArmController:
     @property
     def grasp_axis(self) -> np.ndarray:
         """Unit grasp axis (left to right contact) in root axes, at the reference pose."""
-        return self._object_rotation @ self._axis_object
+        return self._object_rotation @ self.merge.axis
 
     def set_parcel(self, size, parcel_in_left_hand=None) -> None:
         """Declare the held parcel for obstacle clearance: a box of edge lengths ``size``
@@ -492,7 +478,10 @@ class DualArmController:
         return command, ControlStatus(code, message, culprits, *errors)
 
     def _update_references(self, t: float, sensors: Mapping[str, Any]) -> bool:
-        """Advance the object reference by the weighted skill motions, then eq:merge."""
+        """Advance the object reference by the weighted skill motions, then eq:merge
+        (:class:`~qpdual.dual_arm.merge.GraspMerge`: the summed relative motion projected on
+        the grasp axis with the closed chain, integrated into the grasp offsets, and merged
+        into the hand references; the C kernel ``references`` when kernels are on)."""
         dt = self.config.dt if self._t_prev is None else t - self._t_prev
         first = self._t_prev is None
         self._t_prev = t
@@ -532,120 +521,35 @@ class DualArmController:
                 if velocity[3:].any():
                     R_o = pin.exp3(weight * dt * velocity[3:]) @ R_o
         self._object_rotation = R_o
-        if self._kernels is not None:
-            return self._relative_and_merge_kernel(t, dt, first, sensors, R_o, velocities,
-                                                   weights, ok)
-        R = R_o.tolist()  # R_o on floats, and the grasp axis
-        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
-        ax, ay, az = self._axis_object_list
-        axis_list = [r00 * ax + r01 * ay + r02 * az, r10 * ax + r11 * ay + r12 * az,
-                     r20 * ax + r21 * ay + r22 * az]
-        axis = None
 
+        # The relative skills, then eq:merge: in C (kernel "references") or its
+        # specification, GraspMerge.hand_references, on the same grasp state.
+        merge = self.merge
         relative_velocities, relative_weights = [], []
-        project = self.config.closed_chain != "off"
-        for skill, weight in self.relative:
+        for relative_skill, weight in self.relative:
             if weight == 0.0:
                 continue
-            if isinstance(skill, GraspMaintenance):
-                if axis is None:
-                    axis = np.array(axis_list)
-                skill.grasp_axis = axis
-            velocity = _finite_twist(skill.hand_velocities(t, sensors), 12, None)
+            if isinstance(relative_skill, GraspMaintenance):
+                relative_skill.grasp_axis = merge.grasp_axis(R_o)
+            velocity = _finite_twist(relative_skill.hand_velocities(t, sensors), 12, kernels)
             if velocity is None:
                 ok = False
                 continue
-            v = velocity.tolist()
-            if project:
-                # The closed chain only lets the hands move along the grasp axis.
-                x, y, z = axis_list
-                left = x * v[0] + y * v[1] + z * v[2]
-                right = x * v[6] + y * v[7] + z * v[8]
-                v = [x * left, y * left, z * left, 0.0, 0.0, 0.0,
-                     x * right, y * right, z * right, 0.0, 0.0, 0.0]
-                velocity = np.array(v)
             relative_velocities.append(velocity)
             relative_weights.append(weight)
-            if not first:
-                scale = weight * dt
-                for offset, (x, y, z) in ((self._left_offset, v[0:3]),
-                                          (self._right_offset, v[6:9])):
-                    offset[0] += scale * (r00 * x + r10 * y + r20 * z)
-                    offset[1] += scale * (r01 * x + r11 * y + r21 * z)
-                    offset[2] += scale * (r02 * x + r12 * y + r22 * z)
-
+        object_twist = merge_object_velocities(velocities, weights, out=self._object_twist)
+        relative_twist = merge_relative_velocities(relative_velocities, relative_weights,
+                                                   out=self._relative_twist)
+        step = 0.0 if first else dt  # the first tick only anchors the grasp offsets
         refs = self.references
-        cache = self._frame_cache
-        # Object-frame grasp data in root axes; the hand rotations are recomputed only
-        # when R_o changes, the offsets also when a relative skill moved them.
-        if cache is None or cache[0] is not R_o:
-            cache = self._frame_cache = (
-                R_o, np.array(so3.matvec(R, self._left_offset)),
-                np.array(so3.matvec(R, self._right_offset)),
-                np.array(so3.matmul(R, self._left_rotation_list)),
-                np.array(so3.matmul(R, self._right_rotation_list)))
-        elif relative_velocities:
-            cache = self._frame_cache = (
-                R_o, np.array(so3.matvec(R, self._left_offset)),
-                np.array(so3.matvec(R, self._right_offset)), cache[3], cache[4])
-        _, left_offset, right_offset, left_rotation, right_rotation = cache
-        merged = merge_hand_velocities(velocities, weights, relative_velocities,
-                                       relative_weights, left_offset, right_offset,
-                                       out=self._hand_velocities)
-        px, py, pz = self._object_position.tolist()
-        lx, ly, lz = left_offset.tolist()
-        rx, ry, rz = right_offset.tolist()
-        refs.left_position = np.array([px + lx, py + ly, pz + lz])
-        refs.right_position = np.array([px + rx, py + ry, pz + rz])
-        refs.left_rotation = left_rotation
-        refs.right_rotation = right_rotation
-        refs.left_velocity = merged[:6]
-        refs.right_velocity = merged[6:]
-        refs.update_relative()
+        if kernels is not None:
+            kernels.references(merge.data, self._object_position, R_o, object_twist,
+                               relative_twist, refs.data, merge.closed_chain, step)
+        else:
+            merge.hand_references(self._object_position, R_o, object_twist, relative_twist,
+                                  step, refs)
+            refs.update_relative()
         return ok
-
-    def _relative_and_merge_kernel(self, t: float, dt: float, first: bool,
-                                   sensors: Mapping[str, Any], R_o: np.ndarray,
-                                   velocities: list, weights: list, ok: bool) -> bool:
-        """The rest of :meth:`_update_references` with the C kernel: the relative skills are
-        evaluated here; their weighted sum :math:`\sum_k w_k \dot x_{C,k}` is projected on
-        the grasp axis (closed chain on), integrated into the grasp offsets and merged
-        (eq:merge) in ``references`` (projection and integration are linear, so the sum
-        gives the Python path's per-skill result)."""
-        total = None
-        kernels = self._kernels
-        for skill, weight in self.relative:
-            if weight == 0.0:
-                continue
-            if isinstance(skill, GraspMaintenance):
-                # the grasp axis in root axes, recomputed when the object turned
-                if self._axis_cache[0] is not R_o:
-                    self._axis_cache = (R_o, R_o @ self._axis_object)
-                skill.grasp_axis = self._axis_cache[1]
-            velocity = _finite_twist(skill.hand_velocities(t, sensors), 12, kernels)
-            if velocity is None:
-                ok = False
-                continue
-            if total is None:
-                total = velocity if weight == 1.0 else weight * velocity
-            else:
-                total = total + weight * velocity
-        kernels.references(
-            self._grasp_data, self._object_position, R_o,
-            self._merge_object(velocities, weights),
-            self._zero_twist if total is None else total, self.references.data,
-            self.config.closed_chain != "off", 0.0 if first or total is None else dt)
-        return ok
-
-    def _merge_object(self, velocities: list, weights: list) -> np.ndarray:
-        r""":math:`\sum_j w_j \dot x_{o_j}` (the absolute half of eq:merge), for the kernel
-        to read: the one skill's own twist when its weight is 1, else a buffer."""
-        if len(velocities) == 1 and weights[0] == 1.0:
-            return velocities[0]
-        if not velocities:
-            self._object_twist[:] = 0.0
-            return self._object_twist
-        return merge_object_velocities(velocities, weights, out=self._object_twist)
 
     def _safety_filter(self, q: np.ndarray, dq: np.ndarray,
                        velocity: np.ndarray | None) -> tuple[Command, bool]:

@@ -4,7 +4,7 @@ The paper's second stage ("Framework for Robust Dual-arm Manipulation"): each ab
 skill :math:`\\mathcal{S}_a` rolls out ``eq:dmp_1_c`` and gives the object-frame velocity
 :math:`\\dot x_{o_j}`; each relative skill :math:`\\mathcal{S}_r` gives the hands'
 velocities :math:`\\dot x_{C_i,k}` in the object space; ``eq:merge``
-(:func:`qpdual.dual_arm.merge.merge_hand_velocities`, called by the controller) weights and
+(:class:`qpdual.dual_arm.merge.GraspMerge`, called by the controller) weights and
 merges them. This module adapts the learning module's skills to the controller's skill
 protocol (:mod:`qpdual.dual_arm.skill_sources`) without either knowing the other:
 
