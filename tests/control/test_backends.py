@@ -49,3 +49,38 @@ def test_pinocchio_and_placo_backends_track_the_same_hands_within_1mm_and_half_a
     assert rotation <= np.deg2rad(0.5)
     # And both really moved the parcel: 12.6 cm of hand travel.
     assert np.linalg.norm(b[-1][0].translation - b[0][0].translation) > 0.12
+
+
+def test_both_backends_satisfy_the_backend_protocol(grasp, grasp_configuration):
+    """Every member the controller reads is declared by both backends (no probing): the
+    runtime protocol check, the declared types, and a tick through the protocol only."""
+    from qpdual.control.backends import Backend
+    from qpdual.control.backends.pinocchio_qp import PinocchioQPBackend
+    from qpdual.control.backends.placo_backend import PlacoBackend
+
+    for name, backend_type, lock_torso in (("pinocchio", PinocchioQPBackend, False),
+                                           ("pinocchio", PinocchioQPBackend, True),
+                                           ("placo", PlacoBackend, False)):
+        controller = DualArmController(grasp=grasp, config=ControllerConfig(
+            dt=DT, backend=name, lock_torso=lock_torso))
+        backend = controller.backend
+        assert isinstance(backend, backend_type) and isinstance(backend, Backend)
+        assert backend.name == name and backend.description is controller.robot
+        assert backend.config is controller.config
+        n = controller.robot.n_joints
+        if backend.full_bounds is not None:  # all joints controlled: bounds shared
+            assert not lock_torso
+            m = backend.safety_rows.shape[0]
+            assert backend.full_bounds.shape == (2, n + m)
+            assert backend.safety_rows.shape == (m, n)
+        else:
+            assert lock_torso or name == "placo"
+        if name == "placo":
+            assert backend.safety_rows is None
+            assert backend.clearance is None and backend.self_collision is None
+        controller.step(grasp_configuration, np.zeros(n), {}, 0.0)  # this tick's references
+        velocity = backend.solve(grasp_configuration, controller.references)
+        assert velocity.shape == (n,) and np.all(np.isfinite(velocity))
+        errors = backend.tracking_errors()
+        assert len(errors) == 6 and all(isinstance(e, float) for e in errors)
+    assert not isinstance(object(), Backend)

@@ -23,6 +23,7 @@ import numpy as np
 import pinocchio as pin
 
 from qpdual import kernels as kernel_modules
+from qpdual.control.backends.base import Backend
 from qpdual.control.config import ControllerConfig, HandReferences
 from qpdual.control.constraints import JointPositionLimits, StackedLimits, VelocityLimits
 from qpdual.control.qp import InfeasibleQPError, QPError, project_velocity
@@ -297,6 +298,7 @@ class DualArmController:
         self.merge = GraspMerge(grasp.left_in_object, grasp.right_in_object,
                                 grasp.left_in_object[:3, :3] @ axis_left,
                                 closed_chain=self.config.closed_chain != "off")
+        self.backend: Backend
         if self.config.backend == "pinocchio":
             from qpdual.control.backends.pinocchio_qp import PinocchioQPBackend
 
@@ -336,13 +338,16 @@ class DualArmController:
         # The C safety filter on this controller's fixed arrays: the backend's bounds of
         # the tick when it has them for all the joints, else this controller's own.
         self._filter = None
-        self._own_bounds = getattr(self.backend, "full_bounds", None) is None
+        full_bounds, safety_rows = self.backend.full_bounds, self.backend.safety_rows
+        self._own_bounds = full_bounds is None or safety_rows is None
         if self._kernels is not None:
-            if self._own_bounds:
+            box: np.ndarray
+            rows: np.ndarray
+            if full_bounds is None or safety_rows is None:
                 box = self._bounds
                 rows = self._linear.matrix if self._linear is not None else self._no_rows
             else:
-                box, rows = self.backend.full_bounds, self.backend.safety_rows
+                box, rows = full_bounds, safety_rows
             self._filter = self._kernels.SafetyFilter(
                 self._true_lower, self._true_upper, self._limits.lower, self._limits.upper,
                 box, rows, self._q_projected, self.config.dt,
@@ -377,8 +382,7 @@ class DualArmController:
         ``config.self_collision`` it also counts as part of both hands."""
         if size is not None and parcel_in_left_hand is None:
             parcel_in_left_hand = np.linalg.inv(self.grasp.left_in_object)
-        for rows in (getattr(self.backend, "clearance", None),
-                     getattr(self.backend, "self_collision", None)):
+        for rows in (self.backend.clearance, self.backend.self_collision):
             if rows is not None:  # obstacle clearance, self-collision (part of both hands)
                 rows.set_parcel(size, parcel_in_left_hand)
 
@@ -584,8 +588,8 @@ class DualArmController:
         q_projected = np.minimum(np.maximum(q, self._true_lower), self._true_upper,
                                  out=self._q_projected)
         # The backend's bounds of this tick (box, iCub rows, obstacle rows) when it has them.
-        bounds = getattr(self.backend, "full_bounds", None)
-        matrix = getattr(self.backend, "safety_rows", None)
+        bounds = self.backend.full_bounds
+        matrix = self.backend.safety_rows
         if bounds is None or velocity is None or matrix is None:
             bounds = self._stacked.compute(q_projected, self._bounds)
             matrix = self._linear.matrix if self._linear is not None else None

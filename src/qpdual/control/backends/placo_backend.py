@@ -82,6 +82,13 @@ class PlacoBackend:
     accepted for symmetry: PlaCo's closed chain is the full relative frame task)."""
 
     name = "placo"
+    #: No bounds of the tick over all the joints to share, no linear rows, no obstacle or
+    #: self-collision rows (:class:`~qpdual.control.backends.base.Backend`): the
+    #: controller's safety filter computes its own bounds.
+    full_bounds: np.ndarray | None = None
+    safety_rows: np.ndarray | None = None
+    clearance: None = None
+    self_collision: None = None
 
     def __init__(self, config: ControllerConfig, grasp_axis: np.ndarray | None = None,
                  urdf: str | Path | None = None, *, grasp=None,
