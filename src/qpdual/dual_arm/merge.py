@@ -95,12 +95,15 @@ def merge_relative_velocities(relative_velocities: Sequence[np.ndarray],
 
 def _weighted_sum(velocities: Sequence[np.ndarray], weights: Sequence[float],
                   out: np.ndarray) -> np.ndarray:
-    if len(velocities) == 1 and weights[0] == 1.0:  # the common case, no arithmetic
-        out[:] = velocities[0]
+    if not velocities:
+        out.fill(0.0)
         return out
-    out[:] = 0.0
-    for velocity, weight in zip(velocities, weights):
-        out += weight * velocity
+    if weights[0] == 1.0:  # the common case: a copy
+        out[:] = velocities[0]
+    else:
+        np.multiply(velocities[0], weights[0], out=out)
+    for index in range(1, len(velocities)):
+        out += weights[index] * velocities[index]
     return out
 
 
