@@ -33,7 +33,7 @@ def test_parameter_file_sets_the_node_parameters(tmp_path):
     ("qpdual_controller:\n  ros__parameters:\n    rate: fast\n", "field 'rate': expected a float"),
     ("qpdual_controller:\n  ros__parameters:\n    watchdog_ticks: 0\n", "field 'watchdog_ticks': expected an integer >= 1"),
     ("qpdual_controller:\n  ros__parameters:\n    joints: [torso_pitch]\n", "field 'joints': expected each of the robot's 17"),
-    ("qpdual_controller:\n  ros__parameters:\n    robot: ur5\n", "field 'robot': expected 'icub'"),
+    ("qpdual_controller:\n  ros__parameters:\n    robot: ur5\n", "field 'robot': expected a bundled robot"),
     ("other_node:\n  ros__parameters: {}\n", "field 'qpdual_controller': expected"),
     ("qpdual_controller: [1, 2\n", "expected valid YAML"),
     ("!!python/object:os.system {}\n", "expected valid YAML"),
@@ -62,10 +62,36 @@ def test_example_parameter_file_lists_every_parameter_at_its_default():
     path = Path(__file__).resolve().parents[2] / "examples" / "ros2_controller.yaml"
     written = yaml.safe_load(path.read_text())["qpdual_controller"]["ros__parameters"]
     assert set(written) == {f.name for f in fields(ControllerParams)}
-    assert ControllerParams.from_yaml(path) == ControllerParams()
+    assert ControllerParams.from_yaml(path) == ControllerParams().check()
 
 
 def test_the_controller_nodes_sequencer_never_imports_mujoco():
     code = "import sys, qpdual.ros2.sequencer, qpdual.control.phases; print('mujoco' in sys.modules)"
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert done.stdout.strip() == "False"
+
+
+def test_the_controller_node_builds_its_task_and_controller_with_mujoco_unimportable(tmp_path):
+    """The whole controller side of the node (task file, skills, the phase sequencer and
+    the controller, one tick) with ``import mujoco`` failing: the MuJoCo scene is the sim
+    node's alone. On the official iCub model, given by the ``robot`` parameter."""
+    code = (
+        "import sys; sys.modules['mujoco'] = None\n"
+        "import numpy as np\n"
+        "from qpdual.ros2.params import ControllerParams, build_sequencer\n"
+        f"params = ControllerParams(library={str(tmp_path / 'skills')!r}, robot='icub-official').check()\n"
+        "sequencer = build_sequencer(params)\n"
+        "phases = sequencer.phases\n"
+        "command, status, phase = phases.step(0.0, phases.q_start.copy(), np.zeros(17), {})\n"
+        "assert np.all(np.isfinite(command.velocity)), command\n"
+        "print(phases.robot.name, len(params.joints), status.code.name)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    name, joints, _ = done.stdout.split()
+    assert (name, joints) == ("icub-official", "17")
+
+
+def test_an_unknown_robot_parameter_is_refused_naming_it():
+    with pytest.raises(InputError, match=r"field 'robot': expected a bundled robot"):
+        ControllerParams(robot="atlas").check()

@@ -49,7 +49,7 @@ from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
-from qpdual.robot import icub
+from qpdual.robot.description import load_robot
 from qpdual.ros2.messages import (
     JointStateReader,
     MessageRejected,
@@ -74,9 +74,10 @@ class ControllerNode(Node):
                          automatically_declare_parameters_from_overrides=True)
         self.params = params
         self.seq = sequencer
-        order = [icub.JOINT_NAMES.index(j) for j in params.joints]  # params checked the names
+        names = load_robot(params.robot).joint_names
+        order = [names.index(j) for j in params.joints]  # params checked the names
         self._order = np.array(order, dtype=np.intp)
-        self.reader = JointStateReader(icub.JOINT_NAMES, params.joint_states,
+        self.reader = JointStateReader(names, params.joint_states,
                                        reject_unknown=params.reject_unknown_joints)
         self.wrenches = (WrenchReader(params.left_wrench), WrenchReader(params.right_wrench))
         self.obstacles = ObstacleTable("root_link", sequencer.capacity, params.obstacles)

@@ -28,7 +28,7 @@ from typing import Any
 import yaml
 
 from qpdual.errors import InputError
-from qpdual.robot import icub
+from qpdual.robot.description import bundled_robots, load_robot
 
 NODE_KEYS = ("qpdual_controller", "/qpdual_controller", "/**")
 
@@ -50,7 +50,8 @@ class ControllerParams:
     max_obstacles: int = 0
     backend: str = "pinocchio"
     solver: str = "daqp"
-    joints: list[str] = field(default_factory=lambda: list(icub.JOINT_NAMES))
+    #: the command's joint order (empty: the robot description's ``joint_names``)
+    joints: list[str] = field(default_factory=list)
     joint_states: str = "/joint_states"
     left_wrench: str = "/left_palm/wrench"
     right_wrench: str = "/right_palm/wrench"
@@ -75,8 +76,14 @@ class ControllerParams:
                     raise bad(f.name, "a list of joint names", value)
             elif not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
                 raise bad(f.name, f"a {kind.__name__}", value)
-        if self.robot != "icub":
-            raise bad("robot", "'icub' (the only robot description so far)", self.robot)
+        try:
+            robot = load_robot(self.robot)
+        except ValueError:
+            raise bad("robot", f"a bundled robot ({', '.join(bundled_robots())}) or a robot "
+                      "description .yaml file", self.robot) from None
+        names = robot.joint_names
+        if not self.joints:
+            self.joints = list(names)
         if self.tick not in ("timer", "joint_state"):
             raise bad("tick", "'timer' or 'joint_state'", self.tick)
         if not self.rate > 0:
@@ -87,10 +94,10 @@ class ControllerParams:
             raise bad("max_obstacles", "an integer in [0, 8] (0: the task's obstacle count)", self.max_obstacles)
         if not self.watchdog_wall_timeout > 0:
             raise bad("watchdog_wall_timeout", "a time > 0 s", self.watchdog_wall_timeout)
-        unknown = [j for j in self.joints if j not in icub.JOINT_NAMES]
-        missing = [j for j in icub.JOINT_NAMES if j not in self.joints]
+        unknown = [j for j in self.joints if j not in names]
+        missing = [j for j in names if j not in self.joints]
         if unknown or missing or len(set(self.joints)) != len(self.joints):
-            raise bad("joints", f"each of the robot's {len(icub.JOINT_NAMES)} joints once "
+            raise bad("joints", f"each of the robot's {len(names)} joints once "
                       f"(unknown {unknown}, missing {missing})", self.joints)
         for name in ("joint_states", "left_wrench", "right_wrench", "obstacles", "parcel_pose", "command"):
             if not getattr(self, name):
@@ -130,9 +137,8 @@ class ControllerParams:
 def build_sequencer(params: ControllerParams):
     """The task, its skills (learned first if missing and bundled) and the sequencer."""
     from qpdual.ros2.sequencer import TaskSequencer
-    from qpdual.sim.closed_loop import RunOptions
-    from qpdual.sim.runner import load_skills, task_skill_names
-    from qpdual.sim.tasks import load_task
+    from qpdual.sim.options import RunOptions
+    from qpdual.sim.tasks import load_skills, load_task, task_skill_names
     from qpdual.skills.bundled import ensure_library
 
     task = load_task(params.task)
@@ -146,5 +152,5 @@ def build_sequencer(params: ControllerParams):
         raise InputError("parameters", "rate", f"the task's control rate {1 / task.control_period:g} Hz "
                          f"(task {task.name})", f"{params.rate:g}")
     library = ensure_library(params.library, task_skill_names(task), parcel_width=task.parcel.size[1])
-    options = RunOptions(backend=params.backend, solver=params.solver)
+    options = RunOptions(backend=params.backend, solver=params.solver, robot=params.robot)
     return TaskSequencer(task, load_skills(task, library), options)

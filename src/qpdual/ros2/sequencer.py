@@ -53,7 +53,7 @@ class TaskSequencer:
         self.force_sensing = task.force_sensing if options.force_sensing is None else options.force_sensing
         if torsional_friction is None:
             # the simulated contact's default (a plain dataclass; it lives with the scene)
-            from qpdual.sim.scene import ContactSpec
+            from qpdual.sim.specs import ContactSpec
 
             torsional_friction = ContactSpec().torsional_friction
         #: the task's phases, skills and controller (scene-free)

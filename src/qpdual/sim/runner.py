@@ -22,7 +22,7 @@ import numpy as np
 
 from qpdual.evaluation import Metrics, Report, compute_metrics, write_report
 from qpdual.sim.closed_loop import ClosedLoop, RunOptions, RunResult
-from qpdual.sim.tasks import Task, load_task
+from qpdual.sim.tasks import Task, load_skills, load_task, task_skill_names  # noqa: F401 (re-exported)
 from qpdual.skills.bundled import ensure_library
 from qpdual.skills.library import SkillLibrary
 from qpdual.skills.make_bundled_demos import bundled_demonstration
@@ -32,21 +32,6 @@ SKILL_DEMONSTRATION = {"pick_and_place": "pick_and_place.csv", "pick_and_raise":
 
 Log = Callable[[str], None]
 
-
-
-def task_skill_names(task: Task) -> list[str]:
-    s = task.skills
-    return [n for n in (s.task_dynamics, s.obstacle_avoidance, s.grasp_force, s.grasp_distance) if n]
-
-
-def load_skills(task: Task, library: SkillLibrary) -> dict[str, Any]:
-    s = task.skills
-    return {
-        "task_dynamics": library.load(s.task_dynamics),
-        "obstacle_avoidance": library.load(s.obstacle_avoidance) if s.obstacle_avoidance else None,
-        "grasp_force": library.load(s.grasp_force) if s.grasp_force else None,
-        "grasp_distance": library.load(s.grasp_distance) if s.grasp_distance else None,
-    }
 
 
 @dataclass

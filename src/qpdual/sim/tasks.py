@@ -65,7 +65,7 @@ import yaml
 
 from qpdual.errors import InputError
 from qpdual.resources import tasks_dir
-from qpdual.sim.scene import ParcelSpec, PhysicsSpec, TableSpec
+from qpdual.sim.specs import ParcelSpec, PhysicsSpec, TableSpec
 
 KINDS = ("pick_and_place", "pick_and_raise", "object_frame_only")
 PHASES = ("approach", "grasp", "transport", "place", "release", "retreat")
@@ -674,3 +674,22 @@ def loads_task(text: str, source: str = "<task>") -> Task:
 def bundled_tasks() -> list[Path]:
     """The task files shipped in ``tasks/``."""
     return sorted(tasks_dir().glob("*.yaml"))
+
+
+def task_skill_names(task: Task) -> list[str]:
+    """The library skills ``task`` names, in role order (task dynamics, obstacle avoidance,
+    force grasp, distance grasp)."""
+    s = task.skills
+    return [n for n in (s.task_dynamics, s.obstacle_avoidance, s.grasp_force, s.grasp_distance) if n]
+
+
+def load_skills(task: Task, library: Any) -> dict[str, Any]:
+    """The task's skills by role, loaded from ``library`` (a
+    :class:`~qpdual.skills.library.SkillLibrary`); absent roles are ``None``."""
+    s = task.skills
+    return {
+        "task_dynamics": library.load(s.task_dynamics),
+        "obstacle_avoidance": library.load(s.obstacle_avoidance) if s.obstacle_avoidance else None,
+        "grasp_force": library.load(s.grasp_force) if s.grasp_force else None,
+        "grasp_distance": library.load(s.grasp_distance) if s.grasp_distance else None,
+    }
