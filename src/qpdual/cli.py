@@ -474,7 +474,12 @@ def _replay(args: argparse.Namespace, seed: int, out: Path, faults: tuple, cli_r
 
 
 def _cmd_solvers(args: argparse.Namespace) -> int:
-    from qpdual.evaluation.solver_comparison import compare_solvers, format_table, record_qps, to_json
+    from qpdual.evaluation.solver_comparison import (
+        compare_solvers,
+        format_table,
+        record_qps,
+        to_json,
+    )
     from qpdual.sim.tasks import TaskError, load_task
     from qpdual.skills.library import LibraryError
 
@@ -536,7 +541,6 @@ def _add_robot_argument(p: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     from qpdual import __version__
-
     from qpdual.skills.cli import HelpFormatter
 
     parser = argparse.ArgumentParser(prog="qpdual", description=__doc__, formatter_class=HelpFormatter)

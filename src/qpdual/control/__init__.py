@@ -18,6 +18,7 @@ Layout: ``tasks`` (FrameTask, RelativeFrameTask, PostureTask, Damping), ``constr
 solver; PlaCo). No simulator is imported here.
 """
 
+from qpdual.control.backends.pinocchio_qp import PinocchioQPBackend
 from qpdual.control.config import ControllerConfig, HandReferences
 from qpdual.control.controller import (
     Command,
@@ -26,13 +27,12 @@ from qpdual.control.controller import (
     Grasp,
     StatusCode,
 )
-from qpdual.control.backends.pinocchio_qp import PinocchioQPBackend
 from qpdual.control.qp import (
-    QPProblem,
     SOLVER_SETTINGS,
     SOLVERS,
     InfeasibleQPError,
     QPError,
+    QPProblem,
     SolverFailedError,
     UnknownSolverError,
 )

@@ -7,7 +7,6 @@ from typing import Literal, get_args
 
 import numpy as np
 
-
 #: Backends: ``"pinocchio"`` (a: Pinocchio + a QP solver) or ``"placo"`` (b: PlaCo).
 BackendName = Literal["pinocchio", "placo"]
 #: How the closed chain of the two hands enters the QP.

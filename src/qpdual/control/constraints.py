@@ -18,12 +18,10 @@ import numpy as np
 
 from qpdual.control.collision_cover import (
     CollisionCover,
-    segment_closest_points,
     segment_closest_points_batch,
 )
 from qpdual.control.tasks import FrameState, RelativeFrameTask
 from qpdual.kernels import LAYOUTS, layout_size, pack
-
 
 
 def distances_to_velocity_bounds(lower: np.ndarray, upper: np.ndarray, dt: float, braking: float) -> None:
@@ -306,7 +304,7 @@ def _kernel_fallback(constraint: str, reason: str) -> None:
 
 
 def _approach(obstacles: np.ndarray, index: int, n: list[float]) -> float:
-    """:math:`\max(0, n^T v_o)`: how fast obstacle row ``index`` moves toward the body along
+    r""":math:`\max(0, n^T v_o)`: how fast obstacle row ``index`` moves toward the body along
     the pair's normal ``n`` (m/s); 0 for rows without a velocity (shape (m, 4))."""
     if obstacles.shape[1] < 7:
         return 0.0

@@ -26,10 +26,9 @@ solver goes through ``qpsolvers`` by name with the tolerances of :data:`SOLVER_S
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
-
-import math
 
 import numpy as np
 
@@ -285,7 +284,6 @@ def to_qpsolvers_problem(problem: QPProblem):
     """The same QP in qpsolvers' form (finite one-sided rows only)."""
     import qpsolvers
 
-    n = problem.n
     C = problem.linear_matrix
     lower, upper = problem.linear_lower, problem.linear_upper
     finite_upper = np.isfinite(upper)

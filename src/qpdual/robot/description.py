@@ -336,7 +336,7 @@ def read_description(path: str | Path) -> RobotDescription:
     lower = np.array(model.lowerPositionLimit, dtype=float)
     upper = np.array(model.upperPositionLimit, dtype=float)
     if dh_file is not None:
-        from qpdual.robot.icub import load_dh_table, dh_joint_limits
+        from qpdual.robot.icub import dh_joint_limits, load_dh_table
 
         table = load_dh_table(dh_file)
         for joint, (lo, hi) in dh_joint_limits(table).items():
@@ -440,7 +440,7 @@ def _build_model(description: RobotDescription):
         joint = full.joints[full.getJointId(j)]
         if joint.nq != 1 or joint.nv != 1:
             raise InputError(src, "joints", "one-degree-of-freedom joints (revolute or "
-                             f"prismatic)", f"{j!r} has nq={joint.nq}")
+                             "prismatic)", f"{j!r} has nq={joint.nq}")
     lock = [full.getJointId(j) for j in names if j not in description.joint_names]
     q_ref = pin.neutral(full)
     for j, value in description.fixed_joints.items():

@@ -206,7 +206,7 @@ def joint_limits(table: DHTable | None = None) -> tuple[np.ndarray, np.ndarray]:
     table = table or load_dh_table()
     left, right = table.chain("left"), table.chain("right")
     links = list(left[:3]) + list(left[3:]) + list(right[3:])
-    return np.array([l.lower for l in links]), np.array([l.upper for l in links])
+    return np.array([link.lower for link in links]), np.array([link.upper for link in links])
 
 
 def dh_joint_limits(table: DHTable) -> dict[str, tuple[float, float]]:

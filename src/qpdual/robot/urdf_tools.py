@@ -680,9 +680,9 @@ def _combine(items: list[tuple[float, np.ndarray, np.ndarray]]) -> tuple[float, 
     mass = sum(m for m, _, _ in items)
     com = sum(m * c for m, c, _ in items) / mass
     inertia = np.zeros((3, 3))
-    for m, c, I in items:
+    for m, c, inertia_c in items:
         d = c - com
-        inertia += I + m * (d @ d * np.eye(3) - np.outer(d, d))
+        inertia += inertia_c + m * (d @ d * np.eye(3) - np.outer(d, d))
     return mass, com, inertia
 
 
@@ -1022,13 +1022,13 @@ def reduced_urdf_text(reduction: Reduction, capsules: Mapping[str, Sequence[Fitt
         element = ElementTree.SubElement(robot, "link", {"name": link})
         inertial = reduction.inertial.get(link)
         if inertial is not None:
-            mass, com, I = inertial
+            mass, com, inertia = inertial
             node = ElementTree.SubElement(element, "inertial")
             node.append(origin_element(transform(t=com)))
             ElementTree.SubElement(node, "mass", {"value": fmt(mass)})
             ElementTree.SubElement(node, "inertia", {
-                "ixx": fmt(I[0, 0]), "ixy": fmt(I[0, 1]), "ixz": fmt(I[0, 2]),
-                "iyy": fmt(I[1, 1]), "iyz": fmt(I[1, 2]), "izz": fmt(I[2, 2])})
+                "ixx": fmt(inertia[0, 0]), "ixy": fmt(inertia[0, 1]), "ixz": fmt(inertia[0, 2]),
+                "iyy": fmt(inertia[1, 1]), "iyz": fmt(inertia[1, 2]), "izz": fmt(inertia[2, 2])})
         for k, part in enumerate(reduction.visuals[link]):
             geometry = part.element.find("geometry")
             if geometry is None:

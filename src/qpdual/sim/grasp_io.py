@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from qpdual.control.reachability import GRASP_OFFSET_X
 from qpdual.dual_arm.grasp_regulation import (
     FORCE_LEFT_KEY,
     FORCE_RIGHT_KEY,
@@ -44,7 +45,6 @@ from qpdual.dual_arm.grasp_regulation import (
     GripModel,
     LoadAwareGrasp,
 )
-from qpdual.control.reachability import GRASP_OFFSET_X
 from qpdual.dual_arm.rollout import FORCE_KEY
 from qpdual.evaluation.log import FORCE_BAND_FACTORS
 from qpdual.sim.outcome import RunRefused

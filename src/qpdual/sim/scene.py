@@ -374,7 +374,7 @@ class Scene:
             self._obstacle_bodies.append(
                 {s: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n) for s, n in names.items()}
             )
-            for shape, bid in self._obstacle_bodies[-1].items():
+            for bid in self._obstacle_bodies[-1].values():
                 if m.body_bvhadr[bid] < 0:
                     raise RuntimeError(f"obstacle body {bid} has no bounding-volume node")
             self._disable_slot(k)

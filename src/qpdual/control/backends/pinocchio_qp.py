@@ -14,20 +14,20 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from qpdual.control.config import ControllerConfig, HandReferences
+from qpdual import kernels as kernel_modules
+from qpdual.control import so3
 from qpdual.control.collision_cover import SelfCollisionPairs
+from qpdual.control.config import ControllerConfig, HandReferences
 from qpdual.control.constraints import (
     ClosedChainConstraint,
-    ObstacleClearance,
-    SelfCollisionAvoidance,
     JointPositionLimits,
     LinearJointConstraints,
+    ObstacleClearance,
+    SelfCollisionAvoidance,
     StackedLimits,
     VelocityLimits,
 )
 from qpdual.control.qp import QPProblem, build_qp, check_solver, solve_qp
-from qpdual import kernels as kernel_modules
-from qpdual.control import so3
 from qpdual.control.tasks import Damping, FrameState, FrameTask, PostureTask, RelativeFrameTask
 from qpdual.robot.description import RobotDescription, load_robot
 

@@ -50,8 +50,8 @@ from qpdual.control import so3
 from qpdual.control.backends.pinocchio_qp import (
     braking_deceleration,
     controller_joint_limits,
-    robot_linear_constraints,
     resolve_grasp_axis,
+    robot_linear_constraints,
 )
 from qpdual.control.config import ControllerConfig, HandReferences
 from qpdual.control.constraints import JointPositionLimits, StackedLimits, VelocityLimits
