@@ -155,6 +155,7 @@ def _run(task: str, library: Path, out: Path, *, seed: int | None, video: Any, v
     code = _exit_status(metrics)
     # --json: the document alone on stdout, the human summary on stderr (not with -q)
     show = say if as_json else print
+    assert outcome.report is not None  # out= is given, so run_task wrote the report
     show(outcome.report.summary)
     show(f"simulated {r.sim_time:.1f} s in {r.wall_time:.1f} s of closed loop "
          f"({r.real_time_factor:.1f}x real time); {wall:.1f} s in all")
@@ -458,6 +459,7 @@ def _replay(args: argparse.Namespace, seed: int, out: Path, faults: tuple, cli_r
         print(f"scene {seed}: refused before the start ({exc.reason}): {exc}")
         return 1
     show = say if args.json else print
+    assert outcome.report is not None  # out= is given, so run_task wrote the report
     show(outcome.report.summary)
     injected = outcome.result.log.metadata.extra.get("faults")
     if injected:
@@ -490,8 +492,8 @@ def _cmd_solvers(args: argparse.Namespace) -> int:
     try:
         task = load_task(args.task)
         if task.kind == "object_frame_only":
-            raise TaskError(f"{args.task}: field 'kind': expected a task with the robot (object_frame_only "
-                            "solves no QP)")
+            raise TaskError(str(args.task), "kind",
+                            "a task with the robot (object_frame_only solves no QP)", task.kind)
         _say(f"recording the QPs of {task.name} ({task.duration:.1f} s) ...")
         problems = record_qps(task, args.library, log=_say)
     except (TaskError, LibraryError, ValueError) as exc:
@@ -551,7 +553,7 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument("-v", "--verbose", action="count", default=0, help="debug messages too (stderr)")
     common.add_argument("-q", "--quiet", action="count", default=0,
                         help="only warnings and errors on stderr (no progress)")
-    kw = {"formatter_class": HelpFormatter, "parents": [common]}
+    kw: dict[str, Any] = {"formatter_class": HelpFormatter, "parents": [common]}
 
     demo = sub.add_parser("demo", help="learn, roll out and evaluate the paper's pick-and-place with an obstacle",
         description=_fill("The paper's three stages in one command: learn the bundled skills missing from --library (skills already there, e.g. retaught ones, are kept and named), run the pick-and-place with an obstacle appearing during the transport, and write the report (report.html, metrics.json, plots) to --out."), **kw)

@@ -26,6 +26,7 @@ Data layouts: the flat vectors Python fills for the kernels are defined once, in
 
 from __future__ import annotations
 
+import importlib
 import os
 from typing import Any
 
@@ -40,7 +41,8 @@ ENVIRONMENT_VARIABLE = "QPDUAL_KERNELS"
 CHOICES = ("auto", "c", "python")
 
 try:
-    from qpdual import _kernels as _module
+    # (imported by name: the compiled module has no stub for type checkers)
+    _module: Any = importlib.import_module("qpdual._kernels")
 except ImportError as error:  # not compiled (no C compiler at install)
     _module = None
     UNAVAILABLE_REASON = f"qpdual._kernels is not compiled ({error}); reinstall with a C compiler"

@@ -222,6 +222,7 @@ def box_capsules(half, max_bulge: float = BOX_BULGE) -> tuple[list[tuple[np.ndar
                 best = (k2, k3, inset, radius, bulge)
         if best is not None and best[4] <= max_bulge:
             break
+    assert best is not None  # the loop runs at least once and sets it
     k2, k3, inset, radius, bulge = best
     w2, w3 = h2 / k2, h3 / k3
     axes = np.eye(3)[order]

@@ -346,6 +346,17 @@ class HandReferences:
     """
 
     data: np.ndarray
+    # Views into :attr:`data`, set in __init__ (declared here for type checkers; no class
+    # attribute is created).
+    left_position: np.ndarray
+    left_rotation: np.ndarray
+    left_velocity: np.ndarray
+    right_position: np.ndarray
+    right_rotation: np.ndarray
+    right_velocity: np.ndarray
+    relative_position: np.ndarray
+    relative_rotation: np.ndarray
+    relative_velocity: np.ndarray
 
     def __init__(self, **values) -> None:
         data = np.zeros(54)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import math
+from typing import Any
 
 import numpy as np
 
@@ -184,6 +185,7 @@ class ClosedChainConstraint:
         """Write :math:`S J_e` (6 x n) and :math:`S\\dot e^*` (6,) from the relative task's
         values of this tick (call ``relative_task.update`` first)."""
         J = self.relative_task.jacobian
+        assert J is not None  # relative_task.update ran this tick
         rate = self.relative_task.rate
         np.dot(self._basis, J[:3], out=rows[:3])
         rows[3:] = J[3:]
@@ -369,7 +371,7 @@ class ObstacleClearance:
         self.joints = self.cover.joints
         self._setup_culling(model)
         self.parcel_half: list[float] | None = None
-        self.parcel_in_hand = None
+        self.parcel_in_hand: np.ndarray | None = None
         self.rows_used = 0
         self._pairs: list[tuple[float, str]] | None = []
         self._setup_kernel(model, kernels)
@@ -388,7 +390,7 @@ class ObstacleClearance:
         joint revolute (:func:`revolute_joint_table`), at most 64 rows; else the Python path
         runs, and :attr:`kernel_fallback` (logged) says why."""
         self._kernel_module = None
-        self._kernel = None
+        self._kernel: Any = None
         #: Why the C kernel is not used ("" when it is, or when kernels are off).
         self.kernel_fallback = ""
         if kernels is None:
@@ -411,7 +413,7 @@ class ObstacleClearance:
         self._parcel_table = np.zeros(layout_size("parcel"))
         self._kernel_pairs = np.zeros((self.capacity, 2))
         self._hand_joint = int(model.frames[self.left_hand_frame].parentJoint)
-        self._kernel_rows = None
+        self._kernel_rows: np.ndarray | None = None
 
     def set_parcel(self, size, parcel_in_left_hand) -> None:
         """The held parcel: ``size`` (3,) edge lengths (m), ``parcel_in_left_hand`` its 4x4
@@ -494,11 +496,11 @@ class ObstacleClearance:
         influence distance of an obstacle are skipped: a far obstacle costs two sphere
         tests."""
         found = []
-        placements = {}
-        origins = {}
+        placements: dict[int, Any] = {}
+        origins: dict[int, Any] = {}
         oMi = data.oMi
         influence = self.influence
-        parcel = None
+        parcel: list[Any] | None = None
         for index, row in enumerate(obstacles):
             s = row[:3]
             r_o = row[3]
@@ -597,7 +599,7 @@ class ObstacleClearance:
         pairs = self.pairs_in_range(data, obstacles, hand_pose) if len(obstacles) else []
         self._pairs = [(p[0], p[5]) for p in pairs]
         count = len(pairs)
-        jacobians = {}
+        jacobians: dict[int, Any] = {}
         for k, (d, c, s, joint, o, _, distance, index) in enumerate(pairs):
             J = jacobians.get(joint)
             if J is None:
@@ -742,7 +744,7 @@ class SelfCollisionAvoidance:
         every joint revolute (:func:`revolute_joint_table`); else the Python path runs, and
         :attr:`kernel_fallback` (logged) says why."""
         self._kernel_module = None
-        self._kernel = None
+        self._kernel: Any = None
         #: Why the C kernel is not used ("" when it is, or when kernels are off).
         self.kernel_fallback = ""
         if kernels is None:
@@ -755,7 +757,7 @@ class SelfCollisionAvoidance:
         self._kernel_module = kernels
         self._joint_table = table
         self._kernel_out = np.zeros((self.capacity, 3))
-        self._kernel_rows = None
+        self._kernel_rows: np.ndarray | None = None
 
     @staticmethod
     def _capsule_arrays(capsules) -> dict:
@@ -909,7 +911,7 @@ class SelfCollisionAvoidance:
 
         inv = 1.0 / distance
         n = [(p[0] - q[0]) * inv, (p[1] - q[1]) * inv, (p[2] - q[2]) * inv]
-        row = None
+        row: np.ndarray | None = None
         joints = self._caps["joint_list"]
         for k, point in ((i, p), (j, q)):
             joint = joints[k]
@@ -923,6 +925,7 @@ class SelfCollisionAvoidance:
             rxn = [r[1] * n[2] - r[2] * n[1], r[2] * n[0] - r[0] * n[2], r[0] * n[1] - r[1] * n[0]]
             term = np.dot(n + rxn, J)
             row = term if row is None else row - term
+        assert row is not None  # two points, two terms
         return row
 
     def fill(self, model, data, dt: float, rows: np.ndarray, lower: np.ndarray,

@@ -201,6 +201,7 @@ class RelativeFrameTask:
 
     def compute_jacobian(self, state_a: FrameState, state_b: FrameState) -> np.ndarray:
         self.update(state_a, state_b)
+        assert self.jacobian is not None  # update() allocates it
         return self.jacobian.copy()
 
     def update(self, state_a: FrameState, state_b: FrameState) -> None:
@@ -228,6 +229,7 @@ class RelativeFrameTask:
              rhs: np.ndarray) -> None:
         """Soft version: weighted rows (6 x n) and right-hand side (6,)."""
         self.update(state_a, state_b)
+        assert self.jacobian is not None  # update() allocates it
         np.multiply(self.jacobian, self.sqrt_weight, out=rows)
         np.multiply(self.rate, self.sqrt_weight[:, 0], out=rhs)
 

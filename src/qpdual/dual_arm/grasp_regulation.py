@@ -287,6 +287,7 @@ class LoadAwareGrasp:
         self.force_available = force is not None
         if force is not None:
             self.lost_ticks = 0
+            assert self.force_skill is not None  # a force is read only with use_force
             self._v_force = self.force_skill.K * (commanded - force)
             if distance is not None and force >= 0.5 * self.nominal_force:
                 # D_{F_d} from the contact: captured when the squeeze first reaches F_d, then tracked
@@ -295,6 +296,7 @@ class LoadAwareGrasp:
                     if force >= self.nominal_force:
                         self.distance_at_nominal, self.distance_measured = estimate, True
                 else:
+                    assert self.distance_at_nominal is not None  # set when distance_measured
                     self.distance_at_nominal += self.track_gain * (estimate - self.distance_at_nominal)
             self.alpha = min(1.0, self.alpha + self.blend_step)
         else:

@@ -114,6 +114,7 @@ class DMPObjectSkill:
     def _read_obstacles(self, rows) -> None:
         """The coupling's slots from ``sensors["obstacles"]`` rows (validated by the
         controller): the first finite rows in order, the other slots inactive."""
+        assert self.coupling is not None  # called only with a coupling (object_motion)
         active = self.coupling.active
         active[:] = False
         if rows is None:
@@ -131,6 +132,7 @@ class DMPObjectSkill:
     def object_motion(self, t: float, sensors: Mapping[str, Any]) -> ObjectMotion:
         if not self._running:
             return ObjectMotion(self._velocity.copy())
+        assert self._t is not None  # start() set it
         dt = t - self._t
         self._t = t
         dmp = self.dmp

@@ -113,6 +113,9 @@ class GraspMaintenance:
 
     def hand_velocities(self, t: float, sensors: Mapping[str, Any]) -> np.ndarray:
         half = 0.5 * float(self.closing_speed(t, sensors))
+        if self.grasp_axis is None:
+            raise RuntimeError("hand_velocities: grasp_axis is not set (the controller sets it "
+                               "from the grasp)")
         x, y, z = self.grasp_axis.tolist()
         return np.array([half * x, half * y, half * z, 0.0, 0.0, 0.0,
                          -half * x, -half * y, -half * z, 0.0, 0.0, 0.0])

@@ -101,7 +101,7 @@ def vec(v: Iterable[float]) -> str:
     return " ".join(fmt(x) for x in v)
 
 
-def matrix_from_rpy(rpy: Sequence[float]) -> np.ndarray:
+def matrix_from_rpy(rpy: Sequence[float] | np.ndarray) -> np.ndarray:
     """URDF roll-pitch-yaw: :math:`R = R_z(y) R_y(p) R_x(r)`."""
     r, p, y = (float(a) for a in rpy)
     cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
@@ -123,7 +123,7 @@ def rpy_from_matrix(R: np.ndarray) -> np.ndarray:
     return np.array([roll, pitch, yaw])
 
 
-def transform(R: np.ndarray | None = None, t: Sequence[float] | None = None) -> np.ndarray:
+def transform(R: np.ndarray | None = None, t: Sequence[float] | np.ndarray | None = None) -> np.ndarray:
     T = np.eye(4)
     if R is not None:
         T[:3, :3] = R
@@ -249,7 +249,8 @@ def _triangle_soup(triangles: np.ndarray) -> Surface:
 
 
 def _read_obj(text: str, source: str) -> Surface:
-    vertices, faces = [], []
+    vertices: list[list[float]] = []
+    faces: list = []
     for number, line in enumerate(text.splitlines(), 1):
         parts = line.split()
         if not parts:
@@ -295,8 +296,9 @@ def _read_dae(data: bytes, source: str) -> Surface:
     scale, up = 1.0, "Y_UP"
     if asset is not None:
         unit = _child(asset, "unit")
-        if unit is not None and unit.get("meter"):
-            scale = float(unit.get("meter"))
+        meter = unit.get("meter") if unit is not None else None
+        if meter:
+            scale = float(meter)
         axis = _child(asset, "up_axis")
         if axis is not None and axis.text:
             up = axis.text.strip()
@@ -323,7 +325,7 @@ def _read_dae(data: bytes, source: str) -> Surface:
         for item in node:
             kind = _local(item.tag)
             values = [float(x) for x in (item.text or "").split()] if kind in (
-                "matrix", "translate", "rotate", "scale") else None
+                "matrix", "translate", "rotate", "scale") else []
             if kind == "matrix":
                 T = T @ np.array(values).reshape(4, 4)
             elif kind == "translate":
@@ -376,7 +378,7 @@ def _dae_geometry(element: ElementTree.Element, ids: dict, source: str) -> Surfa
     stride = int(accessor.get("stride", "3")) if accessor is not None else 3
     values = np.array((array.text or "").split(), dtype=float) if array is not None else np.zeros(0)
     points = values.reshape(-1, stride)[:, :3]
-    faces = []
+    faces: list = []
     for primitive in mesh:
         kind = _local(primitive.tag)
         if kind not in ("triangles", "polylist", "polygons", "trifans", "tristrips"):
@@ -388,7 +390,10 @@ def _dae_geometry(element: ElementTree.Element, ids: dict, source: str) -> Surfa
                               if i.get("semantic") == "VERTEX"), 0)
         lists = _children(primitive, "p")
         if kind == "polylist":
-            counts = [int(x) for x in (_child(primitive, "vcount").text or "").split()]
+            vcount = _child(primitive, "vcount")
+            if vcount is None:
+                raise InputError(source, "polylist", "a <vcount> element", "none")
+            counts = [int(x) for x in (vcount.text or "").split()]
             indices = np.array((lists[0].text or "").split(), dtype=np.int64).reshape(-1, width)[:, vertex_offset]
             at = 0
             for n in counts:
@@ -411,7 +416,7 @@ def _dae_geometry(element: ElementTree.Element, ids: dict, source: str) -> Surfa
     return Surface(points, faces_array)
 
 
-def box_surface(size: Sequence[float]) -> Surface:
+def box_surface(size: Sequence[float] | np.ndarray) -> Surface:
     h = np.asarray(size, dtype=float) / 2
     corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * h
     faces = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
@@ -656,7 +661,7 @@ def _inertial(element: ElementTree.Element, T: np.ndarray, source: str,
     where = f"link {link!r}.inertial"
     mass_element, inertia_element = element.find("mass"), element.find("inertia")
     try:
-        mass = float(mass_element.get("value")) if mass_element is not None else 0.0
+        mass = float(mass_element.get("value", "")) if mass_element is not None else 0.0
         keys = ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
         v = {k: float(inertia_element.get(k, "0")) if inertia_element is not None else 0.0 for k in keys}
     except (TypeError, ValueError):
@@ -677,8 +682,8 @@ def _combine(items: list[tuple[float, np.ndarray, np.ndarray]]) -> tuple[float, 
         return None
     if len(items) == 1:
         return items[0]
-    mass = sum(m for m, _, _ in items)
-    com = sum(m * c for m, c, _ in items) / mass
+    mass = float(sum(m for m, _, _ in items))
+    com: np.ndarray = sum((m * c for m, c, _ in items), np.zeros(3)) / mass
     inertia = np.zeros((3, 3))
     for m, c, inertia_c in items:
         d = c - com
@@ -885,6 +890,7 @@ def fit_capsule(points: np.ndarray, shape_hull=None) -> FittedCapsule:
         volume = math.pi * r * r * float(np.linalg.norm(b - a)) + 4.0 / 3.0 * math.pi * r ** 3
         if best is None or volume < best[0] - 1e-15:
             best = (volume, a, b, r)
+    assert best is not None  # axes is never empty
     _, a, b, r = best
     # every point inside (the support is the hull's vertices: the rest is inside the hull)
     r = float(max(r, np.max(_segment_distance(points, a, b))))
@@ -937,6 +943,7 @@ def fit_capsules(surface: Surface, *, max_bulge: float = MAX_BULGE,
             caps = tuple(fit_capsule(p.reshape(-1, 3), hull) for p in pieces if len(p))
             if found is None or worst(caps) < worst(found):
                 found = caps
+        assert found is not None  # grids always holds (1, 1, cells)
         if worst(found) < worst(best):
             best = found
         if worst(found) <= max_bulge:
@@ -1059,9 +1066,9 @@ def reduced_urdf_text(reduction: Reduction, capsules: Mapping[str, Sequence[Fitt
         if kind != "fixed":
             ElementTree.SubElement(element, "axis", {"xyz": vec(joint.axis)})
             for tag in ("limit", "dynamics"):
-                item = joint.element.find(tag)
-                if item is not None:
-                    ElementTree.SubElement(element, tag, dict(item.attrib))
+                found = joint.element.find(tag)
+                if found is not None:
+                    ElementTree.SubElement(element, tag, dict(found.attrib))
     ElementTree.indent(robot, space="  ")
     text = ElementTree.tostring(robot, encoding="unicode")
     header = '<?xml version="1.0"?>\n'
