@@ -158,14 +158,15 @@ class GraspSensing:
         for key in (FORCE_KEY, FORCE_LEFT_KEY, FORCE_RIGHT_KEY, LOAD_KEY):
             sensors.pop(key, None)  # a lost reading is an absent key (the controller refuses NaN)
         if self.force_sensing:
-            left, right = float(sensed[0]), float(sensed[1])
-            if math.isfinite(left):
-                sensors[FORCE_LEFT_KEY] = left
-            if math.isfinite(right):
-                sensors[FORCE_RIGHT_KEY] = right
-            finite = math.isfinite(left) and math.isfinite(right)
+            # (the forces are not named left/right: those are the hand positions, used below)
+            force_left, force_right = float(sensed[0]), float(sensed[1])
+            if math.isfinite(force_left):
+                sensors[FORCE_LEFT_KEY] = force_left
+            if math.isfinite(force_right):
+                sensors[FORCE_RIGHT_KEY] = force_right
+            finite = math.isfinite(force_left) and math.isfinite(force_right)
             if finite:
-                sensors[FORCE_KEY] = 0.5 * (left + right)
+                sensors[FORCE_KEY] = 0.5 * (force_left + force_right)
             if world_forces is not None and finite:
                 # the load the palms carry: their total force on the parcel across the grasp axis
                 np.subtract(right, left, out=self._axis)
