@@ -390,7 +390,8 @@ def run(task_name: str, library: str, out: Path | None, *, realtime: bool = Fals
     rclpy.init(args=None)
     node = SimNode(loop, realtime=realtime)
     remote = RemoteController(node, loop, lockstep=not realtime, timeout=lockstep_timeout)
-    loop.controller = remote  # type: ignore[assignment]  # (it stands in for the controller)
+    # it stands in for the controller (ClosedLoop.controller is the sequencer's, read-only)
+    loop.sequencer.controller = remote  # type: ignore[assignment]
     code = 1
     try:
         if not node.wait_for_controller(startup_timeout):
