@@ -463,8 +463,8 @@ class PhaseSequencer:
         return command, status, self.phase  # type: ignore[return-value]
 
 
-def set_palm_forces(sensors: MutableMapping[str, Any], forces: Sequence[float], force_sensing: bool,
-                    slip: float = 0.0) -> None:
+def set_palm_forces(sensors: MutableMapping[str, Any], forces: Sequence[float] | np.ndarray,
+                    force_sensing: bool, slip: float = 0.0) -> None:
     """The grasp regulator's sensor keys from the palms' normal forces ``forces`` (2,) N,
     left then right (NaN: lost): each finite one as its palm's key, their mean as
     ``FORCE_KEY`` when both are; a lost reading is an absent key (the controller refuses
@@ -505,7 +505,7 @@ def _schedule(phases: Sequence[PhaseLike], source: str) -> tuple[ScheduledPhase,
     return tuple(out)
 
 
-def _mm3(p: Sequence[float]) -> str:
+def _mm3(p: Sequence[float] | np.ndarray) -> str:
     return f"({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m"
 
 

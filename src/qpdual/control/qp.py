@@ -27,6 +27,7 @@ solver goes through ``qpsolvers`` by name with the tolerances of :data:`SOLVER_S
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -71,9 +72,11 @@ _DAQP_INF = 1e30
 
 
 class QPError(RuntimeError):
-    """Base of the controller's QP failures; carries the problem and the solver's output."""
+    """Base of the controller's QP failures; carries the problem (``None`` from PlaCo, which
+    builds none here) and the solver's output."""
 
-    def __init__(self, message: str, *, problem: "QPProblem", solver: str, result: Any = None):
+    def __init__(self, message: str, *, problem: "QPProblem | None", solver: str,
+                 result: Any = None):
         super().__init__(message)
         self.problem = problem
         self.solver = solver
@@ -184,7 +187,7 @@ class QPProblem:
 
 
 def build_qp(problem: QPProblem, *, q: np.ndarray, dt: float, left: FrameState,
-             right: FrameState, hand_tasks: tuple[FrameTask, FrameTask],
+             right: FrameState, hand_tasks: Sequence[FrameTask],
              posture: PostureTask, damping: Damping, position_limits: JointPositionLimits,
              velocity_limits: VelocityLimits, linear: LinearJointConstraints | None,
              closed_chain: ClosedChainConstraint | None,
@@ -290,6 +293,8 @@ def to_qpsolvers_problem(problem: QPProblem):
     finite_lower = np.isfinite(lower)
     G = np.vstack([C[finite_upper], -C[finite_lower]]) if problem.n_linear else None
     h = np.concatenate([upper[finite_upper], -lower[finite_lower]]) if problem.n_linear else None
+    A_eq: np.ndarray | None
+    b_eq: np.ndarray | None
     if problem.equality_active and problem.n_equality:
         A_eq = problem.equality_matrix.copy()
         b_eq = problem.equality_rhs.copy()
@@ -387,6 +392,8 @@ def project_velocity(velocity: np.ndarray, lower: np.ndarray, upper: np.ndarray,
     dq = np.minimum(np.maximum(velocity, lower), upper)
     if matrix is None:
         return dq
+    if row_lower is None or row_upper is None:
+        raise ValueError("project_velocity: matrix needs row_lower and row_upper")
     value = matrix @ dq
     if np.maximum(row_lower - value, value - row_upper).max() <= ROW_TOLERANCE:
         return dq  # the common case: one check

@@ -181,6 +181,7 @@ def plot_rollouts(rollouts: list[ObjectRollout], path: str | os.PathLike[str], t
     for i in instants:
         from matplotlib.patches import Rectangle
 
+        assert carried is not None and half is not None  # instants is empty otherwise
         c = carried.position[i]
         _draw_box_3d(ax3, c, half, PARCEL_COLOUR, 0.55)
         for ax, (_, h, v, _) in zip(views, VIEWS):

@@ -164,8 +164,8 @@ class RunMetadata:
 
     task: str
     seed: int
-    goal_position: tuple[float, float, float]
-    goal_quaternion: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    goal_position: tuple[float, ...]  # (3,)
+    goal_quaternion: tuple[float, ...] = (1.0, 0.0, 0.0, 0.0)  # (4,)
     desired_force: float | None = None
     skills: dict[str, str] = field(default_factory=dict)
     control_dt: float | None = None
@@ -510,13 +510,13 @@ class RunLog:
         hand_poses: Sequence[Any],
         q: Any,
         desired_pose: Any | None = None,
-        contact_force: Sequence[float] | None = None,
+        contact_force: Sequence[float] | np.ndarray | None = None,
         force_band: Sequence[float] | None = None,
         clearance: float = math.inf,
         chain_error: tuple[float, float] | None = None,
         tick_time: float = math.nan,
         status: int = 0,
-        slip: Sequence[float] | None = None,
+        slip: Sequence[float] | np.ndarray | None = None,
         dropped: bool = False,
     ) -> int:
         """Write one tick into row :attr:`size`; return that row index.

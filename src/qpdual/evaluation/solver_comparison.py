@@ -66,7 +66,7 @@ def record_qps(task: Any, library: str | Path, *, log: Callable[[str], None] | N
         finally:  # the composed problem, solved or not
             recorded.append(copy.deepcopy(backend.problem))
 
-    backend.solve = recording_solve  # type: ignore[method-assign]  # this loop's backend only
+    backend.solve = recording_solve  # this loop's backend only
     loop.run()
     return recorded
 

@@ -33,6 +33,7 @@ from qpdual.ros2.messages import Obstacle
 from qpdual.sim.options import RunOptions, task_sequencer
 
 if TYPE_CHECKING:
+    from qpdual.control.controller import ControlStatus
     from qpdual.sim.tasks import Task
 
 #: The start service refuses when a measured joint is farther than this (rad) from the
@@ -71,7 +72,7 @@ class TaskSequencer:
         self.tau_prev = -math.inf
         self.phase: str | None = None
         self.sensors: dict[str, Any] = {}
-        self.status = None
+        self.status: ControlStatus | None = None
         self._watch = StatusWatch(self.dt, options.stop_on_unreachable, options.stop_on_controller_stop)
         self._obstacle_version = -1
         self.n_obstacles = 0
@@ -108,6 +109,7 @@ class TaskSequencer:
     def stop(self, t: float, reason: str, detail: str) -> None:
         """Safe stop (recorded once by the phase sequencer; the first reason wins)."""
         if self.state == "running":
+            assert self.t0 is not None  # set by start()
             self.phases.safe_stop(t - self.t0, reason, detail)
             self.state, self.reason = "stopped", f"{reason}: {detail}"
         elif self.state == "homing":

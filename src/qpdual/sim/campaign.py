@@ -111,6 +111,7 @@ from typing import Any, Callable, Iterable, Iterator, Protocol, Sequence
 import numpy as np
 
 from qpdual.sim.faults import Fault, draw_faults, faults_json
+from qpdual.sim.scene import ObstacleShape
 from qpdual.sim.tasks import Obstacle, ObstacleEvent, Parcel, Pose, Task, load_task
 
 BACKENDS = ("process", "serial", "ray")
@@ -341,6 +342,7 @@ def _sample_obstacle(base: Task, rng: np.random.Generator, r: SceneRanges, size:
     transport = base.phase("transport")
     appear = transport.start + u(r.obstacle_delay)
     box = rng.random() < 0.5
+    shape: ObstacleShape
     if box:
         half: tuple[float, ...] = (u(r.box_half_extent), u(r.box_half_extent), u(r.box_half_extent))
         shape, ob_size, reach_x = "box", half, half[0]

@@ -307,7 +307,7 @@ class ClosedLoop:
         sensed_buffer = np.zeros(2)
         world_forces = np.zeros((2, 3))
         q_meas = np.empty(self.robot.n_joints)
-        sensors: dict[str, float] = {}
+        sensors: dict[str, Any] = {}
         phase_name = None
         held = False
         grasp_relative = None
@@ -327,6 +327,7 @@ class ClosedLoop:
             if seq.advance(t) == "transport":
                 self.slip.capture()
             phase_name = seq.phase
+            assert phase_name is not None  # advance() entered a phase
             self._update_obstacles(t, log)
             if scene.obstacles:  # spheres [x, y, z, r] in root_link (boxes: covering spheres)
                 sensors["obstacles"] = obstacle_spheres(

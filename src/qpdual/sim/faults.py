@@ -354,7 +354,7 @@ class FailingBackend:
 
             self.failed_calls += 1
             raise SolverFailedError(f"injected solver failure at t = {self.t:.3f} s (fault solver_failure)",
-                                    problem=None, solver="injected")  # type: ignore[arg-type]
+                                    problem=None, solver="injected")
         return self.inner.solve(*args, **kwargs)
 
     def __getattr__(self, name: str) -> Any:

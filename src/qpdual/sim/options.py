@@ -8,9 +8,9 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
-from qpdual.control.config import ControllerConfig
+from qpdual.control.config import BackendName, ControllerConfig
 from qpdual.control.outcome import RunRefused
 from qpdual.control.phases import PhaseSequencer
 from qpdual.robot.description import load_robot
@@ -79,7 +79,9 @@ def controller_config(task: Task, options: RunOptions) -> ControllerConfig:
             raise RunRefused(task.source, "obstacles", "unsupported_by_backend",
                              f"option backend {options.backend!r} keeps no obstacle clearance "
                              f"({len(task.obstacles)} obstacle(s)); run it with backend 'pinocchio'")
-    return ControllerConfig(dt=task.control_period, backend=options.backend, lock_torso=options.lock_torso,
+    # (a str here: ControllerConfig checks it is one of BackendName)
+    return ControllerConfig(dt=task.control_period, backend=cast(BackendName, options.backend),
+                            lock_torso=options.lock_torso,
                             **{**backend_options, **options.controller})
 
 

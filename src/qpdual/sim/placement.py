@@ -134,6 +134,8 @@ def place_in_grasp(
     penetration) and the servo targets to the squeezed one; returns the squeezed
     configuration. The parcel must be axis-aligned with ``root_link``.
     """
+    if scene.parcel_spec is None:
+        raise ValueError("place_in_grasp: the scene has no parcel to grasp")
     centre = scene.parcel_pose()[:3, 3]
     half = scene.parcel_spec.size[1] / 2
     rotation = dict(scene.robot.grasp_rotation)

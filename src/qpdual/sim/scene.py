@@ -349,7 +349,8 @@ class Scene:
         # Each joint has a position servo (ctrl = q_ref, named like the joint) and a
         # velocity actuator (ctrl = dq_ref, named <joint>_vel): together a PD servo with
         # velocity feed-forward.
-        act, vel = [], []
+        act: list[int] = []
+        vel: list[int] = []
         for jid, name in zip(self.joint_ids, robot.joint_names):
             for suffix, bucket in (("", act), ("_vel", vel)):
                 aid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, name + suffix)

@@ -271,9 +271,9 @@ class ClearanceMonitor:
         self.scene = scene
         self.distmax = float(distmax)
         m = scene.model
-        if robot_geoms is None:
-            robot_geoms = np.flatnonzero(m.geom_contype == ROBOT_CONTYPE)  # robot collision geoms
-        self.robot_geoms = np.asarray(robot_geoms, dtype=np.int64)
+        geoms = (np.flatnonzero(m.geom_contype == ROBOT_CONTYPE)  # robot collision geoms
+                 if robot_geoms is None else robot_geoms)
+        self.robot_geoms = np.asarray(geoms, dtype=np.int64)
         self._robot_rbound = m.geom_rbound[self.robot_geoms].copy()
         self._fromto = np.zeros(6)
 

@@ -58,14 +58,14 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import yaml
 
 from qpdual.errors import InputError
 from qpdual.resources import tasks_dir
-from qpdual.sim.scene import ParcelSpec, PhysicsSpec, TableSpec
+from qpdual.sim.scene import ObstacleShape, ParcelSpec, PhysicsSpec, TableSpec
 
 KINDS = ("pick_and_place", "pick_and_raise", "object_frame_only")
 PHASES = ("approach", "grasp", "transport", "place", "release", "retreat")
@@ -182,7 +182,7 @@ class Obstacle:
     """An obstacle and its timeline. ``size``: sphere (radius,), box (3 half extents)."""
 
     name: str
-    shape: str
+    shape: ObstacleShape
     size: tuple[float, ...]
     events: tuple[ObstacleEvent, ...]
 
@@ -449,7 +449,8 @@ def _parse_obstacles(r: _Reader, value: Any) -> tuple[Obstacle, ...]:
         if name in names:
             raise r.error(f"{f}.name", "a name not used by another obstacle", name)
         names.add(name)
-        shape = r.choice(r.require(obj, "shape", f, "'box' or 'sphere'"), f"{f}.shape", ("box", "sphere"))
+        shape = cast(ObstacleShape, r.choice(r.require(obj, "shape", f, "'box' or 'sphere'"), f"{f}.shape",
+                                             ("box", "sphere")))
         raw_size = r.require(obj, "size", f, "a radius (sphere) or 3 half extents (box) in m")
         if shape == "sphere":
             size: tuple[float, ...] = (r.number(raw_size, f"{f}.size", "sphere radius", positive=True, unit="m"),)

@@ -133,6 +133,8 @@ class PinocchioQPBackend:
         grasp_axis = resolve_grasp_axis(grasp_axis, grasp)
         #: The compiled kernels (:mod:`qpdual.kernels`), or ``None``: pure Python.
         self.kernels = kernel_modules.resolve(config.kernels)
+        # ControllerConfig resolves the defaults: a solver and the row count for this backend
+        assert config.solver is not None and config.max_obstacle_rows is not None
         self.solver = check_solver(config.solver)
         self.model = robot.build_model() if urdf is None else pin.buildModelFromUrdf(self.urdf)
         if tuple(self.model.names[1:]) != robot.joint_names:
@@ -279,6 +281,7 @@ class PinocchioQPBackend:
         self._rhs = np.zeros(m_lin + k_b + n)
         m_rows = self._m_rows
         if m_rows:
+            assert self.linear is not None  # m_rows > 0 only with linear rows
             self._rows[:m_rows] = self.linear.matrix
         # Obstacle rows start unused: the harmless -inf <= dq_0 <= inf.
         self._rows[m_rows:m_lin, 0] = 1.0
@@ -413,9 +416,9 @@ class PinocchioQPBackend:
         pR = [TR[0][3], TR[1][3], TR[2][3]]
         wp, wo = self._hand_weights
         gain, vmax = self._hand_gain, self._max_feedback
-        values = []
-        rhs = []
-        norms = []
+        values: list[float] = []
+        rhs: list[float] = []
+        norms: list[float] = []
         for p, R, p_d, R_d, v_d in (
                 (pL, RL, references.left_position, references.left_rotation,
                  references.left_velocity),

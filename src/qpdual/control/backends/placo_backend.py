@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -123,7 +124,8 @@ class PlacoBackend:
             self.hand_tasks.append(task)
         # The closed chain (hard, or soft with closed_chain_weight) and, as in backend (a),
         # the optional soft relative task with the hand weights: two tasks on one target.
-        self.relative = self.relative_task = None
+        self.relative: Any = None
+        self.relative_task: Any = None
         if config.closed_chain != "off":
             self.relative = solver.add_relative_frame_task(*self._hand_frames, eye)
             self._configure_chain(config.closed_chain)
@@ -278,7 +280,7 @@ class PlacoBackend:
         config = self.config
         dt, gain, vmax = config.dt, config.hand_gain, config.max_feedback_speed
         errors = self._errors
-        out = []
+        out: list[float] = []
         RL = [TL[0][:3], TL[1][:3], TL[2][:3]]
         RR = [TR[0][:3], TR[1][:3], TR[2][:3]]
         d = [TR[0][3] - TL[0][3], TR[1][3] - TL[1][3], TR[2][3] - TL[2][3]]
