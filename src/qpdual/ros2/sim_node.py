@@ -179,7 +179,7 @@ class SimNode(Node):
         self.create_subscription(Float64MultiArray, f"{prefix}/joint_velocity_commands", self._on_velocity, 10)
         self.create_subscription(String, "/qpdual_controller/status", self._on_status, 10)
         self.create_subscription(PoseArray, "/qpdual_controller/frames", self._on_frames, 10)
-        self.stop_client = self.create_client(Trigger, "/qpdual_controller/stop")
+        self.stop_client: Any = self.create_client(Trigger, "/qpdual_controller/stop")
         #: injected obstacles: the slots after the task's own, and the markers' table
         first = len(loop.task.obstacles) - sum(isinstance(o, InjectedObstacle) for o in loop.task.obstacles)
         self.injected = [o for o in loop.task.obstacles if isinstance(o, InjectedObstacle)]
