@@ -7,7 +7,6 @@ from typing import Literal, get_args
 
 import numpy as np
 
-
 #: Backends: ``"pinocchio"`` (a: Pinocchio + a QP solver) or ``"placo"`` (b: PlaCo).
 BackendName = Literal["pinocchio", "placo"]
 #: How the closed chain of the two hands enters the QP.
@@ -347,6 +346,8 @@ class HandReferences:
     """
 
     data: np.ndarray
+    # Views into :attr:`data`, set in __init__ (declared here for type checkers; no class
+    # attribute is created).
     left_position: np.ndarray
     left_rotation: np.ndarray
     left_velocity: np.ndarray

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass
 from typing import Any, Mapping, NamedTuple, Sequence
 
 import numpy as np
@@ -27,10 +26,11 @@ from qpdual.control.backends.base import Backend
 from qpdual.control.config import ControllerConfig, HandReferences
 from qpdual.control.constraints import JointPositionLimits, StackedLimits, VelocityLimits
 from qpdual.control.qp import InfeasibleQPError, QPError, project_velocity
-from qpdual.dual_arm.skill_sources import AbsoluteSkill, GraspMaintenance, RelativeSkill
 from qpdual.dual_arm.grasp import PALMS_FACING_ROTATION, Grasp  # noqa: F401 (re-exported)
 from qpdual.dual_arm.merge import GraspMerge, merge_object_velocities, merge_relative_velocities
+from qpdual.dual_arm.skill_sources import AbsoluteSkill, GraspMaintenance, RelativeSkill
 from qpdual.robot.description import RobotDescription, load_robot
+
 
 class StatusCode(enum.IntEnum):
     """Outcome of a tick, from best to worst."""
@@ -187,7 +187,7 @@ def _check_sensors(sensors: Mapping[str, Any] | None) -> Mapping[str, Any]:
 
 
 def _scale_limit(v: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:
-    """Largest :math:`\alpha \ge 0` with :math:`l \le \alpha v \le u` (0 inside the
+    """Largest :math:`\alpha \\ge 0` with :math:`l \\le \alpha v \\le u` (0 inside the
     bounds), capped at 1."""
     alpha = 1.0
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -402,8 +402,9 @@ class DualArmController:
         previous call then. Raises ``ValueError`` naming the argument on a wrong length or
         a non-finite weight.
         """
-        for name, group, weights in (("absolute", self.absolute, absolute),
-                                     ("relative", self.relative, relative)):
+        groups: tuple[tuple[str, list[Any], Any], ...] = (
+            ("absolute", self.absolute, absolute), ("relative", self.relative, relative))
+        for name, group, weights in groups:
             if weights is None:
                 continue
             try:
@@ -439,7 +440,8 @@ class DualArmController:
             raise ValueError(f"t: expected a finite time in s, got {t!r}")
         if self._t_prev is not None and t <= self._t_prev:
             raise ValueError(f"t: must increase between steps (previous {self._t_prev}, got {t})")
-        code, message, culprits = StatusCode.OK, "ok", ()
+        code, message = StatusCode.OK, "ok"
+        culprits: tuple[str, ...] = ()
 
         skills_ok = self._update_references(t, sensors)
         if not skills_ok:
@@ -604,6 +606,7 @@ class DualArmController:
             limited = bool(np.abs(velocity - previous).max() > step)
             if limited:
                 velocity = np.minimum(np.maximum(velocity, previous - step), previous + step)
+        assert velocity is not None  # (given with ``limited``: the kernel's filtered command)
         if matrix is not None and matrix.shape[0]:
             n = self.n_joints
             velocity = project_velocity(velocity, bounds[0, :n], bounds[1, :n],

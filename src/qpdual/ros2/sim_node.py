@@ -179,7 +179,7 @@ class SimNode(Node):
         self.create_subscription(Float64MultiArray, f"{prefix}/joint_velocity_commands", self._on_velocity, 10)
         self.create_subscription(String, "/qpdual_controller/status", self._on_status, 10)
         self.create_subscription(PoseArray, "/qpdual_controller/frames", self._on_frames, 10)
-        self.stop_client = self.create_client(Trigger, "/qpdual_controller/stop")
+        self.stop_client: Any = self.create_client(Trigger, "/qpdual_controller/stop")
         #: injected obstacles: the slots after the task's own, and the markers' table
         first = len(loop.task.obstacles) - sum(isinstance(o, InjectedObstacle) for o in loop.task.obstacles)
         self.injected = [o for o in loop.task.obstacles if isinstance(o, InjectedObstacle)]
@@ -390,7 +390,8 @@ def run(task_name: str, library: str, out: Path | None, *, realtime: bool = Fals
     rclpy.init(args=None)
     node = SimNode(loop, realtime=realtime)
     remote = RemoteController(node, loop, lockstep=not realtime, timeout=lockstep_timeout)
-    loop.controller = remote  # type: ignore[assignment]  # (it stands in for the controller)
+    # it stands in for the controller (ClosedLoop.controller is the sequencer's, read-only)
+    loop.sequencer.controller = remote  # type: ignore[assignment]
     code = 1
     try:
         if not node.wait_for_controller(startup_timeout):

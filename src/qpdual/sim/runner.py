@@ -24,7 +24,6 @@ from qpdual.evaluation import Metrics, Report, compute_metrics, write_report
 from qpdual.sim.closed_loop import ClosedLoop, RunOptions, RunResult
 from qpdual.sim.tasks import Task, load_skills, load_task, task_skill_names  # noqa: F401 (re-exported)
 from qpdual.skills.bundled import ensure_library
-from qpdual.skills.library import SkillLibrary
 from qpdual.skills.make_bundled_demos import bundled_demonstration
 
 #: The demonstration each task-dynamics skill was taught from (for the similarity).

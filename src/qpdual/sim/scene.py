@@ -19,16 +19,19 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
 
 import mujoco
 import numpy as np
 
 from qpdual.robot.description import SIDES, RobotDescription, load_robot
 from qpdual.sim.robot_model import robot_spec
-from qpdual.sim.specs import ContactSpec, ParcelSpec, PhysicsSpec, TableSpec  # noqa: F401 (re-exported)
-
-ObstacleShape = Literal["box", "sphere"]
+from qpdual.sim.specs import (  # noqa: F401 (re-exported)
+    ContactSpec,
+    ObstacleShape,
+    ParcelSpec,
+    PhysicsSpec,
+    TableSpec,
+)
 
 #: Where MuJoCo's warnings go (``logging``): not MuJoCo's default ``MUJOCO_LOG.TXT`` in the
 #: current folder.
@@ -238,7 +241,8 @@ class Scene:
         # Each joint has a position servo (ctrl = q_ref, named like the joint) and a
         # velocity actuator (ctrl = dq_ref, named <joint>_vel): together a PD servo with
         # velocity feed-forward.
-        act, vel = [], []
+        act: list[int] = []
+        vel: list[int] = []
         for jid, name in zip(self.joint_ids, robot.joint_names):
             for suffix, bucket in (("", act), ("_vel", vel)):
                 aid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, name + suffix)
@@ -263,7 +267,7 @@ class Scene:
             self._obstacle_bodies.append(
                 {s: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n) for s, n in names.items()}
             )
-            for shape, bid in self._obstacle_bodies[-1].items():
+            for bid in self._obstacle_bodies[-1].values():
                 if m.body_bvhadr[bid] < 0:
                     raise RuntimeError(f"obstacle body {bid} has no bounding-volume node")
             self._disable_slot(k)

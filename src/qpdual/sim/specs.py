@@ -4,9 +4,11 @@ so that task files load, and a controller built from one runs, without the simul
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import Literal
 
-import numpy as np
+#: The shapes of an obstacle.
+ObstacleShape = Literal["box", "sphere"]
 
 
 @dataclass(frozen=True)
