@@ -87,7 +87,7 @@ def test_a_run_whose_goal_is_out_of_reach_is_refused_with_exit_2_naming_the_goal
     path.write_text(yaml.safe_dump(task))
     assert main(["run", str(path), "--library", str(tmp_path / "skills"), "--out", str(tmp_path / "r"), "--quiet"]) == 2
     err = capsys.readouterr().err
-    assert f"{path}: field 'goal.position'" in err and "out of the iCub's reach" in err
+    assert f"{path}: field 'goal.position'" in err and "out of the reach of robot 'icub'" in err
     assert not (tmp_path / "r").exists()  # refused before the run: no half-written report
 
 
