@@ -111,24 +111,43 @@ def check_solver(solver: str) -> str:
 
 @dataclass
 class QPProblem:
-    """Preallocated buffers of one tick's QP (DAQP layout, see module docstring)."""
+    """Preallocated buffers of one tick's QP (DAQP layout, see module docstring).
+
+    All rows of the tick live in one matrix ``rows`` (and their right-hand sides in
+    ``rhs``), in this order, the layout :func:`build_qp` and the C ``Composer``
+    (``_kernels.c``) both write:
+
+    ========================  =============================================================
+    ``n_linear``              linear rows :math:`C` (the robot's rows, obstacle and
+                              self-collision rows)
+    ``n_equality``            the closed chain: the equality rows when hard, task rows when
+                              soft, kept current but unused when off
+    ``n_soft_rows``           the weighted task rows (two hands, optionally the relative task)
+    ``n``                     :math:`\\sqrt{w_{posture} + \\lambda}\\,I`: posture and damping
+    ========================  =============================================================
+
+    ``constraint_matrix`` is ``rows[:n_linear + n_equality]`` and ``task_rows`` is
+    ``rows[n_linear:]`` (views). ``task_rhs`` holds :math:`-b` of the task rows
+    :math:`A \\dot q \\approx b`, so that :math:`H = A^T A` and :math:`c = (-b)^T A` over
+    the rows in use.
+    """
 
     n: int
     n_linear: int
     n_equality: int
     n_soft_rows: int
+    rows: np.ndarray = field(init=False)
+    rhs: np.ndarray = field(init=False)
     task_rows: np.ndarray = field(init=False)
     task_rhs: np.ndarray = field(init=False)
     hessian: np.ndarray = field(init=False)
     gradient: np.ndarray = field(init=False)
-    hessian_diagonal: np.ndarray = field(init=False)
     constraint_matrix: np.ndarray = field(init=False)
     bounds: np.ndarray = field(init=False)
     lower: np.ndarray = field(init=False)
     upper: np.ndarray = field(init=False)
     sense: np.ndarray = field(init=False)
     equality_active: bool = True
-    soft_rows_used: int = 0
     row_names: list[str] = field(default_factory=list)
     #: Named groups of the linear rows, for the infeasibility diagnosis.
     linear_groups: list[tuple[str, slice]] = field(default_factory=list)
@@ -138,12 +157,14 @@ class QPProblem:
 
     def __post_init__(self) -> None:
         n, m_lin, m_eq = self.n, self.n_linear, self.n_equality
-        self.task_rows = np.zeros((self.n_soft_rows, n))
-        self.task_rhs = np.zeros(self.n_soft_rows)
+        total = m_lin + m_eq + self.n_soft_rows + n
+        self.rows = np.zeros((total, n))
+        self.rhs = np.zeros(total)
+        self.task_rows = self.rows[m_lin:]
+        self.task_rhs = self.rhs[m_lin:]
         self.hessian = np.zeros((n, n))
         self.gradient = np.zeros(n)
-        self.hessian_diagonal = np.zeros(n)
-        self.constraint_matrix = np.zeros((m_lin + m_eq, n))
+        self.constraint_matrix = self.rows[:m_lin + m_eq]
         self.bounds = np.zeros((2, n + m_lin + m_eq))
         self.lower = self.bounds[0]
         self.upper = self.bounds[1]
@@ -193,53 +214,67 @@ def build_qp(problem: QPProblem, *, q: np.ndarray, dt: float, left: FrameState,
              closed_chain_weight: float | tuple[float, float] = 1e3,
              relative_task: RelativeFrameTask | None = None,
              stacked_limits: StackedLimits | None = None) -> QPProblem:
-    """Compose the tick's QP into ``problem``'s buffers (the only place that does it).
+    """Compose the tick's QP into ``problem``'s buffers, task object by task object.
+
+    This is the readable composition: the backend's path when the compiled kernels are
+    off (or decline, near a rotation error of pi) and the specification of the C
+    ``Composer``, which writes the same buffers (:class:`QPProblem`'s layout; tested equal).
 
     ``q`` is the configuration of the controlled joints, already projected into the
-    position limits. ``closed_chain_mode``: ``"hard"`` (equality), ``"soft"`` (the 5
+    position limits. ``closed_chain_mode``: ``"hard"`` (equality), ``"soft"`` (the 6
     closed-chain rows become a task of weight ``closed_chain_weight`` [cost]/[(m/s)^2],
     the graceful-degradation fallback; a pair ``(position, rotation)`` weighs the three
-    relative-position rows and the three relative-rotation rows apart) or ``"off"``. ``relative_task`` adds a soft
-    6-D relative frame task (the task set pink/mink are compared on).
+    relative-position rows and the three relative-rotation rows apart) or ``"off"``.
+    ``relative_task`` adds a soft 6-D relative frame task (the task set pink/mink are
+    compared on); ``problem.n_soft_rows`` must then be 18, else 12. The linear rows
+    (``problem.linear_matrix``) are the caller's; their bounds are written here.
     """
-    rows, rhs = problem.task_rows, problem.task_rhs
-    hand_tasks[0].fill(left, rows[0:6], rhs[0:6])
-    hand_tasks[1].fill(right, rows[6:12], rhs[6:12])
-    used = 12
+    n, m_eq = problem.n, problem.n_equality
+    soft = 12 + (6 if relative_task is not None else 0)
+    if problem.n_soft_rows != soft:
+        raise ValueError(f"problem.n_soft_rows: expected {soft} (hand tasks"
+                         f"{' and relative task' if relative_task is not None else ''}), "
+                         f"got {problem.n_soft_rows}")
+    rows, rhs = problem.task_rows, problem.task_rhs  # b for now, -b below
+    chain_rows, chain_rhs = rows[:m_eq], rhs[:m_eq]
+    hand_tasks[0].fill(left, rows[m_eq:m_eq + 6], rhs[m_eq:m_eq + 6])
+    hand_tasks[1].fill(right, rows[m_eq + 6:m_eq + 12], rhs[m_eq + 6:m_eq + 12])
     if relative_task is not None:
-        relative_task.fill(left, right, rows[used:used + 6], rhs[used:used + 6])
-        used += 6
-    if closed_chain is not None and closed_chain_mode != "off":
+        relative_task.fill(left, right, rows[m_eq + 12:m_eq + 18], rhs[m_eq + 12:m_eq + 18])
+    if closed_chain is not None:
+        # Kept current in every mode: the relative errors are reported even when off.
         if closed_chain.relative_task is not relative_task:
             closed_chain.relative_task.update(left, right)
-        if closed_chain_mode == "hard":
-            closed_chain.fill(problem.equality_matrix, problem.equality_rhs)
-            problem.lower[problem.n + problem.n_linear:] = problem.equality_rhs
-            problem.equality_active = True
-        else:
-            size = closed_chain.size
-            block = rows[used:used + size]
-            closed_chain.fill(block, rhs[used:used + size])
-            position_weight, rotation_weight = (
-                closed_chain_weight if isinstance(closed_chain_weight, tuple)
-                else (closed_chain_weight, closed_chain_weight))
-            for part, weight in ((slice(0, 3), position_weight), (slice(3, 6), rotation_weight)):
-                scale = np.sqrt(weight)
-                block[part] *= scale
-                rhs[used + part.start:used + part.stop] *= scale
-            used += size
-            problem.equality_active = False
-    else:
-        problem.equality_active = False
-    problem.soft_rows_used = used
+        closed_chain.fill(chain_rows, chain_rhs)
+    first = m_eq  # the first task row of A
+    problem.equality_active = False
+    if closed_chain is not None and closed_chain_mode == "hard":
+        equality = slice(n + problem.n_linear, n + problem.n_linear + m_eq)
+        problem.lower[equality] = chain_rhs
+        problem.upper[equality] = chain_rhs
+        problem.equality_active = True
+    elif closed_chain is not None and closed_chain_mode == "soft":
+        position_weight, rotation_weight = (
+            closed_chain_weight if isinstance(closed_chain_weight, tuple)
+            else (closed_chain_weight, closed_chain_weight))
+        for part, weight in ((slice(0, 3), position_weight), (slice(3, 6), rotation_weight)):
+            scale = math.sqrt(weight)
+            chain_rows[part] *= scale
+            chain_rhs[part] *= scale
+        first = 0
+    # Posture and damping, w ||dq + K (q - q_rest)||^2 + lambda ||dq||^2, as the n rows
+    # sqrt(w + lambda) dq ~ -w K (q - q_rest) / sqrt(w + lambda) (the same cost up to a
+    # constant).
+    diagonal = math.sqrt(posture.weight + damping.weight)
+    posture_rows, posture_rhs = rows[-n:], rhs[-n:]
+    np.fill_diagonal(posture_rows, diagonal)
+    np.subtract(q, posture.rest, out=posture_rhs)
+    posture_rhs *= -posture.weight * posture.gain / diagonal
 
-    A = rows[:used]
+    np.negative(rhs, out=rhs)
+    A = rows[first:]
     np.dot(A.T, A, out=problem.hessian)
-    np.dot(rhs[:used], A, out=problem.gradient)
-    np.negative(problem.gradient, out=problem.gradient)
-    # Posture and damping add the constant diagonal (w_posture + lambda) I.
-    problem.hessian.flat[:: problem.n + 1] += posture.weight + damping.weight
-    posture.add_gradient(q, problem.gradient)
+    np.dot(rhs[first:], A, out=problem.gradient)
 
     if stacked_limits is not None:
         stacked_limits.compute(q, problem.bounds[:, :stacked_limits.size])

@@ -27,7 +27,6 @@ from qpdual.control.constraints import (
 )
 from qpdual.control.qp import QPProblem, build_qp, check_solver, solve_qp
 from qpdual import kernels as kernel_modules
-from qpdual.control import so3
 from qpdual.control.tasks import Damping, FrameState, FrameTask, PostureTask, RelativeFrameTask
 from qpdual.robot.description import RobotDescription, load_robot
 
@@ -190,7 +189,7 @@ class PinocchioQPBackend:
         self._m_obstacle = m_obstacle
         n_linear = m_rows + m_obstacle + m_self
         self.problem = QPProblem(n=self.n, n_linear=n_linear, n_equality=ClosedChainConstraint.size,
-                                 n_soft_rows=12 + 6 + 6)
+                                 n_soft_rows=12 + (6 if config.relative_task else 0))
         self.problem.linear_groups = [("linear_joint_constraints", slice(0, m_rows)),
                                       ("obstacle_clearance", slice(m_rows, m_rows + m_obstacle)),
                                       ("self_collision", slice(m_rows + m_obstacle, n_linear))]
@@ -256,30 +255,24 @@ class PinocchioQPBackend:
         self.relative.target_rotation = references.relative_rotation
         self.relative.target_velocity = references.relative_velocity
 
-    # -- the fused composition ------------------------------------------------------------
+    # -- the composition ------------------------------------------------------------------
     def _setup_fused(self) -> None:
-        """Buffers of :meth:`compose`: every task row is a small block matrix ``B`` times
-        the stacked hand Jacobians :math:`J = [J_L; J_R]` (12 x n), so the rows of a tick
-        are one product :math:`B J`.
+        """Buffers of :meth:`compose`: the rows of :class:`~qpdual.control.qp.QPProblem`
+        (``self._rows``, ``self._rhs``: linear rows, closed chain, hand tasks, relative
+        task, posture/damping diagonal), with views on the obstacle and self-collision
+        rows, and the C composer on them when the kernels are compiled.
 
-        Row layout of ``self._rows`` (and ``self._rhs``): the iCub linear rows (constant),
-        the closed chain (6), the two hand tasks (12), the soft relative task (6, when
-        ``config.relative_task``), and :math:`\\sqrt{w_p + \\lambda}\\,I` (n, constant),
-        whose right-hand side carries the posture pull. Then
-        :math:`H = A^T A` and :math:`c = -A^T b` over the task rows :math:`A` are the QP of
-        :func:`~qpdual.control.qp.build_qp` (tested equal), and the closed chain and the
-        linear rows are already the DAQP constraint matrix.
+        The C composer writes every task row as a small block matrix ``B`` times the
+        stacked hand Jacobians :math:`J = [J_L; J_R]` (12 x n), :math:`H = A^T A` and
+        :math:`c = (-b)^T A`; :func:`~qpdual.control.qp.build_qp` writes the same rows
+        task object by task object (tested equal).
         """
         config, n, problem = self.config, self.n, self.problem
         m_lin = problem.n_linear
         r = 6 if config.relative_task else 0
-        self._r = r
-        k_b = 18 + r  # rows of B
-        self._rows = np.zeros((m_lin + k_b + n, n))
-        self._rhs = np.zeros(m_lin + k_b + n)
+        k_b = 18 + r  # chain and task rows
+        self._rows, self._rhs = problem.rows, problem.rhs
         m_rows = self._m_rows
-        if m_rows:
-            self._rows[:m_rows] = self.linear.matrix
         # Obstacle rows start unused: the harmless -inf <= dq_0 <= inf.
         self._rows[m_rows:m_lin, 0] = 1.0
         problem.lower[n + m_rows:n + m_lin] = -np.inf
@@ -297,60 +290,33 @@ class PinocchioQPBackend:
         diagonal = math.sqrt(self.posture.weight + self.damping.weight)
         self._rows[m_lin + k_b:] = diagonal * np.eye(n)
         self._posture_scale = -self.posture.weight * self.posture.gain / diagonal
-        problem.constraint_matrix = self._rows[:m_lin + 6]
-        self._task_hard = self._rows[m_lin + 6:]
-        self._task_soft = self._rows[m_lin:]
-        self._rhs_hard = self._rhs[m_lin + 6:]
-        self._rhs_soft = self._rhs[m_lin:]
-        self._rhs_posture = self._rhs[m_lin + k_b:]
-        self._product = self._rows[m_lin:m_lin + k_b]
-        B = self._B = np.zeros((k_b, 12))
-        wp, wo = self.hand_tasks[0].sqrt_weight[0, 0], self.hand_tasks[0].sqrt_weight[3, 0]
-        self._hand_weights = (float(wp), float(wo))
-        B[6:9, 0:3] = wp * np.eye(3)
-        B[12:15, 6:9] = wp * np.eye(3)
-        rwp, rwo = self.relative.sqrt_weight[0, 0], self.relative.sqrt_weight[3, 0]
-        self._relative_weights = (float(rwp), float(rwo))
-        # Flat indices of B's varying entries, in the order compose() lists them.
-        index = np.arange(B.size).reshape(B.shape)
-        blocks = [index[9:12, 3:6], index[15:18, 9:12],  # hands' rotation rows
-                  index[0:3, 0:3], index[0:3, 3:6], index[0:3, 6:9],  # closed chain
-                  index[3:6, 3:6], index[3:6, 9:12]]
-        if r:
-            blocks += [index[18:21, 0:3], index[18:21, 3:6], index[18:21, 6:9],
-                       index[21:24, 3:6], index[21:24, 9:12]]
-        self._B_index = np.concatenate([b.ravel() for b in blocks])
-        self._B_flat = B.reshape(-1)
-        self._jacobians = np.zeros((12, self.n_model))
-        self._basis = self.closed_chain._basis.tolist()
-        self._rest = self.posture.rest
-        self._hand_gain = self.hand_tasks[0].gain
-        self._max_feedback = self.hand_tasks[0].max_feedback_speed
-        self._chain_gain = self.relative.gain
-        self._chain_scales = tuple(math.sqrt(w) for w in config.closed_chain_weights)
-        self._posture_delta = np.zeros(n)
         self._error_norms: tuple[float, ...] | None = (0.0,) * 6
         self._norms = np.zeros(6)
-        offset = n + m_lin
-        self._equality_bounds = problem.bounds[:, offset:offset + 6]
+        #: The closed chain's equality bounds (2, 6), written when hard.
+        self._equality_bounds = problem.bounds[:, n + m_lin:n + m_lin + 6]
         #: The C composer holding this backend's buffers (None: the Python path).
         self._composer = None
         if self.kernels is not None:
-            self._composer = self._make_composer(r, m_lin, wp, wo, rwp, rwo, diagonal)
+            wp, wo = self.hand_tasks[0].sqrt_weight[0, 0], self.hand_tasks[0].sqrt_weight[3, 0]
+            rwp, rwo = self.relative.sqrt_weight[0, 0], self.relative.sqrt_weight[3, 0]
+            self._composer = self._make_composer(r, m_lin, float(wp), float(wo), float(rwp),
+                                                 float(rwo), diagonal)
 
     def _make_composer(self, r: int, m_lin: int, wp: float, wo: float, rwp: float, rwo: float,
                        diagonal: float):
         """The C composer (``Composer`` in ``_kernels.c``) on this backend's buffers, with
         its constants packed by name (``LAYOUTS["consts"]``)."""
         problem, limits = self.problem, self.stacked_limits
+        hand, chain = self.hand_tasks[0], self.closed_chain
+        position_scale, rotation_scale = (math.sqrt(w) for w in self.config.closed_chain_weights)
         self._consts = kernel_modules.pack(
             "consts", n=self.n, first=self.active.start or 0, relative_rows=r, linear_rows=m_lin,
-            hand_position_weight=wp, hand_orientation_weight=wo, hand_gain=self._hand_gain,
-            max_feedback_speed=self._max_feedback, chain_gain=self._chain_gain,
+            hand_position_weight=wp, hand_orientation_weight=wo, hand_gain=hand.gain,
+            max_feedback_speed=hand.max_feedback_speed, chain_gain=self.relative.gain,
             relative_position_weight=rwp, relative_orientation_weight=rwo,
-            chain_position_scale=self._chain_scales[0], posture_factor=-self._posture_scale,
-            diagonal=diagonal, chain_basis=self._basis, chain_rotation_scale=self._chain_scales[1],
-            rest=self._rest)
+            chain_position_scale=position_scale, posture_factor=-self._posture_scale,
+            diagonal=diagonal, chain_basis=chain.selection[:3, :3].tolist(),
+            chain_rotation_scale=rotation_scale, rest=self.posture.rest)
         return self.kernels.Composer(
             consts=self._consts, rows=self._rows, rhs=self._rhs, hessian=problem.hessian,
             gradient=problem.gradient, equality_bounds=self._equality_bounds, norms=self._norms,
@@ -366,9 +332,10 @@ class PinocchioQPBackend:
         """Kinematics and the QP of this tick into ``self.problem`` (see :meth:`_setup_fused`).
 
         ``q`` (n,) is projected into the true limits first. One kinematics pass, then the
-        composition: the C kernel when compiled (``_kernels.c``, ``Composer``), else
-        :meth:`_compose_python`, its specification (tested equal). The kernel leaves
-        near-pi rotation errors to Python.
+        composition: the C kernel when compiled (``_kernels.c``, ``Composer``), else the
+        task objects through :func:`~qpdual.control.qp.build_qp`, its specification (tested
+        equal). The kernel declines rotation errors near pi (pinocchio's robust branch):
+        those ticks take the task objects too.
         """
         model, data = self.model, self.data
         pin.computeJointJacobians(model, data, q)
@@ -377,22 +344,13 @@ class PinocchioQPBackend:
         TR = pin.updateFramePlacement(model, data, fr).homogeneous
         JL = pin.getFrameJacobian(model, data, fl, _LWA)
         JR = pin.getFrameJacobian(model, data, fr, _LWA)
-        problem = self.problem
         composer = self._composer
         if composer is not None and composer.compose(q, JL, JR, TL, TR, references.data,
                                                      _MODES[mode]):
             self._error_norms = None
-            problem.equality_active = mode == "hard"
+            self.problem.equality_active = mode == "hard"
         else:
-            q_active = self._q_projected
-            if composer is None:  # (else the kernel projected q and wrote the limits)
-                np.minimum(np.maximum(q[self.active] if self.n != self.n_model else q, self._true_lower),
-                           self._true_upper, out=q_active)
-                self.stacked_limits.compute(q_active,
-                                            problem.bounds[:, :self.stacked_limits.size])
-            self._jacobians[:6] = JL
-            self._jacobians[6:] = JR
-            self._compose_python(q_active, references, mode, TL.tolist(), TR.tolist())
+            self._compose_tasks(q, references, mode, JL, JR, TL, TR)
         clearance = self.clearance
         if clearance is not None and (obstacles is not None or clearance.rows_used):
             clearance.fill(model, data, self._no_obstacles if obstacles is None else obstacles,
@@ -402,112 +360,31 @@ class PinocchioQPBackend:
             self.self_collision.fill(model, data, self.config.dt, self._self_rows,
                                      self._self_lower, self._self_upper, self.active, q=q)
 
-    def _compose_python(self, q_active: np.ndarray, references: HandReferences, mode: str,
-                        TL: list, TR: list) -> None:
-        """The composition on Python floats (:mod:`qpdual.control.so3`), numpy only for one
-        :math:`B J` product, :math:`A^T A` and :math:`A^T b`; ``TL``, ``TR``: the hands'
-        4x4 poses as nested lists, ``self._jacobians`` already filled."""
-        RL = [TL[0][:3], TL[1][:3], TL[2][:3]]
-        RR = [TR[0][:3], TR[1][:3], TR[2][:3]]
-        pL = [TL[0][3], TL[1][3], TL[2][3]]
-        pR = [TR[0][3], TR[1][3], TR[2][3]]
-        wp, wo = self._hand_weights
-        gain, vmax = self._hand_gain, self._max_feedback
-        values = []
-        rhs = []
-        norms = []
-        for p, R, p_d, R_d, v_d in (
-                (pL, RL, references.left_position, references.left_rotation,
-                 references.left_velocity),
-                (pR, RR, references.right_position, references.right_rotation,
-                 references.right_velocity)):
-            p_d = p_d.tolist()
-            v_d = v_d.tolist()
-            E = so3.matmul_bt(R, R_d.tolist())
-            w, jlog = so3.log3_jlog3(E)
-            M = so3.matmul_bt(jlog, E)  # Jlog(E) E^T
-            for row in M:
-                values += (wo * row[0], wo * row[1], wo * row[2])
-            ex, ey, ez = p[0] - p_d[0], p[1] - p_d[1], p[2] - p_d[2]
-            norm = math.sqrt(ex * ex + ey * ey + ez * ez)
-            g = gain if gain * norm <= vmax else vmax / norm
-            wd = so3.matvec(jlog, v_d[3:])
-            # negated rhs: the gradient is then one product
-            rhs += (wp * (g * ex - v_d[0]), wp * (g * ey - v_d[1]), wp * (g * ez - v_d[2]),
-                    wo * (g * w[0] - wd[0]), wo * (g * w[1] - wd[1]), wo * (g * w[2] - wd[2]))
-            norms += (norm, math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]))
-        # Relative task (right hand in the left-hand frame) and the closed chain.
-        d = [pR[0] - pL[0], pR[1] - pL[1], pR[2] - pL[2]]
-        RaT = [[RL[0][0], RL[1][0], RL[2][0]], [RL[0][1], RL[1][1], RL[2][1]],
-               [RL[0][2], RL[1][2], RL[2][2]]]
-        target_p = references.relative_position.tolist()
-        target_v = references.relative_velocity.tolist()
-        E = so3.matmul_bt(so3.matmul(RaT, RR), references.relative_rotation.tolist())
-        w, jlog = so3.log3_jlog3(E)
-        local = so3.matvec(RaT, d)
-        ep = [local[0] - target_p[0], local[1] - target_p[1], local[2] - target_p[2]]
-        norms += (math.sqrt(ep[0] * ep[0] + ep[1] * ep[1] + ep[2] * ep[2]),
-                  math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]))
-        self._error_norms = tuple(norms)
-        cg = self._chain_gain
-        wd = so3.matvec(jlog, target_v[3:])
-        rate = [target_v[0] - cg * ep[0], target_v[1] - cg * ep[1], target_v[2] - cg * ep[2],
-                wd[0] - cg * w[0], wd[1] - cg * w[1], wd[2] - cg * w[2]]
-        # S(d) = [d]x ; position rows R_a^T [-I, [d]x, I, 0], rotation rows M [0, -I, 0, I]
-        dx, dy, dz = d
-        Sd = [[0.0, -dz, dy], [dz, 0.0, -dx], [-dy, dx, 0.0]]
-        Mr = so3.matmul(so3.matmul_bt(jlog, E), RaT)
-        P = so3.matmul(self._basis, RaT)
-        PS = so3.matmul(P, Sd)
-        chain_p = so3.matvec(self._basis, rate[:3])
-        for block in (P, PS, P):
-            for row in block:
-                values += row
-        values[18:27] = [-x for x in values[18:27]]  # the -P block
-        for row in Mr:
-            values += (-row[0], -row[1], -row[2])
-        for row in Mr:
-            values += row
-        if self._r:
-            rwp, rwo = self._relative_weights
-            RS = so3.matmul(RaT, Sd)
-            for block, scale in ((RaT, -rwp), (RS, rwp), (RaT, rwp), (Mr, -rwo), (Mr, rwo)):
-                for row in block:
-                    values += (scale * row[0], scale * row[1], scale * row[2])
-            rel_rhs = [-rwp * rate[0], -rwp * rate[1], -rwp * rate[2],
-                       -rwo * rate[3], -rwo * rate[4], -rwo * rate[5]]
-        else:
-            rel_rhs = []
-        self._B_flat[self._B_index] = values
-        chain_rhs = chain_p + rate[3:]
-        problem = self.problem
-        rows_rhs = self._rhs
-        m_lin = problem.n_linear
-        rows_rhs[m_lin:m_lin + 18 + self._r] = [-x for x in chain_rhs] + rhs + rel_rhs
-        J = self._jacobians if self.n == self.n_model else self._jacobians[:, self.active]
-        np.dot(self._B, J, out=self._product)
-        # posture: rhs of the diagonal rows, -(w_p K / sqrt(w_p + lambda)) (q - q_rest)
-        np.subtract(q_active, self._rest, out=self._posture_delta)
-        np.multiply(self._posture_delta, -self._posture_scale, out=self._rhs_posture)
-        if mode == "hard":
-            A, b = self._task_hard, self._rhs_hard
-            offset = problem.n + m_lin
-            problem.upper[offset:] = chain_rhs
-            problem.lower[offset:] = chain_rhs
-            problem.equality_active = True
-        else:
-            if mode == "soft":
-                position_scale, rotation_scale = self._chain_scales
-                self._rows[m_lin:m_lin + 3] *= position_scale
-                rows_rhs[m_lin:m_lin + 3] *= position_scale
-                self._rows[m_lin + 3:m_lin + 6] *= rotation_scale
-                rows_rhs[m_lin + 3:m_lin + 6] *= rotation_scale
-                A, b = self._task_soft, self._rhs_soft
-            else:
-                A, b = self._task_hard, self._rhs_hard
-            problem.equality_active = False
-        np.dot(A.T, A, out=problem.hessian)
-        np.dot(b, A, out=problem.gradient)
+    def _compose_tasks(self, q: np.ndarray, references: HandReferences, mode: str,
+                       JL: np.ndarray, JR: np.ndarray, TL: np.ndarray, TR: np.ndarray) -> None:
+        """The composition by the task and constraint objects
+        (:func:`~qpdual.control.qp.build_qp`): ``q`` (n_model,) unprojected, ``JL``, ``JR``
+        the hands' (6, n_model) ``LOCAL_WORLD_ALIGNED`` Jacobians, ``TL``, ``TR`` their 4x4
+        poses."""
+        q_active = np.minimum(np.maximum(q[self.active], self._true_lower), self._true_upper,
+                              out=self._q_projected)
+        self.set_references(references)
+        columns = self.active
+        left = FrameState(TL[:3, 3], TL[:3, :3], JL[:, columns])
+        right = FrameState(TR[:3, 3], TR[:3, :3], JR[:, columns])
+        self.states = (left, right)
+        build_qp(self.problem, q=q_active, dt=self.config.dt, left=left, right=right,
+                 hand_tasks=self.hand_tasks, posture=self.posture, damping=self.damping,
+                 position_limits=self.position_limits, velocity_limits=self.velocity_limits,
+                 linear=self.linear, closed_chain=self.closed_chain, closed_chain_mode=mode,
+                 closed_chain_weight=self.config.closed_chain_weights,
+                 relative_task=self.relative if self.config.relative_task else None,
+                 stacked_limits=self.stacked_limits)
+        left_error, right_error, relative_error = (
+            self.hand_tasks[0].error, self.hand_tasks[1].error, self.relative.error)
+        self._error_norms = tuple(
+            math.sqrt(float(part @ part)) for error in (left_error, right_error, relative_error)
+            for part in (error[:3], error[3:]))
 
     def solve(self, q: np.ndarray, references: HandReferences,
               closed_chain_mode: str | None = None,
@@ -521,36 +398,6 @@ class PinocchioQPBackend:
                       settings=self.config.solver_settings, exact_limits=False)
         if self.n == self.n_model:
             return dq
-        velocity = np.zeros(self.n_model)
-        velocity[self.active] = dq
-        return velocity
-
-    def solve_reference(self, q: np.ndarray, references: HandReferences,
-                        closed_chain_mode: str | None = None) -> np.ndarray:
-        """The same tick through the readable :func:`~qpdual.control.qp.build_qp` (task
-        objects, one per block); for tests and as the specification of :meth:`compose`."""
-        mode = closed_chain_mode or self.config.closed_chain
-        self.set_references(references)
-        left, right = self.states = self.compute_frames(q)
-        q_active = np.minimum(np.maximum(q[self.active], self._true_lower),
-                              self._true_upper, out=self._q_projected)
-        problem = self.problem
-        saved = problem.constraint_matrix
-        problem.constraint_matrix = np.array(saved)
-        try:
-            build_qp(problem, q=q_active, dt=self.config.dt, left=left, right=right,
-                     hand_tasks=self.hand_tasks, posture=self.posture, damping=self.damping,
-                     position_limits=self.position_limits, velocity_limits=self.velocity_limits,
-                     linear=self.linear, closed_chain=self.closed_chain, closed_chain_mode=mode,
-                     closed_chain_weight=self.config.closed_chain_weights,
-                     relative_task=self.relative if self.config.relative_task else None,
-                     stacked_limits=self.stacked_limits)
-            dq = solve_qp(problem, self.solver, direct=self.config.direct,
-                          settings=self.config.solver_settings, exact_limits=False)
-        finally:
-            self.reference_problem = (problem.hessian.copy(), problem.gradient.copy(),
-                                      problem.constraint_matrix.copy(), problem.bounds.copy())
-            problem.constraint_matrix = saved
         velocity = np.zeros(self.n_model)
         velocity[self.active] = dq
         return velocity
