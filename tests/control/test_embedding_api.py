@@ -249,15 +249,14 @@ def test_closed_chain_weight_splits_into_position_and_rotation_weights(grasp_con
     assert control.ControllerConfig(closed_chain_weight=7.0).closed_chain_weights == (7.0, 7.0)
 
 
-@pytest.mark.parametrize("kernels", ["c", "python"])
-def test_soft_chain_weights_agree_between_the_kernels_and_the_reference(grasp_configuration, kernels):
-    config = control.ControllerConfig(kernels=kernels, closed_chain_position_weight=300.0,
-                                      closed_chain_rotation_weight=3.0)
-    backend = control.PinocchioQPBackend(config)
-    references = _references_at(backend, grasp_configuration, np.array([0.0, 0.01, 0.005]))
-    fast = backend.solve(grasp_configuration, references, closed_chain_mode="soft")
-    reference = backend.solve_reference(grasp_configuration, references, closed_chain_mode="soft")
-    np.testing.assert_allclose(fast, reference, atol=1e-9)
+def test_soft_chain_weights_agree_between_the_kernels_and_the_task_objects(grasp_configuration):
+    fast, readable = (control.PinocchioQPBackend(control.ControllerConfig(
+        kernels=kernels, closed_chain_position_weight=300.0, closed_chain_rotation_weight=3.0))
+        for kernels in ("c", "python"))
+    references = _references_at(fast, grasp_configuration, np.array([0.0, 0.01, 0.005]))
+    np.testing.assert_allclose(
+        fast.solve(grasp_configuration, references, closed_chain_mode="soft"),
+        readable.solve(grasp_configuration, references, closed_chain_mode="soft"), atol=1e-9)
 
 
 def test_first_tick_anchors_a_skill_pose_at_the_grasp_as_documented(grasp_configuration):

@@ -16,7 +16,7 @@ from qpdual import kernels
 from qpdual.control.config import ControllerConfig, HandReferences
 from qpdual.control.constraints import JointPositionLimits, StackedLimits, VelocityLimits
 from qpdual.control.controller import DualArmController, StatusCode
-from qpdual.control.backends.pinocchio_qp import robot_linear_constraints
+from qpdual.control.backends.pinocchio_qp import PinocchioQPBackend, robot_linear_constraints
 from qpdual.robot.description import load_robot
 from qpdual.dual_arm.merge import GraspMerge, merge_object_velocities, merge_relative_velocities
 from qpdual.dual_arm.skill_sources import GraspMaintenance, MinimumJerkObjectTrajectory
@@ -40,14 +40,34 @@ def pair(grasp, skills_factory=lambda: [], **options):
             for k in ("c", "python")]
 
 
+def composed(backend) -> dict:
+    """Everything a composition writes: H, c, all rows (linear, closed chain, tasks,
+    posture) and their right-hand sides, the bounds, the tracking errors."""
+    problem = backend.problem
+    return dict(hessian=problem.hessian.copy(), gradient=problem.gradient.copy(),
+                constraint_matrix=problem.constraint_matrix.copy(), rows=problem.rows.copy(),
+                rhs=problem.rhs.copy(), bounds=problem.bounds.copy(),
+                errors=np.array(backend.tracking_errors()), equality=problem.equality_active)
+
+
+def assert_same_composition(c_path: dict, python_path: dict) -> None:
+    assert c_path["equality"] == python_path["equality"]
+    for key in c_path:
+        if key != "equality":
+            assert relative_error(c_path[key], python_path[key]) < 1e-12, key
+
+
 @pytest.mark.parametrize("lock_torso", [False, True], ids=["17dof", "14dof"])
 @pytest.mark.parametrize("relative_task", [False, True], ids=["chain", "chain+relative"])
 @pytest.mark.parametrize("mode", ["hard", "soft", "off"])
-def test_compose_equals_python_on_random_configurations(grasp, grasp_configuration, lock_torso,
-                                                        relative_task, mode):
+def test_compose_equals_the_task_objects_on_random_configurations(grasp, grasp_configuration,
+                                                                  lock_torso, relative_task, mode):
+    """The C Composer against build_qp on the task objects (the kernels-off path)."""
     controllers = pair(grasp, lock_torso=lock_torso, relative_task=relative_task)
     for c in controllers:
         c.step(grasp_configuration, np.zeros(17), {}, 0.0)
+    assert controllers[0].backend._composer is not None
+    assert controllers[1].backend._composer is None
     rng = np.random.default_rng(7)
     references = controllers[0].references
     for _ in range(40):
@@ -58,24 +78,74 @@ def test_compose_equals_python_on_random_configurations(grasp, grasp_configurati
         references.relative_velocity = rng.normal(0.0, 0.1, 6)
         results = []
         for c in controllers:
-            backend = c.backend
+            c.backend.compose(q, references, mode)
+            results.append(composed(c.backend))
+        assert_same_composition(*results)
+        assert results[0]["equality"] == (mode == "hard")
+
+
+def random_references(backend, q: np.ndarray, rng, turn: float = 0.3) -> HandReferences:
+    """Hand references a few cm and up to ``turn`` rad (per axis, 1 sigma) off the hands
+    at ``q``, random twists, and a relative target off the hands' own."""
+    (pL, RL), (pR, RR) = [(T.translation, T.rotation) for T in backend.hand_poses(q)]
+    references = HandReferences(
+        left_position=pL + rng.normal(scale=0.03, size=3),
+        left_rotation=RL @ pin.exp3(rng.normal(scale=turn, size=3)),
+        left_velocity=rng.normal(scale=0.1, size=6),
+        right_position=pR + rng.normal(scale=0.03, size=3),
+        right_rotation=RR @ pin.exp3(rng.normal(scale=turn, size=3)),
+        right_velocity=rng.normal(scale=0.1, size=6))
+    references.update_relative()
+    references.relative_position = references.relative_position + rng.normal(scale=0.01, size=3)
+    references.relative_rotation = references.relative_rotation @ pin.exp3(
+        rng.normal(scale=0.1, size=3))
+    references.relative_velocity = rng.normal(scale=0.1, size=6)
+    return references
+
+
+@pytest.mark.parametrize("robot, options", [
+    ("icub", {}),
+    ("icub", dict(lock_torso=True, relative_task=True)),
+    # out of the tuned range: split soft-chain weights, strong gains, no feedback cap
+    ("icub", dict(closed_chain_position_weight=3e4, closed_chain_rotation_weight=0.5,
+                  hand_gain=400.0, max_feedback_speed=np.inf, posture_weight=2.0)),
+    ("icub-official", {}),
+    ("baxter", {}),
+    ("baxter", dict(relative_task=True, lock_torso=True)),
+], ids=["icub", "icub-14dof-relative", "icub-untuned", "icub-official", "baxter",
+        "baxter-relative-locked"])
+@pytest.mark.parametrize("mode", ["hard", "soft", "off"])
+def test_compose_equals_the_task_objects_on_every_robot(robot, options, mode):
+    """Random configurations (some past the limits) and references, on the bundled robots:
+    Baxter has 14 joints and no linear rows."""
+    backends = [PinocchioQPBackend(ControllerConfig(kernels=k, **options), robot=robot)
+                for k in ("c", "python")]
+    assert backends[0]._composer is not None and backends[1]._composer is None
+    description = backends[0].description
+    rng = np.random.default_rng(31)
+    margin = 0.05 * (description.upper - description.lower)
+    for _ in range(25):
+        q = rng.uniform(description.lower - margin, description.upper + margin)
+        references = random_references(backends[0], q, rng)
+        results = []
+        for backend in backends:
             backend.compose(q, references, mode)
-            problem = backend.problem
-            results.append((problem.hessian.copy(), problem.gradient.copy(),
-                            problem.constraint_matrix.copy(), problem.bounds.copy(),
-                            np.array(backend.tracking_errors()), problem.equality_active))
-        for a, b in zip(results[0][:5], results[1][:5]):
-            assert relative_error(a, b) < 1e-12
-        assert results[0][5] == results[1][5] == (mode == "hard")
+            results.append(composed(backend))
+        assert_same_composition(*results)
 
 
-def test_compose_leaves_rotation_errors_near_pi_to_python(grasp, grasp_configuration):
+@pytest.mark.parametrize("turned", ["left", "relative"])
+@pytest.mark.parametrize("mode", ["hard", "soft"])
+def test_compose_leaves_rotation_errors_near_pi_to_the_task_objects(grasp, grasp_configuration,
+                                                                    turned, mode):
     c_path, python_path = pair(grasp)
     for c in (c_path, python_path):
         c.step(grasp_configuration, np.zeros(17), {}, 0.0)
     references = c_path.references
-    # left reference turned by pi - 1e-4 about x: log3 is near its singular branch
-    references.left_rotation = references.left_rotation @ pin.exp3(np.array([np.pi - 1e-4, 0, 0]))
+    # a reference turned by pi - 1e-4 about x: log3 is near its singular branch
+    name = f"{turned}_rotation"
+    setattr(references, name,
+            getattr(references, name) @ pin.exp3(np.array([np.pi - 1e-4, 0, 0])))
     backend = c_path.backend
     q = grasp_configuration
     # the kernel itself declines ...
@@ -86,16 +156,18 @@ def test_compose_leaves_rotation_errors_near_pi_to_python(grasp, grasp_configura
     TR = pin.updateFramePlacement(backend.model, backend.data, backend.frame_ids[1]).homogeneous
     problem = backend.problem
     before = problem.hessian.copy()
-    assert backend._composer.compose(q, JL, JR, TL, TR, references.data, 0) is False
+    mode_number = {"hard": 0, "soft": 1}[mode]
+    assert backend._composer.compose(q, JL, JR, TL, TR, references.data, mode_number) is False
     np.testing.assert_array_equal(problem.hessian, before)  # nothing written
-    # ... and the backend's compose falls back to Python: same QP as the Python path
+    # ... and the backend's compose takes the task objects: the kernels-off path's QP
     results = []
     for c in (c_path, python_path):
-        c.backend.compose(q, references, "hard")
-        results.append((c.backend.problem.hessian.copy(), c.backend.problem.gradient.copy()))
-    for a, b in zip(*results):
-        assert relative_error(a, b) < 1e-12
-    assert c_path.backend.tracking_errors()[1] == pytest.approx(np.pi - 1e-4, abs=1e-4)
+        c.backend.compose(q, references, mode)
+        results.append(composed(c.backend))
+    assert_same_composition(*results)
+    assert results[0]["equality"] == (mode == "hard")
+    angle = c_path.backend.tracking_errors()[1 if turned == "left" else 5]
+    assert angle == pytest.approx(np.pi - 1e-4, abs=1e-3)
 
 
 @pytest.mark.parametrize("braking", [np.inf, 100.0])

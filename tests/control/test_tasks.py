@@ -153,15 +153,66 @@ def test_float_so3_log_jlog_exp_match_pinocchio_to_1e12():
             np.testing.assert_allclose(so3.exp3(w.tolist()), R, atol=1e-14)
 
 
+def textbook_qp(backend, q, references, mode):
+    """H, c and the closed-chain rows of the tick written out from each task's
+    ``compute_error`` / ``compute_jacobian`` (not their ``fill``):
+    :math:`H = \\sum J_e^T W J_e + (w_p + \\lambda) I`,
+    :math:`c = -\\sum J_e^T W \\dot e^* + w_p K (q - q_{rest})`."""
+    config = backend.config
+    q_active = np.clip(q, backend.description.lower, backend.description.upper)[backend.active]
+    left, right = backend.compute_frames(q)
+    n = backend.n
+    H = (config.posture_weight + config.damping) * np.eye(n)
+    c = config.posture_weight * config.posture_gain * (q_active - backend.posture.rest)
+
+    def add(J, rate, weights):
+        nonlocal H, c
+        H = H + J.T @ (weights[:, None] * J)
+        c = c - J.T @ (weights * rate)
+
+    hand_weights = np.repeat([config.hand_position_weight, config.hand_orientation_weight], 3)
+    for task, state, side in zip(backend.hand_tasks, (left, right), ("left", "right")):
+        target_rotation, twist = (getattr(references, f"{side}_rotation"),
+                                  getattr(references, f"{side}_velocity"))
+        error = task.compute_error(state)
+        E = state.rotation @ target_rotation.T
+        feedforward = np.r_[twist[:3], pin.Jlog3(E) @ twist[3:]]
+        gain = min(config.hand_gain, config.max_feedback_speed / np.linalg.norm(error[:3]))
+        add(task.compute_jacobian(state), feedforward - gain * error, hand_weights)
+    relative, chain = backend.relative, backend.closed_chain
+    error = relative.compute_error(left, right)
+    E = left.rotation.T @ right.rotation @ references.relative_rotation.T
+    twist = references.relative_velocity
+    rate = np.r_[twist[:3], pin.Jlog3(E) @ twist[3:]] - config.closed_chain_gain * error
+    J = relative.compute_jacobian(left, right)
+    if config.relative_task:
+        add(J, rate, hand_weights)
+    chain_rows, chain_rate = chain.selection @ J, chain.selection @ rate
+    np.testing.assert_allclose(chain.compute_jacobian(left, right), chain_rows, atol=1e-14)
+    if mode == "soft":
+        add(chain_rows, chain_rate, np.repeat(config.closed_chain_weights, 3))
+    return H, c, chain_rows, chain_rate
+
+
 @pytest.mark.parametrize("options", [
-    dict(), dict(lock_torso=True), dict(closed_chain="off"),
-    dict(relative_task=True, closed_chain="off", linear_constraints=False)],
-    ids=["17dof_hard_chain", "14dof", "chain_off", "pink_mink_task_set"])
-def test_fused_qp_composition_equals_the_task_by_task_build(options):
+    dict(), dict(lock_torso=True), dict(closed_chain="off"), dict(closed_chain="soft"),
+    dict(relative_task=True, closed_chain="off", linear_constraints=False),
+    # out of the tuned ranges: split soft-chain weights, saturated feedback, heavy posture
+    dict(closed_chain="soft", closed_chain_position_weight=3e4, closed_chain_rotation_weight=0.5,
+         max_feedback_speed=0.01, posture_weight=2.0, relative_task=True)],
+    ids=["17dof_hard_chain", "14dof", "chain_off", "chain_soft", "pink_mink_task_set",
+         "untuned"])
+def test_the_kernels_off_composition_is_the_textbook_qp_of_the_tasks(options):
+    """The kernels-off path (build_qp on the task objects) against the QP written out from
+    each task's error and Jacobian; the C composer is tested equal to this path in
+    test_kernels.py."""
     from qpdual.control.config import ControllerConfig, HandReferences
 
-    backend = PinocchioQPBackend(ControllerConfig(**options), grasp_axis=np.array([0.0, 0.0, -1.0]))
+    backend = PinocchioQPBackend(ControllerConfig(kernels="python", **options),
+                                 grasp_axis=np.array([0.0, 0.0, -1.0]))
+    mode = backend.config.closed_chain
     rng = np.random.default_rng(3)
+    problem = backend.problem
     for q in random_configurations(11, 20):
         (pL, RL), (pR, RR) = [(T.translation, T.rotation) for T in backend.hand_poses(q)]
         refs = HandReferences(
@@ -172,26 +223,29 @@ def test_fused_qp_composition_equals_the_task_by_task_build(options):
             right_rotation=RR @ pin.exp3(rng.normal(scale=0.05, size=3)),
             right_velocity=rng.normal(scale=0.05, size=6))
         refs.update_relative()
-        for mode in (None, "soft"):
-            problem = backend.problem
-            try:
-                backend.solve(q, refs, mode)
-            except Exception:
-                pass
-            fused = (problem.hessian.copy(), problem.gradient.copy(),
-                     problem.constraint_matrix.copy(), problem.bounds.copy())
-            errors = np.array(backend.tracking_errors())
-            try:
-                backend.solve_reference(q, refs, mode)
-            except Exception:
-                pass
-            for a, b in zip(fused, backend.reference_problem):
-                finite = np.isfinite(b)
-                np.testing.assert_array_equal(a[~finite], b[~finite])
-                np.testing.assert_allclose(a[finite], b[finite], rtol=1e-12, atol=1e-10)
-            backend.relative.update(*backend.states)
-            reference_errors = [np.linalg.norm(e) for e in (
-                backend.hand_tasks[0].error[:3], backend.hand_tasks[0].error[3:],
-                backend.hand_tasks[1].error[:3], backend.hand_tasks[1].error[3:],
-                backend.relative.error[:3], backend.relative.error[3:])]
-            np.testing.assert_allclose(errors, reference_errors, atol=1e-13)
+        refs.relative_position = refs.relative_position + rng.normal(scale=0.005, size=3)
+        refs.relative_velocity = rng.normal(scale=0.05, size=6)
+        backend.compose(q, refs, mode)
+        H, c, chain_rows, chain_rate = textbook_qp(backend, q, refs, mode)
+        np.testing.assert_allclose(problem.hessian, H, rtol=0, atol=1e-12 * np.abs(H).max())
+        np.testing.assert_allclose(problem.gradient, c, rtol=0,
+                                   atol=1e-12 * max(1.0, np.abs(c).max()))
+        assert problem.equality_active == (mode == "hard")
+        if mode == "hard":
+            np.testing.assert_allclose(problem.equality_matrix, chain_rows, atol=1e-13)
+            np.testing.assert_allclose(problem.equality_rhs, chain_rate, atol=1e-13)
+            np.testing.assert_array_equal(problem.lower[-6:], problem.upper[-6:])
+        # bounds: the position and velocity limits one by one
+        q_active = np.clip(q, backend.description.lower, backend.description.upper)[backend.active]
+        lower, upper = np.empty(backend.n), np.empty(backend.n)
+        backend.position_limits.compute_bounds(q_active, backend.config.dt, lower, upper)
+        backend.velocity_limits.intersect(lower, upper)
+        np.testing.assert_allclose(problem.bound_lower, lower, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(problem.bound_upper, upper, rtol=1e-12, atol=1e-12)
+        left, right = backend.states
+        hand_errors = [task.compute_error(state)
+                       for task, state in zip(backend.hand_tasks, (left, right))]
+        relative_error = backend.relative.compute_error(left, right)
+        reference_errors = [np.linalg.norm(part) for e in (*hand_errors, relative_error)
+                            for part in (e[:3], e[3:])]
+        np.testing.assert_allclose(backend.tracking_errors(), reference_errors, atol=1e-13)
