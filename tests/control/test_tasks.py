@@ -249,3 +249,35 @@ def test_the_kernels_off_composition_is_the_textbook_qp_of_the_tasks(options):
         reference_errors = [np.linalg.norm(part) for e in (*hand_errors, relative_error)
                             for part in (e[:3], e[3:])]
         np.testing.assert_allclose(backend.tracking_errors(), reference_errors, atol=1e-13)
+
+
+def test_relative_references_are_the_right_hand_in_the_left_and_its_rate():
+    """HandReferences.update_relative against pinocchio's SE3 and central differences of
+    the relative pose along the hands' twists (large twists and offsets too)."""
+    from qpdual.control.config import HandReferences
+
+    rng = np.random.default_rng(44)
+    h = 1e-6
+    for scale in (0.1, 3.0):
+        refs = HandReferences(
+            left_position=rng.normal(scale=scale, size=3), left_rotation=pin.exp3(rng.normal(size=3)),
+            left_velocity=rng.normal(scale=scale, size=6),
+            right_position=rng.normal(scale=scale, size=3), right_rotation=pin.exp3(rng.normal(size=3)),
+            right_velocity=rng.normal(scale=scale, size=6))
+        refs.update_relative()
+        left = pin.SE3(refs.left_rotation, refs.left_position)
+        right = pin.SE3(refs.right_rotation, refs.right_position)
+        relative = left.actInv(right)
+        np.testing.assert_allclose(refs.relative_position, relative.translation, atol=1e-14)
+        np.testing.assert_allclose(refs.relative_rotation, relative.rotation, atol=1e-14)
+
+        def relative_at(t):
+            moved = [(p + t * v[:3], pin.exp3(t * v[3:]) @ R) for p, R, v in (
+                (refs.left_position, refs.left_rotation, refs.left_velocity),
+                (refs.right_position, refs.right_rotation, refs.right_velocity))]
+            (pL, RL), (pR, RR) = moved
+            return RL.T @ (pR - pL), RL.T @ RR
+
+        (p_plus, R_plus), (p_minus, R_minus) = relative_at(h), relative_at(-h)
+        rate = np.r_[(p_plus - p_minus) / (2 * h), pin.log3(R_plus @ R_minus.T) / (2 * h)]
+        np.testing.assert_allclose(refs.relative_velocity, rate, atol=1e-7 * scale ** 2)

@@ -395,33 +395,24 @@ class HandReferences:
     def update_relative(self) -> None:
         """Derive the relative target (right in left) from the two hand references.
 
-        :math:`p_{rel} = R_L^T d`, :math:`R_{rel} = R_L^T R_R`, and with
-        :math:`d = p_R - p_L`, :math:`\\frac{d}{dt}(R_L^T d) = R_L^T (v_R - v_L - \\omega_L
-        \\times d)`, :math:`\\omega_{rel} = R_L^T (\\omega_R - \\omega_L)` (left-hand frame).
-        Float arithmetic: numpy's dispatch costs more than these 3x3 products.
+        With :math:`d = p_R - p_L` (root frame), in the left-hand frame:
+
+        .. math::
+
+            p_{rel} = R_L^T d,\\quad R_{rel} = R_L^T R_R,\\quad
+            \\dot p_{rel} = R_L^T (v_R - v_L - \\omega_L \\times d),\\quad
+            \\omega_{rel} = R_L^T (\\omega_R - \\omega_L).
+
+        Written in place into :attr:`data` (the ``references`` kernel's C twin is tested
+        equal).
         """
-        (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = self.left_rotation.tolist()
-        lx, ly, lz = self.left_position.tolist()
-        rx, ry, rz = self.right_position.tolist()
-        dx, dy, dz = rx - lx, ry - ly, rz - lz
-        self.data[36:39] = (a00 * dx + a10 * dy + a20 * dz, a01 * dx + a11 * dy + a21 * dz,
-                            a02 * dx + a12 * dy + a22 * dz)
-        (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = self.right_rotation.tolist()
-        self.data[39:48] = (
-            a00 * b00 + a10 * b10 + a20 * b20, a00 * b01 + a10 * b11 + a20 * b21,
-            a00 * b02 + a10 * b12 + a20 * b22,
-            a01 * b00 + a11 * b10 + a21 * b20, a01 * b01 + a11 * b11 + a21 * b21,
-            a01 * b02 + a11 * b12 + a21 * b22,
-            a02 * b00 + a12 * b10 + a22 * b20, a02 * b01 + a12 * b11 + a22 * b21,
-            a02 * b02 + a12 * b12 + a22 * b22)
-        vlx, vly, vlz, wx, wy, wz = self.left_velocity.tolist()
-        vrx, vry, vrz, wrx, wry, wrz = self.right_velocity.tolist()
-        ux = vrx - vlx - (wy * dz - wz * dy)
-        uy = vry - vly - (wz * dx - wx * dz)
-        uz = vrz - vlz - (wx * dy - wy * dx)
-        ox, oy, oz = wrx - wx, wry - wy, wrz - wz
-        self.data[48:54] = (
-            a00 * ux + a10 * uy + a20 * uz, a01 * ux + a11 * uy + a21 * uz,
-            a02 * ux + a12 * uy + a22 * uz, a00 * ox + a10 * oy + a20 * oz,
-            a01 * ox + a11 * oy + a21 * oz, a02 * ox + a12 * oy + a22 * oz)
+        rotation_t = self.left_rotation.T
+        d = self.right_position - self.left_position
+        v_left, w_left = self.left_velocity[:3], self.left_velocity[3:]
+        v_right, w_right = self.right_velocity[:3], self.right_velocity[3:]
+        np.dot(rotation_t, d, out=self.relative_position)
+        np.dot(rotation_t, self.right_rotation, out=self.relative_rotation)
+        np.dot(rotation_t, v_right - v_left - np.cross(w_left, d),
+               out=self.relative_velocity[:3])
+        np.dot(rotation_t, w_right - w_left, out=self.relative_velocity[3:])
 
