@@ -412,7 +412,9 @@ class HandReferences:
         v_right, w_right = self.right_velocity[:3], self.right_velocity[3:]
         np.dot(rotation_t, d, out=self.relative_position)
         np.dot(rotation_t, self.right_rotation, out=self.relative_rotation)
-        np.dot(rotation_t, v_right - v_left - np.cross(w_left, d),
-               out=self.relative_velocity[:3])
+        wx, wy, wz = w_left.tolist()
+        # [omega_L]x, the cross product as a matrix (np.cross costs ~50 us on 3-vectors)
+        w_left_cross = np.array([[0.0, -wz, wy], [wz, 0.0, -wx], [-wy, wx, 0.0]])
+        np.dot(rotation_t, v_right - v_left - w_left_cross @ d, out=self.relative_velocity[:3])
         np.dot(rotation_t, w_right - w_left, out=self.relative_velocity[3:])
 
