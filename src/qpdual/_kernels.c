@@ -273,7 +273,7 @@ static const LayoutField joint_layout[] = {
     {"rotation", J_ROT, 9, NULL}, {"translation", J_T, 3, NULL}, {"parent", J_PARENT, 1, NULL},
     {"axis", J_AXIS, 3, NULL}, {NULL, 0, 0, NULL}};
 
-/* The composition of one tick (PinocchioQPBackend._compose_python): returns 0, or 1
+/* The composition of one tick (the readable twin: qpdual.control.qp.build_qp over the task objects): returns 0, or 1
  * near pi (nothing of rows/rhs/H/c/norms written yet; the caller falls back). */
 static int compose_core(const double *c, int n, int off, int r, int m_lin, const double *qa,
                         Mat JL, Mat JR, Mat TL, Mat TR, Mat refs, long mode, Mat rows, Mat rhs,
