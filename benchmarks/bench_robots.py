@@ -9,7 +9,9 @@ Per robot (icub, icub-official, baxter; or ``--robot NAME``), in one run:
 - IK step: ``backend.solve`` alone on the pink/mink comparison task set (two hand tasks,
   the soft relative task, no linear rows), as ``bench_controller.py`` times it for the iCub;
 - bare PlaCo: PlaCo's own solver on the same URDF and tasks (state in, kinematics, targets,
-  solve), and the ratio qpdual / PlaCo.
+  solve), and the ratio qpdual / PlaCo;
+- pink and mink (the ``bench`` extra) on the same tasks, limits and model (mink on the
+  robot's MuJoCo model, :func:`qpdual.sim.robot_model.robot_spec`), and the ratios.
 
 Medians of per-tick times over ``--repeats`` runs (the machine is shared: quote ratios).
 
@@ -30,12 +32,13 @@ from qpdual.control.reachability import converge_to, grasp_for
 from qpdual.dual_arm.skill_sources import MinimumJerkObjectTrajectory
 from qpdual.robot.description import bundled_robots, load_robot
 
-DT = 0.01
+#: The control period of the timed loops (s), as in bench_controller.py.
+DT = 1e-3
 
 
 def start_posture(robot, grasp):
     start = converge_to(grasp, robot.nominal.copy(), lock_torso=False, ticks=800, robot=robot,
-                        config=ControllerConfig(dt=DT, closed_chain="off"))
+                        config=ControllerConfig(dt=0.01, closed_chain="off"))
     return start.q
 
 
@@ -129,6 +132,67 @@ def bare_placo(robot, q0, ticks: int) -> float:
     return statistics.median(samples[10:])
 
 
+def pink_ik_step(robot, q0, ticks: int) -> float:
+    import pink
+    from pink.limits import ConfigurationLimit, VelocityLimit
+    from pink.tasks import FrameTask, PostureTask, RelativeFrameTask
+
+    model = robot.build_model()
+    model.lowerPositionLimit[:] = robot.lower
+    model.upperPositionLimit[:] = robot.upper
+    model.velocityLimit[:] = robot.velocity_limit
+    data = model.createData()
+    configuration = pink.Configuration(model, data, q0.copy())
+    lf, rf = robot.hand_frame("left"), robot.hand_frame("right")
+    tasks = [FrameTask(lf, position_cost=1.0, orientation_cost=0.1),
+             FrameTask(rf, position_cost=1.0, orientation_cost=0.1),
+             RelativeFrameTask(rf, lf, position_cost=1.0, orientation_cost=0.1),
+             PostureTask(cost=1e-2)]
+    for task in tasks:
+        task.set_target_from_configuration(configuration)
+    limits = [ConfigurationLimit(model), VelocityLimit(model)]
+    samples = []
+    clock = time.perf_counter
+    for _ in range(ticks):
+        begin = clock()
+        velocity = pink.solve_ik(configuration, tasks, DT, solver="daqp", damping=1e-3,
+                                 limits=limits, safety_break=False)
+        configuration.integrate_inplace(velocity, DT)
+        samples.append(clock() - begin)
+    return statistics.median(samples[10:])
+
+
+def mink_ik_step(robot, q0, ticks: int) -> float:
+    import mink
+    import mujoco
+
+    from qpdual.sim.robot_model import robot_spec
+
+    model = robot_spec(robot).compile()
+    configuration = mink.Configuration(model)
+    configuration.update(q0.copy())
+    lf, rf = robot.hand_frame("left"), robot.hand_frame("right")
+    tasks = [mink.FrameTask(lf, "site", position_cost=1.0, orientation_cost=0.1),
+             mink.FrameTask(rf, "site", position_cost=1.0, orientation_cost=0.1),
+             mink.RelativeFrameTask(rf, "site", lf, "site", position_cost=1.0,
+                                    orientation_cost=0.1),
+             mink.PostureTask(model, cost=1e-2)]
+    for task in tasks:
+        task.set_target_from_configuration(configuration)
+    velocities = dict(zip(robot.joint_names, robot.velocity_limit.tolist()))
+    limits = [mink.ConfigurationLimit(model), mink.VelocityLimit(model, velocities)]
+    assert model.nq == robot.n_joints, mujoco.mj_versionString()
+    samples = []
+    clock = time.perf_counter
+    for _ in range(ticks):
+        begin = clock()
+        velocity = mink.solve_ik(configuration, tasks, DT, solver="daqp", damping=1e-3,
+                                 limits=limits)
+        configuration.integrate_inplace(velocity, DT)
+        samples.append(clock() - begin)
+    return statistics.median(samples[10:])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--ticks", type=int, default=2000)
@@ -141,7 +205,8 @@ def main() -> None:
         robot = load_robot(name)
         grasp = grasp_for(robot.demo_grasp_center, robot.demo_grasp_width, robot=robot)
         q0 = start_posture(robot, grasp)
-        runs = {"tick": [], "obstacle": [], "ik": [], "placo": []}
+        runs: dict[str, list[float]] = {"tick": [], "obstacle": [], "ik": [], "placo": [],
+                                        "pink": [], "mink": []}
         for _ in range(args.repeats):
             runs["tick"].append(full_tick(robot, grasp, q0, args.ticks, obstacle=False))
             runs["obstacle"].append(full_tick(robot, grasp, q0, args.ticks, obstacle=True))
@@ -151,14 +216,20 @@ def main() -> None:
             except ValueError as error:  # PlaCo resolves mesh URIs itself
                 runs["placo"].append(float("nan"))
                 print(f"{name}: bare PlaCo could not load the URDF: {error}")
+            for peer, step in (("pink", pink_ik_step), ("mink", mink_ik_step)):
+                try:
+                    runs[peer].append(step(robot, q0, args.ticks))
+                except ImportError:  # the bench extra is not installed
+                    runs[peer].append(float("nan"))
         med = {k: 1e6 * statistics.median(v) for k, v in runs.items()}
         rows.append((name, robot.n_joints, med))
     print(f"per-tick medians (us) over {args.repeats} runs of {args.ticks} ticks")
     print(f"{'robot':<15}{'DoF':>4}{'full tick':>11}{'+obstacle':>11}{'IK step':>10}"
-          f"{'bare PlaCo':>12}{'IK/PlaCo':>10}")
+          f"{'bare PlaCo':>12}{'IK/PlaCo':>10}{'pink':>9}{'mink':>9}{'pink/IK':>9}{'mink/IK':>9}")
     for name, n, m in rows:
         print(f"{name:<15}{n:>4}{m['tick']:>11.1f}{m['obstacle']:>11.1f}{m['ik']:>10.1f}"
-              f"{m['placo']:>12.1f}{m['ik'] / m['placo']:>9.2f}x")
+              f"{m['placo']:>12.1f}{m['ik'] / m['placo']:>9.2f}x{m['pink']:>9.1f}{m['mink']:>9.1f}"
+              f"{m['pink'] / m['ik']:>8.1f}x{m['mink'] / m['ik']:>8.1f}x")
 
 
 if __name__ == "__main__":
