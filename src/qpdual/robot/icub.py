@@ -260,22 +260,9 @@ def arm_constraint_violation(q_arm_rad) -> float:
 #: (:class:`qpdual.control.collision_cover.SelfCollisionPairs`, which computes the
 #: adjacent, hand-own-arm and touching-at-nominal pairs): the short shoulder-roll links sit
 #: 20 mm from the chest at every posture (they turn about the shoulder centre), well inside
-#: the influence distance; a row there would only waste the budget. Data for the robot
-#: description of issue 12.
+#: the influence distance; a row there would only waste the budget. The robot description
+#: ``robots/icub/robot.yaml`` carries the same pairs (``self_collision.disabled_pairs``,
+#: tested equal), and the controller reads them from there.
 SELF_COLLISION_DISABLED: tuple[tuple[str, str], ...] = tuple(
     (chest, f"{side}_shoulder_roll_link") for chest in ("chest_trunk", "chest_shoulders")
     for side in ("l", "r"))
-
-
-def self_collision_pairs(cover, model, *, touching: float):
-    """The iCub's self-collision pairs of ``cover`` (a
-    :class:`~qpdual.control.collision_cover.CollisionCover` of ``model``): the hands are
-    the wrist-yaw joints' capsules, always-touching pairs are those closer than
-    ``touching`` (m) at :func:`nominal_configuration`, plus
-    :data:`SELF_COLLISION_DISABLED`."""
-    from qpdual.control.collision_cover import SelfCollisionPairs
-
-    hands = tuple(model.getJointId(PREFIX[side] + "wrist_yaw") for side in ("left", "right"))
-    return SelfCollisionPairs.from_cover(cover, model, nominal_configuration(),
-                                         hand_joints=hands, touching=touching,
-                                         listed=SELF_COLLISION_DISABLED)

@@ -48,7 +48,7 @@ def ensure_library(folder: str | os.PathLike[str], names: list[str], *, parcel_w
     ``force`` relearns them all. The distance grasp skill takes ``parcel_width`` (m) and
     squeezes 2 mm inside each face.
     """
-    from qpdual.skills.cli import learn
+    from qpdual.skills.learning import learn
 
     library = SkillLibrary(folder)
     for name in names:
