@@ -150,7 +150,7 @@ def time_learned_ticks(grasp, q0, config, ticks, library_dir, qp_obstacle: bool)
 def crossing_grasp(reach: float = 0.12) -> Grasp:
     """Hand targets swapped across the sagittal plane (the left hand ``reach`` m to the
     robot's right, the right hand to its left): the forearms would cross."""
-    from qpdual.control.controller import PALMS_FACING_ROTATION
+    from qpdual.dual_arm.grasp import PALMS_FACING_ROTATION
 
     hands = []
     for y in (reach, -reach):

@@ -18,7 +18,8 @@ import pytest
 from qpdual.control.collision_cover import SelfCollisionPairs, segment_closest_points
 from qpdual.control.config import ControllerConfig
 from qpdual.control.constraints import SelfCollisionAvoidance, self_collision_lower_bound
-from qpdual.control.controller import PALMS_FACING_ROTATION, DualArmController, Grasp, StatusCode
+from qpdual.control.controller import DualArmController, Grasp, StatusCode
+from qpdual.dual_arm.grasp import PALMS_FACING_ROTATION
 from qpdual.dual_arm.skill_sources import GraspMaintenance
 from qpdual.robot import icub
 

@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 from qpdual.control.config import ControllerConfig
-from qpdual.control.controller import PALMS_FACING_ROTATION, DualArmController, Grasp
+from qpdual.control.controller import DualArmController, Grasp
+from qpdual.dual_arm.grasp import PALMS_FACING_ROTATION
 from qpdual.sim.scene import Scene
 
 SAFETY = ControllerConfig().self_collision_safety_distance

@@ -26,7 +26,7 @@ from qpdual.control.backends.base import Backend
 from qpdual.control.config import ControllerConfig, HandReferences
 from qpdual.control.constraints import JointPositionLimits, StackedLimits, VelocityLimits
 from qpdual.control.qp import InfeasibleQPError, QPError, project_velocity
-from qpdual.dual_arm.grasp import PALMS_FACING_ROTATION, Grasp  # noqa: F401 (re-exported)
+from qpdual.dual_arm.grasp import Grasp
 from qpdual.dual_arm.merge import GraspMerge, merge_object_velocities, merge_relative_velocities
 from qpdual.dual_arm.skill_sources import AbsoluteSkill, GraspMaintenance, RelativeSkill
 from qpdual.robot.description import RobotDescription, load_robot
@@ -546,9 +546,13 @@ class DualArmController:
                 continue
             relative_velocities.append(velocity)
             relative_weights.append(weight)
-        object_twist = merge_object_velocities(velocities, weights, out=self._object_twist)
-        relative_twist = merge_relative_velocities(relative_velocities, relative_weights,
-                                                   out=self._relative_twist)
+        # (one skill of weight 1, the common case: its own twist is the sum)
+        object_twist = (velocities[0] if len(velocities) == 1 and weights[0] == 1.0 else
+                        merge_object_velocities(velocities, weights, out=self._object_twist))
+        relative_twist = (relative_velocities[0]
+                          if len(relative_velocities) == 1 and relative_weights[0] == 1.0 else
+                          merge_relative_velocities(relative_velocities, relative_weights,
+                                                    out=self._relative_twist))
         step = 0.0 if first else dt  # the first tick only anchors the grasp offsets
         refs = self.references
         if kernels is not None:

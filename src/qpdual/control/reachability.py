@@ -22,14 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from qpdual.control.config import ControllerConfig
-from qpdual.control.controller import PALMS_FACING_ROTATION, ControlStatus, DualArmController, Grasp
+from qpdual.control.controller import ControlStatus, DualArmController, Grasp
 from qpdual.robot.description import RobotDescription, load_robot
-
-#: The palms-facing, thumbs-up rotation of both hands in root_link (FACTS.md), the iCub's.
-GRASP_ROTATION = PALMS_FACING_ROTATION
-#: The iCub's ``grasp_offset_x`` (robots/icub/robot.yaml, which says why), for callers of
-#: the iCub-only API; :func:`grasp_for` reads the robot's own.
-GRASP_OFFSET_X = 0.03
 
 
 def grasp_for(centre, width: float, offset_x: float | None = None, *,

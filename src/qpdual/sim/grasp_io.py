@@ -20,7 +20,7 @@ Friction: the parcel geom has ``priority = 1`` (:class:`qpdual.sim.scene.Contact
 MuJoCo takes the parcel's friction vector for every pad-parcel contact, not the maximum of the
 two geoms': sliding :math:`\mu` = the task's ``parcel.friction``, torsional :math:`\mu_t` =
 ``ContactSpec.torsional_friction``. The lever is the grasp's offset from the parcel centre
-(:data:`qpdual.control.reachability.GRASP_OFFSET_X`). The declared load is
+(the robot description's ``grasp_offset_x``). The declared load is
 :math:`m (g + a_{max})` with :data:`TRANSPORT_ACCELERATION` (measured, see there).
 
 :class:`GraspSensing` turns the palms' readings into the controller's ``sensors`` each tick
@@ -34,7 +34,6 @@ from typing import Any
 
 import numpy as np
 
-from qpdual.control.reachability import GRASP_OFFSET_X
 from qpdual.dual_arm.grasp_regulation import (
     FORCE_LEFT_KEY,
     FORCE_RIGHT_KEY,
@@ -59,7 +58,7 @@ MAX_SQUEEZE = 40.0
 TRANSPORT_ACCELERATION = 1.5
 
 
-def grip_model(task: Any, torsional_friction: float, lever: float = GRASP_OFFSET_X) -> GripModel:
+def grip_model(task: Any, torsional_friction: float, lever: float) -> GripModel:
     """The grip of ``task``'s parcel in the simulated palms (module doc); ``lever`` (m): the
     hands' offset from the parcel centre (the robot description's ``grasp_offset_x``)."""
     parcel = task.parcel

@@ -6,7 +6,7 @@ robot *at* a grasp before a run or a test, e.g. to start in the grasp phase. It 
 .. math:: \\min_q \\sum_{i \\in \\{L,R\\}} \\lVert e_i(q) \\rVert^2
 
 for the palms-facing grasp of ``FACTS.md`` (both hands at the rotation
-:data:`GRASP_ROTATION`, left hand at :math:`c - h\\,y`, right hand at :math:`c + h\\,y`,
+the robot description's ``grasp_rotation``, left hand at :math:`c - h\\,y`, right hand at :math:`c + h\\,y`,
 :math:`h` = half width minus ``squeeze``), with damped least squares on MuJoCo's site
 Jacobians and clamping to the joint ranges. Each hand's error
 :math:`e_i = [p^* - p;\\ \\log(R^* R^\\top)^\\vee]` is in the world (root) frame.
@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 import mujoco
 import numpy as np
 
-from qpdual.control.reachability import GRASP_OFFSET_X, GRASP_ROTATION  # noqa: F401 (re-exported)
+from qpdual.robot.description import load_robot
 
 if TYPE_CHECKING:
     from qpdual.sim.scene import Scene
@@ -36,20 +36,20 @@ class PlacementError(RuntimeError):
 
 
 def grasp_hand_targets(
-    centre: np.ndarray, half_width: float, offset_x: float = GRASP_OFFSET_X,
+    centre: np.ndarray, half_width: float, offset_x: float,
     rotation: dict[str, np.ndarray] | None = None, sides: tuple[float, float] = (-1.0, 1.0),
 ) -> dict[str, np.ndarray]:
     r"""4x4 hand targets (root frame) of the palms-facing grasp of a box centred at ``centre``.
 
     Left hand at :math:`c + o\,x - h\,y`, right hand at :math:`c + o\,x + h\,y`
-    (:math:`o` = ``offset_x``, see :data:`GRASP_OFFSET_X`), at ``rotation[side]`` (a
-    description's ``grasp_rotation``; default :data:`GRASP_ROTATION` for both); ``sides``: the
+    (:math:`o` = ``offset_x``, a description's ``grasp_offset_x``), at ``rotation[side]`` (a
+    description's ``grasp_rotation``; default the iCub's for both); ``sides``: the
     hands' ``grasp_side`` (-1, +1: the iCub's, left at -y).
     """
     out = {}
     for side, sign in (("left", sides[0]), ("right", sides[1])):
         T = np.eye(4)
-        T[:3, :3] = GRASP_ROTATION if rotation is None else rotation[side]
+        T[:3, :3] = (load_robot("icub").grasp_rotation if rotation is None else rotation)[side]
         T[:3, 3] = np.asarray(centre, dtype=float) + np.array([offset_x, sign * half_width, 0.0])
         out[side] = T
     return out
@@ -124,7 +124,7 @@ def solve_hand_poses(
 
 
 def place_in_grasp(
-    scene: "Scene", squeeze: float = 0.0, q0: np.ndarray | None = None, offset_x: float = GRASP_OFFSET_X
+    scene: "Scene", squeeze: float = 0.0, q0: np.ndarray | None = None, offset_x: float | None = None
 ) -> np.ndarray:
     """Put the robot in a palms-facing grasp of the scene's parcel (at its current pose).
 
@@ -138,6 +138,8 @@ def place_in_grasp(
         raise ValueError("place_in_grasp: the scene has no parcel to grasp")
     centre = scene.parcel_pose()[:3, 3]
     half = scene.parcel_spec.size[1] / 2
+    if offset_x is None:
+        offset_x = scene.robot.grasp_offset_x
     rotation = dict(scene.robot.grasp_rotation)
     sides = (scene.robot.hands["left"].grasp_side, scene.robot.hands["right"].grasp_side)
     q_contact = solve_hand_poses(scene, grasp_hand_targets(centre, half, offset_x, rotation, sides), q0)

@@ -109,7 +109,7 @@ class ContactSpec:
     the palms comes from this coefficient alone, standing for the contact patch (a
     uniform-pressure patch of radius :math:`a` gives :math:`\tfrac{2}{3}\mu a`; the
     iCub palm and fingers span about 10 cm). It matters because the hands hold the
-    parcel 3 cm behind its centre (:data:`qpdual.sim.placement.GRASP_OFFSET_X`), so
+    parcel 3 cm behind its centre (the icub description's ``grasp_offset_x``), so
     gravity turns it about the grasp axis with :math:`m g \cdot 0.03` N m. Measured in
     the iCub scene (0.4 kg, palms squeezing at 5.6 N): 0.005 m (MuJoCo's default) drops
     the parcel, 0.02 m lets it turn 1.7 mrad/s and sink 0.1 mm/s, 0.03 m holds it
