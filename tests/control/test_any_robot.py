@@ -118,3 +118,36 @@ def test_a_robot_without_linear_rows_or_torso_runs_the_same_controller(tmp_path)
     assert controller.backend.linear is None
     with pytest.raises(ValueError, match=r"q: expected shape \(17,\)"):
         controller.step(np.zeros(14), np.zeros(14), {}, 0.0)
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_placo_and_pinocchio_backends_agree_on_every_robot(name):
+    """Both backends solve the same velocity-level problem on each description (PlaCo is
+    given the URDF's kinematics alone: it cannot resolve the registry robots' meshes)."""
+    from qpdual.control.backends.placo_backend import PlacoBackend
+    from qpdual.control.config import HandReferences
+
+    robot = load_robot(name)
+    grasp = grasp_for(robot.demo_grasp_center, robot.demo_grasp_width, robot=robot)
+    q = converge_to(grasp, robot.nominal.copy(), lock_torso=False, ticks=800, robot=robot,
+                    config=ControllerConfig(dt=0.01, closed_chain="off")).q
+    pinocchio_backend = PinocchioQPBackend(ControllerConfig(dt=0.01), grasp=grasp, robot=robot)
+    placo_backend = PlacoBackend(ControllerConfig(dt=0.01, backend="placo"), grasp=grasp, robot=robot)
+    left, right = pinocchio_backend.compute_frames(q)
+    rng = np.random.default_rng(5)
+    worst = 0.0
+    for _ in range(5):
+        twist = np.r_[rng.normal(scale=0.02, size=3), rng.normal(scale=0.05, size=3)]
+        refs = HandReferences(left_position=left.position + rng.normal(scale=1e-3, size=3),
+                              left_rotation=left.rotation, left_velocity=twist,
+                              right_position=right.position, right_rotation=right.rotation)
+        # the right hand moves rigidly with the left (the hard closed chain is feasible)
+        refs.right_position = refs.left_position + (right.position - left.position)
+        velocity = twist.copy()
+        velocity[:3] += np.cross(twist[3:], refs.right_position - refs.left_position)
+        refs.right_velocity = velocity
+        refs.update_relative()
+        va, vb = pinocchio_backend.solve(q, refs), placo_backend.solve(q, refs)
+        assert np.abs(va).max() > 1e-2  # the hands move
+        worst = max(worst, float(np.abs(va - vb).max()))
+    assert worst <= 1e-5, worst

@@ -379,6 +379,19 @@ def read_description(path: str | Path) -> RobotDescription:
     return description
 
 
+def kinematic_urdf(path: str | Path) -> str:
+    """The URDF at ``path`` without its ``<visual>`` and ``<collision>`` elements: links,
+    joints, inertias and frames only, for a library that would otherwise resolve every mesh
+    URI (PlaCo's ``RobotWrapper`` fails on ``package://`` meshes it cannot find)."""
+    import xml.etree.ElementTree as ElementTree
+
+    root = ElementTree.parse(str(path)).getroot()
+    for link in root.iter("link"):
+        for child in [c for c in link if c.tag in ("visual", "collision")]:
+            link.remove(child)
+    return ElementTree.tostring(root, encoding="unicode")
+
+
 def _ro(array: np.ndarray) -> np.ndarray:
     array = np.array(array, dtype=float)
     array.setflags(write=False)

@@ -57,7 +57,7 @@ from qpdual.control.backends.pinocchio_qp import (
 from qpdual.control.config import ControllerConfig, HandReferences
 from qpdual.control.constraints import JointPositionLimits, StackedLimits, VelocityLimits
 from qpdual.control.qp import SolverFailedError
-from qpdual.robot.description import RobotDescription, load_robot
+from qpdual.robot.description import RobotDescription, kinematic_urdf, load_robot
 
 
 def _log3(R: list) -> list:
@@ -106,7 +106,9 @@ class PlacoBackend:
         #: The compiled kernels (targets, limits), or ``None``: pure Python.
         self.kernels = kernel_modules.resolve(config.kernels)
         self.urdf = str(urdf or description.urdf)
-        self.robot = placo.RobotWrapper(self.urdf, placo.Flags.ignore_collisions)
+        # the kinematics alone: PlaCo would resolve (and fail on) every mesh URI
+        self.robot = placo.RobotWrapper(self.urdf, placo.Flags.ignore_collisions,
+                                        kinematic_urdf(self.urdf))
         names = list(self.robot.joint_names())
         if tuple(names) != description.joint_names:
             raise ValueError(f"urdf: {self.urdf}: PlaCo's joint order {names} differs from "
