@@ -229,7 +229,8 @@ def _cmd_figures(args: argparse.Namespace) -> int:
 
     start = time.perf_counter()
     try:
-        files = write_figures(args.out, args.library, only=args.only, log=lambda m: print(m, file=sys.stderr))
+        files = write_figures(args.out, args.library, only=args.only, log=lambda m: print(m, file=sys.stderr),
+                              robot=args.robot)
     except InputError as exc:
         print(f"qpdual figures: error: {exc}", file=sys.stderr)
         return 2
@@ -655,6 +656,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     figures = sub.add_parser("figures", help="regenerate the paper's four figures (PNG + SVG + caption)",
         description=_fill("Regenerate the paper's four figures from runs of the bundled tasks, each as PNG, SVG and a caption."), **kw)
+    _add_robot_argument(figures)
     figures.add_argument("--out", type=Path, default=Path("figures"), help="output folder (default figures/)")
     figures.add_argument("--library", type=Path, default=DEFAULT_LIBRARY,
                          help="skill library folder (missing bundled skills are learned)")

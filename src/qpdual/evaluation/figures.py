@@ -357,11 +357,14 @@ def _caption(folder: Path, label: str, caption: str) -> Path:
 ICUB_RESULTS_CAMERA: dict[str, Any] = dict(lookat=(-0.24, 0.0, 0.02), distance=0.7, azimuth=90.0, elevation=-10.0)
 
 
-def _icub_run(task_name: str, library: Path, runs: Path, width: int, height: int, n_frames: int):
+def _icub_run(task_name: str, library: Path, runs: Path, width: int, height: int, n_frames: int,
+              robot: Any = None):
     from qpdual.evaluation.video import CameraSpec, render_qpos_frames
+    from qpdual.sim.options import RunOptions
     from qpdual.sim.runner import run_task
 
-    outcome = run_task(task_name, library, out=runs / task_name, plots=False)
+    outcome = run_task(task_name, library, out=runs / task_name, plots=False,
+                       options=RunOptions(robot=robot))
     r = outcome.result
     log = r.log
     transport = np.flatnonzero(log.phase == 2)
@@ -375,7 +378,7 @@ def _icub_run(task_name: str, library: Path, runs: Path, width: int, height: int
 
 
 def fig_icub_results(library: Any, folder: Path, *, width: int = 320, height: int = 300,
-                     n_frames: int = 3) -> tuple[Path, Path, Path]:
+                     n_frames: int = 3, robot: Any = None) -> tuple[Path, Path, Path]:
     from qpdual.skills.demonstrations import load_demonstration
     from qpdual.skills.make_bundled_demos import bundled_demonstration
     from qpdual.skills.preprocessing import preprocess
@@ -388,7 +391,8 @@ def fig_icub_results(library: Any, folder: Path, *, width: int = 320, height: in
     path_axes: list[Any] = []
     for col, (task_name, letter, what) in enumerate((("pick_and_raise", "a", "following the learned task dynamics"),
                                                      ("pick_and_raise_obstacle", "b", "avoiding the obstacle (blue cross)"))):
-        outcome, ticks, frames = _icub_run(task_name, library.folder, runs, width, height, n_frames)
+        outcome, ticks, frames = _icub_run(task_name, library.folder, runs, width, height, n_frames,
+                                           robot=robot)
         log = outcome.result.log
         ax = fig.add_subplot(grid[0, col])
         ax.imshow(np.hstack(frames))
@@ -454,8 +458,11 @@ _BUILDERS = {"fig_icub_oa_data": fig_icub_oa_data, "fig_dmp_generalisation": fig
 
 
 def write_figures(out: str | os.PathLike[str], library: str | os.PathLike[str], *,
-                  only: Sequence[str] | None = None, log: Log | None = None) -> list[FigureFiles]:
-    """Regenerate the paper's figures (all, or ``only`` those labels) into ``out``."""
+                  only: Sequence[str] | None = None, log: Log | None = None,
+                  robot: Any = None) -> list[FigureFiles]:
+    """Regenerate the paper's figures (all, or ``only`` those labels) into ``out``;
+    fig:icub_results runs on ``robot`` (a bundled name or description file; default
+    ``icub``; ``icub-official`` draws the iCub's meshes)."""
     from qpdual.errors import InputError
     from qpdual.skills.bundled import ensure_library
 
@@ -469,7 +476,10 @@ def write_figures(out: str | os.PathLike[str], library: str | os.PathLike[str], 
     written = []
     for label in labels:
         start = time.perf_counter()
-        png, svg, caption = _BUILDERS[label](lib, folder)
+        if label == "fig_icub_results":
+            png, svg, caption = fig_icub_results(lib, folder, robot=robot)
+        else:
+            png, svg, caption = _BUILDERS[label](lib, folder)
         written.append(FigureFiles(label, png, svg, caption, time.perf_counter() - start))
         if log is not None:
             log(f"{label}: {png} ({written[-1].seconds:.1f} s)")
