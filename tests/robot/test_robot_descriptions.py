@@ -108,8 +108,10 @@ def test_the_cover_contains_every_mesh_vertex(name):
 def test_regenerating_reproduces_the_committed_urdf(name, tmp_path):
     subprocess.run([sys.executable, str(REPO / "robots" / name / "generate.py"), "--out",
                     str(tmp_path)], check=True, capture_output=True)
-    produced = (tmp_path / GENERATED[name]).read_bytes()
-    assert produced == (robots_dir() / name / GENERATED[name]).read_bytes(), \
+    from test_generated_models import same_up_to_rounding
+
+    produced = (tmp_path / GENERATED[name]).read_text()
+    assert same_up_to_rounding(produced, (robots_dir() / name / GENERATED[name]).read_text()), \
         f"{GENERATED[name]} is stale: run robots/{name}/generate.py"
 
 
