@@ -52,15 +52,20 @@ def test_node_processes_run_in_a_network_namespace_that_holds_only_loopback(netn
     assert processes.env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
 
 
-def test_pick_and_place_with_an_obstacle_over_topics_gives_the_in_process_metrics(processes, skill_library, tmp_path):
+@pytest.mark.parametrize("robot", ["icub", "icub-official"])
+def test_pick_and_place_with_an_obstacle_over_topics_gives_the_in_process_metrics(processes, skill_library, tmp_path,
+                                                                                 robot):
+    """Both nodes on the robot description given (the official iCub model too)."""
     from qpdual.evaluation.metrics import read_metrics_json
+    from qpdual.sim.closed_loop import RunOptions
     from qpdual.sim.runner import run_task
 
     out = tmp_path / "over_ros2"
     controller = processes.qpdual("controller", "controller", "--task", TASK, "--library", str(skill_library),
-                                  "--tick", "joint_state", "--use-sim-time", "--autostart")
-    sim = processes.qpdual("sim", "sim", TASK, "--library", str(skill_library), "--out", str(out))
-    in_process = run_task(TASK, skill_library, out=None).metrics  # meanwhile, the same task in process
+                                  "--tick", "joint_state", "--use-sim-time", "--autostart", "--robot", robot)
+    sim = processes.qpdual("sim", "sim", TASK, "--library", str(skill_library), "--out", str(out), "--robot", robot)
+    in_process = run_task(TASK, skill_library, out=None,  # meanwhile, the same task in process
+                          options=RunOptions(robot=robot)).metrics
     code = wait(sim, 180, processes, "sim")
     printed = processes.output("sim")
     assert code == 0, printed[-3000:]
@@ -76,6 +81,7 @@ def test_pick_and_place_with_an_obstacle_over_topics_gives_the_in_process_metric
     # the controller node's own compute time per tick is what the report's tick time shows
     assert 0 < over["tick_time_median"].value < DT
     assert controller.poll() is None  # still up, holding, after the sim ended
+    assert json.loads((out / "run.json").read_text())["metadata"]["extra"]["robot"] == robot
 
 
 def test_controller_stops_commanding_within_three_ticks_of_the_sim_being_killed_and_says_why(processes,

@@ -55,7 +55,7 @@ def _cmd_controller(args: argparse.Namespace) -> int:
         return 2
     overrides = {"task": args.task, "library": str(args.library) if args.library else None, "tick": args.tick,
                  "use_sim_time": True if args.use_sim_time else None, "autostart": True if args.autostart else None,
-                 "max_obstacles": args.max_obstacles}
+                 "max_obstacles": args.max_obstacles, "robot": args.robot}
     try:
         if args.params:
             params = ControllerParams.from_yaml(args.params, **overrides)
@@ -82,7 +82,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 
     try:
         return run(args.task, str(args.library), args.out, realtime=args.realtime, duration=args.duration,
-                   startup_timeout=args.startup_timeout, inject_slots=args.inject_slots)
+                   startup_timeout=args.startup_timeout, inject_slots=args.inject_slots, robot=args.robot)
     except ValueError as exc:
         print(f"qpdual ros2 sim: error: {exc}", file=sys.stderr)
         return 2
@@ -110,11 +110,13 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     env = node_environment(domain)
     print(f"qpdual ros2 demo: {task.name} over ROS 2 topics (domain {domain}, discovery on this machine only): "
           f"controller node + MuJoCo sim node", file=sys.stderr)
+    robot = ("--robot", args.robot) if args.robot else ()
     controller = subprocess.Popen(node_command("controller", "--task", args.task, "--library", str(args.library),
-                                               "--tick", "joint_state", "--use-sim-time", "--autostart"), env=env)
+                                               "--tick", "joint_state", "--use-sim-time", "--autostart", *robot),
+                                  env=env)
     try:
-        sim = subprocess.run(node_command("sim", args.task, "--library", str(args.library), "--out", str(args.out)),
-                             env=env)
+        sim = subprocess.run(node_command("sim", args.task, "--library", str(args.library), "--out", str(args.out),
+                                          *robot), env=env)
         code = sim.returncode
     finally:
         controller.terminate()
@@ -142,6 +144,7 @@ def add_parser(sub: argparse._SubParsersAction, parents: Sequence[argparse.Argum
     c.add_argument("--task", help=f"task file or bundled name (default {DEFAULT_TASK})")
     c.add_argument("--library", type=Path, help="skill library folder (default qpdual-skills)")
     c.add_argument("--tick", choices=("timer", "joint_state"), help="tick on a timer (default) or per joint state")
+    c.add_argument("--robot", help="robot description: bundled name or robot.yaml (default: the parameter's, icub)")
     c.add_argument("--use-sim-time", action="store_true", help="follow /clock")
     c.add_argument("--autostart", action="store_true", help="start the task at the first joint state")
     c.add_argument("--max-obstacles", type=int, help="obstacles the avoidance skill tracks (default: the task's)")
@@ -154,6 +157,7 @@ def add_parser(sub: argparse._SubParsersAction, parents: Sequence[argparse.Argum
     s.add_argument("task", nargs="?", default=DEFAULT_TASK, help="task file or bundled name")
     s.add_argument("--library", type=Path, default=Path("qpdual-skills"), help="skill library folder")
     s.add_argument("--out", type=Path, help="report folder (metrics, plots, run log)")
+    s.add_argument("--robot", help="robot description: bundled name or robot.yaml (default icub)")
     s.add_argument("--realtime", action="store_true", help="step at wall-clock rate (default: lockstep)")
     s.add_argument("--duration", type=float, help="run this long (s; the last phase is extended)")
     s.add_argument("--inject-slots", type=int, default=0,
@@ -163,6 +167,7 @@ def add_parser(sub: argparse._SubParsersAction, parents: Sequence[argparse.Argum
     s.set_defaults(func=_cmd_sim)
 
     d = group.add_parser("demo", help="both nodes: the pick-and-place with an obstacle, entirely over topics")
+    d.add_argument("--robot", help="robot description: bundled name or robot.yaml (default icub)")
     d.add_argument("--task", default=DEFAULT_TASK, help="task file or bundled name")
     d.add_argument("--library", type=Path, default=Path("qpdual-skills"), help="skill library folder")
     d.add_argument("--out", type=Path, default=Path("reports") / "ros2_demo", help="report folder")

@@ -13,7 +13,7 @@ with the simulated time, or in ``realtime`` with the wall clock), ``left_palm/wr
 ``/qpdual/parcel_pose`` (``geometry_msgs/PoseStamped``, root_link), ``/qpdual/obstacles``
 (``visualization_msgs/MarkerArray``: the obstacles present in the scene, as a perception
 module would report them: on a change and every 50 ticks; transient local). Consumes ``/qpdual/joint_commands`` (and
-``/qpdual/joint_velocity_commands``) ``std_msgs/Float64MultiArray`` in ``icub.JOINT_NAMES``
+``/qpdual/joint_velocity_commands``) ``std_msgs/Float64MultiArray`` in the robot description's ``joint_names``
 order, checked (length, finite) before they reach the servos; and, with ``inject_slots``,
 ``/qpdual/sim/inject_obstacles`` (``visualization_msgs/MarkerArray``, spheres and cubes in
 root_link): obstacles put into the scene from outside, logged like the task's own.
@@ -47,7 +47,6 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
 from qpdual.control.controller import Command, ControlStatus, StatusCode
-from qpdual.robot import icub
 from qpdual.ros2.messages import (
     MARKER_CUBE,
     MARKER_DELETEALL,
@@ -59,7 +58,6 @@ from qpdual.ros2.messages import (
 )
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-N = len(icub.JOINT_NAMES)
 
 
 class InjectedObstacle:
@@ -96,12 +94,13 @@ class RemoteController:
         self._object = (position, rotation)
         self.references = loop.controller.references.copy()
         self.relative = [(None, 0.0)]
-        self.q = np.empty(N)
-        self.dq = np.empty(N)
+        n = loop.robot.n_joints
+        self.q = np.empty(n)
+        self.dq = np.empty(n)
         self.forces = np.zeros(2)
-        self.command = Command(np.zeros(N), loop.q_start.copy())
+        self.command = Command(np.zeros(n), loop.q_start.copy())
         self.status = ControlStatus(StatusCode.OK, "no controller status yet", (), *([0.0] * 6))
-        self._zero = np.zeros(N)
+        self._zero = np.zeros(n)
         self.compute: list[float] = []   # the controller's compute time reported for each tick
         self.round_trip: list[float] = []
         self.missed = 0
@@ -167,7 +166,9 @@ class SimNode(Node):
         self.command: np.ndarray | None = None
         self.status: ControlStatus | None = None
         self.last_compute = math.nan
-        self.velocity = np.zeros(N)
+        robot = loop.robot
+        self.n = n = robot.n_joints
+        self.velocity = np.zeros(n)
         self._wall0: float | None = None
         self.clock_pub = self.create_publisher(Clock, "/clock", 10)
         self.js_pub = self.create_publisher(JointState, "/joint_states", 10)
@@ -184,15 +185,16 @@ class SimNode(Node):
         first = len(loop.task.obstacles) - sum(isinstance(o, InjectedObstacle) for o in loop.task.obstacles)
         self.injected = [o for o in loop.task.obstacles if isinstance(o, InjectedObstacle)]
         self._first_injected = first
-        self.injections = ObstacleTable("root_link", len(self.injected), f"{prefix}/sim/inject_obstacles")
+        self.injections = ObstacleTable(robot.root_frame, len(self.injected), f"{prefix}/sim/inject_obstacles")
         self._injected_keys: dict[tuple[str, int], int] = {}
         self.create_subscription(MarkerArray, f"{prefix}/sim/inject_obstacles", self._on_inject, 10)
         self._js = JointState()
-        self._js.name = list(icub.JOINT_NAMES)
+        self._js.name = list(robot.joint_names)
         self._wrenches = (WrenchStamped(), WrenchStamped())
-        self._wrenches[0].header.frame_id, self._wrenches[1].header.frame_id = "l_hand", "r_hand"
+        self._wrenches[0].header.frame_id = robot.hand_frame("left")
+        self._wrenches[1].header.frame_id = robot.hand_frame("right")
         self._parcel = PoseStamped()
-        self._parcel.header.frame_id = "root_link"
+        self._parcel.header.frame_id = robot.root_frame
         self._clock_msg = Clock()
         self._obstacles_seen: tuple | None = None
         self._obstacle_ticks = 0
@@ -200,11 +202,11 @@ class SimNode(Node):
     # ------------------------------------------------------------------ inputs
     def _on_command(self, msg: Float64MultiArray) -> None:
         q = np.asarray(msg.data, dtype=float)
-        if q.shape != (N,) or not np.all(np.isfinite(q)):
+        if q.shape != (self.n,) or not np.all(np.isfinite(q)):
             self.rejected += 1
-            self.get_logger().error(f"rejected a command on joint_commands: data: expected {N} finite joint "
-                                    f"positions (rad, icub.JOINT_NAMES order), got {q.size} values"
-                                    f"{'' if q.shape != (N,) else ' with NaN/inf'}")
+            self.get_logger().error(f"rejected a command on joint_commands: data: expected {self.n} finite "
+                                    f"joint positions (rad, the robot's joint order), got {q.size} values"
+                                    f"{'' if q.shape != (self.n,) else ' with NaN/inf'}")
             return
         self.command = q
         self.commands_received += 1
@@ -234,7 +236,7 @@ class SimNode(Node):
 
     def _on_velocity(self, msg: Float64MultiArray) -> None:
         dq = np.asarray(msg.data, dtype=float)
-        if dq.shape == (N,) and np.all(np.isfinite(dq)):
+        if dq.shape == (self.n,) and np.all(np.isfinite(dq)):
             self.velocity[:] = dq
 
     def _on_status(self, msg: String) -> None:
@@ -367,7 +369,8 @@ def evaluate(task: Any, result: Any, out: Path | None) -> tuple[Any, Any]:
 
 
 def run(task_name: str, library: str, out: Path | None, *, realtime: bool = False, lockstep_timeout: float = 1.0,
-        startup_timeout: float = 120.0, duration: float | None = None, inject_slots: int = 0, log=print) -> int:
+        startup_timeout: float = 120.0, duration: float | None = None, inject_slots: int = 0, log=print,
+        robot: str | None = None) -> int:
     """Run the task's closed loop with the controller over ROS 2; write the report to ``out``."""
     import dataclasses
 
@@ -381,7 +384,7 @@ def run(task_name: str, library: str, out: Path | None, *, realtime: bool = Fals
         task = dataclasses.replace(task, obstacles=(*task.obstacles, *(InjectedObstacle(i)  # type: ignore[arg-type]
                                                                       for i in range(inject_slots))))
     lib = ensure_library(library, task_skill_names(task), parcel_width=task.parcel.size[1])
-    loop = ClosedLoop(task, load_skills(task, lib), RunOptions())
+    loop = ClosedLoop(task, load_skills(task, lib), RunOptions(robot=robot))
     if duration is not None:  # keep the last phase running (benchmarks)
         last = task.phases[-1]
         extra = max(0.0, duration - task.duration)
