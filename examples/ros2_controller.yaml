@@ -4,7 +4,7 @@ qpdual_controller:
   ros__parameters:
     task: pick_and_place_obstacle      # task file or bundled task name
     library: qpdual-skills             # skill library folder (missing bundled skills are learned)
-    robot: icub                        # the only robot description so far
+    robot: icub                        # a bundled robot (icub, icub-official, baxter) or a robot.yaml
     rate: 100.0                        # Hz; must be the task's control rate
     tick: timer                        # timer: own timer at `rate`; joint_state: one tick per joint state
     use_sim_time: false                # true: follow /clock
