@@ -115,3 +115,30 @@ def test_integrated_offsets_are_in_the_object_frame():
     relative[6] = 1.0  # right hand along root x (object -y)
     integrate_grasp_offsets(offsets, relative, rotation, 0.5)
     np.testing.assert_allclose(offsets, [[0.5, 0.0, 0.0], [0.0, -0.5, 0.0]], atol=1e-15)
+
+
+def test_the_grasp_layout_is_the_one_the_c_kernel_exports():
+    """GraspMerge's buffer is read and updated in place by the C kernel ``references``: the
+    Python layout must be the one the C file exports (``_kernels.LAYOUTS["grasp"]``)."""
+    import pytest
+
+    from qpdual import kernels
+    from qpdual.dual_arm.merge import GRASP_DATA_FIELDS, GRASP_DATA_SIZE
+
+    if not kernels.AVAILABLE:
+        pytest.skip(kernels.UNAVAILABLE_REASON)
+    exported = kernels.resolve("c").LAYOUTS["grasp"]
+    flat = {}
+    for name, (start, shape) in GRASP_DATA_FIELDS.items():
+        if name == "axis":
+            flat["axis"] = (start, 3)
+            continue
+        per_hand = 1
+        for size in shape[1:]:
+            per_hand *= size
+        singular = name[:-1]  # offsets -> offset, rotations -> rotation
+        flat[f"left_{singular}"] = (start, per_hand)
+        flat[f"right_{singular}"] = (start + per_hand, per_hand)
+    assert {k: v for k, v in exported.items() if k != "unused"} == flat
+    unused_start, unused_size = exported["unused"]
+    assert unused_start + unused_size == GRASP_DATA_SIZE
