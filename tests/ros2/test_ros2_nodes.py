@@ -121,6 +121,9 @@ def test_restarted_controller_resumes_from_the_measured_state_without_a_jump(pro
     result = Path(processes.folder / "listen.json")
     client = processes.client("listen", "listen", "120", str(result))
     wait_for_line(processes, "listen", "listening", 120)
+    # 2 s after the task started (not after the listener: on a loaded machine the first
+    # node's start-up can outlast a fixed wait, and it was killed before the arms moved)
+    wait_for_line(processes, "first", "autostart: running", 120)
     time.sleep(2.0)  # mid-transport
     first.kill()
     first.wait()
