@@ -64,6 +64,7 @@ from qpdual.dual_arm.grasp_regulation import (
     GripModel,
     LoadAwareGrasp,
 )
+from qpdual.dual_arm.merge import MergeWeights
 from qpdual.dual_arm.rollout import (
     DISTANCE_KEY,
     FORCE_KEY,
@@ -91,17 +92,6 @@ PHASES = ("approach", "grasp", "transport", "place", "release", "retreat")
 HOLDING_PHASES = ("grasp", "transport", "place")
 
 
-class MergeWeightsLike(Protocol):
-    """The weights a phase gives eq:merge (``qpdual.sim.tasks.MergeWeights`` is one)."""
-
-    @property
-    def task_dynamics(self) -> float: ...
-    @property
-    def obstacle_avoidance(self) -> float: ...
-    @property
-    def grasp_maintenance(self) -> float: ...
-
-
 class PhaseLike(Protocol):
     """A phase: its name (one of :data:`PHASES`), duration (s) and merge weights
     (``qpdual.sim.tasks.Phase`` is one; :class:`PhaseSpec` is the plain one)."""
@@ -111,17 +101,12 @@ class PhaseLike(Protocol):
     @property
     def duration(self) -> float: ...
     @property
-    def weights(self) -> MergeWeightsLike: ...
+    def weights(self) -> MergeWeights: ...
 
 
-@dataclass(frozen=True)
-class PhaseWeights:
-    """eq:merge weights of a phase: absolute ``task_dynamics``, ``obstacle_avoidance``;
-    relative ``grasp_maintenance`` (all >= 0)."""
-
-    task_dynamics: float = 0.0
-    obstacle_avoidance: float = 0.0
-    grasp_maintenance: float = 0.0
+#: A phase's eq:merge weights (:class:`qpdual.dual_arm.merge.MergeWeights`, the task files'
+#: too).
+PhaseWeights = MergeWeights
 
 
 @dataclass(frozen=True)
@@ -140,7 +125,7 @@ class ScheduledPhase:
     name: str
     start: float
     end: float
-    weights: MergeWeightsLike
+    weights: MergeWeights
 
     @property
     def duration(self) -> float:

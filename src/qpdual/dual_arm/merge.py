@@ -40,6 +40,7 @@ All twists follow the convention of :mod:`qpdual.dual_arm.grasp_matrix`: linear 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
@@ -53,6 +54,17 @@ from qpdual.dual_arm.grasp_matrix import contact_velocity
 GRASP_DATA_FIELDS = {"offsets": (0, (2, 3)), "rotations": (6, (2, 3, 3)),
                      "axis": (24, (3,))}
 GRASP_DATA_SIZE = 30
+
+
+
+@dataclass(frozen=True)
+class MergeWeights:
+    """The eq:merge weights of a phase: absolute :math:`w_j` of ``task_dynamics`` and of the
+    ``obstacle_avoidance`` coupling, relative :math:`w_k` of ``grasp_maintenance`` (all >= 0)."""
+
+    task_dynamics: float = 0.0
+    obstacle_avoidance: float = 0.0
+    grasp_maintenance: float = 0.0
 
 
 class HandTargets(Protocol):

@@ -64,10 +64,14 @@ Meshes are read with numpy only: STL (binary and ASCII), Wavefront OBJ and COLLA
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 import struct
+import sys
+import sysconfig
 import xml.etree.ElementTree as ElementTree
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
@@ -446,23 +450,80 @@ def sphere_surface(radius: float, sides: int = ROUND_SIDES) -> Surface:
     return cylinder_surface(radius, 2.0 * radius, sides)
 
 
+# -- packages ----------------------------------------------------------------------------
+def _icub_models_root() -> Path | None:
+    try:
+        import icub_models
+    except ImportError:
+        return None
+    # get_models_path() is <prefix>/share/iCub/robots; package://iCub/<rest> is under share/iCub
+    return Path(icub_models.get_models_path()).parent
+
+
+def _share_folder(name: str) -> Callable[[], Path | None]:
+    def find() -> Path | None:
+        roots = [Path(sys.prefix) / "share", Path(sysconfig.get_paths()["purelib"]) / "cmeel.prefix" / "share"]
+        for root in roots:
+            if (root / name).is_dir():
+                return root / name
+        return None
+
+    return find
+
+
+#: Registry packages a URDF's ``package://<name>/`` may name, and how to find their folder.
+PACKAGE_RESOLVERS: dict[str, Callable[[], Path | None]] = {
+    "iCub": _icub_models_root,
+    "example-robot-data": _share_folder("example-robot-data"),
+}
+
+
+@functools.lru_cache(maxsize=None)
+def _registry_folder(name: str) -> Path | None:
+    resolver = PACKAGE_RESOLVERS.get(name, _share_folder(name))
+    return resolver()
+
+
+def package_folder(name: str, package_dirs: Sequence[Path] = ()) -> Path | None:
+    """The folder of package ``name`` (``package://<name>/...``): ``<dir>/<name>`` for a
+    ``package_dirs`` entry that has it, else the registry package (:data:`PACKAGE_RESOLVERS`,
+    then ``<prefix>/share/<name>``); ``None`` when not found."""
+    for folder in package_dirs:
+        if (Path(folder) / name).is_dir():
+            return Path(folder) / name
+    return _registry_folder(name)
+
+
+def mesh_path(uri: str, urdf: Path, package_dirs: Sequence[Path] = ()) -> Path:
+    """Absolute path of a URDF mesh ``filename`` (``package://``, ``file://`` or relative to
+    ``urdf``'s folder); the file may not exist (callers decide). An unknown package is an
+    ``InputError``."""
+    if uri.startswith("package://"):
+        name, _, rest = uri[len("package://"):].partition("/")
+        folder = package_folder(name, package_dirs)
+        if folder is None:
+            raise InputError(str(urdf), "mesh filename", f"a package qpdual can find ({sorted(PACKAGE_RESOLVERS)} "
+                             "or a description package_dirs entry)", repr(uri))
+        return folder / rest
+    if uri.startswith("file://"):
+        uri = uri[len("file://"):]
+    path = Path(uri)
+    return path if path.is_absolute() else (urdf.parent / path).resolve()
+
+
 # -- the URDF tree and its reduction --------------------------------------------------
 def resolve_uri(uri: str, package_dirs: Sequence[Path], base: Path, source: str = "urdf",
                 where: str = "mesh.filename") -> Path:
-    """A mesh URI as a file: ``package://<pkg>/<rest>`` under the first of ``package_dirs``
-    holding it (``<dir>/<pkg>/<rest>``), ``file://`` or a path relative to ``base``."""
-    if uri.startswith("package://"):
-        rest = uri[len("package://"):]
-        for folder in package_dirs:
-            candidate = Path(folder) / rest
-            if candidate.is_file():
-                return candidate
-        raise InputError(source, where, f"a package:// URI found under one of "
-                         f"{[str(p) for p in package_dirs]}", repr(uri))
-    path = Path(uri[len("file://"):] if uri.startswith("file://") else uri)
-    path = path if path.is_absolute() else base / path
-    if not path.is_file():
-        raise InputError(source, where, "an existing mesh file", repr(uri))
+    """A mesh URI as an existing file (:func:`mesh_path`: ``package://<pkg>/<rest>`` under
+    ``<dir>/<pkg>`` of the first of ``package_dirs`` holding it, else the registry package;
+    ``file://`` or a path relative to ``base``); a missing file is an ``InputError``."""
+    try:
+        path = mesh_path(uri, base / "model.urdf", package_dirs)
+    except InputError:
+        path = None
+    if path is None or not path.is_file():
+        raise InputError(source, where, "an existing mesh file (package:// under one of "
+                         f"{[str(p) for p in package_dirs]} or a registry package)", repr(uri))
     return path
 
 

@@ -53,19 +53,15 @@ completed with what qpdual's scene reads:
 
 from __future__ import annotations
 
-import functools
 import logging
-import sys
-import sysconfig
 import xml.etree.ElementTree as ET
-from collections.abc import Callable
-from pathlib import Path
 
 import mujoco
 import numpy as np
 
 from qpdual.errors import InputError
 from qpdual.robot.description import SIDES, RobotDescription
+from qpdual.robot.urdf_tools import PACKAGE_RESOLVERS, mesh_path, package_folder  # noqa: F401 (re-exported)
 
 LOGGER = logging.getLogger("qpdual.sim.robot_model")
 
@@ -90,65 +86,6 @@ MESH_SUFFIXES = (".stl", ".obj", ".msh")
 _TOL = 1e-9
 
 
-# -- packages ----------------------------------------------------------------------------
-def _icub_models_root() -> Path | None:
-    try:
-        import icub_models
-    except ImportError:
-        return None
-    # get_models_path() is <prefix>/share/iCub/robots; package://iCub/<rest> is under share/iCub
-    return Path(icub_models.get_models_path()).parent
-
-
-def _share_folder(name: str) -> Callable[[], Path | None]:
-    def find() -> Path | None:
-        roots = [Path(sys.prefix) / "share", Path(sysconfig.get_paths()["purelib"]) / "cmeel.prefix" / "share"]
-        for root in roots:
-            if (root / name).is_dir():
-                return root / name
-        return None
-
-    return find
-
-
-#: Registry packages a URDF's ``package://<name>/`` may name, and how to find their folder.
-PACKAGE_RESOLVERS: dict[str, Callable[[], Path | None]] = {
-    "iCub": _icub_models_root,
-    "example-robot-data": _share_folder("example-robot-data"),
-}
-
-
-@functools.lru_cache(maxsize=None)
-def _registry_folder(name: str) -> Path | None:
-    resolver = PACKAGE_RESOLVERS.get(name, _share_folder(name))
-    return resolver()
-
-
-def package_folder(name: str, package_dirs: tuple[Path, ...] = ()) -> Path | None:
-    """The folder of package ``name`` (``package://<name>/...``): ``<dir>/<name>`` for a
-    ``package_dirs`` entry that has it, else the registry package (:data:`PACKAGE_RESOLVERS`,
-    then ``<prefix>/share/<name>``); ``None`` when not found."""
-    for folder in package_dirs:
-        if (Path(folder) / name).is_dir():
-            return Path(folder) / name
-    return _registry_folder(name)
-
-
-def resolve_uri(uri: str, urdf: Path, package_dirs: tuple[Path, ...] = ()) -> Path:
-    """Absolute path of a URDF mesh ``filename`` (``package://``, ``file://`` or relative)."""
-    if uri.startswith("package://"):
-        name, _, rest = uri[len("package://"):].partition("/")
-        folder = package_folder(name, package_dirs)
-        if folder is None:
-            raise InputError(str(urdf), "mesh filename", f"a package qpdual can find ({sorted(PACKAGE_RESOLVERS)} "
-                             "or a description package_dirs entry)", repr(uri))
-        return folder / rest
-    if uri.startswith("file://"):
-        uri = uri[len("file://"):]
-    path = Path(uri)
-    return path if path.is_absolute() else (urdf.parent / path).resolve()
-
-
 # -- URDF text ---------------------------------------------------------------------------
 def prepared_urdf(description: RobotDescription) -> str:
     """The description's URDF with absolute mesh paths, unreadable visual meshes dropped
@@ -166,7 +103,7 @@ def prepared_urdf(description: RobotDescription) -> str:
                 mesh = element.find("geometry/mesh")
                 if mesh is None:
                     continue
-                path = resolve_uri(mesh.get("filename", ""), urdf, description.package_dirs)
+                path = mesh_path(mesh.get("filename", ""), urdf, description.package_dirs)
                 readable = path.suffix.lower() in MESH_SUFFIXES and path.is_file()
                 if readable:
                     mesh.set("filename", str(path))
@@ -467,6 +404,6 @@ def frame_placement(description: RobotDescription, q: np.ndarray, frame: str) ->
     return (root.inverse() * data.oMf[model.getFrameId(frame)]).homogeneous
 
 
-__all__ = ["robot_spec", "prepared_urdf", "package_folder", "resolve_uri", "servo_gains", "joint_inertia",
+__all__ = ["robot_spec", "prepared_urdf", "package_folder", "mesh_path", "servo_gains", "joint_inertia",
            "frame_placement", "PACKAGE_RESOLVERS", "ARMATURE", "DAMPING", "MAX_BANDWIDTH", "SATURATION_ERROR"]
 

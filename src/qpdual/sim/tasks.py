@@ -63,6 +63,7 @@ from typing import Any, cast
 import numpy as np
 import yaml
 
+from qpdual.dual_arm.merge import MergeWeights
 from qpdual.errors import InputError
 from qpdual.resources import tasks_dir
 from qpdual.sim.specs import ObstacleShape, ParcelSpec, PhysicsSpec, TableSpec
@@ -132,15 +133,6 @@ class Parcel:
     def spec(self) -> ParcelSpec:
         """The scene's :class:`ParcelSpec` (placed at the start position)."""
         return ParcelSpec(size=self.size, mass=self.mass, friction=self.friction, position=self.start.position)
-
-
-@dataclass(frozen=True)
-class MergeWeights:
-    """eq:merge weights: absolute ``task_dynamics``, ``obstacle_avoidance``; relative ``grasp_maintenance``."""
-
-    task_dynamics: float = 0.0
-    obstacle_avoidance: float = 0.0
-    grasp_maintenance: float = 0.0
 
 
 @dataclass(frozen=True)
