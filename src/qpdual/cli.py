@@ -293,8 +293,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 def _cmd_reteach(args: argparse.Namespace) -> int:
     from qpdual.skills.bundled import learn_args
-    from qpdual.skills.cli import learn
     from qpdual.skills.demonstrations import DemonstrationError
+    from qpdual.skills.learning import learn
     from qpdual.skills.library import LibraryError, SkillLibrary
 
     try:

@@ -160,7 +160,7 @@ def plot_avoidance_fit(demonstration: str | os.PathLike[str], reference: Any, sk
 
 def plot_learned_skill(args: Any, report: dict[str, Any]) -> Path:
     """``qpdual learn obstacle_avoidance ... --plot PNG`` (``args`` as parsed, ``report`` as
-    :func:`qpdual.skills.cli.learn` returned it)."""
+    :func:`qpdual.skills.learning.learn` returned it)."""
     from qpdual.skills.demonstrations import load_demonstration
     from qpdual.skills.dmp import DMP
     from qpdual.skills.library import SkillLibrary

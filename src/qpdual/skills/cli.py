@@ -30,15 +30,7 @@ from qpdual.skills.demonstrations import (
     DEFAULT_LIMITS,
     DemonstrationError,
 )
-from qpdual.skills.learning import (  # noqa: F401
-    _UNITS,
-    DEFAULT_CUTOFF_HZ,
-    _limits,
-    _load,
-    _sha,
-    learn,
-    preprocess_for_kind,
-)
+from qpdual.skills.learning import _UNITS, learn
 from qpdual.skills.library import (
     KINDS,
     ROLES,
