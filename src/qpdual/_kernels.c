@@ -10,8 +10,8 @@
  *                   buffers: rows B J, right-hand sides, H = A^T A, c = b A.
  *   stacked_limits  StackedLimits.compute: braking-aware position, velocity and linear
  *                   row bounds.
- *   SafetyFilter    DualArmController._safety_filter, common path (anti-jump, exact box,
- *                   row check, position reference).
+ *   SafetyFilter    DualArmController._safety_filter (anti-jump, exact box, the row
+ *                   projection of qp.project_velocity, position reference).
  *   references      the tail of DualArmController._update_references: hand references
  *                   from the object pose and eq:merge twists, and the relative target.
  *   pose_errors     the status' tracking-error norms of two hand poses.
@@ -678,8 +678,13 @@ done:
  *   (m, joints), q_projected (joints,), dt, step, locked, joints)
  * locked: how many leading joints are locked (their command is 0 when the rows hold).
  * filter(q, previous, velocity, out_velocity, out_position) -> (limited, rows_ok):
- * rows_ok False: a linear row is violated after clipping; out_velocity then holds the
- * clipped velocity (anti-jump and box) and out_position is not written. */
+ * a linear row still violated after clipping (by the solver's tolerance) is corrected
+ * here as qpdual.control.qp.project_velocity does (its specification): the minimum-norm
+ * step onto the violated rows, aimed ROW_TOLERANCE inside them, clipped into the box, up
+ * to three times, then a scaling toward 0. rows_ok False: the kernel hands the tick
+ * back to that Python function (violated rows it cannot meet all at once, whose least-
+ * squares step lstsq takes; or non-finite values); out_velocity then holds the clipped
+ * velocity (anti-jump and box) and out_position is not written. */
 enum { F_TLO, F_TUP, F_LLO, F_LUP, F_BOX, F_C, F_QP, F_COUNT };
 
 typedef struct {
@@ -688,10 +693,14 @@ typedef struct {
     Mat m[F_COUNT];
     double dt, step;
     int lock, rows, joints;
+    double *work; /* rows x rows Gram matrix, then 3 x rows: right-hand side, y, pivots */
+    int *violated;
 } SafetyFilter;
 
 static void SafetyFilter_dealloc(SafetyFilter *self) {
     release_views(&self->views);
+    PyMem_Free(self->work);
+    PyMem_Free(self->violated);
     Py_TYPE(self)->tp_free((PyObject *)self);
 }
 
@@ -746,10 +755,134 @@ static int SafetyFilter_init(SafetyFilter *self, PyObject *args, PyObject *kwds)
     self->lock = lock;
     self->rows = (int)m;
     self->joints = joints;
+    PyMem_Free(self->work);
+    PyMem_Free(self->violated);
+    self->work = PyMem_Malloc(sizeof(double) * (size_t)(m * m + 3 * m + 1));
+    self->violated = PyMem_Malloc(sizeof(int) * (size_t)(m + 1));
+    if (self->work == NULL || self->violated == NULL) {
+        PyErr_NoMemory();
+        goto fail;
+    }
     return 0;
 fail:
     release_views(v);
     return -1;
+}
+
+/* Largest violation of lower <= C x <= upper over the m rows (box row k at joints + k). */
+static double row_violation(const Mat C, const Mat box, int nj, int m, const double *x) {
+    double worst = -INFINITY;
+    for (int k = 0; k < m; k++) {
+        double value = 0.0;
+        for (int j = 0; j < nj; j++) value += AT(C, k, j) * x[j];
+        const double below = AT(box, 0, nj + k) - value, above = value - AT(box, 1, nj + k);
+        const double w = below > above ? below : above;
+        if (!(w <= worst)) worst = w; /* NaN propagates as a violation */
+    }
+    return worst;
+}
+
+/* project_velocity's correction loop and scaling (qpdual.control.qp), on x (nj,) already
+ * clipped into the box: up to three minimum-norm steps c = R^T y, (R R^T) y = t - R x
+ * over the violated rows R (t just inside each violated side), each clipped into the box,
+ * then x scaled toward 0 if a row is still violated. The Gram system is solved by a
+ * Cholesky factorisation that skips rows dependent on earlier ones (pivot below 1e-13 of
+ * the row's squared norm): for a consistent system this is its minimum-norm solution,
+ * numpy.linalg.lstsq's; an inconsistent one (more violated rows than joints can meet)
+ * is handed back. Returns 1 if the rows hold to ROW_TOLERANCE, 0 if handed back (x is
+ * then changed: the caller keeps its own copy). */
+static int project_rows(SafetyFilter *self, const Mat C, const Mat box, double *x) {
+    const int nj = self->joints, m = self->rows;
+    double *G = self->work, *r = G + (size_t)m * m, *y = r + m, *d = y + m;
+    int *idx = self->violated;
+    for (int pass = 0; pass < 3; pass++) {
+        int k = 0;
+        double worst = -INFINITY;
+        for (int i = 0; i < m; i++) {
+            double value = 0.0;
+            for (int j = 0; j < nj; j++) value += AT(C, i, j) * x[j];
+            const double lo = AT(box, 0, nj + i), hi = AT(box, 1, nj + i);
+            const double below = lo - value, above = value - hi;
+            const double w = below > above ? below : above;
+            if (!(w <= worst)) worst = w;
+            if (below > 0.0 || above > 0.0) {
+                idx[k] = i;
+                r[k] = (below > 0.0 ? lo + ROW_TOLERANCE : hi - ROW_TOLERANCE) - value;
+                k++;
+            }
+        }
+        if (worst <= ROW_TOLERANCE) return 1;
+        if (!isfinite(worst)) return 0;
+        for (int a = 0; a < k; a++)      /* G = R R^T (lower triangle) */
+            for (int b = 0; b <= a; b++) {
+                double sum = 0.0;
+                for (int j = 0; j < nj; j++) sum += AT(C, idx[a], j) * AT(C, idx[b], j);
+                G[a * m + b] = sum;
+            }
+        for (int a = 0; a < k; a++) {    /* G = L L^T, L in the lower triangle */
+            const double norm2 = G[a * m + a];
+            for (int b = 0; b <= a; b++) {
+                if (b < a && d[b] == 0.0) {  /* skipped row: no column */
+                    G[a * m + b] = 0.0;
+                    continue;
+                }
+                double sum = G[a * m + b];
+                for (int c = 0; c < b; c++) sum -= G[a * m + c] * G[b * m + c];
+                if (b < a) {
+                    G[a * m + b] = sum / G[b * m + b];
+                } else if (sum > 1e-13 * norm2 && sum > 0.0) {
+                    G[a * m + a] = sqrt(sum);
+                    d[a] = 1.0;
+                } else {
+                    G[a * m + a] = 0.0;
+                    d[a] = 0.0;
+                }
+            }
+        }
+        for (int a = 0; a < k; a++) {    /* L z = r */
+            if (d[a] == 0.0) { y[a] = 0.0; continue; }
+            double sum = r[a];
+            for (int c = 0; c < a; c++) sum -= G[a * m + c] * y[c];
+            y[a] = sum / G[a * m + a];
+        }
+        for (int a = k - 1; a >= 0; a--) { /* L^T y = z */
+            if (d[a] == 0.0) { y[a] = 0.0; continue; }
+            double sum = y[a];
+            for (int c = a + 1; c < k; c++) sum -= G[c * m + a] * y[c];
+            y[a] = sum / G[a * m + a];
+        }
+        double step[MAX_N];
+        for (int j = 0; j < nj; j++) {
+            double sum = 0.0;
+            for (int a = 0; a < k; a++) sum += AT(C, idx[a], j) * y[a];
+            step[j] = sum;
+        }
+        for (int a = 0; a < k; a++) { /* a skipped row must hold too, else lstsq's least */
+            if (d[a] != 0.0) continue;  /* squares differ: hand the tick back */
+            double value = 0.0;
+            for (int j = 0; j < nj; j++) value += AT(C, idx[a], j) * step[j];
+            if (!(fabs(value - r[a]) <= 1e-12 + 1e-9 * fabs(r[a]))) return 0;
+        }
+        for (int j = 0; j < nj; j++) {
+            double xj = x[j] + step[j];
+            const double lo_ = AT(box, 0, j), hi_ = AT(box, 1, j);
+            xj = xj > lo_ ? xj : lo_;
+            xj = xj < hi_ ? xj : hi_;
+            x[j] = xj;
+        }
+    }
+    if (row_violation(C, box, nj, m, x) <= ROW_TOLERANCE) return 1;
+    double scale = 1.0;
+    for (int i = 0; i < m; i++) {
+        double value = 0.0;
+        for (int j = 0; j < nj; j++) value += AT(C, i, j) * x[j];
+        const double lo = AT(box, 0, nj + i), hi = AT(box, 1, nj + i);
+        if (value > hi) { const double s_ = hi / value; if (s_ < scale) scale = s_; }
+        if (value < lo) { const double s_ = lo / value; if (s_ < scale) scale = s_; }
+    }
+    if (!(scale > 0.0)) scale = 0.0;
+    for (int j = 0; j < nj; j++) x[j] *= scale;
+    return isfinite(scale) ? 1 : 0;
 }
 
 static PyObject *SafetyFilter_filter(SafetyFilter *self, PyObject *const *args, Py_ssize_t nargs) {
@@ -798,12 +931,11 @@ static PyObject *SafetyFilter_filter(SafetyFilter *self, PyObject *const *args, 
             x[i] = xi;
         }
         int rows_ok = 1;
-        for (int k = 0; k < self->rows && rows_ok; k++) {
-            double value = 0.0;
-            for (int j = 0; j < nj; j++) value += AT(C, k, j) * x[j];
-            double below = AT(box, 0, nj + k) - value, above = value - AT(box, 1, nj + k);
-            double worst = below > above ? below : above;
-            if (!(worst <= ROW_TOLERANCE)) rows_ok = 0;
+        if (self->rows && !(row_violation(C, box, nj, self->rows, x) <= ROW_TOLERANCE)) {
+            double clipped[MAX_N];
+            memcpy(clipped, x, sizeof(double) * (size_t)nj);
+            rows_ok = project_rows(self, C, box, x);
+            if (!rows_ok) memcpy(x, clipped, sizeof(double) * (size_t)nj);
         }
         if (rows_ok)
             for (int i = 0; i < self->lock; i++) x[i] = 0.0;

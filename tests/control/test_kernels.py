@@ -298,7 +298,7 @@ class RelativeTwist:
 def test_safety_filter_equals_python_including_row_projection(grasp, grasp_configuration,
                                                               lock_torso):
     """Wild solver outputs (anti-jump active, box and iCub rows violated): the kernel's
-    common path and its hand-over to the Python row projection."""
+    common path and its row projection equal the Python filter's."""
     controllers = pair(grasp, lock_torso=lock_torso)
     for c in controllers:
         c.step(grasp_configuration, np.zeros(17), {}, 0.0)
@@ -328,7 +328,80 @@ def test_safety_filter_equals_python_including_row_projection(grasp, grasp_confi
         x = np.clip(np.clip(velocity, previous - step, previous + step), bounds[0, :17], bounds[1, :17])
         value = rows @ x
         projected += bool(np.any(value < bounds[0, 17:] - 1e-12) or np.any(value > bounds[1, 17:] + 1e-12))
-    assert projected > 0  # the hand-over to the row projection was exercised
+    assert projected > 0  # the row projection was exercised
+
+
+@pytest.mark.parametrize("joints, rows, duplicated", [(17, 6, 0), (17, 40, 3), (30, 64, 8)],
+                         ids=["icub-rows", "obstacle-rows", "many-rows"])
+def test_safety_filter_row_projection_equals_project_velocity(joints, rows, duplicated):
+    """The kernel's row projection against its specification, project_velocity, on random
+    rows around 0 (the controller's rows always admit 0): 1 to 12 of them violated by
+    1e-9 to 1e-4 rad/s (a solver's tolerance, and far past it), some with the box active,
+    with exactly repeated rows (a dependent Gram matrix); the other rows hold with margin.
+    Equal to 1e-12, rows held to ROW_TOLERANCE, no tick handed back."""
+    from qpdual.control.qp import ROW_TOLERANCE, project_velocity
+
+    rng = np.random.default_rng(joints + rows)
+    lower, upper = -rng.uniform(0.2, 1.0, joints), rng.uniform(0.2, 1.0, joints)
+    matrix = rng.normal(0.0, 1.0, (rows, joints))
+    matrix[rows - duplicated:] = matrix[:duplicated]  # dependent rows
+    box = np.zeros((2, joints + rows))
+    box[0, :joints], box[1, :joints] = lower, upper
+    kernel = kernels._module.SafetyFilter(
+        true_lower=np.full(joints, -10.0), true_upper=np.full(joints, 10.0),
+        limit_lower=np.full(joints, -9.0), limit_upper=np.full(joints, 9.0), box=box,
+        matrix=matrix, q_projected=np.zeros(joints), dt=0.01, step=1e9, locked=0,
+        joints=joints)
+    for _ in range(200):
+        velocity = rng.uniform(lower, upper)
+        at_box = rng.random(joints) < 0.2
+        velocity[at_box] = np.where(rng.random(at_box.sum()) < 0.5, lower[at_box], upper[at_box])
+        value = matrix @ velocity
+        row_lower = np.minimum(value - rng.uniform(1e-3, 1e-1, rows), 0.0)
+        row_upper = np.maximum(value + rng.uniform(1e-3, 1e-1, rows), 0.0)
+        row_lower[rng.random(rows) < 0.2] = -np.inf
+        violated = rng.choice(rows - duplicated, size=rng.integers(1, min(13, rows - duplicated + 1)),
+                              replace=False)
+        side = value[violated] < 0.0  # the violated side still admits 0
+        miss = 10.0 ** rng.uniform(-9, -4, violated.size)
+        row_lower[violated[side]] = value[violated[side]] + miss[side]
+        row_upper[violated[~side]] = value[violated[~side]] - miss[~side]
+        row_lower[rows - duplicated:] = row_lower[:duplicated]
+        row_upper[rows - duplicated:] = row_upper[:duplicated]
+        box[0, joints:], box[1, joints:] = row_lower, row_upper
+        out_v, out_p = np.empty(joints), np.empty(joints)
+        limited, rows_ok = kernel.filter(np.zeros(joints), velocity, velocity, out_v, out_p)
+        expected = project_velocity(velocity, lower, upper, matrix, row_lower, row_upper)
+        assert rows_ok and not limited
+        np.testing.assert_allclose(out_v, expected, rtol=0, atol=1e-12)
+        check = matrix @ out_v
+        assert np.all(check >= row_lower - ROW_TOLERANCE)
+        assert np.all(check <= row_upper + ROW_TOLERANCE)
+        assert np.all(out_v >= lower) and np.all(out_v <= upper)
+        np.testing.assert_allclose(out_p, 0.01 * out_v, rtol=0, atol=1e-15)
+
+
+def test_safety_filter_hands_back_rows_it_cannot_meet_at_once():
+    """More violated independent rows than joints: no step meets them all, project_velocity
+    takes lstsq's least-squares step; the kernel hands the tick back untouched (rows_ok
+    False, the clipped velocity) and the controller's Python filter runs."""
+    joints, rows = 6, 9
+    rng = np.random.default_rng(5)
+    matrix = rng.normal(0.0, 1.0, (rows, joints))
+    box = np.zeros((2, joints + rows))
+    box[0, :joints], box[1, :joints] = -1.0, 1.0
+    velocity = rng.uniform(-0.5, 0.5, joints)
+    value = matrix @ velocity
+    box[0, joints:], box[1, joints:] = value + 1e-4, np.inf  # every row missed by 1e-4
+    kernel = kernels._module.SafetyFilter(
+        true_lower=np.full(joints, -10.0), true_upper=np.full(joints, 10.0),
+        limit_lower=np.full(joints, -9.0), limit_upper=np.full(joints, 9.0), box=box,
+        matrix=matrix, q_projected=np.zeros(joints), dt=0.01, step=1e9, locked=0,
+        joints=joints)
+    out_v, out_p = np.empty(joints), np.empty(joints)
+    limited, rows_ok = kernel.filter(np.zeros(joints), velocity, velocity, out_v, out_p)
+    assert not limited and not rows_ok
+    np.testing.assert_array_equal(out_v, velocity)
 
 
 def test_kernels_reject_bad_arrays_by_name(grasp, grasp_configuration):

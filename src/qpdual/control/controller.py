@@ -568,8 +568,9 @@ class DualArmController:
                        velocity: np.ndarray | None) -> tuple[Command, bool]:
         """Anti-jump, exact position/velocity limits, linear rows: never NaN, never a jump.
 
-        The C kernel (``safety_filter``) runs the common path; a linear row still
-        violated after clipping, and the safe stop, run here."""
+        The C kernel (``SafetyFilter``) runs it, row projection included; the safe stop,
+        and the rare tick the kernel hands back (more violated rows than the joints can
+        meet at once, see ``project_velocity``), run here."""
         safety = self._filter
         if safety is not None and velocity is not None:
             if self._own_bounds:
@@ -582,7 +583,7 @@ class DualArmController:
             if rows_ok:
                 self._previous_command = out_velocity
                 return Command(out_velocity, out_position), limited
-            # a row violated by the solver's tolerance: project here (anti-jump done)
+            # rows the kernel could not meet at once: project here (anti-jump done)
             return self._safety_filter_python(q, dq, out_velocity, limited=limited)
         return self._safety_filter_python(q, dq, velocity)
 
