@@ -137,75 +137,75 @@
       </material>
     </visual>
     <collision name="right_upper_shoulder_cap0_cyl">
-      <origin xyz="-0.02451284403578516 -0.015492020678313092 0.22116420680280124" rpy="-0.17954292120684634 0.1852594263952072 -1.5707963267948966" />
+      <origin xyz="-0.024512843891751773 -0.015492020824492497 0.22116420758280597" rpy="-0.17954292120684642 0.18525942639520726 -1.5707963267948966" />
       <geometry>
-        <cylinder radius="0.0778942908505298" length="0.26152880346669427" />
+        <cylinder radius="0.07789429085052983" length="0.2615288050797922" />
       </geometry>
     </collision>
     <collision name="right_upper_shoulder_cap0_sph0">
-      <origin xyz="-0.04786473267559598 0.008207793357927675 0.09470339519587823" rpy="0 0 0" />
+      <origin xyz="-0.04786473267559601 0.008207793357927668 0.09470339519587834" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.0778942908505298" />
+        <sphere radius="0.07789429085052983" />
       </geometry>
     </collision>
     <collision name="right_upper_shoulder_cap0_sph1">
-      <origin xyz="-0.001160955395974335 -0.039191834714553855 0.34762501840972426" rpy="0 0 0" />
+      <origin xyz="-0.0011609551079075353 -0.03919183500691266 0.3476250199697336" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.0778942908505298" />
+        <sphere radius="0.07789429085052983" />
       </geometry>
     </collision>
     <collision name="right_upper_shoulder_cap1_cyl">
-      <origin xyz="0.04118586775793761 -0.053191360481475644 0.15159781931282656" rpy="-0.3568034763379904 0.2559267000493465 -1.5707963267948966" />
+      <origin xyz="0.04118586775793762 -0.05319136048147566 0.15159781931282662" rpy="-0.3568034763379905 0.2559267000493465 -1.5707963267948966" />
       <geometry>
-        <cylinder radius="0.09396400371580908" length="0.293721564053402" />
+        <cylinder radius="0.09396400371580904" length="0.2937215640534021" />
       </geometry>
     </collision>
     <collision name="right_upper_shoulder_cap1_sph0">
-      <origin xyz="-0.010109786952224115 -0.018356178917090113 0.018468726959853826" rpy="0 0 0" />
+      <origin xyz="-0.010109786952224128 -0.018356178917090113 0.018468726959853854" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.09396400371580908" />
+        <sphere radius="0.09396400371580904" />
       </geometry>
     </collision>
     <collision name="right_upper_shoulder_cap1_sph1">
-      <origin xyz="0.09248152246809933 -0.08802654204586118 0.28472691166579933" rpy="0 0 0" />
+      <origin xyz="0.09248152246809938 -0.0880265420458612 0.2847269116657994" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.09396400371580908" />
+        <sphere radius="0.09396400371580904" />
       </geometry>
     </collision>
     <collision name="right_upper_shoulder_cap2_cyl">
-      <origin xyz="-0.02863058568049815 0.02283583856892751 0.2481744117138328" rpy="-0.2959140313419694 0.19224137994324145 -1.5707963267948966" />
+      <origin xyz="-0.028630585872539104 0.0228358386892799 0.24817441109551533" rpy="-0.2959140313419693 0.19224137994324114 -1.5707963267948966" />
       <geometry>
-        <cylinder radius="0.07109824419662775" length="0.23847000398581794" />
+        <cylinder radius="0.07109824419662772" length="0.23847000266872884" />
       </geometry>
     </collision>
     <collision name="right_upper_shoulder_cap2_sph0">
-      <origin xyz="-0.06340121442453844 0.04462666168137327 0.13622286368936276" rpy="0 0 0" />
+      <origin xyz="-0.06340121442453839 0.04462666168137315 0.1362228636893627" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.07109824419662775" />
+        <sphere radius="0.07109824419662772" />
       </geometry>
     </collision>
     <collision name="right_upper_shoulder_cap2_sph1">
-      <origin xyz="0.006140043063542135 0.0010450154564817515 0.36012595973830286" rpy="0 0 0" />
+      <origin xyz="0.006140042679460181 0.0010450156971866485 0.36012595850166795" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.07109824419662775" />
+        <sphere radius="0.07109824419662772" />
       </geometry>
     </collision>
     <collision name="right_upper_shoulder_cap3_cyl">
-      <origin xyz="0.05764627537366187 0.055253926417291876 0.21166019811975056" rpy="-0.3522326556231295 0.0014071488157085996 -1.5707963267948966" />
+      <origin xyz="0.05764627498015017 0.05525392641879838 0.21166019704914843" rpy="-0.3522326556231297 0.0014071488157086107 -1.5707963267948966" />
       <geometry>
-        <cylinder radius="0.09021011681326546" length="0.23914347543004946" />
+        <cylinder radius="0.09021011681326549" length="0.23914347314878434" />
       </geometry>
     </collision>
     <collision name="right_upper_shoulder_cap3_sph0">
-      <origin xyz="0.016394713775783165 0.055411851530765305 0.0994297023283409" rpy="0 0 0" />
+      <origin xyz="0.01639471377578311 0.05541185153076531 0.09942970232834092" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.09021011681326546" />
+        <sphere radius="0.09021011681326549" />
       </geometry>
     </collision>
     <collision name="right_upper_shoulder_cap3_sph1">
-      <origin xyz="0.09889783697154057 0.05509600130381845 0.3238906939111602" rpy="0 0 0" />
+      <origin xyz="0.09889783618451722 0.05509600130683145 0.32389069176995594" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.09021011681326546" />
+        <sphere radius="0.09021011681326549" />
       </geometry>
     </collision>
   </link>
@@ -225,39 +225,39 @@
       </material>
     </visual>
     <collision name="right_lower_shoulder_cap0_cyl">
-      <origin xyz="0.1612992709568561 0.0001048031805418082 -0.03439991023894784" rpy="-0.0027714663385267984 1.4895536240237428 0" />
+      <origin xyz="0.1612992709568561 0.00010480318054180814 -0.03439991023894784" rpy="-0.0027714663385267975 1.4895536240237428 0" />
       <geometry>
         <cylinder radius="0.08499618286858625" length="0.32774992156495475" />
       </geometry>
     </collision>
     <collision name="right_lower_shoulder_cap0_sph0">
-      <origin xyz="-0.0020345416987636866 -0.00034937017557417184 -0.04769886288191931" rpy="0 0 0" />
+      <origin xyz="-0.0020345416987636866 -0.00034937017557417174 -0.04769886288191931" rpy="0 0 0" />
       <geometry>
         <sphere radius="0.08499618286858625" />
       </geometry>
     </collision>
     <collision name="right_lower_shoulder_cap0_sph1">
-      <origin xyz="0.3246330836124759 0.0005589765366577883 -0.02110095759597637" rpy="0 0 0" />
+      <origin xyz="0.3246330836124759 0.0005589765366577881 -0.02110095759597637" rpy="0 0 0" />
       <geometry>
         <sphere radius="0.08499618286858625" />
       </geometry>
     </collision>
     <collision name="right_lower_shoulder_cap1_cyl">
-      <origin xyz="0.1613159981927136 0.00011772757279496693 0.03463465858184162" rpy="3.1384836833964576 1.4905585975960598 3.141592653589793" />
+      <origin xyz="0.16131599819271356 0.00011772757279497744 0.034634658581841636" rpy="3.138483683396457 1.4905585975960598 3.141592653589793" />
       <geometry>
-        <cylinder radius="0.08499398248523661" length="0.32760536246097716" />
+        <cylinder radius="0.08499398248523665" length="0.32760536246097705" />
       </geometry>
     </collision>
     <collision name="right_lower_shoulder_cap1_sph0">
-      <origin xyz="-0.0019588883225478693 -0.0003915292603512157 0.047763652039203006" rpy="0 0 0" />
+      <origin xyz="-0.0019588883225478693 -0.0003915292603512777 0.04776365203920301" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.08499398248523661" />
+        <sphere radius="0.08499398248523665" />
       </geometry>
     </collision>
     <collision name="right_lower_shoulder_cap1_sph1">
-      <origin xyz="0.3245908847079751 0.0006269844059411495 0.021505665124480242" rpy="0 0 0" />
+      <origin xyz="0.324590884707975 0.0006269844059412326 0.02150566512448026" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.08499398248523661" />
+        <sphere radius="0.08499398248523665" />
       </geometry>
     </collision>
   </link>
@@ -277,75 +277,75 @@
       </material>
     </visual>
     <collision name="right_upper_elbow_cap0_cyl">
-      <origin xyz="1.7765215849367992e-11 1.0410986426255542e-09 -0.05350000000044022" rpy="3.124530397312461 -1.5703734906810562 1.5707963267948966" />
+      <origin xyz="1.3760877052581308e-11 8.064315417700973e-10 -0.053500000000341" rpy="3.124530397312458 -1.5703734906810562 1.5707963267948966" />
       <geometry>
-        <cylinder radius="0.08059875883903277" length="0.002012038806137429" />
+        <cylinder radius="0.08059875883903275" length="0.0020120392755402917" />
       </geometry>
     </collision>
     <collision name="right_upper_elbow_cap0_sph0">
-      <origin xyz="-1.7164110276446605e-05 -0.001005871839121669 -0.05349957468103519" rpy="0 0 0" />
+      <origin xyz="-1.7164118285130206e-05 -0.001005872308456018 -0.053499574680836735" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.08059875883903277" />
+        <sphere radius="0.08059875883903275" />
       </geometry>
     </collision>
     <collision name="right_upper_elbow_cap0_sph1">
-      <origin xyz="1.7164145806878304e-05 0.0010058739213189543 -0.05350042531984526" rpy="0 0 0" />
+      <origin xyz="1.7164145806884308e-05 0.0010058739213191015 -0.05350042531984526" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.08059875883903277" />
+        <sphere radius="0.08059875883903275" />
       </geometry>
     </collision>
     <collision name="right_upper_elbow_cap1_cyl">
-      <origin xyz="-0.009022519891481088 -0.0004122112391496903 0.06407979996091032" rpy="-0.2704165652640462 1.489441427237011 0" />
+      <origin xyz="-0.00902251989148176 -0.00041221123914988306 0.06407979996091023" rpy="-0.2704165652640617 1.4894414272370122 0" />
       <geometry>
-        <cylinder radius="0.09108436195623401" length="0.019696105593972706" />
+        <cylinder radius="0.09108436195623411" length="0.019696105593971898" />
       </geometry>
     </collision>
     <collision name="right_upper_elbow_cap1_sph0">
-      <origin xyz="-0.018481302911956425 -0.0030429500142615876 0.06330857939523475" rpy="0 0 0" />
+      <origin xyz="-0.018481302911956668 -0.0030429500142618196 0.06330857939523471" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.09108436195623401" />
+        <sphere radius="0.09108436195623411" />
       </geometry>
     </collision>
     <collision name="right_upper_elbow_cap1_sph1">
-      <origin xyz="0.00043626312899424854 0.0022185275359622074 0.06485102052658588" rpy="0 0 0" />
+      <origin xyz="0.00043626312899315046 0.0022185275359620535 0.06485102052658576" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.09108436195623401" />
+        <sphere radius="0.09108436195623411" />
       </geometry>
     </collision>
     <collision name="right_upper_elbow_cap2_cyl">
-      <origin xyz="0.016001485769252578 0.0012687882892384126 0.15625740035128394" rpy="3.1059948919001785 1.5064745382629259 3.141592653589793" />
+      <origin xyz="0.016001485769252557 0.0012687882892384117 0.15625740035128394" rpy="3.1059948919001785 1.5064745382629259 3.141592653589793" />
       <geometry>
-        <cylinder radius="0.09532903691804027" length="0.08159631845105626" />
+        <cylinder radius="0.09532903691804029" length="0.08159631845105624" />
       </geometry>
     </collision>
     <collision name="right_upper_elbow_cap2_sph0">
-      <origin xyz="-0.024686512044284393 -0.00018322814887734113 0.15887814039573675" rpy="0 0 0" />
+      <origin xyz="-0.0246865120442844 -0.00018322814887734157 0.15887814039573675" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.09532903691804027" />
+        <sphere radius="0.09532903691804029" />
       </geometry>
     </collision>
     <collision name="right_upper_elbow_cap2_sph1">
-      <origin xyz="0.05668948358278955 0.0027208047273541663 0.15363666030683112" rpy="0 0 0" />
+      <origin xyz="0.05668948358278951 0.002720804727354165 0.15363666030683112" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.09532903691804027" />
+        <sphere radius="0.09532903691804029" />
       </geometry>
     </collision>
     <collision name="right_upper_elbow_cap3_cyl">
-      <origin xyz="0.013949568833190294 -0.00019456158157113117 0.24679950337749193" rpy="0.00689294410969972 1.5382435859314998 0" />
+      <origin xyz="0.013949570861836715 -0.00019456159556211343 0.24679950344355342" rpy="0.006892944109699811 1.5382435859314998 0" />
       <geometry>
-        <cylinder radius="0.08312025016805444" length="0.10645663071363107" />
+        <cylinder radius="0.08312025016805445" length="0.10645662665408903" />
       </geometry>
     </collision>
     <collision name="right_upper_elbow_cap3_sph0">
-      <origin xyz="-0.039249282663460436 0.00017233531584504304 0.24506712298376382" rpy="0 0 0" />
+      <origin xyz="-0.03924927860616655 0.0001723352878630782 0.2450671231158867" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.08312025016805444" />
+        <sphere radius="0.08312025016805445" />
       </geometry>
     </collision>
     <collision name="right_upper_elbow_cap3_sph1">
-      <origin xyz="0.06714842032984102 -0.0005614584789873054 0.24853188377122004" rpy="0 0 0" />
+      <origin xyz="0.06714842032983998 -0.000561458478987305 0.24853188377122015" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.08312025016805444" />
+        <sphere radius="0.08312025016805445" />
       </geometry>
     </collision>
   </link>
@@ -365,37 +365,37 @@
       </material>
     </visual>
     <collision name="right_lower_elbow_cap0_cyl">
-      <origin xyz="0.15617413857057105 0.00036142775870744246 -0.03418738179175222" rpy="-0.005815383111087427 1.5001519695920202 0" />
+      <origin xyz="0.15617413857057108 0.0003614277587074492 -0.03418738179175223" rpy="-0.005815383111087454 1.5001519695920202 0" />
       <geometry>
-        <cylinder radius="0.07971487628853842" length="0.3182130444584034" />
+        <cylinder radius="0.07971487628853842" length="0.3182130444584035" />
       </geometry>
     </collision>
     <collision name="right_lower_elbow_cap0_sph0">
-      <origin xyz="-0.0025328445679733136 -0.0005638324083278402 -0.04541782312575812" rpy="0 0 0" />
+      <origin xyz="-0.0025328445679733136 -0.0005638324083278379 -0.045417823125758136" rpy="0 0 0" />
       <geometry>
         <sphere radius="0.07971487628853842" />
       </geometry>
     </collision>
     <collision name="right_lower_elbow_cap0_sph1">
-      <origin xyz="0.3148811217091154 0.001286687925742725 -0.02295694045774632" rpy="0 0 0" />
+      <origin xyz="0.3148811217091155 0.0012866879257427363 -0.022956940457746322" rpy="0 0 0" />
       <geometry>
         <sphere radius="0.07971487628853842" />
       </geometry>
     </collision>
     <collision name="right_lower_elbow_cap1_cyl">
-      <origin xyz="0.1552823505765269 0.00029692642387898593 0.032797080806277704" rpy="3.1367167079040525 1.4878512554026395 3.141592653589793" />
+      <origin xyz="0.15528235057652687 0.00029692642387897314 0.032797080806277704" rpy="3.1367167079040525 1.4878512554026395 3.141592653589793" />
       <geometry>
-        <cylinder radius="0.0793789856530571" length="0.31778936887784665" />
+        <cylinder radius="0.0793789856530571" length="0.3177893688778466" />
       </geometry>
     </collision>
     <collision name="right_lower_elbow_cap1_sph0">
-      <origin xyz="-0.0030641762443633924 -0.00047783235722774866 0.04596134818191215" rpy="0 0 0" />
+      <origin xyz="-0.0030641762443633924 -0.00047783235722776134 0.04596134818191215" rpy="0 0 0" />
       <geometry>
         <sphere radius="0.0793789856530571" />
       </geometry>
     </collision>
     <collision name="right_lower_elbow_cap1_sph1">
-      <origin xyz="0.3136288773974172 0.0010716852049857204 0.019632813430643256" rpy="0 0 0" />
+      <origin xyz="0.3136288773974171 0.0010716852049857076 0.019632813430643256" rpy="0 0 0" />
       <geometry>
         <sphere radius="0.0793789856530571" />
       </geometry>
@@ -417,75 +417,75 @@
       </material>
     </visual>
     <collision name="right_upper_forearm_cap0_cyl">
-      <origin xyz="0.0006204403598110344 -0.0009667997150381243 -0.030020554668165" rpy="-0.04430974206751818 -1.5616614714733106 -1.5707963267948966" />
+      <origin xyz="0.0006204403889814243 -0.0009667990571674298 -0.03002055466215529" rpy="-0.04430974206751836 -1.5616614714733106 -1.5707963267948966" />
       <geometry>
-        <cylinder radius="0.08406876414051367" length="0.004522705817370684" />
+        <cylinder radius="0.08406876414051365" length="0.00452270450028171" />
       </geometry>
     </collision>
     <collision name="right_upper_forearm_cap0_sph0">
-      <origin xyz="0.0005202731804723834 -0.0032258388129310614 -0.03004119123750343" rpy="0 0 0" />
+      <origin xyz="0.0005202732388131618 -0.0032258374971897014 -0.030041191225483998" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.08406876414051367" />
+        <sphere radius="0.08406876414051365" />
       </geometry>
     </collision>
     <collision name="right_upper_forearm_cap0_sph1">
-      <origin xyz="0.0007206075391496854 0.001292239382854813 -0.029999918098826572" rpy="0 0 0" />
+      <origin xyz="0.0007206075391496869 0.0012922393828548415 -0.029999918098826583" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.08406876414051367" />
+        <sphere radius="0.08406876414051365" />
       </geometry>
     </collision>
     <collision name="right_upper_forearm_cap1_cyl">
-      <origin xyz="-0.002054901079675187 0.0004566937821792642 0.06658270368784804" rpy="-3.0204767139890274 1.377736957797489 3.141592653589793" />
+      <origin xyz="-0.002054901079675193 0.00045669378217926985 0.06658270368784804" rpy="-3.0204767139890274 1.3777369577974883 3.141592653589793" />
       <geometry>
-        <cylinder radius="0.09013936561085333" length="0.015104696390749715" />
+        <cylinder radius="0.09013936561085333" length="0.015104696390749704" />
       </geometry>
     </collision>
     <collision name="right_upper_forearm_cap1_sph0">
-      <origin xyz="-0.009412643184000171 0.0013691688460416287 0.06802109989482809" rpy="0 0 0" />
+      <origin xyz="-0.009412643184000171 0.0013691688460416337 0.06802109989482809" rpy="0 0 0" />
       <geometry>
         <sphere radius="0.09013936561085333" />
       </geometry>
     </collision>
     <collision name="right_upper_forearm_cap1_sph1">
-      <origin xyz="0.005302841024649797 -0.00045578128168310034 0.06514430748086798" rpy="0 0 0" />
+      <origin xyz="0.005302841024649785 -0.00045578128168309405 0.06514430748086798" rpy="0 0 0" />
       <geometry>
         <sphere radius="0.09013936561085333" />
       </geometry>
     </collision>
     <collision name="right_upper_forearm_cap2_cyl">
-      <origin xyz="-0.006782936531943392 -0.0007785270250922397 0.15163137618606642" rpy="0.028393872415188055 1.4526737152303888 0" />
+      <origin xyz="-0.00678293754484539 -0.00077852699612241 0.15163137606586014" rpy="0.02839387241518792 1.452673715230386 0" />
       <geometry>
-        <cylinder radius="0.08171506585947125" length="0.011057464108783136" />
+        <cylinder radius="0.08171506585947129" length="0.01105746206794079" />
       </geometry>
     </collision>
     <collision name="right_upper_forearm_cap2_sph0">
-      <origin xyz="-0.012270929362907256 -0.0006215660051487246 0.1509800881892752" rpy="0 0 0" />
+      <origin xyz="-0.012270929362907194 -0.0006215660051487113 0.1509800881892751" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.08171506585947125" />
+        <sphere radius="0.08171506585947129" />
       </geometry>
     </collision>
     <collision name="right_upper_forearm_cap2_sph1">
-      <origin xyz="-0.0012949437009795286 -0.0009354880450357548 0.15228266418285766" rpy="0 0 0" />
+      <origin xyz="-0.0012949457267835878 -0.0009354879870961088 0.15228266394244516" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.08171506585947125" />
+        <sphere radius="0.08171506585947129" />
       </geometry>
     </collision>
     <collision name="right_upper_forearm_cap3_cyl">
-      <origin xyz="0.007303682053446822 -0.007066192343494841 0.26390574249399334" rpy="-0.362010026637492 0.004262493722224205 -1.5707963267948966" />
+      <origin xyz="0.0073036823390899425 -0.0070661923467099045 0.2639057432482605" rpy="-0.362010026637492 0.004262493722224343 -1.5707963267948966" />
       <geometry>
-        <cylinder radius="0.055162321548993046" length="0.023957376166685303" />
+        <cylinder radius="0.05516232154899305" length="0.023957377779783323" />
       </geometry>
     </collision>
     <collision name="right_upper_forearm_cap3_sph0">
-      <origin xyz="0.003061373393768191 -0.007018442705170775 0.25270353264923184" rpy="0 0 0" />
+      <origin xyz="0.00306137339376819 -0.007018442705170758 0.25270353264923184" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.055162321548993046" />
+        <sphere radius="0.05516232154899305" />
       </geometry>
     </collision>
     <collision name="right_upper_forearm_cap3_sph1">
-      <origin xyz="0.011545990713125454 -0.007113941981818907 0.27510795233875485" rpy="0 0 0" />
+      <origin xyz="0.011545991284411694 -0.007113941988249051 0.27510795384728914" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.055162321548993046" />
+        <sphere radius="0.05516232154899305" />
       </geometry>
     </collision>
   </link>
@@ -539,57 +539,57 @@
       </material>
     </visual>
     <collision name="right_wrist_cap0_cyl">
-      <origin xyz="-0.0061266740140953745 0.00016765812793815025 -0.047285517805567015" rpy="-3.0947326612595853 1.2562624329890186 3.141592653589793" />
+      <origin xyz="-0.006126673388546183 0.00016765809709006185 -0.0472855180090794" rpy="-3.0947326612595853 1.2562624329890186 3.141592653589793" />
       <geometry>
-        <cylinder radius="0.06885444922400508" length="0.014899659252950673" />
+        <cylinder radius="0.0688544492240051" length="0.014899657935861375" />
       </geometry>
     </collision>
     <collision name="right_wrist_cap0_sph0">
-      <origin xyz="-0.01320324339842564 0.0005166293391144612 -0.044983269707285826" rpy="0 0 0" />
+      <origin xyz="-0.013203242147326988 0.0005166292774182682 -0.04498327011431067" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.06885444922400508" />
+        <sphere radius="0.0688544492240051" />
       </geometry>
     </collision>
     <collision name="right_wrist_cap0_sph1">
-      <origin xyz="0.0009498953702348906 -0.00018131308323816073 -0.049587765903848204" rpy="0 0 0" />
+      <origin xyz="0.0009498953702346217 -0.00018131308323814446 -0.049587765903848134" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.06885444922400508" />
+        <sphere radius="0.0688544492240051" />
       </geometry>
     </collision>
     <collision name="right_wrist_cap1_cyl">
-      <origin xyz="3.3689545354482e-05 -1.57206370177853e-06 0.027162399900495494" rpy="2.3507064657586483 0.04719577942675041 1.5707963267948966" />
+      <origin xyz="3.368954535447246e-05 -1.5720637017759822e-06 0.027162399900495494" rpy="2.3507064657586483 0.04719577942675012 1.5707963267948966" />
       <geometry>
-        <cylinder radius="0.06960567385766216" length="0.024981903772975714" />
+        <cylinder radius="0.06960567385766217" length="0.02498190377297568" />
       </geometry>
     </collision>
     <collision name="right_wrist_cap1_sph0">
-      <origin xyz="-0.008847086613455558 0.0004128338208548198 0.03593645036823903" rpy="0 0 0" />
+      <origin xyz="-0.008847086613455554 0.00041283382085481916 0.03593645036823902" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.06960567385766216" />
+        <sphere radius="0.06960567385766217" />
       </geometry>
     </collision>
     <collision name="right_wrist_cap1_sph1">
-      <origin xyz="0.008914465704164522 -0.00041597794825837687 0.018388349432751958" rpy="0 0 0" />
+      <origin xyz="0.008914465704164501 -0.0004159779482583711 0.018388349432751968" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.06960567385766216" />
+        <sphere radius="0.06960567385766217" />
       </geometry>
     </collision>
     <collision name="right_wrist_cap2_cyl">
-      <origin xyz="0.012628176008892347 -0.0011915819973814345 0.0817069939761855" rpy="-1.0463869997573654 0.1644061458469659 -1.5707963267948966" />
+      <origin xyz="0.012628176008892442 -0.0011915819973814506 0.08170699397618549" rpy="-1.0463869997573654 0.1644061458469673 -1.5707963267948966" />
       <geometry>
-        <cylinder radius="0.060806700230281244" length="0.03194573332361849" />
+        <cylinder radius="0.06080670023028126" length="0.031945733323618566" />
       </geometry>
     </collision>
     <collision name="right_wrist_cap2_sph0">
-      <origin xyz="-0.0011982543331080283 0.00011736434639284758 0.0738171934170542" rpy="0 0 0" />
+      <origin xyz="-0.0011982543331079658 0.00011736434639284562 0.07381719341705417" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.060806700230281244" />
+        <sphere radius="0.06080670023028126" />
       </geometry>
     </collision>
     <collision name="right_wrist_cap2_sph1">
-      <origin xyz="0.026454606350892723 -0.0025005283411557166 0.0895967945353168" rpy="0 0 0" />
+      <origin xyz="0.026454606350892848 -0.002500528341155747 0.0895967945353168" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.060806700230281244" />
+        <sphere radius="0.06080670023028126" />
       </geometry>
     </collision>
   </link>
@@ -668,75 +668,75 @@
       </material>
     </visual>
     <collision name="left_upper_shoulder_cap0_cyl">
-      <origin xyz="-0.02451284403578516 -0.015492020678313092 0.22116420680280124" rpy="-0.17954292120684634 0.1852594263952072 -1.5707963267948966" />
+      <origin xyz="-0.024512843891751773 -0.015492020824492497 0.22116420758280597" rpy="-0.17954292120684642 0.18525942639520726 -1.5707963267948966" />
       <geometry>
-        <cylinder radius="0.0778942908505298" length="0.26152880346669427" />
+        <cylinder radius="0.07789429085052983" length="0.2615288050797922" />
       </geometry>
     </collision>
     <collision name="left_upper_shoulder_cap0_sph0">
-      <origin xyz="-0.04786473267559598 0.008207793357927675 0.09470339519587823" rpy="0 0 0" />
+      <origin xyz="-0.04786473267559601 0.008207793357927668 0.09470339519587834" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.0778942908505298" />
+        <sphere radius="0.07789429085052983" />
       </geometry>
     </collision>
     <collision name="left_upper_shoulder_cap0_sph1">
-      <origin xyz="-0.001160955395974335 -0.039191834714553855 0.34762501840972426" rpy="0 0 0" />
+      <origin xyz="-0.0011609551079075353 -0.03919183500691266 0.3476250199697336" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.0778942908505298" />
+        <sphere radius="0.07789429085052983" />
       </geometry>
     </collision>
     <collision name="left_upper_shoulder_cap1_cyl">
-      <origin xyz="0.04118586775793761 -0.053191360481475644 0.15159781931282656" rpy="-0.3568034763379904 0.2559267000493465 -1.5707963267948966" />
+      <origin xyz="0.04118586775793762 -0.05319136048147566 0.15159781931282662" rpy="-0.3568034763379905 0.2559267000493465 -1.5707963267948966" />
       <geometry>
-        <cylinder radius="0.09396400371580908" length="0.293721564053402" />
+        <cylinder radius="0.09396400371580904" length="0.2937215640534021" />
       </geometry>
     </collision>
     <collision name="left_upper_shoulder_cap1_sph0">
-      <origin xyz="-0.010109786952224115 -0.018356178917090113 0.018468726959853826" rpy="0 0 0" />
+      <origin xyz="-0.010109786952224128 -0.018356178917090113 0.018468726959853854" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.09396400371580908" />
+        <sphere radius="0.09396400371580904" />
       </geometry>
     </collision>
     <collision name="left_upper_shoulder_cap1_sph1">
-      <origin xyz="0.09248152246809933 -0.08802654204586118 0.28472691166579933" rpy="0 0 0" />
+      <origin xyz="0.09248152246809938 -0.0880265420458612 0.2847269116657994" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.09396400371580908" />
+        <sphere radius="0.09396400371580904" />
       </geometry>
     </collision>
     <collision name="left_upper_shoulder_cap2_cyl">
-      <origin xyz="-0.02863058568049815 0.02283583856892751 0.2481744117138328" rpy="-0.2959140313419694 0.19224137994324145 -1.5707963267948966" />
+      <origin xyz="-0.028630585872539104 0.0228358386892799 0.24817441109551533" rpy="-0.2959140313419693 0.19224137994324114 -1.5707963267948966" />
       <geometry>
-        <cylinder radius="0.07109824419662775" length="0.23847000398581794" />
+        <cylinder radius="0.07109824419662772" length="0.23847000266872884" />
       </geometry>
     </collision>
     <collision name="left_upper_shoulder_cap2_sph0">
-      <origin xyz="-0.06340121442453844 0.04462666168137327 0.13622286368936276" rpy="0 0 0" />
+      <origin xyz="-0.06340121442453839 0.04462666168137315 0.1362228636893627" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.07109824419662775" />
+        <sphere radius="0.07109824419662772" />
       </geometry>
     </collision>
     <collision name="left_upper_shoulder_cap2_sph1">
-      <origin xyz="0.006140043063542135 0.0010450154564817515 0.36012595973830286" rpy="0 0 0" />
+      <origin xyz="0.006140042679460181 0.0010450156971866485 0.36012595850166795" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.07109824419662775" />
+        <sphere radius="0.07109824419662772" />
       </geometry>
     </collision>
     <collision name="left_upper_shoulder_cap3_cyl">
-      <origin xyz="0.05764627537366187 0.055253926417291876 0.21166019811975056" rpy="-0.3522326556231295 0.0014071488157085996 -1.5707963267948966" />
+      <origin xyz="0.05764627498015017 0.05525392641879838 0.21166019704914843" rpy="-0.3522326556231297 0.0014071488157086107 -1.5707963267948966" />
       <geometry>
-        <cylinder radius="0.09021011681326546" length="0.23914347543004946" />
+        <cylinder radius="0.09021011681326549" length="0.23914347314878434" />
       </geometry>
     </collision>
     <collision name="left_upper_shoulder_cap3_sph0">
-      <origin xyz="0.016394713775783165 0.055411851530765305 0.0994297023283409" rpy="0 0 0" />
+      <origin xyz="0.01639471377578311 0.05541185153076531 0.09942970232834092" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.09021011681326546" />
+        <sphere radius="0.09021011681326549" />
       </geometry>
     </collision>
     <collision name="left_upper_shoulder_cap3_sph1">
-      <origin xyz="0.09889783697154057 0.05509600130381845 0.3238906939111602" rpy="0 0 0" />
+      <origin xyz="0.09889783618451722 0.05509600130683145 0.32389069176995594" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.09021011681326546" />
+        <sphere radius="0.09021011681326549" />
       </geometry>
     </collision>
   </link>
@@ -756,39 +756,39 @@
       </material>
     </visual>
     <collision name="left_lower_shoulder_cap0_cyl">
-      <origin xyz="0.1612992709568561 0.0001048031805418082 -0.03439991023894784" rpy="-0.0027714663385267984 1.4895536240237428 0" />
+      <origin xyz="0.1612992709568561 0.00010480318054180814 -0.03439991023894784" rpy="-0.0027714663385267975 1.4895536240237428 0" />
       <geometry>
         <cylinder radius="0.08499618286858625" length="0.32774992156495475" />
       </geometry>
     </collision>
     <collision name="left_lower_shoulder_cap0_sph0">
-      <origin xyz="-0.0020345416987636866 -0.00034937017557417184 -0.04769886288191931" rpy="0 0 0" />
+      <origin xyz="-0.0020345416987636866 -0.00034937017557417174 -0.04769886288191931" rpy="0 0 0" />
       <geometry>
         <sphere radius="0.08499618286858625" />
       </geometry>
     </collision>
     <collision name="left_lower_shoulder_cap0_sph1">
-      <origin xyz="0.3246330836124759 0.0005589765366577883 -0.02110095759597637" rpy="0 0 0" />
+      <origin xyz="0.3246330836124759 0.0005589765366577881 -0.02110095759597637" rpy="0 0 0" />
       <geometry>
         <sphere radius="0.08499618286858625" />
       </geometry>
     </collision>
     <collision name="left_lower_shoulder_cap1_cyl">
-      <origin xyz="0.1613159981927136 0.00011772757279496693 0.03463465858184162" rpy="3.1384836833964576 1.4905585975960598 3.141592653589793" />
+      <origin xyz="0.16131599819271356 0.00011772757279497744 0.034634658581841636" rpy="3.138483683396457 1.4905585975960598 3.141592653589793" />
       <geometry>
-        <cylinder radius="0.08499398248523661" length="0.32760536246097716" />
+        <cylinder radius="0.08499398248523665" length="0.32760536246097705" />
       </geometry>
     </collision>
     <collision name="left_lower_shoulder_cap1_sph0">
-      <origin xyz="-0.0019588883225478693 -0.0003915292603512157 0.047763652039203006" rpy="0 0 0" />
+      <origin xyz="-0.0019588883225478693 -0.0003915292603512777 0.04776365203920301" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.08499398248523661" />
+        <sphere radius="0.08499398248523665" />
       </geometry>
     </collision>
     <collision name="left_lower_shoulder_cap1_sph1">
-      <origin xyz="0.3245908847079751 0.0006269844059411495 0.021505665124480242" rpy="0 0 0" />
+      <origin xyz="0.324590884707975 0.0006269844059412326 0.02150566512448026" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.08499398248523661" />
+        <sphere radius="0.08499398248523665" />
       </geometry>
     </collision>
   </link>
@@ -808,75 +808,75 @@
       </material>
     </visual>
     <collision name="left_upper_elbow_cap0_cyl">
-      <origin xyz="1.7765215849367992e-11 1.0410986426255542e-09 -0.05350000000044022" rpy="3.124530397312461 -1.5703734906810562 1.5707963267948966" />
+      <origin xyz="1.3760877052581308e-11 8.064315417700973e-10 -0.053500000000341" rpy="3.124530397312458 -1.5703734906810562 1.5707963267948966" />
       <geometry>
-        <cylinder radius="0.08059875883903277" length="0.002012038806137429" />
+        <cylinder radius="0.08059875883903275" length="0.0020120392755402917" />
       </geometry>
     </collision>
     <collision name="left_upper_elbow_cap0_sph0">
-      <origin xyz="-1.7164110276446605e-05 -0.001005871839121669 -0.05349957468103519" rpy="0 0 0" />
+      <origin xyz="-1.7164118285130206e-05 -0.001005872308456018 -0.053499574680836735" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.08059875883903277" />
+        <sphere radius="0.08059875883903275" />
       </geometry>
     </collision>
     <collision name="left_upper_elbow_cap0_sph1">
-      <origin xyz="1.7164145806878304e-05 0.0010058739213189543 -0.05350042531984526" rpy="0 0 0" />
+      <origin xyz="1.7164145806884308e-05 0.0010058739213191015 -0.05350042531984526" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.08059875883903277" />
+        <sphere radius="0.08059875883903275" />
       </geometry>
     </collision>
     <collision name="left_upper_elbow_cap1_cyl">
-      <origin xyz="-0.009022519891481088 -0.0004122112391496903 0.06407979996091032" rpy="-0.2704165652640462 1.489441427237011 0" />
+      <origin xyz="-0.00902251989148176 -0.00041221123914988306 0.06407979996091023" rpy="-0.2704165652640617 1.4894414272370122 0" />
       <geometry>
-        <cylinder radius="0.09108436195623401" length="0.019696105593972706" />
+        <cylinder radius="0.09108436195623411" length="0.019696105593971898" />
       </geometry>
     </collision>
     <collision name="left_upper_elbow_cap1_sph0">
-      <origin xyz="-0.018481302911956425 -0.0030429500142615876 0.06330857939523475" rpy="0 0 0" />
+      <origin xyz="-0.018481302911956668 -0.0030429500142618196 0.06330857939523471" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.09108436195623401" />
+        <sphere radius="0.09108436195623411" />
       </geometry>
     </collision>
     <collision name="left_upper_elbow_cap1_sph1">
-      <origin xyz="0.00043626312899424854 0.0022185275359622074 0.06485102052658588" rpy="0 0 0" />
+      <origin xyz="0.00043626312899315046 0.0022185275359620535 0.06485102052658576" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.09108436195623401" />
+        <sphere radius="0.09108436195623411" />
       </geometry>
     </collision>
     <collision name="left_upper_elbow_cap2_cyl">
-      <origin xyz="0.016001485769252578 0.0012687882892384126 0.15625740035128394" rpy="3.1059948919001785 1.5064745382629259 3.141592653589793" />
+      <origin xyz="0.016001485769252557 0.0012687882892384117 0.15625740035128394" rpy="3.1059948919001785 1.5064745382629259 3.141592653589793" />
       <geometry>
-        <cylinder radius="0.09532903691804027" length="0.08159631845105626" />
+        <cylinder radius="0.09532903691804029" length="0.08159631845105624" />
       </geometry>
     </collision>
     <collision name="left_upper_elbow_cap2_sph0">
-      <origin xyz="-0.024686512044284393 -0.00018322814887734113 0.15887814039573675" rpy="0 0 0" />
+      <origin xyz="-0.0246865120442844 -0.00018322814887734157 0.15887814039573675" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.09532903691804027" />
+        <sphere radius="0.09532903691804029" />
       </geometry>
     </collision>
     <collision name="left_upper_elbow_cap2_sph1">
-      <origin xyz="0.05668948358278955 0.0027208047273541663 0.15363666030683112" rpy="0 0 0" />
+      <origin xyz="0.05668948358278951 0.002720804727354165 0.15363666030683112" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.09532903691804027" />
+        <sphere radius="0.09532903691804029" />
       </geometry>
     </collision>
     <collision name="left_upper_elbow_cap3_cyl">
-      <origin xyz="0.013949568833190294 -0.00019456158157113117 0.24679950337749193" rpy="0.00689294410969972 1.5382435859314998 0" />
+      <origin xyz="0.013949570861836715 -0.00019456159556211343 0.24679950344355342" rpy="0.006892944109699811 1.5382435859314998 0" />
       <geometry>
-        <cylinder radius="0.08312025016805444" length="0.10645663071363107" />
+        <cylinder radius="0.08312025016805445" length="0.10645662665408903" />
       </geometry>
     </collision>
     <collision name="left_upper_elbow_cap3_sph0">
-      <origin xyz="-0.039249282663460436 0.00017233531584504304 0.24506712298376382" rpy="0 0 0" />
+      <origin xyz="-0.03924927860616655 0.0001723352878630782 0.2450671231158867" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.08312025016805444" />
+        <sphere radius="0.08312025016805445" />
       </geometry>
     </collision>
     <collision name="left_upper_elbow_cap3_sph1">
-      <origin xyz="0.06714842032984102 -0.0005614584789873054 0.24853188377122004" rpy="0 0 0" />
+      <origin xyz="0.06714842032983998 -0.000561458478987305 0.24853188377122015" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.08312025016805444" />
+        <sphere radius="0.08312025016805445" />
       </geometry>
     </collision>
   </link>
@@ -896,37 +896,37 @@
       </material>
     </visual>
     <collision name="left_lower_elbow_cap0_cyl">
-      <origin xyz="0.15617413857057105 0.00036142775870744246 -0.03418738179175222" rpy="-0.005815383111087427 1.5001519695920202 0" />
+      <origin xyz="0.15617413857057108 0.0003614277587074492 -0.03418738179175223" rpy="-0.005815383111087454 1.5001519695920202 0" />
       <geometry>
-        <cylinder radius="0.07971487628853842" length="0.3182130444584034" />
+        <cylinder radius="0.07971487628853842" length="0.3182130444584035" />
       </geometry>
     </collision>
     <collision name="left_lower_elbow_cap0_sph0">
-      <origin xyz="-0.0025328445679733136 -0.0005638324083278402 -0.04541782312575812" rpy="0 0 0" />
+      <origin xyz="-0.0025328445679733136 -0.0005638324083278379 -0.045417823125758136" rpy="0 0 0" />
       <geometry>
         <sphere radius="0.07971487628853842" />
       </geometry>
     </collision>
     <collision name="left_lower_elbow_cap0_sph1">
-      <origin xyz="0.3148811217091154 0.001286687925742725 -0.02295694045774632" rpy="0 0 0" />
+      <origin xyz="0.3148811217091155 0.0012866879257427363 -0.022956940457746322" rpy="0 0 0" />
       <geometry>
         <sphere radius="0.07971487628853842" />
       </geometry>
     </collision>
     <collision name="left_lower_elbow_cap1_cyl">
-      <origin xyz="0.1552823505765269 0.00029692642387898593 0.032797080806277704" rpy="3.1367167079040525 1.4878512554026395 3.141592653589793" />
+      <origin xyz="0.15528235057652687 0.00029692642387897314 0.032797080806277704" rpy="3.1367167079040525 1.4878512554026395 3.141592653589793" />
       <geometry>
-        <cylinder radius="0.0793789856530571" length="0.31778936887784665" />
+        <cylinder radius="0.0793789856530571" length="0.3177893688778466" />
       </geometry>
     </collision>
     <collision name="left_lower_elbow_cap1_sph0">
-      <origin xyz="-0.0030641762443633924 -0.00047783235722774866 0.04596134818191215" rpy="0 0 0" />
+      <origin xyz="-0.0030641762443633924 -0.00047783235722776134 0.04596134818191215" rpy="0 0 0" />
       <geometry>
         <sphere radius="0.0793789856530571" />
       </geometry>
     </collision>
     <collision name="left_lower_elbow_cap1_sph1">
-      <origin xyz="0.3136288773974172 0.0010716852049857204 0.019632813430643256" rpy="0 0 0" />
+      <origin xyz="0.3136288773974171 0.0010716852049857076 0.019632813430643256" rpy="0 0 0" />
       <geometry>
         <sphere radius="0.0793789856530571" />
       </geometry>
@@ -948,75 +948,75 @@
       </material>
     </visual>
     <collision name="left_upper_forearm_cap0_cyl">
-      <origin xyz="0.0006204403598110344 -0.0009667997150381243 -0.030020554668165" rpy="-0.04430974206751818 -1.5616614714733106 -1.5707963267948966" />
+      <origin xyz="0.0006204403889814243 -0.0009667990571674298 -0.03002055466215529" rpy="-0.04430974206751836 -1.5616614714733106 -1.5707963267948966" />
       <geometry>
-        <cylinder radius="0.08406876414051367" length="0.004522705817370684" />
+        <cylinder radius="0.08406876414051365" length="0.00452270450028171" />
       </geometry>
     </collision>
     <collision name="left_upper_forearm_cap0_sph0">
-      <origin xyz="0.0005202731804723834 -0.0032258388129310614 -0.03004119123750343" rpy="0 0 0" />
+      <origin xyz="0.0005202732388131618 -0.0032258374971897014 -0.030041191225483998" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.08406876414051367" />
+        <sphere radius="0.08406876414051365" />
       </geometry>
     </collision>
     <collision name="left_upper_forearm_cap0_sph1">
-      <origin xyz="0.0007206075391496854 0.001292239382854813 -0.029999918098826572" rpy="0 0 0" />
+      <origin xyz="0.0007206075391496869 0.0012922393828548415 -0.029999918098826583" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.08406876414051367" />
+        <sphere radius="0.08406876414051365" />
       </geometry>
     </collision>
     <collision name="left_upper_forearm_cap1_cyl">
-      <origin xyz="-0.002054901079675187 0.0004566937821792642 0.06658270368784804" rpy="-3.0204767139890274 1.377736957797489 3.141592653589793" />
+      <origin xyz="-0.002054901079675193 0.00045669378217926985 0.06658270368784804" rpy="-3.0204767139890274 1.3777369577974883 3.141592653589793" />
       <geometry>
-        <cylinder radius="0.09013936561085333" length="0.015104696390749715" />
+        <cylinder radius="0.09013936561085333" length="0.015104696390749704" />
       </geometry>
     </collision>
     <collision name="left_upper_forearm_cap1_sph0">
-      <origin xyz="-0.009412643184000171 0.0013691688460416287 0.06802109989482809" rpy="0 0 0" />
+      <origin xyz="-0.009412643184000171 0.0013691688460416337 0.06802109989482809" rpy="0 0 0" />
       <geometry>
         <sphere radius="0.09013936561085333" />
       </geometry>
     </collision>
     <collision name="left_upper_forearm_cap1_sph1">
-      <origin xyz="0.005302841024649797 -0.00045578128168310034 0.06514430748086798" rpy="0 0 0" />
+      <origin xyz="0.005302841024649785 -0.00045578128168309405 0.06514430748086798" rpy="0 0 0" />
       <geometry>
         <sphere radius="0.09013936561085333" />
       </geometry>
     </collision>
     <collision name="left_upper_forearm_cap2_cyl">
-      <origin xyz="-0.006782936531943392 -0.0007785270250922397 0.15163137618606642" rpy="0.028393872415188055 1.4526737152303888 0" />
+      <origin xyz="-0.00678293754484539 -0.00077852699612241 0.15163137606586014" rpy="0.02839387241518792 1.452673715230386 0" />
       <geometry>
-        <cylinder radius="0.08171506585947125" length="0.011057464108783136" />
+        <cylinder radius="0.08171506585947129" length="0.01105746206794079" />
       </geometry>
     </collision>
     <collision name="left_upper_forearm_cap2_sph0">
-      <origin xyz="-0.012270929362907256 -0.0006215660051487246 0.1509800881892752" rpy="0 0 0" />
+      <origin xyz="-0.012270929362907194 -0.0006215660051487113 0.1509800881892751" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.08171506585947125" />
+        <sphere radius="0.08171506585947129" />
       </geometry>
     </collision>
     <collision name="left_upper_forearm_cap2_sph1">
-      <origin xyz="-0.0012949437009795286 -0.0009354880450357548 0.15228266418285766" rpy="0 0 0" />
+      <origin xyz="-0.0012949457267835878 -0.0009354879870961088 0.15228266394244516" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.08171506585947125" />
+        <sphere radius="0.08171506585947129" />
       </geometry>
     </collision>
     <collision name="left_upper_forearm_cap3_cyl">
-      <origin xyz="0.007303682053446822 -0.007066192343494841 0.26390574249399334" rpy="-0.362010026637492 0.004262493722224205 -1.5707963267948966" />
+      <origin xyz="0.0073036823390899425 -0.0070661923467099045 0.2639057432482605" rpy="-0.362010026637492 0.004262493722224343 -1.5707963267948966" />
       <geometry>
-        <cylinder radius="0.055162321548993046" length="0.023957376166685303" />
+        <cylinder radius="0.05516232154899305" length="0.023957377779783323" />
       </geometry>
     </collision>
     <collision name="left_upper_forearm_cap3_sph0">
-      <origin xyz="0.003061373393768191 -0.007018442705170775 0.25270353264923184" rpy="0 0 0" />
+      <origin xyz="0.00306137339376819 -0.007018442705170758 0.25270353264923184" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.055162321548993046" />
+        <sphere radius="0.05516232154899305" />
       </geometry>
     </collision>
     <collision name="left_upper_forearm_cap3_sph1">
-      <origin xyz="0.011545990713125454 -0.007113941981818907 0.27510795233875485" rpy="0 0 0" />
+      <origin xyz="0.011545991284411694 -0.007113941988249051 0.27510795384728914" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.055162321548993046" />
+        <sphere radius="0.05516232154899305" />
       </geometry>
     </collision>
   </link>
@@ -1070,57 +1070,57 @@
       </material>
     </visual>
     <collision name="left_wrist_cap0_cyl">
-      <origin xyz="-0.0061266740140953745 0.00016765812793815025 -0.047285517805567015" rpy="-3.0947326612595853 1.2562624329890186 3.141592653589793" />
+      <origin xyz="-0.006126673388546183 0.00016765809709006185 -0.0472855180090794" rpy="-3.0947326612595853 1.2562624329890186 3.141592653589793" />
       <geometry>
-        <cylinder radius="0.06885444922400508" length="0.014899659252950673" />
+        <cylinder radius="0.0688544492240051" length="0.014899657935861375" />
       </geometry>
     </collision>
     <collision name="left_wrist_cap0_sph0">
-      <origin xyz="-0.01320324339842564 0.0005166293391144612 -0.044983269707285826" rpy="0 0 0" />
+      <origin xyz="-0.013203242147326988 0.0005166292774182682 -0.04498327011431067" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.06885444922400508" />
+        <sphere radius="0.0688544492240051" />
       </geometry>
     </collision>
     <collision name="left_wrist_cap0_sph1">
-      <origin xyz="0.0009498953702348906 -0.00018131308323816073 -0.049587765903848204" rpy="0 0 0" />
+      <origin xyz="0.0009498953702346217 -0.00018131308323814446 -0.049587765903848134" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.06885444922400508" />
+        <sphere radius="0.0688544492240051" />
       </geometry>
     </collision>
     <collision name="left_wrist_cap1_cyl">
-      <origin xyz="3.3689545354482e-05 -1.57206370177853e-06 0.027162399900495494" rpy="2.3507064657586483 0.04719577942675041 1.5707963267948966" />
+      <origin xyz="3.368954535447246e-05 -1.5720637017759822e-06 0.027162399900495494" rpy="2.3507064657586483 0.04719577942675012 1.5707963267948966" />
       <geometry>
-        <cylinder radius="0.06960567385766216" length="0.024981903772975714" />
+        <cylinder radius="0.06960567385766217" length="0.02498190377297568" />
       </geometry>
     </collision>
     <collision name="left_wrist_cap1_sph0">
-      <origin xyz="-0.008847086613455558 0.0004128338208548198 0.03593645036823903" rpy="0 0 0" />
+      <origin xyz="-0.008847086613455554 0.00041283382085481916 0.03593645036823902" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.06960567385766216" />
+        <sphere radius="0.06960567385766217" />
       </geometry>
     </collision>
     <collision name="left_wrist_cap1_sph1">
-      <origin xyz="0.008914465704164522 -0.00041597794825837687 0.018388349432751958" rpy="0 0 0" />
+      <origin xyz="0.008914465704164501 -0.0004159779482583711 0.018388349432751968" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.06960567385766216" />
+        <sphere radius="0.06960567385766217" />
       </geometry>
     </collision>
     <collision name="left_wrist_cap2_cyl">
-      <origin xyz="0.012628176008892347 -0.0011915819973814345 0.0817069939761855" rpy="-1.0463869997573654 0.1644061458469659 -1.5707963267948966" />
+      <origin xyz="0.012628176008892442 -0.0011915819973814506 0.08170699397618549" rpy="-1.0463869997573654 0.1644061458469673 -1.5707963267948966" />
       <geometry>
-        <cylinder radius="0.060806700230281244" length="0.03194573332361849" />
+        <cylinder radius="0.06080670023028126" length="0.031945733323618566" />
       </geometry>
     </collision>
     <collision name="left_wrist_cap2_sph0">
-      <origin xyz="-0.0011982543331080283 0.00011736434639284758 0.0738171934170542" rpy="0 0 0" />
+      <origin xyz="-0.0011982543331079658 0.00011736434639284562 0.07381719341705417" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.060806700230281244" />
+        <sphere radius="0.06080670023028126" />
       </geometry>
     </collision>
     <collision name="left_wrist_cap2_sph1">
-      <origin xyz="0.026454606350892723 -0.0025005283411557166 0.0895967945353168" rpy="0 0 0" />
+      <origin xyz="0.026454606350892848 -0.002500528341155747 0.0895967945353168" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.060806700230281244" />
+        <sphere radius="0.06080670023028126" />
       </geometry>
     </collision>
   </link>
@@ -1213,75 +1213,75 @@
       </geometry>
     </visual>
     <collision name="left_gripper_base_link_cap0_cyl">
-      <origin xyz="-0.008816792460031805 -0.019873197389589932 0.0007725230804694139" rpy="0.09077933398749811 -0.7647574759542206 -1.5707963267948966" />
+      <origin xyz="-0.008816792460031806 -0.019873197389589967 0.0007725230804693792" rpy="0.09077933398749843 -0.7647574759542201 -1.5707963267948966" />
       <geometry>
-        <cylinder radius="0.04563106801693277" length="0.020528389038430572" />
+        <cylinder radius="0.045631068016932765" length="0.020528389038430652" />
       </geometry>
     </collision>
     <collision name="left_gripper_base_link_cap0_sph0">
-      <origin xyz="-0.007886294968319099 -0.026950473909949018 -0.006603113881893868" rpy="0 0 0" />
+      <origin xyz="-0.007886294968319094 -0.026950473909949077 -0.006603113881893935" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.04563106801693277" />
+        <sphere radius="0.045631068016932765" />
       </geometry>
     </collision>
     <collision name="left_gripper_base_link_cap0_sph1">
-      <origin xyz="-0.00974728995174451 -0.012795920869230846 0.008148160042832696" rpy="0 0 0" />
+      <origin xyz="-0.00974728995174452 -0.012795920869230856 0.008148160042832694" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.04563106801693277" />
+        <sphere radius="0.045631068016932765" />
       </geometry>
     </collision>
     <collision name="left_gripper_base_link_cap1_cyl">
-      <origin xyz="-0.0010116129236940681 -0.018674779278745314 0.0907343605967111" rpy="0.026849108394974838 0.07682326743164809 -1.5707963267948966" />
+      <origin xyz="-0.0010116129256185164 -0.01867477928424499 0.09073436066815883" rpy="0.026849108394974716 0.07682326743164795 -1.5707963267948966" />
       <geometry>
-        <cylinder radius="0.008608340383796" length="0.08499923151679853" />
+        <cylinder radius="0.008608340383796" length="0.08499923137342867" />
       </geometry>
     </collision>
     <collision name="left_gripper_base_link_cap1_sph0">
-      <origin xyz="0.00012932677593942678 -0.015414206100057448 0.048375367941552255" rpy="0 0 0" />
+      <origin xyz="0.00012932677209052815 -0.015414206111056804 0.04837536808444773" rpy="0 0 0" />
       <geometry>
         <sphere radius="0.008608340383796" />
       </geometry>
     </collision>
     <collision name="left_gripper_base_link_cap1_sph1">
-      <origin xyz="-0.002152552623327563 -0.02193535245743318 0.13309335325186994" rpy="0 0 0" />
+      <origin xyz="-0.002152552623327561 -0.02193535245743318 0.13309335325186994" rpy="0 0 0" />
       <geometry>
         <sphere radius="0.008608340383796" />
       </geometry>
     </collision>
     <collision name="left_gripper_base_link_cap2_cyl">
-      <origin xyz="-0.005878457289107816 0.01951107302318591 0.0055116753309629885" rpy="-0.028880822225393496 0.6745745290611294 -1.5707963267948966" />
+      <origin xyz="-0.005878457277462541 0.01951107277141978 0.005511675645778037" rpy="-0.028880822225393316 0.6745745290611292 -1.5707963267948966" />
       <geometry>
-        <cylinder radius="0.043051720730323456" length="0.030187849766593458" />
+        <cylinder radius="0.04305172073032346" length="0.030187848960044426" />
       </geometry>
     </collision>
     <collision name="left_gripper_base_link_cap2_sph0">
-      <origin xyz="-0.006314321651900552 0.028934280283629682 -0.0062713529540990125" rpy="0 0 0" />
+      <origin xyz="-0.006314321628609993 0.028934279780097404 -0.0062713523244688945" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.043051720730323456" />
+        <sphere radius="0.04305172073032346" />
       </geometry>
     </collision>
     <collision name="left_gripper_base_link_cap2_sph1">
-      <origin xyz="-0.00544259292631508 0.010087865762742133 0.01729470361602499" rpy="0 0 0" />
+      <origin xyz="-0.0054425929263150884 0.010087865762742156 0.01729470361602497" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.043051720730323456" />
+        <sphere radius="0.04305172073032346" />
       </geometry>
     </collision>
     <collision name="left_gripper_base_link_cap3_cyl">
-      <origin xyz="-0.00037741621385892037 0.0012747484503969802 0.10404486437669846" rpy="-0.02751254358776836 0.09308326722931806 -1.5707963267948966" />
+      <origin xyz="-0.00037741622291689197 0.0012747484809909034 0.10404486404897578" rpy="-0.027512543587768248 0.09308326722931867 -1.5707963267948966" />
       <geometry>
-        <cylinder radius="0.02686346649312726" length="0.06041540053635804" />
+        <cylinder radius="0.02686346649312728" length="0.06041539987781351" />
       </geometry>
     </collision>
     <collision name="left_gripper_base_link_cap3_sph0">
-      <origin xyz="-0.001208402040505298 0.004081458538422091 0.07397931937033222" rpy="0 0 0" />
+      <origin xyz="-0.0012084020405052915 0.004081458538422119 0.07397931937033228" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.02686346649312726" />
+        <sphere radius="0.02686346649312728" />
       </geometry>
     </collision>
     <collision name="left_gripper_base_link_cap3_sph1">
-      <origin xyz="0.0004535696127874573 -0.001531961637628131 0.1341104093830647" rpy="0 0 0" />
+      <origin xyz="0.0004535695946715076 -0.0015319615764403122 0.13411040872761928" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.02686346649312726" />
+        <sphere radius="0.02686346649312728" />
       </geometry>
     </collision>
   </link>
@@ -1329,75 +1329,75 @@
       </geometry>
     </visual>
     <collision name="right_gripper_base_link_cap0_cyl">
-      <origin xyz="-0.0071900830341674795 -0.018853956305949524 0.0038763117609110203" rpy="0.0009085695915973383 -0.7338189554636442 -1.5707963267948966" />
+      <origin xyz="-0.007190083033744389 -0.018853956617807664 0.003876311415100738" rpy="0.0009085695915971142 -0.7338189554636446 -1.5707963267948966" />
       <geometry>
-        <cylinder radius="0.044395512934718155" length="0.023486665041375518" />
+        <cylinder radius="0.044395512934718155" length="0.023486665972698124" />
       </geometry>
     </collision>
     <collision name="right_gripper_base_link_cap0_sph0">
-      <origin xyz="-0.007179413400803128 -0.02671858677624664 -0.004844544413573274" rpy="0 0 0" />
+      <origin xyz="-0.007179413399956954 -0.02671858739996294 -0.0048445451051938445" rpy="0 0 0" />
       <geometry>
         <sphere radius="0.044395512934718155" />
       </geometry>
     </collision>
     <collision name="right_gripper_base_link_cap0_sph1">
-      <origin xyz="-0.007200752667531831 -0.010989325835652411 0.012597167935395314" rpy="0 0 0" />
+      <origin xyz="-0.0072007526675318245 -0.010989325835652387 0.01259716793539532" rpy="0 0 0" />
       <geometry>
         <sphere radius="0.044395512934718155" />
       </geometry>
     </collision>
     <collision name="right_gripper_base_link_cap1_cyl">
-      <origin xyz="-0.007324984967950119 0.020006849373675636 0.0023886317836055958" rpy="0.0195446064809047 0.697921439337418 -1.5707963267948966" />
+      <origin xyz="-0.007324984961515029 0.0200068495852343 0.002388631531372111" rpy="0.019544606480904413 0.6979214393374178 -1.5707963267948966" />
       <geometry>
-        <cylinder radius="0.044709586333053594" length="0.01863093988472521" />
+        <cylinder radius="0.04470958633305358" length="0.01863094054326972" />
       </geometry>
     </collision>
     <collision name="right_gripper_base_link_cap1_sph0">
-      <origin xyz="-0.007142929364878318 0.025992074124556255 -0.004747327905595105" rpy="0 0 0" />
+      <origin xyz="-0.007142929352008143 0.025992074547673587 -0.004747328410062085" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.044709586333053594" />
+        <sphere radius="0.04470958633305358" />
       </geometry>
     </collision>
     <collision name="right_gripper_base_link_cap1_sph1">
-      <origin xyz="-0.00750704057102192 0.014021624622795017 0.009524591472806297" rpy="0 0 0" />
+      <origin xyz="-0.007507040571021914 0.01402162462279501 0.009524591472806307" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.044709586333053594" />
+        <sphere radius="0.04470958633305358" />
       </geometry>
     </collision>
     <collision name="right_gripper_base_link_cap2_cyl">
-      <origin xyz="0.0001530545026110131 -0.014369171815455226 0.09849733981415466" rpy="0.003930660581021494 -0.045871667804850025 -1.5707963267948966" />
+      <origin xyz="0.00015305450243290498 -0.014369171813377206 0.0984973398594236" rpy="0.00393066058102157 -0.04587166780484981 -1.5707963267948966" />
       <geometry>
-        <cylinder radius="0.011114911461082115" length="0.07791674803544242" />
+        <cylinder radius="0.011114911461082125" length="0.07791674812607628" />
       </geometry>
     </collision>
     <collision name="right_gripper_base_link_cap2_sph0">
-      <origin xyz="0.0003061862533458296 -0.016155616938221127 0.05958024754616889" rpy="0 0 0" />
+      <origin xyz="0.00030618625334584947 -0.016155616938221116 0.059580247546168925" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.011114911461082115" />
+        <sphere radius="0.011114911461082125" />
       </geometry>
     </collision>
     <collision name="right_gripper_base_link_cap2_sph1">
-      <origin xyz="-7.724812380339725e-08 -0.012582726692689325 0.13741443208214044" rpy="0 0 0" />
+      <origin xyz="-7.724848003951533e-08 -0.012582726688533295 0.1374144321726783" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.011114911461082115" />
+        <sphere radius="0.011114911461082125" />
       </geometry>
     </collision>
     <collision name="right_gripper_base_link_cap3_cyl">
-      <origin xyz="-8.977064821692594e-05 0.014417526272209009 0.09782771955001471" rpy="-0.0022668825383471546 0.04674762444052535 -1.5707963267948966" />
+      <origin xyz="-8.977064848082556e-05 0.014417526277649143 0.09782771943372688" rpy="-0.002266882538347156 0.046747624440524924 -1.5707963267948966" />
       <geometry>
-        <cylinder radius="0.011130193090829202" length="0.07922458913721206" />
+        <cylinder radius="0.011130193090829198" length="0.0792245889043814" />
       </geometry>
     </collision>
     <collision name="right_gripper_base_link_cap3_sph0">
-      <origin xyz="-0.000179566990171395 0.01626862779758339 0.05825880194099054" rpy="0 0 0" />
+      <origin xyz="-0.000179566990171395 0.01626862779758336 0.05825880194099056" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.011130193090829202" />
+        <sphere radius="0.011130193090829198" />
       </geometry>
     </collision>
     <collision name="right_gripper_base_link_cap3_sph1">
-      <origin xyz="2.5693737543120137e-08 0.01256642474683463 0.13739663715903888" rpy="0 0 0" />
+      <origin xyz="2.569320974389383e-08 0.012566424757714925 0.1373966369264632" rpy="0 0 0" />
       <geometry>
-        <sphere radius="0.011130193090829202" />
+        <sphere radius="0.011130193090829198" />
       </geometry>
     </collision>
   </link>

@@ -1001,7 +1001,10 @@ def fit_capsules(surface: Surface, *, max_bulge: float = MAX_BULGE,
                     for i in range(k):
                         split.append(_clip(_clip(piece, u, cuts[i], 1.0), u, cuts[i + 1], -1.0))
                 pieces = split
-            caps = tuple(fit_capsule(p.reshape(-1, 3), hull) for p in pieces if len(p))
+            # a soup repeats each vertex in every triangle around it: fit the distinct
+            # points (the same hull and capsule, several times less for qhull)
+            caps = tuple(fit_capsule(_distinct(p.reshape(-1, 3)), hull)
+                         for p in pieces if len(p))
             if found is None or worst(caps) < worst(found):
                 found = caps
         assert found is not None  # grids always holds (1, 1, cells)
@@ -1010,6 +1013,15 @@ def fit_capsules(surface: Surface, *, max_bulge: float = MAX_BULGE,
         if worst(found) <= max_bulge:
             return found
     return best
+
+
+def _distinct(points: np.ndarray) -> np.ndarray:
+    """The distinct rows of ``points`` (n, 3) in lexicographic order (``np.unique(points,
+    axis=0)``, by a numeric lexsort rather than its much slower sort of row bytes)."""
+    ordered = points[np.lexsort((points[:, 2], points[:, 1], points[:, 0]))]
+    keep = np.ones(len(ordered), dtype=bool)
+    keep[1:] = np.any(ordered[1:] != ordered[:-1], axis=1)
+    return ordered[keep]
 
 
 def _clip(triangles: np.ndarray, u: np.ndarray, plane: float, sign: float) -> np.ndarray:
