@@ -322,12 +322,41 @@ def test_solvers_compares_every_installed_solver_on_the_recorded_qps_of_a_run(tm
     document = json.loads(out.out)
     rows = {row["solver"]: row for row in document["solvers"]}
     installed = {s for s in SOLVERS if s in qpsolvers.available_solvers}
-    assert set(rows) == installed | {"daqp-direct"} and len(installed) >= 2
+    assert set(rows) == installed | {"daqp-direct", "placo"} and len(installed) >= 2
     assert document["recorded_ticks"] == 601 and code == 0  # 6 s at 100 Hz, plus the first tick
     assert rows["daqp-direct"]["max_disagreement_rad_s"] == 0.0  # the reference, solved again
+    placo = rows.pop("placo")
     for row in rows.values():
-        assert row["solves"] == 4 and row["failures"] == 0, row
+        assert row["solves"] == 4 and row["failures"] == 0 and row["skipped"] == 0, row
         assert row["max_disagreement_rad_s"] < 1e-6 and row["max_violation"] < 1e-7, row
         assert row["median_time_us"] > 0
+    # PlaCo: its own problem, solved again from each tick's q and references; the two
+    # backends agree to 1e-5 rad/s (tests/control/test_placo_backend.py), not bit for bit.
+    assert placo["solves"] == 4 and placo["failures"] == 0 and placo["skipped"] == 0, placo
+    assert placo["note"] is None and placo["median_time_us"] > 0
+    assert 0.0 < placo["max_disagreement_rad_s"] <= 1e-5, placo
+    assert placo["max_violation"] < 1e-7, placo
     assert main(["solvers", "--ticks", "0"]) == 2
     assert "--ticks/--repeats: expected >= 1" in capsys.readouterr().err
+
+
+def test_solvers_table_has_the_placo_row_and_counts_the_obstacle_ticks_it_cannot_represent(
+        tmp_path, capsys):
+    """The obstacle task: PlaCo keeps no obstacle clearance, so the ticks given obstacle rows
+    are skipped and said so in the row, never compared; the others agree to 1e-5 rad/s."""
+    import re
+
+    code = main(["solvers", "pick_and_place_obstacle", "--ticks", "5", "--repeats", "1",
+                 "--library", str(tmp_path / "skills")])
+    lines = capsys.readouterr().out.splitlines()
+    assert code == 0
+    index = next(i for i, line in enumerate(lines) if line.startswith("placo "))
+    failures, gap = re.match(r"placo +(\d+)/(\d+) +(\S+)", lines[index]).group(1, 3)
+    note = re.search(r"n/a: obstacle rows in (\d+)/5 ticks .*skipped, not compared", lines[index + 1])
+    assert note is not None, lines[index + 1]
+    skipped = int(note.group(1))
+    assert 1 <= skipped < 5  # the obstacle is there for part of the run only
+    assert re.match(rf"placo +0/{5 - skipped} ", lines[index]) and failures == "0"
+    assert 0.0 < float(gap) <= 1e-5, lines[index]
+    daqp = next(line for line in lines if line.startswith("daqp-direct "))
+    assert re.match(r"daqp-direct +0/5 +0\.00e\+00", daqp)  # the qpsolvers rows: all 5 ticks

@@ -480,7 +480,7 @@ def _cmd_solvers(args: argparse.Namespace) -> int:
     from qpdual.evaluation.solver_comparison import (
         compare_solvers,
         format_table,
-        record_qps,
+        record_run,
         to_json,
     )
     from qpdual.sim.tasks import TaskError, load_task
@@ -496,15 +496,15 @@ def _cmd_solvers(args: argparse.Namespace) -> int:
             raise TaskError(str(args.task), "kind",
                             "a task with the robot (object_frame_only solves no QP)", task.kind)
         _say(f"recording the QPs of {task.name} ({task.duration:.1f} s) ...")
-        problems = record_qps(task, args.library, log=_say)
+        run = record_run(task, args.library, log=_say)
     except (TaskError, LibraryError, ValueError) as exc:
         print(f"qpdual solvers: error: {exc}", file=sys.stderr)
         return 2
-    rows = compare_solvers(problems, ticks=args.ticks, repeats=args.repeats)
+    rows = compare_solvers(run, ticks=args.ticks, repeats=args.repeats)
     if args.json:
-        print(json.dumps(to_json(rows, task.name, len(problems)), indent=1))
+        print(json.dumps(to_json(rows, task.name, len(run.ticks)), indent=1))
     else:
-        print(format_table(rows, task.name, len(problems)))
+        print(format_table(rows, task.name, len(run.ticks)))
     return 1 if any(r.failures for r in rows) else 0
 
 
@@ -675,8 +675,10 @@ def build_parser() -> argparse.ArgumentParser:
     solvers = sub.add_parser("solvers", help="solve the QPs of a run with every installed QP solver and compare",
         description=_fill("Roll TASK out (backend pinocchio, DAQP), record every tick's QP, and solve an evenly "
                           "spaced sample of them with DAQP on the buffers (the reference) and every installed "
-                          "qpsolvers solver: agreement with the reference (max |dq - dq_ref|, rad/s), time per "
-                          "solve (median, p95), failures and the largest limit violation. Exit status 1 when a "
+                          "QP solver, and the PlaCo backend (row placo) solving each of those ticks again from the same "
+                          "joints and references: agreement with the reference (max |dq - dq_ref|, rad/s), time per "
+                          "solve (median, p95), failures and the largest limit violation. Ticks PlaCo cannot "
+                          "represent (obstacle rows) are counted as skipped, not compared. Exit status 1 when a "
                           "solver failed on a QP."), **kw)
     solvers.add_argument("task", nargs="?", default="pick_and_place",
                          help="task file (YAML) or bundled task name (default: pick_and_place)")
