@@ -38,6 +38,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 import sys
 import time
@@ -170,8 +171,8 @@ def _run(task: str, library: Path, out: Path, *, seed: int | None, video: Any, v
     if code:
         log.warning("exit status 1: %s", _failure_reason(metrics))
     if as_json:
-        print(json.dumps({**metrics.to_json(), "exit_status": code, "report": str(out),
-                          "safe_stop": r.log.metadata.extra.get("safe_stop")}, indent=1, default=str))
+        _print_json({**metrics.to_json(), "exit_status": code, "report": str(out),
+                     "safe_stop": r.log.metadata.extra.get("safe_stop")})
     if viewer:
         from qpdual.sim.viewer import replay_in_viewer
 
@@ -405,9 +406,59 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
             log.warning("qpdual campaign: success rate %.4f is below --min-success %s", rate, args.min_success)
             code = 1
     if args.json:
-        print(json.dumps({**summary, "exit_status": code, "files": {k: str(v) for k, v in result.files.items()}},
-                         indent=1, default=str))
+        _print_json({**summary, "exit_status": code, "failures": _campaign_failures(args, out, result.rows),
+                     "files": {k: str(v) for k, v in result.files.items()}})
     return code
+
+
+def _campaign_failures(args: argparse.Namespace, out: Path, rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Every failed scene of a campaign (a feasible one not succeeding, a crash, an
+    infeasible one not stopped safely): its seed, why, and the command that replays it
+    with this campaign's options (the ranges and faults change what a seed samples)."""
+    import shlex
+
+    from qpdual.evaluation.html_report import failure_reason
+
+    options: list[str] = []
+    if args.library != DEFAULT_LIBRARY:
+        options += ["--library", str(args.library)]
+    if args.robot:
+        options += ["--robot", args.robot]
+    for text in args.range or ():
+        options += ["--range", text]
+    for text in args.fault or ():
+        options += ["--fault", text]
+    if args.infeasible_fraction:
+        options += ["--infeasible-fraction", repr(args.infeasible_fraction)]
+    failures = []
+    for row in rows:
+        feasible = bool(row.get("feasible", True))
+        if not (row.get("error") or (feasible and not row.get("success")) or (not feasible and not row.get("handled"))):
+            continue
+        seed = row["seed"]
+        replay = ["qpdual", "campaign", str(args.task), "--scene-seed", str(seed),
+                  "--out", str(out / f"scene_{seed}"), *options]
+        failures.append({"index": row.get("index"), "seed": seed, "feasible": feasible,
+                         "safe_stop": row.get("safe_stop") or None, "reason": failure_reason(row),
+                         "replay": shlex.join(replay)})
+    return failures
+
+
+def _finite_json(value: Any) -> Any:
+    """``value`` with NaN as ``null`` and infinities as ``"inf"``/``"-inf"`` (JSON has
+    neither; the campaign's summary.json writes them so too)."""
+    if isinstance(value, dict):
+        return {str(k): _finite_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite_json(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None if math.isnan(value) else ("inf" if value > 0 else "-inf")
+    return value
+
+
+def _print_json(document: dict[str, Any]) -> None:
+    """The ``--json`` document on stdout: strict JSON (no NaN/Infinity tokens)."""
+    print(json.dumps(_finite_json(document), indent=1, default=str, allow_nan=False))
 
 
 def _campaign_progress(quiet: bool):
@@ -457,7 +508,10 @@ def _replay(args: argparse.Namespace, seed: int, out: Path, faults: tuple, cli_r
                                ranges=plan_ranges(base, cli_ranges), infeasible_fraction=args.infeasible_fraction,
                                faults=faults, log=say, robot=args.robot)
     except RunRefused as exc:
-        print(f"scene {seed}: refused before the start ({exc.reason}): {exc}")
+        (say if args.json else print)(f"scene {seed}: refused before the start ({exc.reason}): {exc}")
+        if args.json:
+            _print_json({"seed": seed, "success": False, "refused": exc.reason, "message": str(exc),
+                         "exit_status": 1})
         return 1
     show = say if args.json else print
     assert outcome.report is not None  # out= is given, so run_task wrote the report
@@ -471,8 +525,7 @@ def _replay(args: argparse.Namespace, seed: int, out: Path, faults: tuple, cli_r
     if code:
         log.warning("exit status 1: %s", _failure_reason(outcome.metrics))
     if args.json:
-        print(json.dumps({**outcome.metrics.to_json(), "exit_status": code, "report": str(out)}, indent=1,
-                         default=str))
+        _print_json({**outcome.metrics.to_json(), "exit_status": code, "report": str(out)})
     return code
 
 
@@ -502,7 +555,7 @@ def _cmd_solvers(args: argparse.Namespace) -> int:
         return 2
     rows = compare_solvers(run, ticks=args.ticks, repeats=args.repeats)
     if args.json:
-        print(json.dumps(to_json(rows, task.name, len(run.ticks)), indent=1))
+        _print_json(to_json(rows, task.name, len(run.ticks)))
     else:
         print(format_table(rows, task.name, len(run.ticks)))
     return 1 if any(r.failures for r in rows) else 0
@@ -613,7 +666,7 @@ def build_parser() -> argparse.ArgumentParser:
     reach.set_defaults(func=_cmd_reachability)
 
     campaign = sub.add_parser("campaign", help='run many randomized scenes of a task in parallel and summarize them',
-        description=_fill('Randomized scenes of a task (parcel, goal, timing, faults) in parallel, summarized in --out (scenes.csv, summary.json). Exit status 1 on a crash, a NaN command or a success rate below --min-success. --json prints the summary as JSON. One --scene-seed replays that scene with a full report.'), **kw)
+        description=_fill('Randomized scenes of a task (parcel, goal, timing, faults) in parallel, summarized in --out (scenes.csv, summary.json). Exit status 1 on a crash, a NaN command or a success rate below --min-success. --json prints the summary as JSON, with each failed scene\'s reason and the command that replays it. One --scene-seed replays that scene with a full report.'), **kw)
     _add_robot_argument(campaign)
     campaign.add_argument("task", help="pick_and_place or pick_and_raise task file (YAML) or bundled task name")
     campaign.add_argument("--scenes", type=int, default=200, help="number of scenes")

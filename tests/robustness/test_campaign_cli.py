@@ -307,3 +307,54 @@ def test_the_progress_bar_shows_scenes_successes_and_eta_on_a_terminal_and_nothi
     assert "2/2" in text and "scene" in text and "successes 0/2" in text and "<" in text  # tqdm's elapsed<ETA
     piped = subprocess.run([*args, "--out", str(tmp_path / "pipe")], capture_output=True, timeout=60)
     assert piped.returncode == 0 and piped.stderr == b""
+
+
+def _strict_json(text: str):
+    """``json.loads`` refusing the NaN/Infinity tokens that are not JSON."""
+    def refuse(token):
+        raise ValueError(f"not JSON: {token}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_campaign_json_is_the_campaigns_own_results_with_each_failure_replayable(library, tmp_path, capsys):
+    """Three scenes, two reachable and one whose start is not (the --range): the JSON on
+    stdout is strict JSON, its counts are the table's and summary.json's, and each failure
+    carries its reason and a replay command that, run as printed, meets the same refusal
+    (without this campaign's --range the seed would sample a reachable scene)."""
+    import re
+    import shlex
+
+    out = tmp_path / "c3"
+    code = main(["campaign", TASK, "--scenes", "3", "--seed", "1", "--workers", "2", "--range", "x=-0.52:-0.26",
+                 "--library", str(library.folder), "--out", str(out), "--json"])
+    printed = capsys.readouterr()
+    document = _strict_json(printed.out)
+    summary = json.loads((out / "summary.json").read_text())
+    rows = [json.loads(x) for x in (out / RESULTS).read_text().splitlines()]
+    assert code == document["exit_status"] == 0
+    # the table (on stderr with --json) and the document say the same
+    table = re.search(r"success +(\d+)/(\d+) = ", printed.err)
+    assert table is not None, printed.err
+    feasible = document["feasible"]
+    assert (feasible["successes"], feasible["scenes"]) == tuple(int(g) for g in table.groups()) == (2, 3)
+    assert feasible["successes"] == summary["feasible"]["successes"] == sum(r["success"] for r in rows)
+    assert document["scenes"] == summary["scenes"] == len(rows) == 3
+    assert feasible["failed_seeds"] == summary["feasible"]["failed_seeds"]
+    assert document["crashes"] == summary["crashes"] == 0
+    assert {k: str(v) for k, v in document["files"].items()} == document["files"]
+    assert all(Path(path).exists() for path in document["files"].values())
+    # every failure: its seed, a reason in words and a replay command with the campaign's options
+    failures = document["failures"]
+    assert [f["seed"] for f in failures] == feasible["failed_seeds"] and len(failures) == 1
+    failure = failures[0]
+    row = next(r for r in rows if r["seed"] == failure["seed"])
+    assert failure["safe_stop"] == row["safe_stop"] == "unreachable_start"
+    assert failure["reason"] and "unreachable_start" in failure["reason"]
+    replay = shlex.split(failure["replay"])
+    assert replay[:5] == ["qpdual", "campaign", TASK, "--scene-seed", str(failure["seed"])]
+    assert "--range" in replay and "x=-0.52:-0.26" in replay and str(library.folder) in replay
+    assert main([*replay[1:], "--json"]) == 1
+    replayed = _strict_json(capsys.readouterr().out)
+    assert replayed["seed"] == failure["seed"] and replayed["refused"] == "unreachable_start"
+    assert replayed["success"] is False and replayed["exit_status"] == 1
