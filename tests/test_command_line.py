@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -46,6 +47,16 @@ def test_reteach_replaces_that_skill_alone(tmp_path, capsys):
     # a skill that is not there: a clear error, nothing written
     assert main(["reteach", "nope", hold, "--library", str(library)]) == 2
     assert {p.name for p in library.iterdir()} == set(after)
+    capsys.readouterr()
+    # --json: the skill learned, as `learn --json` prints it, and what the library now holds
+    assert main(["reteach", "hold", hold, "--library", str(library), "--gain", "0.005", "--json"]) == 0
+    document = json.loads(capsys.readouterr().out)
+    assert document["retaught"] == document["name"] == "hold" and document["kind"] == "force_grasp"
+    assert document["parameters"]["K"] == pytest.approx(0.005, rel=0, abs=1e-15)
+    from qpdual.skills.library import SkillLibrary
+
+    assert SkillLibrary(library, create=False).info("hold")["kind"] == "force_grasp"
+    assert set(document["parameters"]) >= {"K", "F_d"}
 
 
 def test_teach_without_a_display_says_so(tmp_path, capsys, monkeypatch):
@@ -129,6 +140,33 @@ def test_a_camera_the_model_lacks_is_refused_before_the_robot_moves(tmp_path, ca
     assert not out.exists()  # nothing ran, nothing written
 
 
+def test_demo_json_prints_the_runs_metrics_document_alone_on_stdout(tmp_path, capsys):
+    code = main(["demo", "--json", "--library", str(tmp_path / "skills"), "--out", str(tmp_path / "report")])
+    out = capsys.readouterr()
+    document = json.loads(out.out)
+    assert document == {**json.loads((tmp_path / "report" / "metrics.json").read_text()),
+                        "exit_status": code, "report": str(tmp_path / "report"),
+                        "safe_stop": document["safe_stop"]}
+    assert document["task"] == "pick_and_place_obstacle" and document["success"] is True
+    assert "qpdual run 'pick_and_place_obstacle' (seed 0)" in out.err and "3/3 evaluation" in out.err
+
+
+def test_reachability_json_is_the_map_the_grid_shows(tmp_path, capsys):
+    """A reachable parcel centre and one 40 cm higher, out of reach: the document's
+    ``reachable[i][j]`` (z[i], y[j]) is the text grid's o/x, with the worst-hand errors."""
+    args = ["reachability", "--width", "0.24", "--y=0:0:0.04", "--z=0:0.4:0.4", "--out", str(tmp_path / "r.png")]
+    assert main(args) == 0
+    grid = [line.split()[3:] for line in capsys.readouterr().out.splitlines() if line.startswith("z = ")]
+    assert main([*args, "--json"]) == 0
+    document = json.loads(capsys.readouterr().out)
+    assert document["y_m"] == [0.0] and document["z_m"] == pytest.approx([0.0, 0.4])
+    assert document["reachable"] == [[True], [False]]
+    assert [["o" if r else "x" for r in row] for row in document["reachable"][::-1]] == grid  # top row first
+    assert (document["reachable_count"], document["points"]) == (1, 2)
+    assert document["position_error_m"][0][0] < 1e-3 < document["position_error_m"][1][0]
+    assert document["figure"] == str(tmp_path / "r.png") and (tmp_path / "r.png").exists()
+
+
 def test_figures_regenerates_one_figure_as_png_svg_and_caption(tmp_path, capsys):
     code = main(["figures", "--only", "fig:dmp_generalisation", "--out", str(tmp_path / "figs"),
                  "--library", str(tmp_path / "skills")])
@@ -141,6 +179,15 @@ def test_figures_regenerates_one_figure_as_png_svg_and_caption(tmp_path, capsys)
     assert caption.startswith("fig:dmp_generalisation") and "new goals" in caption
     assert "1 figures in" in out.out and "learned dmp 'pick_and_place'" in out.err
     assert main(["figures", "--only", "fig:nope", "--out", str(tmp_path / "figs")]) == 2
+    capsys.readouterr()
+    code = main(["figures", "--only", "fig:dmp_generalisation", "--out", str(tmp_path / "again"),
+                 "--library", str(tmp_path / "skills"), "--json"])
+    document = json.loads(capsys.readouterr().out)
+    assert code == 0 and document["out"] == str(tmp_path / "again")
+    (figure,) = document["figures"]
+    assert figure["label"] == "fig_dmp_generalisation" and figure["seconds"] > 0
+    for key in ("png", "svg", "caption"):
+        assert Path(figure[key]).parent == tmp_path / "again" and Path(figure[key]).stat().st_size > 0
 
 
 def test_learn_obstacle_avoidance_plot_draws_demonstration_and_learned_behaviour(tmp_path, capsys):
@@ -360,3 +407,19 @@ def test_solvers_table_has_the_placo_row_and_counts_the_obstacle_ticks_it_cannot
     assert 0.0 < float(gap) <= 1e-5, lines[index]
     daqp = next(line for line in lines if line.startswith("daqp-direct "))
     assert re.match(r"daqp-direct +0/5 +0\.00e\+00", daqp)  # the qpsolvers rows: all 5 ticks
+
+
+def test_every_subcommand_that_prints_results_takes_json_and_the_others_are_named():
+    """The ones without --json are interactive (teach), serve (replay) or run nodes (ros2);
+    each --json is exercised by a test of this file, tests/skills/test_cli.py (learn) or
+    tests/robustness/test_campaign_cli.py (campaign)."""
+    import argparse
+
+    from qpdual.cli import build_parser
+
+    parser = build_parser()
+    (sub,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    has_json = {name: any("--json" in a.option_strings for a in p._actions) for name, p in sub.choices.items()}
+    assert {name for name, yes in has_json.items() if not yes} == {"teach", "replay", "ros2"}
+    assert {name for name, yes in has_json.items() if yes} == {
+        "learn", "run", "demo", "reteach", "reachability", "campaign", "figures", "solvers"}

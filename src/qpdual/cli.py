@@ -20,8 +20,13 @@
 
 Every subcommand takes ``-q/--quiet`` (warnings and errors only on stderr) and
 ``-v/--verbose`` (debug messages too); progress goes to stderr through ``logging`` (logger
-``qpdual``), results to stdout. ``run`` and ``campaign`` take ``--json``: one JSON document
-on stdout (the run's metrics.json content / the campaign's summary.json content).
+``qpdual``), results to stdout. Every subcommand that prints results (``learn``, ``run``,
+``demo``, ``reteach``, ``reachability``, ``campaign``, ``figures``, ``solvers``) takes
+``--json``: one strict JSON document on stdout (NaN as ``null``), the human text, if any, on stderr
+(the run's metrics.json content; the campaign's summary.json content with each failed
+scene's reason and replay command; the skill learned; the map; the files written; the
+solver table). ``teach``, ``replay`` and ``ros2`` are interactive or serve, and print no
+result document.
 
 Exit status:
   0  success: the task succeeded and every judged metric passed (campaign: no crash, no
@@ -235,6 +240,11 @@ def _cmd_figures(args: argparse.Namespace) -> int:
     except InputError as exc:
         print(f"qpdual figures: error: {exc}", file=sys.stderr)
         return 2
+    if args.json:
+        _print_json({"out": str(args.out), "seconds": time.perf_counter() - start,
+                     "figures": [{"label": f.label, "png": str(f.png), "svg": str(f.svg), "caption": str(f.caption),
+                                  "seconds": f.seconds} for f in files]})
+        return 0
     for f in files:
         print(f"{f.label}: {f.png} {f.svg.name} {f.caption.name} ({f.seconds:.1f} s)")
     print(f"{len(files)} figures in {args.out} in {time.perf_counter() - start:.1f} s")
@@ -285,7 +295,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         return 2
     code = _run(DEMO_TASK, args.library, args.out, seed=None, video=video, viewer=False,
                 force_sensing=None, backend="pinocchio", solver="daqp", lock_torso=False, quiet=False,
-                robot=args.robot)
+                robot=args.robot, as_json=args.json)
     _say(f"3/3 evaluation: report.html (open it from disk), metrics.json, plots and the run log are in "
          f"{args.out}/; to reteach a skill: qpdual reteach NAME DEMO --library {args.library} "
          "(qpdual demo keeps retaught skills)")
@@ -318,6 +328,9 @@ def _cmd_reteach(args: argparse.Namespace) -> int:
     except (DemonstrationError, LibraryError) as exc:
         print(f"qpdual reteach: error: {exc}", file=sys.stderr)
         return 2
+    if args.json:
+        _print_json({**report, "retaught": args.name})
+        return 0
     params = ", ".join(f"{k} = {v:.6g}" for k, v in report["parameters"].items() if isinstance(v, float))
     print(f"retaught {kind} skill '{args.name}' from {args.demonstration}: {params}")
     print("the library's other skills are untouched")
@@ -351,6 +364,15 @@ def _cmd_reachability(args: argparse.Namespace) -> int:
     print(f"mapping {len(ys) * len(zs)} parcel positions ...", file=sys.stderr)
     m = reachability_map(args.width, args.x, ys, zs, lock_torso=args.lock_torso, robot=args.robot)
     path = plot_map(m, args.out)
+    if args.json:
+        _print_json({"width_m": m.width, "x_m": m.x, "y_m": m.ys.tolist(), "z_m": m.zs.tolist(),
+                     "lock_torso": m.lock_torso, "robot": args.robot or "icub",
+                     "reachable": m.reachable.tolist(),  # [i][j]: parcel centre (x, y[j], z[i])
+                     "position_error_m": m.position_error.tolist(),
+                     "orientation_error_rad": m.orientation_error.tolist(),
+                     "reachable_count": int(m.reachable.sum()), "points": int(m.reachable.size),
+                     "figure": str(path)})
+        return 0
     for i in range(len(zs) - 1, -1, -1):
         print(f"z = {zs[i]:+.3f}  " + " ".join("o" if r else "x" for r in m.reachable[i]))
     print("          " + " ".join("|" for _ in ys) + f"   y from {ys[0]:+.3f} to {ys[-1]:+.3f} m")
@@ -614,6 +636,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_robot_argument(demo)
     demo.add_argument("--library", type=Path, default=DEFAULT_LIBRARY, help="skill library folder")
     demo.add_argument("--out", type=Path, default=Path("reports") / "demo", help="report folder")
+    demo.add_argument("--json", action="store_true", help="print the run's metrics as one JSON document on "
+                      "stdout, as qpdual run --json (the stages and the summary go to stderr)")
     _add_video_arguments(demo)
     demo.set_defaults(func=_cmd_demo)
 
@@ -652,6 +676,7 @@ def build_parser() -> argparse.ArgumentParser:
     reteach.add_argument("--library", type=Path, default=DEFAULT_LIBRARY, help="skill library folder")
     reteach.add_argument("--reference", help="obstacle_avoidance: the obstacle-free demonstration")
     reteach.add_argument("--gain", type=float, help="grasp skills: the gain K")
+    reteach.add_argument("--json", action="store_true", help="print the learned skill as JSON (as qpdual learn --json)")
     reteach.set_defaults(func=_cmd_reteach)
 
     reach = sub.add_parser("reachability", help='map where the two-hand grasp of a parcel is reachable',
@@ -663,6 +688,8 @@ def build_parser() -> argparse.ArgumentParser:
     reach.add_argument("--z", default="-0.06:0.14:0.04", help="height grid START:STOP:STEP [m]")
     reach.add_argument("--lock-torso", action="store_true", help="arms only (14 DoF)")
     reach.add_argument("--out", type=Path, default=Path("reachability.png"), help="figure path (PNG)")
+    reach.add_argument("--json", action="store_true", help="print the map as one JSON document (reachable[i][j] "
+                       "for the parcel at y[j], z[i]; worst-hand errors) instead of the o/x grid")
     reach.set_defaults(func=_cmd_reachability)
 
     campaign = sub.add_parser("campaign", help='run many randomized scenes of a task in parallel and summarize them',
@@ -714,6 +741,7 @@ def build_parser() -> argparse.ArgumentParser:
     figures.add_argument("--library", type=Path, default=DEFAULT_LIBRARY,
                          help="skill library folder (missing bundled skills are learned)")
     figures.add_argument("--only", action="append", help="only this figure (e.g. fig:main_result); repeatable")
+    figures.add_argument("--json", action="store_true", help="print the files written as one JSON document")
     figures.set_defaults(func=_cmd_figures)
 
     replay = sub.add_parser("replay", help='a finished run in 3-D in the browser (viser; http://127.0.0.1 only)',
