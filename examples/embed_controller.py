@@ -12,13 +12,18 @@ import argparse
 
 import numpy as np
 
-from qpdual.control.config import ControllerConfig
-from qpdual.control.controller import DualArmController
-from qpdual.control.reachability import converge_to, grasp_for
-from qpdual.dual_arm.rollout import FORCE_KEY, DMPObjectSkill, force_closing_speed
-from qpdual.dual_arm.skill_sources import GraspMaintenance
-from qpdual.robot.description import load_robot
-from qpdual.skills.bundled import ensure_library
+from qpdual import (
+    FORCE_KEY,
+    ControllerConfig,
+    DMPObjectSkill,
+    DualArmController,
+    GraspMaintenance,
+    converge_to,
+    ensure_library,
+    force_closing_speed,
+    grasp_for,
+    load_robot,
+)
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--robot", default="icub", help="bundled robot name or robot.yaml")

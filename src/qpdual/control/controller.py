@@ -65,7 +65,14 @@ class Command(NamedTuple):
 class ControlStatus(NamedTuple):
     """What happened this tick. Errors are measured at the input ``q`` (before moving):
     hand errors against the hand references (m, rad), relative errors of the right hand
-    in the left-hand frame against the grasp geometry (m, rad)."""
+    in the left-hand frame against the grasp geometry (m, rad).
+
+    ``code``: the :class:`StatusCode` (:attr:`ok`: ``OK`` or ``RATE_LIMITED``, the command
+    does what was asked); ``message``: the same in words (``"ok"``, or what was given up
+    and why); ``culprits``: the constraints or tasks involved in a degradation;
+    ``left_position_error``, ``left_orientation_error``, ``right_position_error``,
+    ``right_orientation_error`` (m, rad) and ``relative_position_error``,
+    ``relative_orientation_error`` (m, rad)."""
 
     code: StatusCode
     message: str
@@ -81,6 +88,7 @@ class ControlStatus(NamedTuple):
 
     @property
     def ok(self) -> bool:
+        """``code`` is ``OK`` or ``RATE_LIMITED``: nothing was given up this tick."""
         return self.code <= StatusCode.RATE_LIMITED
 
 

@@ -99,7 +99,14 @@ class LinearRows:
 class RobotDescription:
     """Everything qpdual needs to know about a dual-arm robot (see the module docstring).
 
-    Arrays are in :attr:`joint_names` order, radians and rad/s, and read-only.
+    Arrays are in :attr:`joint_names` order, radians and rad/s, and read-only:
+    ``joint_names`` the controlled joints (the order of ``q``, ``dq`` and every command),
+    :attr:`n_joints` of them, ``locked_joints`` what ``config.lock_torso`` locks;
+    ``lower``, ``upper`` the position limits (rad) and ``velocity_limit`` (rad/s);
+    ``nominal`` the ready pose (rad; the posture task's rest posture unless
+    ``config.rest_posture`` is given); ``hands`` the hand frames and palms (:meth:`hand_frame`);
+    ``urdf``, ``mjcf`` the models; ``linear`` the extra linear joint rows, or ``None``;
+    ``demo_grasp_center``, ``demo_grasp_width`` a box both hands reach (m, root frame).
     """
 
     name: str
@@ -128,10 +135,12 @@ class RobotDescription:
 
     @property
     def n_joints(self) -> int:
+        """The number of controlled joints (the length of ``q``, ``dq`` and a command)."""
         return len(self.joint_names)
 
     @property
     def n_locked(self) -> int:
+        """The number of leading joints ``config.lock_torso`` locks."""
         return len(self.locked_joints)
 
     def hand_frame(self, side: str) -> str:
