@@ -4,10 +4,12 @@
  * fallback (tests/control/test_kernels.py and tests/skills/test_dmp_kernels.py check both
  * give the same QP, commands, references and roll-outs to 1e-12):
  *
- *   Composer        PinocchioQPBackend.compose: q projected into the limits, the
- *                   stacked limits, and the fused QP of one tick (hand tasks, closed
- *                   chain rows, soft relative task, posture, damping) into the backend's
- *                   buffers: rows B J, right-hand sides, H = A^T A, c = b A.
+ *   Composer        PinocchioQPBackend.compose: the hands' poses and Jacobians from q
+ *                   (its own kinematics of the revolute joint tree, compose_at), q
+ *                   projected into the limits, the stacked limits, and the fused QP of
+ *                   one tick (hand tasks, closed chain rows, soft relative task, posture,
+ *                   damping) into the backend's buffers: rows B J, right-hand sides,
+ *                   H = A^T A, c = b A.
  *   stacked_limits  StackedLimits.compute: braking-aware position, velocity and linear
  *                   row bounds.
  *   SafetyFilter    DualArmController._safety_filter, common path (anti-jump, exact box,
@@ -273,6 +275,13 @@ static const LayoutField joint_layout[] = {
     {"rotation", J_ROT, 9, NULL}, {"translation", J_T, 3, NULL}, {"parent", J_PARENT, 1, NULL},
     {"axis", J_AXIS, 3, NULL}, {NULL, 0, 0, NULL}};
 
+/* frame table (2, F_SIZE) of the Composer's own kinematics: per hand frame its constant
+ * placement in its parent joint (R row-major, t) and that joint (1 .. joints; 0 = root). */
+enum { F_ROT = 0, F_T = 9, F_JOINT = 12, F_SIZE = 13 };
+static const LayoutField frame_layout[] = {
+    {"rotation", F_ROT, 9, NULL}, {"translation", F_T, 3, NULL}, {"joint", F_JOINT, 1, NULL},
+    {NULL, 0, 0, NULL}};
+
 /* The composition of one tick (the readable twin: qpdual.control.qp.build_qp over the task objects): returns 0, or 1
  * near pi (nothing of rows/rhs/H/c/norms written yet; the caller falls back). */
 static int compose_core(const double *c, int n, int off, int r, int m_lin, const double *qa,
@@ -468,6 +477,11 @@ static const char *composer_names[W_COUNT] = {
     "consts", "rows", "rhs", "hessian", "gradient", "equality_bounds", "norms", "q_active",
     "true_lower", "true_upper", "limits_matrix", "limits_lower", "limits_upper",
     "limits_speed", "bounds_lower", "bounds_upper"};
+/* The Composer's own hand kinematics (optional): the joint table, the frame table and the
+ * outputs T_left, T_right (4, 4), J_left, J_right (6, joints). */
+enum { K_JOINTS, K_FRAMES, K_TL, K_TR, K_JL, K_JR, K_COUNT };
+static const char *kinematics_names[K_COUNT] = {
+    "joint_table", "hand_frames", "pose_left", "pose_right", "jacobian_left", "jacobian_right"};
 
 typedef struct {
     PyObject_HEAD
@@ -475,7 +489,16 @@ typedef struct {
     Mat m[W_COUNT];
     double inv_dt, two_braking;
     int n, off, r, m_lin, m_limits, joints;
+    /* own kinematics: k valid when `kinematics`; ancestor[h][j]: joint j + 1 moves hand h */
+    int kinematics;
+    Mat k[K_COUNT];
+    unsigned char ancestor[2][MAX_N];
 } Composer;
+
+/* (the kinematics section, below) */
+static int check_joint_table(Mat table, const char *name);
+static void hand_kinematics(Mat table, Mat q, Mat frames, const unsigned char ancestor[][MAX_N],
+                            Mat TL, Mat TR, Mat JL, Mat JR);
 
 static void Composer_dealloc(Composer *self) {
     release_views(&self->views);
@@ -485,24 +508,42 @@ static void Composer_dealloc(Composer *self) {
 static int Composer_init(Composer *self, PyObject *args, PyObject *kwds) {
     /* Composer(*, consts, rows, rhs, hessian, gradient, equality_bounds, norms, q_active,
      *          true_lower, true_upper, limits_matrix, limits_lower, limits_upper,
-     *          limits_speed, bounds_lower, bounds_upper, inv_dt, two_braking, joints)
+     *          limits_speed, bounds_lower, bounds_upper, inv_dt, two_braking, joints,
+     *          [joint_table, hand_frames, pose_left, pose_right, jacobian_left,
+     *          jacobian_right])
      * joints: the model's joint count (q and the Jacobians' columns); the consts' n
-     * controlled joints are joints first .. first + n - 1. */
+     * controlled joints are joints first .. first + n - 1. The six optional arrays (all or
+     * none) give compose_at its own kinematics: the joint table (joints, J_SIZE) of the
+     * model (LAYOUTS["joint"]), the hand frames (2, F_SIZE) (LAYOUTS["frame"], left then
+     * right) and the outputs, hand poses (4, 4) and LOCAL_WORLD_ALIGNED Jacobians
+     * (6, joints). */
     static char *kwlist[] = {"consts", "rows", "rhs", "hessian", "gradient", "equality_bounds",
                              "norms", "q_active", "true_lower", "true_upper", "limits_matrix",
                              "limits_lower", "limits_upper", "limits_speed", "bounds_lower",
-                             "bounds_upper", "inv_dt", "two_braking", "joints", NULL};
+                             "bounds_upper", "inv_dt", "two_braking", "joints", "joint_table",
+                             "hand_frames", "pose_left", "pose_right", "jacobian_left",
+                             "jacobian_right", NULL};
     PyObject *o[W_COUNT];
+    PyObject *ko[K_COUNT] = {NULL};
     double inv_dt, two_braking;
     int joints;
     release_views(&self->views);
+    self->kinematics = 0;
     if (keywords_only(args, "Composer") ||
-        !PyArg_ParseTupleAndKeywords(args, kwds, "OOOOOOOOOOOOOOOOddi", kwlist, &o[0], &o[1],
-                                     &o[2], &o[3], &o[4], &o[5], &o[6], &o[7], &o[8], &o[9],
-                                     &o[10], &o[11], &o[12], &o[13], &o[14], &o[15], &inv_dt,
-                                     &two_braking, &joints) ||
+        !PyArg_ParseTupleAndKeywords(args, kwds, "OOOOOOOOOOOOOOOOddi|OOOOOO", kwlist, &o[0],
+                                     &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7], &o[8],
+                                     &o[9], &o[10], &o[11], &o[12], &o[13], &o[14], &o[15],
+                                     &inv_dt, &two_braking, &joints, &ko[0], &ko[1], &ko[2],
+                                     &ko[3], &ko[4], &ko[5]) ||
         check_joints(joints, "joints"))
         return -1;
+    int given = 0;
+    for (int k = 0; k < K_COUNT; k++) given += ko[k] != NULL && ko[k] != Py_None;
+    if (given != 0 && given != K_COUNT) {
+        PyErr_SetString(PyExc_ValueError, "Composer: joint_table, hand_frames, pose_left, "
+                        "pose_right, jacobian_left and jacobian_right: give all or none");
+        return -1;
+    }
     Views *v = &self->views;
     Py_buffer *b = &v->views[0];
     if (PyObject_GetBuffer(o[0], b, PyBUF_STRIDES | PyBUF_FORMAT) != 0) {
@@ -542,6 +583,27 @@ static int Composer_init(Composer *self, PyObject *args, PyObject *kwds) {
         if (get_array(v, o[k], composer_names[k], shapes[k][0], shapes[k][1], writable[k],
                       &self->m[k]))
             goto fail;
+    if (given) {
+        const Py_ssize_t kshapes[K_COUNT][2] = {
+            {joints, J_SIZE}, {2, F_SIZE}, {4, 4}, {4, 4}, {6, joints}, {6, joints}};
+        for (int k = 0; k < K_COUNT; k++)
+            if (get_array(v, ko[k], kinematics_names[k], kshapes[k][0], kshapes[k][1], k >= K_TL,
+                          &self->k[k]))
+                goto fail;
+        if (check_joint_table(self->k[K_JOINTS], "joint_table")) goto fail;
+        memset(self->ancestor, 0, sizeof(self->ancestor));
+        for (int h = 0; h < 2; h++) {
+            const double joint = AT(self->k[K_FRAMES], h, F_JOINT);
+            if (!(joint >= 0 && joint <= joints && joint == (double)(long)joint)) {
+                PyErr_Format(PyExc_ValueError, "hand_frames: row %d: expected a joint 0 .. %d",
+                             h, joints);
+                goto fail;
+            }
+            for (int j = (int)joint; j > 0; j = (int)AT(self->k[K_JOINTS], j - 1, J_PARENT))
+                self->ancestor[h][j - 1] = 1;
+        }
+        self->kinematics = 1;
+    }
     self->inv_dt = inv_dt;
     self->two_braking = two_braking;
     self->n = n;
@@ -556,11 +618,37 @@ fail:
     return -1;
 }
 
+/* One tick on the given kinematics: q projected into the true limits (q_active), the
+ * stacked limits, then the composition. Py_True, or Py_False near pi (the composition is
+ * left to Python). */
+static PyObject *composer_tick(Composer *self, Mat q, Mat JL, Mat JR, Mat TL, Mat TR, Mat refs,
+                               long mode) {
+    if (mode < 0 || mode > 2) {
+        PyErr_SetString(PyExc_ValueError, "mode: expected 0 (hard), 1 (soft) or 2 (off)");
+        return NULL;
+    }
+    Mat *m = self->m;
+    double *qa = m[W_QA].p;
+    for (int j = 0; j < self->n; j++) {
+        double x = V(q, self->off + j);
+        x = x > V(m[W_TLO], j) ? x : V(m[W_TLO], j);
+        x = x < V(m[W_TUP], j) ? x : V(m[W_TUP], j);
+        qa[j] = x;
+    }
+    limits_core(m[W_LM], m[W_LLO], m[W_LUP], m[W_LSPEED], self->inv_dt, self->two_braking, qa,
+                m[W_BLO].p, m[W_BUP].p);
+    int near_pi = compose_core(m[W_CONSTS].p, self->n, self->off, self->r, self->m_lin, qa, JL,
+                               JR, TL, TR, refs, mode, m[W_ROWS], m[W_RHS], m[W_H], m[W_GRAD],
+                               m[W_EQB], m[W_NORMS]);
+    PyObject *result = near_pi ? Py_False : Py_True;
+    Py_INCREF(result);
+    return result;
+}
+
 static PyObject *Composer_compose(Composer *self, PyObject *const *args, Py_ssize_t nargs) {
     /* compose(q (joints,), J_left (6, joints), J_right (6, joints), T_left (4, 4),
      *         T_right (4, 4), refs (54,), mode) -> bool
-     * Projects q into the true limits (q_active), writes the stacked limits, then the
-     * composition; False: near pi, the composition is left to Python. */
+     * The tick on the caller's kinematics (composer_tick); False: near pi. */
     if (nargs != 7) {
         PyErr_SetString(PyExc_TypeError, "compose: expected 7 arguments");
         return NULL;
@@ -582,26 +670,40 @@ static PyObject *Composer_compose(Composer *self, PyObject *const *args, Py_ssiz
         get_array(&v, args[5], "refs", R_SIZE, -1, 0, &refs) ||
         get_int(args[6], "mode", &mode))
         goto done;
-    if (mode < 0 || mode > 2) {
-        PyErr_SetString(PyExc_ValueError, "mode: expected 0 (hard), 1 (soft) or 2 (off)");
-        goto done;
+    result = composer_tick(self, q, JL, JR, TL, TR, refs, mode);
+done:
+    release_views(&v);
+    return result;
+}
+
+static PyObject *Composer_compose_at(Composer *self, PyObject *const *args, Py_ssize_t nargs) {
+    /* compose_at(q (joints,), refs (54,), mode) -> bool
+     * The tick on the Composer's own kinematics: the hand poses and Jacobians at q into
+     * pose_left, pose_right, jacobian_left, jacobian_right (hand_kinematics; written even
+     * when False), then composer_tick on them; False: near pi. */
+    if (nargs != 3) {
+        PyErr_SetString(PyExc_TypeError, "compose_at: expected 3 arguments");
+        return NULL;
     }
+    if (self->views.count == 0 || !self->kinematics) {
+        PyErr_SetString(PyExc_RuntimeError, self->views.count == 0 ? "Composer: not initialised"
+                        : "compose_at: the Composer was built without joint_table (no own "
+                          "kinematics)");
+        return NULL;
+    }
+    Views v = {.count = 0};
+    PyObject *result = NULL;
+    Mat q, refs;
+    long mode;
+    if (get_array(&v, args[0], "q", self->joints, -1, 0, &q) ||
+        get_array(&v, args[1], "refs", R_SIZE, -1, 0, &refs) ||
+        get_int(args[2], "mode", &mode))
+        goto done;
     {
-        Mat *m = self->m;
-        double *qa = m[W_QA].p;
-        for (int j = 0; j < self->n; j++) {
-            double x = V(q, self->off + j);
-            x = x > V(m[W_TLO], j) ? x : V(m[W_TLO], j);
-            x = x < V(m[W_TUP], j) ? x : V(m[W_TUP], j);
-            qa[j] = x;
-        }
-        limits_core(m[W_LM], m[W_LLO], m[W_LUP], m[W_LSPEED], self->inv_dt, self->two_braking,
-                    qa, m[W_BLO].p, m[W_BUP].p);
-        int near_pi = compose_core(m[W_CONSTS].p, self->n, self->off, self->r, self->m_lin, qa,
-                                   JL, JR, TL, TR, refs, mode, m[W_ROWS], m[W_RHS], m[W_H],
-                                   m[W_GRAD], m[W_EQB], m[W_NORMS]);
-        result = near_pi ? Py_False : Py_True;
-        Py_INCREF(result);
+        const Mat *k = self->k;
+        hand_kinematics(k[K_JOINTS], q, k[K_FRAMES], (const unsigned char (*)[MAX_N])self->ancestor,
+                        k[K_TL], k[K_TR], k[K_JL], k[K_JR]);
+        result = composer_tick(self, q, k[K_JL], k[K_JR], k[K_TL], k[K_TR], refs, mode);
     }
 done:
     release_views(&v);
@@ -611,6 +713,8 @@ done:
 static PyMethodDef Composer_methods[] = {
     {"compose", (PyCFunction)(void (*)(void))Composer_compose, METH_FASTCALL,
      "compose(q, J_left, J_right, T_left, T_right, refs, mode) -> bool"},
+    {"compose_at", (PyCFunction)(void (*)(void))Composer_compose_at, METH_FASTCALL,
+     "compose_at(q, refs, mode) -> bool: compose on the Composer's own hand kinematics"},
     {NULL, NULL, 0, NULL}};
 
 static PyTypeObject ComposerType = {
@@ -1382,6 +1486,56 @@ static void joint_frames(Mat table, Mat q, double R[][9], double t[][3], double 
         }
         memcpy(t[j], tp, sizeof(tp));
         mv(Rj, a, w[j]);
+    }
+}
+
+/* The hand frames' poses and LOCAL_WORLD_ALIGNED Jacobians at q (the Composer's own
+ * kinematics; PinocchioQPBackend.compute_frames is its readable twin): the joint frames
+ * (joint_frames), then per hand o_M_f = o_M_i M_f (M_f the frame's placement in its joint
+ * i) and, over the joints j moving it (ancestor), the column
+ * [w_j x (p - o_j); w_j] (p the frame's origin, o_j and w_j joint j's origin and axis in
+ * the root frame); the other columns are 0. */
+static void hand_kinematics(Mat table, Mat q, Mat frames, const unsigned char ancestor[][MAX_N],
+                            Mat TL, Mat TR, Mat JL, Mat JR) {
+    double R[MAX_N][9], t[MAX_N][3], w[MAX_N][3];
+    joint_frames(table, q, R, t, w);
+    const int joints = (int)table.rows;
+    for (int h = 0; h < 2; h++) {
+        Mat T = h ? TR : TL, J = h ? JR : JL;
+        const int i = (int)AT(frames, h, F_JOINT) - 1;
+        double Rf[9], tf[3], Ro[9], p[3];
+        for (int a = 0; a < 9; a++) Rf[a] = AT(frames, h, F_ROT + a);
+        for (int a = 0; a < 3; a++) tf[a] = AT(frames, h, F_T + a);
+        if (i < 0) { /* on the root frame */
+            memcpy(Ro, Rf, sizeof(Ro));
+            memcpy(p, tf, sizeof(p));
+        } else {
+            mm(R[i], Rf, Ro);
+            mv(R[i], tf, p);
+            for (int a = 0; a < 3; a++) p[a] += t[i][a];
+        }
+        for (int a = 0; a < 3; a++) {
+            for (int b = 0; b < 3; b++) AT(T, a, b) = Ro[3 * a + b];
+            AT(T, a, 3) = p[a];
+            AT(T, 3, a) = 0.0;
+        }
+        AT(T, 3, 3) = 1.0;
+        double *row[6];
+        for (int a = 0; a < 6; a++) row[a] = J.p + a * J.rs;
+        for (int j = 0; j < joints; j++) {
+            if (!ancestor[h][j]) {
+                for (int a = 0; a < 6; a++) row[a][j] = 0.0;
+                continue;
+            }
+            const double *wj = w[j];
+            const double d[3] = {p[0] - t[j][0], p[1] - t[j][1], p[2] - t[j][2]};
+            row[0][j] = wj[1] * d[2] - wj[2] * d[1];
+            row[1][j] = wj[2] * d[0] - wj[0] * d[2];
+            row[2][j] = wj[0] * d[1] - wj[1] * d[0];
+            row[3][j] = wj[0];
+            row[4][j] = wj[1];
+            row[5][j] = wj[2];
+        }
     }
 }
 
@@ -2160,7 +2314,8 @@ static PyMethodDef methods[] = {
 static PyObject *layouts_dict(void) {
     static const struct { const char *name; const LayoutField *fields; } all[] = {
         {"consts", consts_layout}, {"references", references_layout}, {"grasp", grasp_layout},
-        {"parcel", parcel_layout}, {"placo", placo_layout}, {"joint", joint_layout}};
+        {"parcel", parcel_layout}, {"placo", placo_layout}, {"joint", joint_layout},
+        {"frame", frame_layout}};
     PyObject *out = PyDict_New();
     if (out == NULL) return NULL;
     for (size_t k = 0; k < sizeof(all) / sizeof(all[0]); k++) {

@@ -9,7 +9,7 @@ import pinocchio as pin
 import pytest
 
 from qpdual.control.backends.pinocchio_qp import PinocchioQPBackend
-from qpdual.control.config import ControllerConfig
+from qpdual.control.config import ControllerConfig, HandReferences
 from qpdual.control.controller import DualArmController, StatusCode
 from qpdual.control.reachability import converge_to, grasp_for
 from qpdual.dual_arm.skill_sources import MinimumJerkObjectTrajectory
@@ -19,26 +19,45 @@ ROBOTS = sorted(bundled_robots())
 DT = 1e-3
 
 
+@pytest.mark.parametrize("lock_torso", [False, True], ids=["all-joints", "torso-locked"])
 @pytest.mark.parametrize("name", ROBOTS)
-def test_backend_hand_frames_equal_pinocchio_on_the_urdf_over_random_configurations(name):
+def test_backend_hand_frames_equal_pinocchio_on_the_urdf_over_random_configurations(name, lock_torso):
+    """Both kinematics of the backend (Pinocchio's on the reduced model, compute_frames,
+    and the C composer's own, compose) against Pinocchio on the URDF file itself with the
+    description's fixed joints set: poses, and the LOCAL_WORLD_ALIGNED Jacobians over the
+    controlled joints."""
     robot = load_robot(name)
-    backend = PinocchioQPBackend(ControllerConfig(), robot=robot)
+    backend = PinocchioQPBackend(ControllerConfig(lock_torso=lock_torso), robot=robot)
     model = pin.buildModelFromUrdf(str(robot.urdf))  # the file itself, not the reduced model
     data = model.createData()
     frames = [model.getFrameId(robot.hand_frame(s)) for s in ("left", "right")]
+    columns = [model.joints[model.getJointId(j)].idx_v for j in robot.joint_names]
+    own = backend._own_kinematics  # the C composer's (kernels compiled and on)
     rng = np.random.default_rng(12)
-    for _ in range(50):
-        q = rng.uniform(robot.lower, robot.upper)
+    for k in range(50):
+        margin = (0.3 if k % 2 else 0.0) * (robot.upper - robot.lower)  # some past the limits
+        q = rng.uniform(robot.lower - margin, robot.upper + margin)
         q_full = pin.neutral(model)
-        for k, joint in enumerate(robot.joint_names):
-            q_full[model.joints[model.getJointId(joint)].idx_q] = q[k]
+        for i, joint in enumerate(robot.joint_names):
+            q_full[model.joints[model.getJointId(joint)].idx_q] = q[i]
         for j, value in robot.fixed_joints.items():
             q_full[model.joints[model.getJointId(j)].idx_q] = value
         pin.framesForwardKinematics(model, data, q_full)
+        pin.computeJointJacobians(model, data, q_full)
         left, right = backend.compute_frames(q)
-        for state, frame in zip((left, right), frames):
+        jacobians = [pin.getFrameJacobian(model, data, f, pin.LOCAL_WORLD_ALIGNED)[:, columns]
+                     for f in frames]
+        for state, frame, J in zip((left, right), frames, jacobians):
             assert np.abs(state.position - data.oMf[frame].translation).max() < 1e-9
             assert np.abs(state.rotation - data.oMf[frame].rotation).max() < 1e-9
+            assert np.abs(state.jacobian - J[:, backend.active]).max() < 1e-9
+        if own:
+            refs = HandReferences(left_position=left.position, left_rotation=left.rotation,
+                                  right_position=right.position, right_rotation=right.rotation)
+            backend.compose(q, refs, "hard")
+            for side, frame in enumerate(frames):
+                assert np.abs(backend.hand_transforms[side] - data.oMf[frame].homogeneous).max() < 1e-9
+                assert np.abs(backend._hand_jacobians[side] - jacobians[side]).max() < 1e-9
 
 
 @pytest.mark.parametrize("name", ROBOTS)

@@ -110,17 +110,20 @@ def random_references(backend, q: np.ndarray, rng, turn: float = 0.3) -> HandRef
     ("icub", dict(closed_chain_position_weight=3e4, closed_chain_rotation_weight=0.5,
                   hand_gain=400.0, max_feedback_speed=np.inf, posture_weight=2.0)),
     ("icub-official", {}),
+    ("icub-official", dict(lock_torso=True)),
     ("baxter", {}),
     ("baxter", dict(relative_task=True, lock_torso=True)),
-], ids=["icub", "icub-14dof-relative", "icub-untuned", "icub-official", "baxter",
-        "baxter-relative-locked"])
+], ids=["icub", "icub-14dof-relative", "icub-untuned", "icub-official", "icub-official-14dof",
+        "baxter", "baxter-relative-locked"])
 @pytest.mark.parametrize("mode", ["hard", "soft", "off"])
 def test_compose_equals_the_task_objects_on_every_robot(robot, options, mode):
     """Random configurations (some past the limits) and references, on the bundled robots:
-    Baxter has 14 joints and no linear rows."""
+    Baxter has 14 joints and no linear rows. The C path computes the hand kinematics
+    itself (compose_at), the Python path by Pinocchio."""
     backends = [PinocchioQPBackend(ControllerConfig(kernels=k, **options), robot=robot)
                 for k in ("c", "python")]
     assert backends[0]._composer is not None and backends[1]._composer is None
+    assert backends[0]._own_kinematics and not backends[1]._own_kinematics
     description = backends[0].description
     rng = np.random.default_rng(31)
     margin = 0.05 * (description.upper - description.lower)
@@ -159,6 +162,11 @@ def test_compose_leaves_rotation_errors_near_pi_to_the_task_objects(grasp, grasp
     mode_number = {"hard": 0, "soft": 1}[mode]
     assert backend._composer.compose(q, JL, JR, TL, TR, references.data, mode_number) is False
     np.testing.assert_array_equal(problem.hessian, before)  # nothing written
+    # (so does its own-kinematics entry, which has written the hands' kinematics)
+    backend._kernel_poses[0][:] = 0.0
+    assert backend._composer.compose_at(q, references.data, mode_number) is False
+    np.testing.assert_array_equal(problem.hessian, before)
+    np.testing.assert_allclose(backend._kernel_poses[0], TL, rtol=0, atol=1e-12)
     # ... and the backend's compose takes the task objects: the kernels-off path's QP
     results = []
     for c in (c_path, python_path):
@@ -168,6 +176,9 @@ def test_compose_leaves_rotation_errors_near_pi_to_the_task_objects(grasp, grasp
     assert results[0]["equality"] == (mode == "hard")
     angle = c_path.backend.tracking_errors()[1 if turned == "left" else 5]
     assert angle == pytest.approx(np.pi - 1e-4, abs=1e-3)
+    # that tick's poses are Pinocchio's (the task objects' kinematics), not the buffers
+    assert not np.shares_memory(backend.hand_transforms[0], backend._kernel_poses[0])
+    np.testing.assert_allclose(backend.hand_transforms[1], TR, rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("braking", [np.inf, 100.0])
@@ -733,6 +744,157 @@ def test_rows_equal_python_on_a_14_joint_model(grasp, grasp_configuration):
     assert totals[0] > 30 and totals[1] > 30
 
 
+# -- the Composer's own hand kinematics (compose_at) ------------------------------------------
+def pinocchio_hands(backend, q: np.ndarray) -> list[np.ndarray]:
+    """TL, TR (framesForwardKinematics) and JL, JR (getFrameJacobian LOCAL_WORLD_ALIGNED) at
+    q by Pinocchio, on a data of their own."""
+    model = backend.model
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, q)
+    pin.computeJointJacobians(model, data, q)
+    return ([data.oMf[f].homogeneous for f in backend.frame_ids] +
+            [pin.getFrameJacobian(model, data, f, pin.LOCAL_WORLD_ALIGNED)
+             for f in backend.frame_ids])
+
+
+def own_hands(backend) -> list[np.ndarray]:
+    return [*backend._kernel_poses, *backend._hand_jacobians]
+
+
+def sample_configuration(description, rng, k: int) -> np.ndarray:
+    """Every other sample inside the joint limits, the others up to half the range past
+    them."""
+    margin = (0.5 if k % 2 else 0.0) * (description.upper - description.lower)
+    return rng.uniform(description.lower - margin, description.upper + margin)
+
+
+@pytest.mark.parametrize("lock_torso", [False, True], ids=["all-joints", "torso-locked"])
+@pytest.mark.parametrize("robot", ["icub", "icub-official", "baxter"])
+def test_the_composers_own_hand_kinematics_equal_pinocchio_on_every_robot(robot, lock_torso):
+    """TL, TR, JL, JR of compose_at (the joint frames of the kernels' revolute tree, then
+    each hand frame's placement in its joint) against Pinocchio's, to 1e-12, over 300
+    configurations inside and outside the limits; the backend's hand_transforms are views
+    of the kernel's buffers."""
+    backend = PinocchioQPBackend(ControllerConfig(kernels="c", lock_torso=lock_torso), robot=robot)
+    assert backend._own_kinematics and backend._composer is not None
+    assert backend.n == backend.n_model - (backend.description.n_locked if lock_torso else 0)
+    description = backend.description
+    rng = np.random.default_rng(17)
+    outside = kernel_ticks = 0
+    for k in range(300):
+        q = sample_configuration(description, rng, k)
+        outside += bool(np.any((q < description.lower) | (q > description.upper)))
+        backend.compose(q, random_references(backend, q, rng), ("hard", "soft", "off")[k % 3])
+        for mine, theirs in zip(own_hands(backend), pinocchio_hands(backend, q)):
+            assert np.abs(mine - theirs).max() < 1e-12
+        if backend._error_norms is None:  # the kernel's tick (not declined near pi)
+            kernel_ticks += 1
+            assert all(np.shares_memory(a, b)
+                       for a, b in zip(backend.hand_transforms, backend._kernel_poses))
+    assert outside == 150 and kernel_ticks > 290
+
+
+@pytest.mark.parametrize("lock_torso", [False, True], ids=["17dof", "14dof"])
+def test_the_composers_own_kinematics_and_qp_on_turned_joint_axes(turned_urdf, lock_torso):
+    """Revolute-y and unaligned joint axes (the turned iCub models): the own kinematics
+    equal Pinocchio's to 1e-12, and the composed QP (H, c, rows, bounds, errors) the
+    kernels-off path's."""
+    turn, path = turned_urdf
+    backends = [PinocchioQPBackend(ControllerConfig(kernels=k, lock_torso=lock_torso,
+                                                    relative_task=True), urdf=path,
+                                   grasp_axis=np.array([0.0, 0.0, -1.0])) for k in ("c", "python")]
+    assert backends[0]._own_kinematics
+    kinds = {backends[0].model.joints[j].shortname() for j in range(1, 18)}
+    assert kinds == ({"JointModelRY"} if turn == "x90" else {"JointModelRevoluteUnaligned"})
+    description = backends[0].description
+    rng = np.random.default_rng(23)
+    for k in range(100):
+        q = sample_configuration(description, rng, k)
+        references = random_references(backends[0], q, rng)
+        mode = ("hard", "soft", "off")[k % 3]
+        results = []
+        for backend in backends:
+            backend.compose(q, references, mode)
+            results.append(composed(backend))
+        for mine, theirs in zip(own_hands(backends[0]), pinocchio_hands(backends[0], q)):
+            assert np.abs(mine - theirs).max() < 1e-12
+        assert_same_composition(*results)
+
+
+def test_a_constraint_on_its_python_path_still_gets_pinocchios_kinematics(grasp, grasp_configuration):
+    """Obstacle rows past the kernel's 64 (their Python path reads the Pinocchio data):
+    with the composer's own kinematics, the backend still runs Pinocchio's for them, and
+    the whole QP equals the kernels-off path's."""
+    config = dict(obstacle_influence_distance=0.3, max_obstacle_rows=65)
+    backends = [PinocchioQPBackend(ControllerConfig(kernels=k, **config),
+                                   grasp_axis=np.array([0.0, 0.0, -1.0])) for k in ("c", "python")]
+    assert backends[0]._own_kinematics and backends[0].clearance._kernel_module is None
+    assert backends[0]._data_needed and not PinocchioQPBackend(
+        ControllerConfig(kernels="c", obstacle_influence_distance=0.3))._data_needed
+    rng = np.random.default_rng(29)
+    rows = 0
+    for _ in range(20):
+        q = grasp_configuration + rng.normal(0.0, 0.2, 17)
+        obstacles = np.c_[PARCEL_CENTER + rng.normal(0.0, 0.1, (3, 3)), rng.uniform(0.0, 0.04, 3)]
+        references = random_references(backends[0], q, rng)
+        results = []
+        for backend in backends:
+            backend.compose(q, references, "hard", obstacles)
+            results.append(composed(backend))
+        assert_same_composition(*results)
+        rows += backends[0].clearance.rows_used
+    assert rows > 20
+
+
+def test_the_composers_own_kinematics_are_all_or_nothing(grasp_configuration):
+    """compose_at needs the six kinematics arrays; half of them, or a hand frame on no
+    joint of the table, is refused by name."""
+    backend = PinocchioQPBackend(ControllerConfig(kernels="c"))
+    problem, limits = backend.problem, backend.stacked_limits
+    buffers = dict(consts=backend._consts, rows=backend._rows, rhs=backend._rhs,
+                   hessian=problem.hessian, gradient=problem.gradient,
+                   equality_bounds=backend._equality_bounds, norms=backend._norms,
+                   q_active=backend._q_projected, true_lower=backend._true_lower,
+                   true_upper=backend._true_upper, limits_matrix=limits.matrix,
+                   limits_lower=limits.bounds[0], limits_upper=limits.bounds[1],
+                   limits_speed=limits.speed, bounds_lower=problem.bounds[0, :limits.size],
+                   bounds_upper=problem.bounds[1, :limits.size], inv_dt=limits.inv_dt,
+                   two_braking=limits.two_braking, joints=17)
+    plain = kernels._module.Composer(**buffers)
+    with pytest.raises(RuntimeError, match="built without joint_table"):
+        plain.compose_at(grasp_configuration, HandReferences().data, 0)
+    table = revolute_joint_table_of(backend)
+    frames = np.array([kernels.pack("frame", rotation=np.eye(3), translation=np.zeros(3), joint=j)
+                       for j in (10, 17)])
+    out = dict(pose_left=np.zeros((4, 4)), pose_right=np.zeros((4, 4)),
+               jacobian_left=np.zeros((6, 17)), jacobian_right=np.zeros((6, 17)))
+    with pytest.raises(ValueError, match="give all or none"):
+        kernels._module.Composer(**buffers, joint_table=table, hand_frames=frames)
+    bad = frames.copy()
+    bad[1, kernels.LAYOUTS["frame"]["joint"][0]] = 18.0
+    with pytest.raises(ValueError, match=r"hand_frames: row 1: expected a joint 0 \.\. 17"):
+        kernels._module.Composer(**buffers, joint_table=table, hand_frames=bad, **out)
+    with pytest.raises(ValueError, match=r"jacobian_left: expected shape \(6, 17\)"):
+        kernels._module.Composer(**buffers, joint_table=table, hand_frames=frames,
+                                 **{**out, "jacobian_left": np.zeros((6, 14))})
+    # a frame on the root: a constant pose and a zero Jacobian
+    root = frames.copy()
+    root[0, kernels.LAYOUTS["frame"]["joint"][0]] = 0.0
+    own = kernels._module.Composer(**buffers, joint_table=table, hand_frames=root, **out)
+    own.compose_at(grasp_configuration, HandReferences().data, 2)
+    np.testing.assert_array_equal(out["pose_left"], np.eye(4))
+    np.testing.assert_array_equal(out["jacobian_left"], 0.0)
+    assert np.abs(out["jacobian_right"][:, 10:]).max() > 0.1  # the right arm's joints
+
+
+def revolute_joint_table_of(backend) -> np.ndarray:
+    from qpdual.control.constraints import revolute_joint_table
+
+    table, reason = revolute_joint_table(backend.model)
+    assert table is not None, reason
+    return table
+
+
 def test_composer_and_safety_filter_take_the_models_joint_count(grasp, grasp_configuration):
     """Joints past the controlled ones (q and Jacobians of 20 joints, 3 of them idle) change
     nothing; more than MAX_N joints, or a box too short for them, is refused by name."""
@@ -870,7 +1032,8 @@ def test_layouts_set_every_entry_exactly_once():
     HandReferences views agree with the kernels' "references" layout."""
     from qpdual.control.config import _REFERENCE_FIELDS
 
-    assert set(kernels.LAYOUTS) >= {"consts", "references", "grasp", "parcel", "placo", "joint"}
+    assert set(kernels.LAYOUTS) >= {"consts", "references", "grasp", "parcel", "placo", "joint",
+                                    "frame"}
     for name, spec in kernels.LAYOUTS.items():
         counts = {size: 5 for _, size in spec.values() if isinstance(size, str)}
         length = kernels.layout_size(name, **counts)

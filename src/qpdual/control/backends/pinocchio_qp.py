@@ -8,6 +8,7 @@ limits hold exactly.
 
 from __future__ import annotations
 
+import logging
 import math
 from pathlib import Path
 
@@ -25,6 +26,7 @@ from qpdual.control.constraints import (
     SelfCollisionAvoidance,
     StackedLimits,
     VelocityLimits,
+    revolute_joint_table,
 )
 from qpdual.control.qp import QPProblem, build_qp, check_solver, solve_qp
 from qpdual.control.tasks import Damping, FrameState, FrameTask, PostureTask, RelativeFrameTask
@@ -204,6 +206,9 @@ class PinocchioQPBackend:
         self._q_projected = np.empty(self.n)
         self._velocity = np.zeros(n_model)
         self.states: tuple[FrameState, FrameState] | None = None
+        #: The hands' 4x4 poses (root frame) of the last composition: views of the C
+        #: composer's buffers (overwritten by the next tick) when it computes them itself.
+        self.hand_transforms: tuple[np.ndarray, np.ndarray] = (np.eye(4), np.eye(4))
         #: This tick's bounds over all n joints + linear rows (2, n + m), when the backend
         #: controls all joints: the controller's safety filter reuses them.
         self.full_bounds: np.ndarray | None = (
@@ -244,6 +249,20 @@ class PinocchioQPBackend:
             states.append(FrameState(placement.translation, placement.rotation,
                                      jacobian if full else jacobian[:, self.active]))
         return states[0], states[1]
+
+    def hand_kinematics(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                      np.ndarray]:
+        """The hands' 4x4 poses ``TL``, ``TR`` and (6, n_model) ``LOCAL_WORLD_ALIGNED``
+        Jacobians ``JL``, ``JR`` at ``q`` by Pinocchio (one ``computeJointJacobians``, which
+        leaves ``self.data`` at ``q`` for the constraints' Python paths): the specification
+        of the C composer's own kinematics (``compose_at``)."""
+        model, data = self.model, self.data
+        pin.computeJointJacobians(model, data, q)
+        fl, fr = self.frame_ids
+        return (pin.updateFramePlacement(model, data, fl).homogeneous,
+                pin.updateFramePlacement(model, data, fr).homogeneous,
+                pin.getFrameJacobian(model, data, fl, _LWA),
+                pin.getFrameJacobian(model, data, fr, _LWA))
 
     def set_references(self, references: HandReferences) -> None:
         left, right = self.hand_tasks
@@ -298,6 +317,12 @@ class PinocchioQPBackend:
         self._equality_bounds = problem.bounds[:, n + m_lin:n + m_lin + 6]
         #: The C composer holding this backend's buffers (None: the Python path).
         self._composer = None
+        #: Whether the composer computes the hand kinematics itself (``compose_at``).
+        self._own_kinematics = False
+        #: Whether a constraint's Python path reads ``self.data`` after the composition
+        #: (then Pinocchio's kinematics runs on the composer's own-kinematics path too).
+        self._data_needed = any(rows is not None and rows._kernel_module is None
+                                for rows in (self.clearance, self.self_collision))
         if self.kernels is not None:
             wp, wo = self.hand_tasks[0].sqrt_weight[0, 0], self.hand_tasks[0].sqrt_weight[3, 0]
             rwp, rwo = self.relative.sqrt_weight[0, 0], self.relative.sqrt_weight[3, 0]
@@ -310,6 +335,7 @@ class PinocchioQPBackend:
         its constants packed by name (``LAYOUTS["consts"]``)."""
         problem, limits = self.problem, self.stacked_limits
         hand, chain = self.hand_tasks[0], self.closed_chain
+        kinematics = self._kinematics_buffers()
         position_scale, rotation_scale = (math.sqrt(w) for w in self.config.closed_chain_weights)
         self._consts = kernel_modules.pack(
             "consts", n=self.n, first=self.active.start or 0, relative_rows=r, linear_rows=m_lin,
@@ -327,7 +353,32 @@ class PinocchioQPBackend:
             limits_upper=limits.bounds[1], limits_speed=limits.speed,
             bounds_lower=problem.bounds[0, :limits.size],
             bounds_upper=problem.bounds[1, :limits.size], inv_dt=limits.inv_dt,
-            two_braking=limits.two_braking, joints=self.model.nq)
+            two_braking=limits.two_braking, joints=self.model.nq, **kinematics)
+
+    def _kinematics_buffers(self) -> dict:
+        """The composer's own hand kinematics (``compose_at``), when every joint is
+        revolute (:func:`~qpdual.control.constraints.revolute_joint_table`): the joint
+        table, the hand frames' placements in their joints (``LAYOUTS["frame"]``) and the
+        output buffers, kept as ``self._kernel_poses`` (``TL``, ``TR``, 4x4) and
+        ``self._hand_jacobians`` (``JL``, ``JR``, (6, n_model)). Empty (the Pinocchio
+        kinematics) otherwise."""
+        table, reason = (revolute_joint_table(self.model) if "frame" in kernel_modules.LAYOUTS
+                         else (None, "the kernels export no frame layout"))
+        if table is None:
+            logging.getLogger("qpdual.kernels").warning(
+                "PinocchioQPBackend: the hand kinematics run in Pinocchio: %s", reason)
+            return {}
+        frames = np.array([kernel_modules.pack(
+            "frame", rotation=self.model.frames[fid].placement.rotation,
+            translation=self.model.frames[fid].placement.translation,
+            joint=self.model.frames[fid].parentJoint) for fid in self.frame_ids])
+        poses = np.zeros((2, 4, 4))
+        jacobians = np.zeros((2, 6, self.model.nv))
+        self._own_kinematics = True
+        self._kernel_poses = (poses[0], poses[1])
+        self._hand_jacobians = (jacobians[0], jacobians[1])
+        return dict(joint_table=table, hand_frames=frames, pose_left=poses[0],
+                    pose_right=poses[1], jacobian_left=jacobians[0], jacobian_right=jacobians[1])
 
     def compose(self, q: np.ndarray, references: HandReferences, mode: str,
                 obstacles: np.ndarray | None = None) -> None:
@@ -336,23 +387,31 @@ class PinocchioQPBackend:
         ``q`` (n,) is projected into the true limits first. One kinematics pass, then the
         composition: the C kernel when compiled (``_kernels.c``, ``Composer``), else the
         task objects through :func:`~qpdual.control.qp.build_qp`, its specification (tested
-        equal). The kernel declines rotation errors near pi (pinocchio's robust branch):
-        those ticks take the task objects too.
+        equal). On a tree of revolute joints the kernel computes the hands' poses and
+        Jacobians itself (``compose_at``, into :attr:`hand_transforms`; no Pinocchio call),
+        else Pinocchio does (:meth:`hand_kinematics`, its specification). The kernel
+        declines rotation errors near pi (pinocchio's robust branch): those ticks take
+        Pinocchio's kinematics and the task objects.
         """
         model, data = self.model, self.data
-        pin.computeJointJacobians(model, data, q)
-        fl, fr = self.frame_ids
-        TL = pin.updateFramePlacement(model, data, fl).homogeneous
-        TR = pin.updateFramePlacement(model, data, fr).homogeneous
-        JL = pin.getFrameJacobian(model, data, fl, _LWA)
-        JR = pin.getFrameJacobian(model, data, fr, _LWA)
-        composer = self._composer
-        if composer is not None and composer.compose(q, JL, JR, TL, TR, references.data,
-                                                     _MODES[mode]):
+        composer, mode_number = self._composer, _MODES[mode]
+        if (self._own_kinematics and composer is not None
+                and composer.compose_at(q, references.data, mode_number)):
             self._error_norms = None
             self.problem.equality_active = mode == "hard"
+            self.hand_transforms = poses = self._kernel_poses
+            TL = poses[0]
+            if self._data_needed:  # a constraint's Python path reads the joint placements
+                pin.computeJointJacobians(model, data, q)
         else:
-            self._compose_tasks(q, references, mode, JL, JR, TL, TR)
+            TL, TR, JL, JR = self.hand_kinematics(q)
+            self.hand_transforms = (TL, TR)
+            if (not self._own_kinematics and composer is not None
+                    and composer.compose(q, JL, JR, TL, TR, references.data, mode_number)):
+                self._error_norms = None
+                self.problem.equality_active = mode == "hard"
+            else:
+                self._compose_tasks(q, references, mode, JL, JR, TL, TR)
         clearance = self.clearance
         if clearance is not None and (obstacles is not None or clearance.rows_used):
             clearance.fill(model, data, self._no_obstacles if obstacles is None else obstacles,
