@@ -513,10 +513,18 @@ def test_clearance_rows_equal_python(grasp, grasp_configuration, lock_torso, par
         (c0, r0, l0, u0, p0), (c1, r1, l1, u1, p1) = outputs
         assert c0 == c1
         counts.add(c0)
+        # rows matched by (distance, body): capsules sharing an end sphere tie in distance
+        # (to 1e-17, so the two paths may order them either way)
+        k0, k1 = (sorted(range(c0), key=lambda k: (round(p[k][0], 9), p[k][1])) for p in (p0, p1))
+        idle = slice(c0, None)  # the unused rows
+        for a, b in ((r0, r1), (l0, l1), (u0, u1)):
+            a[:c0], b[:c0] = a[k0], b[k1]
+        p0, p1 = [p0[k] for k in k0], [p1[k] for k in k1]
         np.testing.assert_allclose(r0, r1, rtol=0, atol=1e-12)
         np.testing.assert_array_equal(np.isinf(l0), np.isinf(l1))
         np.testing.assert_allclose(l0[np.isfinite(l0)], l1[np.isfinite(l1)], rtol=1e-12, atol=1e-12)
         np.testing.assert_array_equal(u0, u1)
+        np.testing.assert_array_equal(r0[idle], r1[idle])
         assert [name for _, name in p0] == [name for _, name in p1]
         np.testing.assert_allclose([d for d, _ in p0], [d for d, _ in p1], rtol=0, atol=1e-12)
         parcel_rows += sum(name == "parcel" for _, name in p0)
