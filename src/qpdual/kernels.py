@@ -15,9 +15,9 @@ skills' DMP step and obstacle coupling), through :func:`resolve`:
   ``"auto"``: the C kernels when compiled, else Python. (The skills, which have no
   config, read it when :mod:`qpdual.skills.dmp` is imported.)
 
-Any number of joints up to :data:`MAX_N` (64); the obstacle and self-collision kernels
-take any revolute joint axis (a model with other joints runs their Python path, and says
-why in the log).
+Any number of joints up to :data:`MAX_N` (64); the obstacle and self-collision kernels,
+and the composer's own hand kinematics, take any revolute joint axis (a model with other
+joints runs their Python path, or Pinocchio's kinematics, and says why in the log).
 
 Data layouts: the flat vectors Python fills for the kernels are defined once, in
 ``_kernels.c``, and exported as :data:`LAYOUTS`; :func:`pack` builds them by field name.

@@ -1,9 +1,9 @@
 """Backend (a): Pinocchio kinematics, the QP of :mod:`qpdual.control.qp`, any solver.
 
-Per tick: one ``computeJointJacobians`` (every pose and Jacobian from one pass), each
-hand pose and Jacobian read once, the QP composed in preallocated buffers, solved by
-DAQP directly or any solver through qpsolvers, and the result projected so that the
-limits hold exactly.
+Per tick: both hands' poses and Jacobians (the C composer's own kinematics of the
+revolute joint tree, else one Pinocchio ``computeJointJacobians`` pass), the QP composed
+in preallocated buffers, solved by DAQP directly or any solver through qpsolvers, and the
+result projected so that the limits hold exactly.
 """
 
 from __future__ import annotations
