@@ -427,20 +427,20 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
         if args.min_success is not None and not (rate >= args.min_success):
             log.warning("qpdual campaign: success rate %.4f is below --min-success %s", rate, args.min_success)
             code = 1
+    from qpdual.evaluation.html_report import campaign_failures, write_campaign_html
+
+    options = _campaign_options(args)
+    page = write_campaign_html(out, {**summary, "task": str(args.task)}, result.rows, options)
+    show(f"html report: {page} (opens from disk)")
     if args.json:
-        _print_json({**summary, "exit_status": code, "failures": _campaign_failures(args, out, result.rows),
-                     "files": {k: str(v) for k, v in result.files.items()}})
+        _print_json({**summary, "exit_status": code,
+                     "failures": campaign_failures(result.rows, str(args.task), out, options),
+                     "files": {**{k: str(v) for k, v in result.files.items()}, "campaign_html": str(page)}})
     return code
 
 
-def _campaign_failures(args: argparse.Namespace, out: Path, rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Every failed scene of a campaign (a feasible one not succeeding, a crash, an
-    infeasible one not stopped safely): its seed, why, and the command that replays it
-    with this campaign's options (the ranges and faults change what a seed samples)."""
-    import shlex
-
-    from qpdual.evaluation.html_report import failure_reason
-
+def _campaign_options(args: argparse.Namespace) -> list[str]:
+    """This campaign's options that change what a scene seed samples (for replay commands)."""
     options: list[str] = []
     if args.library != DEFAULT_LIBRARY:
         options += ["--library", str(args.library)]
@@ -452,18 +452,7 @@ def _campaign_failures(args: argparse.Namespace, out: Path, rows: list[dict[str,
         options += ["--fault", text]
     if args.infeasible_fraction:
         options += ["--infeasible-fraction", repr(args.infeasible_fraction)]
-    failures = []
-    for row in rows:
-        feasible = bool(row.get("feasible", True))
-        if not (row.get("error") or (feasible and not row.get("success")) or (not feasible and not row.get("handled"))):
-            continue
-        seed = row["seed"]
-        replay = ["qpdual", "campaign", str(args.task), "--scene-seed", str(seed),
-                  "--out", str(out / f"scene_{seed}"), *options]
-        failures.append({"index": row.get("index"), "seed": seed, "feasible": feasible,
-                         "safe_stop": row.get("safe_stop") or None, "reason": failure_reason(row),
-                         "replay": shlex.join(replay)})
-    return failures
+    return options
 
 
 def _finite_json(value: Any) -> Any:

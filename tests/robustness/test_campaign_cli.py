@@ -353,6 +353,13 @@ def test_campaign_json_is_the_campaigns_own_results_with_each_failure_replayable
     assert failure["reason"] and "unreachable_start" in failure["reason"]
     replay = shlex.split(failure["replay"])
     assert replay[:5] == ["qpdual", "campaign", TASK, "--scene-seed", str(failure["seed"])]
+    # campaign.html, written beside summary.json, lists the same failure and command
+    import html
+
+    page = (out / "campaign.html").read_text(encoding="utf-8")
+    assert document["files"]["campaign_html"] == str(out / "campaign.html")
+    assert "Failures (1)" in page and html.escape(failure["replay"]) in page
+    assert html.escape(failure["reason"]) in page and "2/3 = 66.7 %" in page
     assert "--range" in replay and "x=-0.52:-0.26" in replay and str(library.folder) in replay
     assert main([*replay[1:], "--json"]) == 1
     replayed = _strict_json(capsys.readouterr().out)

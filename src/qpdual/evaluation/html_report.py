@@ -155,10 +155,35 @@ def failure_reason(row: dict[str, Any]) -> str:
     return "; ".join(reasons) or "a metric failed (see scenes.csv)"
 
 
+def campaign_failures(rows: Sequence[dict[str, Any]], task: str, folder: str | os.PathLike[str],
+                      options: Sequence[str] = ()) -> list[dict[str, Any]]:
+    """Every failed scene of a campaign (a feasible one not succeeding, a crash, an
+    infeasible one not stopped safely): its index, seed, feasibility, safe stop, the reason
+    in words (:func:`failure_reason`) and the command that replays it into
+    ``folder/scene_SEED`` with the campaign's ``options`` (``--range``, ``--fault``,
+    ``--library``, ...: they change what a seed samples, so a replay without them would
+    run another scene). The one list behind ``campaign --json`` and ``campaign.html``."""
+    folder = Path(folder)
+    failures = []
+    for row in rows:
+        feasible = bool(row.get("feasible", True))
+        if not (row.get("error") or (feasible and not row.get("success"))
+                or (not feasible and not row.get("handled"))):
+            continue
+        seed = row.get("seed")
+        replay = ["qpdual", "campaign", task, "--scene-seed", str(seed),
+                  "--out", str(folder / f"scene_{seed}"), *options]
+        failures.append({"index": row.get("index"), "seed": seed, "feasible": feasible,
+                         "safe_stop": row.get("safe_stop") or None, "reason": failure_reason(row),
+                         "replay": shlex.join(replay)})
+    return failures
+
+
 def write_campaign_html(folder: str | os.PathLike[str], summary: dict[str, Any],
-                        rows: Sequence[dict[str, Any]]) -> Path:
+                        rows: Sequence[dict[str, Any]], options: Sequence[str] = ()) -> Path:
     """Write ``campaign.html`` in a campaign folder: the success table, the failures with
-    their reasons and, for each, the command that replays that scene."""
+    their reasons and, for each, the command that replays that scene with the campaign's
+    ``options`` (:func:`campaign_failures`)."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     task = str(summary.get("task", "?"))
@@ -179,17 +204,14 @@ def write_campaign_html(folder: str | os.PathLike[str], summary: dict[str, Any],
              "<h2>Summary</h2>", "<table id=\"summary\">"
              + "".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(str(v))}</td></tr>" for k, v in stats)
              + "</table>"]
-    failing = [r for r in rows if (r.get("feasible", True) and not r.get("success")) or r.get("error")
-               or (not r.get("feasible", True) and not r.get("handled"))]
+    failing = campaign_failures(rows, task, folder, options)
     parts.append(f"<h2>Failures ({len(failing)})</h2>")
     if failing:
         head = "<tr><th>scene seed</th><th>feasible</th><th>why</th><th>replay this scene</th></tr>"
         body = []
-        for r in failing:
-            out = folder / f"scene_{r.get('seed')}"
-            cmd = f"qpdual campaign {shlex.quote(task)} --scene-seed {r.get('seed')} --out {shlex.quote(str(out))}"
-            body.append(f"<tr><td>{html.escape(str(r.get('seed')))}</td><td>{_fmt(bool(r.get('feasible', True)))}</td>"
-                        f"<td>{html.escape(failure_reason(r))}</td><td><code>{html.escape(cmd)}</code></td></tr>")
+        for f in failing:
+            body.append(f"<tr><td>{html.escape(str(f['seed']))}</td><td>{_fmt(f['feasible'])}</td>"
+                        f"<td>{html.escape(f['reason'])}</td><td><code>{html.escape(f['replay'])}</code></td></tr>")
         parts.append("<table id=\"failures\">" + head + "".join(body) + "</table>")
     else:
         parts.append("<p>none</p>")
