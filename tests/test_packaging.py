@@ -44,12 +44,8 @@ def install_in_fresh_venv(tmp_path: Path, wheel: Path) -> Path:
     return python
 
 
-def test_wheel_installed_in_a_fresh_venv_finds_models_and_tasks(tmp_path):
-    dist = tmp_path / "dist"
-    run(sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
-        "--quiet", "-w", dist, REPO)
-    wheels = list(dist.glob("qpdual-*.whl"))
-    assert len(wheels) == 1
+def test_wheel_installed_in_a_fresh_venv_finds_models_and_tasks(tmp_path, platform_wheel):
+    wheels = [platform_wheel]
     assert "linux" in wheels[0].name or "macosx" in wheels[0].name or "win" in wheels[0].name, (
         f"{wheels[0].name}: the C kernels make the wheel platform-specific")
     python = install_in_fresh_venv(tmp_path, wheels[0])

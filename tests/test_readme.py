@@ -120,7 +120,8 @@ def test_the_embedding_snippet_uses_only_documented_public_names():
     assert undocumented == []
 
 
-def test_the_embedding_loop_runs_as_a_newcomers_own_file_with_qpdual_installed_from_a_wheel(tmp_path):
+def test_the_embedding_loop_runs_as_a_newcomers_own_file_with_qpdual_installed_from_a_wheel(
+        tmp_path, platform_wheel):
     """"Using qpdual in your project", followed literally: qpdual installed from a wheel of
     this checkout into a fresh environment, the README's loop saved as the newcomer's own
     file in an empty folder outside the repository and run there; it tracks its
@@ -131,10 +132,7 @@ def test_the_embedding_loop_runs_as_a_newcomers_own_file_with_qpdual_installed_f
 
     from test_packaging import install_in_fresh_venv, run
 
-    dist = tmp_path / "dist"
-    run(sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "--quiet", "-w", dist, ROOT)
-    (wheel,) = dist.glob("qpdual-*.whl")
-    python = install_in_fresh_venv(tmp_path, wheel)
+    python = install_in_fresh_venv(tmp_path, platform_wheel)
     project = tmp_path / "my_project"
     project.mkdir()
     (project / "my_loop.py").write_text(_embedding_block(), encoding="utf-8")
