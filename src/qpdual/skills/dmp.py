@@ -187,17 +187,23 @@ def fit_weights(design: np.ndarray, targets: np.ndarray, regularization: float =
     ``constraint`` (N,): a row ``c`` with ``c W = 0`` imposed exactly (Lagrange multiplier), e.g.
     the forcing term at ``k = 1`` for a demonstration that starts at rest.
     """
-    gram = design.T @ design
-    lam = regularization * max(float(np.trace(gram)) / gram.shape[0], 1e-300)
-    gram[np.diag_indices_from(gram)] += lam
-    rhs = design.T @ targets
+    n = design.shape[1]
+    if constraint is None:
+        gram = design.T @ design
+        rhs = design.T @ targets
+    else:  # the KKT system [[G, c^T], [c, 0]] [W; m] = [D^T F; 0], assembled in place
+        kkt = np.zeros((n + 1, n + 1))
+        rhs = np.zeros((n + 1, targets.shape[1]))
+        gram = kkt[:n, :n]
+        np.matmul(design.T, design, out=gram)
+        np.matmul(design.T, targets, out=rhs[:n])
+    trace = float(gram.trace())
+    lam = regularization * max(trace / n, 1e-300)
+    gram.flat[:: gram.shape[1] + 1] += lam  # (a view: its strides step along the diagonal)
     if constraint is None:
         return np.linalg.solve(gram, rhs)
-    n = gram.shape[0]
-    kkt = np.zeros((n + 1, n + 1))
-    kkt[:n, :n] = gram
-    kkt[:n, n] = kkt[n, :n] = constraint * math.sqrt(lam * n + float(np.trace(gram))) / max(float(np.linalg.norm(constraint)), 1e-300)
-    return np.linalg.solve(kkt, np.vstack([rhs, np.zeros((1, rhs.shape[1]))]))[:n]
+    kkt[:n, n] = kkt[n, :n] = constraint * (math.sqrt(trace + 2.0 * n * lam) / max(math.sqrt(float(constraint @ constraint)), 1e-300))
+    return np.linalg.solve(kkt, rhs)[:n]
 
 
 def transformation_acceleration(
@@ -445,11 +451,14 @@ class DMP(RBFForcing):
         if all(info["rest_start"] for info in infos):
             # Starting at rest, f(0) = tau^2 ydd(0) + alpha tau yd(0) = 0 exactly: no acceleration
             # step at t = 0 (eq:dmp_1_c at y = y0, yd = 0 is f(0) / tau^2).
-            constraint = rbf_design(np.array([1.0]), self.centres, self.widths)[0]
+            constraint = rbf_design(np.ones(1), self.centres, self.widths)[0]
         self.weights = fit_weights(design, targets, self.regularization, constraint=constraint)
-        self.demo_y0 = np.mean(starts, axis=0)
-        self.demo_goal = np.mean(goals, axis=0)
-        self.demo_tau = float(np.mean(taus))
+        if len(rows) == 1:
+            self.demo_y0, self.demo_goal, self.demo_tau = starts[0], goals[0], float(taus[0])
+        else:
+            self.demo_y0 = np.mean(starts, axis=0)
+            self.demo_goal = np.mean(goals, axis=0)
+            self.demo_tau = float(np.mean(taus))
         self.fit_info = infos[0] if len(infos) == 1 else {"demonstrations": infos}
         self.fitted = True
         self._table = None
@@ -472,15 +481,16 @@ class DMP(RBFForcing):
             raise DemonstrationError(
                 source, "t", f"at least {min_samples} samples for {self.n_basis} basis functions", f"{t.size}"
             )
-        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(y))):
+        if not (np.isfinite(t).all() and np.isfinite(y).all()):
             raise DemonstrationError(source, "position", "finite values", "NaN or inf")
-        if np.any(np.diff(t) <= 0):
+        if (t[1:] <= t[:-1]).any():
             raise DemonstrationError(source, "t", "strictly increasing timestamps")
-        scale = float(np.max(np.abs(y)))
+        y_max, y_min = y.max(axis=0), y.min(axis=0)
+        scale = max(float(y_max.max()), -float(y_min.min()))
         if not scale < MAX_MAGNITUDE:
             raise DemonstrationError(source, "position", f"magnitudes below {MAX_MAGNITUDE:g} (a physical motion)",
                                      f"|position| up to {scale:.3g}")
-        extent = float(np.max(np.ptp(y, axis=0)))
+        extent = float((y_max - y_min).max())
         if extent < 1e-6:
             raise DemonstrationError(source, "position", "some motion (range > 1 µm in some axis)", f"range {extent:.3g} m")
         info: dict[str, Any] = {"smoothing": "given derivatives" if yd is not None and ydd is not None else smoothing}
@@ -499,20 +509,22 @@ class DMP(RBFForcing):
             ydd = ydd_fd if ydd is None else np.asarray(ydd, dtype=float)
         info.update(rest_start=rest_start, rest_end=rest_end)
         tau = float(t[-1] - t[0])
-        s = (t - t[0]) / tau
         y0, goal = y[0].copy(), y[-1].copy()
         # Pad with a rest phase at the goal (s in (1, 1 + REST_PAD]): it pins the last basis
         # functions, so the DMP stays at rest after t = tau instead of drifting on whatever the
-        # last (noisy) accelerations made them.
-        rest_s = 1.0 + np.linspace(0.0, REST_PAD, max(2, int(REST_PAD * t.size)) + 1)[1:]
-        s_all = np.concatenate([s, rest_s])
-        y_all = np.vstack([y, np.repeat(goal[None, :], rest_s.size, axis=0)])
-        zeros = np.zeros((rest_s.size, self.n_dims))
-        targets = forcing_targets(
-            s_all, y_all, np.vstack([yd, zeros]), np.vstack([ydd, zeros]), y0, goal, tau, self.alpha, self.beta, self.alpha_k
-        )
+        # last (noisy) accelerations made them. There y = g and yd = ydd = 0, so the forcing
+        # target (forcing_targets) is alpha beta (g - y0) k.
+        T, n_rest = t.size, max(2, int(REST_PAD * t.size))
+        s_all = np.empty(T + n_rest)
+        s_all[:T] = (t - t[0]) / tau
+        s_all[T:] = 1.0 + np.arange(1, n_rest + 1) * (REST_PAD / n_rest)
+        k = canonical_phase(s_all, self.alpha_k)
+        targets = np.empty((s_all.size, self.n_dims))
+        spring = self.alpha * self.beta * (goal - y0)
+        targets[:T] = tau**2 * ydd - self.alpha * (self.beta * (goal - y) - tau * yd) + spring * k[:T, None]
+        targets[T:] = spring * k[T:, None]
         # (the exact design for smoothing="none", which must stay bit-for-bit the plain fit)
-        design = rbf_design(canonical_phase(s_all, self.alpha_k), self.centres, self.widths, local=smoothing == "auto")
+        design = rbf_design(k, self.centres, self.widths, local=smoothing == "auto")
         weight = np.full(s_all.size, 1.0 / math.sqrt(s_all.size))
         return design, targets, weight, y0, goal, tau, info
 

@@ -216,20 +216,32 @@ class Smoothed:
     rest_end: bool
 
 
+def _gradient_stencil(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Coefficients of ``np.gradient(y, t, axis=0, edge_order=2)`` (second order on uneven ``t``, T >= 3):
+    interior rows ``y'_i = cm_i y_{i-1} + c0_i y_i + cp_i y_{i+1}`` as one (3, T-2, 1) array, and the
+    one-sided three-point rows of the first and last sample (3,) each (see :func:`_apply_gradient`)."""
+    h0, h1 = t[1:-1] - t[:-2], t[2:] - t[1:-1]
+    inner = np.stack([-h1 / (h0 * (h0 + h1)), (h1 - h0) / (h0 * h1), h0 / (h1 * (h0 + h1))])[:, :, None]
+    edges = []
+    for sign, a, b in ((1.0, t[1] - t[0], t[2] - t[1]), (-1.0, t[-1] - t[-2], t[-2] - t[-3])):
+        # one-sided second order: y'(x0) from y(x0), y(x0 + a), y(x0 + a + b)
+        edges.append(sign * np.array([-(2 * a + b) / (a * (a + b)), (a + b) / (a * b), -a / (b * (a + b))]))
+    return inner, edges[0], edges[1][::-1].copy()
+
+
+def _apply_gradient(stencil: tuple[np.ndarray, np.ndarray, np.ndarray], y: np.ndarray) -> np.ndarray:
+    """The derivative of (T, n) ``y`` by the stencil of :func:`_gradient_stencil`."""
+    inner, first, last = stencil
+    out = np.empty_like(y)
+    out[1:-1] = inner[0] * y[:-2] + inner[1] * y[1:-1] + inner[2] * y[2:]
+    out[0] = first @ y[:3]
+    out[-1] = last @ y[-3:]
+    return out
+
+
 def _gradient(y: np.ndarray, t: np.ndarray) -> np.ndarray:
     """``np.gradient(y, t, axis=0, edge_order=2)`` for (T, n) ``y``, T >= 3 (second-order on uneven ``t``)."""
-    out = np.empty_like(y)
-    h0, h1 = (t[1:-1] - t[:-2])[:, None], (t[2:] - t[1:-1])[:, None]
-    out[1:-1] = (h0**2 * y[2:] + (h1**2 - h0**2) * y[1:-1] - h1**2 * y[:-2]) / (h0 * h1 * (h0 + h1))
-    for i, (a, b) in ((0, (t[1] - t[0], t[2] - t[1])), (-1, (t[-1] - t[-2], t[-2] - t[-3]))):
-        sign = 1.0 if i == 0 else -1.0
-        j1, j2 = (1, 2) if i == 0 else (-2, -3)
-        # one-sided second order: y'(x0) from y(x0), y(x0 + a), y(x0 + a + b)
-        c0 = -(2 * a + b) / (a * (a + b))
-        c1 = (a + b) / (a * b)
-        c2 = -a / (b * (a + b))
-        out[i] = sign * (c0 * y[i] + c1 * y[j1] + c2 * y[j2])
-    return out
+    return _apply_gradient(_gradient_stencil(t), y)
 
 
 def _at_rest(t: np.ndarray, y: np.ndarray) -> tuple[bool, bool]:
@@ -244,16 +256,18 @@ def _at_rest(t: np.ndarray, y: np.ndarray) -> tuple[bool, bool]:
     """
     T = t.size
     w = min(max(8, T // 20), T)
-    chord = np.sqrt(np.sum((y[w - 1:] - y[: T - w + 1]) ** 2, axis=1)) / (t[w - 1:] - t[: T - w + 1])
-    peak = float(np.max(chord)) if chord.size else 0.0
-    if not peak > 0:
+    chord = y[w - 1:] - y[: T - w + 1]
+    span = t[w - 1:] - t[: T - w + 1]
+    peak2 = float(np.max(np.einsum("ij,ij->i", chord, chord) / (span * span))) if span.size else 0.0
+    if not peak2 > 0:
         return True, True
-    out = []
-    for sl in (slice(0, w), slice(T - w, T)):
-        tt = t[sl] - t[sl].mean()
-        slope = (tt @ (y[sl] - y[sl].mean(axis=0))) / max(float(tt @ tt), 1e-300)
-        out.append(bool(math.sqrt(float(slope @ slope)) <= 0.3 * peak))
-    return out[0], out[1]
+    # least-squares slope over each end window (both at once): sum (t - mean t) y / sum (t - mean t)^2
+    tt = np.stack([t[:w], t[T - w:]])
+    tt -= tt.mean(axis=1, keepdims=True)
+    slope = np.einsum("ew,ewn->en", tt, np.stack([y[:w], y[T - w:]])) / np.maximum(np.einsum("ew,ew->e", tt, tt), 1e-300)[:, None]
+    speed2 = np.einsum("en,en->e", slope, slope)
+    limit2 = 0.09 * peak2  # (0.3 peak)^2
+    return bool(speed2[0] <= limit2), bool(speed2[1] <= limit2)
 
 
 # Index maps of the corner folds in _jerk_penalty_band: the upper band (offset <= 3) of a 6 x 6 corner
@@ -265,8 +279,8 @@ _FOLD_END = np.array([[1, 0, 0], [0, 1, 0]] + [[0, 0, 1]] * 4, dtype=float)  # y
 _SMALL_I, _SMALL_J = (np.array(v) for v in zip(*[(i, j) for i in range(3) for j in range(i, 3)]))
 
 
-def _jerk_penalty_band(t: np.ndarray, rest_start: bool, rest_end: bool) -> np.ndarray:
-    """Upper banded form (4, T) of :math:`E^\\top D_3^\\top W D_3 E` (see :func:`smooth_derivatives`)."""
+def _jerk_penalty_band_general(t: np.ndarray, rest_start: bool, rest_end: bool) -> np.ndarray:
+    """Upper banded form (4, T) of :math:`E^\\top D_3^\\top W D_3 E` (see :func:`smooth_derivatives`), any grid."""
     T = t.size
     h = float(t[-1] - t[0]) / (T - 1)  # mean step (the ghost spacing)
     pre = 3 if rest_start else 0
@@ -308,6 +322,46 @@ def _jerk_penalty_band(t: np.ndarray, rest_start: bool, rest_end: bool) -> np.nd
         small = fold.T @ dense @ fold
         band[3 - (_SMALL_J - _SMALL_I), c0 + _SMALL_J] = small[_SMALL_I, _SMALL_J]
     return band
+
+
+
+# The uniform grid's penalty in units of 3/h^5: the Toeplitz interior [20, -15, 6, -1] (the upper band's
+# rows hold offsets 3, 2, 1, 0) and, per rest flag, the first and last _EDGE columns, which differ from it
+# (taken once from the general construction on a grid of unit step).
+_EDGE = 6
+_INTERIOR = np.array([-1.0, 6.0, -15.0, 20.0])
+def _unit_edge_bands(rest_start: bool, rest_end: bool) -> tuple[np.ndarray, np.ndarray]:
+    band = _jerk_penalty_band_general(np.arange(4.0 * _EDGE), rest_start, rest_end) / 3.0
+    return np.rint(band[:, :_EDGE]), np.rint(band[:, -_EDGE:])
+
+
+_EDGE_BANDS = {(a, b): _unit_edge_bands(a, b) for a in (False, True) for b in (False, True)}
+
+
+def _jerk_penalty_band(t: np.ndarray, rest_start: bool, rest_end: bool) -> np.ndarray:
+    """Upper banded form (4, T) of :math:`E^\\top D_3^\\top W D_3 E` (see :func:`smooth_derivatives`).
+
+    On a uniform grid (steps within 1e-6 of the mean step :math:`h`, where the general construction
+    also uses :math:`h`) every jerk row is :math:`[-1, 3, -3, 1]/h^3` weighted by :math:`3h`, so the
+    matrix is :math:`3/h^5` times integers: Toeplitz inside, fixed end columns (:data:`_EDGE_BANDS`);
+    it is written directly. Other grids: :func:`_jerk_penalty_band_general`.
+    """
+    T = t.size
+    h = float(t[-1] - t[0]) / (T - 1)
+    steps = t[1:] - t[:-1]
+    if T < 2 * _EDGE or float(np.max(np.abs(steps - h))) > 1e-6 * h:
+        return _jerk_penalty_band_general(t, rest_start, rest_end)
+    first, last = _EDGE_BANDS[(bool(rest_start), bool(rest_end))]
+    band = np.empty((4, T))
+    band[:] = _INTERIOR[:, None]
+    band[:, :_EDGE] = first
+    band[:, -_EDGE:] = last
+    band *= 3.0 / h**5
+    return band
+
+
+#: 16 equally spaced points on [0, 1] (the GCV grids of :func:`smooth_derivatives`).
+_GRID16 = np.arange(16) / 15.0
 
 
 def smooth_derivatives(
@@ -370,10 +424,14 @@ def smooth_derivatives(
     T = t.size
     if noise is None:
         # a quick upper bound of the noise (RMS third difference / sqrt 20): is there anything to smooth?
-        sigma = np.sqrt(np.mean(np.diff(y2, n=3, axis=0) ** 2, axis=0) / 20.0) if T >= 8 else np.zeros(y2.shape[1])
+        if T >= 8:
+            d3 = np.diff(y2, n=3, axis=0)
+            sigma = np.sqrt(np.einsum("ij,ij->j", d3, d3) / (20.0 * (T - 3)))
+        else:
+            sigma = np.zeros(y2.shape[1])
     else:
         sigma = np.broadcast_to(np.asarray(noise, dtype=float), (y2.shape[1],)).copy()
-    extent = max(float(np.max(np.ptp(y2, axis=0))), 1e-300)
+    extent = max(float(np.max(y2.max(axis=0) - y2.min(axis=0))), 1e-300)
     if rest is None:
         rest = _at_rest(t, y2) if T >= 10 else (False, False)
     z = y2.copy()
@@ -394,17 +452,21 @@ def smooth_derivatives(
         # (uneven-time, ghost-rest) penalty.
         from scipy.fft import dct
 
-        coeff2 = np.sum(dct(y2, type=2, norm="ortho", axis=0) ** 2, axis=1)  # (T,)
-        mu = 3.0 * h / h**6 * (2.0 * np.sin(np.pi * np.arange(T) / (2.0 * T))) ** 6
+        coeffs = dct(y2, type=2, norm="ortho", axis=0)
+        coeff2 = np.einsum("ij,ij->i", coeffs, coeffs)  # (T,)
+        mu = (2.0 * np.sin(np.arange(T) * (np.pi / (2.0 * T)))) ** 6 * (3.0 / h**5)
         lo, hi = (math.log(h**5 / (3.0 * (2.0 * math.sin(math.pi * fh)) ** 6)) for fh in (0.3, 0.005))
-        def gcv(log_lam: np.ndarray) -> np.ndarray:
-            shrink = 1.0 / (1.0 + np.exp(log_lam)[:, None] * mu[None, :])  # (grid, T)
-            rss = ((1.0 - shrink) ** 2) @ coeff2
-            return T * rss / np.maximum(T - shrink.sum(axis=1), 1e-9) ** 2
 
-        coarse = np.linspace(lo, hi, 16)  # steps of ~1.6 in log lambda, then 16 around the best
+        def gcv(log_lam: np.ndarray) -> np.ndarray:
+            x = np.exp(log_lam)[:, None] * mu  # (grid, T): lambda mu_k
+            shrink = 1.0 / (1.0 + x)
+            rss = (x * shrink) ** 2 @ coeff2  # 1 - shrink = lambda mu / (1 + lambda mu)
+            return rss / np.maximum(T - shrink.sum(axis=1), 1e-9) ** 2  # (the factor T changes no argmin)
+
+        coarse = lo + (hi - lo) * _GRID16  # steps of ~1.6 in log lambda, then 16 around the best
         i = int(np.argmin(gcv(coarse)))
-        fine = np.linspace(coarse[max(i - 1, 0)], coarse[min(i + 1, 15)], 16)
+        a, b = float(coarse[max(i - 1, 0)]), float(coarse[min(i + 1, 15)])
+        fine = a + (b - a) * _GRID16
         best = float(fine[int(np.argmin(gcv(fine)))]) + math.log(smoothing_factor)
         lam = math.exp(best)
         ab = band * lam
@@ -414,9 +476,11 @@ def smooth_derivatives(
             raise np.linalg.LinAlgError(f"smoothing system: LAPACK dpbsv info {info}")
         if noise is None:  # the noise the fit found: residual variance over the residual degrees of freedom
             edf = float(np.sum(1.0 / (1.0 + lam * mu)))
-            sigma = np.sqrt(np.sum((y2 - z) ** 2, axis=0) / max(T - edf, 1.0))
-    yd = _gradient(z, t)
-    ydd = _gradient(yd, t)
+            r = y2 - z
+            sigma = np.sqrt(np.einsum("ij,ij->j", r, r) / max(T - edf, 1.0))
+    stencil = _gradient_stencil(t)
+    yd = _apply_gradient(stencil, z)
+    ydd = _apply_gradient(stencil, yd)
     for at_rest, i in ((rest[0], 0), (rest[1], -1)):
         if at_rest:
             yd[i] = 0.0
