@@ -126,7 +126,7 @@ def basis_centres_widths(n_basis: int, alpha_k: float = DEFAULT_ALPHA_K) -> tupl
     """Centres :math:`c_i` (equally spaced in time, so exponentially in phase) and widths :math:`h_i` of ``eq:dmp_rbf``."""
     if n_basis < 2:
         raise ValueError(f"n_basis: expected at least 2 basis functions; got {n_basis}")
-    centres = np.exp(-alpha_k * np.linspace(0.0, 1.0, n_basis))
+    centres = np.exp(np.arange(n_basis) * (-alpha_k / (n_basis - 1)))
     gaps = np.abs(np.diff(centres))
     widths = np.empty(n_basis)
     widths[:-1] = 1.0 / gaps**2
@@ -143,20 +143,28 @@ def rbf_design(k: np.ndarray, centres: np.ndarray, widths: np.ndarray, *, local:
     so those beyond :math:`6\Delta s` weigh below :math:`e^{-36} \approx 2\cdot10^{-16}` of the
     nearest: the same matrix to round-off, for a quarter of the exponentials (the fit's hot spot).
     """
-    k = np.asarray(k, dtype=float).reshape(-1, 1)
     n = centres.size
     if local and n >= 30:
+        k1 = np.asarray(k, dtype=float).reshape(-1)
         # nearest centre in phase: centres decrease, so search the reversed array
-        nearest = n - 1 - np.searchsorted(centres[::-1], k[:, 0])
-        first = np.clip(nearest - 6, 0, n - 13)
-        cols = first[:, None] + np.arange(13)[None, :]
-        psi = np.exp(-widths[cols] * (k - centres[cols]) ** 2)
-        values = psi * (k / np.maximum(psi.sum(axis=1, keepdims=True), 1e-300))
-        out = np.zeros((k.shape[0], n))
-        out[np.arange(k.shape[0])[:, None], cols] = values
+        first = np.minimum(np.maximum(n - 7 - np.searchsorted(centres[::-1], k1), 0), n - 13)
+        cols = first[:, None] + _WINDOW13  # (T, 13)
+        d = k1[:, None] - centres[cols]
+        d *= d
+        d *= widths[cols]
+        np.negative(d, out=d)
+        psi = np.exp(d, out=d)
+        psi *= (k1 / np.maximum(psi.sum(axis=1), 1e-300))[:, None]
+        out = np.zeros((k1.size, n))
+        cols += (np.arange(k1.size) * n)[:, None]  # flat indices
+        out.reshape(-1)[cols.reshape(-1)] = psi.reshape(-1)
         return out
+    k = np.asarray(k, dtype=float).reshape(-1, 1)
     psi = np.exp(-widths * (k - centres) ** 2)
     return psi * (k / np.maximum(psi.sum(axis=1, keepdims=True), 1e-300))
+
+
+_WINDOW13 = np.arange(13)
 
 
 def forcing_targets(
@@ -203,7 +211,12 @@ def fit_weights(design: np.ndarray, targets: np.ndarray, regularization: float =
     if constraint is None:
         return np.linalg.solve(gram, rhs)
     kkt[:n, n] = kkt[n, :n] = constraint * (math.sqrt(trace + 2.0 * n * lam) / max(math.sqrt(float(constraint @ constraint)), 1e-300))
-    return np.linalg.solve(kkt, rhs)[:n]
+    from scipy.linalg.lapack import dgesv  # (np.linalg.solve's checks cost as much as this small solve)
+
+    _, _, solution, info = dgesv(kkt, rhs, overwrite_a=1, overwrite_b=1)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"fit_weights: singular KKT system (LAPACK dgesv info {info})")
+    return solution[:n]
 
 
 def transformation_acceleration(
@@ -462,7 +475,8 @@ class DMP(RBFForcing):
         self.fit_info = infos[0] if len(infos) == 1 else {"demonstrations": infos}
         self.fitted = True
         self._table = None
-        self.reset()
+        # (the fit checked the start, goal and duration it stores: reset() without its checks)
+        self._start(self.demo_y0, self.demo_goal, np.zeros(self.n_dims), self.demo_tau)
         return self
 
     def _forcing_rows(self, t: Any, y: Any, yd: Any, ydd: Any, source: str, smoothing: str,
@@ -579,6 +593,11 @@ class DMP(RBFForcing):
         tau = self.demo_tau if tau is None else float(tau)
         if not (tau > 0 and math.isfinite(tau)):
             raise ValueError(f"tau: expected a positive duration in seconds; got {tau}")
+        self._start(y0, goal, yd0, tau)
+
+    def _start(self, y0: np.ndarray, goal: np.ndarray, yd0: np.ndarray, tau: float) -> None:
+        """The state of :meth:`reset` from checked (n,) arrays and a positive ``tau`` [s]."""
+        n = self.n_dims
         self._tau = tau
         self._s = 0.0
         self.t = 0.0

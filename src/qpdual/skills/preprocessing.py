@@ -216,11 +216,17 @@ class Smoothed:
     rest_end: bool
 
 
-def _gradient_stencil(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _gradient_stencil(t: np.ndarray) -> tuple[np.ndarray | float, np.ndarray, np.ndarray]:
     """Coefficients of ``np.gradient(y, t, axis=0, edge_order=2)`` (second order on uneven ``t``, T >= 3):
-    interior rows ``y'_i = cm_i y_{i-1} + c0_i y_i + cp_i y_{i+1}`` as one (3, T-2, 1) array, and the
-    one-sided three-point rows of the first and last sample (3,) each (see :func:`_apply_gradient`)."""
+    interior rows ``y'_i = cm_i y_{i-1} + c0_i y_i + cp_i y_{i+1}`` as one (3, T-2, 1) array (on a grid
+    uniform to 1e-12 of its step ``h``: the float ``1/(2h)`` of the central difference), and the one-sided
+    three-point rows of the first and last sample, (3,) each (see :func:`_apply_gradient`)."""
     h0, h1 = t[1:-1] - t[:-2], t[2:] - t[1:-1]
+    h = float(t[-1] - t[0]) / (t.size - 1)
+    inner: np.ndarray | float
+    if float(np.abs(h0 - h).max()) <= 1e-12 * h and abs(float(h1[-1]) - h) <= 1e-12 * h:
+        inner = 0.5 / h
+        return inner, np.array([-1.5 / h, 2.0 / h, -0.5 / h]), np.array([0.5 / h, -2.0 / h, 1.5 / h])
     inner = np.stack([-h1 / (h0 * (h0 + h1)), (h1 - h0) / (h0 * h1), h0 / (h1 * (h0 + h1))])[:, :, None]
     edges = []
     for sign, a, b in ((1.0, t[1] - t[0], t[2] - t[1]), (-1.0, t[-1] - t[-2], t[-2] - t[-3])):
@@ -229,11 +235,15 @@ def _gradient_stencil(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return inner, edges[0], edges[1][::-1].copy()
 
 
-def _apply_gradient(stencil: tuple[np.ndarray, np.ndarray, np.ndarray], y: np.ndarray) -> np.ndarray:
+def _apply_gradient(stencil: tuple[np.ndarray | float, np.ndarray, np.ndarray], y: np.ndarray) -> np.ndarray:
     """The derivative of (T, n) ``y`` by the stencil of :func:`_gradient_stencil`."""
     inner, first, last = stencil
     out = np.empty_like(y)
-    out[1:-1] = inner[0] * y[:-2] + inner[1] * y[1:-1] + inner[2] * y[2:]
+    if isinstance(inner, float):
+        np.subtract(y[2:], y[:-2], out=out[1:-1])
+        out[1:-1] *= inner
+    else:
+        out[1:-1] = inner[0] * y[:-2] + inner[1] * y[1:-1] + inner[2] * y[2:]
     out[0] = first @ y[:3]
     out[-1] = last @ y[-3:]
     return out
@@ -258,14 +268,14 @@ def _at_rest(t: np.ndarray, y: np.ndarray) -> tuple[bool, bool]:
     w = min(max(8, T // 20), T)
     chord = y[w - 1:] - y[: T - w + 1]
     span = t[w - 1:] - t[: T - w + 1]
-    peak2 = float(np.max(np.einsum("ij,ij->i", chord, chord) / (span * span))) if span.size else 0.0
+    peak2 = float(((chord * chord).sum(axis=1) / (span * span)).max()) if span.size else 0.0
     if not peak2 > 0:
         return True, True
     # least-squares slope over each end window (both at once): sum (t - mean t) y / sum (t - mean t)^2
-    tt = np.stack([t[:w], t[T - w:]])
-    tt -= tt.mean(axis=1, keepdims=True)
-    slope = np.einsum("ew,ewn->en", tt, np.stack([y[:w], y[T - w:]])) / np.maximum(np.einsum("ew,ew->e", tt, tt), 1e-300)[:, None]
-    speed2 = np.einsum("en,en->e", slope, slope)
+    tt = np.array([t[:w], t[T - w:]])
+    tt -= tt.sum(axis=1)[:, None] / w
+    slope = (tt[:, None, :] @ np.array([y[:w], y[T - w:]]))[:, 0, :]  # (2, n), times sum tt^2
+    speed2 = (slope * slope).sum(axis=1) / (tt * tt).sum(axis=1) ** 2
     limit2 = 0.09 * peak2  # (0.3 peak)^2
     return bool(speed2[0] <= limit2), bool(speed2[1] <= limit2)
 
