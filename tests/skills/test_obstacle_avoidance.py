@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from qpdual.skills.demonstrations import DemonstrationError
-from qpdual.skills.demonstrator import STYLES, SyntheticDemonstrator
+from qpdual.skills.demonstrator import STYLES, SyntheticDemonstrator, minimum_jerk
 from qpdual.skills.dmp import DMP
 from qpdual.skills.obstacle_avoidance import (
     ObstacleAvoidance,
@@ -18,6 +18,7 @@ from qpdual.skills.obstacle_avoidance import (
 from qpdual.skills.preprocessing import preprocess
 
 OBSTACLE = np.array([0.30, 0.0, 0.135])
+DRIFT_OBSTACLE = np.array([0.31, 0.0, 0.12])  # the obstacle of benchmarks/bench_skills.py
 
 
 def test_coupling_turns_the_velocity_away_from_the_obstacle_in_3d():
@@ -90,6 +91,30 @@ def test_paper_log_linear_fit_alone_recovers_parameters_from_clean_1khz_data():
     fit = learn_obstacle_avoidance(demo, free, refine=False)
     assert fit.gamma == pytest.approx(1000.0, rel=0.05)
     assert fit.beta == pytest.approx(20 / math.pi, rel=0.05)
+
+
+@pytest.mark.parametrize(("drift", "direction", "keep_goal"), [
+    (0.0035, [0.0, 0.0, 1.0], False),  # the issue's 3.5 mm, upwards (was +1567 % with the last sample as goal)
+    (0.0035, [1.0, 0.0, 0.0], False),  # sideways (was -98 %)
+    (0.010, [0.0, 1.0, 0.0], False),  # 10 mm, beyond it, along the reach
+    (0.010, [0.0, 0.0, 1.0], True),  # with the goal in the file: the drift itself never mattered
+])
+def test_a_hand_that_drifts_after_tau_leaves_the_clean_reckless_gamma_within_five_percent(drift, direction, keep_goal):
+    """After the skill's duration tau the hand creeps ``drift`` [m] (a minimum-jerk ramp over the
+    2 s of settling); a file without a goal then used to give its drifted last sample as the goal."""
+    demonstrator = SyntheticDemonstrator(5)
+    free = demonstrator.reach()
+    demo, true, _ = demonstrator.obstacle_avoidance("reckless", DRIFT_OBSTACLE)
+    ramp = minimum_jerk(np.clip((demo.t - 2.0) / 2.0, 0.0, 1.0))
+    meta = dict(demo.metadata) if keep_goal else {k: v for k, v in demo.metadata.items() if k != "goal"}
+    drifted = demo.with_position(demo.position + drift * ramp[:, None] * np.asarray(direction), metadata=meta)
+    fit = learn_obstacle_avoidance(drifted, free)
+    assert fit.gamma == pytest.approx(true.gamma, rel=0.05)
+    assert fit.beta == pytest.approx(true.beta, rel=0.05)
+    goal = fit.diagnostics["goal"]
+    assert goal["source"] == ("metadata" if keep_goal else "estimated")
+    assert np.linalg.norm(np.array(goal["goal_m"]) - demo.metadata["goal"]) < 2e-5  # 20 um; the last sample is `drift` off
+    assert goal["distance_from_last_sample_m"] == pytest.approx(drift, rel=0.01)
 
 
 NEW_OBSTACLES = [np.array([0.30, -0.06, 0.125]), np.array([0.30, 0.05, 0.13]), np.array([0.30, 0.0, 0.14])]

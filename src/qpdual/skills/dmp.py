@@ -211,7 +211,8 @@ def fit_weights(design: np.ndarray, targets: np.ndarray, regularization: float =
     if constraint is None:
         return np.linalg.solve(gram, rhs)
     kkt[:n, n] = kkt[n, :n] = constraint * (math.sqrt(trace + 2.0 * n * lam) / max(math.sqrt(float(constraint @ constraint)), 1e-300))
-    from scipy.linalg.lapack import dgesv  # (np.linalg.solve's checks cost as much as this small solve)
+    # LAPACK directly: np.linalg.solve's checks cost as much as this small solve
+    from scipy.linalg.lapack import dgesv
 
     _, _, solution, info = dgesv(kkt, rhs, overwrite_a=1, overwrite_b=1)
     if info != 0:

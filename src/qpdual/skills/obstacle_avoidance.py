@@ -32,7 +32,11 @@ swamp :math:`c`, so :func:`learn_obstacle_avoidance` uses that fit only as the
 initial guess (together with a coarse grid) and then refines :math:`(\gamma, \beta)`
 by matching the rolled-out path (obstacle-free DMP + coupling) to the demonstrated
 positions (nonlinear least squares; positions average the noise out instead of
-amplifying it).
+amplifying it). The goal of that roll-out is the file's (metadata ``goal``); without one
+it is fitted too, on the samples up to the skill's duration :math:`\tau`
+(:func:`estimate_goal`), never taken as the last sample: the fit is so sensitive to the
+goal that a hand drifting 3.5 mm after :math:`\tau` would move the reckless
+:math:`\gamma` by +6 % to +1600 % depending on the drift's direction.
 """
 
 from __future__ import annotations
@@ -291,7 +295,10 @@ def learn_obstacle_avoidance(
     min_deviation : [m] the demonstration must leave the obstacle-free path by more than this.
     tau : tempo [s] of the skill; default the reference's demonstrated duration (a detour takes
         longer than ``tau``, the demonstration should continue until the hand rests at the goal).
-    goal : [m] the goal of the demonstrated motion; default the metadata's ``goal``, else the last sample.
+    goal : [m] the goal of the demonstrated motion; default the metadata's ``goal``, else estimated
+        (:func:`estimate_goal`: fitted with γ, β to the samples up to ``tau``), not the last sample: a hand
+        that drifts after the motion would move the goal, and the fit's γ is very sensitive to the goal
+        (0.26 mm of error moves the reckless γ by +50 %). ``diagnostics["goal"]`` says which.
     gamma_bounds, beta_bounds : the optimiser's search box [1/s], [1/rad].
     identify : after the refinement, profile the cost (:func:`identifiability`): report how well γ and β
         are determined (``diagnostics["identifiability"]``) and return, among equally good fits
@@ -322,12 +329,20 @@ def learn_obstacle_avoidance(
     y = demo.position
     duration = float(t[-1])
     tau = float(demo.metadata.get("tau_s", ref_dmp.demo_tau)) if tau is None else float(tau)
+    goal_source = "argument" if goal is not None else "metadata" if "goal" in demo.metadata else "estimated"
+    if goal is None and "goal" in demo.metadata:
+        goal = np.asarray(demo.metadata["goal"], dtype=float)
+    obstacles = demo.obstacles
+    goal_report: dict[str, Any] = {"source": goal_source}
     if goal is None:
-        goal = np.asarray(demo.metadata["goal"], dtype=float) if "goal" in demo.metadata else y[-1]
+        if not (0 < gamma_bounds[0] < gamma_bounds[1] < math.inf and 0 < beta_bounds[0] < beta_bounds[1] < math.inf):
+            raise ValueError(f"gamma_bounds, beta_bounds: expected 0 < low < high; got {gamma_bounds}, {beta_bounds}")
+        goal, goal_report = estimate_goal(ref_dmp, t, y, obstacles, tau, dt=dt, gamma_bounds=gamma_bounds,
+                                          beta_bounds=beta_bounds)
     goal = np.asarray(goal, dtype=float).reshape(-1)
     if goal.shape != (demo.dim,):
         raise DemonstrationError(src, "goal", f"{demo.dim} coordinates", f"shape {goal.shape}")
-    obstacles = demo.obstacles
+    goal_report.update(goal_m=goal.tolist(), distance_from_last_sample_m=float(np.linalg.norm(goal - y[-1])))
     # Is there anything to fit? Compare with the obstacle-free roll-out.
     free_t, free_y, _, _ = ref_dmp.rollout(dt, duration, y0=y[0], goal=goal, tau=tau)
     free_at_demo = _interp_rows(t, free_t, free_y)
@@ -352,6 +367,7 @@ def learn_obstacle_avoidance(
     diagnostics: dict[str, Any] = {
         "samples": int(np.count_nonzero(usable)),
         "max_deviation_from_obstacle_free_m": deviation,
+        "goal": goal_report,
     }
     if not refine:
         if not (initial_gamma > 0 and initial_beta > 0):
@@ -413,6 +429,60 @@ def learn_obstacle_avoidance(
         diagnostics["warning"] = report["warning"]
     gamma, beta = report["selected"]
     return ObstacleAvoidanceFit(gamma, beta, initial_gamma, initial_beta, diagnostics)
+
+
+def estimate_goal(
+    reference: DMP,
+    t: np.ndarray,
+    y: np.ndarray,
+    obstacles: np.ndarray,
+    tau: float,
+    *,
+    dt: float = 1e-3,
+    gamma_bounds: tuple[float, float] = (1.0, 1e5),
+    beta_bounds: tuple[float, float] = (0.2, 200.0),
+) -> tuple[np.ndarray, dict[str, Any]]:
+    r"""The goal [m] of an obstacle demonstration without one, fitted with :math:`(\gamma, \beta)`.
+
+    The DMP's attractor :math:`g` shapes the whole reach (``eq:dmp_1_c``), so it is a parameter of the
+    same position fit as :math:`\gamma, \beta` (:func:`learn_obstacle_avoidance`): the roll-out of
+    ``reference`` plus the coupling from ``y[0]`` to :math:`g` with tempo ``tau`` [s] is matched to the
+    samples with :math:`t \le \tau` (``t`` from 0), by least squares over
+    :math:`(\log\gamma, \log\beta, g)`. Only up to :math:`\tau`: by then the hand is at the goal
+    (the canonical phase is at 1 %), and what it does after (a drift, a sag) is not the skill's.
+    The last sample is neither the goal nor the start of the search when the hand drifts; the
+    search starts at the position at :math:`\tau`. Returns (goal, report).
+    """
+    from scipy.optimize import least_squares
+
+    window = t <= tau * (1.0 + 1e-9)
+    if np.count_nonzero(window) < 10:
+        window = np.ones(t.size, dtype=bool)
+    tw, yw = t[window], y[window]
+    scale = max(float(np.max(np.ptp(y, axis=0))), 1e-6)
+    skill = ObstacleAvoidance(1.0, 1.0)
+    coupling = skill.coupling_for(obstacles)
+    anchor = yw[-1]
+
+    def residual(p: np.ndarray) -> np.ndarray:
+        skill.gamma, skill.beta = math.exp(p[0]), math.exp(p[1])
+        with np.errstate(all="ignore"):
+            rt, ry, _, _ = reference.rollout(dt, float(tw[-1]), y0=y[0], goal=anchor + p[2:] * scale, tau=tau,
+                                             coupling=coupling)
+            r = ((_interp_rows(tw, rt, ry) - yw) / scale).reshape(-1)
+        return np.where(np.isfinite(r), r, 1e3)
+
+    low = np.concatenate([np.log([gamma_bounds[0], beta_bounds[0]]), np.full(y.shape[1], -1.0)])
+    high = np.concatenate([np.log([gamma_bounds[1], beta_bounds[1]]), np.full(y.shape[1], 1.0)])
+    starts = [np.clip(np.concatenate([[math.log(g), math.log(b)], np.zeros(y.shape[1])]), low + 1e-6, high - 1e-6)
+              for g in (200.0, 1500.0, 6000.0) for b in (2.0, 5.0, 12.0)]
+    costs = [float(r @ r) for r in map(residual, starts)]
+    result = least_squares(residual, starts[int(np.argmin(costs))], bounds=(low, high), diff_step=1e-4, xtol=1e-10,
+                           ftol=1e-12, max_nfev=300)
+    goal = anchor + result.x[2:] * scale
+    return goal, {"source": "estimated", "fitted_until_s": float(tw[-1]),
+                  "rms_position_residual_m": float(np.sqrt(np.mean(result.fun**2) * y.shape[1])) * scale,
+                  "evaluations": int(result.nfev)}
 
 
 def _bound_warning(at_bound: list[str], bounds: tuple[np.ndarray, np.ndarray]) -> str:
