@@ -99,7 +99,7 @@ def interleaved_best_ms(fns: dict, repeats: int) -> dict:
 def noise_benchmark(seeds: int, repeats: int) -> dict:
     """Part 2 (module doc); returns per-shape worst cases over the seeds (times: seed 0)."""
     from qpdual.skills.bundled import learn_args
-    from qpdual.skills.cli import preprocess_for_kind
+    from qpdual.skills.learning import preprocess_for_kind
     from qpdual.skills.demonstrations import Demonstration
     from qpdual.skills.dmp import learn_dmp
 
