@@ -46,3 +46,30 @@ def test_the_learned_styles_reproduce_their_demonstrations_and_keep_their_distan
 def test_an_unknown_figure_label_is_refused_naming_the_labels(tmp_path, library):
     with pytest.raises(InputError, match="fig_main_result"):
         write_figures(tmp_path, library.folder, only=["fig:nope"])
+
+
+def test_a_demonstration_without_a_goal_is_drawn_to_the_goal_learning_fits(library, tmp_path):
+    """The bundled reckless demonstration with its goal removed and the hand drifting 10 mm
+    after tau (settling): the figure rolls the learned skill out to the fitted goal (as
+    learning does), not to the drifted last sample, so it still reproduces the demonstration."""
+    from qpdual.evaluation.figures import avoidance_style
+    from qpdual.skills.demonstrations import load_demonstration, save_demonstration
+    from qpdual.skills.demonstrator import minimum_jerk
+    from qpdual.skills.make_bundled_demos import bundled_demonstration
+
+    demo = load_demonstration(bundled_demonstration("obstacle_reckless.npz"))
+    t = demo.t - demo.t[0]
+    tau = float(demo.metadata.get("tau_s", library.load("pick_and_place").demo_tau))
+    ramp = minimum_jerk(np.clip((t - tau) / max(t[-1] - tau, 1e-9), 0.0, 1.0))
+    meta = {k: v for k, v in demo.metadata.items() if k != "goal"}
+    drifted = demo.with_position(demo.position + 0.010 * ramp[:, None] * np.array([0.0, 0.0, 1.0]), metadata=meta)
+    path = tmp_path / "reckless_no_goal.npz"
+    save_demonstration(path, drifted)
+    style = avoidance_style("reckless", path, library.load("pick_and_place"), library.load("avoid_reckless"))
+    # what the figure drew before: the roll-out to the drifted last sample (given as the goal)
+    last = drifted.with_position(drifted.position, metadata={**meta, "goal": drifted.position[-1].tolist()})
+    save_demonstration(tmp_path / "last.npz", last)
+    to_last = avoidance_style("reckless", tmp_path / "last.npz", library.load("pick_and_place"),
+                              library.load("avoid_reckless"))
+    # the rms includes the 10 mm of drift the skill does not follow after tau
+    assert style.rms_error < 0.0045 and style.rms_error < to_last.rms_error - 0.001, (style.rms_error, to_last.rms_error)

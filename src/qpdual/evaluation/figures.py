@@ -132,8 +132,13 @@ def avoidance_style(style: str, demonstration: str | os.PathLike[str], reference
     planar, plane = preprocess(raw, cutoff_hz=cutoff_hz, planar=True)
     assert plane is not None and raw.obstacles is not None  # (planar=True; an avoidance demonstration)
     t = raw.t - raw.t[0]
-    goal = np.asarray(raw.metadata["goal"], dtype=float) if "goal" in raw.metadata else filtered.position[-1]
     tau = float(raw.metadata.get("tau_s", reference.demo_tau))
+    if "goal" in raw.metadata:
+        goal = np.asarray(raw.metadata["goal"], dtype=float)
+    else:  # fitted as the learning fits it (a drift after tau moves the last sample)
+        from qpdual.skills.obstacle_avoidance import estimate_goal
+
+        goal, _ = estimate_goal(reference, t, filtered.position, raw.obstacles, tau)
     lt, ly, _, _ = reference.rollout(1e-3, float(t[-1]), y0=filtered.position[0], goal=goal, tau=tau,
                                      coupling=skill.coupling_for(raw.obstacles))
     at_demo = np.column_stack([np.interp(t, lt, ly[:, k]) for k in range(ly.shape[1])])
