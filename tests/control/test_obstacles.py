@@ -29,6 +29,21 @@ def pair_distance(backend, q, obstacle, name):
     return next(p[0] for p in pairs if p[5] == name)
 
 
+def closest_distance(backend, q, obstacle):
+    """Distance (m) of ``obstacle`` to the closest body (every capsule and the parcel) at q:
+    one pass over all pairs."""
+    model, data, clearance = backend.model, backend.data, backend.clearance
+    pin.computeJointJacobians(model, data, q)
+    hand = pin.updateFramePlacement(model, data, backend.frame_ids[0]).homogeneous
+    saved, clearance.influence, clearance.capacity = (clearance.influence, clearance.capacity), 10.0, 10_000
+    try:
+        pairs = clearance.pairs_in_range(data, np.asarray([obstacle]), hand)
+    finally:
+        clearance.influence, clearance.capacity = saved
+    assert {p[5] for p in pairs} == {c[4] for c in clearance.capsules} | {"parcel"}  # every body
+    return min(p[0] for p in pairs)
+
+
 @pytest.mark.parametrize("body_index", [0, 1, 2], ids=["closest", "second", "third"])
 def test_distance_jacobian_matches_finite_differences(grasp, grasp_configuration, body_index):
     backend = PinocchioQPBackend(ControllerConfig(obstacle_influence_distance=0.3),
@@ -71,8 +86,7 @@ def run(grasp, q0, obstacle, clearance_on, ticks=2000):
         assert np.all(np.isfinite(command.velocity))
         codes.add(status.code)
         q, dq = command.position, command.velocity
-        names = [c[4] for c in probe.clearance.capsules] + ["parcel"]
-        closest = min(closest, min(pair_distance(probe, q, obstacle, n) for n in names)) \
+        closest = min(closest, closest_distance(probe, q, obstacle)) \
             if k % 10 == 0 or closest < 0.05 else closest
     return closest, codes
 
