@@ -23,6 +23,8 @@
  *   Clearance       ObstacleClearance.fill: the obstacle rows of the QP.
  *   SelfCollision   SelfCollisionAvoidance.fill: the self-collision rows of the QP.
  *   finite_joint_vectors  the fast path of the controller's input check.
+ *   DenseQP         the QP solver "goldfarb_idnani" (qpdual.control.qp): the dual active-set
+ *                   method of Goldfarb and Idnani on the QPProblem's buffers.
  *
  * Arrays cross by the buffer protocol (float64; any strides for read-only matrices, unit
  * stride along the last axis for outputs). Composer and SafetyFilter hold their fixed
@@ -34,8 +36,9 @@
 #include <Python.h>
 #include <math.h>
 #include <string.h>
+#include <float.h>
 
-#define KERNELS_ABI 8
+#define KERNELS_ABI 9
 #define MAX_VIEWS 24
 /* at most this many joints in a model (stack buffers are sized by it) */
 #define MAX_N 64
@@ -2134,6 +2137,428 @@ static PyObject *k_finite_vector(PyObject *self, PyObject *const *args, Py_ssize
     return PyBool_FromLong(finite_vector_buffer(args[0], n));
 }
 
+/* ---- dense QP: the Goldfarb-Idnani dual active-set method ------------------------------- */
+/* DenseQP solves
+ *
+ *   min 1/2 x^T H x + g^T x   s.t.   lower_i <= x_i <= upper_i            (i < n)
+ *                                    lower_{n+k} <= C_k x <= upper_{n+k}  (k < rows - equalities)
+ *                                    C_k x = upper_{n+k}                  (the last `equalities`
+ *                                                                          rows, when asked)
+ *
+ * with H symmetric positive definite, on the caller's buffers (QPProblem's DAQP layout),
+ * by the dual method of D. Goldfarb and A. Idnani, "A numerically stable dual method for
+ * solving strictly convex quadratic programs", Math. Programming 27 (1983) 1-33.
+ *
+ * It starts at the unconstrained minimum x = -H^{-1} g (dual feasible, every multiplier
+ * 0) and adds violated constraints one at a time, keeping the active set's multipliers
+ * u >= 0; a constraint whose multiplier would turn negative is dropped on the way (a
+ * partial step). With H = L L^T it works on J = L^{-T} Q (J^T H J = I) and the upper
+ * triangular R of J^T N = [R; 0] (N: the active normals, as columns); for a normal a,
+ * d = J^T a splits into d1 (the first q entries, q active) and d2 (the rest):
+ *   z = J2 d2           primal step direction (the change of x per unit multiplier),
+ *   r = R^{-1} d1       the active multipliers' change (u -= t r),
+ *   z^T a = |d2|^2      so a is linearly dependent on the active normals when d2 = 0.
+ * Adding a constraint rotates d2 onto one entry (Givens rotations of J's columns, R gains
+ * a column); dropping one removes its column of R and restores the triangle (rotations of
+ * R's rows and J's columns). The equality rows are added first, with signed steps, and
+ * never dropped; a dependent equality is skipped when consistent, else infeasible. A row
+ * with both sides infinite (|bound| >= 1e30, DAQP's infinity) is skipped; a two-sided row
+ * is active on one side at a time. Infeasible: a violated constraint is dependent on the
+ * active ones and no active inequality can be dropped (t = inf).
+ *
+ * Workspace: allocated at construction (J, R, L: 3 n^2; vectors), nothing per call. */
+#define QP_INF 1e30
+enum { QP_SOLVED = 1, QP_INFEASIBLE = -1, QP_ITERATION_LIMIT = -2, QP_NUMERICAL = -3 };
+enum { QP_NONE = 0, QP_LOWER = 1, QP_UPPER = 2, QP_EQUAL = 3 };
+
+typedef struct {
+    PyObject_HEAD
+    Views views;
+    Mat H, g, C, lo, up, out;
+    int n, rows, equalities;
+    long max_iter, iterations;
+    int active;
+    double primal_tol;
+    double *work; /* J, R, L (n x n, J and R column-major), x, d, z, r (n), u (n + 1) */
+    int *ints;    /* active ids (n), active sides (n), side of every bound and row (n + rows) */
+} DenseQP;
+
+static void DenseQP_dealloc(DenseQP *self) {
+    release_views(&self->views);
+    PyMem_Free(self->work);
+    PyMem_Free(self->ints);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+static int DenseQP_init(DenseQP *self, PyObject *args, PyObject *kwds) {
+    /* DenseQP(*, n, rows, equalities, hessian (n, n), gradient (n,), matrix (rows, n),
+     *         lower (n + rows,), upper (n + rows,), out (n,), max_iter, primal_tol)
+     * Only the lower triangle of hessian is read; the equality rows are the last
+     * `equalities` of matrix, their right-hand side in upper. */
+    static char *kwlist[] = {"n", "rows", "equalities", "hessian", "gradient", "matrix", "lower",
+                             "upper", "out", "max_iter", "primal_tol", NULL};
+    int n, rows, equalities;
+    long max_iter;
+    double primal_tol;
+    PyObject *oH, *og, *oC, *olo, *oup, *oout;
+    release_views(&self->views);
+    PyMem_Free(self->work);
+    PyMem_Free(self->ints);
+    self->work = NULL;
+    self->ints = NULL;
+    if (keywords_only(args, "DenseQP") ||
+        !PyArg_ParseTupleAndKeywords(args, kwds, "iiiOOOOOOld", kwlist, &n, &rows, &equalities,
+                                     &oH, &og, &oC, &olo, &oup, &oout, &max_iter, &primal_tol) ||
+        check_joints(n, "n"))
+        return -1;
+    if (rows < 0 || equalities < 0 || equalities > rows) {
+        PyErr_Format(PyExc_ValueError, "rows, equalities: expected 0 <= equalities <= rows, got "
+                     "rows %d, equalities %d", rows, equalities);
+        return -1;
+    }
+    if (max_iter < 1) {
+        PyErr_Format(PyExc_ValueError, "max_iter: expected >= 1, got %ld", max_iter);
+        return -1;
+    }
+    if (!(primal_tol > 0.0 && primal_tol < 1.0)) {
+        PyErr_Format(PyExc_ValueError, "primal_tol: expected a value in (0, 1), got %g", primal_tol);
+        return -1;
+    }
+    Views *v = &self->views;
+    if (get_array(v, oH, "hessian", n, n, 0, &self->H) ||
+        get_array(v, og, "gradient", n, -1, 0, &self->g) ||
+        get_array(v, oC, "matrix", rows, n, 0, &self->C) ||
+        get_array(v, olo, "lower", n + rows, -1, 0, &self->lo) ||
+        get_array(v, oup, "upper", n + rows, -1, 0, &self->up) ||
+        get_array(v, oout, "out", n, -1, 1, &self->out))
+        goto fail;
+    self->work = PyMem_Calloc((size_t)(3 * n * n + 5 * n + 1), sizeof(double));
+    self->ints = PyMem_Calloc((size_t)(3 * n + rows), sizeof(int));
+    if (self->work == NULL || self->ints == NULL) {
+        PyErr_NoMemory();
+        goto fail;
+    }
+    self->n = n;
+    self->rows = rows;
+    self->equalities = equalities;
+    self->max_iter = max_iter;
+    self->primal_tol = primal_tol;
+    self->iterations = 0;
+    self->active = 0;
+    return 0;
+fail:
+    release_views(v);
+    PyMem_Free(self->work);
+    PyMem_Free(self->ints);
+    self->work = NULL;
+    self->ints = NULL;
+    return -1;
+}
+
+/* a^T x for bound or row i (i < n: x_i) */
+static double qp_value(const DenseQP *self, int i, const double *x) {
+    const int n = self->n;
+    if (i < n) return x[i];
+    const Mat C = self->C;
+    const int k = i - n;
+    double value = 0.0;
+    for (int j = 0; j < n; j++) value += AT(C, k, j) * x[j];
+    return value;
+}
+
+/* d = J^T a, a the normal of bound or row i on `side` (the upper side's is negated) */
+static void qp_transform(const DenseQP *self, int i, int side, const double *J, double *d) {
+    const int n = self->n;
+    const double sign = side == QP_UPPER ? -1.0 : 1.0;
+    if (i < n) {
+        for (int k = 0; k < n; k++) d[k] = sign * J[k * n + i];
+        return;
+    }
+    double a[MAX_N];
+    const Mat C = self->C;
+    for (int j = 0; j < n; j++) a[j] = sign * AT(C, i - n, j);
+    for (int k = 0; k < n; k++) {
+        const double *column = J + k * n;
+        double s = 0.0;
+        for (int j = 0; j < n; j++) s += column[j] * a[j];
+        d[k] = s;
+    }
+}
+
+/* columns j, j+1 of the column-major n x n matrix J times the rotation [c -s; s c] */
+static void qp_rotate_columns(double *J, int n, int j, double c, double s) {
+    double *u = J + j * n, *w = u + n;
+    for (int i = 0; i < n; i++) {
+        const double a = u[i], b = w[i];
+        u[i] = c * a + s * b;
+        w[i] = c * b - s * a;
+    }
+}
+
+/* Add the constraint of d = J^T a as the (q+1)-th active one: rotate d[q..n-1] onto d[q]
+ * (J's columns alike) and make d[0..q] the new column of R. */
+static void qp_add(double *J, double *R, double *d, int n, int q) {
+    for (int j = n - 1; j > q; j--) {
+        const double a = d[j - 1], b = d[j];
+        if (b == 0.0) continue;
+        const double h = sqrt(a * a + b * b), c = a / h, s = b / h;
+        d[j - 1] = h;
+        d[j] = 0.0;
+        qp_rotate_columns(J, n, j - 1, c, s);
+    }
+    memcpy(R + q * n, d, (size_t)(q + 1) * sizeof(double));
+}
+
+/* Drop the l-th of the q active constraints; returns q - 1. */
+static int qp_drop(DenseQP *self, double *J, double *R, double *u, int *ids, int *sides,
+                   int *side_of, int l, int q) {
+    const int n = self->n;
+    side_of[ids[l]] = QP_NONE;
+    for (int j = l; j < q - 1; j++) {
+        ids[j] = ids[j + 1];
+        sides[j] = sides[j + 1];
+        u[j] = u[j + 1];
+        memcpy(R + j * n, R + (j + 1) * n, (size_t)(j + 2) * sizeof(double));
+    }
+    q -= 1;
+    /* R is now upper Hessenberg from column l on: rotate rows (j, j+1) back to a triangle */
+    for (int j = l; j < q; j++) {
+        const double a = R[j * n + j], b = R[j * n + j + 1];
+        if (b == 0.0) continue;
+        const double h = sqrt(a * a + b * b), c = a / h, s = b / h;
+        R[j * n + j] = h;
+        R[j * n + j + 1] = 0.0;
+        for (int k = j + 1; k < q; k++) {
+            const double x1 = R[k * n + j], x2 = R[k * n + j + 1];
+            R[k * n + j] = c * x1 + s * x2;
+            R[k * n + j + 1] = c * x2 - s * x1;
+        }
+        qp_rotate_columns(J, n, j, c, s);
+    }
+    return q;
+}
+
+/* The step of the constraint with d = J^T a: z = J2 d2, r = R^{-1} d1; returns |d2|^2
+ * and writes |d|^2. */
+static double qp_directions(const double *J, const double *R, const double *d, int n, int q,
+                            double *z, double *r, double *d_norm2) {
+    double d2 = 0.0, d1 = 0.0;
+    for (int i = 0; i < n; i++) z[i] = 0.0;
+    for (int k = q; k < n; k++) {
+        const double dk = d[k];
+        d2 += dk * dk;
+        if (dk == 0.0) continue;
+        const double *column = J + k * n;
+        for (int i = 0; i < n; i++) z[i] += dk * column[i];
+    }
+    for (int i = q - 1; i >= 0; i--) {
+        double s = d[i];
+        d1 += s * s;
+        for (int k = i + 1; k < q; k++) s -= R[k * n + i] * r[k];
+        r[i] = s / R[i * n + i];
+    }
+    *d_norm2 = d1 + d2;
+    return d2;
+}
+
+static int qp_solve(DenseQP *self, int use_equalities) {
+    const int n = self->n, m_lin = self->rows - self->equalities;
+    const double tol = self->primal_tol;
+    double *J = self->work, *R = J + n * n, *L = R + n * n, *x = L + n * n, *d = x + n,
+           *z = d + n, *r = z + n, *u = r + n;
+    int *ids = self->ints, *sides = ids + n, *side_of = sides + n;
+    const Mat H = self->H, lo = self->lo, up = self->up;
+    self->iterations = 0;
+    self->active = 0;
+    /* H = L L^T (L row-major, lower) */
+    double l_max = 0.0, l_min = INFINITY;
+    for (int j = 0; j < n; j++) {
+        double s = AT(H, j, j);
+        for (int k = 0; k < j; k++) s -= L[j * n + k] * L[j * n + k];
+        if (!(s > 0.0) || !isfinite(s)) return QP_NUMERICAL;
+        const double ljj = sqrt(s);
+        L[j * n + j] = ljj;
+        l_max = ljj > l_max ? ljj : l_max;
+        l_min = ljj < l_min ? ljj : l_min;
+        for (int i = j + 1; i < n; i++) {
+            double t = AT(H, i, j);
+            for (int k = 0; k < j; k++) t -= L[i * n + k] * L[j * n + k];
+            L[i * n + j] = t / ljj;
+        }
+    }
+    /* J = L^{-T}: column i of L^{-1} (entries k >= i) is row i of J, i.e. J(i, k) */
+    memset(J, 0, (size_t)(n * n) * sizeof(double));
+    for (int i = 0; i < n; i++) {
+        J[i * n + i] = 1.0 / L[i * n + i];
+        for (int k = i + 1; k < n; k++) {
+            double s = 0.0;
+            for (int j = i; j < k; j++) s += L[k * n + j] * J[j * n + i];
+            J[k * n + i] = -s / L[k * n + k];
+        }
+    }
+    /* x = -H^{-1} g = -J J^T g */
+    for (int k = 0; k < n; k++) {
+        double s = 0.0;
+        for (int i = 0; i < n; i++) s += J[k * n + i] * V(self->g, i);
+        d[k] = s;
+    }
+    for (int i = 0; i < n; i++) x[i] = 0.0;
+    for (int k = 0; k < n; k++)
+        for (int i = 0; i < n; i++) x[i] -= d[k] * J[k * n + i];
+    memset(side_of, 0, (size_t)(n + self->rows) * sizeof(int));
+    /* linear dependence: |d2| below this fraction of |d| (rounding grows with cond(L)) */
+    const double dependence = 1e3 * DBL_EPSILON * n * (l_max / l_min);
+    const double dependence2 = dependence * dependence;
+    int q = 0;
+    if (use_equalities) {
+        for (int e = 0; e < self->equalities; e++) {
+            const int i = n + m_lin + e;
+            const double b = V(up, i);
+            if (!isfinite(b)) return QP_NUMERICAL;
+            qp_transform(self, i, QP_LOWER, J, d);
+            double d_norm2;
+            const double d2 = qp_directions(J, R, d, n, q, z, r, &d_norm2);
+            const double residual = b - qp_value(self, i, x);
+            if (isnan(residual) || isnan(d_norm2)) return QP_NUMERICAL;
+            self->iterations++;
+            if (d2 <= dependence2 * d_norm2) { /* a combination of the earlier ones */
+                if (fabs(residual) <= tol) continue;
+                return QP_INFEASIBLE;
+            }
+            const double t = residual / d2;
+            for (int k = 0; k < n; k++) x[k] += t * z[k];
+            for (int k = 0; k < q; k++) u[k] -= t * r[k];
+            qp_add(J, R, d, n, q);
+            u[q] = t;
+            ids[q] = i;
+            sides[q] = QP_EQUAL;
+            side_of[i] = QP_EQUAL;
+            q++;
+        }
+    }
+    for (;;) {
+        /* the most violated constraint */
+        double worst = -tol;
+        int p = -1, side = QP_NONE;
+        for (int i = 0; i < n + m_lin; i++) {
+            const double l_i = V(lo, i), u_i = V(up, i);
+            const int has_lower = l_i > -QP_INF, has_upper = u_i < QP_INF;
+            if (!has_lower && !has_upper) {
+                if (isnan(l_i) || isnan(u_i)) return QP_NUMERICAL;
+                continue;
+            }
+            const double value = qp_value(self, i, x);
+            if (isnan(value) || isnan(l_i) || isnan(u_i)) return QP_NUMERICAL;
+            if (has_lower && side_of[i] != QP_LOWER && value - l_i < worst) {
+                worst = value - l_i;
+                p = i;
+                side = QP_LOWER;
+            }
+            if (has_upper && side_of[i] != QP_UPPER && u_i - value < worst) {
+                worst = u_i - value;
+                p = i;
+                side = QP_UPPER;
+            }
+        }
+        if (p < 0) break;
+        double s_p = worst, u_p = 0.0;
+        for (;;) {
+            if (++self->iterations > self->max_iter) return QP_ITERATION_LIMIT;
+            qp_transform(self, p, side, J, d);
+            double d_norm2;
+            const double d2 = qp_directions(J, R, d, n, q, z, r, &d_norm2);
+            /* partial step: the first active inequality whose multiplier reaches 0 */
+            double t1 = INFINITY;
+            int l = -1;
+            for (int j = 0; j < q; j++)
+                if (sides[j] != QP_EQUAL && r[j] > 0.0 && u[j] / r[j] < t1) {
+                    t1 = u[j] / r[j];
+                    l = j;
+                }
+            const int dependent = d2 <= dependence2 * d_norm2;
+            if (dependent) {
+                if (l < 0) return QP_INFEASIBLE;
+                /* dual step only (x stays): trade the multiplier of l for p's */
+                for (int j = 0; j < q; j++) u[j] -= t1 * r[j];
+                u_p += t1;
+                q = qp_drop(self, J, R, u, ids, sides, side_of, l, q);
+                continue;
+            }
+            const double t2 = -s_p / d2, t = t2 <= t1 ? t2 : t1;
+            for (int k = 0; k < n; k++) x[k] += t * z[k];
+            for (int j = 0; j < q; j++) u[j] -= t * r[j];
+            u_p += t;
+            if (t2 <= t1) { /* full step: p becomes active */
+                qp_add(J, R, d, n, q);
+                u[q] = u_p;
+                ids[q] = p;
+                sides[q] = side;
+                side_of[p] = side;
+                q++;
+                break;
+            }
+            s_p += t * d2;
+            q = qp_drop(self, J, R, u, ids, sides, side_of, l, q);
+        }
+    }
+    for (int i = 0; i < n; i++)
+        if (!isfinite(x[i])) return QP_NUMERICAL;
+    double *out = self->out.p;
+    for (int i = 0; i < n; i++) out[i] = x[i];
+    self->active = q;
+    return QP_SOLVED;
+}
+
+static PyObject *DenseQP_solve(DenseQP *self, PyObject *const *args, Py_ssize_t nargs) {
+    /* solve(equalities) -> status: 1 solved (x in out), -1 infeasible, -2 iteration limit,
+     * -3 numerical failure (H not positive definite, NaN); equalities: use the equality
+     * rows (the closed chain when hard). */
+    if (nargs != 1) {
+        PyErr_SetString(PyExc_TypeError, "solve: expected 1 argument (equalities)");
+        return NULL;
+    }
+    if (self->work == NULL) {
+        PyErr_SetString(PyExc_RuntimeError, "DenseQP: not initialised");
+        return NULL;
+    }
+    const int use = PyObject_IsTrue(args[0]);
+    if (use < 0) return NULL;
+    return PyLong_FromLong(qp_solve(self, use));
+}
+
+static PyObject *DenseQP_get_iterations(DenseQP *self, void *closure) {
+    return PyLong_FromLong(self->iterations);
+}
+
+static PyObject *DenseQP_get_active(DenseQP *self, void *closure) {
+    return PyLong_FromLong(self->active);
+}
+
+static PyGetSetDef DenseQP_getset[] = {
+    {"iterations", (getter)DenseQP_get_iterations, NULL,
+     "steps of the last solve (equality rows added, full, partial and dual steps)", NULL},
+    {"active", (getter)DenseQP_get_active, NULL,
+     "active constraints at the last solution (equality rows included)", NULL},
+    {NULL, NULL, NULL, NULL, NULL}};
+
+static PyMethodDef DenseQP_methods[] = {
+    {"solve", (PyCFunction)(void (*)(void))DenseQP_solve, METH_FASTCALL,
+     "solve(equalities) -> status (1 solved, -1 infeasible, -2 iteration limit, -3 numerical)"},
+    {NULL, NULL, 0, NULL}};
+
+static PyTypeObject DenseQPType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "qpdual._kernels.DenseQP",
+    .tp_basicsize = sizeof(DenseQP),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "A dense QP on fixed buffers; solve() runs the Goldfarb-Idnani dual method.",
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)DenseQP_init,
+    .tp_dealloc = (destructor)DenseQP_dealloc,
+    .tp_methods = DenseQP_methods,
+    .tp_getset = DenseQP_getset,
+};
+
 static PyMethodDef methods[] = {
     {"finite_vector", (PyCFunction)(void (*)(void))k_finite_vector, METH_FASTCALL,
      "finite_vector(v, n) -> bool: v a float64 (n,) array with finite entries"},
@@ -2190,7 +2615,8 @@ static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_kernels",
 
 PyMODINIT_FUNC PyInit__kernels(void) {
     if (PyType_Ready(&ComposerType) < 0 || PyType_Ready(&SafetyFilterType) < 0 ||
-        PyType_Ready(&ClearanceType) < 0 || PyType_Ready(&SelfCollisionType) < 0)
+        PyType_Ready(&ClearanceType) < 0 || PyType_Ready(&SelfCollisionType) < 0 ||
+        PyType_Ready(&DenseQPType) < 0)
         return NULL;
     PyObject *m = PyModule_Create(&module);
     if (m == NULL) return NULL;
@@ -2198,10 +2624,12 @@ PyMODINIT_FUNC PyInit__kernels(void) {
     Py_INCREF(&SafetyFilterType);
     Py_INCREF(&ClearanceType);
     Py_INCREF(&SelfCollisionType);
+    Py_INCREF(&DenseQPType);
     if (PyModule_AddObject(m, "Composer", (PyObject *)&ComposerType) != 0 ||
         PyModule_AddObject(m, "Clearance", (PyObject *)&ClearanceType) != 0 ||
         PyModule_AddObject(m, "SelfCollision", (PyObject *)&SelfCollisionType) != 0 ||
         PyModule_AddObject(m, "SafetyFilter", (PyObject *)&SafetyFilterType) != 0 ||
+        PyModule_AddObject(m, "DenseQP", (PyObject *)&DenseQPType) != 0 ||
         PyModule_AddIntConstant(m, "ABI", KERNELS_ABI) != 0 ||
         PyModule_AddIntConstant(m, "MAX_N", MAX_N) != 0 ||
         PyModule_AddObject(m, "LAYOUTS", layouts_dict()) != 0) {
@@ -2209,6 +2637,7 @@ PyMODINIT_FUNC PyInit__kernels(void) {
         Py_DECREF(&SafetyFilterType);
         Py_DECREF(&ClearanceType);
         Py_DECREF(&SelfCollisionType);
+        Py_DECREF(&DenseQPType);
         Py_DECREF(m);
         return NULL;
     }

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 #: ABI version the Python side expects (``KERNELS_ABI`` in ``_kernels.c``).
-ABI = 8
+ABI = 9
 
 #: The environment variable of :func:`resolve` (``"auto"``, ``"c"`` or ``"python"``).
 ENVIRONMENT_VARIABLE = "QPDUAL_KERNELS"

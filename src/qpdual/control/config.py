@@ -7,6 +7,8 @@ from typing import Literal, get_args
 
 import numpy as np
 
+from qpdual import kernels as kernel_modules
+
 #: Backends: ``"pinocchio"`` (a: Pinocchio + a QP solver) or ``"placo"`` (b: PlaCo).
 BackendName = Literal["pinocchio", "placo"]
 #: How the closed chain of the two hands enters the QP.
@@ -24,6 +26,18 @@ _NON_NEGATIVE = ("hand_orientation_weight", "posture_weight", "posture_gain",
 _OPTIONAL_POSITIVE = ("closed_chain_position_weight", "closed_chain_rotation_weight")
 _BOOLEANS = ("lock_torso", "direct", "relative_task", "linear_constraints", "self_collision")
 _CHOICES = {"backend": BackendName, "closed_chain": ClosedChainMode, "kernels": KernelChoice}
+
+
+def default_solver(kernels: str = "auto", direct: bool = True) -> str:
+    """The QP solver of ``solver=None`` (backend "pinocchio"): ``"goldfarb_idnani"`` when
+    ``kernels`` (:attr:`ControllerConfig.kernels`, ``"auto"`` deferring to
+    ``QPDUAL_KERNELS``: :func:`qpdual.kernels.resolve`) picks the compiled kernels and the
+    solver is called ``direct``, else ``"daqp"`` (the readable path)."""
+    try:
+        module = kernel_modules.resolve(kernels)
+    except (RuntimeError, ValueError):  # the backend raises the kernels' own error
+        return "daqp"
+    return "goldfarb_idnani" if module is not None and direct else "daqp"
 
 
 def _is_number(value) -> bool:
@@ -66,12 +80,16 @@ class ControllerConfig:
             naming it, never ignored.
         solver : str or None, default None
             QP solver name for backend "pinocchio" (``qpdual.control.qp.SOLVERS``);
-            ``None``: ``"daqp"`` (backend "placo" takes no solver: stays ``None``).
+            ``None``: :func:`default_solver`, ``"goldfarb_idnani"`` (the compiled kernels'
+            dense solver) when ``kernels`` picks the C kernels and ``direct`` is on, else
+            ``"daqp"`` (backend "placo" takes no solver: stays ``None``). An explicit
+            ``"goldfarb_idnani"`` needs the kernels compiled, whatever ``kernels`` says.
         solver_settings : dict or None, default None
             Override of the solver's settings (default
             ``qpdual.control.qp.SOLVER_SETTINGS``; backend "pinocchio" only).
         direct : bool, default True
-            Call DAQP directly on the preallocated buffers (else through qpsolvers).
+            Call the solver directly on the preallocated buffers (``"goldfarb_idnani"``,
+            which has no other path, and ``"daqp"``), else through qpsolvers.
         kernels : ``"auto"`` | ``"c"`` | ``"python"``, default ``"auto"``
             Per-tick arithmetic: the compiled C kernels when installed, required, or the
             pure-Python specification. Both give the same commands (tested to 1e-12).
@@ -299,7 +317,7 @@ class ControllerConfig:
             raise ValueError(f"config.max_obstacle_rows: expected an integer >= 0, got {rows!r}")
         if pinocchio:
             if self.solver is None:
-                object.__setattr__(self, "solver", "daqp")
+                object.__setattr__(self, "solver", default_solver(self.kernels, self.direct))
             if self.obstacle_clearance and rows == 0:
                 raise ValueError("config.max_obstacle_rows: expected > 0 with "
                                  "config.obstacle_clearance on (or obstacle_clearance=False)")

@@ -20,8 +20,12 @@ integration) and velocity limits; :math:`C` holds the iCub's linear joint constr
 :math:`A_{eq}` is the closed chain (:class:`~qpdual.control.constraints.ClosedChainConstraint`).
 
 Buffers are laid out as DAQP wants them (simple bounds first, then the linear rows,
-then the equality rows), so DAQP is called on views without copies. Every other
-solver goes through ``qpsolvers`` by name with the tolerances of :data:`SOLVER_SETTINGS`.
+then the equality rows), so DAQP is called on views without copies. Two solvers run
+on these buffers directly (``direct=True``): ``"goldfarb_idnani"``, the compiled kernels'
+own dense solver (``DenseQP`` in ``_kernels.c``, the default when the kernels are
+compiled, see :func:`_solve_goldfarb_idnani`), and DAQP. Every solver but
+``"goldfarb_idnani"`` also goes through ``qpsolvers`` by name with the tolerances of
+:data:`SOLVER_SETTINGS`.
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from qpdual import kernels as kernel_modules
 from qpdual.control.constraints import (
     ClosedChainConstraint,
     JointPositionLimits,
@@ -42,8 +47,16 @@ from qpdual.control.constraints import (
 )
 from qpdual.control.tasks import Damping, FrameState, FrameTask, PostureTask, RelativeFrameTask
 
-#: Solvers every backend-(a) controller accepts (all through qpsolvers, daqp also direct).
-SOLVERS: tuple[str, ...] = ("daqp", "osqp", "proxqp", "quadprog", "clarabel", "piqp")
+#: Solvers every backend-(a) controller accepts: ``"goldfarb_idnani"`` (the compiled
+#: kernels' dense dual active-set solver, direct only: named after its method, as
+#: "quadprog" below is the same method in another package), then DAQP (direct or through
+#: qpsolvers) and the solvers of qpsolvers.
+SOLVERS: tuple[str, ...] = ("goldfarb_idnani", "daqp", "osqp", "proxqp", "quadprog", "clarabel",
+                            "piqp")
+
+#: The solvers called on the preallocated buffers (``direct=True``); all but
+#: ``"goldfarb_idnani"`` also run through qpsolvers (``direct=False``).
+DIRECT_SOLVERS: tuple[str, ...] = ("goldfarb_idnani", "daqp")
 
 #: Per-solver settings chosen so that all solvers return the same joint velocities to
 #: 1e-6 rad/s on this problem (tests/control/test_solver_agreement.py). Defaults are not
@@ -51,6 +64,9 @@ SOLVERS: tuple[str, ...] = ("daqp", "osqp", "proxqp", "quadprog", "clarabel", "p
 #: infeasibility test misfires on a joint sitting at its limit. OSQP needs scaling off:
 #: with its default Ruiz scaling it hits the iteration limit on ~1 problem in 500.
 SOLVER_SETTINGS: dict[str, dict[str, Any]] = {
+    # primal_tol: a constraint violated by more is added (rad/s on the bounds, the row's
+    # unit on the rows); max_iter: steps (constraints added or dropped) per solve.
+    "goldfarb_idnani": {"primal_tol": 1e-12, "max_iter": 1000},
     "daqp": {"primal_tol": 1e-10, "dual_tol": 1e-12},
     "osqp": {"eps_abs": 1e-10, "eps_rel": 1e-10, "polishing": True, "max_iter": 1000000, "scaling": 0,
              "eps_prim_inf": 1e-14, "eps_dual_inf": 1e-14, "verbose": False},
@@ -100,9 +116,19 @@ class UnknownSolverError(ValueError):
     """``solver`` is not one of :data:`SOLVERS` (or is not installed)."""
 
 
-def check_solver(solver: str) -> str:
+def check_solver(solver: str, *, direct: bool = True) -> str:
+    """``solver`` when it can run (``direct``: on the buffers, else through qpsolvers);
+    raises :class:`UnknownSolverError` saying why not."""
     if solver not in SOLVERS:
         raise UnknownSolverError(f"solver: expected one of {SOLVERS}, got {solver!r}")
+    if solver == "goldfarb_idnani":
+        if not direct:
+            raise UnknownSolverError("solver: 'goldfarb_idnani' runs on the buffers only "
+                                     "(direct=True); qpsolvers has no such solver")
+        if not kernel_modules.AVAILABLE:
+            raise UnknownSolverError(f"solver: 'goldfarb_idnani' needs the compiled kernels: "
+                                     f"{kernel_modules.UNAVAILABLE_REASON}")
+        return solver
     import qpsolvers
 
     if solver not in qpsolvers.available_solvers:
@@ -318,6 +344,59 @@ def _solve_daqp(problem: QPProblem, settings: dict[str, Any]):
                             result=(exitflag, info))
 
 
+#: ``DenseQP.solve``'s exit codes (``_kernels.c``) other than 1 (solved) and -1 (infeasible).
+_DENSE_QP_FAILURES = {-2: "iteration limit",
+                      -3: "numerical failure (H not positive definite, or NaN in the QP)"}
+
+
+def _dense_qp(problem: QPProblem, settings: dict[str, Any]) -> tuple:
+    """The ``DenseQP`` kernel on ``problem``'s buffers and its output vector, built once per
+    settings and kept on the problem."""
+    entry = problem.__dict__.get("_dense_qp")
+    if entry is not None and entry[0] == settings:
+        return entry
+    unknown = sorted(set(settings) - {"primal_tol", "max_iter"})
+    if unknown:
+        raise ValueError(f"solver_settings: unknown goldfarb_idnani settings {unknown} "
+                         "(expected primal_tol, max_iter)")
+    defaults = SOLVER_SETTINGS["goldfarb_idnani"]
+    out = np.zeros(problem.n)
+    solver = kernel_modules.resolve("c").DenseQP(
+        n=problem.n, rows=problem.n_linear + problem.n_equality, equalities=problem.n_equality,
+        hessian=problem.hessian, gradient=problem.gradient, matrix=problem.constraint_matrix,
+        lower=problem.lower, upper=problem.upper, out=out,
+        max_iter=int(settings.get("max_iter", defaults["max_iter"])),
+        primal_tol=float(settings.get("primal_tol", defaults["primal_tol"])))
+    entry = problem.__dict__["_dense_qp"] = (dict(settings), solver, out)
+    return entry
+
+
+def _solve_goldfarb_idnani(problem: QPProblem, settings: dict[str, Any]) -> np.ndarray:
+    r"""The QP by the dual active-set method of Goldfarb and Idnani (1983), in C
+    (``DenseQP`` in ``_kernels.c``) on the problem's buffers.
+
+    From the unconstrained minimum :math:`\dot q = -H^{-1} c` it adds the most violated
+    constraint (by more than ``primal_tol``) one at a time, keeping the multipliers of the
+    active ones :math:`\ge 0` (dropping one that would turn negative), with one Cholesky
+    factorisation :math:`H = L L^T` per solve and Givens updates of :math:`L^{-T} Q` and
+    the active set's triangular factor. The closed-chain rows (when hard) are added first
+    and stay active; a row with both sides infinite is skipped; a two-sided row is active
+    on one side at a time. The result is the exact minimiser over its active set (to
+    rounding), finite by construction.
+    """
+    _, solver, out = _dense_qp(problem, settings)
+    status = solver.solve(problem.equality_active)
+    if status == 1:
+        return out.copy()
+    if status == -1:
+        raise InfeasibleQPError("goldfarb_idnani: primal infeasible", problem=problem,
+                                solver="goldfarb_idnani", result=status,
+                                constraints=diagnose_infeasibility(problem))
+    raise SolverFailedError(f"goldfarb_idnani: {_DENSE_QP_FAILURES.get(status, status)} after "
+                            f"{solver.iterations} steps", problem=problem,
+                            solver="goldfarb_idnani", result=status)
+
+
 def to_qpsolvers_problem(problem: QPProblem):
     """The same QP in qpsolvers' form (finite one-sided rows only)."""
     import qpsolvers
@@ -343,20 +422,26 @@ def solve_qp(problem: QPProblem, solver: str = "daqp", *, direct: bool = True,
              settings: dict[str, Any] | None = None, exact_limits: bool = True) -> np.ndarray:
     """Solve the composed QP and return :math:`\\dot q` (projected, see :func:`project`).
 
-    ``direct=True`` calls DAQP on the preallocated buffers (fast path); every solver of
-    :data:`SOLVERS` also runs through ``qpsolvers.solve_problem`` by name. Raises
+    ``direct=True`` calls ``"goldfarb_idnani"`` (compiled kernels) or DAQP on the
+    preallocated buffers (fast path); every other solver of :data:`SOLVERS`, and DAQP,
+    runs through ``qpsolvers.solve_problem`` by name. Raises
     :class:`InfeasibleQPError` (with the conflicting constraints named) or
     :class:`SolverFailedError`; never returns NaN. ``exact_limits=False`` skips the
     projection (the controller projects once in its safety filter instead).
     """
+    if solver not in SOLVERS:
+        raise UnknownSolverError(f"solver: expected one of {SOLVERS}, got {solver!r}")
     options = SOLVER_SETTINGS[solver] if settings is None else settings
+    if solver == "goldfarb_idnani":
+        if not direct:
+            check_solver(solver, direct=False)  # raises: no qpsolvers path
+        velocity = _solve_goldfarb_idnani(problem, options)  # finite (checked in C)
+        return project(problem, velocity) if exact_limits else velocity
     if direct and solver == "daqp":
         x, _ = _solve_daqp(problem, options)
     else:
         import qpsolvers
 
-        if solver not in SOLVERS:
-            raise UnknownSolverError(f"solver: expected one of {SOLVERS}, got {solver!r}")
         try:
             solution = qpsolvers.solve_problem(to_qpsolvers_problem(problem), solver=solver,
                                                **options)

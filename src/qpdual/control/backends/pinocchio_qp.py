@@ -134,7 +134,7 @@ class PinocchioQPBackend:
         self.kernels = kernel_modules.resolve(config.kernels)
         # ControllerConfig resolves the defaults: a solver and the row count for this backend
         assert config.solver is not None and config.max_obstacle_rows is not None
-        self.solver = check_solver(config.solver)
+        self.solver = check_solver(config.solver, direct=config.direct)
         self.model = robot.build_model() if urdf is None else pin.buildModelFromUrdf(self.urdf)
         if tuple(self.model.names[1:]) != robot.joint_names:
             raise ValueError(f"urdf: {self.urdf}: joint order differs from robot "
