@@ -2361,6 +2361,33 @@ static double qp_directions(const double *J, const double *R, const double *d, i
     return d2;
 }
 
+/* x recomputed from the active set alone (it is the minimum of the QP with the active
+ * constraints as equalities): with x = J y, N^T x = b gives R^T y1 = b and J^T (H x + g)
+ * = [R u; 0] gives y2 = -J2^T g. Removes the rounding the steps accumulated. */
+static void qp_refine(const DenseQP *self, const double *J, const double *R, const int *ids,
+                      const int *sides, int q, double *x, double *y) {
+    const int n = self->n;
+    for (int i = 0; i < q; i++) {
+        const int side = sides[i];
+        double b = side == QP_LOWER ? V(self->lo, ids[i]) : V(self->up, ids[i]);
+        if (side == QP_UPPER) b = -b;
+        const double *column = R + i * n;
+        for (int k = 0; k < i; k++) b -= column[k] * y[k];
+        y[i] = b / column[i];
+    }
+    for (int k = q; k < n; k++) {
+        const double *column = J + k * n;
+        double s = 0.0;
+        for (int i = 0; i < n; i++) s += column[i] * V(self->g, i);
+        y[k] = -s;
+    }
+    for (int i = 0; i < n; i++) x[i] = 0.0;
+    for (int k = 0; k < n; k++) {
+        const double *column = J + k * n;
+        for (int i = 0; i < n; i++) x[i] += y[k] * column[i];
+    }
+}
+
 static int qp_solve(DenseQP *self, int use_equalities) {
     const int n = self->n, m_lin = self->rows - self->equalities;
     const double tol = self->primal_tol;
@@ -2418,11 +2445,16 @@ static int qp_solve(DenseQP *self, int use_equalities) {
             qp_transform(self, i, QP_LOWER, J, d);
             double d_norm2;
             const double d2 = qp_directions(J, R, d, n, q, z, r, &d_norm2);
-            const double residual = b - qp_value(self, i, x);
+            double residual = b - qp_value(self, i, x);
             if (isnan(residual) || isnan(d_norm2)) return QP_NUMERICAL;
             self->iterations++;
             if (d2 <= dependence2 * d_norm2) { /* a combination of the earlier ones */
-                if (fabs(residual) <= tol) continue;
+                qp_refine(self, J, R, ids, sides, q, x, r); /* x without the steps' rounding */
+                residual = b - qp_value(self, i, x);
+                /* consistent to tol, or to the rounding of a^T x (x may be large here) */
+                double scale = fabs(b);
+                for (int j = 0; j < n; j++) scale += fabs(AT(self->C, i - n, j) * x[j]);
+                if (fabs(residual) <= tol + 16.0 * n * DBL_EPSILON * scale) continue;
                 return QP_INFEASIBLE;
             }
             const double t = residual / d2;
@@ -2437,7 +2469,8 @@ static int qp_solve(DenseQP *self, int use_equalities) {
         }
     }
     for (;;) {
-        /* the most violated constraint */
+        /* x of the active set, then the most violated constraint */
+        qp_refine(self, J, R, ids, sides, q, x, d);
         double worst = -tol;
         int p = -1, side = QP_NONE;
         for (int i = 0; i < n + m_lin; i++) {
