@@ -506,7 +506,10 @@ def test_clearance_rows_equal_python(grasp, grasp_configuration, lock_torso, par
         np.testing.assert_array_equal(np.isinf(l0), np.isinf(l1))
         np.testing.assert_allclose(l0[np.isfinite(l0)], l1[np.isfinite(l1)], rtol=1e-12, atol=1e-12)
         np.testing.assert_array_equal(u0, u1)
-        assert [name for _, name in p0] == [name for _, name in p1]
+        assert sorted(name for _, name in p0) == sorted(name for _, name in p1)
+        for (d, name), (_, other) in zip(p0, p1):
+            if name != other:  # a tie (two bodies at one distance): rounding orders them
+                assert any(n == other and abs(e - d) <= 1e-12 for e, n in p0), (name, other)
         np.testing.assert_allclose([d for d, _ in p0], [d for d, _ in p1], rtol=0, atol=1e-12)
         parcel_rows += sum(name == "parcel" for _, name in p0)
         bodies.update(name for _, name in p0)

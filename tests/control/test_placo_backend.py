@@ -6,7 +6,7 @@ import pytest
 
 from qpdual.control.backends.pinocchio_qp import PinocchioQPBackend, controller_joint_limits
 from qpdual.control.backends.placo_backend import PlacoBackend
-from qpdual.control.config import ControllerConfig, HandReferences
+from qpdual.control.config import ControllerConfig, HandReferences, default_solver
 from qpdual.control.controller import DualArmController
 from qpdual.control.qp import SolverFailedError
 from qpdual.resources import icub_urdf
@@ -204,7 +204,7 @@ def test_placo_defaults_have_no_obstacle_rows_and_pinocchio_keeps_its_own():
     assert (placo_config.obstacle_clearance, placo_config.max_obstacle_rows,
             placo_config.solver) == (False, 0, None)
     assert (pinocchio_config.obstacle_clearance, pinocchio_config.max_obstacle_rows,
-            pinocchio_config.solver) == (True, 8, "daqp")
+            pinocchio_config.solver) == (True, 8, default_solver())
 
 
 def test_obstacles_given_to_the_placo_backend_are_an_error_naming_the_backend(

@@ -68,13 +68,15 @@ def test_stretched_arms_near_singularity_stay_bounded_and_stop_moving(grasp_conf
 
 def test_joint_slightly_past_its_limit_is_handled_by_every_solver(grasp, grasp_configuration):
     lower, upper = icub.joint_limits()
-    for solver in ("daqp", "proxqp", "osqp", "quadprog", "clarabel", "piqp"):
+    for solver in ("goldfarb_idnani", "daqp", "proxqp", "osqp", "quadprog", "clarabel", "piqp"):
         q = grasp_configuration.copy()
         q[6] = upper[6] + 2e-7
         q[13] = lower[13] - 2e-7
         hold = MinimumJerkObjectTrajectory(PARCEL_CENTER, PARCEL_CENTER, 1.0)
         controller = DualArmController(grasp=grasp, skills=[(hold, 1.0)],
-                                       config=ControllerConfig(dt=DT, solver=solver, direct=False,
+                                       config=ControllerConfig(dt=DT, solver=solver,
+                                                               # goldfarb_idnani: direct only
+                                                               direct=solver == "goldfarb_idnani",
                                                                closed_chain="off"))
         command, status = controller.step(q, np.zeros(17), {}, 0.0)
         assert status.code <= StatusCode.TRACKING_DEGRADED, (solver, status)

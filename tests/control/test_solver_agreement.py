@@ -61,7 +61,8 @@ def test_all_solvers_agree_to_1e6_on_500_random_feasible_problems(grasp_configur
     for q, refs in random_feasible_problems(backend, grasp_configuration, seed):
         reference = solve_qp(backend.problem, "daqp", direct=True)
         for solver in SOLVERS:
-            dq = solve_qp(backend.problem, solver, direct=False)
+            # goldfarb_idnani (the compiled kernels' solver) has no qpsolvers path
+            dq = solve_qp(backend.problem, solver, direct=solver == "goldfarb_idnani")
             worst[solver] = max(worst[solver], float(np.abs(dq - reference).max()))
             # Limits hold exactly whatever the solver returned.
             q_next = np.clip(q, lower, upper)[backend.active] + backend.config.dt * dq
