@@ -14,7 +14,8 @@ Tables (median / p99 in microseconds, same run, same machine):
 2. One IK step on the identical task set for every library: two hand frame tasks, a
    relative frame task (right hand in left hand), a posture task, joint position and
    velocity limits (no iCub linear rows, no hard closed chain: pink/mink lack them),
-   solved with DAQP; ratios = library / qpdual.
+   pink and mink solving with DAQP, qpdual with its default solver (goldfarb_idnani, the
+   compiled kernels' own) and with DAQP; ratios = library / qpdual (default).
 3. The PlaCo backend's IK step vs bare PlaCo on the same tasks.
 4. Memory over many ticks (tracemalloc peak growth and RSS).
 
@@ -182,10 +183,10 @@ def time_crossing_ticks(lock_torso: bool, ticks: int):
     return stats(samples[10:]), rows
 
 
-def qpdual_ik_step(grasp, q0, ticks, lock_torso, backend="pinocchio"):
+def qpdual_ik_step(grasp, q0, ticks, lock_torso, backend="pinocchio", solver=None):
     """backend.solve only (kinematics + QP build + solve) on the comparison task set."""
     config = ControllerConfig(dt=DT, relative_task=True, closed_chain="off", linear_constraints=False,
-                              lock_torso=lock_torso, backend=backend)
+                              lock_torso=lock_torso, backend=backend, solver=solver)
     controller = DualArmController(grasp=grasp, config=config)
     controller.step(q0, np.zeros(17), {}, 0.0)  # references set from the grasp
     refs = controller.references
@@ -529,10 +530,12 @@ def main() -> None:
     start = time.perf_counter()
     while time.perf_counter() - start < 1.0:
         time_full_ticks(grasp, q_grasp[False], ControllerConfig(dt=DT), args.ticks)
-    configurations = [("pinocchio + daqp (direct)", dict(solver="daqp", direct=True)),
+    configurations = [("pinocchio + goldfarb_idnani (default)", dict(solver="goldfarb_idnani")),
+                      ("pinocchio + daqp (direct)", dict(solver="daqp", direct=True)),
                       ("pinocchio + daqp (direct), pure Python", dict(solver="daqp", direct=True,
                                                                       kernels="python"))]
-    configurations += [(f"pinocchio + {s} (qpsolvers)", dict(solver=s, direct=False)) for s in SOLVERS]
+    configurations += [(f"pinocchio + {s} (qpsolvers)", dict(solver=s, direct=False))
+                       for s in SOLVERS if s != "goldfarb_idnani"]  # it has no qpsolvers path
     configurations += [("placo", dict(backend="placo")),
                        ("placo, pure Python", dict(backend="placo", kernels="python"))]
     results["full_tick"] = {}
@@ -550,8 +553,8 @@ def main() -> None:
     import tempfile
     with tempfile.TemporaryDirectory() as library_dir:
         print(f"\n1b. Full control tick driven by the learned skills (bundled library: position "
-              f"DMP + obstacle-avoidance coupling + force grasp maintenance), pinocchio + daqp "
-              f"(direct), {args.ticks} ticks, µs")
+              f"DMP + obstacle-avoidance coupling + force grasp maintenance), pinocchio + "
+              f"{ControllerConfig().solver} (the default), {args.ticks} ticks, µs")
         print(f"{'configuration':42s} {'17 DoF med':>10s} {'p99':>8s} {'14 DoF med':>10s} {'p99':>8s}")
         results["learned_tick"] = {}
         for label, qp_obstacle, self_collision in (
@@ -589,19 +592,21 @@ def main() -> None:
           f"{used[1]} self-collision rows)")
 
     print("\n2. IK step on the identical task set (2 frame tasks, relative frame task, posture,"
-          " position + velocity limits; DAQP), µs")
+          " position + velocity limits; pink, mink: DAQP), µs")
     print(f"{'library':20s} {'17 DoF med':>10s} {'p99':>8s} {'ratio':>6s} {'14 DoF med':>10s} {'p99':>8s} {'ratio':>6s}")
     def repeat(measure, *call):
         return median_of_runs([measure(*call) for _ in range(args.repeats)])
 
-    ik = {"qpdual (pinocchio+daqp)": [repeat(qpdual_ik_step, grasp, q_grasp[l], args.ticks, l)
-                                      for l in (False, True)]}
+    ik = {"qpdual (default)": [repeat(qpdual_ik_step, grasp, q_grasp[l], args.ticks, l)
+                               for l in (False, True)],
+          "qpdual (daqp)": [repeat(qpdual_ik_step, grasp, q_grasp[l], args.ticks, l, "pinocchio",
+                                   "daqp") for l in (False, True)]}
     for name, function in (("pink", pink_ik_step), ("mink", mink_ik_step)):
         try:
             ik[name] = [repeat(function, q_grasp[l], args.ticks, l) for l in (False, True)]
         except ImportError as error:
             print(f"  {name}: not installed ({error}); pip install qpdual[bench]")
-    base = ik["qpdual (pinocchio+daqp)"]
+    base = ik["qpdual (default)"]
     for name, row in ik.items():
         print(f"{name:20s} {row[0][0]:10.1f} {row[0][1]:8.1f} {row[0][0] / base[0][0]:6.2f} "
               f"{row[1][0]:10.1f} {row[1][1]:8.1f} {row[1][0] / base[1][0]:6.2f}")
