@@ -2152,7 +2152,10 @@ static PyObject *k_finite_vector(PyObject *self, PyObject *const *args, Py_ssize
  * It starts at the unconstrained minimum x = -H^{-1} g (dual feasible, every multiplier
  * 0) and adds violated constraints one at a time, keeping the active set's multipliers
  * u >= 0; a constraint whose multiplier would turn negative is dropped on the way (a
- * partial step). With H = L L^T it works on J = L^{-T} Q (J^T H J = I) and the upper
+ * partial step). Any violated constraint may be added next: those active at the last
+ * solution first (the last tick's QP is close: few drops), then the largest violation
+ * per unit normal |a| (the rows' scales differ). Before each choice x is recomputed
+ * from the active set alone, so that the steps' rounding is not taken for a violation. With H = L L^T it works on J = L^{-T} Q (J^T H J = I) and the upper
  * triangular R of J^T N = [R; 0] (N: the active normals, as columns); for a normal a,
  * d = J^T a splits into d1 (the first q entries, q active) and d2 (the rest):
  *   z = J2 d2           primal step direction (the change of x per unit multiplier),
@@ -2179,8 +2182,10 @@ typedef struct {
     long max_iter, iterations;
     int active;
     double primal_tol;
-    double *work; /* J, R, L (n x n, J and R column-major), x, d, z, r (n), u (n + 1) */
-    int *ints;    /* active ids (n), active sides (n), side of every bound and row (n + rows) */
+    double *work; /* J, R, L (n x n, J and R column-major), x, d, z, r (n), u (n + 1),
+                   * 1 / |a| of the bounds and rows (n + rows) */
+    int *ints;    /* active ids (n), active sides (n), the active side of every bound and row
+                   * (n + rows), and the same at the last solution (n + rows) */
 } DenseQP;
 
 static void DenseQP_dealloc(DenseQP *self) {
@@ -2232,8 +2237,8 @@ static int DenseQP_init(DenseQP *self, PyObject *args, PyObject *kwds) {
         get_array(v, oup, "upper", n + rows, -1, 0, &self->up) ||
         get_array(v, oout, "out", n, -1, 1, &self->out))
         goto fail;
-    self->work = PyMem_Calloc((size_t)(3 * n * n + 5 * n + 1), sizeof(double));
-    self->ints = PyMem_Calloc((size_t)(3 * n + rows), sizeof(int));
+    self->work = PyMem_Calloc((size_t)(3 * n * n + 6 * n + 1 + rows), sizeof(double));
+    self->ints = PyMem_Calloc((size_t)(4 * n + 2 * rows), sizeof(int));
     if (self->work == NULL || self->ints == NULL) {
         PyErr_NoMemory();
         goto fail;
@@ -2392,8 +2397,9 @@ static int qp_solve(DenseQP *self, int use_equalities) {
     const int n = self->n, m_lin = self->rows - self->equalities;
     const double tol = self->primal_tol;
     double *J = self->work, *R = J + n * n, *L = R + n * n, *x = L + n * n, *d = x + n,
-           *z = d + n, *r = z + n, *u = r + n;
-    int *ids = self->ints, *sides = ids + n, *side_of = sides + n;
+           *z = d + n, *r = z + n, *u = r + n, *inv_norm = u + n + 1;
+    int *ids = self->ints, *sides = ids + n, *side_of = sides + n,
+        *previous = side_of + n + self->rows;
     const Mat H = self->H, lo = self->lo, up = self->up;
     self->iterations = 0;
     self->active = 0;
@@ -2433,6 +2439,13 @@ static int qp_solve(DenseQP *self, int use_equalities) {
     for (int k = 0; k < n; k++)
         for (int i = 0; i < n; i++) x[i] -= d[k] * J[k * n + i];
     memset(side_of, 0, (size_t)(n + self->rows) * sizeof(int));
+    /* 1 / |a| of the bounds and rows (the choice of the constraint to add is scale-free) */
+    for (int i = 0; i < n; i++) inv_norm[i] = 1.0;
+    for (int k = 0; k < m_lin; k++) {
+        double norm2 = 0.0;
+        for (int j = 0; j < n; j++) norm2 += AT(self->C, k, j) * AT(self->C, k, j);
+        inv_norm[n + k] = norm2 > 0.0 ? 1.0 / sqrt(norm2) : 1.0;
+    }
     /* linear dependence: |d2| below this fraction of |d| (rounding grows with cond(L)) */
     const double dependence = 1e3 * DBL_EPSILON * n * (l_max / l_min);
     const double dependence2 = dependence * dependence;
@@ -2471,8 +2484,8 @@ static int qp_solve(DenseQP *self, int use_equalities) {
     for (;;) {
         /* x of the active set, then the most violated constraint */
         qp_refine(self, J, R, ids, sides, q, x, d);
-        double worst = -tol;
-        int p = -1, side = QP_NONE;
+        double worst = 0.0, s_p = 0.0;
+        int p = -1, side = QP_NONE, preferred = 0;
         for (int i = 0; i < n + m_lin; i++) {
             const double l_i = V(lo, i), u_i = V(up, i);
             const int has_lower = l_i > -QP_INF, has_upper = u_i < QP_INF;
@@ -2482,19 +2495,32 @@ static int qp_solve(DenseQP *self, int use_equalities) {
             }
             const double value = qp_value(self, i, x);
             if (isnan(value) || isnan(l_i) || isnan(u_i)) return QP_NUMERICAL;
-            if (has_lower && side_of[i] != QP_LOWER && value - l_i < worst) {
-                worst = value - l_i;
-                p = i;
-                side = QP_LOWER;
+            /* violated by more than tol: the last solve's active ones first, then the
+             * largest violation per unit normal */
+            const double below = value - l_i, above = u_i - value;
+            if (has_lower && side_of[i] != QP_LOWER && below < -tol) {
+                const int first = previous[i] == QP_LOWER;
+                if (first > preferred || (first == preferred && below * inv_norm[i] < worst)) {
+                    worst = below * inv_norm[i];
+                    preferred = first;
+                    s_p = below;
+                    p = i;
+                    side = QP_LOWER;
+                }
             }
-            if (has_upper && side_of[i] != QP_UPPER && u_i - value < worst) {
-                worst = u_i - value;
-                p = i;
-                side = QP_UPPER;
+            if (has_upper && side_of[i] != QP_UPPER && above < -tol) {
+                const int first = previous[i] == QP_UPPER;
+                if (first > preferred || (first == preferred && above * inv_norm[i] < worst)) {
+                    worst = above * inv_norm[i];
+                    preferred = first;
+                    s_p = above;
+                    p = i;
+                    side = QP_UPPER;
+                }
             }
         }
         if (p < 0) break;
-        double s_p = worst, u_p = 0.0;
+        double u_p = 0.0;
         for (;;) {
             if (++self->iterations > self->max_iter) return QP_ITERATION_LIMIT;
             qp_transform(self, p, side, J, d);
@@ -2539,6 +2565,7 @@ static int qp_solve(DenseQP *self, int use_equalities) {
     double *out = self->out.p;
     for (int i = 0; i < n; i++) out[i] = x[i];
     self->active = q;
+    memcpy(previous, side_of, (size_t)(n + self->rows) * sizeof(int));
     return QP_SOLVED;
 }
 

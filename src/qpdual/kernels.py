@@ -3,7 +3,10 @@
 ``pip install`` compiles ``src/qpdual/_kernels.c`` with the interpreter's C
 compiler (``hatch_build.py``). Every kernel has a pure-Python twin, which is the
 specification: ``tests/control/test_kernels.py`` checks that both give the same QP,
-references and commands.
+references and commands. The one exception is the QP solver ``DenseQP`` (solver
+``"goldfarb_idnani"`` of :mod:`qpdual.control.qp`, the default when the kernels are in
+use), whose twin is another solver, DAQP: ``tests/control/test_dense_qp.py`` checks that
+both give the same solutions and commands (to 1e-9) and the same infeasibility verdicts.
 
 One switch chooses, everywhere (controller, both backends, the constraint rows, the
 skills' DMP step and obstacle coupling), through :func:`resolve`:

@@ -10,7 +10,7 @@ from scipy.optimize import lsq_linear
 
 from qpdual import kernels
 from qpdual.control.config import ControllerConfig, default_solver
-from qpdual.control.controller import DualArmController
+from qpdual.control.controller import DualArmController, Grasp
 from qpdual.control.qp import (
     DIRECT_SOLVERS,
     SOLVERS,
@@ -22,7 +22,9 @@ from qpdual.control.qp import (
     primal_residual,
     solve_qp,
 )
+from qpdual.dual_arm.grasp import PALMS_FACING_ROTATION
 from qpdual.dual_arm.skill_sources import MinimumJerkObjectTrajectory
+from qpdual.robot import icub
 
 from control_fixtures import PARCEL_CENTER
 
@@ -138,8 +140,10 @@ def test_all_bounds_active_and_a_joint_pinned_by_an_equality_at_its_bound():
     problem.hessian[:] = np.eye(n) * 1.1e-3
     problem.gradient[:] = np.where(np.arange(n) % 2, 1.0, -1.0)
     problem.bound_lower[:], problem.bound_upper[:] = -0.5, 0.5
+    problem.bound_lower[10] = problem.bound_upper[10] = 0.0  # a joint held: both sides 0
     problem.equality_active = False
     expected = np.where(np.arange(n) % 2, -0.5, 0.5)
+    expected[10] = 0.0
     np.testing.assert_array_equal(solve_qp(problem, GI, exact_limits=False), expected)
     # the equality holds joint 3 at its bound, twice over (a duplicated row)
     problem.equality_matrix[:] = 0.0
@@ -256,7 +260,9 @@ def test_kernel_takes_keywords_checks_shapes_and_allocates_nothing_per_solve():
     for _ in range(1000):
         solver.solve(True)
     assert sys.getallocatedblocks() - blocks < 10
-    np.testing.assert_array_equal(arrays["out"], solve_qp(problem, GI, exact_limits=False))
+    # another DenseQP (the problem's own), which starts without the first one's history
+    np.testing.assert_allclose(arrays["out"], solve_qp(problem, GI, exact_limits=False),
+                               rtol=0, atol=1e-14)
 
 
 def test_default_solver_follows_the_kernels_and_direct(monkeypatch):
@@ -290,15 +296,16 @@ def active_groups(problem, x, tol=1e-9):
     return names
 
 
-def lockstep(grasp, q0, configs, ticks, obstacle=False, lock_torso=False):
+def lockstep(grasp, q0, configs, ticks, obstacle=False, lock_torso=False, carry=True):
     """Controllers of ``configs`` fed the same measured state (the first one's commands),
-    carrying the parcel 12 cm sideways and 4 cm up (with an obstacle sphere 8 cm beside the
+    carrying the parcel 12 cm sideways and 4 cm up (else holding the grasp's hand targets;
+    with an obstacle sphere 8 cm beside the
     right hand, on the parcel's path, when ``obstacle``); returns the largest difference
     of the commanded velocities and positions to the first one's over the ticks, and how
     many ticks each constraint group was active in the first one's QP."""
-    carry = MinimumJerkObjectTrajectory(PARCEL_CENTER, PARCEL_CENTER + np.array([0.0, 0.12, 0.04]),
-                                        ticks * DT)
-    controllers = [DualArmController(grasp=grasp, skills=[(carry, 1.0)],
+    skills = [(MinimumJerkObjectTrajectory(PARCEL_CENTER, PARCEL_CENTER + [0.0, 0.12, 0.04],
+                                           ticks * DT), 1.0)] if carry else []
+    controllers = [DualArmController(grasp=grasp, skills=skills,
                                      config=ControllerConfig(dt=DT, lock_torso=lock_torso, **c))
                    for c in configs]
     backend = controllers[0].backend
@@ -341,6 +348,24 @@ def test_controller_gives_the_daqp_commands_torso_locked_with_self_collision_row
                              200, lock_torso=True)
     assert worst <= 1e-9, worst
     assert active["linear_joint_constraints"] >= 50, active
+
+
+def test_controller_gives_the_daqp_commands_when_the_forearms_cross():
+    """The crossing motion (each hand's target on the other side of the body, closed chain
+    off) from the nominal posture: the self-collision rows hold the forearms and palms at
+    their safety distance, over 1500 ticks the commands equal DAQP's to 1e-9."""
+    hands = []
+    for y in (0.12, -0.12):
+        T = np.eye(4)
+        T[:3, :3] = PALMS_FACING_ROTATION
+        T[:3, 3] = (0.0, y, 0.0)
+        hands.append(T)
+    crossing = Grasp(np.array([-0.25, 0.0, 0.08]), np.eye(3), hands[0], hands[1])
+    options = dict(closed_chain="off", hand_gain=5.0, self_collision=True)
+    worst, active = lockstep(crossing, icub.nominal_configuration(),
+                             [options, dict(options, solver="daqp")], 1500, carry=False)
+    assert worst <= 1e-9, worst
+    assert active["self_collision"] >= 500, active
 
 
 def test_kernels_off_runs_daqp(grasp, grasp_configuration, monkeypatch):

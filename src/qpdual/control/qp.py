@@ -375,9 +375,10 @@ def _solve_goldfarb_idnani(problem: QPProblem, settings: dict[str, Any]) -> np.n
     r"""The QP by the dual active-set method of Goldfarb and Idnani (1983), in C
     (``DenseQP`` in ``_kernels.c``) on the problem's buffers.
 
-    From the unconstrained minimum :math:`\dot q = -H^{-1} c` it adds the most violated
-    constraint (by more than ``primal_tol``) one at a time, keeping the multipliers of the
-    active ones :math:`\ge 0` (dropping one that would turn negative), with one Cholesky
+    From the unconstrained minimum :math:`\dot q = -H^{-1} c` it adds violated
+    constraints (by more than ``primal_tol``) one at a time, those active at the previous
+    solution first, then the largest violation per unit normal, keeping the multipliers of
+    the active ones :math:`\ge 0` (dropping one that would turn negative), with one Cholesky
     factorisation :math:`H = L L^T` per solve and Givens updates of :math:`L^{-T} Q` and
     the active set's triangular factor. The closed-chain rows (when hard) are added first
     and stay active; a row with both sides infinite is skipped; a two-sided row is active
