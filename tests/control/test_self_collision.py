@@ -86,8 +86,13 @@ def crossing_runs():
     data = model.createData()
     runs = {}
     for on in (False, True):
+        # solver pinned: held at d_s from ~1.3 s on, the roll-out grows a rounding-level
+        # difference ~3x per 0.1 s (a 1e-15 rad change of the start moves the final posture
+        # by 3e-5 rad with DAQP alone), and the finite differences of
+        # test_pair_distance_jacobian_matches_finite_differences sit on a kink of the
+        # parallel palm pads at the final posture of the goldfarb_idnani run
         controller = DualArmController(grasp=crossing_grasp(), config=ControllerConfig(dt=1e-3, 
-            closed_chain="off", hand_gain=5.0, self_collision=on))
+            closed_chain="off", hand_gain=5.0, self_collision=on, solver="daqp"))
         worst: dict[str, float] = {}
 
         def check(k, q, command, status):
