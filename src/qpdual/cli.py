@@ -20,8 +20,13 @@
 
 Every subcommand takes ``-q/--quiet`` (warnings and errors only on stderr) and
 ``-v/--verbose`` (debug messages too); progress goes to stderr through ``logging`` (logger
-``qpdual``), results to stdout. ``run`` and ``campaign`` take ``--json``: one JSON document
-on stdout (the run's metrics.json content / the campaign's summary.json content).
+``qpdual``), results to stdout. Every subcommand that prints results (``learn``, ``run``,
+``demo``, ``reteach``, ``reachability``, ``campaign``, ``figures``, ``solvers``) takes
+``--json``: one strict JSON document on stdout (NaN as ``null``), the human text, if any, on stderr
+(the run's metrics.json content; the campaign's summary.json content with each failed
+scene's reason and replay command; the skill learned; the map; the files written; the
+solver table). ``teach``, ``replay`` and ``ros2`` are interactive or serve, and print no
+result document.
 
 Exit status:
   0  success: the task succeeded and every judged metric passed (campaign: no crash, no
@@ -38,6 +43,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 import sys
 import time
@@ -170,8 +176,8 @@ def _run(task: str, library: Path, out: Path, *, seed: int | None, video: Any, v
     if code:
         log.warning("exit status 1: %s", _failure_reason(metrics))
     if as_json:
-        print(json.dumps({**metrics.to_json(), "exit_status": code, "report": str(out),
-                          "safe_stop": r.log.metadata.extra.get("safe_stop")}, indent=1, default=str))
+        _print_json({**metrics.to_json(), "exit_status": code, "report": str(out),
+                     "safe_stop": r.log.metadata.extra.get("safe_stop")})
     if viewer:
         from qpdual.sim.viewer import replay_in_viewer
 
@@ -234,6 +240,11 @@ def _cmd_figures(args: argparse.Namespace) -> int:
     except InputError as exc:
         print(f"qpdual figures: error: {exc}", file=sys.stderr)
         return 2
+    if args.json:
+        _print_json({"out": str(args.out), "seconds": time.perf_counter() - start,
+                     "figures": [{"label": f.label, "png": str(f.png), "svg": str(f.svg), "caption": str(f.caption),
+                                  "seconds": f.seconds} for f in files]})
+        return 0
     for f in files:
         print(f"{f.label}: {f.png} {f.svg.name} {f.caption.name} ({f.seconds:.1f} s)")
     print(f"{len(files)} figures in {args.out} in {time.perf_counter() - start:.1f} s")
@@ -284,7 +295,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         return 2
     code = _run(DEMO_TASK, args.library, args.out, seed=None, video=video, viewer=False,
                 force_sensing=None, backend="pinocchio", solver="daqp", lock_torso=False, quiet=False,
-                robot=args.robot)
+                robot=args.robot, as_json=args.json)
     _say(f"3/3 evaluation: report.html (open it from disk), metrics.json, plots and the run log are in "
          f"{args.out}/; to reteach a skill: qpdual reteach NAME DEMO --library {args.library} "
          "(qpdual demo keeps retaught skills)")
@@ -317,6 +328,9 @@ def _cmd_reteach(args: argparse.Namespace) -> int:
     except (DemonstrationError, LibraryError) as exc:
         print(f"qpdual reteach: error: {exc}", file=sys.stderr)
         return 2
+    if args.json:
+        _print_json({**report, "retaught": args.name})
+        return 0
     params = ", ".join(f"{k} = {v:.6g}" for k, v in report["parameters"].items() if isinstance(v, float))
     print(f"retaught {kind} skill '{args.name}' from {args.demonstration}: {params}")
     print("the library's other skills are untouched")
@@ -350,6 +364,15 @@ def _cmd_reachability(args: argparse.Namespace) -> int:
     print(f"mapping {len(ys) * len(zs)} parcel positions ...", file=sys.stderr)
     m = reachability_map(args.width, args.x, ys, zs, lock_torso=args.lock_torso, robot=args.robot)
     path = plot_map(m, args.out)
+    if args.json:
+        _print_json({"width_m": m.width, "x_m": m.x, "y_m": m.ys.tolist(), "z_m": m.zs.tolist(),
+                     "lock_torso": m.lock_torso, "robot": args.robot or "icub",
+                     "reachable": m.reachable.tolist(),  # [i][j]: parcel centre (x, y[j], z[i])
+                     "position_error_m": m.position_error.tolist(),
+                     "orientation_error_rad": m.orientation_error.tolist(),
+                     "reachable_count": int(m.reachable.sum()), "points": int(m.reachable.size),
+                     "figure": str(path)})
+        return 0
     for i in range(len(zs) - 1, -1, -1):
         print(f"z = {zs[i]:+.3f}  " + " ".join("o" if r else "x" for r in m.reachable[i]))
     print("          " + " ".join("|" for _ in ys) + f"   y from {ys[0]:+.3f} to {ys[-1]:+.3f} m")
@@ -404,10 +427,49 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
         if args.min_success is not None and not (rate >= args.min_success):
             log.warning("qpdual campaign: success rate %.4f is below --min-success %s", rate, args.min_success)
             code = 1
+    from qpdual.evaluation.html_report import campaign_failures, write_campaign_html
+
+    options = _campaign_options(args)
+    page = write_campaign_html(out, {**summary, "task": str(args.task)}, result.rows, options)
+    show(f"html report: {page} (opens from disk)")
     if args.json:
-        print(json.dumps({**summary, "exit_status": code, "files": {k: str(v) for k, v in result.files.items()}},
-                         indent=1, default=str))
+        _print_json({**summary, "exit_status": code,
+                     "failures": campaign_failures(result.rows, str(args.task), out, options),
+                     "files": {**{k: str(v) for k, v in result.files.items()}, "campaign_html": str(page)}})
     return code
+
+
+def _campaign_options(args: argparse.Namespace) -> list[str]:
+    """This campaign's options that change what a scene seed samples (for replay commands)."""
+    options: list[str] = []
+    if args.library != DEFAULT_LIBRARY:
+        options += ["--library", str(args.library)]
+    if args.robot:
+        options += ["--robot", args.robot]
+    for text in args.range or ():
+        options += ["--range", text]
+    for text in args.fault or ():
+        options += ["--fault", text]
+    if args.infeasible_fraction:
+        options += ["--infeasible-fraction", repr(args.infeasible_fraction)]
+    return options
+
+
+def _finite_json(value: Any) -> Any:
+    """``value`` with NaN as ``null`` and infinities as ``"inf"``/``"-inf"`` (JSON has
+    neither; the campaign's summary.json writes them so too)."""
+    if isinstance(value, dict):
+        return {str(k): _finite_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite_json(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None if math.isnan(value) else ("inf" if value > 0 else "-inf")
+    return value
+
+
+def _print_json(document: dict[str, Any]) -> None:
+    """The ``--json`` document on stdout: strict JSON (no NaN/Infinity tokens)."""
+    print(json.dumps(_finite_json(document), indent=1, default=str, allow_nan=False))
 
 
 def _campaign_progress(quiet: bool):
@@ -457,7 +519,10 @@ def _replay(args: argparse.Namespace, seed: int, out: Path, faults: tuple, cli_r
                                ranges=plan_ranges(base, cli_ranges), infeasible_fraction=args.infeasible_fraction,
                                faults=faults, log=say, robot=args.robot)
     except RunRefused as exc:
-        print(f"scene {seed}: refused before the start ({exc.reason}): {exc}")
+        (say if args.json else print)(f"scene {seed}: refused before the start ({exc.reason}): {exc}")
+        if args.json:
+            _print_json({"seed": seed, "success": False, "refused": exc.reason, "message": str(exc),
+                         "exit_status": 1})
         return 1
     show = say if args.json else print
     assert outcome.report is not None  # out= is given, so run_task wrote the report
@@ -471,8 +536,7 @@ def _replay(args: argparse.Namespace, seed: int, out: Path, faults: tuple, cli_r
     if code:
         log.warning("exit status 1: %s", _failure_reason(outcome.metrics))
     if args.json:
-        print(json.dumps({**outcome.metrics.to_json(), "exit_status": code, "report": str(out)}, indent=1,
-                         default=str))
+        _print_json({**outcome.metrics.to_json(), "exit_status": code, "report": str(out)})
     return code
 
 
@@ -480,7 +544,7 @@ def _cmd_solvers(args: argparse.Namespace) -> int:
     from qpdual.evaluation.solver_comparison import (
         compare_solvers,
         format_table,
-        record_qps,
+        record_run,
         to_json,
     )
     from qpdual.sim.tasks import TaskError, load_task
@@ -496,15 +560,15 @@ def _cmd_solvers(args: argparse.Namespace) -> int:
             raise TaskError(str(args.task), "kind",
                             "a task with the robot (object_frame_only solves no QP)", task.kind)
         _say(f"recording the QPs of {task.name} ({task.duration:.1f} s) ...")
-        problems = record_qps(task, args.library, log=_say)
+        run = record_run(task, args.library, log=_say)
     except (TaskError, LibraryError, ValueError) as exc:
         print(f"qpdual solvers: error: {exc}", file=sys.stderr)
         return 2
-    rows = compare_solvers(problems, ticks=args.ticks, repeats=args.repeats)
+    rows = compare_solvers(run, ticks=args.ticks, repeats=args.repeats)
     if args.json:
-        print(json.dumps(to_json(rows, task.name, len(problems)), indent=1))
+        _print_json(to_json(rows, task.name, len(run.ticks)))
     else:
-        print(format_table(rows, task.name, len(problems)))
+        print(format_table(rows, task.name, len(run.ticks)))
     return 1 if any(r.failures for r in rows) else 0
 
 
@@ -561,6 +625,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_robot_argument(demo)
     demo.add_argument("--library", type=Path, default=DEFAULT_LIBRARY, help="skill library folder")
     demo.add_argument("--out", type=Path, default=Path("reports") / "demo", help="report folder")
+    demo.add_argument("--json", action="store_true", help="print the run's metrics as one JSON document on "
+                      "stdout, as qpdual run --json (the stages and the summary go to stderr)")
     _add_video_arguments(demo)
     demo.set_defaults(func=_cmd_demo)
 
@@ -599,6 +665,7 @@ def build_parser() -> argparse.ArgumentParser:
     reteach.add_argument("--library", type=Path, default=DEFAULT_LIBRARY, help="skill library folder")
     reteach.add_argument("--reference", help="obstacle_avoidance: the obstacle-free demonstration")
     reteach.add_argument("--gain", type=float, help="grasp skills: the gain K")
+    reteach.add_argument("--json", action="store_true", help="print the learned skill as JSON (as qpdual learn --json)")
     reteach.set_defaults(func=_cmd_reteach)
 
     reach = sub.add_parser("reachability", help='map where the two-hand grasp of a parcel is reachable',
@@ -610,10 +677,12 @@ def build_parser() -> argparse.ArgumentParser:
     reach.add_argument("--z", default="-0.06:0.14:0.04", help="height grid START:STOP:STEP [m]")
     reach.add_argument("--lock-torso", action="store_true", help="arms only (14 DoF)")
     reach.add_argument("--out", type=Path, default=Path("reachability.png"), help="figure path (PNG)")
+    reach.add_argument("--json", action="store_true", help="print the map as one JSON document (reachable[i][j] "
+                       "for the parcel at y[j], z[i]; worst-hand errors) instead of the o/x grid")
     reach.set_defaults(func=_cmd_reachability)
 
     campaign = sub.add_parser("campaign", help='run many randomized scenes of a task in parallel and summarize them',
-        description=_fill('Randomized scenes of a task (parcel, goal, timing, faults) in parallel, summarized in --out (scenes.csv, summary.json). Exit status 1 on a crash, a NaN command or a success rate below --min-success. --json prints the summary as JSON. One --scene-seed replays that scene with a full report.'), **kw)
+        description=_fill('Randomized scenes of a task (parcel, goal, timing, faults) in parallel, summarized in --out (scenes.csv, summary.json). Exit status 1 on a crash, a NaN command or a success rate below --min-success. --json prints the summary as JSON, with each failed scene\'s reason and the command that replays it. One --scene-seed replays that scene with a full report.'), **kw)
     _add_robot_argument(campaign)
     campaign.add_argument("task", help="pick_and_place or pick_and_raise task file (YAML) or bundled task name")
     campaign.add_argument("--scenes", type=int, default=200, help="number of scenes")
@@ -661,6 +730,7 @@ def build_parser() -> argparse.ArgumentParser:
     figures.add_argument("--library", type=Path, default=DEFAULT_LIBRARY,
                          help="skill library folder (missing bundled skills are learned)")
     figures.add_argument("--only", action="append", help="only this figure (e.g. fig:main_result); repeatable")
+    figures.add_argument("--json", action="store_true", help="print the files written as one JSON document")
     figures.set_defaults(func=_cmd_figures)
 
     replay = sub.add_parser("replay", help='a finished run in 3-D in the browser (viser; http://127.0.0.1 only)',
@@ -675,8 +745,10 @@ def build_parser() -> argparse.ArgumentParser:
     solvers = sub.add_parser("solvers", help="solve the QPs of a run with every installed QP solver and compare",
         description=_fill("Roll TASK out (backend pinocchio, DAQP), record every tick's QP, and solve an evenly "
                           "spaced sample of them with DAQP on the buffers (the reference) and every installed "
-                          "qpsolvers solver: agreement with the reference (max |dq - dq_ref|, rad/s), time per "
-                          "solve (median, p95), failures and the largest limit violation. Exit status 1 when a "
+                          "QP solver, and the PlaCo backend (row placo) solving each of those ticks again from the same "
+                          "joints and references: agreement with the reference (max |dq - dq_ref|, rad/s), time per "
+                          "solve (median, p95), failures and the largest limit violation. Ticks PlaCo cannot "
+                          "represent (obstacle rows) are counted as skipped, not compared. Exit status 1 when a "
                           "solver failed on a QP."), **kw)
     solvers.add_argument("task", nargs="?", default="pick_and_place",
                          help="task file (YAML) or bundled task name (default: pick_and_place)")

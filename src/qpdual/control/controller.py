@@ -65,7 +65,14 @@ class Command(NamedTuple):
 class ControlStatus(NamedTuple):
     """What happened this tick. Errors are measured at the input ``q`` (before moving):
     hand errors against the hand references (m, rad), relative errors of the right hand
-    in the left-hand frame against the grasp geometry (m, rad)."""
+    in the left-hand frame against the grasp geometry (m, rad).
+
+    ``code``: the :class:`StatusCode` (:attr:`ok`: ``OK`` or ``RATE_LIMITED``, the command
+    does what was asked); ``message``: the same in words (``"ok"``, or what was given up
+    and why); ``culprits``: the constraints or tasks involved in a degradation;
+    ``left_position_error``, ``left_orientation_error``, ``right_position_error``,
+    ``right_orientation_error`` (m, rad) and ``relative_position_error``,
+    ``relative_orientation_error`` (m, rad)."""
 
     code: StatusCode
     message: str
@@ -81,6 +88,7 @@ class ControlStatus(NamedTuple):
 
     @property
     def ok(self) -> bool:
+        """``code`` is ``OK`` or ``RATE_LIMITED``: nothing was given up this tick."""
         return self.code <= StatusCode.RATE_LIMITED
 
 
@@ -568,8 +576,9 @@ class DualArmController:
                        velocity: np.ndarray | None) -> tuple[Command, bool]:
         """Anti-jump, exact position/velocity limits, linear rows: never NaN, never a jump.
 
-        The C kernel (``safety_filter``) runs the common path; a linear row still
-        violated after clipping, and the safe stop, run here."""
+        The C kernel (``SafetyFilter``) runs it, row projection included; the safe stop,
+        and the rare tick the kernel hands back (more violated rows than the joints can
+        meet at once, see ``project_velocity``), run here."""
         safety = self._filter
         if safety is not None and velocity is not None:
             if self._own_bounds:
@@ -582,7 +591,7 @@ class DualArmController:
             if rows_ok:
                 self._previous_command = out_velocity
                 return Command(out_velocity, out_position), limited
-            # a row violated by the solver's tolerance: project here (anti-jump done)
+            # rows the kernel could not meet at once: project here (anti-jump done)
             return self._safety_filter_python(q, dq, out_velocity, limited=limited)
         return self._safety_filter_python(q, dq, velocity)
 

@@ -126,7 +126,7 @@ def basis_centres_widths(n_basis: int, alpha_k: float = DEFAULT_ALPHA_K) -> tupl
     """Centres :math:`c_i` (equally spaced in time, so exponentially in phase) and widths :math:`h_i` of ``eq:dmp_rbf``."""
     if n_basis < 2:
         raise ValueError(f"n_basis: expected at least 2 basis functions; got {n_basis}")
-    centres = np.exp(-alpha_k * np.linspace(0.0, 1.0, n_basis))
+    centres = np.exp(np.arange(n_basis) * (-alpha_k / (n_basis - 1)))
     gaps = np.abs(np.diff(centres))
     widths = np.empty(n_basis)
     widths[:-1] = 1.0 / gaps**2
@@ -143,20 +143,28 @@ def rbf_design(k: np.ndarray, centres: np.ndarray, widths: np.ndarray, *, local:
     so those beyond :math:`6\Delta s` weigh below :math:`e^{-36} \approx 2\cdot10^{-16}` of the
     nearest: the same matrix to round-off, for a quarter of the exponentials (the fit's hot spot).
     """
-    k = np.asarray(k, dtype=float).reshape(-1, 1)
     n = centres.size
     if local and n >= 30:
+        k1 = np.asarray(k, dtype=float).reshape(-1)
         # nearest centre in phase: centres decrease, so search the reversed array
-        nearest = n - 1 - np.searchsorted(centres[::-1], k[:, 0])
-        first = np.clip(nearest - 6, 0, n - 13)
-        cols = first[:, None] + np.arange(13)[None, :]
-        psi = np.exp(-widths[cols] * (k - centres[cols]) ** 2)
-        values = psi * (k / np.maximum(psi.sum(axis=1, keepdims=True), 1e-300))
-        out = np.zeros((k.shape[0], n))
-        out[np.arange(k.shape[0])[:, None], cols] = values
+        first = np.minimum(np.maximum(n - 7 - np.searchsorted(centres[::-1], k1), 0), n - 13)
+        cols = first[:, None] + _WINDOW13  # (T, 13)
+        d = k1[:, None] - centres[cols]
+        d *= d
+        d *= widths[cols]
+        np.negative(d, out=d)
+        psi = np.exp(d, out=d)
+        psi *= (k1 / np.maximum(psi.sum(axis=1), 1e-300))[:, None]
+        out = np.zeros((k1.size, n))
+        cols += (np.arange(k1.size) * n)[:, None]  # flat indices
+        out.reshape(-1)[cols.reshape(-1)] = psi.reshape(-1)
         return out
+    k = np.asarray(k, dtype=float).reshape(-1, 1)
     psi = np.exp(-widths * (k - centres) ** 2)
     return psi * (k / np.maximum(psi.sum(axis=1, keepdims=True), 1e-300))
+
+
+_WINDOW13 = np.arange(13)
 
 
 def forcing_targets(
@@ -187,17 +195,29 @@ def fit_weights(design: np.ndarray, targets: np.ndarray, regularization: float =
     ``constraint`` (N,): a row ``c`` with ``c W = 0`` imposed exactly (Lagrange multiplier), e.g.
     the forcing term at ``k = 1`` for a demonstration that starts at rest.
     """
-    gram = design.T @ design
-    lam = regularization * max(float(np.trace(gram)) / gram.shape[0], 1e-300)
-    gram[np.diag_indices_from(gram)] += lam
-    rhs = design.T @ targets
+    n = design.shape[1]
+    if constraint is None:
+        gram = design.T @ design
+        rhs = design.T @ targets
+    else:  # the KKT system [[G, c^T], [c, 0]] [W; m] = [D^T F; 0], assembled in place
+        kkt = np.zeros((n + 1, n + 1))
+        rhs = np.zeros((n + 1, targets.shape[1]))
+        gram = kkt[:n, :n]
+        np.matmul(design.T, design, out=gram)
+        np.matmul(design.T, targets, out=rhs[:n])
+    trace = float(gram.trace())
+    lam = regularization * max(trace / n, 1e-300)
+    gram.flat[:: gram.shape[1] + 1] += lam  # (a view: its strides step along the diagonal)
     if constraint is None:
         return np.linalg.solve(gram, rhs)
-    n = gram.shape[0]
-    kkt = np.zeros((n + 1, n + 1))
-    kkt[:n, :n] = gram
-    kkt[:n, n] = kkt[n, :n] = constraint * math.sqrt(lam * n + float(np.trace(gram))) / max(float(np.linalg.norm(constraint)), 1e-300)
-    return np.linalg.solve(kkt, np.vstack([rhs, np.zeros((1, rhs.shape[1]))]))[:n]
+    kkt[:n, n] = kkt[n, :n] = constraint * (math.sqrt(trace + 2.0 * n * lam) / max(math.sqrt(float(constraint @ constraint)), 1e-300))
+    # LAPACK directly: np.linalg.solve's checks cost as much as this small solve
+    from scipy.linalg.lapack import dgesv
+
+    _, _, solution, info = dgesv(kkt, rhs, overwrite_a=1, overwrite_b=1)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"fit_weights: singular KKT system (LAPACK dgesv info {info})")
+    return solution[:n]
 
 
 def transformation_acceleration(
@@ -445,15 +465,19 @@ class DMP(RBFForcing):
         if all(info["rest_start"] for info in infos):
             # Starting at rest, f(0) = tau^2 ydd(0) + alpha tau yd(0) = 0 exactly: no acceleration
             # step at t = 0 (eq:dmp_1_c at y = y0, yd = 0 is f(0) / tau^2).
-            constraint = rbf_design(np.array([1.0]), self.centres, self.widths)[0]
+            constraint = rbf_design(np.ones(1), self.centres, self.widths)[0]
         self.weights = fit_weights(design, targets, self.regularization, constraint=constraint)
-        self.demo_y0 = np.mean(starts, axis=0)
-        self.demo_goal = np.mean(goals, axis=0)
-        self.demo_tau = float(np.mean(taus))
+        if len(rows) == 1:
+            self.demo_y0, self.demo_goal, self.demo_tau = starts[0], goals[0], float(taus[0])
+        else:
+            self.demo_y0 = np.mean(starts, axis=0)
+            self.demo_goal = np.mean(goals, axis=0)
+            self.demo_tau = float(np.mean(taus))
         self.fit_info = infos[0] if len(infos) == 1 else {"demonstrations": infos}
         self.fitted = True
         self._table = None
-        self.reset()
+        # (the fit checked the start, goal and duration it stores: reset() without its checks)
+        self._start(self.demo_y0, self.demo_goal, np.zeros(self.n_dims), self.demo_tau)
         return self
 
     def _forcing_rows(self, t: Any, y: Any, yd: Any, ydd: Any, source: str, smoothing: str,
@@ -472,15 +496,16 @@ class DMP(RBFForcing):
             raise DemonstrationError(
                 source, "t", f"at least {min_samples} samples for {self.n_basis} basis functions", f"{t.size}"
             )
-        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(y))):
+        if not (np.isfinite(t).all() and np.isfinite(y).all()):
             raise DemonstrationError(source, "position", "finite values", "NaN or inf")
-        if np.any(np.diff(t) <= 0):
+        if (t[1:] <= t[:-1]).any():
             raise DemonstrationError(source, "t", "strictly increasing timestamps")
-        scale = float(np.max(np.abs(y)))
+        y_max, y_min = y.max(axis=0), y.min(axis=0)
+        scale = max(float(y_max.max()), -float(y_min.min()))
         if not scale < MAX_MAGNITUDE:
             raise DemonstrationError(source, "position", f"magnitudes below {MAX_MAGNITUDE:g} (a physical motion)",
                                      f"|position| up to {scale:.3g}")
-        extent = float(np.max(np.ptp(y, axis=0)))
+        extent = float((y_max - y_min).max())
         if extent < 1e-6:
             raise DemonstrationError(source, "position", "some motion (range > 1 µm in some axis)", f"range {extent:.3g} m")
         info: dict[str, Any] = {"smoothing": "given derivatives" if yd is not None and ydd is not None else smoothing}
@@ -499,20 +524,22 @@ class DMP(RBFForcing):
             ydd = ydd_fd if ydd is None else np.asarray(ydd, dtype=float)
         info.update(rest_start=rest_start, rest_end=rest_end)
         tau = float(t[-1] - t[0])
-        s = (t - t[0]) / tau
         y0, goal = y[0].copy(), y[-1].copy()
         # Pad with a rest phase at the goal (s in (1, 1 + REST_PAD]): it pins the last basis
         # functions, so the DMP stays at rest after t = tau instead of drifting on whatever the
-        # last (noisy) accelerations made them.
-        rest_s = 1.0 + np.linspace(0.0, REST_PAD, max(2, int(REST_PAD * t.size)) + 1)[1:]
-        s_all = np.concatenate([s, rest_s])
-        y_all = np.vstack([y, np.repeat(goal[None, :], rest_s.size, axis=0)])
-        zeros = np.zeros((rest_s.size, self.n_dims))
-        targets = forcing_targets(
-            s_all, y_all, np.vstack([yd, zeros]), np.vstack([ydd, zeros]), y0, goal, tau, self.alpha, self.beta, self.alpha_k
-        )
+        # last (noisy) accelerations made them. There y = g and yd = ydd = 0, so the forcing
+        # target (forcing_targets) is alpha beta (g - y0) k.
+        T, n_rest = t.size, max(2, int(REST_PAD * t.size))
+        s_all = np.empty(T + n_rest)
+        s_all[:T] = (t - t[0]) / tau
+        s_all[T:] = 1.0 + np.arange(1, n_rest + 1) * (REST_PAD / n_rest)
+        k = canonical_phase(s_all, self.alpha_k)
+        targets = np.empty((s_all.size, self.n_dims))
+        spring = self.alpha * self.beta * (goal - y0)
+        targets[:T] = tau**2 * ydd - self.alpha * (self.beta * (goal - y) - tau * yd) + spring * k[:T, None]
+        targets[T:] = spring * k[T:, None]
         # (the exact design for smoothing="none", which must stay bit-for-bit the plain fit)
-        design = rbf_design(canonical_phase(s_all, self.alpha_k), self.centres, self.widths, local=smoothing == "auto")
+        design = rbf_design(k, self.centres, self.widths, local=smoothing == "auto")
         weight = np.full(s_all.size, 1.0 / math.sqrt(s_all.size))
         return design, targets, weight, y0, goal, tau, info
 
@@ -567,6 +594,11 @@ class DMP(RBFForcing):
         tau = self.demo_tau if tau is None else float(tau)
         if not (tau > 0 and math.isfinite(tau)):
             raise ValueError(f"tau: expected a positive duration in seconds; got {tau}")
+        self._start(y0, goal, yd0, tau)
+
+    def _start(self, y0: np.ndarray, goal: np.ndarray, yd0: np.ndarray, tau: float) -> None:
+        """The state of :meth:`reset` from checked (n,) arrays and a positive ``tau`` [s]."""
+        n = self.n_dims
         self._tau = tau
         self._s = 0.0
         self.t = 0.0
