@@ -109,7 +109,7 @@ def _parse_faults(texts: Sequence[str] | None) -> tuple:
 
 
 def _run(task: str, library: Path, out: Path, *, seed: int | None, video: Any, viewer: bool,
-         force_sensing: bool | None, backend: str, solver: str, lock_torso: bool, quiet: bool,
+         force_sensing: bool | None, backend: str, solver: str | None, lock_torso: bool, quiet: bool,
          faults: Sequence[str] | None = None, replay: bool = False, as_json: bool = False,
          robot: str | None = None) -> int:
     from qpdual.sim.closed_loop import RunOptions
@@ -294,7 +294,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     if video is None:
         return 2
     code = _run(DEMO_TASK, args.library, args.out, seed=None, video=video, viewer=False,
-                force_sensing=None, backend="pinocchio", solver="daqp", lock_torso=False, quiet=False,
+                force_sensing=None, backend="pinocchio", solver=None, lock_torso=False, quiet=False,
                 robot=args.robot, as_json=args.json)
     _say(f"3/3 evaluation: report.html (open it from disk), metrics.json, plots and the run log are in "
          f"{args.out}/; to reteach a skill: qpdual reteach NAME DEMO --library {args.library} "
@@ -648,7 +648,8 @@ def build_parser() -> argparse.ArgumentParser:
     sensing.add_argument("--no-force-sensing", dest="force_sensing", action="store_false",
                          help="distance-based grasp maintenance (eq:grasp_m_d)")
     run.add_argument("--backend", choices=("pinocchio", "placo"), default="pinocchio", help="IK-step backend")
-    run.add_argument("--solver", default="daqp", help="QP solver of the pinocchio backend")
+    run.add_argument("--solver", default=None, help="QP solver of the pinocchio backend (default: goldfarb_idnani, "
+                     "the compiled solver, with the C kernels; daqp without them; `qpdual solvers` lists them)")
     run.add_argument("--lock-torso", action="store_true", help="arms only (14 DoF)")
     run.add_argument("--json", action="store_true", help="print the metrics as one JSON document on stdout "
                      "(the summary goes to stderr)")

@@ -148,6 +148,10 @@ def record_run(task: Any, library: str | Path, *, log: Callable[[str], None] | N
     return run
 
 
+#: Solvers with no qpsolvers path: timed on the buffers, as the controller calls them.
+ONLY_DIRECT: tuple[str, ...] = ("goldfarb_idnani",)
+
+
 def installed_solvers() -> tuple[str, ...]:
     """The solvers of :data:`~qpdual.control.qp.SOLVERS` that are installed here."""
     names = []
@@ -252,7 +256,9 @@ def _run_placo(run: RecordedRun, ticks: list[RecordedTick], references: list[np.
 
 
 def _run_solver(name: str, sample: list[QPProblem], references: list[np.ndarray], repeats: int) -> SolverRow:
-    solver, direct = ("daqp", True) if name == "daqp-direct" else (name, False)
+    # daqp-direct: DAQP on the buffers; a solver qpsolvers lacks (the compiled
+    # goldfarb_idnani) runs on the buffers too; every other one through qpsolvers
+    solver, direct = ("daqp", True) if name == "daqp-direct" else (name, name in ONLY_DIRECT)
     times, gaps, violations, failures, first = [], [], [], 0, None
     with warnings.catch_warnings():  # qpsolvers' dense-to-sparse notes: the conversion is timed, as a user's would be
         warnings.filterwarnings("ignore", message=".*csc_matrix.*")
@@ -294,11 +300,11 @@ def format_table(rows: list[SolverRow], task: str, recorded: int) -> str:
         return "-" if value is None else format(value, spec)
 
     lines = [f"solvers on {rows[0].solves} QPs of {task} (of {recorded} recorded ticks; reference: "
-             "DAQP on the buffers, the controller's own path)",
-             f"{'solver':<12} {'failures':>8} {'max |dq - dq_ref| rad/s':>24} {'median us':>10} "
+             "DAQP on the buffers; the controller's default is goldfarb_idnani with the C kernels)",
+             f"{'solver':<16} {'failures':>8} {'max |dq - dq_ref| rad/s':>24} {'median us':>10} "
              f"{'p95 us':>9} {'max violation':>14}"]
     for r in rows:
-        lines.append(f"{r.solver:<12} {r.failures:>4}/{r.solves:<3} {number(r.max_disagreement_rad_s, '.2e'):>24} "
+        lines.append(f"{r.solver:<16} {r.failures:>4}/{r.solves:<3} {number(r.max_disagreement_rad_s, '.2e'):>24} "
                      f"{number(r.median_time_us, '.1f'):>10} {number(r.p95_time_us, '.1f'):>9} "
                      f"{number(r.max_violation, '.2e'):>14}")
         if r.first_failure:

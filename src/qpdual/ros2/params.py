@@ -49,7 +49,8 @@ class ControllerParams:
     #: obstacles the avoidance skill and the QP track at once (0: as many as the task has)
     max_obstacles: int = 0
     backend: str = "pinocchio"
-    solver: str = "daqp"
+    #: the QP solver ("": the controller's default, goldfarb_idnani with the C kernels)
+    solver: str = ""
     #: the command's joint order (empty: the robot description's ``joint_names``)
     joints: list[str] = field(default_factory=list)
     joint_states: str = "/joint_states"
@@ -152,5 +153,5 @@ def build_sequencer(params: ControllerParams):
         raise InputError("parameters", "rate", f"the task's control rate {1 / task.control_period:g} Hz "
                          f"(task {task.name})", f"{params.rate:g}")
     library = ensure_library(params.library, task_skill_names(task), parcel_width=task.parcel.size[1])
-    options = RunOptions(backend=params.backend, solver=params.solver, robot=params.robot)
+    options = RunOptions(backend=params.backend, solver=params.solver or None, robot=params.robot)
     return TaskSequencer(task, load_skills(task, library), options)

@@ -382,7 +382,7 @@ class CampaignConfig:
     ranges: SceneRanges | RangePlan | None = None
     infeasible_fraction: float = 0.0
     backend: str = "pinocchio"
-    solver: str = "daqp"
+    solver: str | None = None
     #: faults added to the task's own (``--fault``), drawn per scene
     faults: tuple[Fault, ...] = ()
     #: the robot (bundled name or description file; ``None``: icub)
@@ -547,7 +547,7 @@ def _describe(task: Task) -> dict[str, Any]:
 def replay_scene(task: str | os.PathLike[str], seed: int, *, library: str | os.PathLike[str],
                  out: str | os.PathLike[str], video: bool = False, ranges: RangePlan | SceneRanges | None = None,
                  infeasible_fraction: float = 0.0, faults: Sequence[Fault] = (), controller_backend: str = "pinocchio",
-                 solver: str = "daqp", log: Callable[[str], None] | None = None,
+                 solver: str | None = None, log: Callable[[str], None] | None = None,
                  robot: str | None = None) -> Any:
     """Rerun the campaign scene of ``seed`` with the full report of ``qpdual run``
     (:func:`qpdual.sim.runner.run_task`) in ``out``; returns its ``TaskOutcome``."""
@@ -863,7 +863,7 @@ def run_campaign(task: str | os.PathLike[str], *, scenes: int, seed: int, librar
                  out: str | os.PathLike[str] | None = None, backend: str | ParallelBackend = "process",
                  workers: int = 2, ranges: SceneRanges | RangePlan | None = None, infeasible_fraction: float = 0.0,
                  scene_seeds_override: Sequence[int] | None = None, controller_backend: str = "pinocchio",
-                 solver: str = "daqp", progress: Callable[[int, int, dict[str, Any]], None] | None = None,
+                 solver: str | None = None, progress: Callable[[int, int, dict[str, Any]], None] | None = None,
                  faults: Sequence[Fault] = (), cli_ranges: Sequence[tuple[str, Any]] = (), resume: bool = False,
                  address: str | None = None, on_start: Callable[[int, int], None] | None = None,
                  robot: str | None = None) -> CampaignResult:

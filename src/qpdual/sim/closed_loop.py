@@ -294,7 +294,7 @@ class ClosedLoop:
             goal_quaternion=tuple(task.goal.orientation), desired_force=self.desired_force,
             skills=self.skill_names, control_dt=self.dt, force_sensing=self.force_sensing,
             joint_names=self.robot.joint_names, joint_lower=tuple(lower), joint_upper=tuple(upper),
-            extra={"backend": self.options.backend, "solver": self.options.solver,
+            extra={"backend": self.options.backend, "solver": self.controller.config.solver,
                    "lock_torso": self.options.lock_torso, "pregrasp_gap_m": PREGRASP_GAP,
                    "robot": self.robot.name},
         )

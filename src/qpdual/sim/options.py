@@ -32,9 +32,11 @@ class RunOptions:
     seed: int | None = None
     #: Override the task's force sensing (False: distance-based grasp maintenance).
     force_sensing: bool | None = None
-    #: Controller backend and solver.
+    #: Controller backend and QP solver (``None``: the controller's default,
+    #: :func:`qpdual.control.config.default_solver`: the compiled Goldfarb-Idnani solver
+    #: with the kernels, else DAQP).
     backend: str = "pinocchio"
-    solver: str = "daqp"
+    solver: str | None = None
     lock_torso: bool = False
     #: The robot: a bundled name (``icub``, ``icub-official``, ``baxter``), a description
     #: file, a :class:`~qpdual.robot.description.RobotDescription`, or ``None`` (``icub``).
@@ -74,7 +76,7 @@ def controller_config(task: Task, options: RunOptions) -> ControllerConfig:
     if options.backend == "pinocchio":
         backend_options: dict[str, Any] = {"solver": options.solver, "max_obstacle_rows": 32}
     else:
-        backend_options = {"solver": options.solver} if options.solver != "daqp" else {}
+        backend_options = {"solver": options.solver} if options.solver is not None else {}
         if task.obstacles:
             raise RunRefused(task.source, "obstacles", "unsupported_by_backend",
                              f"option backend {options.backend!r} keeps no obstacle clearance "
