@@ -14,7 +14,7 @@ qpdual_controller:
     reject_unknown_joints: false       # false: joints not listed below are ignored
     max_obstacles: 0                   # obstacles tracked at once (0: as many as the task has)
     backend: pinocchio
-    solver: daqp
+    solver: ""                         # "": the default (goldfarb_idnani with the C kernels, else daqp)
     joints: [torso_pitch, torso_roll, torso_yaw,
              l_shoulder_pitch, l_shoulder_roll, l_shoulder_yaw, l_elbow, l_wrist_prosup, l_wrist_pitch, l_wrist_yaw,
              r_shoulder_pitch, r_shoulder_roll, r_shoulder_yaw, r_elbow, r_wrist_prosup, r_wrist_pitch, r_wrist_yaw]

@@ -369,7 +369,9 @@ def test_solvers_compares_every_installed_solver_on_the_recorded_qps_of_a_run(tm
     document = json.loads(out.out)
     rows = {row["solver"]: row for row in document["solvers"]}
     installed = {s for s in SOLVERS if s in qpsolvers.available_solvers}
-    assert set(rows) == installed | {"daqp-direct", "placo"} and len(installed) >= 2
+    # goldfarb_idnani: the compiled solver (no qpsolvers path), timed on the buffers
+    assert set(rows) == installed | {"daqp-direct", "goldfarb_idnani", "placo"} and len(installed) >= 2
+    assert rows["goldfarb_idnani"]["max_disagreement_rad_s"] < 1e-9  # an exact active-set solve
     assert document["recorded_ticks"] == 601 and code == 0  # 6 s at 100 Hz, plus the first tick
     assert rows["daqp-direct"]["max_disagreement_rad_s"] == 0.0  # the reference, solved again
     placo = rows.pop("placo")
