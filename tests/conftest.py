@@ -22,3 +22,32 @@ def platform_wheel(tmp_path_factory) -> Path:
     wheels = list(dist.glob("qpdual-*.whl"))
     assert len(wheels) == 1, wheels
     return wheels[0]
+
+
+#: Test files that run alone (``make test``'s second, serial pass, ``-m serial``): they
+#: start servers or node processes (ROS 2, Ray, the replay server), drive headless
+#: Chromium, spawn the CLI and its workers and time them against wall-clock limits
+#: (SIGTERM within 5 s, a broken file rejected within 2 s, 100 Hz nodes), or build the
+#: wheel in the checkout. Everything else is computation on its own temporary files and
+#: runs two at a time (``-n 2 -m "not serial"``).
+SERIAL = (
+    "tests/ros2/",
+    "tests/robustness/",
+    "tests/evaluation/test_replay.py",
+    "tests/evaluation/test_html_report.py",
+    "tests/test_command_line.py",
+    "tests/test_examples.py",
+    "tests/test_packaging.py",
+    "tests/test_readme.py",
+)
+
+
+def pytest_configure(config) -> None:
+    config.addinivalue_line("markers", "serial: run in make test's serial pass (tests/conftest.py)")
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    for item in items:
+        path = Path(str(item.fspath)).resolve().relative_to(REPO).as_posix()
+        if path.startswith(SERIAL):
+            item.add_marker(pytest.mark.serial)

@@ -282,6 +282,12 @@ class ClosedLoop:
         self.sequencer.declare_parcel(q_ref, T_parcel)
 
     # ------------------------------------------------------------------ run
+    def _solver_name(self) -> str | None:
+        """The QP solver that runs (the controller's resolved default); a remote controller
+        (the ROS 2 sim) keeps its own: the option as given."""
+        config = getattr(self.controller, "config", None)
+        return getattr(config, "solver", None) or self.options.solver
+
     def run(self) -> RunResult:
         task, scene, seq = self.task, self.scene, self.sequencer
         controller = seq.controller
@@ -294,7 +300,7 @@ class ClosedLoop:
             goal_quaternion=tuple(task.goal.orientation), desired_force=self.desired_force,
             skills=self.skill_names, control_dt=self.dt, force_sensing=self.force_sensing,
             joint_names=self.robot.joint_names, joint_lower=tuple(lower), joint_upper=tuple(upper),
-            extra={"backend": self.options.backend, "solver": self.controller.config.solver,
+            extra={"backend": self.options.backend, "solver": self._solver_name(),
                    "lock_torso": self.options.lock_torso, "pregrasp_gap_m": PREGRASP_GAP,
                    "robot": self.robot.name},
         )
