@@ -21,10 +21,14 @@ demo: $(VENV)/.installed
 	MUJOCO_GL=egl $(VENV)/bin/qpdual demo
 
 # Lint (ruff) and type-check (mypy, configured in pyproject.toml) first: seconds, then the tests.
+# Two passes: the computation-only tests two at a time (pytest-xdist, one file per worker),
+# then the ones that start servers and nodes or hold wall-clock limits, alone (the
+# `serial` marker, tests/conftest.py). `pytest` by itself runs everything in one pass.
 test: $(VENV)/.installed
 	$(PY) -m ruff check src
 	$(PY) -m mypy
-	MUJOCO_GL=egl $(PY) -m pytest -q
+	MUJOCO_GL=egl $(PY) -m pytest -q -n 2 --dist loadfile -m "not serial"
+	MUJOCO_GL=egl $(PY) -m pytest -q -m serial
 
 # The speed benchmarks, side by side with the peers (pink, mink, movement_primitives).
 # The 30-minute soak is separate: make soak.

@@ -32,7 +32,10 @@ def platform_wheel(tmp_path_factory) -> Path:
 #: runs two at a time (``-n 2 -m "not serial"``).
 SERIAL = (
     "tests/ros2/",
-    "tests/robustness/",
+    "tests/robustness/test_campaign.py",
+    "tests/robustness/test_campaign_cli.py",
+    "tests/robustness/test_fuzz_inputs.py",
+    "tests/robustness/test_long_run.py",
     "tests/evaluation/test_replay.py",
     "tests/evaluation/test_html_report.py",
     "tests/test_command_line.py",
