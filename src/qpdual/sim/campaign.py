@@ -110,6 +110,7 @@ from typing import Any, Callable, Iterable, Iterator, Protocol, Sequence
 
 import numpy as np
 
+from qpdual.control.config import default_solver
 from qpdual.sim.faults import Fault, draw_faults, faults_json
 from qpdual.sim.scene import ObstacleShape
 from qpdual.sim.tasks import Obstacle, ObstacleEvent, Parcel, Pose, Task, load_task
@@ -899,7 +900,9 @@ def run_campaign(task: str | os.PathLike[str], *, scenes: int, seed: int, librar
         "campaign_seed": seed if scene_seeds_override is None else None, "scene_seeds": seeds,
         "infeasible_fraction": infeasible_fraction, "range_plan": plan.to_json(),
         "faults": faults_json(tuple(base.faults) + tuple(faults)),
-        "controller_backend": controller_backend, "solver": solver, "robot": robot or "icub",
+        "controller_backend": controller_backend, "robot": robot or "icub",
+        # the solver that runs (None: the controller's default in this environment)
+        "solver": solver if solver is not None or controller_backend != "pinocchio" else default_solver(),
     }
     header = _jsonable(header)
     folder = Path(out) if out is not None else None
