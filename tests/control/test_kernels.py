@@ -415,6 +415,20 @@ def test_safety_filter_hands_back_rows_it_cannot_meet_at_once():
     np.testing.assert_array_equal(out_v, velocity)
 
 
+def composer_buffers(backend, **extra):
+    """The keyword arguments the backend builds its ``Composer`` from (its own buffers)."""
+    problem, limits = backend.problem, backend.stacked_limits
+    return dict(consts=backend._consts, rows=backend._rows, rhs=backend._rhs,
+                hessian=problem.hessian, gradient=problem.gradient,
+                equality_bounds=backend._equality_bounds, norms=backend._norms,
+                q_active=backend._q_projected, true_lower=backend._true_lower,
+                true_upper=backend._true_upper, limits_matrix=limits.matrix,
+                limits_lower=limits.bounds[0], limits_upper=limits.bounds[1],
+                limits_speed=limits.speed, bounds_lower=problem.bounds[0, :limits.size],
+                bounds_upper=problem.bounds[1, :limits.size], inv_dt=limits.inv_dt,
+                two_braking=limits.two_braking, **extra)
+
+
 def test_kernels_reject_bad_arrays_by_name(grasp, grasp_configuration):
     controller = DualArmController(grasp=grasp, config=ControllerConfig(kernels="c"))
     controller.step(grasp_configuration, np.zeros(17), {}, 0.0)
@@ -434,17 +448,7 @@ def test_kernels_reject_bad_arrays_by_name(grasp, grasp_configuration):
             composer.compose(*args)
     # buffers the composer writes must be writable, float64, with unit stride
     backend = controller.backend
-    problem = backend.problem
-    limits = backend.stacked_limits
-    buffers = dict(consts=backend._consts, rows=backend._rows, rhs=backend._rhs,
-                   hessian=problem.hessian, gradient=problem.gradient,
-                   equality_bounds=backend._equality_bounds, norms=backend._norms,
-                   q_active=backend._q_projected, true_lower=backend._true_lower,
-                   true_upper=backend._true_upper, limits_matrix=limits.matrix,
-                   limits_lower=limits.bounds[0], limits_upper=limits.bounds[1],
-                   limits_speed=limits.speed, bounds_lower=problem.bounds[0, :limits.size],
-                   bounds_upper=problem.bounds[1, :limits.size], inv_dt=limits.inv_dt,
-                   two_braking=limits.two_braking, joints=17)
+    buffers = composer_buffers(backend, joints=17)
     kernels._module.Composer(**buffers)  # the backend's own: accepted
     readonly = backend._norms.copy()
     readonly.flags.writeable = False
@@ -931,16 +935,7 @@ def test_the_composers_own_kinematics_are_all_or_nothing(grasp_configuration):
     """compose_at needs the six kinematics arrays; half of them, or a hand frame on no
     joint of the table, is refused by name."""
     backend = PinocchioQPBackend(ControllerConfig(kernels="c"))
-    problem, limits = backend.problem, backend.stacked_limits
-    buffers = dict(consts=backend._consts, rows=backend._rows, rhs=backend._rhs,
-                   hessian=problem.hessian, gradient=problem.gradient,
-                   equality_bounds=backend._equality_bounds, norms=backend._norms,
-                   q_active=backend._q_projected, true_lower=backend._true_lower,
-                   true_upper=backend._true_upper, limits_matrix=limits.matrix,
-                   limits_lower=limits.bounds[0], limits_upper=limits.bounds[1],
-                   limits_speed=limits.speed, bounds_lower=problem.bounds[0, :limits.size],
-                   bounds_upper=problem.bounds[1, :limits.size], inv_dt=limits.inv_dt,
-                   two_braking=limits.two_braking, joints=17)
+    buffers = composer_buffers(backend, joints=17)
     plain = kernels._module.Composer(**buffers)
     with pytest.raises(RuntimeError, match="built without joint_table"):
         plain.compose_at(grasp_configuration, HandReferences().data, 0)
@@ -983,16 +978,7 @@ def test_composer_and_safety_filter_take_the_models_joint_count(grasp, grasp_con
     controller.step(grasp_configuration, np.zeros(17), {}, 0.0)
     backend = controller.backend
     problem = backend.problem
-    limits = backend.stacked_limits
-    buffers = dict(consts=backend._consts, rows=backend._rows, rhs=backend._rhs,
-                   hessian=problem.hessian, gradient=problem.gradient,
-                   equality_bounds=backend._equality_bounds, norms=backend._norms,
-                   q_active=backend._q_projected, true_lower=backend._true_lower,
-                   true_upper=backend._true_upper, limits_matrix=limits.matrix,
-                   limits_lower=limits.bounds[0], limits_upper=limits.bounds[1],
-                   limits_speed=limits.speed, bounds_lower=problem.bounds[0, :limits.size],
-                   bounds_upper=problem.bounds[1, :limits.size], inv_dt=limits.inv_dt,
-                   two_braking=limits.two_braking)
+    buffers = composer_buffers(backend)
     wide = kernels._module.Composer(**buffers, joints=20)
     rng = np.random.default_rng(2)
     refs = controller.references.data

@@ -16,31 +16,28 @@ DT = 1e-3
 PARCEL_SIZE = (0.12, 0.24, 0.12)
 
 
-def pair_distance(backend, q, obstacle, name):
-    """Distance (m) of ``obstacle`` to the body ``name`` at q."""
+def all_pairs(backend, q, obstacle):
+    """Every (body, ``obstacle``) pair at q, however far (influence and capacity lifted)."""
     model, data, clearance = backend.model, backend.data, backend.clearance
     pin.computeJointJacobians(model, data, q)
     hand = pin.updateFramePlacement(model, data, backend.frame_ids[0]).homogeneous
     saved, clearance.influence, clearance.capacity = (clearance.influence, clearance.capacity), 10.0, 10_000
     try:
-        pairs = clearance.pairs_in_range(data, np.asarray([obstacle]), hand)
+        return clearance.pairs_in_range(data, np.asarray([obstacle]), hand)
     finally:
         clearance.influence, clearance.capacity = saved
-    return next(p[0] for p in pairs if p[5] == name)
+
+
+def pair_distance(backend, q, obstacle, name):
+    """Distance (m) of ``obstacle`` to the body ``name`` at q."""
+    return next(p[0] for p in all_pairs(backend, q, obstacle) if p[5] == name)
 
 
 def closest_distance(backend, q, obstacle):
     """Distance (m) of ``obstacle`` to the closest body (every capsule and the parcel) at q:
     one pass over all pairs."""
-    model, data, clearance = backend.model, backend.data, backend.clearance
-    pin.computeJointJacobians(model, data, q)
-    hand = pin.updateFramePlacement(model, data, backend.frame_ids[0]).homogeneous
-    saved, clearance.influence, clearance.capacity = (clearance.influence, clearance.capacity), 10.0, 10_000
-    try:
-        pairs = clearance.pairs_in_range(data, np.asarray([obstacle]), hand)
-    finally:
-        clearance.influence, clearance.capacity = saved
-    assert {p[5] for p in pairs} == {c[4] for c in clearance.capsules} | {"parcel"}  # every body
+    pairs = all_pairs(backend, q, obstacle)
+    assert {p[5] for p in pairs} == {c[4] for c in backend.clearance.capsules} | {"parcel"}  # every body
     return min(p[0] for p in pairs)
 
 
