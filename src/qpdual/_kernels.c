@@ -24,7 +24,9 @@
  *   oa_coupling     ObstacleCoupling.coupling (eq:oa_main) in 3-D.
  *   Clearance       ObstacleClearance.fill: the obstacle rows of the QP.
  *   SelfCollision   SelfCollisionAvoidance.fill: the self-collision rows of the QP.
- *   finite_joint_vectors  the fast path of the controller's input check.
+ *   finite_joint_vectors, finite_array, finite_obstacles  the fast paths of the
+ *                   controller's input checks (joints, sensors, obstacle rows).
+ *   add_difference  the object reference moved by a skill's pose change.
  *   DenseQP         the QP solver "goldfarb_idnani" (qpdual.control.qp): the dual active-set
  *                   method of Goldfarb and Idnani on the QPProblem's buffers.
  *
@@ -40,7 +42,7 @@
 #include <string.h>
 #include <float.h>
 
-#define KERNELS_ABI 9
+#define KERNELS_ABI 10
 #define MAX_VIEWS 24
 /* at most this many joints in a model (stack buffers are sized by it) */
 #define MAX_N 64
@@ -2423,6 +2425,99 @@ static PyObject *k_finite_vector(PyObject *self, PyObject *const *args, Py_ssize
     return PyBool_FromLong(finite_vector_buffer(args[0], n));
 }
 
+/* True when obj is a float64 array of 1 or 2 dimensions with finite entries and, with
+ * obstacle_rows, a 2-D array of width 4 or 7 whose column 3 (the radii) is >= 0. */
+static int finite_array_buffer(PyObject *obj, int obstacle_rows) {
+    Py_buffer b;
+    if (PyObject_GetBuffer(obj, &b, PyBUF_STRIDES | PyBUF_FORMAT) != 0) {
+        PyErr_Clear();
+        return 0;
+    }
+    int ok = (b.ndim == 1 || b.ndim == 2) && b.itemsize == 8 && b.format != NULL &&
+             strcmp(b.format, "d") == 0;
+    for (int k = 0; ok && k < b.ndim; k++) ok = b.strides[k] % 8 == 0;
+    Py_ssize_t rows = 1, cols = 0, rs = 0, cs = 0;
+    if (ok) {
+        if (b.ndim == 1) {
+            cols = b.shape[0];
+            cs = b.strides[0] / 8;
+        } else {
+            rows = b.shape[0];
+            cols = b.shape[1];
+            rs = b.strides[0] / 8;
+            cs = b.strides[1] / 8;
+        }
+        if (obstacle_rows) ok = b.ndim == 2 && (cols == 4 || cols == 7);
+    }
+    if (ok) {
+        const double *p = (const double *)b.buf;
+        for (Py_ssize_t i = 0; i < rows && ok; i++) {
+            double sum = 0.0;
+            for (Py_ssize_t j = 0; j < cols; j++) sum += 0.0 * p[i * rs + j * cs];
+            ok = sum == 0.0; /* 0 * x is NaN exactly when x is NaN or inf */
+            if (ok && obstacle_rows) ok = p[i * rs + 3 * cs] >= 0.0;
+        }
+    }
+    PyBuffer_Release(&b);
+    return ok;
+}
+
+static PyObject *k_finite_array(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    /* finite_array(a) -> True when a is a float64 1-D or 2-D array with finite entries (a
+     * sensor's reading); False otherwise (the caller then looks closer). */
+    if (nargs != 1) {
+        PyErr_SetString(PyExc_TypeError, "finite_array: expected 1 argument");
+        return NULL;
+    }
+    return PyBool_FromLong(finite_array_buffer(args[0], 0));
+}
+
+static PyObject *k_finite_obstacles(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    /* finite_obstacles(rows) -> True when rows is a float64 (m, 4) or (m, 7) array
+     * with finite entries and radii (column 3) >= 0: the controller's obstacle rows as
+     * they are, no empty (all-NaN) slot; False otherwise (the caller then looks closer). */
+    if (nargs != 1) {
+        PyErr_SetString(PyExc_TypeError, "finite_obstacles: expected 1 argument");
+        return NULL;
+    }
+    return PyBool_FromLong(finite_array_buffer(args[0], 1));
+}
+
+static PyObject *k_add_difference(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    /* add_difference(out (k,), a (k,), b (k,), weight) -> None: out += weight (a - b), the
+     * object reference moved by a skill's pose change (DualArmController). */
+    if (nargs != 4) {
+        PyErr_SetString(PyExc_TypeError, "add_difference: expected 4 arguments (out, a, b, weight)");
+        return NULL;
+    }
+    Views v = {.count = 0};
+    PyObject *result = NULL;
+    Mat out, a, b;
+    double weight;
+    Py_ssize_t k;
+    if (get_double(args[3], "weight", &weight)) return NULL;
+    {
+        Py_buffer probe;
+        if (PyObject_GetBuffer(args[0], &probe, PyBUF_STRIDES) != 0) return NULL;
+        k = probe.ndim == 1 ? probe.shape[0] : -1;
+        PyBuffer_Release(&probe);
+    }
+    if (k < 0) {
+        PyErr_SetString(PyExc_ValueError, "out: expected a 1-D float64 array");
+        return NULL;
+    }
+    if (get_array(&v, args[0], "out", k, -1, 1, &out) ||
+        get_array(&v, args[1], "a", k, -1, 0, &a) ||
+        get_array(&v, args[2], "b", k, -1, 0, &b))
+        goto done;
+    for (Py_ssize_t i = 0; i < k; i++) V(out, i) += weight * (V(a, i) - V(b, i));
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    release_views(&v);
+    return result;
+}
+
 /* ---- dense QP: the Goldfarb-Idnani dual active-set method ------------------------------- */
 /* DenseQP solves
  *
@@ -2695,25 +2790,31 @@ static int qp_solve(DenseQP *self, int use_equalities) {
         double s = AT(H, j, j);
         for (int k = 0; k < j; k++) s -= L[j * n + k] * L[j * n + k];
         if (!(s > 0.0) || !isfinite(s)) return QP_NUMERICAL;
-        const double ljj = sqrt(s);
+        const double ljj = sqrt(s), inverse = 1.0 / ljj;
         L[j * n + j] = ljj;
         l_max = ljj > l_max ? ljj : l_max;
         l_min = ljj < l_min ? ljj : l_min;
         for (int i = j + 1; i < n; i++) {
             double t = AT(H, i, j);
             for (int k = 0; k < j; k++) t -= L[i * n + k] * L[j * n + k];
-            L[i * n + j] = t / ljj;
+            L[i * n + j] = t * inverse;
         }
     }
-    /* J = L^{-T}: column i of L^{-1} (entries k >= i) is row i of J, i.e. J(i, k) */
+    /* J = L^{-T}, column-major: J[k n + i] = J(i, k) = X(k, i), X = L^{-1} row-major. Row k of
+     * L X = I: X(k, :) = (e_k - sum_{j<k} L(k, j) X(j, :)) / L(k, k), the sum as axpys of
+     * the earlier rows (X(j, i) = 0 for i > j): no chain of divisions. */
     memset(J, 0, (size_t)(n * n) * sizeof(double));
-    for (int i = 0; i < n; i++) {
-        J[i * n + i] = 1.0 / L[i * n + i];
-        for (int k = i + 1; k < n; k++) {
-            double s = 0.0;
-            for (int j = i; j < k; j++) s += L[k * n + j] * J[j * n + i];
-            J[k * n + i] = -s / L[k * n + k];
+    for (int k = 0; k < n; k++) {
+        double *row = J + k * n;
+        const double *l_k = L + k * n;
+        for (int j = 0; j < k; j++) {
+            const double l = l_k[j];
+            const double *earlier = J + j * n;
+            for (int i = 0; i <= j; i++) row[i] -= l * earlier[i];
         }
+        const double inverse = 1.0 / l_k[k];
+        for (int i = 0; i < k; i++) row[i] *= inverse;
+        row[k] = inverse;
     }
     /* x = -H^{-1} g = -J J^T g */
     for (int k = 0; k < n; k++) {
@@ -2918,6 +3019,12 @@ static PyMethodDef methods[] = {
     {"placo_targets", (PyCFunction)(void (*)(void))k_placo_targets, METH_FASTCALL,
      "placo_targets(T_left, T_right, refs, consts, out, errors) -> bool: the PlaCo "
      "backend's targets and status norms (False near pi: use the Python path)"},
+    {"finite_array", (PyCFunction)(void (*)(void))k_finite_array, METH_FASTCALL,
+     "finite_array(a) -> bool: a a float64 1-D or 2-D array with finite entries"},
+    {"finite_obstacles", (PyCFunction)(void (*)(void))k_finite_obstacles, METH_FASTCALL,
+     "finite_obstacles(rows) -> bool: float64 (m, 4) or (m, 7) rows, finite, radii >= 0"},
+    {"add_difference", (PyCFunction)(void (*)(void))k_add_difference, METH_FASTCALL,
+     "add_difference(out, a, b, weight) -> None: out += weight (a - b)"},
     {"finite_joint_vectors", (PyCFunction)(void (*)(void))k_finite_joint_vectors, METH_FASTCALL,
      "finite_joint_vectors(q, dq, n) -> bool: both float64 (n,) arrays with finite entries"},
     {"stacked_limits", (PyCFunction)(void (*)(void))k_stacked_limits, METH_FASTCALL,

@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 #: ABI version the Python side expects (``KERNELS_ABI`` in ``_kernels.c``).
-ABI = 9
+ABI = 10
 
 #: The environment variable of :func:`resolve` (``"auto"``, ``"c"`` or ``"python"``).
 ENVIRONMENT_VARIABLE = "QPDUAL_KERNELS"

@@ -516,6 +516,74 @@ def test_finite_joint_vectors_accepts_only_finite_float64_17_vectors(grasp, gras
     assert controller._t_prev is None  # nothing advanced
 
 
+def _python_obstacle_verdict(value) -> str:
+    """The Python specification's verdict on ``sensors["obstacles"]``: "error", or "as is"
+    (the rows pass through unchanged), or "filtered" (empty slots dropped)."""
+    from qpdual.control.controller import _obstacle_rows
+
+    try:
+        rows = _obstacle_rows(value)
+    except ValueError:
+        return "error"
+    return "as is" if rows is value else "filtered"
+
+
+def test_sensor_and_obstacle_checks_give_the_python_verdicts():
+    """finite_array / finite_obstacles say True only where the Python checks pass the
+    value through as it is; otherwise the controller takes the Python path, which then
+    names the problem: over random arrays (NaN, inf, negative radii, widths, dtypes,
+    strides, empty slots) both paths reach the same verdict and the same rows."""
+    from qpdual.control.controller import _check_sensors, _obstacle_rows
+
+    module = kernels._module
+    rng = np.random.default_rng(7)
+    cases = [np.zeros((0, 4)), np.zeros((2, 5)), np.zeros(4), np.zeros((1, 4), dtype=np.float32),
+             np.zeros((3, 8))[:, :7], np.zeros((4, 4))[::2], np.full((1, 4), 1e308), [[0.0] * 4]]
+    for _ in range(400):
+        rows = rng.normal(size=(int(rng.integers(1, 5)), int(rng.choice([4, 7]))))
+        rows[:, 3] = np.abs(rows[:, 3])
+        kind = int(rng.integers(0, 5))
+        if kind == 1:
+            rows[rng.integers(len(rows)), rng.integers(rows.shape[1])] = rng.choice([np.nan, np.inf, -np.inf])
+        elif kind == 2:
+            rows[rng.integers(len(rows)), 3] = -0.01
+        elif kind == 3:
+            rows[rng.integers(len(rows))] = np.nan  # an empty slot
+        cases.append(rows)
+    verdicts = set()
+    for value in cases:
+        python = _python_obstacle_verdict(value)
+        assert module.finite_obstacles(value) is (python == "as is"), value
+        verdicts.add(python)
+        if python != "error":  # the controller's check gives the Python rows either way
+            _, c_rows = _check_sensors({"obstacles": value}, module)
+            np.testing.assert_array_equal(c_rows, _obstacle_rows(value))
+        else:
+            with pytest.raises(ValueError, match=r"sensors\['obstacles'\]"):
+                _check_sensors({"obstacles": value}, module)
+        array = np.asarray(value, dtype=float) if not isinstance(value, list) else None
+        if array is not None and array.ndim in (1, 2) and np.asarray(value).dtype == np.float64:
+            assert module.finite_array(value) is bool(np.all(np.isfinite(array)))
+    assert verdicts == {"error", "as is", "filtered"}
+    for bad in ([1.0, 2.0], np.zeros((2, 2, 2)), np.zeros(3, dtype=np.float32), "abc", None):
+        assert module.finite_array(bad) is False
+    with pytest.raises(ValueError, match=r"sensors\['wrench'\]: contains NaN"):
+        _check_sensors({"wrench": np.array([0.0, np.nan])}, module)
+
+
+def test_add_difference_equals_numpy():
+    rng = np.random.default_rng(3)
+    for weight in (1.0, 0.5, -2.0, 0.0):
+        out, a, b = rng.normal(size=3), rng.normal(size=3), rng.normal(size=6)[::2]
+        expected = out + weight * (a - b)
+        kernels._module.add_difference(out, a, b, weight)
+        np.testing.assert_allclose(out, expected, rtol=0, atol=1e-15)
+    with pytest.raises(ValueError, match="b"):
+        kernels._module.add_difference(np.zeros(3), np.zeros(3), np.zeros(4), 1.0)
+    with pytest.raises(ValueError, match="out"):
+        kernels._module.add_difference(np.zeros(3)[None], np.zeros(3), np.zeros(3), 1.0)
+
+
 def test_pose_errors_equal_pinocchio_including_near_pi(grasp, grasp_configuration):
     """The PlaCo backend's status errors: the kernel's rotation angle atan2 form against
     pinocchio's log3 norm, at random poses and 1e-6 rad short of pi."""

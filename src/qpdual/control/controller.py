@@ -135,27 +135,22 @@ def _finite_twist(value, size: int, kernels) -> np.ndarray | None:
 OBSTACLES_KEY = "obstacles"
 
 
-def _obstacle_rows(value) -> np.ndarray | None:
-    """The finite rows of ``sensors["obstacles"]`` (validated by :func:`_check_sensors`)."""
+def _obstacle_rows(value, kernels=None) -> np.ndarray | None:
+    """The finite rows of ``sensors["obstacles"]`` after checking them (:func:`_check_obstacles`,
+    the specification; ``kernels``: the C fast path for rows with no empty slot)."""
     if value is None:
         return None
-    if _all_finite_rows(value):
+    if kernels is not None and kernels.finite_obstacles(value):
         return value
+    _check_obstacles(value)
     rows = np.asarray(value, dtype=float)
     finite = ~np.isnan(rows[:, 0])
     return rows if finite.all() else rows[finite]
 
 
-def _all_finite_rows(value) -> bool:
-    """Fast path: a float (m, 4) or (m, 7) array without NaN/inf (one sum tells) and radii >= 0."""
-    return (type(value) is np.ndarray and value.dtype == np.float64 and value.ndim == 2
-            and value.shape[1] in (4, 7) and value.shape[0] > 0
-            and math.isfinite(float(value.sum())) and float(value[:, 3].min()) >= 0.0)
-
-
 def _check_obstacles(value) -> None:
-    if value is None or _all_finite_rows(value):
-        return
+    """Raise ``ValueError`` unless ``value`` is an (m, 4) or (m, 7) float array whose rows are
+    each either finite with a radius >= 0 or all NaN (an empty slot)."""
     try:
         rows = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
@@ -172,26 +167,30 @@ def _check_obstacles(value) -> None:
         raise ValueError(f"sensors[{OBSTACLES_KEY!r}]: negative radius")
 
 
-def _check_sensors(sensors: Mapping[str, Any] | None) -> Mapping[str, Any]:
-    if not sensors:
-        if sensors is None or isinstance(sensors, Mapping):
-            return {} if sensors is None else sensors
-    if not isinstance(sensors, Mapping):
-        raise ValueError(f"sensors: expected a mapping name -> value, got {type(sensors).__name__}")
+def _check_sensors(sensors: Mapping[str, Any] | None,
+                   kernels=None) -> tuple[Mapping[str, Any], np.ndarray | None]:
+    """``sensors`` checked (every number finite, the obstacle rows well formed) and the
+    finite obstacle rows, or ``None``; raises ``ValueError`` naming the key. ``kernels``:
+    the C fast paths of the array checks (the same verdicts)."""
+    if type(sensors) is not dict:
+        if sensors is None:
+            return {}, None
+        if not isinstance(sensors, Mapping):
+            raise ValueError(f"sensors: expected a mapping name -> value, got {type(sensors).__name__}")
+    obstacles = None
     for key, value in sensors.items():
         if key == OBSTACLES_KEY:
-            _check_obstacles(value)
+            obstacles = _obstacle_rows(value, kernels)
         elif isinstance(value, float):  # float and np.float64
             if not math.isfinite(value):
                 raise ValueError(f"sensors[{key!r}]: contains NaN or inf: {value!r}")
-        elif (type(value) is np.ndarray and value.dtype == np.float64
-              and math.isfinite(float(value.sum()))):
-            continue  # a finite sum: every entry is finite
+        elif kernels is not None and type(value) is np.ndarray and kernels.finite_array(value):
+            continue
         elif isinstance(value, (float, int, np.ndarray, np.floating, list, tuple)):
             array = np.asarray(value, dtype=float)
             if not np.all(np.isfinite(array)):
                 raise ValueError(f"sensors[{key!r}]: contains NaN or inf: {value!r}")
-    return sensors
+    return sensors, obstacles
 
 
 def _scale_limit(v: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:
@@ -338,6 +337,7 @@ class DualArmController:
         self._no_rows = np.zeros((0, n))
         self._object_twist = np.zeros(6)
         self._relative_twist = np.zeros(12)
+        self._no_relative_twist = np.zeros(12)  # no relative skill this tick (never written)
         self._bounds = np.empty((2, self._stacked.size))
         self._q_projected = np.empty(n)
         self._position_lower = np.empty(n)
@@ -442,8 +442,7 @@ class DualArmController:
             names = self.robot.joint_names
             q = _check_array("q", q, (len(names),), names)
             dq = _check_array("dq", dq, (len(names),), names)
-        sensors = _check_sensors(sensors)
-        obstacles = _obstacle_rows(sensors.get(OBSTACLES_KEY)) if sensors else None
+        sensors, obstacles = _check_sensors(sensors, self._kernels)
         if not math.isfinite(t):
             raise ValueError(f"t: expected a finite time in s, got {t!r}")
         if self._t_prev is not None and t <= self._t_prev:
@@ -523,7 +522,9 @@ class DualArmController:
                 self._previous_poses[index] = (position, rotation)
                 if previous is None or first:
                     continue
-                if weight == 1.0:
+                if kernels is not None:
+                    kernels.add_difference(self._object_position, position, previous[0], weight)
+                elif weight == 1.0:
                     self._object_position += position - previous[0]
                 else:
                     self._object_position += weight * (position - previous[0])
@@ -559,6 +560,7 @@ class DualArmController:
                         merge_object_velocities(velocities, weights, out=self._object_twist))
         relative_twist = (relative_velocities[0]
                           if len(relative_velocities) == 1 and relative_weights[0] == 1.0 else
+                          self._no_relative_twist if not relative_velocities else
                           merge_relative_velocities(relative_velocities, relative_weights,
                                                     out=self._relative_twist))
         step = 0.0 if first else dt  # the first tick only anchors the grasp offsets
