@@ -176,6 +176,20 @@ def test_dmp_skill_avoids_the_obstacles_of_the_sensors_as_if_set_explicitly():
     assert np.abs(from_sensors - free).max() > 1e-3  # the obstacle did bend the path
 
 
+def test_dmp_skill_reads_moving_obstacle_rows_with_velocities():
+    """(m, 7) rows (the sphere's velocity appended, as the controller takes them): the
+    skill steers around the same centres as with (m, 4) rows; several rows, and more rows
+    than slots (the first finite ones are used)."""
+    centres = np.array([[0.1, 0.01, 0.0], [0.15, -0.02, 0.01], [0.3, 0.3, 0.3]])
+    four = np.c_[centres, np.full(3, 0.03)]
+    seven = np.c_[four, np.tile([0.0, 0.2, -0.1], (3, 1))]
+    with_velocity = _roll_dmp_skill({"obstacles": seven})
+    np.testing.assert_allclose(with_velocity, _roll_dmp_skill({"obstacles": four}), atol=1e-12)
+    two = _roll_dmp_skill({"obstacles": four[:2]})
+    np.testing.assert_allclose(with_velocity, two, atol=1e-12)  # 2 slots: the third unused
+    assert np.abs(with_velocity - _roll_dmp_skill({})).max() > 1e-3
+
+
 def test_dmp_skill_with_explicit_obstacles_ignores_the_sensors():
     from qpdual.dual_arm.rollout import DMPObjectSkill
     from qpdual.skills.dmp import DMP

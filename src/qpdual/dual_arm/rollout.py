@@ -121,7 +121,8 @@ class DMPObjectSkill:
             return
         positions = self.coupling.obstacles
         slot = 0
-        for row in np.asarray(rows, dtype=float).reshape(-1, 4):
+        # (m, 4) rows [x, y, z, radius] or (m, 7) with the velocity appended: the centres
+        for row in np.atleast_2d(np.asarray(rows, dtype=float)):
             if slot == len(active):
                 break
             if np.isfinite(row).all():
@@ -141,7 +142,9 @@ class DMPObjectSkill:
         if dt > 0.0:
             acc = None
             w = self.avoidance_weight
-            if self.coupling is not None and w != 0.0 and self.coupling.active.any():
+            # (with the kernel, inactive slots add exactly 0: no per-tick numpy reduction)
+            if self.coupling is not None and w != 0.0 and (
+                    self.coupling.kernels is not None or self.coupling.active.any()):
                 c = self.coupling.coupling(dmp._y, dmp._yd)  # the DMP's float lists
                 acc = self._coupling_acc
                 acc[0], acc[1], acc[2] = w * c[0], w * c[1], w * c[2]
