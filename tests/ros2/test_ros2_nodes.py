@@ -222,6 +222,14 @@ def test_malformed_joint_states_are_rejected_naming_the_field_and_never_reach_th
                                                     f"position[{icub.JOINT_NAMES[3]}]"}
 
 
+def test_the_controller_node_freezes_its_start_up_heap_before_ticking(boundary):
+    """The models, skills and ROS objects loaded at start-up are out of the garbage
+    collector's reach (a full collection over them took 23 ms here: two missed 100 Hz
+    ticks); the status says how many."""
+    seen, _ = boundary
+    assert seen["last_status"]["frozen_objects"] > 20_000
+
+
 def test_obstacle_marker_in_another_frame_is_rejected_naming_the_field(boundary):
     _, log = boundary
     assert "/qpdual/obstacles: markers[0].header.frame_id: expected 'root_link', got 'world'" in log

@@ -95,3 +95,17 @@ def test_the_controller_node_builds_its_task_and_controller_with_mujoco_unimport
 def test_an_unknown_robot_parameter_is_refused_naming_it():
     with pytest.raises(InputError, match=r"field 'robot': expected a bundled robot"):
         ControllerParams(robot="atlas").check()
+
+
+def test_freeze_startup_heap_moves_the_live_objects_out_of_the_collectors_reach():
+    """In a fresh process (gc.freeze is process state): the objects alive after loading the
+    controller are frozen, and what is allocated afterwards is not."""
+    code = ("import gc, qpdual.control\n"
+            "from qpdual.ros2.env import freeze_startup_heap\n"
+            "n = freeze_startup_heap()\n"
+            "young = [[i] for i in range(1000)]\n"
+            "print(n, gc.get_freeze_count(), sum(len(gc.get_objects(g)) for g in range(3)) < n)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    frozen, count, fewer_young = out.stdout.split()
+    assert int(frozen) == int(count) > 10_000
+    assert fewer_young == "True"  # the collector now sees only what came after

@@ -50,6 +50,7 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from qpdual.robot.description import load_robot
+from qpdual.ros2.env import freeze_startup_heap
 from qpdual.ros2.messages import (
     JointStateReader,
     MessageRejected,
@@ -92,6 +93,8 @@ class ControllerNode(Node):
         #: per commanded tick (steady clock s, compute s, joint-state age s) when recording
         self.stats: list[tuple[float, float, float]] | None = [] if record else None
         self._errors_logged: dict[str, int] = {}
+        #: objects moved out of the collector's reach at start-up (``freeze_startup_heap``)
+        self.frozen_objects = 0
         self.cmd_pub = self.create_publisher(Float64MultiArray, params.command, 10)
         self.vel_pub = self.create_publisher(Float64MultiArray, params.velocity_command, 10) \
             if params.velocity_command else None
@@ -257,7 +260,8 @@ class ControllerNode(Node):
     def _publish_status(self, compute: float, age: float) -> None:
         doc = self.seq.report()
         doc.update(compute_s=compute, joint_state_age_s=age, t=self._now(),
-                   rejected=dict(self._errors_logged), unsynchronized_ticks=self.unsynchronized)
+                   rejected=dict(self._errors_logged), unsynchronized_ticks=self.unsynchronized,
+                   frozen_objects=self.frozen_objects)
         self.status_pub.publish(String(data=json.dumps(doc, allow_nan=True)))
 
     # ------------------------------------------------------------------ services
@@ -295,6 +299,7 @@ def main(params: ControllerParams, stats_out: Path | None = None, duration: floa
     node = ControllerNode(params, sequencer, record=stats_out is not None)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
+    node.frozen_objects = freeze_startup_heap()  # no full collection over them mid-run
     end = None if duration is None else time.monotonic() + duration
     try:
         while rclpy.ok() and (end is None or time.monotonic() < end):

@@ -92,3 +92,20 @@ def ros_import_error() -> str | None:
         last = (done.stderr.strip().splitlines() or ["(no message)"])[-1]
         return f"ROS 2 (rclpy and its messages) is not usable here: {last}; install qpdual[ros2]"
     return None
+
+
+def freeze_startup_heap() -> int:
+    """Collect once, then move every object alive now to the garbage collector's permanent
+    generation (``gc.freeze``); returns how many objects were frozen.
+
+    A node calls it when it is built and about to spin: the loaded models, skills and ROS
+    objects (about 50 000 here) are then never traversed again, whereas a full collection
+    over them took 23 ms on this machine, more than two 100 Hz periods, at moments the
+    collector picks (missed ticks). Collections afterwards only see what the ticks allocate.
+    This is process state: it belongs in a program's entry point (the nodes' ``main``),
+    not in a library call."""
+    import gc
+
+    gc.collect()
+    gc.freeze()
+    return gc.get_freeze_count()

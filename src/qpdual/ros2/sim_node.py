@@ -47,6 +47,7 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
 from qpdual.control.controller import Command, ControlStatus, StatusCode
+from qpdual.ros2.env import freeze_startup_heap
 from qpdual.ros2.messages import (
     MARKER_CUBE,
     MARKER_DELETEALL,
@@ -405,6 +406,7 @@ def run(task_name: str, library: str, out: Path | None, *, realtime: bool = Fals
         while time.monotonic() < end:
             node.spinner.spin_once(timeout_sec=0.05)
         log(f"qpdual ros2 sim: {task.name}: {'realtime' if realtime else 'lockstep'} for {task.duration:.1f} s")
+        freeze_startup_heap()  # no full collection over the scene and models mid-run
         try:
             result = loop.run()
         except Exception:  # a signal shut the context down mid-tick: that is an interruption
