@@ -74,12 +74,18 @@ def add_learn_parser(sub: Any, parents: Any = ()) -> argparse.ArgumentParser:
     p.add_argument("--gamma-max", type=float, default=1e5,
                    help="obstacle_avoidance: upper bound of gamma for the fit [1/s] (default 1e5); a fit that stops "
                         "there is flagged (at_bound, warning)")
-    p.add_argument("--gain", type=float, help="grasp skills: K (force [m/(s*N)], default 0.002; distance [1/s], default 5)")
-    p.add_argument("--parcel-width", type=float, help="distance_grasp: parcel width along the grasp axis [m]")
-    p.add_argument("--grasp-points", help="distance_grasp: 'x,y,z;x,y,z' left and right grasp points in the object frame [m]")
-    p.add_argument("--squeeze-depth", type=float, default=0.0, help="distance_grasp: D_d this far inside the surface [m]")
+    p.add_argument("--gain", type=float,
+                   help="grasp skills: K (force [m/(s*N)], default 0.002; distance [1/s], default 5)")
+    p.add_argument("--parcel-width", type=float,
+                   help="distance_grasp: parcel width along the grasp axis [m]")
+    p.add_argument("--grasp-points",
+                   help="distance_grasp: 'x,y,z;x,y,z' left and right grasp points in the object "
+                        "frame [m]")
+    p.add_argument("--squeeze-depth", type=float, default=0.0,
+                   help="distance_grasp: D_d this far inside the surface [m]")
     p.add_argument("--max-file-mb", type=float, default=DEFAULT_LIMITS.max_bytes / 2**20,
-                   help=f"refuse demonstration files above this size [MiB] (default {DEFAULT_LIMITS.max_bytes / 2**20:g})")
+                   help=f"refuse demonstration files above this size [MiB] "
+                        f"(default {DEFAULT_LIMITS.max_bytes / 2**20:g})")
     p.add_argument("--max-duration", type=float, default=DEFAULT_LIMITS.max_duration_s,
                    help=f"refuse demonstrations longer than this [s] (default {DEFAULT_LIMITS.max_duration_s:g})")
     p.add_argument("--max-position", type=float, default=DEFAULT_LIMITS.max_position_m,

@@ -179,7 +179,8 @@ def validate(demo: Demonstration, limits: DemonstrationLimits = DEFAULT_LIMITS) 
         raise DemonstrationError(src, "t", "finite timestamps", "NaN or inf")
     if np.any(np.diff(t) <= 0.0):
         i = int(np.argmax(np.diff(t) <= 0.0))
-        raise DemonstrationError(src, "t", "strictly increasing timestamps", f"t[{i + 1}]={t[i + 1]} after t[{i}]={t[i]}")
+        raise DemonstrationError(src, "t", "strictly increasing timestamps",
+                                 f"t[{i + 1}]={t[i + 1]} after t[{i}]={t[i]}")
     if t.size > limits.max_samples:
         raise DemonstrationError(src, "t", f"at most {limits.max_samples} samples (limit max_samples)", f"{t.size}")
     duration = float(t[-1] - t[0])
@@ -203,7 +204,8 @@ def validate(demo: Demonstration, limits: DemonstrationLimits = DEFAULT_LIMITS) 
         _finite(src, "orientation", q)
         norms = np.linalg.norm(q, axis=1)
         if np.any(np.abs(norms - 1.0) > 1e-3):
-            raise DemonstrationError(src, "orientation", "unit quaternions (|q| = 1 within 1e-3)", f"|q| in [{norms.min():.4g}, {norms.max():.4g}]")
+            raise DemonstrationError(src, "orientation", "unit quaternions (|q| = 1 within 1e-3)",
+                                     f"|q| in [{norms.min():.4g}, {norms.max():.4g}]")
         q = q / norms[:, None]
         # Make the sign continuous: q and -q are the same rotation.
         for i in range(1, q.shape[0]):
@@ -217,14 +219,18 @@ def validate(demo: Demonstration, limits: DemonstrationLimits = DEFAULT_LIMITS) 
         _finite(src, "force", f)
         peak = float(np.max(np.abs(f)))
         if peak > limits.max_force_n:
-            raise DemonstrationError(src, "force", f"|force| at most {limits.max_force_n:g} N (limit max_force_n)", f"{peak:.3g} N")
+            raise DemonstrationError(src, "force",
+                                     f"|force| at most {limits.max_force_n:g} N (limit max_force_n)",
+                                     f"{peak:.3g} N")
         demo.force = f
     if demo.obstacles is not None:
         o = np.asarray(demo.obstacles, dtype=float)
         if o.ndim == 1:
             o = o[None, :]
         if o.ndim != 2 or o.shape[1] != pos.shape[1] or o.shape[0] == 0:
-            raise DemonstrationError(src, "obstacles", f"shape (m, {pos.shape[1]}) matching the position dimension", f"shape {o.shape}")
+            raise DemonstrationError(src, "obstacles",
+                                     f"shape (m, {pos.shape[1]}) matching the position dimension",
+                                     f"shape {o.shape}")
         _finite(src, "obstacles", o)
         _plausible_positions(src, "obstacles", o, limits)
         demo.obstacles = o
@@ -237,8 +243,10 @@ def _plausible_positions(src: str, name: str, pos: np.ndarray, limits: Demonstra
         hint = ""
         if peak / 1000.0 <= limits.max_position_m:
             hint = "; millimetres labelled as metres? set 'units': {\"position\": \"mm\"}"
-        raise DemonstrationError(src, name, f"|coordinates| at most {limits.max_position_m:g} m (limit max_position_m: an order "
-                                 f"of magnitude beyond any arm's reach){hint}", f"{peak:.3g} m")
+        raise DemonstrationError(src, name,
+                                 f"|coordinates| at most {limits.max_position_m:g} m (limit "
+                                 f"max_position_m: an order of magnitude beyond any arm's reach){hint}",
+                                 f"{peak:.3g} m")
 
 
 def _finite(src: str, name: str, a: np.ndarray) -> None:
@@ -268,7 +276,8 @@ def _from_columns(src: str, columns: dict[str, np.ndarray], meta: dict[str, Any]
         while f"p{n}" in columns:
             n += 1
         if n == 0:
-            raise DemonstrationError(src, "position", "position columns x, y[, z] or p0..p{n-1}", _column_names(columns))
+            raise DemonstrationError(src, "position", "position columns x, y[, z] or p0..p{n-1}",
+                                     _column_names(columns))
         names = [f"p{i}" for i in range(n)]
     position = np.column_stack([columns[c] for c in names])
     orientation = None
@@ -304,7 +313,9 @@ def _assemble(src: str, t: Any, position: Any, orientation: Any, force: Any, met
               limits: DemonstrationLimits = DEFAULT_LIMITS) -> Demonstration:
     units = meta.get("units", {}) or {}
     if not isinstance(units, dict):
-        raise DemonstrationError(src, "units", "a JSON object such as {\"time\": \"s\", \"position\": \"m\"}", repr(units))
+        raise DemonstrationError(src, "units",
+                                 "a JSON object such as {\"time\": \"s\", \"position\": \"m\"}",
+                                 repr(units))
     ts = _scale(src, units, "time", _TIME_UNITS, "s")
     ps = _scale(src, units, "position", _POSITION_UNITS, "m")
     fs = _scale(src, units, "force", _FORCE_UNITS, "N")
@@ -312,7 +323,8 @@ def _assemble(src: str, t: Any, position: Any, orientation: Any, force: Any, met
     for name, value in (("t", t), ("position", position), ("orientation", orientation), ("force", force)):
         kind = np.asarray(value).dtype.kind if value is not None else "f"
         if kind not in "iuf":  # bool, complex, text, bytes, objects: not a measurement
-            raise DemonstrationError(src, name, "real numbers (an integer or float array)", f"dtype {np.asarray(value).dtype}")
+            raise DemonstrationError(src, name, "real numbers (an integer or float array)",
+                                     f"dtype {np.asarray(value).dtype}")
     try:
         t = np.asarray(t, dtype=float) * ts
         position = np.asarray(position, dtype=float) * ps
@@ -425,7 +437,8 @@ def _parse_csv(src: str, f: Any, limits: DemonstrationLimits, echo: bool) -> Dem
     if len(set(header)) != len(header):
         raise DemonstrationError(src, "header", "unique column names", _column_names(dict.fromkeys(header)))
     if "t" not in header:  # before reading any data row: not a demonstration at all
-        raise DemonstrationError(src, "t", "a header row with a timestamp column 't'", _column_names(dict.fromkeys(header)))
+        raise DemonstrationError(src, "t", "a header row with a timestamp column 't'",
+                                 _column_names(dict.fromkeys(header)))
     width = len(header)
     blocks: list[np.ndarray] = []
     rows = 0
@@ -479,8 +492,10 @@ def _check_running_duration(src: str, meta: dict[str, Any], span: float, limits:
     unit = units.get("time", "s") if isinstance(units, dict) else "s"
     scale = _TIME_UNITS.get(unit, 1.0) if isinstance(unit, str) else 1.0
     if span * scale > limits.max_duration_s:
-        raise DemonstrationError(src, "t", f"a duration of at most {limits.max_duration_s:g} s (limit max_duration_s; one "
-                                 "primitive skill lasts seconds)", f"more than {span * scale:.6g} s")
+        raise DemonstrationError(src, "t",
+                                 f"a duration of at most {limits.max_duration_s:g} s (limit "
+                                 "max_duration_s; one primitive skill lasts seconds)",
+                                 f"more than {span * scale:.6g} s")
 
 
 def _raise_row_error(src: str, header: list[str], data: list[str], before: int, echo: bool) -> None:
@@ -517,7 +532,9 @@ def _load_npz(p: Path, limits: DemonstrationLimits = DEFAULT_LIMITS) -> Demonstr
     except (zipfile.BadZipFile, OSError, ValueError) as exc:
         raise DemonstrationError(src, "file", "a readable NPZ archive", type(exc).__name__) from None
     if unpacked > limits.max_bytes:
-        raise DemonstrationError(src, "file", f"at most {limits.max_bytes} bytes of arrays once unpacked (limit max_bytes)",
+        raise DemonstrationError(src, "file",
+                                 f"at most {limits.max_bytes} bytes of arrays once unpacked "
+                                 "(limit max_bytes)",
                                  f"{unpacked} bytes")
     try:
         with np.load(p, allow_pickle=False) as z:
@@ -531,10 +548,13 @@ def _load_npz(p: Path, limits: DemonstrationLimits = DEFAULT_LIMITS) -> Demonstr
     if "metadata" in arrays:
         text = arrays["metadata"]
         if text.dtype.kind not in "US" or text.size != 1:
-            raise DemonstrationError(src, "metadata", "a 0-d string array holding a JSON object", f"dtype {text.dtype}, shape {text.shape}")
+            raise DemonstrationError(src, "metadata", "a 0-d string array holding a JSON object",
+                                     f"dtype {text.dtype}, shape {text.shape}")
         text = str(text.reshape(())[()] if text.dtype.kind == "U" else text.reshape(())[()].decode("utf-8", "replace"))
         if len(text) > limits.max_line_chars:
-            raise DemonstrationError(src, "metadata", f"at most {limits.max_line_chars} characters (limit max_line_chars)",
+            raise DemonstrationError(src, "metadata",
+                                     f"at most {limits.max_line_chars} characters "
+                                     "(limit max_line_chars)",
                                      f"{len(text)}")
         meta = _json_value(src, "metadata", text, limits)
         if not isinstance(meta, dict):

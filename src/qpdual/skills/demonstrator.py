@@ -103,7 +103,8 @@ class SyntheticDemonstrator:
         self.frame = frame
 
     def _meta(self, skill: str, **extra: object) -> dict[str, object]:
-        meta: dict[str, object] = {"skill": skill, "synthetic": True, "demonstrator_seed": self.seed, "frame": self.frame}
+        meta: dict[str, object] = {"skill": skill, "synthetic": True, "demonstrator_seed": self.seed,
+                                   "frame": self.frame}
         meta.update(extra)
         return meta
 
@@ -138,11 +139,14 @@ class SyntheticDemonstrator:
             # A slow wobble that vanishes at both ends (the hand is at rest there).
             freq = 1.0 + self.rng.random()
             env = np.sin(np.pi * minimum_jerk(t / t[-1])) ** 2
-            y = y + 0.003 * variability * env[:, None] * np.sin(2 * np.pi * freq * t[:, None] / t[-1] + self.rng.random(y.shape[1]) * 6.28)
+            y = y + 0.003 * variability * env[:, None] * np.sin(
+                2 * np.pi * freq * t[:, None] / t[-1] + self.rng.random(y.shape[1]) * 6.28)
         y = self._record(y, noise_std, outlier_rate)
-        return Demonstration(t=t, position=y, metadata=self._meta(skill, noise_std_m=noise_std), source=f"synthetic:{skill}:seed{self.seed}")
+        return Demonstration(t=t, position=y, metadata=self._meta(skill, noise_std_m=noise_std),
+                             source=f"synthetic:{skill}:seed{self.seed}")
 
-    def pick_and_raise(self, *, duration: float = 2.0, rate_hz: float = 100.0, noise_std: float = 0.0, outlier_rate: float = 0.0,
+    def pick_and_raise(self, *, duration: float = 2.0, rate_hz: float = 100.0,
+                       noise_std: float = 0.0, outlier_rate: float = 0.0,
                        start: np.ndarray | None = None, goal: np.ndarray | None = None,
                        bulge: np.ndarray | None = None) -> Demonstration:
         """Lift a parcel from the table (default: up 0.15 m) with a slight ``bulge`` and a level orientation tilt."""
@@ -190,9 +194,11 @@ class SyntheticDemonstrator:
         y = self.true_rollout(reference, true, obstacles, duration, rate_hz, total=duration + settle)
         t = np.arange(y.shape[0]) / rate_hz
         y = self._record(y, noise_std, outlier_rate)
-        meta = self._meta(f"obstacle_avoidance_{style}", style=style, noise_std_m=noise_std, true_gamma=gamma, true_beta=beta,
+        meta = self._meta(f"obstacle_avoidance_{style}", style=style, noise_std_m=noise_std,
+                          true_gamma=gamma, true_beta=beta,
                           tau_s=duration, goal=np.asarray(goal, dtype=float).tolist())
-        demo = Demonstration(t=t, position=y, obstacles=obstacles, metadata=meta, source=f"synthetic:obstacle_{style}:seed{self.seed}")
+        demo = Demonstration(t=t, position=y, obstacles=obstacles, metadata=meta,
+                             source=f"synthetic:obstacle_{style}:seed{self.seed}")
         return demo, true, reference
 
     @staticmethod
@@ -202,17 +208,22 @@ class SyntheticDemonstrator:
         """The noise-free obstacle-free DMP of a reach (fitted on a 1 kHz minimum-jerk path, exact
         differences: nothing to smooth, and the bundled files stay reproducible from their seed)."""
         t = np.linspace(0.0, duration, int(duration * 1000) + 1)
-        return DMP(len(start), n_basis).fit(t, reach_path(t, np.asarray(start, float), np.asarray(goal, float), duration,
-                                                          lift, lift_rise), smoothing="none")
+        return DMP(len(start), n_basis).fit(
+            t, reach_path(t, np.asarray(start, float), np.asarray(goal, float), duration,
+                          lift, lift_rise),
+            smoothing="none")
 
     @staticmethod
-    def true_rollout(reference: DMP, model: ObstacleAvoidance, obstacles: np.ndarray, duration: float, rate_hz: float,
-                     *, y0: np.ndarray | None = None, goal: np.ndarray | None = None, total: float | None = None) -> np.ndarray:
+    def true_rollout(reference: DMP, model: ObstacleAvoidance, obstacles: np.ndarray,
+                     duration: float, rate_hz: float, *,
+                     y0: np.ndarray | None = None, goal: np.ndarray | None = None,
+                     total: float | None = None) -> np.ndarray:
         """Integrate reference DMP (tempo ``tau = duration``) + coupling at 1 kHz for ``total`` [s]
         (default ``duration``) and sample at ``rate_hz``; (S+1, n)."""
         dt = 1e-3
         total = duration if total is None else total
-        _, y, _, _ = reference.rollout(dt, total, y0=y0, goal=goal, tau=duration, coupling=model.coupling_for(obstacles))
+        _, y, _, _ = reference.rollout(dt, total, y0=y0, goal=goal, tau=duration,
+                                       coupling=model.coupling_for(obstacles))
         every = int(round(1.0 / (rate_hz * dt)))
         return y[::every]
 
@@ -248,4 +259,5 @@ class SyntheticDemonstrator:
         position = np.minimum(t / approach, 1.0)
         position = 0.04 * minimum_jerk(position) + force / stiffness
         meta = self._meta("grasp_hold", true_holding_force_n=holding_force)
-        return Demonstration(t=t, position=position[:, None], force=force, metadata=meta, source=f"synthetic:grasp_hold:seed{self.seed}")
+        return Demonstration(t=t, position=position[:, None], force=force, metadata=meta,
+                             source=f"synthetic:grasp_hold:seed{self.seed}")

@@ -123,7 +123,8 @@ def canonical_phase(s: np.ndarray | float, alpha_k: float = DEFAULT_ALPHA_K) -> 
 
 
 def basis_centres_widths(n_basis: int, alpha_k: float = DEFAULT_ALPHA_K) -> tuple[np.ndarray, np.ndarray]:
-    """Centres :math:`c_i` (equally spaced in time, so exponentially in phase) and widths :math:`h_i` of ``eq:dmp_rbf``."""
+    """Centres :math:`c_i` (equally spaced in time, so exponentially in phase) and widths
+    :math:`h_i` of ``eq:dmp_rbf``."""
     if n_basis < 2:
         raise ValueError(f"n_basis: expected at least 2 basis functions; got {n_basis}")
     centres = np.exp(np.arange(n_basis) * (-alpha_k / (n_basis - 1)))
@@ -210,7 +211,8 @@ def fit_weights(design: np.ndarray, targets: np.ndarray, regularization: float =
     gram.flat[:: gram.shape[1] + 1] += lam  # (a view: its strides step along the diagonal)
     if constraint is None:
         return np.linalg.solve(gram, rhs)
-    kkt[:n, n] = kkt[n, :n] = constraint * (math.sqrt(trace + 2.0 * n * lam) / max(math.sqrt(float(constraint @ constraint)), 1e-300))
+    kkt[:n, n] = kkt[n, :n] = constraint * (
+        math.sqrt(trace + 2.0 * n * lam) / max(math.sqrt(float(constraint @ constraint)), 1e-300))
     # LAPACK directly: np.linalg.solve's checks cost as much as this small solve
     from scipy.linalg.lapack import dgesv
 
@@ -480,8 +482,9 @@ class DMP(RBFForcing):
         self._start(self.demo_y0, self.demo_goal, np.zeros(self.n_dims), self.demo_tau)
         return self
 
-    def _forcing_rows(self, t: Any, y: Any, yd: Any, ydd: Any, source: str, smoothing: str,
-                      noise: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, dict[str, Any]]:
+    def _forcing_rows(
+        self, t: Any, y: Any, yd: Any, ydd: Any, source: str, smoothing: str, noise: Any,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, dict[str, Any]]:
         """Design rows, forcing targets and row weights of one demonstration (and its start, goal, tau, info)."""
         t = np.asarray(t, dtype=float).reshape(-1)
         y = np.asarray(y, dtype=float)
@@ -507,7 +510,8 @@ class DMP(RBFForcing):
                                      f"|position| up to {scale:.3g}")
         extent = float((y_max - y_min).max())
         if extent < 1e-6:
-            raise DemonstrationError(source, "position", "some motion (range > 1 µm in some axis)", f"range {extent:.3g} m")
+            raise DemonstrationError(source, "position", "some motion (range > 1 µm in some axis)",
+                                     f"range {extent:.3g} m")
         info: dict[str, Any] = {"smoothing": "given derivatives" if yd is not None and ydd is not None else smoothing}
         rest_start = rest_end = False
         if yd is None or ydd is None:
@@ -561,7 +565,8 @@ class DMP(RBFForcing):
     def from_parameters(cls, p: DMPParameters, *, regularization: float = 1e-10) -> DMP:
         """Rebuild a fitted DMP from stored parameters."""
         w = np.asarray(p.weights, dtype=float)
-        dmp = cls(w.shape[1], w.shape[0], alpha=p.alpha, alpha_k=p.alpha_k, alpha_g=p.alpha_g, regularization=regularization)
+        dmp = cls(w.shape[1], w.shape[0], alpha=p.alpha, alpha_k=p.alpha_k, alpha_g=p.alpha_g,
+                  regularization=regularization)
         dmp.weights = w.copy()
         dmp.demo_y0 = np.asarray(p.y0, dtype=float).copy()
         dmp.demo_goal = np.asarray(p.goal, dtype=float).copy()

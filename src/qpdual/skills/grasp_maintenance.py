@@ -92,7 +92,8 @@ def learn_force_grasp(demo: Demonstration, *, K: float = 0.002, contact_fraction
     f = demo.force
     peak = float(np.percentile(f, 95))
     if not peak > 0:
-        raise DemonstrationError(src, "force", "a positive contact force during the hold", f"95th percentile {peak:.3g} N")
+        raise DemonstrationError(src, "force", "a positive contact force during the hold",
+                                 f"95th percentile {peak:.3g} N")
     on = f > contact_fraction * peak
     best_start, best_len, start = 0, 0, None
     for i, flag in enumerate(np.append(on, False)):
@@ -136,14 +137,18 @@ def learn_distance_grasp(
         raise DemonstrationError("parcel_width", "parcel_width", "a positive width [m]", repr(parcel_width))
     pts = np.asarray(grasp_points, dtype=float)
     if pts.shape != (2, 3) or not np.all(np.isfinite(pts)):
-        raise DemonstrationError("grasp_points", "grasp_points", "a finite (2, 3) array (left, right) in the object frame [m]", f"shape {pts.shape}")
+        raise DemonstrationError("grasp_points", "grasp_points",
+                                 "a finite (2, 3) array (left, right) in the object frame [m]",
+                                 f"shape {pts.shape}")
     if not 0 <= squeeze_depth < parcel_width / 2:
-        raise DemonstrationError("squeeze_depth", "squeeze_depth", f"a depth in [0, {parcel_width / 2}) m", repr(squeeze_depth))
+        raise DemonstrationError("squeeze_depth", "squeeze_depth",
+                                 f"a depth in [0, {parcel_width / 2}) m", repr(squeeze_depth))
     axis = pts[1] - pts[0]
     span = float(np.linalg.norm(axis))
     if abs(span - parcel_width) > tolerance:
         raise DemonstrationError(
-            "grasp_points", "grasp_points", f"points on opposite faces, {parcel_width:.4g} m apart (within {tolerance * 1e3:.3g} mm)",
+            "grasp_points", "grasp_points",
+            f"points on opposite faces, {parcel_width:.4g} m apart (within {tolerance * 1e3:.3g} mm)",
             f"{span:.4g} m apart",
         )
     distances = np.linalg.norm(pts, axis=1)

@@ -91,7 +91,8 @@ def learn(args: argparse.Namespace) -> dict[str, Any]:
         try:
             points = np.array([[float(v) for v in row.split(",")] for row in args.grasp_points.split(";")])
         except ValueError:
-            raise DemonstrationError("--grasp-points", "grasp_points", "'x,y,z;x,y,z' numbers", repr(args.grasp_points)) from None
+            raise DemonstrationError("--grasp-points", "grasp_points", "'x,y,z;x,y,z' numbers",
+                                     repr(args.grasp_points)) from None
         skill: Any = learn_distance_grasp(args.parcel_width, points, squeeze_depth=args.squeeze_depth,
                                      **({} if args.gain is None else {"K": args.gain}))
         diagnostics = skill.diagnostics
@@ -102,7 +103,8 @@ def learn(args: argparse.Namespace) -> dict[str, Any]:
             raise DemonstrationError("arguments", "demonstration", f"a demonstration file for {kind}")
         if len(files) > 1 and kind not in ("dmp", "quaternion_dmp", "pose_dmp"):
             raise DemonstrationError("arguments", "demonstration",
-                                     f"one demonstration file for {kind} (several: the DMP kinds)", f"{len(files)} files")
+                                     f"one demonstration file for {kind} (several: the DMP kinds)",
+                                     f"{len(files)} files")
         if kind == "force_grasp":
             demo = load_demonstration(files[0], limits=_limits(args))
             skill = learn_force_grasp(demo, **({} if args.gain is None else {"K": args.gain}))
@@ -110,16 +112,19 @@ def learn(args: argparse.Namespace) -> dict[str, Any]:
         elif kind == "obstacle_avoidance":
             demo, projection = _load(files[0], args)
             if bool(args.reference) == bool(args.reference_skill):
-                raise DemonstrationError("arguments", "--reference/--reference-skill", "exactly one obstacle-free reference")
+                raise DemonstrationError("arguments", "--reference/--reference-skill",
+                                         "exactly one obstacle-free reference")
             if args.reference:
                 # the reference is processed as ``qpdual learn dmp`` would (the skill it stands for)
-                reference, _ = preprocess_for_kind("dmp", load_demonstration(args.reference, limits=_limits(args)), args,
-                                                   projection)
+                reference, _ = preprocess_for_kind(
+                    "dmp", load_demonstration(args.reference, limits=_limits(args)), args, projection)
                 provenance["reference"] = str(args.reference)
                 provenance["reference_sha256"] = _sha(args.reference)
             else:
                 if args.planar:
-                    raise DemonstrationError("arguments", "--planar", "a --reference demonstration (a stored skill has no plane)")
+                    raise DemonstrationError(
+                        "arguments", "--planar",
+                        "a --reference demonstration (a stored skill has no plane)")
                 lib = SkillLibrary(args.library, create=False)
                 reference = lib.load(args.reference_skill)
                 provenance["reference_skill"] = args.reference_skill
@@ -166,4 +171,5 @@ def learn(args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
-_UNITS = {"gamma": "1/s", "beta": "1/rad", "F_d": "N", "D_d": "m", "tau": "s", "position_tau": "s", "orientation_tau": "s"}
+_UNITS = {"gamma": "1/s", "beta": "1/rad", "F_d": "N", "D_d": "m", "tau": "s", "position_tau": "s",
+          "orientation_tau": "s"}
