@@ -160,14 +160,19 @@ class SkillLibrary:
             try:
                 head = json.loads(marker.read_text(encoding="utf-8"))
             except (json.JSONDecodeError, UnicodeDecodeError):
-                raise LibraryError(f"{marker}: field 'format': expected JSON {{\"format\": \"{LIBRARY_FORMAT}\"}}") from None
-            if not isinstance(head, dict) or head.get("format") != LIBRARY_FORMAT or head.get("version") != FORMAT_VERSION:
-                raise LibraryError(f"{marker}: field 'format'/'version': expected {LIBRARY_FORMAT!r} version {FORMAT_VERSION}; got {head!r}")
+                raise LibraryError(f"{marker}: field 'format': expected JSON "
+                                   f"{{\"format\": \"{LIBRARY_FORMAT}\"}}") from None
+            if (not isinstance(head, dict) or head.get("format") != LIBRARY_FORMAT
+                    or head.get("version") != FORMAT_VERSION):
+                raise LibraryError(f"{marker}: field 'format'/'version': expected "
+                                   f"{LIBRARY_FORMAT!r} version {FORMAT_VERSION}; got {head!r}")
         elif create:
             if self.folder.exists() and not self.folder.is_dir():
                 raise LibraryError(f"{self.folder}: expected a folder")
             self.folder.mkdir(parents=True, exist_ok=True)
-            atomic_write_bytes(marker, (json.dumps({"format": LIBRARY_FORMAT, "version": FORMAT_VERSION}, indent=1) + "\n").encode())
+            atomic_write_bytes(marker, (
+                json.dumps({"format": LIBRARY_FORMAT, "version": FORMAT_VERSION}, indent=1) + "\n"
+            ).encode())
         else:
             raise LibraryError(f"{marker}: expected an existing skill library")
 
@@ -241,8 +246,11 @@ class SkillLibrary:
             raise LibraryError(f"{path}: field 'parameters': expected a JSON object of numbers")
         arrays = record.get("arrays")
         # the arrays file is the skill's own, in this folder: <name>.<sha12>.npz (no other path)
-        if arrays is not None and not (isinstance(arrays, str) and re.fullmatch(re.escape(name) + r"\.[0-9a-f]{12}\.npz", arrays)):
-            raise LibraryError(f"{path}: field 'arrays': expected null or '{name}.<12 hex digits>.npz' in the library folder; got {arrays!r}")
+        if arrays is not None and not (
+                isinstance(arrays, str)
+                and re.fullmatch(re.escape(name) + r"\.[0-9a-f]{12}\.npz", arrays)):
+            raise LibraryError(f"{path}: field 'arrays': expected null or "
+                               f"'{name}.<12 hex digits>.npz' in the library folder; got {arrays!r}")
         return record
 
     def role(self, name: str) -> str:
@@ -274,7 +282,8 @@ class SkillLibrary:
             except FileNotFoundError:
                 raise LibraryError(f"{apath}: expected the arrays of skill {name!r}") from None
             if hashlib.sha256(data).hexdigest() != record.get("arrays_sha256"):
-                raise LibraryError(f"{apath}: field 'arrays_sha256': expected the checksum recorded in {name}.skill.json")
+                raise LibraryError(f"{apath}: field 'arrays_sha256': expected the checksum "
+                                   f"recorded in {name}.skill.json")
             try:
                 with np.load(io.BytesIO(data), allow_pickle=False) as z:
                     arrays = {k: z[k] for k in z.files}
@@ -314,4 +323,5 @@ def _check_shapes(source: Path, kind: str, arrays: dict[str, np.ndarray]) -> Non
                                f"N >= 1; got {weights.shape}")
         for key in names[1:]:
             if arrays[key].shape != (width,):
-                raise LibraryError(f"{source}: arrays field {key!r}: expected shape ({width},); got {arrays[key].shape}")
+                raise LibraryError(f"{source}: arrays field {key!r}: expected shape ({width},); "
+                                   f"got {arrays[key].shape}")

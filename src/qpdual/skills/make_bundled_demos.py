@@ -41,7 +41,8 @@ BUNDLED_FOLDER = Path(__file__).resolve().parent.parent / "data" / "demonstratio
 OBSTACLE = np.array([-0.30, 0.0, 0.02])
 NOISE_STD = 0.002
 OUTLIER_RATE = 0.01
-FILES = ("pick_and_place.csv", "pick_and_raise.csv", "obstacle_reckless.npz", "obstacle_conservative.npz", "grasp_hold.csv")
+FILES = ("pick_and_place.csv", "pick_and_raise.csv", "obstacle_reckless.npz",
+         "obstacle_conservative.npz", "grasp_hold.csv")
 
 
 def make_bundled_demos(folder: str | Path = BUNDLED_FOLDER, seed: int = BUNDLED_SEED) -> list[Path]:
@@ -62,8 +63,10 @@ def make_bundled_demos(folder: str | Path = BUNDLED_FOLDER, seed: int = BUNDLED_
     out.append(folder / "pick_and_raise.csv")
     save_demonstration(out[-1], demo)
     for style in ("reckless", "conservative"):
-        demo, _, _ = demonstrator.obstacle_avoidance(style, OBSTACLE, **pick, noise_std=NOISE_STD, outlier_rate=OUTLIER_RATE)
-        demo.metadata["description"] = f"synthetic pick-and-place passing an obstacle, {style} style; reference pick_and_place.csv"
+        demo, _, _ = demonstrator.obstacle_avoidance(style, OBSTACLE, **pick, noise_std=NOISE_STD,
+                                                     outlier_rate=OUTLIER_RATE)
+        demo.metadata["description"] = (f"synthetic pick-and-place passing an obstacle, {style} "
+                                         "style; reference pick_and_place.csv")
         out.append(folder / f"obstacle_{style}.npz")
         save_demonstration(out[-1], demo)
     demo = demonstrator.grasp_hold()

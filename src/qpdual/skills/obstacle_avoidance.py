@@ -320,7 +320,9 @@ def learn_obstacle_avoidance(
     else:
         ref_dmp = reference
     if ref_dmp.n_dims != demo.dim:
-        raise DemonstrationError(src, "position", f"{ref_dmp.n_dims}-D like the obstacle-free reference", f"{demo.dim}-D")
+        raise DemonstrationError(src, "position",
+                                 f"{ref_dmp.n_dims}-D like the obstacle-free reference",
+                                 f"{demo.dim}-D")
     if demo.dim < 2:
         raise DemonstrationError(src, "position", "at least 2-D motion to steer around an obstacle", f"{demo.dim}-D")
     from qpdual.skills.preprocessing import derivatives
@@ -349,7 +351,9 @@ def learn_obstacle_avoidance(
     deviation = float(np.max(np.linalg.norm(free_at_demo - y, axis=1)))
     if deviation < min_deviation:
         raise DemonstrationError(
-            src, "obstacles", f"an obstacle that bends the motion (deviation from the obstacle-free path > {min_deviation * 1e3:.3g} mm)",
+            src, "obstacles",
+            f"an obstacle that bends the motion (deviation from the obstacle-free path > "
+            f"{min_deviation * 1e3:.3g} mm)",
             f"max deviation {deviation * 1e3:.3g} mm: nothing to fit",
         )
     # 1. The paper's log-linear least squares on derivative-based samples.
@@ -398,11 +402,14 @@ def learn_obstacle_avoidance(
     bounds = (np.log([gamma_bounds[0], beta_bounds[0]]), np.log([gamma_bounds[1], beta_bounds[1]]))
     starts = [np.clip(np.array([math.log(g), math.log(b)]), bounds[0] + 1e-6, bounds[1] - 1e-6)
               for g in (200.0, 1500.0, 6000.0) for b in (2.0, 5.0, 12.0)]
-    if initial_gamma > 0 and initial_beta > 0 and math.isfinite(initial_gamma) and math.isfinite(initial_beta):
-        starts.insert(0, np.clip(np.array([math.log(initial_gamma), math.log(initial_beta)]), bounds[0] + 1e-6, bounds[1] - 1e-6))
+    if (initial_gamma > 0 and initial_beta > 0
+            and math.isfinite(initial_gamma) and math.isfinite(initial_beta)):
+        starts.insert(0, np.clip(np.array([math.log(initial_gamma), math.log(initial_beta)]),
+                                 bounds[0] + 1e-6, bounds[1] - 1e-6))
     costs = [cost(p) for p in starts]
     x0 = starts[int(np.argmin(costs))]
-    result = least_squares(residual, x0, bounds=bounds, x_scale=1.0, diff_step=1e-4, xtol=1e-10, ftol=1e-12, max_nfev=200)
+    result = least_squares(residual, x0, bounds=bounds, x_scale=1.0, diff_step=1e-4,
+                           xtol=1e-10, ftol=1e-12, max_nfev=200)
     gamma, beta = math.exp(result.x[0]), math.exp(result.x[1])
     diagnostics.update(
         rms_position_residual_m=float(np.sqrt(np.mean(result.fun**2) * demo.dim)) * scale,
@@ -585,7 +592,8 @@ def identifiability(
         for k in order:
             g = gammas[k]
             res = minimize_scalar(lambda lb, g=g: evaluate(g, math.exp(lb))[0], method="bounded",
-                                  bounds=(max(b_lo, log_b - 1.2), min(b_hi, log_b + 1.2)), options={"xatol": 0.03, "maxiter": 14})
+                                  bounds=(max(b_lo, log_b - 1.2), min(b_hi, log_b + 1.2)),
+                                  options={"xatol": 0.03, "maxiter": 14})
             log_b = float(res.x)
             profile[g] = (math.exp(log_b), *evaluate(g, math.exp(log_b)))
     opt_rms, opt_clear, opt_steer = evaluate(g0, b0)
@@ -624,10 +632,12 @@ def identifiability(
         # the change of least consequence: nearest the least-squares fit (in log gamma) if gentle
         # enough, else the least abrupt
         idx = np.flatnonzero(pool)
-        i = int(idx[np.argmin(np.abs(np.log(g_arr[idx] / g0)))]) if np.any(gentle) else int(idx[np.argmin(values[idx, 2])])
+        i = (int(idx[np.argmin(np.abs(np.log(g_arr[idx] / g0)))]) if np.any(gentle)
+             else int(idx[np.argmin(values[idx, 2])]))
         selected = (float(g_arr[i]), float(b_arr[i]))
         sel_rms, sel_clear, sel_steer = values[i]
-        why = "the least-squares fit is at a bound" if at_bound else "the least-squares fit steers more abruptly than the demonstration"
+        why = ("the least-squares fit is at a bound" if at_bound
+               else "the least-squares fit steers more abruptly than the demonstration")
         selected_by = (f"the equally good fit nearest the least-squares one whose steering is no more abrupt than the "
                        f"demonstration's ({why})" if np.any(gentle) else
                        f"the least abrupt equally good fit ({why}; none is as gentle as the demonstration)")

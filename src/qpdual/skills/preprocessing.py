@@ -27,7 +27,9 @@ import numpy as np
 from qpdual.skills.demonstrations import Demonstration, DemonstrationError
 
 
-def remove_outliers(y: np.ndarray, *, window: int = 7, threshold: float = 4.0, floor: float = 1e-4) -> tuple[np.ndarray, np.ndarray]:
+def remove_outliers(
+    y: np.ndarray, *, window: int = 7, threshold: float = 4.0, floor: float = 1e-4,
+) -> tuple[np.ndarray, np.ndarray]:
     """Hampel filter. A sample is an outlier if any coordinate is further than
     ``threshold * 1.4826 * MAD`` (and more than ``floor`` [m]) from the running median of
     ``2*window+1`` samples. Returns (cleaned copy, boolean outlier mask (T,))."""
@@ -164,11 +166,15 @@ def preprocess(
         try:
             y = lowpass(demo.t, y, cutoff_hz)
         except ValueError as exc:
-            raise DemonstrationError(demo.source, "t", f"a sampling rate above twice the cutoff {cutoff_hz} Hz", str(exc)) from None
+            raise DemonstrationError(demo.source, "t",
+                                     f"a sampling rate above twice the cutoff {cutoff_hz} Hz",
+                                     str(exc)) from None
     obstacles = demo.obstacles
     if planar or projection is not None:
         if demo.dim < 3 and projection is None:
-            raise DemonstrationError(demo.source, "position", "3-D or higher positions to project onto a plane", f"{demo.dim}-D")
+            raise DemonstrationError(demo.source, "position",
+                                     "3-D or higher positions to project onto a plane",
+                                     f"{demo.dim}-D")
         if projection is None:
             y, projection = project_to_principal_plane(y)
         else:

@@ -169,7 +169,8 @@ class QuaternionDMP(RBFForcing):  # forcing term [rad], 3 columns
         self._tau = 1.0
         self._s = 0.0
 
-    def fit(self, t: np.ndarray, q: np.ndarray, *, source: str = "argument q", smoothing: str = "auto") -> QuaternionDMP:
+    def fit(self, t: np.ndarray, q: np.ndarray, *, source: str = "argument q",
+            smoothing: str = "auto") -> QuaternionDMP:
         r"""Fit to a demonstrated orientation path ``q`` (T, 4) at times ``t`` [s] by least squares.
 
         ``smoothing="auto"`` (default): the path is written as rotation vectors from the start,
@@ -195,7 +196,8 @@ class QuaternionDMP(RBFForcing):  # forcing term [rad], 3 columns
         sources = list(sources) if sources is not None else [f"demonstration {i}" for i in range(len(demonstrations))]
         parts = [self._forcing_rows(t, q, source, smoothing) for (t, q), source in zip(demonstrations, sources)]
         single = len(parts) == 1
-        weight = [np.ones(p[0].shape[0]) if single else np.full(p[0].shape[0], 1.0 / math.sqrt(p[0].shape[0])) for p in parts]
+        weight = [np.ones(p[0].shape[0]) if single
+                  else np.full(p[0].shape[0], 1.0 / math.sqrt(p[0].shape[0])) for p in parts]
         design = np.vstack([p[0] * w[:, None] for p, w in zip(parts, weight)])
         targets = np.vstack([p[1] * w[:, None] for p, w in zip(parts, weight)])
         # starting at rest: f(0) = 0 exactly, no angular-acceleration step at t = 0
@@ -219,7 +221,9 @@ class QuaternionDMP(RBFForcing):  # forcing term [rad], 3 columns
         if q.shape != (t.size, 4):
             raise DemonstrationError(source, "orientation", f"shape ({t.size}, 4)", f"shape {q.shape}")
         if t.size < 2 * self.n_basis:
-            raise DemonstrationError(source, "t", f"at least {2 * self.n_basis} samples for {self.n_basis} basis functions", f"{t.size}")
+            raise DemonstrationError(source, "t",
+                                     f"at least {2 * self.n_basis} samples for {self.n_basis} "
+                                     "basis functions", f"{t.size}")
         if not (np.all(np.isfinite(t)) and np.all(np.isfinite(q))):
             raise DemonstrationError(source, "orientation", "finite values", "NaN or inf")
         if np.any(np.diff(t) <= 0):
@@ -455,7 +459,8 @@ def learn_quaternion_dmp(demo, n_basis: int = 50, **kwargs) -> QuaternionDMP:
     for d in demos:
         if d.orientation is None:
             raise DemonstrationError(d.source, "orientation", "columns qw, qx, qy, qz for a quaternion DMP", "none")
-    return QuaternionDMP(n_basis, **kwargs).fit_many([(d.t, d.orientation) for d in demos], sources=[d.source for d in demos])
+    return QuaternionDMP(n_basis, **kwargs).fit_many([(d.t, d.orientation) for d in demos],
+                                                     sources=[d.source for d in demos])
 
 
 class PoseDMP:
