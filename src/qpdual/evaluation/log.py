@@ -187,12 +187,14 @@ class RunMetadata:
         self.goal_position = (float(goal[0]), float(goal[1]), float(goal[2]))
         quat = np.asarray(self.goal_quaternion, dtype=float).reshape(-1)
         if quat.shape != (4,) or not np.all(np.isfinite(quat)) or abs(np.linalg.norm(quat) - 1.0) > 1e-6:
-            raise EvaluationError(source, "goal_quaternion", "a unit quaternion (w, x, y, z)", repr(self.goal_quaternion))
+            raise EvaluationError(source, "goal_quaternion", "a unit quaternion (w, x, y, z)",
+                                  repr(self.goal_quaternion))
         self.goal_quaternion = (float(quat[0]), float(quat[1]), float(quat[2]), float(quat[3]))
         if self.desired_force is not None:
             fd = float(self.desired_force)
             if not (math.isfinite(fd) and fd > 0):
-                raise EvaluationError(source, "desired_force", "a positive force F_d [N] or None", repr(self.desired_force))
+                raise EvaluationError(source, "desired_force", "a positive force F_d [N] or None",
+                                      repr(self.desired_force))
             self.desired_force = fd
         if self.control_dt is not None:
             dt = float(self.control_dt)
@@ -212,7 +214,9 @@ class RunMetadata:
                 try:
                     ev = ObstacleEvent(**ev)
                 except TypeError as exc:
-                    raise EvaluationError(source, f"obstacle_events[{i}]", "keys t, slot, kind, shape, size, position", str(exc)) from None
+                    raise EvaluationError(source, f"obstacle_events[{i}]",
+                                          "keys t, slot, kind, shape, size, position",
+                                          str(exc)) from None
             if not isinstance(ev, ObstacleEvent):
                 raise EvaluationError(source, f"obstacle_events[{i}]", "an ObstacleEvent", type(ev).__name__)
             events.append(ev)
@@ -232,7 +236,9 @@ class RunMetadata:
         lo = np.asarray(self.joint_lower, dtype=float).reshape(-1)
         hi = np.asarray(self.joint_upper, dtype=float).reshape(-1)
         if lo.shape != (nj,) or hi.shape != (nj,) or np.any(~(lo < hi)):
-            raise EvaluationError(source, "joint_lower/joint_upper", f"{nj} limits each with lower < upper [rad]", f"{lo.size} and {hi.size} values")
+            raise EvaluationError(source, "joint_lower/joint_upper",
+                                  f"{nj} limits each with lower < upper [rad]",
+                                  f"{lo.size} and {hi.size} values")
         self.joint_lower = tuple(float(v) for v in lo)
         self.joint_upper = tuple(float(v) for v in hi)
         if not isinstance(self.extra, dict):
@@ -340,7 +346,9 @@ def _check_pose(pose: Any, name: str, tick: int) -> np.ndarray:
     """A 4x4 homogeneous matrix or a 7-vector [x, y, z, w, qx, qy, qz], as an array."""
     a = pose if isinstance(pose, np.ndarray) else np.asarray(pose, dtype=float)
     if a.shape != (4, 4) and a.shape != (7,):
-        raise EvaluationError("RunLog.record", name, f"a 4x4 pose matrix or [x, y, z, qw, qx, qy, qz] (tick {tick})", f"shape {a.shape}")
+        raise EvaluationError("RunLog.record", name,
+                              f"a 4x4 pose matrix or [x, y, z, qw, qx, qy, qz] (tick {tick})",
+                              f"shape {a.shape}")
     return a
 
 
@@ -535,12 +543,15 @@ class RunLog:
         t = float(t)
         if not math.isfinite(t) or (i > 0 and t < a["t"][i - 1]):
             prev = a["t"][i - 1] if i > 0 else None
-            raise EvaluationError("RunLog.record", "t", f"a finite time not before the previous tick {prev} (tick {i})", repr(t))
+            raise EvaluationError("RunLog.record", "t",
+                                  f"a finite time not before the previous tick {prev} (tick {i})",
+                                  repr(t))
         a["t"][i] = t
         a["phase"][i] = self._phase_index(phase, "RunLog.record")
         self._put_pose("parcel", (i,), parcel_pose, "parcel_pose", i)
         if len(hand_poses) != 2:
-            raise EvaluationError("RunLog.record", "hand_poses", f"(left, right) poses (tick {i})", f"{len(hand_poses)} poses")
+            raise EvaluationError("RunLog.record", "hand_poses", f"(left, right) poses (tick {i})",
+                                  f"{len(hand_poses)} poses")
         self._put_pose("hand", (i, 0), hand_poses[0], "hand_poses[0]", i)
         self._put_pose("hand", (i, 1), hand_poses[1], "hand_poses[1]", i)
         if desired_pose is not None:
@@ -556,7 +567,9 @@ class RunLog:
                 a["slip"][i] = slip
         except (ValueError, TypeError) as exc:
             raise EvaluationError("RunLog.record", "q/contact_force/force_band/chain_error/slip",
-                                  f"shapes ({self.metadata.n_joints},), (2,), (2,), (2,), (2,) (tick {i})", str(exc)) from None
+                                  f"shapes ({self.metadata.n_joints},), (2,), (2,), (2,), (2,) "
+                                  f"(tick {i})",
+                                  str(exc)) from None
         a["clearance"][i] = clearance
         a["tick_time"][i] = tick_time
         a["status"][i] = status
@@ -581,7 +594,8 @@ class RunLog:
         ev = ObstacleEvent(t=t, slot=slot, kind=kind, shape=shape, size=size, position=position)
         events = self.metadata.obstacle_events
         if events and ev.t < events[-1].t:
-            raise EvaluationError("RunLog.obstacle_event", "t", f"not before the previous event ({events[-1].t})", repr(ev.t))
+            raise EvaluationError("RunLog.obstacle_event", "t",
+                                  f"not before the previous event ({events[-1].t})", repr(ev.t))
         events.append(ev)
         return ev
 
@@ -616,10 +630,12 @@ class RunLog:
         for name in ("parcel_quaternion", "hand_quaternion"):
             norms = np.linalg.norm(self._arrays[name][: self.size], axis=-1)
             if np.any(np.abs(norms - 1.0) > 1e-6):
-                raise EvaluationError(source, name, "unit quaternions (|q| = 1 within 1e-6)", f"|q| in [{norms.min():.6g}, {norms.max():.6g}]")
+                raise EvaluationError(source, name, "unit quaternions (|q| = 1 within 1e-6)",
+                                      f"|q| in [{norms.min():.6g}, {norms.max():.6g}]")
         ph = self._arrays["phase"][: self.size]
         if np.any((ph < 0) | (ph >= len(PHASES))):
-            raise EvaluationError(source, "phase", f"indices in [0, {len(PHASES)}) into {PHASES}", f"values {sorted(set(ph.tolist()))}")
+            raise EvaluationError(source, "phase", f"indices in [0, {len(PHASES)}) into {PHASES}",
+                                  f"values {sorted(set(ph.tolist()))}")
         cl = self._arrays["clearance"][: self.size]
         if np.any(np.isnan(cl)) or np.any(cl == -np.inf):
             raise EvaluationError(source, "clearance", "finite distances or +inf (no obstacle)", "NaN or -inf")
@@ -680,7 +696,8 @@ class RunLog:
         with npz:
             version = npz["format_version"] if "format_version" in npz.files else None
             if version is None or version.shape != () or int(version) != FORMAT_VERSION:
-                raise EvaluationError(src, "format_version", f"{FORMAT_VERSION}", repr(None if version is None else version.tolist()))
+                raise EvaluationError(src, "format_version", f"{FORMAT_VERSION}",
+                                      repr(None if version is None else version.tolist()))
             log = cls(meta, capacity=size)
             for name, (shape, dtype, _, _) in log._specs.items():
                 if name not in npz.files:
@@ -688,7 +705,10 @@ class RunLog:
                 try:
                     arr = npz[name]
                 except ValueError as exc:  # object arrays need pickle: refused
-                    raise EvaluationError(src, name, f"a numeric array of dtype {np.dtype(dtype)} (no pickled objects)", str(exc)) from None
+                    raise EvaluationError(src, name,
+                                          f"a numeric array of dtype {np.dtype(dtype)} "
+                                          "(no pickled objects)",
+                                          str(exc)) from None
                 if arr.shape != (size, *shape):
                     raise EvaluationError(src, name, f"shape {(size, *shape)}", f"shape {arr.shape}")
                 if not np.can_cast(arr.dtype, dtype, casting="same_kind"):

@@ -119,7 +119,8 @@ class Metric:
 def _judge(value: float | None, threshold: float | None, comparison: Comparison) -> bool | None:
     if value is None or threshold is None or (isinstance(value, float) and math.isnan(value)):
         return None
-    return bool({"<=": value <= threshold, ">=": value >= threshold, "<": value < threshold, ">": value > threshold}[comparison])
+    return bool({"<=": value <= threshold, ">=": value >= threshold,
+                 "<": value < threshold, ">": value > threshold}[comparison])
 
 
 def _metric(name: str, value: float | None, unit: str, description: str, threshold: float | None = None,
@@ -172,7 +173,8 @@ class Metrics:
     @classmethod
     def from_json(cls, doc: Any, source: str = "metrics.json") -> "Metrics":
         if not isinstance(doc, dict) or doc.get("format") != METRICS_FORMAT:
-            raise EvaluationError(source, "format", repr(METRICS_FORMAT), repr(doc.get("format") if isinstance(doc, dict) else doc))
+            raise EvaluationError(source, "format", repr(METRICS_FORMAT),
+                                  repr(doc.get("format") if isinstance(doc, dict) else doc))
         if doc.get("version") != METRICS_VERSION:
             raise EvaluationError(source, "version", str(METRICS_VERSION), repr(doc.get("version")))
         for key in ("task", "seed", "metrics"):
@@ -183,7 +185,8 @@ class Metrics:
             try:
                 items[name] = Metric(**{k: _decode(v) if k in ("value", "threshold") else v for k, v in d.items()})
             except TypeError as exc:
-                raise EvaluationError(source, f"metrics.{name}", f"keys {list(Metric.__dataclass_fields__)}", str(exc)) from None
+                raise EvaluationError(source, f"metrics.{name}",
+                                      f"keys {list(Metric.__dataclass_fields__)}", str(exc)) from None
         return cls(task=doc["task"], seed=int(doc["seed"]), items=items)
 
 
@@ -249,7 +252,8 @@ def compute_metrics(
     goal = np.asarray(meta.goal_position)
     add(_metric("goal_position_error", float(np.linalg.norm(log.parcel_position[-1] - goal)), "m",
                 "parcel position at the last tick vs the goal", th.goal_position))
-    add(_metric("goal_angle_error", float(quaternion_angle(log.parcel_quaternion[-1], np.asarray(meta.goal_quaternion))),
+    add(_metric("goal_angle_error",
+                float(quaternion_angle(log.parcel_quaternion[-1], np.asarray(meta.goal_quaternion))),
                 "rad", "parcel orientation at the last tick vs the goal", th.goal_angle))
     dropped = bool(np.any(log.dropped))
     first_drop = f"first at t = {log.t[np.argmax(log.dropped)]:.3f} s" if dropped else ""
@@ -281,14 +285,16 @@ def compute_metrics(
     if note:
         add(_metric("force_in_band_fraction", None, "1", "fraction of transport ticks with both forces in band",
                     th.force_in_band_fraction, ">=", note))
-        add(_metric("force_time_outside_band", None, "s", "time with a force outside the band during transport", note=note))
+        add(_metric("force_time_outside_band", None, "s",
+                    "time with a force outside the band during transport", note=note))
     else:
         with np.errstate(invalid="ignore"):
             inside = np.all((force >= band[:, :1]) & (force <= band[:, 1:]), axis=1)
         if np.any(~np.isfinite(band)):
             note = "no force band (F_d unknown) on some transport ticks: those count as outside"
         add(_metric("force_in_band_fraction", float(np.mean(inside)), "1",
-                    "fraction of transport ticks with both forces in [0.5, 2] F (F: the squeeze commanded that tick)", th.force_in_band_fraction, ">=", note))
+                    "fraction of transport ticks with both forces in [0.5, 2] F "
+                    "(F: the squeeze commanded that tick)", th.force_in_band_fraction, ">=", note))
         add(_metric("force_time_outside_band", float(np.sum(dt[~inside])), "s",
                     "time with a force outside the band during transport"))
 
@@ -314,7 +320,8 @@ def compute_metrics(
     tt = log.tick_time[np.isfinite(log.tick_time)]
     budget = th.tick_time_p99_max if th.tick_time_p99_max is not None else meta.control_dt
     note = "" if tt.size else "tick time not recorded"
-    add(_metric("tick_time_median", float(np.median(tt)) if tt.size else None, "s", "controller tick time, median", note=note))
+    add(_metric("tick_time_median", float(np.median(tt)) if tt.size else None, "s",
+                "controller tick time, median", note=note))
     add(_metric("tick_time_p99", float(np.percentile(tt, 99)) if tt.size else None, "s",
                 "controller tick time, 99th percentile", budget,
                 note=note or ("" if budget is not None else "no control period to compare with")))
@@ -329,14 +336,16 @@ def compute_metrics(
             idx = np.flatnonzero(held[:, k])
             if idx.size >= 2 and log.t[idx[-1]] > log.t[idx[0]]:
                 rates.append((slip[idx[-1], k] - slip[idx[0], k]) / (log.t[idx[-1]] - log.t[idx[0]]))
-        add(_metric("slip_max", float(np.max(slip[held])), "m", "parcel displacement relative to a palm, max", th.slip_max))
+        add(_metric("slip_max", float(np.max(slip[held])), "m",
+                    "parcel displacement relative to a palm, max", th.slip_max))
         add(_metric("slip_rate_mean", float(max(rates)) if rates else None, "m/s",
                     "mean slip rate over the held ticks (worst palm)", th.slip_rate_mean,
                     note="" if rates else "fewer than two held ticks"))
     else:
-        add(_metric("slip_max", None, "m", "parcel displacement relative to a palm, max", th.slip_max, note="slip not recorded"))
-        add(_metric("slip_rate_mean", None, "m/s", "mean slip rate over the held ticks (worst palm)", th.slip_rate_mean,
+        add(_metric("slip_max", None, "m", "parcel displacement relative to a palm, max", th.slip_max,
                     note="slip not recorded"))
+        add(_metric("slip_rate_mean", None, "m/s", "mean slip rate over the held ticks (worst palm)",
+                    th.slip_rate_mean, note="slip not recorded"))
 
     # -- similarity to the demonstration
     add(_similarity_metric(log, transport, demonstration, th.similarity_kl, similarity_goal))
