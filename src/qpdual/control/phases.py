@@ -256,7 +256,8 @@ class PhaseSequencer:
         if start.position_error > 1e-3:
             locked = " with the torso locked (option lock_torso)" if config.lock_torso else ""
             raise UnreachableStart(
-                source, f"the pre-grasp of a parcel at {_mm3(centre)} is out of the reach of robot {robot.name!r}{locked} "
+                source, f"the pre-grasp of a parcel at {_mm3(centre)} is out of the reach of robot "
+                f"{robot.name!r}{locked} "
                 f"(hands {1e3 * start.position_error:.1f} mm short); see 'qpdual reachability"
                 f"{' --lock-torso' if config.lock_torso else ''}'")
         if validate_grip is not None:
@@ -318,9 +319,11 @@ class PhaseSequencer:
                                 lock_torso=config.lock_torso, ticks=400, config=config, robot=robot)
             self._refuse_solver_failure(reach, "checking the goal's reach")
             if reach.position_error > TARGET_TOLERANCE:
-                raise RunRefused(self.source, "goal.position", "unreachable_goal",
-                                 f"the grasp of the parcel at the goal {_mm3(target)} is out of the reach of robot {robot.name!r} "
-                                 f"(hands {1e3 * reach.position_error:.1f} mm short); see 'qpdual reachability'")
+                raise RunRefused(
+                    self.source, "goal.position", "unreachable_goal",
+                    f"the grasp of the parcel at the goal {_mm3(target)} is out of the reach of "
+                    f"robot {robot.name!r} (hands {1e3 * reach.position_error:.1f} mm short); "
+                    "see 'qpdual reachability'")
             q_goal = reach.q
         else:
             q_goal = self.q_start

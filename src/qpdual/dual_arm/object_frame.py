@@ -215,7 +215,8 @@ def plot_rollouts(rollouts: list[ObjectRollout], path: str | os.PathLike[str], t
     handles += [Line2D([], [], color=OBSTACLE_COLOUR, lw=6, alpha=0.6, label="obstacle"),
                 Line2D([], [], ls="none", marker="*", color="0.3", ms=10, label="goal")]
     if instants:
-        handles.append(Line2D([], [], color=PARCEL_COLOUR, lw=1.2, label=f"parcel ({parcel_rollout.replace('_', ' ')})"))
+        handles.append(Line2D([], [], color=PARCEL_COLOUR, lw=1.2,
+                              label=f"parcel ({parcel_rollout.replace('_', ' ')})"))
     ax3.legend(handles=handles, loc="upper left", fontsize=8)
     ax3.set_title(title or "object-frame roll-outs")
     path = Path(path)

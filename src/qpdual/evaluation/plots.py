@@ -219,7 +219,8 @@ def plot_force(log: RunLog, path: str | os.PathLike[str]) -> Path:
         _shade_transport(ax, log)
         band = log.force_band
         if np.any(np.isfinite(band)):
-            ax.fill_between(log.t, band[:, 0], band[:, 1], color="tab:green", alpha=0.2, label="band [0.5, 2] F (commanded)")
+            ax.fill_between(log.t, band[:, 0], band[:, 1], color="tab:green", alpha=0.2,
+                            label="band [0.5, 2] F (commanded)")
         f = log.contact_force[:, k]
         if np.any(np.isfinite(f)):
             ax.plot(log.t, f, color=_SIDE_COLOUR[side], linewidth=1.0, label=f"{side} palm")

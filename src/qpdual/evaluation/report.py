@@ -215,7 +215,8 @@ def write_report(
             "paths_3d": plotting.plot_paths_3d(log, folder / "paths_3d.png", demonstration),
             "paths_views": plotting.plot_path_views(log, folder / "paths_views.png", demonstration),
             "force": plotting.plot_force(log, folder / "force.png"),
-            "clearance": plotting.plot_clearance(log, folder / "clearance.png", threshold=_threshold(metrics, "min_clearance")),
+            "clearance": plotting.plot_clearance(log, folder / "clearance.png",
+                                                 threshold=_threshold(metrics, "min_clearance")),
             "chain_error": plotting.plot_chain_error(log, folder / "chain_error.png",
                                                      threshold=_threshold(metrics, "chain_position_error_max"),
                                                      angle_threshold=_threshold(metrics, "chain_angle_error_max")),
@@ -308,7 +309,8 @@ def summary_table(
     lines.append("")
     if advice:
         for a in advice:
-            lines.append(f"reteach: {a.skill} ({a.role.replace('_', ' ')}) because {', '.join(a.metrics)} failed: {a.reason}")
+            lines.append(f"reteach: {a.skill} ({a.role.replace('_', ' ')}) because "
+                         f"{', '.join(a.metrics)} failed: {a.reason}")
     else:
         lines.append("reteach: none")
     for name, cause in not_a_skill:

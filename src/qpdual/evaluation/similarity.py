@@ -142,7 +142,9 @@ def behaviour_features(
         raise EvaluationError(source, "goal", f"{x0.size} finite coordinates", repr(goal))
     length = float(np.linalg.norm(g - x0))
     if length < 1e-6:
-        raise EvaluationError(source, "goal", "a goal at least 1e-6 m from the start (features are relative to the start-goal line)", f"distance {length:.3g} m")
+        raise EvaluationError(source, "goal",
+                              "a goal at least 1e-6 m from the start (features are relative to the "
+                              "start-goal line)", f"distance {length:.3g} m")
     u = (g - x0) / length
     duration = float(t[-1] - t[0])
     s_data = (t - t[0]) / duration
@@ -161,7 +163,9 @@ def _as_trajectories(paths: Any, name: str) -> list[Any]:
         return [paths]
     if isinstance(paths, (list, tuple)) and paths and all(hasattr(p, "t") and hasattr(p, "position") for p in paths):
         return list(paths)
-    raise EvaluationError(name, "paths", "an object with .t and .position (Trajectory, Demonstration) or a non-empty list of them", type(paths).__name__)
+    raise EvaluationError(name, "paths",
+                          "an object with .t and .position (Trajectory, Demonstration) or a "
+                          "non-empty list of them", type(paths).__name__)
 
 
 def _gaussians(features: list[BehaviourFeatures], bandwidth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -217,11 +221,14 @@ def kl_similarity(
     """
     bw = np.asarray(bandwidth, dtype=float).reshape(-1)
     if bw.shape != (3,) or not np.all(np.isfinite(bw)) or np.any(bw <= 0):
-        raise EvaluationError("kl_similarity", "bandwidth", "3 positive numbers (sigma_p, sigma_d, sigma_v)", repr(bandwidth))
+        raise EvaluationError("kl_similarity", "bandwidth",
+                              "3 positive numbers (sigma_p, sigma_d, sigma_v)", repr(bandwidth))
     demos = _as_trajectories(demonstrated, "kl_similarity: demonstrated")
     runs = _as_trajectories(executed, "kl_similarity: executed")
-    f_demo = [behaviour_features(d.t, d.position, n_samples=n_samples, source=f"demonstrated[{i}]") for i, d in enumerate(demos)]
-    f_run = [behaviour_features(r.t, r.position, goal=executed_goal, n_samples=n_samples, source=f"executed[{i}]") for i, r in enumerate(runs)]
+    f_demo = [behaviour_features(d.t, d.position, n_samples=n_samples, source=f"demonstrated[{i}]")
+              for i, d in enumerate(demos)]
+    f_run = [behaviour_features(r.t, r.position, goal=executed_goal, n_samples=n_samples,
+                                source=f"executed[{i}]") for i, r in enumerate(runs)]
     mean_d, cov_d = _gaussians(f_demo, bw)
     mean_r, cov_r = _gaussians(f_run, bw)
     d_to_r = gaussian_kl(mean_d, cov_d, mean_r, cov_r)
