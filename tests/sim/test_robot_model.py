@@ -203,9 +203,14 @@ def test_mesh_visuals_are_kept_visible_and_never_collide(tmp_path):
     assert model.geom_group[meshes[0]] == 1
 
 
-def test_unreadable_meshes_drop_a_visual_and_refuse_a_collision(tmp_path):
+def test_collada_visuals_are_converted_other_unreadable_meshes_drop_a_visual_and_refuse_a_collision(tmp_path):
     dae = "package://example-robot-data/robots/baxter_description/meshes/torso/base_link.DAE"
     description = _tiny_urdf(tmp_path, f'<mesh filename="{dae}"/>')
+    model = mujoco.MjSpec.from_string(prepared_urdf(description, mesh_cache=tmp_path / "cache")).compile()
+    assert model.ngeom == 2 and model.nmesh == 1  # the collision sphere and the converted mesh
+    assert model.mesh_facenum[0] == 34479  # every triangle of the COLLADA file
+    (tmp_path / "a.ply").write_text("ply\n")
+    description = _tiny_urdf(tmp_path, f'<mesh filename="{tmp_path / "a.ply"}"/>')
     model = mujoco.MjSpec.from_string(prepared_urdf(description)).compile()
     assert model.ngeom == 1  # the collision sphere alone
     with pytest.raises(InputError, match="collision mesh"):

@@ -291,6 +291,66 @@ def _child(element: ElementTree.Element, name: str) -> ElementTree.Element | Non
 def _read_dae(data: bytes, source: str) -> Surface:
     """COLLADA 1.4/1.5: every ``<instance_geometry>`` of the scene's node tree, with the
     node transforms (matrix, translate, rotate, scale), the unit and the up axis."""
+    return Surface.join([part.surface for part in _read_dae_parts(data, source, by_material=False)])
+
+
+@dataclass(frozen=True)
+class MeshPart:
+    """One material's triangles of a mesh file: ``surface`` (m, the file's frame) and the
+    material's diffuse colour ``rgba`` (``None``: no colour, e.g. a texture or no material)."""
+
+    surface: Surface
+    rgba: tuple[float, float, float, float] | None
+
+
+def load_mesh_parts(path: str | Path) -> list[MeshPart]:
+    """The triangles of a mesh file split by material, with each material's diffuse colour:
+    COLLADA ``.dae`` (``<bind_material>`` -> ``<material>`` -> ``<effect>``'s ``diffuse``
+    colour); an STL or OBJ file is one part without colour. The parts together are
+    :func:`load_mesh`'s surface. Parts of the same colour are merged."""
+    path = Path(path)
+    if path.suffix.lower() != ".dae":
+        return [MeshPart(load_mesh(path), None)]
+    try:
+        data = path.read_bytes()
+    except OSError as error:
+        raise InputError(str(path), "(file)", "a readable mesh file", str(error)) from None
+    parts = _read_dae_parts(data, str(path))
+    merged: dict[tuple[float, float, float, float] | None, list[Surface]] = {}
+    for part in parts:
+        if len(part.surface.faces):
+            merged.setdefault(part.rgba, []).append(part.surface)
+    return [MeshPart(Surface.join(surfaces), rgba) for rgba, surfaces in merged.items()]
+
+
+def _dae_colour(material_id: str | None, ids: dict) -> tuple[float, float, float, float] | None:
+    """The diffuse colour of COLLADA material ``material_id`` (its effect's
+    ``profile_COMMON`` technique), or ``None``."""
+    material = ids.get((material_id or "").lstrip("#"))
+    if material is None or _local(material.tag) != "material":
+        return None
+    instance = _child(material, "instance_effect")
+    effect = ids.get(instance.get("url", "").lstrip("#")) if instance is not None else None
+    if effect is None:
+        return None
+    for element in effect.iter():
+        if _local(element.tag) == "diffuse":
+            colour = _child(element, "color")
+            if colour is None:
+                return None  # a texture
+            values = [float(x) for x in (colour.text or "").split()]
+            if len(values) == 3:
+                values.append(1.0)
+            if len(values) != 4 or not all(math.isfinite(v) for v in values):
+                return None
+            r, g, b, a = (min(1.0, max(0.0, v)) for v in values)
+            return (r, g, b, a)
+    return None
+
+
+def _read_dae_parts(data: bytes, source: str, by_material: bool = True) -> list[MeshPart]:
+    """:func:`_read_dae`, one part per primitive with its material's colour
+    (``by_material=False``: one part per geometry instance, without colour)."""
     try:
         root = ElementTree.fromstring(data)
     except ElementTree.ParseError as error:
@@ -311,17 +371,31 @@ def _read_dae(data: bytes, source: str) -> Surface:
     del up
     base = np.diag([scale, scale, scale, 1.0])
 
-    cache: dict[str, Surface] = {}
+    cache: dict[str, list[tuple[str | None, Surface]]] = {}
 
-    def geometry(url: str) -> Surface:
+    def geometry(url: str) -> list[tuple[str | None, Surface]]:
         if url not in cache:
             element = ids.get(url.lstrip("#"))
             if element is None:
                 raise InputError(source, "instance_geometry.url", "the id of a <geometry>", repr(url))
-            cache[url] = _dae_geometry(element, ids, source)
+            cache[url] = _dae_primitives(element, ids, source)
         return cache[url]
 
-    parts: list[Surface] = []
+    def whole(url: str) -> Surface:
+        primitives = geometry(url)
+        if not primitives:
+            return Surface.empty()
+        return Surface(primitives[0][1].vertices, np.vstack([s.faces for _, s in primitives]))
+
+    parts: list[MeshPart] = []
+
+    def bindings(instance: ElementTree.Element) -> dict[str, str]:
+        """``<instance_material symbol target>`` of an ``<instance_geometry>``."""
+        out = {}
+        for element in instance.iter():
+            if _local(element.tag) == "instance_material" and element.get("symbol"):
+                out[element.get("symbol", "")] = element.get("target", "")
+        return out
 
     def visit(node: ElementTree.Element, T: np.ndarray, depth: int) -> None:
         if depth > 64:
@@ -340,8 +414,13 @@ def _read_dae(data: bytes, source: str) -> Surface:
                 T = T @ np.diag([*values, 1.0])
         for item in node:
             kind = _local(item.tag)
-            if kind == "instance_geometry":
-                parts.append(geometry(item.get("url", "")).transformed(T))
+            if kind == "instance_geometry" and not by_material:
+                parts.append(MeshPart(whole(item.get("url", "")).transformed(T), None))
+            elif kind == "instance_geometry":
+                bound = bindings(item)
+                for symbol, surface in geometry(item.get("url", "")):
+                    material = bound.get(symbol or "", symbol)
+                    parts.append(MeshPart(surface.transformed(T), _dae_colour(material, ids)))
             elif kind == "node":
                 visit(item, T, depth + 1)
             elif kind == "instance_node":
@@ -354,17 +433,31 @@ def _read_dae(data: bytes, source: str) -> Surface:
     visual = ids.get(instance.get("url", "").lstrip("#")) if instance is not None else None
     if visual is None:  # no scene: all geometries, untransformed
         for element in root.iter():
-            if _local(element.tag) == "geometry":
-                parts.append(_dae_geometry(element, ids, source).transformed(base))
+            if _local(element.tag) == "geometry" and not by_material:
+                parts.append(MeshPart(_dae_geometry(element, ids, source).transformed(base), None))
+            elif _local(element.tag) == "geometry":
+                parts.extend(MeshPart(surface.transformed(base), _dae_colour(symbol, ids))
+                             for symbol, surface in _dae_primitives(element, ids, source))
     else:
         visit(visual, base, 0)
-    return Surface.join(parts)
+    return parts
 
 
 def _dae_geometry(element: ElementTree.Element, ids: dict, source: str) -> Surface:
+    """All the triangles of COLLADA ``<geometry>`` ``element`` (its vertices once)."""
+    primitives = _dae_primitives(element, ids, source)
+    if not primitives:
+        return Surface.empty()
+    return Surface(primitives[0][1].vertices, np.vstack([s.faces for _, s in primitives]))
+
+
+def _dae_primitives(element: ElementTree.Element, ids: dict,
+                    source: str) -> list[tuple[str | None, Surface]]:
+    """The primitives (triangles, polylist, polygons, trifans, tristrips) of COLLADA
+    ``<geometry>`` ``element``: (material symbol, triangles) each."""
     mesh = _child(element, "mesh")
     if mesh is None:
-        return Surface.empty()
+        return []
     name = element.get("id", "?")
     vertices_element = _child(mesh, "vertices")
     position_source = None
@@ -382,11 +475,12 @@ def _dae_geometry(element: ElementTree.Element, ids: dict, source: str) -> Surfa
     stride = int(accessor.get("stride", "3")) if accessor is not None else 3
     values = np.array((array.text or "").split(), dtype=float) if array is not None else np.zeros(0)
     points = values.reshape(-1, stride)[:, :3]
-    faces: list = []
+    out: list[tuple[str | None, Surface]] = []
     for primitive in mesh:
         kind = _local(primitive.tag)
         if kind not in ("triangles", "polylist", "polygons", "trifans", "tristrips"):
             continue
+        faces: list = []
         inputs = _children(primitive, "input")
         offsets = [int(i.get("offset", "0")) for i in inputs]
         width = max(offsets) + 1 if offsets else 1
@@ -413,11 +507,12 @@ def _dae_geometry(element: ElementTree.Element, ids: dict, source: str) -> Surfa
                     faces.extend([indices[k], indices[k + 1], indices[k + 2]] for k in range(len(indices) - 2))
                 else:  # polygons, trifans: a fan
                     faces.extend([indices[0], indices[k], indices[k + 1]] for k in range(1, len(indices) - 1))
-    faces_array = np.array(faces, dtype=np.int64).reshape(-1, 3)
-    if len(faces_array) and (faces_array.max() >= len(points) or faces_array.min() < 0):
-        raise InputError(source, f"geometry {name}: p", f"vertex indices < {len(points)}",
-                         str(int(faces_array.max())))
-    return Surface(points, faces_array)
+        faces_array = np.array(faces, dtype=np.int64).reshape(-1, 3)
+        if len(faces_array) and (faces_array.max() >= len(points) or faces_array.min() < 0):
+            raise InputError(source, f"geometry {name}: p", f"vertex indices < {len(points)}",
+                             str(int(faces_array.max())))
+        out.append((primitive.get("material"), Surface(points, faces_array)))
+    return out
 
 
 def box_surface(size: Sequence[float] | np.ndarray) -> Surface:

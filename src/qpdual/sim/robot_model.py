@@ -9,8 +9,11 @@ completed with what qpdual's scene reads:
   (:func:`package_folder` knows the registry packages ``iCub`` (``icub-models``) and
   ``example-robot-data``, plus any ``package_dirs`` of the description); relative paths
   are taken from the URDF's folder. Visuals are kept (``discardvisual="false"``) as
-  non-colliding geoms in group 1 (contype/conaffinity 0); a visual mesh MuJoCo cannot
-  read (e.g. COLLADA) is dropped, a collision mesh it cannot read is an error.
+  non-colliding geoms in group 1 (contype/conaffinity 0). A COLLADA visual mesh (which
+  MuJoCo does not read) is converted to cached STL files, one per material, each a visual
+  geom in its material's colour (:func:`qpdual.sim.mesh_cache.mujoco_meshes`); a visual
+  mesh in another format MuJoCo cannot read is dropped, a collision mesh it cannot read
+  is an error.
 - **Collision geoms** go to group 3 (hidden by default) with the robot's collision bits
   ``contype 2 / conaffinity 1``: they meet the world (:data:`qpdual.sim.scene.WORLD_CONTYPE`
   1 / ``WORLD_CONAFFINITY`` 3) but never each other, so the arms cannot lock the
@@ -53,8 +56,10 @@ completed with what qpdual's scene reads:
 
 from __future__ import annotations
 
+import copy
 import logging
 import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -62,6 +67,7 @@ import numpy as np
 from qpdual.errors import InputError
 from qpdual.robot.description import SIDES, RobotDescription
 from qpdual.robot.urdf_tools import PACKAGE_RESOLVERS, mesh_path, package_folder  # noqa: F401 (re-exported)
+from qpdual.sim.mesh_cache import CONVERTED_SUFFIXES, MUJOCO_MESH_SUFFIXES, mujoco_meshes
 
 LOGGER = logging.getLogger("qpdual.sim.robot_model")
 
@@ -81,15 +87,17 @@ VISUAL_GROUP, COLLISION_GROUP = 1, 3
 #: Contact settings of the robot's collision geoms (the iCub MJCF's ``robot`` class).
 ROBOT_CONDIM, ROBOT_FRICTION = 4, (1.0, 0.005, 0.0001)
 #: Mesh formats MuJoCo reads.
-MESH_SUFFIXES = (".stl", ".obj", ".msh")
+MESH_SUFFIXES = MUJOCO_MESH_SUFFIXES
 
 _TOL = 1e-9
 
 
 # -- URDF text ---------------------------------------------------------------------------
-def prepared_urdf(description: RobotDescription) -> str:
-    """The description's URDF with absolute mesh paths, unreadable visual meshes dropped
-    and the MuJoCo compiler options that keep visuals and static bodies."""
+def prepared_urdf(description: RobotDescription, mesh_cache: str | Path | None = None) -> str:
+    """The description's URDF with absolute mesh paths, COLLADA visual meshes replaced by
+    converted STL files (cached in ``mesh_cache``, default
+    :func:`qpdual.sim.mesh_cache.cache_folder`), other unreadable visual meshes dropped and
+    the MuJoCo compiler options that keep visuals and static bodies."""
     urdf = description.urdf
     try:
         root = ET.parse(urdf).getroot()
@@ -107,6 +115,8 @@ def prepared_urdf(description: RobotDescription) -> str:
                 readable = path.suffix.lower() in MESH_SUFFIXES and path.is_file()
                 if readable:
                     mesh.set("filename", str(path))
+                elif tag == "visual" and path.suffix.lower() in CONVERTED_SUFFIXES and path.is_file():
+                    _replace_visual(link, element, mujoco_meshes(path, mesh_cache))
                 elif tag == "visual":
                     LOGGER.warning("%s: link %r: visual mesh %s dropped (MuJoCo reads %s files)",
                                    urdf, link.get("name"), path, "/".join(MESH_SUFFIXES))
@@ -122,21 +132,44 @@ def prepared_urdf(description: RobotDescription) -> str:
     return ET.tostring(root, encoding="unicode")
 
 
+def _replace_visual(link: ET.Element, visual: ET.Element, parts) -> None:
+    """Replace URDF ``visual`` of ``link`` by one visual per converted mesh part (same
+    origin and scale; the part's colour as its material, else the visual's own material)."""
+    at = list(link).index(visual)
+    link.remove(visual)
+    name = visual.get("name")
+    for k, part in enumerate(parts):
+        element = copy.deepcopy(visual)
+        if name:
+            element.set("name", name if len(parts) == 1 else f"{name}_{k}")
+        element.find("geometry/mesh").set("filename", str(part.path))  # type: ignore[union-attr]
+        if part.rgba is not None:
+            for old in element.findall("material"):
+                element.remove(old)
+            material = ET.SubElement(element, "material", name=f"{part.path.stem}")
+            ET.SubElement(material, "color", rgba=" ".join(f"{x:.6g}" for x in part.rgba))
+        link.insert(at + k, element)
+
+
 # -- the model ---------------------------------------------------------------------------
-def robot_spec(description: RobotDescription, use_mjcf: bool = True) -> mujoco.MjSpec:
+def robot_spec(description: RobotDescription, use_mjcf: bool = True,
+               mesh_cache: str | Path | None = None) -> mujoco.MjSpec:
     """The robot of ``description`` as an uncompiled MuJoCo spec (module docstring).
 
     ``use_mjcf=False`` builds it from the URDF even when the description has an MJCF.
+    ``mesh_cache``: the folder of converted visual meshes (default
+    :func:`qpdual.sim.mesh_cache.cache_folder`).
     """
     if use_mjcf and description.mjcf is not None:
         return mujoco.MjSpec.from_file(str(description.mjcf))
-    return _UrdfBuilder(description).build()
+    return _UrdfBuilder(description, mesh_cache).build()
 
 
 class _UrdfBuilder:
-    def __init__(self, description: RobotDescription) -> None:
+    def __init__(self, description: RobotDescription, mesh_cache: str | Path | None = None) -> None:
         import pinocchio as pin
 
+        self.mesh_cache = mesh_cache
         self.pin = pin
         self.d = description
         self.src = str(description.source)
@@ -145,7 +178,7 @@ class _UrdfBuilder:
 
     def build(self) -> mujoco.MjSpec:
         try:
-            spec = mujoco.MjSpec.from_string(prepared_urdf(self.d))
+            spec = mujoco.MjSpec.from_string(prepared_urdf(self.d, self.mesh_cache))
         except ValueError as error:
             raise InputError(str(self.d.urdf), "urdf", "a URDF MuJoCo can import", str(error)) from None
         spec.modelname = self.d.name
@@ -207,6 +240,13 @@ class _UrdfBuilder:
             else:
                 self._collision_geom(geom)
                 self.collision.append(geom)
+        # A visual mesh adds no mass (density 0), but MuJoCo still computes its inertia and
+        # refuses an open or thin one (a converted material part, e.g. a 1 mm decal): as a
+        # shell its inertia is defined for any surface.
+        collision_meshes = {g.meshname for g in self.collision}
+        for geom in self.visual:
+            if geom.type == mujoco.mjtGeom.mjGEOM_MESH and geom.meshname not in collision_meshes:
+                self.spec.mesh(geom.meshname).inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL
 
     @staticmethod
     def _collision_geom(geom) -> None:
