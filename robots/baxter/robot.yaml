@@ -31,25 +31,39 @@ grasp_rotation:
   right: [[-1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]]
 # velocity limits: the URDF's (1.5 rad/s shoulder and elbow, 4 rad/s wrist)
 # position limits: the URDF's
-# The ready pose: Baxter's 'untucked' arms (baxter_tools tuck_arms.py, rounded)
+# The ready pose: both grippers horizontal and facing each other, 30 cm apart at the demo
+# grasp (the controller converged to it without the closed chain, rounded to degrees).
+# From Baxter's 'untucked' arms (baxter_tools tuck_arms.py) the grippers are turned by
+# about 180 deg relative to each other, and the controller, whose closed chain holds the
+# hands' relative pose, cannot turn them into the grasp (hands 512 mm short of the
+# pick_and_place pre-grasp); from this pose it reaches the tasks' pre-grasps.
 nominal_deg:
-  left_s0: -5.0
-  left_s1: -57.0
-  left_e0: -68.0
-  left_e1: 111.0
-  left_w0: 38.0
-  left_w1: 59.0
-  left_w2: -29.0
-  right_s0: 5.0
-  right_s1: -57.0
-  right_e0: 68.0
-  right_e1: 111.0
-  right_w0: -38.0
-  right_w1: 59.0
-  right_w2: 29.0
+  left_s0: 17.0
+  left_s1: 4.0
+  left_e0: -51.0
+  left_e1: 75.0
+  left_w0: -14.0
+  left_w1: 80.0
+  left_w2: 39.0
+  right_s0: -17.0
+  right_s1: 4.0
+  right_e0: 51.0
+  right_e1: 75.0
+  right_w0: 14.0
+  right_w1: 80.0
+  right_w2: -39.0
 self_collision:
   # The shoulders hang from the world-fixed torso (no rows there); nothing always touches.
   disabled_pairs: []
 # A 30 cm box squeezed 60 cm in front of the robot, 10 cm above the arm mounts; both grippers
 # reach it within the joint limits (tests/robot/test_robot_descriptions.py, IK check)
 demo_grasp: {center: [0.6, 0.0, 0.1], width: 0.3}
+# The bundled tasks (written for the iCub, qpdual.sim.tasks.task_frame) hold a 10 cm tall
+# parcel resting on the table at its centre: the hands 50 mm above the table top. Baxter's
+# grippers approach horizontally and its wrists are 112 mm thick (W2 mesh, radius 56 mm;
+# cover radius 69 mm), so on the tasks' 90 cm wide table the wrists and grippers press on
+# it (measured: left gripper base and right lower forearm in contact, the hands pushed up
+# 20 and 60 mm, the parcel dropped at the start of the transport). On a table 16 cm wide
+# (y), narrower than the 24 cm parcel, which overhangs it by 4 cm each side with its centre
+# over the table from start to goal (y within +-7 cm), they pass beside it.
+task_table_half_extent_xy: [0.2, 0.08]

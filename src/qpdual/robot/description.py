@@ -38,6 +38,8 @@ File layout (``robots/icub/robot.yaml`` is the annotated example)::
     demo_grasp: {center: [x, y, z], width: 0.2}   # a reachable box grasp, for examples
     grasp_offset_x: 0.03               # hand frames this far toward the robot (root x)
                                        #   from the parcel centre (default 0)
+    task_table_half_extent_xy: [0.2, 0.08]   # optional: the task files' table footprint
+                                       #   (half x, y in the task files' axes, m) on this robot
 
 Units in the file are degrees (as robot data sheets give them); in memory, radians.
 """
@@ -132,6 +134,9 @@ class RobotDescription:
     #: force ranges are derived from them); empty: the URDF's.
     effort_limit: Mapping[str, float] = field(default_factory=dict)
     package_dirs: tuple[Path, ...] = field(default_factory=tuple)
+    #: The task files' table footprint on this robot (half extents x, y, m, in the task
+    #: files' axes; :func:`qpdual.sim.tasks.task_for_robot`), or ``None``: the task's own.
+    task_table_half_extent_xy: tuple[float, float] | None = None
 
     @property
     def n_joints(self) -> int:
@@ -218,7 +223,7 @@ def read_description(path: str | Path) -> RobotDescription:
              "locked_joints", "hands", "grasp_rotation", "velocity_limit_deg",
              "position_limits_deg", "dh_limits", "linear_rows", "nominal_deg",
              "self_collision", "demo_grasp", "grasp_offset_x", "package_dirs", "notes",
-             "effort_limit_nm"}
+             "effort_limit_nm", "task_table_half_extent_xy"}
     unknown = sorted(set(raw) - known)
     if unknown:
         raise InputError(src, unknown[0], f"one of {sorted(known)}", "an unknown field")
@@ -340,7 +345,7 @@ def read_description(path: str | Path) -> RobotDescription:
         grasp_offset_x=(reader.number(raw, "grasp_offset_x")
                         if raw.get("grasp_offset_x") is not None else 0.0),
         effort_limit=_effort_limits(reader, raw, joints),
-        package_dirs=package_dirs)
+        package_dirs=package_dirs, task_table_half_extent_xy=_table_extent(reader, raw))
     model = _build_model(description)
     frames = [model.frames[i].name for i in range(model.nframes)]
     for side in SIDES:
@@ -416,6 +421,16 @@ def _effort_limits(reader: "_Reader", raw: dict, joints: list[str]) -> dict[str,
             raise InputError(reader.src, f"effort_limit_nm.{joint}", "a torque > 0 (N m)",
                              repr(value))
     return values
+
+
+def _table_extent(reader: "_Reader", raw: dict) -> tuple[float, float] | None:
+    if raw.get("task_table_half_extent_xy") is None:
+        return None
+    v = reader.vector(raw, "task_table_half_extent_xy", 2)
+    if np.any(v <= 0):
+        raise InputError(reader.src, "task_table_half_extent_xy", "two positive half extents (m)",
+                         repr(v.tolist()))
+    return (float(v[0]), float(v[1]))
 
 
 def _limit_pairs(reader: "_Reader", raw: dict) -> dict[str, tuple[float, float]]:

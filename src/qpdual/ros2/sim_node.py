@@ -364,7 +364,7 @@ def evaluate(task: Any, result: Any, out: Path | None) -> tuple[Any, Any]:
     name = SKILL_DEMONSTRATION.get(task.skills.task_dynamics)
     if name is not None:
         demo, _ = preprocess(load_demonstration(bundled_demonstration(name)), cutoff_hz=5.0)
-    metrics = compute_metrics(result.log, demonstration=demo, similarity_goal=np.asarray(task.goal.position))
+    metrics = compute_metrics(result.log, demonstration=demo, similarity_goal=np.asarray(result.task.goal.position))
     return metrics, (write_report(out, result.log, metrics) if out is not None else None)
 
 

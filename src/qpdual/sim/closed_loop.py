@@ -73,7 +73,7 @@ from qpdual.sim.sensing import (
     PalmContactForce,
     SlipMonitor,
 )
-from qpdual.sim.tasks import Task
+from qpdual.sim.tasks import Task, task_for_robot
 
 #: The parcel counts as dropped when it is this far (m) below the hands' midpoint track.
 DROP_DISTANCE = 0.03
@@ -113,10 +113,11 @@ class ClosedLoop:
     def __init__(self, task: Task, skills: dict[str, Any], options: RunOptions | None = None) -> None:
         if task.kind == "object_frame_only":
             raise ValueError(f"{task.source}: kind 'object_frame_only' has no robot; use qpdual.sim.object_frame")
-        self.task = task
         self.options = options or RunOptions()
-        self.force_sensing = task.force_sensing if self.options.force_sensing is None else self.options.force_sensing
         self.robot = robot = load_robot(self.options.robot)
+        # the task's positions on this robot (the task files are the iCub's: sim.tasks.task_frame)
+        self.task = task = task_for_robot(task, robot)
+        self.force_sensing = task.force_sensing if self.options.force_sensing is None else self.options.force_sensing
         self.scene = Scene(
             parcel=task.parcel.spec(), table=task.table, physics=task.physics(),
             obstacle_slots=max(1, len(task.obstacles)), gravity_compensation=True,

@@ -93,9 +93,13 @@ def task_sequencer(task: Task, skills: Mapping[str, Any], options: RunOptions, *
     and goal, the simulated iCub's grip (:func:`qpdual.sim.grasp_io.grip_model`, with the
     pad-parcel ``torsional_friction``, m) and palm-force checks. Refusals, in order: the
     backend (:func:`controller_config`), the pre-grasp posture, the grip, the phase targets."""
+    from qpdual.sim.tasks import skills_for_robot, task_for_robot
+
+    description = load_robot(options.robot if robot is None else robot)
+    task = task_for_robot(task, description)  # the task files' positions on this robot
+    skills = skills_for_robot(skills, description)  # and the task dynamics in their frame
     config = controller_config(task, options)
     parcel = task.parcel
-    description = load_robot(options.robot if robot is None else robot)
     return PhaseSequencer(
         task.phases, skills, start_position=parcel.start.position, goal_position=task.goal.position,
         parcel_size=parcel.size, grip=grip_model(task, torsional_friction, lever=description.grasp_offset_x),

@@ -136,7 +136,7 @@ def run_task(task: Task | str | Path, library: str | os.PathLike[str], *,
     # (its demonstrations' stored spread: a retaught skill is judged by its own teacher)
     spread = lib.spread(task.skills.task_dynamics)
     similar_to = spread.trajectories() if spread is not None else demo
-    metrics = compute_metrics(result.log, demonstration=similar_to, similarity_goal=np.asarray(task.goal.position))
+    metrics = compute_metrics(result.log, demonstration=similar_to, similarity_goal=np.asarray(result.task.goal.position))
     report = None
     video_path = None
     if out is not None:

@@ -202,16 +202,24 @@ class Scene:
         frame is a fixed child of the hand link), the hand link's collision capsules (a cover
         fitted to the hand's meshes, fingers included, bulges past the palm plane) do not
         touch the parcel: the pad is the palm's contact surface, as on the hand-written iCub.
-        They still meet the table and the obstacles."""
+        They still meet the table and the obstacles. Every body from the wrist joint's down
+        to the pad's is excluded (Baxter's gripper base and finger links sit between them)."""
         for side in SIDES:
             hand = self.robot.hands[side]
             pad_body = spec.geom(hand.pad).parent
             wrist = spec.joint(hand.wrist_joint)
             if wrist is None or pad_body.name == wrist.parent.name:
                 continue
-            exclude = spec.add_exclude()
-            exclude.bodyname1 = "parcel"
-            exclude.bodyname2 = wrist.parent.name
+            chain, body = [], pad_body.parent
+            while body is not None and body.name != wrist.parent.name and body.name != "world":
+                chain.append(body.name)
+                body = body.parent
+            if body is None or body.name != wrist.parent.name:
+                chain = []  # the pad is not below the wrist: exclude the wrist's body alone
+            for name in (wrist.parent.name, *chain):
+                exclude = spec.add_exclude()
+                exclude.bodyname1 = "parcel"
+                exclude.bodyname2 = name
 
     def _contact_geom(self, geom, sliding_friction: float | None = None) -> None:
         c = self.contact

@@ -235,6 +235,9 @@ class Task:
     faults: tuple = ()
     #: ``campaign:`` section (qpdual.sim.campaign), or None.
     campaign: "CampaignSection | None" = None
+    #: The frame of the positions: ``None`` the task files' (the iCub's ``root_link``),
+    #: else the name of the robot whose root frame they are in (:func:`task_for_robot`).
+    frame: str | None = None
 
     @property
     def control_period(self) -> float:
@@ -282,6 +285,166 @@ class CampaignSection:
 
     ranges: tuple[tuple[str, Any], ...] = ()
     unranged: str = "keep"
+
+
+# ---------------------------------------------------------------------------- robot frame
+#: The robot whose ``root_frame`` the task files are written in (module docstring), and
+#: whose ``demo_grasp`` centre their workspace is laid around.
+TASK_FILE_ROBOT = "icub"
+
+
+def task_frame(robot: Any) -> tuple[np.ndarray, np.ndarray]:
+    r"""The task files' frame in ``robot``'s root frame: :math:`(A, p)` with a task
+    position :math:`x` at :math:`A x + p` on the robot (a direction :math:`v` at :math:`A v`).
+
+    The task files are written for the iCub (:data:`TASK_FILE_ROBOT`: x backward, y to its
+    right, z up), their workspace around its description's ``demo_grasp`` centre
+    :math:`c_0`. On another robot the same task keeps its meaning for the robot: the hands'
+    sides along the root y (``hands.left.grasp_side``; the iCub's left hand is at -y)
+    decide whether the root's x and y point the iCub's way (:math:`A = I`) or the opposite
+    (:math:`A = \operatorname{diag}(-1, -1, 1)`, a half turn about z: Baxter's x forward,
+    y to its left), and the workspace moves to the robot's own ``demo_grasp`` centre
+    :math:`c`: :math:`p = c - A c_0`. For the iCub and icub-official (the same demo grasp
+    and sides) this is the identity: their tasks run as written."""
+    from qpdual.robot.description import load_robot
+
+    reference = load_robot(TASK_FILE_ROBOT)
+    description = load_robot(robot)
+    flip = description.hands["left"].grasp_side != reference.hands["left"].grasp_side
+    A = np.diag([-1.0, -1.0, 1.0]) if flip else np.eye(3)
+    p = np.asarray(description.demo_grasp_center, dtype=float) - A @ reference.demo_grasp_center
+    return A, p
+
+
+def task_for_robot(task: Task, robot: Any) -> Task:
+    """``task`` with its positions in ``robot``'s root frame (:func:`task_frame`): the
+    parcel's start and the goal (positions and orientations), the table, the obstacles'
+    positions and velocities and the task file's pushes (``faults:``). Sizes, times and
+    skills are unchanged, but for the table's footprint where the description gives one
+    (``task_table_half_extent_xy``: Baxter's, robots/baxter/robot.yaml says why). A task
+    already in that robot's frame is returned as is; with the identity frame (the iCub
+    models) only its ``frame`` changes."""
+    import dataclasses
+
+    from qpdual.robot.description import load_robot
+
+    description = load_robot(robot)
+    if task.frame == description.name:
+        return task
+    if task.frame is not None:
+        raise ValueError(f"{task.source}: task is in robot {task.frame!r}'s frame, not the task files'")
+    A, p = task_frame(description)
+    table = task.table
+    if table is not None and description.task_table_half_extent_xy is not None:
+        table = dataclasses.replace(table, half_extent_xy=description.task_table_half_extent_xy)
+    if np.array_equal(A, np.eye(3)) and not np.any(p):
+        return dataclasses.replace(task, table=table, frame=description.name)
+    signs = np.diag(A)
+
+    def point(x) -> tuple[float, float, float]:
+        y = A @ np.asarray(x, dtype=float) + p
+        return (float(y[0]), float(y[1]), float(y[2]))
+
+    def direction(v) -> tuple[float, float, float]:
+        y = A @ np.asarray(v, dtype=float)
+        return (float(y[0]), float(y[1]), float(y[2]))
+
+    def pose(P: Pose) -> Pose:
+        # the orientation relative to the frame: R -> A R A^T, i.e. (w, v) -> (w, A v)
+        w, *v = P.orientation
+        q = direction(v)
+        return Pose(point(P.position), (float(w), *q))
+
+    def value(v, sign: float):
+        if isinstance(v, tuple):  # a range [lo, hi]
+            lo, hi = sorted((sign * v[0], sign * v[1]))
+            return (lo, hi)
+        return sign * v
+
+    if table is not None:
+        centre = point([*table.centre_xy, table.top])
+        table = dataclasses.replace(table, top=centre[2], centre_xy=(centre[0], centre[1]))
+    obstacles = tuple(dataclasses.replace(ob, events=tuple(dataclasses.replace(
+        ev, position=None if ev.position is None else point(ev.position),
+        velocity=None if ev.velocity is None else direction(ev.velocity)) for ev in ob.events))
+        for ob in task.obstacles)
+    faults = tuple(dataclasses.replace(f, force=tuple(value(c, float(sg)) for c, sg in zip(f.force, signs)))
+                   if hasattr(f, "force") else f for f in task.faults)
+    return dataclasses.replace(
+        task, parcel=dataclasses.replace(task.parcel, start=pose(task.parcel.start)), goal=pose(task.goal),
+        table=table, obstacles=obstacles, faults=faults, frame=description.name)
+
+
+class FramedDMP:
+    r"""A position DMP rolled out in the task files' frame on a robot whose root frame is
+    another (:func:`task_frame`: :math:`x_{robot} = A x + p`).
+
+    The DMP's forcing term is in absolute units (Pastor 2009, :mod:`qpdual.skills.dmp`):
+    a demonstrated push to the iCub's right stays a push along +y. Rolled out in the
+    robot's own frame (Baxter's y points left) the learned shape would fight a goal that
+    the task puts on the robot's right. So the DMP runs in task coordinates: start and goal
+    are mapped in with :math:`A^\top (x - p)`, the coupling acceleration with
+    :math:`A^\top`, and position and velocity out with :math:`A y + p`, :math:`A \dot y`.
+    The interface is the one :class:`qpdual.dual_arm.rollout.DMPObjectSkill` uses
+    (``reset``, ``set_goal``, ``step``, ``y``, ``yd`` and the float lists ``_y``, ``_yd``
+    its obstacle coupling reads, all in the robot frame)."""
+
+    def __init__(self, dmp: Any, rotation: np.ndarray, offset: np.ndarray) -> None:
+        self.dmp = dmp
+        self.n_dims = int(dmp.n_dims)
+        self._A = np.asarray(rotation, dtype=float)
+        self._p = np.asarray(offset, dtype=float)
+        self.y = np.zeros(3)
+        self.yd = np.zeros(3)
+        self._y = [0.0, 0.0, 0.0]
+        self._yd = [0.0, 0.0, 0.0]
+        self._acc = np.zeros(3)
+
+    def _inward(self, x) -> np.ndarray:
+        return self._A.T @ (np.asarray(x, dtype=float) - self._p)
+
+    def _publish(self) -> None:
+        np.matmul(self._A, self.dmp.y, out=self.y)
+        self.y += self._p
+        np.matmul(self._A, self.dmp.yd, out=self.yd)
+        self._y[:] = self.y.tolist()
+        self._yd[:] = self.yd.tolist()
+
+    @property
+    def goal(self) -> np.ndarray:
+        return self._A @ self.dmp.goal + self._p
+
+    @property
+    def tau(self) -> float:
+        return float(self.dmp.tau)
+
+    def reset(self, y0=None, goal=None, *, tau: float | None = None) -> None:
+        self.dmp.reset(None if y0 is None else self._inward(y0), None if goal is None else self._inward(goal),
+                       tau=tau)
+        self._publish()
+
+    def set_goal(self, goal, *, immediate: bool = False) -> None:
+        self.dmp.set_goal(self._inward(goal), immediate=immediate)
+
+    def step(self, dt: float, coupling_acc=None):
+        acc = None
+        if coupling_acc is not None:
+            acc = np.matmul(self._A.T, np.asarray(coupling_acc, dtype=float), out=self._acc)
+        self.dmp.step(dt, coupling_acc=acc)
+        self._publish()
+        return self.y, self.yd
+
+
+def skills_for_robot(skills: Any, robot: Any) -> Any:
+    """``skills`` by role with the task-dynamics DMP rolled out in the task files' frame
+    (:class:`FramedDMP`) on a robot whose :func:`task_frame` is not the identity; the same
+    mapping otherwise."""
+    A, p = task_frame(robot)
+    dmp = skills.get("task_dynamics")
+    if dmp is None or (np.array_equal(A, np.eye(3)) and not np.any(p)) or isinstance(dmp, FramedDMP):
+        return skills
+    dmp = getattr(dmp, "position", dmp)  # a pose DMP: its position part
+    return {**skills, "task_dynamics": FramedDMP(dmp, A, p)}
 
 
 # ---------------------------------------------------------------------------- parsing
