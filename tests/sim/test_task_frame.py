@@ -1,0 +1,130 @@
+"""The task files (written for the iCub) on another robot: positions mapped to its root
+frame, the task DMP rolled out in the task files' frame, and the closed loop on Baxter.
+
+Measured (``qpdual run pick_and_place --robot baxter``, seed 0): SUCCESS, every metric
+passed: goal error 2.86 mm / 0.38 deg, chain error 1.92 mm / 1.60 deg, force in band
+above 99 %, slip within 5 mm, similarity 0.268 nats; 6 s simulated in 0.7 s.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from qpdual.robot.description import load_robot
+from qpdual.sim.faults import Push
+from qpdual.sim.options import RunOptions
+from qpdual.sim.runner import run_task
+from qpdual.sim.tasks import (
+    FramedDMP,
+    ObstacleEvent,
+    load_task,
+    skills_for_robot,
+    task_for_robot,
+    task_frame,
+)
+from qpdual.skills.bundled import ensure_library
+
+SKILLS = ["pick_and_place", "avoid_conservative", "hold", "hold_distance"]
+HALF_TURN = np.diag([-1.0, -1.0, 1.0])
+
+
+@pytest.fixture(scope="module")
+def library(tmp_path_factory):
+    return ensure_library(tmp_path_factory.mktemp("skills"), SKILLS)
+
+
+@pytest.mark.parametrize("name", ["icub", "icub-official"])
+def test_the_icub_models_run_the_task_files_as_written(name):
+    A, p = task_frame(name)
+    np.testing.assert_array_equal(A, np.eye(3))
+    np.testing.assert_array_equal(p, np.zeros(3))
+    task = load_task("pick_and_place_obstacle")
+    mapped = task_for_robot(task, name)
+    assert mapped.frame == name
+    assert dataclasses.replace(mapped, frame=None) == task  # nothing else changed
+    assert task_for_robot(mapped, name) is mapped
+    skills = {"task_dynamics": object()}
+    assert skills_for_robot(skills, name) is skills
+
+
+def test_baxter_gets_the_task_turned_half_about_z_around_its_demo_grasp():
+    baxter = load_robot("baxter")
+    A, p = task_frame(baxter)
+    np.testing.assert_array_equal(A, HALF_TURN)  # its left hand is at +y, the iCub's at -y
+    # the iCub's demo grasp centre lands on Baxter's
+    np.testing.assert_allclose(A @ load_robot("icub").demo_grasp_center + p, baxter.demo_grasp_center,
+                               atol=1e-15)
+    task = load_task("pick_and_place_obstacle")
+    ball = task.obstacles[0]
+    task = dataclasses.replace(
+        task, obstacles=(dataclasses.replace(ball, events=(
+            ObstacleEvent(t=1.8, action="appear", position=(-0.39, -0.05, -0.02)),
+            ObstacleEvent(t=2.2, action="move", velocity=(0.01, 0.1, -0.02)),
+            ObstacleEvent(t=3.0, action="vanish"))),),
+        faults=(Push(body="parcel", force=((1.0, 3.0), -2.0, -30.0), start=2.5, duration=0.2),))
+    mapped = task_for_robot(task, baxter)
+    assert mapped.frame == "baxter"
+    # parcel (-0.28, -0.07, -0.03): x -> 0.3 + 0.28, y -> +0.07 (the robot's left), z + 0.05
+    np.testing.assert_allclose(mapped.parcel.start.position, [0.58, 0.07, 0.02], atol=1e-15)
+    np.testing.assert_allclose(mapped.goal.position, [0.58, -0.07, 0.02], atol=1e-15)
+    assert mapped.parcel.start.orientation == (1.0, -0.0, -0.0, 0.0)
+    assert mapped.parcel.size == task.parcel.size and mapped.phases == task.phases
+    assert mapped.table.top == pytest.approx(task.table.top + 0.05, abs=1e-15)
+    np.testing.assert_allclose(mapped.table.centre_xy, [0.65, 0.0], atol=1e-15)
+    assert mapped.table.half_extent_xy == baxter.task_table_half_extent_xy == (0.2, 0.08)
+    events = mapped.obstacles[0].events
+    np.testing.assert_allclose(events[0].position, [0.69, 0.05, 0.03], atol=1e-15)
+    np.testing.assert_allclose(events[1].velocity, [-0.01, -0.1, -0.02], atol=1e-15)
+    assert events[2].position is None and events[2].velocity is None
+    assert mapped.faults[0].force == ((-3.0, -1.0), 2.0, -30.0)  # a range stays lo <= hi
+    assert task_for_robot(mapped, baxter) is mapped
+    with pytest.raises(ValueError, match="robot 'baxter''s frame"):
+        task_for_robot(mapped, "icub")
+
+
+def test_the_framed_dmp_is_the_task_frame_roll_out_mapped_to_the_robot(library):
+    baxter = load_robot("baxter")
+    A, p = task_frame(baxter)
+    framed = skills_for_robot({"task_dynamics": library.load("pick_and_place")}, baxter)["task_dynamics"]
+    assert isinstance(framed, FramedDMP)
+    inner = library.load("pick_and_place")
+    inner = getattr(inner, "position", inner)
+    start_task, goal_task = np.array([-0.28, -0.07, -0.03]), np.array([-0.28, 0.07, -0.03])
+    framed.reset(A @ start_task + p, A @ goal_task + p, tau=2.5)
+    inner.reset(start_task, goal_task, tau=2.5)
+    acc_robot = np.array([0.3, -0.2, 0.1])  # a coupling acceleration in the robot frame
+    worst = 0.0
+    for k in range(260):
+        if k == 100:  # a goal moved mid-run, given in the robot frame
+            framed.set_goal(A @ (goal_task + [0.0, 0.02, 0.01]) + p)
+            inner.set_goal(goal_task + [0.0, 0.02, 0.01])
+        framed.step(0.01, coupling_acc=acc_robot if 50 <= k < 80 else None)
+        inner.step(0.01, coupling_acc=A.T @ acc_robot if 50 <= k < 80 else None)
+        worst = max(worst, float(np.abs(framed.y - (A @ inner.y + p)).max()),
+                    float(np.abs(framed.yd - A @ inner.yd).max()))
+        assert framed._y == framed.y.tolist() and framed._yd == framed.yd.tolist()
+    assert worst < 1e-12
+    np.testing.assert_allclose(framed.goal, A @ (goal_task + [0.0, 0.02, 0.01]) + p, atol=1e-12)
+    # the learned shape goes to the robot's right (-y on Baxter), as the demonstration went
+    # to the iCub's right (+y): y decreases monotonically to the goal's
+    assert framed.y[1] < 0.07 - 0.13
+
+
+def test_pick_and_place_on_baxter_succeeds_in_the_closed_loop(library, tmp_path):
+    outcome = run_task("pick_and_place", library.folder, out=None, plots=False,
+                       options=RunOptions(robot="baxter"))
+    result, metrics = outcome.result, outcome.metrics
+    assert result.task.frame == "baxter"
+    stop = result.log.metadata.extra["safe_stop"]
+    assert stop is None, stop
+    failed = {name: m.value for name, m in metrics.items.items() if m.passed is False}
+    assert not failed, failed  # the iCub tasks' thresholds, every judged metric
+    assert metrics["goal_position_error"].value <= 0.005
+    assert metrics["similarity_kl"].value < 1.0
+    # the parcel went from the robot's left (+y) to its right, on the table at the goal
+    log = result.log
+    assert log.parcel_position[0, 1] == pytest.approx(0.07, abs=2e-3)
+    assert log.parcel_position[-1, 1] == pytest.approx(-0.07, abs=5e-3)
