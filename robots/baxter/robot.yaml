@@ -61,9 +61,10 @@ demo_grasp: {center: [0.6, 0.0, 0.1], width: 0.3}
 # The bundled tasks (written for the iCub, qpdual.sim.tasks.task_frame) hold a 10 cm tall
 # parcel resting on the table at its centre: the hands 50 mm above the table top. Baxter's
 # grippers approach horizontally and its wrists are 112 mm thick (W2 mesh, radius 56 mm;
-# cover radius 69 mm), so on the tasks' 90 cm wide table the wrists and grippers press on
-# it (measured: left gripper base and right lower forearm in contact, the hands pushed up
-# 20 and 60 mm, the parcel dropped at the start of the transport). On a table 16 cm wide
-# (y), narrower than the 24 cm parcel, which overhangs it by 4 cm each side with its centre
-# over the table from start to goal (y within +-7 cm), they pass beside it.
+# cover radius 69 mm), so on the tasks' 90 cm wide table the arms start inside it (measured
+# at the pre-grasp posture: the right lower forearm's capsule 43 mm deep, the wrists' 14 to
+# 17 mm), the table pushes the hands up 21 and 64 mm during the approach and the parcel
+# drops at the start of the transport. On a table 16 cm wide (y), narrower than the 24 cm
+# parcel, which overhangs it by 4 cm each side with its centre over the table from start
+# to goal (y within +-7 cm), they pass beside it.
 task_table_half_extent_xy: [0.2, 0.08]

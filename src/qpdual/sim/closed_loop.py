@@ -59,6 +59,7 @@ from qpdual.control.phases import (  # noqa: F401 (re-exported: their home befor
     PhaseSequencer,
     StatusWatch,
     UnreachableStart,
+    _mm3,
 )
 from qpdual.evaluation.log import RunLog, RunMetadata
 from qpdual.robot.description import load_robot
@@ -82,6 +83,8 @@ DROP_DISTANCE = 0.03
 MAX_OBSTACLE_SPEED = 0.5
 #: At most this many obstacle contacts are listed in a run's metadata (all are counted).
 MAX_RECORDED_CONTACTS = 50
+#: A pre-grasp posture with a robot geom deeper than this (m) in the table is refused.
+TABLE_PENETRATION = 0.001
 
 
 @dataclass
@@ -137,6 +140,7 @@ class ClosedLoop:
         seq = self.sequencer
         self.q_start = seq.q_start
         scene.reset(self.q_start)
+        self._refuse_a_start_inside_the_table()
         self.grasp_sensing = GraspSensing(seq.grasp_regulator, self.force_sensing, scene)
         self.force_sensor = PalmContactForce.from_scene(scene)
         self.faulty = (FaultyForceSensor(self.force_sensor, self.options.force_fault)
@@ -159,6 +163,31 @@ class ClosedLoop:
             **({"obstacle_avoidance": task.skills.obstacle_avoidance} if task.skills.obstacle_avoidance else {}),
             "grasp_maintenance": task.grasp_skill() or "",
         }
+
+    def _refuse_a_start_inside_the_table(self) -> None:
+        """Refuse (:class:`~qpdual.control.phases.UnreachableStart`) a pre-grasp posture that
+        puts a robot geom more than :data:`TABLE_PENETRATION` into the table: the physics
+        would push the arms out of it and off the grasp (Baxter's wrists on the tasks'
+        table, robots/baxter/robot.yaml)."""
+        m, d = self.scene.model, self.scene.data
+        table = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "table")
+        if table < 0:
+            return
+        worst, culprit = 0.0, ""
+        for i in range(d.ncon):
+            c = d.contact[i]
+            other = int(c.geom2) if int(c.geom1) == table else int(c.geom1) if int(c.geom2) == table else -1
+            if other < 0 or other == self.scene.parcel_geom or m.body_mocapid[m.geom_bodyid[other]] >= 0:
+                continue
+            if -float(c.dist) > worst:
+                worst, culprit = -float(c.dist), mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, other) or str(other)
+        if worst > TABLE_PENETRATION:
+            top = self.task.table.top if self.task.table is not None else float("nan")
+            raise UnreachableStart(
+                self.task.source, f"the pre-grasp posture of a parcel at {_mm3(self.task.parcel.start.position)} "
+                f"puts robot {self.robot.name!r}'s geom {culprit!r} {1e3 * worst:.1f} mm into the table (top at "
+                f"z = {top:.3f} m, {1e3 * (self.task.parcel.start.position[2] - top):.0f} mm below the grasp): the "
+                "arms cannot hold the parcel there without pressing on the table")
 
     # ------------------------------------------------------------------ the sequencer's parts
     @property
