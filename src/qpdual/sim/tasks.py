@@ -1,7 +1,9 @@
 """Task files: what a run does, as YAML (read with ``yaml.safe_load`` only), validated.
 
 A task file is one mapping. All lengths in m, times in s, masses in kg, forces in N,
-positions in ``root_link`` (x backward, y right, z up; forward is x < 0). Fields::
+positions in ``root_link`` (x backward, y right, z up; forward is x < 0): the iCub's, and
+on another robot mapped into its root frame by :func:`task_for_robot` (:func:`task_frame`).
+Fields::
 
     name: pick_and_place               # free text identifier
     kind: pick_and_place               # pick_and_place | pick_and_raise | object_frame_only
