@@ -23,16 +23,16 @@ import numpy as np
 import pytest
 
 from qpdual.errors import InputError
-from qpdual.robot.description import HandSpec, load_robot
+from qpdual.robot.description import load_robot
 from qpdual.sim.placement import place_in_grasp
 from qpdual.sim.robot_model import (
     ARMATURE,
     DAMPING,
+    frame_placement,
     package_folder,
     prepared_urdf,
     robot_spec,
     servo_gains,
-    frame_placement,
 )
 from qpdual.sim.scene import ParcelSpec, Scene
 from qpdual.sim.sensing import PalmContactForce, SlipMonitor, hand_geoms
