@@ -111,7 +111,7 @@ def _parse_faults(texts: Sequence[str] | None) -> tuple:
 def _run(task: str, library: Path, out: Path, *, seed: int | None, video: Any, viewer: bool,
          force_sensing: bool | None, backend: str, solver: str | None, lock_torso: bool, quiet: bool,
          faults: Sequence[str] | None = None, replay: bool = False, as_json: bool = False,
-         robot: str | None = None) -> int:
+         robot: str | None = None, self_collision: bool = False) -> int:
     from qpdual.sim.closed_loop import RunOptions
     from qpdual.sim.runner import run_task
     from qpdual.sim.tasks import TaskError, load_task
@@ -122,6 +122,11 @@ def _run(task: str, library: Path, out: Path, *, seed: int | None, video: Any, v
     if seed is not None and seed < 0:
         print(f"qpdual: error: --seed: expected a non-negative integer (as a task file's seed), got {seed}",
               file=sys.stderr)
+        return 2
+    if self_collision and backend != "pinocchio":
+        print(f"qpdual: error: --self-collision: --backend {backend} keeps no self-collision rows (PlaCo's own "
+              "constraint checks the URDF meshes, not the collision cover and the held parcel); "
+              "use --backend pinocchio", file=sys.stderr)
         return 2
     if viewer and not _has_display():
         print("qpdual: error: --viewer: the MuJoCo viewer needs a display (DISPLAY is not set); "
@@ -146,7 +151,7 @@ def _run(task: str, library: Path, out: Path, *, seed: int | None, video: Any, v
         return 0
     options = RunOptions(seed=seed, force_sensing=force_sensing, backend=backend, solver=solver,
                          lock_torso=lock_torso, progress=_progress_printer(),
-                         faults=extra_faults, robot=robot)
+                         faults=extra_faults, robot=robot, self_collision=self_collision)
     start = time.perf_counter()
     try:
         outcome = run_task(spec, library, out=out, options=options, video=video, log=say, replay=replay)
@@ -278,7 +283,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return _run(args.task, args.library, out, seed=args.seed, video=video, viewer=args.viewer, replay=args.replay,
                 force_sensing=args.force_sensing, backend=args.backend, solver=args.solver,
                 lock_torso=args.lock_torso, quiet=bool(args.quiet), faults=args.fault, as_json=args.json,
-                robot=args.robot)
+                robot=args.robot, self_collision=args.self_collision)
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
@@ -405,7 +410,8 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
                                   backend=args.backend, workers=args.workers, address=args.address,
                                   infeasible_fraction=args.infeasible_fraction, scene_seeds_override=seeds,
                                   faults=faults, cli_ranges=cli_ranges, resume=args.resume,
-                                  progress=progress, on_start=on_start, robot=args.robot)
+                                  progress=progress, on_start=on_start, robot=args.robot,
+                                  self_collision=args.self_collision)
         finally:
             close()
     except (CampaignError, TaskError, LibraryError) as exc:
@@ -440,7 +446,8 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
 
 
 def _campaign_options(args: argparse.Namespace) -> list[str]:
-    """This campaign's options that change what a scene seed samples (for replay commands)."""
+    """This campaign's options that change what a scene seed samples or how it runs (for
+    replay commands)."""
     options: list[str] = []
     if args.library != DEFAULT_LIBRARY:
         options += ["--library", str(args.library)]
@@ -452,6 +459,8 @@ def _campaign_options(args: argparse.Namespace) -> list[str]:
         options += ["--fault", text]
     if args.infeasible_fraction:
         options += ["--infeasible-fraction", repr(args.infeasible_fraction)]
+    if args.self_collision:
+        options += ["--self-collision"]
     return options
 
 
@@ -517,7 +526,7 @@ def _replay(args: argparse.Namespace, seed: int, out: Path, faults: tuple, cli_r
     try:
         outcome = replay_scene(args.task, seed, library=args.library, out=out, video=args.video,
                                ranges=plan_ranges(base, cli_ranges), infeasible_fraction=args.infeasible_fraction,
-                               faults=faults, log=say, robot=args.robot)
+                               faults=faults, log=say, robot=args.robot, self_collision=args.self_collision)
     except RunRefused as exc:
         (say if args.json else print)(f"scene {seed}: refused before the start ({exc.reason}): {exc}")
         if args.json:
@@ -651,6 +660,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--solver", default=None, help="QP solver of the pinocchio backend (default: goldfarb_idnani, "
                      "the compiled solver, with the C kernels; daqp without them; `qpdual solvers` lists them)")
     run.add_argument("--lock-torso", action="store_true", help="arms only (14 DoF)")
+    run.add_argument("--self-collision", action="store_true", help="keep the robot clear of itself: self-collision rows in the QP between the arms, the hands, the torso and the held parcel (ControllerConfig.self_collision; backend pinocchio; recorded in run.json/campaign.json)")
     run.add_argument("--json", action="store_true", help="print the metrics as one JSON document on stdout "
                      "(the summary goes to stderr)")
     run.add_argument("--fault", action="append", metavar="'KIND: {...}'",
@@ -712,6 +722,7 @@ def build_parser() -> argparse.ArgumentParser:
                           help="exit with status 1 when the feasible success rate is below R (0-1)")
     campaign.add_argument("--address", help="Ray cluster HOST:PORT (with --backend ray; RAY_ADDRESS works too)")
     campaign.add_argument("--video", action="store_true", help="with one --scene-seed: also render the video")
+    campaign.add_argument("--self-collision", action="store_true", help="keep the robot clear of itself: self-collision rows in the QP between the arms, the hands, the torso and the held parcel (ControllerConfig.self_collision; backend pinocchio; recorded in run.json/campaign.json)")
     campaign.set_defaults(func=_cmd_campaign)
 
     teach = sub.add_parser("teach", help='kinesthetic teaching: drag the hand in the MuJoCo viewer, record a demonstration',

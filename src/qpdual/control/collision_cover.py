@@ -333,8 +333,8 @@ class SelfCollisionPairs:
                    touching: float, listed: tuple[tuple[str, str], ...] = ()) -> "SelfCollisionPairs":
         """The pairs of ``cover`` (``model`` its Pinocchio model) to check: ``hand_joints``
         the joints whose capsules form the hands, ``touching`` (m) the surface distance
-        at ``q_nominal`` below which a pair is always in contact, ``listed`` shape-name
-        pairs disabled explicitly."""
+        at ``q_nominal`` below which a pair is always in contact, ``listed`` pairs disabled
+        explicitly, each name a link (all its shapes), a shape or a capsule."""
         import pinocchio as pin
 
         children = [0] * model.njoints
@@ -349,13 +349,20 @@ class SelfCollisionPairs:
         hands = set(int(j) for j in hand_joints)
         branches = tuple(f"hand:{model.names[c.joint]}" if c.joint in hands
                          else f"chain:{model.names[root(c.joint)]}" for c in cover.capsules)
-        names = {c.name for c in cover.capsules} | {s.name for s in cover.shapes}
+        # a listed name is a link (every shape on it, as robot descriptions give them), a
+        # shape or a capsule of the cover
+        known = [{c.name, c.shape, c.link} for c in cover.capsules]
+        names = set().union(*known) if known else set()
         for a, b in listed:
             for name in (a, b):
                 if name not in names:
-                    raise ValueError(f"self-collision disabled pairs: {name!r} is no shape or "
-                                     f"capsule of the collision cover")
-        listed_set = {frozenset(p) for p in listed}
+                    raise ValueError(f"self-collision disabled pairs: {name!r} is no link, shape "
+                                     f"or capsule of the collision cover")
+
+        def is_listed(i: int, j: int) -> bool:
+            return any((a in known[i] and b in known[j]) or (b in known[i] and a in known[j])
+                       for a, b in listed)
+
         data = model.createData()
         pin.forwardKinematics(model, data, np.asarray(q_nominal, dtype=float))
         world = []
@@ -377,7 +384,7 @@ class SelfCollisionPairs:
                 elif (ci.joint in hands and root(ci.joint) == root(cj.joint)) or (
                         cj.joint in hands and root(cj.joint) == root(ci.joint)):
                     reason = "same_chain"
-                elif key in listed_set or frozenset((ci.name, cj.name)) in listed_set:
+                elif is_listed(i, j):
                     reason = "listed"
                 else:
                     distance = segment_closest_points(*world[i], *world[j])[0]

@@ -122,6 +122,8 @@ Z_95 = 1.959963984540054
 FORCE_BAND_FRACTION = 0.99
 #: Files of a campaign folder.
 RESULTS, HEADER = "scenes.jsonl", "campaign.json"
+#: What a ``campaign.json`` written before a key existed meant by its absence (``--resume``).
+HEADER_DEFAULTS: dict[str, Any] = {"self_collision": False}
 
 
 class CampaignError(ValueError):
@@ -388,6 +390,8 @@ class CampaignConfig:
     faults: tuple[Fault, ...] = ()
     #: the robot (bundled name or description file; ``None``: icub)
     robot: str | None = None
+    #: self-collision rows in the controller (``--self-collision``)
+    self_collision: bool = False
 
 
 #: Per-process caches (a worker loads the base task and the skills once).
@@ -405,7 +409,8 @@ COLUMNS = (
     "index", "seed", "feasible", "success", "handled", "safe_stop", "safe_stop_phase", "safe_stop_t",
     "safe_stop_detail", "refused_field", "error",
     "goal_error_m", "dropped", "min_clearance_m", "collision", "obstacle_contacts", "force_in_band_fraction",
-    "chain_error_max_m", "joint_margin_min_rad", "nan_command", "fallback_ticks",
+    "chain_error_max_m", "joint_margin_min_rad", "self_distance_arms_m", "self_distance_torso_m",
+    "arm_contact", "nan_command", "fallback_ticks",
     "tick_median_s", "tick_p99_s", "tick_max_s", "wall_s",
     "parcel_size_x", "parcel_size_y", "parcel_size_z", "mass_kg", "friction",
     "start_x", "start_y", "start_z", "goal_x", "goal_y", "goal_z",
@@ -464,7 +469,8 @@ def run_scene(config: CampaignConfig, index: int, seed: int) -> dict[str, Any]:
         library = _cached("library", config.library, lambda: SkillLibrary(config.library, create=False))
         skills = load_skills(task, library)  # fresh skill objects per scene (they carry roll-out state)
         loop = ClosedLoop(task, skills, RunOptions(seed=seed, backend=config.backend, solver=config.solver,
-                                                   on_tick=check_command, robot=config.robot))
+                                                   on_tick=check_command, robot=config.robot,
+                                                   self_collision=config.self_collision))
         result = loop.run()
         log = result.log
         metrics = compute_metrics(log)
@@ -496,6 +502,7 @@ def run_scene(config: CampaignConfig, index: int, seed: int) -> dict[str, Any]:
     success = bool(metrics.success and not nan_command and not touched
                    and (stop is None or stop["phase"] in ("release", "retreat")))
     placements = extra.get("obstacle_placements") or []
+    self_distance = extra.get("self_distance_min_m") or {}  # MuJoCo, the robot against itself
     row.update(
         success=success if scene.feasible else False,
         handled=(stop is not None and not nan_command) if not scene.feasible else success,
@@ -506,6 +513,9 @@ def run_scene(config: CampaignConfig, index: int, seed: int) -> dict[str, Any]:
         force_in_band_fraction=math.nan if band is None else band,
         chain_error_max_m=_or_nan(value("chain_position_error_max")),
         joint_margin_min_rad=value("joint_margin_min"), nan_command=nan_command,
+        self_distance_arms_m=float(self_distance.get("arms", math.nan)),
+        self_distance_torso_m=float(self_distance.get("arm_torso", math.nan)),
+        arm_contact=int(extra.get("arm_contact_ticks", 0)) > 0,
         fallback_ticks=int(extra.get("force_fallback_ticks", 0)),
         tick_median_s=float(np.median(ticks)), tick_p99_s=float(np.percentile(ticks, 99)),
         tick_max_s=float(ticks.max()), wall_s=time.perf_counter() - start, tick_times=ticks.tolist(),
@@ -515,6 +525,12 @@ def run_scene(config: CampaignConfig, index: int, seed: int) -> dict[str, Any]:
         row.update(obstacle_x=p["position"][0], obstacle_y=p["position"][1], obstacle_z=p["position"][2],
                    obstacle_ahead_of_hand_m=p["gap_m"])
     return row
+
+
+def _min_of(values: Iterable[Any]) -> float:
+    """The smallest finite number of ``values`` (NaN when none: rows of older campaigns)."""
+    finite = [float(v) for v in values if isinstance(v, (int, float)) and math.isfinite(float(v))]
+    return min(finite) if finite else math.nan
 
 
 def _or_nan(v: Any) -> float:
@@ -549,7 +565,7 @@ def replay_scene(task: str | os.PathLike[str], seed: int, *, library: str | os.P
                  out: str | os.PathLike[str], video: bool = False, ranges: RangePlan | SceneRanges | None = None,
                  infeasible_fraction: float = 0.0, faults: Sequence[Fault] = (), controller_backend: str = "pinocchio",
                  solver: str | None = None, log: Callable[[str], None] | None = None,
-                 robot: str | None = None) -> Any:
+                 robot: str | None = None, self_collision: bool = False) -> Any:
     """Rerun the campaign scene of ``seed`` with the full report of ``qpdual run``
     (:func:`qpdual.sim.runner.run_task`) in ``out``; returns its ``TaskOutcome``."""
     from qpdual.sim.closed_loop import RunOptions
@@ -557,7 +573,8 @@ def replay_scene(task: str | os.PathLike[str], seed: int, *, library: str | os.P
 
     base = load_task(task)
     scene = sample_scene(base, seed, ranges, infeasible_fraction=infeasible_fraction, faults=faults)
-    options = RunOptions(seed=seed, backend=controller_backend, solver=solver, robot=robot)
+    options = RunOptions(seed=seed, backend=controller_backend, solver=solver, robot=robot,
+                         self_collision=self_collision)
     return run_task(scene.task, library, out=out, options=options, video=video, log=log)
 
 
@@ -867,7 +884,7 @@ def run_campaign(task: str | os.PathLike[str], *, scenes: int, seed: int, librar
                  solver: str | None = None, progress: Callable[[int, int, dict[str, Any]], None] | None = None,
                  faults: Sequence[Fault] = (), cli_ranges: Sequence[tuple[str, Any]] = (), resume: bool = False,
                  address: str | None = None, on_start: Callable[[int, int], None] | None = None,
-                 robot: str | None = None) -> CampaignResult:
+                 robot: str | None = None, self_collision: bool = False) -> CampaignResult:
     """Run ``scenes`` sampled scenes of ``task`` and summarize them (module doc).
 
     ``library``: skill folder (missing bundled skills are learned first, here, once);
@@ -876,11 +893,16 @@ def run_campaign(task: str | os.PathLike[str], *, scenes: int, seed: int, librar
     ``out``: the campaign folder, streamed into (``resume``: continue it). ``progress`` is
     called as ``progress(done, total, row)`` per finished scene, ``on_start(done, total)``
     once before the first. An interrupt (SIGINT/SIGTERM) ends the campaign early with
-    ``summary["interrupted"]`` true (the finished scenes are kept).
+    ``summary["interrupted"]`` true (the finished scenes are kept). ``self_collision``:
+    every scene's controller keeps self-collision rows (recorded in ``campaign.json`` and
+    the summary; a ``controller_backend`` other than ``pinocchio`` refuses it).
     """
     from qpdual.sim.runner import task_skill_names
     from qpdual.skills.bundled import ensure_library
 
+    if self_collision and controller_backend != "pinocchio":
+        raise CampaignError(f"self_collision: controller backend {controller_backend!r} keeps no self-collision "
+                            "rows; use controller backend 'pinocchio'")
     base = load_task(task)
     if ranges is None:
         plan = plan_ranges(base, cli_ranges)
@@ -893,7 +915,8 @@ def run_campaign(task: str | os.PathLike[str], *, scenes: int, seed: int, librar
     task_path = str(Path(task).resolve()) if Path(task).exists() else str(task)
     config = CampaignConfig(task=task_path, library=str(Path(library).resolve()), ranges=plan,
                             infeasible_fraction=infeasible_fraction, backend=controller_backend, solver=solver,
-                            faults=tuple(faults), robot=None if robot is None else str(robot))
+                            faults=tuple(faults), robot=None if robot is None else str(robot),
+                            self_collision=bool(self_collision))
     runner = make_backend(backend, workers, address=address) if isinstance(backend, str) else backend
     header = {
         "task": base.name, "task_file": base.source, "task_sha256": _file_hash(base.source),
@@ -903,6 +926,7 @@ def run_campaign(task: str | os.PathLike[str], *, scenes: int, seed: int, librar
         "controller_backend": controller_backend, "robot": robot or "icub",
         # the solver that runs (None: the controller's default in this environment)
         "solver": solver if solver is not None or controller_backend != "pinocchio" else default_solver(),
+        "self_collision": bool(self_collision),
     }
     header = _jsonable(header)
     folder = Path(out) if out is not None else None
@@ -946,6 +970,7 @@ def run_campaign(task: str | os.PathLike[str], *, scenes: int, seed: int, librar
                    wall_time_s=wall, infeasible_fraction=infeasible_fraction,
                    ranges=_jsonable(dataclasses.asdict(plan.ranges)), range_sources=dict(plan.sources),
                    kept_from_task=sorted(plan.kept), faults=header["faults"],
+                   self_collision=header["self_collision"],
                    interrupted=interrupted is not None, interrupt_signal=interrupted)
     if getattr(runner, "address", None):
         summary["ray_address"] = runner.address  # type: ignore[attr-defined]
@@ -967,7 +992,7 @@ def _open_campaign(folder: Path, header: dict[str, Any], results: ResultsFile, r
             old = json.loads(path.read_text(encoding="utf-8"))
         except (OSError, json.JSONDecodeError) as exc:
             raise CampaignError(f"--resume: {path} is unreadable ({type(exc).__name__})") from None
-        different = [k for k in header if old.get(k) != header[k]]
+        different = [k for k in header if old.get(k, HEADER_DEFAULTS.get(k)) != header[k]]
         if different:
             raise CampaignError(f"--resume: the campaign in {folder} differs from this one in {different}; "
                                 f"rerun without --resume (starts it anew) or with another --out")
@@ -1023,6 +1048,10 @@ def summarize(rows: Sequence[dict[str, Any]], base: Task | None = None, *, contr
         "refusals": dict(Counter(f"{r['safe_stop']} ({r.get('refused_field', '')})" for r in refused)),
         "drops": sum(bool(r.get("dropped")) for r in feasible),
         "collisions": sum(bool(r.get("collision")) for r in ran),
+        # the arms overlapping each other in MuJoCo (geoms, not the QP's cover), scenes
+        "arm_contacts": sum(bool(r.get("arm_contact")) for r in ran),
+        "self_distance_arms_min_m": _min_of(r.get("self_distance_arms_m") for r in ran),
+        "self_distance_torso_min_m": _min_of(r.get("self_distance_torso_m") for r in ran),
         "force_band_violations": sum(1 for r in ran if r["feasible"] and r.get("force_in_band_fraction") is not None
                                      and not (r["force_in_band_fraction"] >= FORCE_BAND_FRACTION)),
         "joint_limit_violations": sum(1 for m in margins if m < 0.0),
@@ -1053,6 +1082,9 @@ def summary_text(s: dict[str, Any]) -> str:
         f"  safe stops by reason  {stops}",
         f"  drops                 {s['drops']}",
         f"  collisions            {s['collisions']} (obstacle touching robot or parcel)",
+        f"  arm-arm contacts      {s.get('arm_contacts', 0)} (closest arm-arm "
+        f"{_fmt_mm(s.get('self_distance_arms_min_m'))}, arm-torso {_fmt_mm(s.get('self_distance_torso_min_m'))}; "
+        f"self-collision rows {'on' if s.get('self_collision') else 'off'})",
         f"  force-band violations {s['force_band_violations']} (< {100 * FORCE_BAND_FRACTION:.0f} % of transport ticks in band)",
         f"  joint-limit violations {s['joint_limit_violations']} (worst margin {math.degrees(s['joint_margin_min_rad']):+.2f} deg)",
         f"  NaN commands          {s['nan_commands']}",
@@ -1073,6 +1105,15 @@ def summary_text(s: dict[str, Any]) -> str:
             f"{100 * tt['over_control_period_fraction']:.2f} % over the {1e3 * tt['control_period_s']:.0f} ms period "
             f"({tt['ticks']} ticks)")
     return "\n".join(lines)
+
+
+def _fmt_mm(v: Any) -> str:
+    """A self distance (m) in mm; at the monitor's cap: ``>= 30 mm``."""
+    from qpdual.sim.sensing import SELF_DISTANCE_MAX
+
+    if not (isinstance(v, (int, float)) and math.isfinite(v)):
+        return "-"
+    return f">= {1e3 * SELF_DISTANCE_MAX:.0f} mm" if v >= SELF_DISTANCE_MAX else f"{1e3 * v:.1f} mm"
 
 
 def _counts(counter: dict[str, int]) -> str:

@@ -71,6 +71,7 @@ from qpdual.sim.sensing import (
     ClearanceMonitor,
     FaultyForceSensor,
     PalmContactForce,
+    SelfDistanceMonitor,
     SlipMonitor,
 )
 from qpdual.sim.tasks import Task
@@ -82,6 +83,9 @@ DROP_DISTANCE = 0.03
 MAX_OBSTACLE_SPEED = 0.5
 #: At most this many obstacle contacts are listed in a run's metadata (all are counted).
 MAX_RECORDED_CONTACTS = 50
+#: The robot's distance to itself (arm-arm, arm-torso; :class:`SelfDistanceMonitor`) is
+#: measured every this many ticks (20 ms at 100 Hz: a hand at 0.2 m/s moves 4 mm).
+SELF_DISTANCE_EVERY = 2
 
 
 @dataclass
@@ -123,6 +127,8 @@ class ClosedLoop:
             robot=robot,
         )
         scene = self.scene
+        # built at the nominal posture (the Scene starts there): the pairs in contact by design
+        self.self_distance = SelfDistanceMonitor(scene)
         self.dt = task.control_period
         self.n_sub = task.physics_steps_per_tick
         parcel = task.parcel
@@ -282,6 +288,12 @@ class ClosedLoop:
         self.sequencer.declare_parcel(q_ref, T_parcel)
 
     # ------------------------------------------------------------------ run
+    def _self_collision(self) -> bool:
+        """Whether the controller keeps self-collision rows (its resolved config; a remote
+        controller, the ROS 2 sim: the option as given)."""
+        config = getattr(self.controller, "config", None)
+        return bool(getattr(config, "self_collision", self.options.self_collision))
+
     def _solver_name(self) -> str | None:
         """The QP solver that runs (the controller's resolved default); a remote controller
         (the ROS 2 sim) keeps its own: the option as given."""
@@ -292,6 +304,7 @@ class ClosedLoop:
         task, scene, seq = self.task, self.scene, self.sequencer
         controller = seq.controller
         self.obstacle_contacts, self.obstacle_contact_count = [], 0
+        self.self_distance.reset()
         seed = task.seed if self.options.seed is None else self.options.seed
         n_ticks = int(round(task.duration / self.dt)) + 1
         lower, upper = self.robot.lower, self.robot.upper
@@ -301,7 +314,8 @@ class ClosedLoop:
             skills=self.skill_names, control_dt=self.dt, force_sensing=self.force_sensing,
             joint_names=self.robot.joint_names, joint_lower=tuple(lower), joint_upper=tuple(upper),
             extra={"backend": self.options.backend, "solver": self._solver_name(),
-                   "lock_torso": self.options.lock_torso, "pregrasp_gap_m": PREGRASP_GAP,
+                   "lock_torso": self.options.lock_torso, "self_collision": self._self_collision(),
+                   "pregrasp_gap_m": PREGRASP_GAP,
                    "robot": self.robot.name},
         )
         log = RunLog(meta, capacity=n_ticks)
@@ -417,6 +431,8 @@ class ClosedLoop:
                     self.safe_stop(t, reason, detail, culprits)
             if scene.obstacles:
                 self._record_contacts(t)
+            if tick % SELF_DISTANCE_EVERY == 0:
+                self.self_distance.update()
             if in_hold and self.stopped is None:
                 self._declare_parcel(q_ref, T_parcel)
             desired = np.eye(4)
@@ -440,6 +456,10 @@ class ClosedLoop:
         log.metadata.extra["tracking_degraded_fraction"] = status_ticks[StatusCode.TRACKING_DEGRADED] / max(1, n_ticks)
         log.metadata.extra["obstacle_contacts"] = self.obstacle_contacts
         log.metadata.extra["obstacle_contact_count"] = self.obstacle_contact_count
+        # the robot against itself in MuJoCo (its geoms, not the QP's cover), m, capped at distmax
+        log.metadata.extra["self_distance_min_m"] = {"arms": self.self_distance.arms,
+                                                     "arm_torso": self.self_distance.torso}
+        log.metadata.extra["arm_contact_ticks"] = self.self_distance.arm_contact_ticks
         log.trim()
         return RunResult(task, log, wall, n_ticks * self.dt, qpos_trace[: log.size], mocap_trace[: log.size])
 

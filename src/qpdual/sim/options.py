@@ -38,6 +38,9 @@ class RunOptions:
     backend: str = "pinocchio"
     solver: str | None = None
     lock_torso: bool = False
+    #: Keep the robot clear of itself (``ControllerConfig.self_collision``: dampers between
+    #: the arms, the hands, the torso and the held parcel; backend ``pinocchio`` only).
+    self_collision: bool = False
     #: The robot: a bundled name (``icub``, ``icub-official``, ``baxter``), a description
     #: file, a :class:`~qpdual.robot.description.RobotDescription`, or ``None`` (``icub``).
     robot: Any = None
@@ -72,7 +75,15 @@ def controller_config(task: Task, options: RunOptions) -> ControllerConfig:
     Backend ``pinocchio``: the solver and 32 obstacle rows (a box is several spheres).
     Backend ``placo`` takes neither (its own QP solver, no clearance): a non-default solver
     is passed on for :class:`ControllerConfig` to refuse, and a task with obstacles is
-    refused (:class:`~qpdual.control.outcome.RunRefused`, ``unsupported_by_backend``)."""
+    refused (:class:`~qpdual.control.outcome.RunRefused`, ``unsupported_by_backend``).
+    ``options.self_collision`` turns on ``ControllerConfig.self_collision`` (a
+    ``ValueError`` naming the option with a backend other than ``pinocchio``)."""
+    if options.self_collision is not False and options.self_collision is not True:
+        raise ValueError(f"option self_collision: expected True or False, got {options.self_collision!r}")
+    if options.self_collision and options.backend != "pinocchio":
+        raise ValueError(f"option self_collision: backend {options.backend!r} keeps no self-collision rows "
+                         "(PlaCo's own constraint checks the URDF meshes, not the collision cover and the held "
+                         "parcel); run it with backend 'pinocchio'")
     if options.backend == "pinocchio":
         backend_options: dict[str, Any] = {"solver": options.solver, "max_obstacle_rows": 32}
     else:
@@ -81,6 +92,8 @@ def controller_config(task: Task, options: RunOptions) -> ControllerConfig:
             raise RunRefused(task.source, "obstacles", "unsupported_by_backend",
                              f"option backend {options.backend!r} keeps no obstacle clearance "
                              f"({len(task.obstacles)} obstacle(s)); run it with backend 'pinocchio'")
+    if options.self_collision:
+        backend_options["self_collision"] = True
     # (a str here: ControllerConfig checks it is one of BackendName)
     return ControllerConfig(dt=task.control_period, backend=cast(BackendName, options.backend),
                             lock_torso=options.lock_torso,

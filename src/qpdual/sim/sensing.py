@@ -27,6 +27,8 @@ if TYPE_CHECKING:
 
 #: Collision bits of the robot's geoms (``qpdual.sim.robot_model``, the iCub MJCF's classes).
 ROBOT_CONTYPE = 2
+#: :class:`SelfDistanceMonitor` measures exactly below this distance (m), reports it above.
+SELF_DISTANCE_MAX = 0.03
 
 
 def hand_geoms(model: mujoco.MjModel, pad_geom: int) -> np.ndarray:
@@ -324,6 +326,103 @@ class ClearanceMonitor:
                     name = mujoco.mj_id2name(s.model, mujoco.mjtObj.mjOBJ_GEOM, other) or str(other)
                     found.append(ObstacleContact(slot_of[ob], other, name, float(d.contact.dist[i])))
         return found
+
+
+# ---------------------------------------------------------------------------- self distance
+class SelfDistanceMonitor:
+    r"""Smallest signed distance (m) between the robot's own geoms: the left arm against
+    the right arm (hands included), and either arm against the torso.
+
+    The MJCF lets the robot's geoms pass through each other (no robot-robot contact), so
+    this is how a run sees its arms touch: ``mj_geomDistance`` (exact below ``distmax``,
+    ``distmax`` otherwise) after the bounding-sphere test of :class:`ClearanceMonitor`,
+    over every pair at once. The arms are the two subtrees that hold the hands, below the
+    hands' deepest common ancestor body; every other robot geom is the torso. Pairs of
+    parent and child bodies, or closer than ``touching`` in the posture the monitor is
+    built in (the robot's nominal: the shoulders sit on the chest, and on the simplified
+    iCub the two shoulder pitch links overlap, by design), are left out.
+
+    :meth:`update` reads this tick's distances and keeps their minima over the run
+    (:attr:`arms`, :attr:`torso`, m) and the ticks with an arm-arm overlap
+    (:attr:`arm_contact_ticks`, distance below 0).
+    """
+
+    def __init__(self, scene: "Scene", distmax: float = SELF_DISTANCE_MAX, touching: float = 0.005) -> None:
+        if not distmax > 0:
+            raise ValueError(f"distmax must be > 0 m, got {distmax}")
+        self.scene = scene
+        self.distmax = float(distmax)
+        m, d = scene.model, scene.data
+        robot = np.flatnonzero(m.geom_contype == ROBOT_CONTYPE)
+
+        def path(body: int) -> list[int]:  # body up to the world
+            out = [body]
+            while body != 0:
+                body = int(m.body_parentid[body])
+                out.append(body)
+            return out
+
+        left, right = (path(int(m.site_bodyid[scene.hand_site[side]])) for side in SIDES)
+        common = next(b for b in left if b in set(right))
+        tops = [p[p.index(common) - 1] for p in (left, right)]  # each arm's first body
+
+        def below(body: int, top: int) -> bool:
+            return top in path(body)
+
+        side = np.array([0 if below(int(m.geom_bodyid[g]), tops[0]) else
+                         1 if below(int(m.geom_bodyid[g]), tops[1]) else 2 for g in robot.tolist()])
+        arm = {k: robot[side == k] for k in (0, 1)}
+        torso = robot[side == 2]
+        bodies = m.geom_bodyid
+
+        def kept(a: int, b: int) -> bool:
+            ba, bb = int(bodies[a]), int(bodies[b])
+            if ba == bb or m.body_parentid[ba] == bb or m.body_parentid[bb] == ba:
+                return False
+            return mujoco.mj_geomDistance(m, d, a, b, touching, None) >= touching
+
+        pairs = [(a, b) for a in arm[0].tolist() for b in arm[1].tolist() if kept(a, b)]
+        self._n_arm_pairs = len(pairs)
+        pairs += [(a, b) for k in (0, 1) for a in arm[k].tolist() for b in torso.tolist() if kept(a, b)]
+        table = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+        self._a, self._b = table[:, 0].copy(), table[:, 1].copy()
+        self._bound = m.geom_rbound[self._a] + m.geom_rbound[self._b]
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the minima (a new run)."""
+        self.arms = self.torso = self.distmax
+        self.arm_contact_ticks = 0
+
+    @property
+    def pair_count(self) -> tuple[int, int]:
+        """(arm-arm, arm-torso) geom pairs checked."""
+        return self._n_arm_pairs, len(self._a) - self._n_arm_pairs
+
+    def distances(self) -> tuple[float, float]:
+        """This tick's smallest (arm-arm, arm-torso) distance (m, ``distmax`` when farther)."""
+        m, d = self.scene.model, self.scene.data
+        xpos = d.geom_xpos
+        lower = np.linalg.norm(xpos[self._a] - xpos[self._b], axis=1) - self._bound
+        best = [self.distmax, self.distmax]
+        for slot, (start, stop) in enumerate(((0, self._n_arm_pairs), (self._n_arm_pairs, len(lower)))):
+            part = lower[start:stop]
+            near = np.flatnonzero(part < self.distmax)
+            # closest bound first: a pair whose bound is past the best distance so far
+            # cannot be closer (the bounding spheres hold their geoms)
+            for k in near[np.argsort(part[near])].tolist():
+                if part[k] >= best[slot]:
+                    break
+                g1, g2 = int(self._a[start + k]), int(self._b[start + k])
+                best[slot] = min(best[slot], float(mujoco.mj_geomDistance(m, d, g1, g2, self.distmax, None)))
+        return best[0], best[1]
+
+    def update(self) -> tuple[float, float]:
+        """:meth:`distances`, kept in the run's minima."""
+        arms, torso = self.distances()
+        self.arms, self.torso = min(self.arms, arms), min(self.torso, torso)
+        self.arm_contact_ticks += arms < 0.0
+        return arms, torso
 
 
 # ---------------------------------------------------------------------------- faults
