@@ -15,6 +15,7 @@ qpdual_controller:
     max_obstacles: 0                   # obstacles tracked at once (0: as many as the task has)
     backend: pinocchio
     solver: ""                         # "": the default (goldfarb_idnani with the C kernels, else daqp)
+    self_collision: false              # true: self-collision rows (arms, hands, torso, parcel; pinocchio only)
     joints: [torso_pitch, torso_roll, torso_yaw,
              l_shoulder_pitch, l_shoulder_roll, l_shoulder_yaw, l_elbow, l_wrist_prosup, l_wrist_pitch, l_wrist_yaw,
              r_shoulder_pitch, r_shoulder_roll, r_shoulder_yaw, r_elbow, r_wrist_prosup, r_wrist_pitch, r_wrist_yaw]

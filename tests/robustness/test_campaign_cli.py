@@ -365,3 +365,57 @@ def test_campaign_json_is_the_campaigns_own_results_with_each_failure_replayable
     replayed = _strict_json(capsys.readouterr().out)
     assert replayed["seed"] == failure["seed"] and replayed["refused"] == "unreachable_start"
     assert replayed["success"] is False and replayed["exit_status"] == 1
+
+
+def test_self_collision_is_recorded_carried_by_the_replay_commands_and_the_runs_keep_the_arms_apart(
+        library, tmp_path, capsys):
+    """``--self-collision`` on a campaign of three scenes (one start out of reach, the
+    --range): recorded in campaign.json and the summary, the two reachable scenes succeed
+    with the arms apart in MuJoCo, the failure's replay command carries the option and,
+    run as printed, writes a run.json whose settings say so; ``qpdual run --self-collision``
+    too, and the PlaCo backend refuses it naming the option."""
+    import shlex
+
+    out = tmp_path / "self"
+    common = ["campaign", TASK, "--scenes", "3", "--seed", "1", "--workers", "1", "--range", "x=-0.52:-0.26",
+              "--library", str(library.folder), "--out", str(out)]
+    assert main([*common, "--self-collision", "--json"]) == 0
+    document = _strict_json(capsys.readouterr().out)
+    header = json.loads((out / "campaign.json").read_text())
+    summary = json.loads((out / "summary.json").read_text())
+    assert header["self_collision"] is True and summary["self_collision"] is True
+    assert document["self_collision"] is True
+    rows = [json.loads(x) for x in (out / RESULTS).read_text().splitlines()]
+    ran = [r for r in rows if r["safe_stop"] != "unreachable_start"]
+    assert len(ran) == 2 and all(r["success"] for r in ran)
+    # no arm-arm overlap in MuJoCo (the geoms, not the QP's cover), nor any touch
+    assert summary["arm_contacts"] == 0 and not any(r["arm_contact"] for r in ran)
+    assert all(r["self_distance_arms_m"] > 0.0 and r["self_distance_torso_m"] > 0.0 for r in ran)
+    (failure,) = document["failures"]
+    replay = shlex.split(failure["replay"])
+    assert "--self-collision" in replay
+    assert main([*replay[1:], "--quiet"]) == 1  # the same refusal (unreachable start)
+    capsys.readouterr()
+    # the other settings of the campaign: resuming without the option is refused, naming it
+    assert main([*common, "--resume"]) == 2
+    assert "self_collision" in capsys.readouterr().err
+    # a campaign.json from before the option existed meant it off: it resumes without it
+    old = {k: v for k, v in header.items() if k != "self_collision"}
+    (out / "campaign.json").write_text(json.dumps(old))
+    before = (out / RESULTS).read_bytes()
+    assert main([*common, "--resume", "--quiet"]) == 0
+    assert (out / RESULTS).read_bytes() == before  # all done: nothing rerun
+    capsys.readouterr()
+
+    # one run: the setting in run.json's and report.html's settings, the arms kept apart
+    run = tmp_path / "run"
+    assert main(["run", TASK, "--self-collision", "--out", str(run), "--library", str(library.folder),
+                 "--quiet"]) == 0
+    extra = json.loads((run / "run.json").read_text())["metadata"]["extra"]
+    assert extra["self_collision"] is True and extra["arm_contact_ticks"] == 0
+    assert extra["self_distance_min_m"]["arms"] > 0.0
+    assert '&quot;self_collision&quot;: true' in (run / "report.html").read_text(encoding="utf-8")
+    assert main(["run", TASK, "--backend", "placo", "--self-collision", "--library", str(library.folder),
+                 "--out", str(tmp_path / "placo")]) == 2
+    err = capsys.readouterr().err
+    assert "--self-collision" in err and "--backend pinocchio" in err

@@ -34,6 +34,10 @@ def test_parameter_file_sets_the_node_parameters(tmp_path):
     ("qpdual_controller:\n  ros__parameters:\n    watchdog_ticks: 0\n", "field 'watchdog_ticks': expected an integer >= 1"),
     ("qpdual_controller:\n  ros__parameters:\n    joints: [torso_pitch]\n", "field 'joints': expected each of the robot's 17"),
     ("qpdual_controller:\n  ros__parameters:\n    robot: ur5\n", "field 'robot': expected a bundled robot"),
+    ("qpdual_controller:\n  ros__parameters:\n    self_collision: 1\n", "field 'self_collision': expected a bool; found 1"),
+    ("qpdual_controller:\n  ros__parameters:\n    backend: placo\n    self_collision: true\n",
+     "field 'self_collision': expected false with backend 'placo'"),
+    ("qpdual_controller:\n  ros__parameters:\n    backend: drake\n", "field 'backend': expected 'pinocchio' or 'placo'"),
     ("other_node:\n  ros__parameters: {}\n", "field 'qpdual_controller': expected"),
     ("qpdual_controller: [1, 2\n", "expected valid YAML"),
     ("!!python/object:os.system {}\n", "expected valid YAML"),
@@ -43,6 +47,24 @@ def test_bad_parameter_file_is_refused_naming_the_file_and_the_parameter(tmp_pat
     with pytest.raises(InputError) as error:
         ControllerParams.from_yaml(path)
     assert str(path) in str(error.value) and field in str(error.value)
+
+
+def test_self_collision_parameter_reaches_the_controller_config(tmp_path):
+    """``self_collision: true`` in the file (or the command line's override) turns the
+    controller's self-collision rows on, through the run options the node builds."""
+    from qpdual.sim.options import RunOptions, controller_config
+    from qpdual.sim.tasks import load_task
+
+    path = write(tmp_path, "qpdual_controller:\n  ros__parameters:\n    self_collision: true\n")
+    p = ControllerParams.from_yaml(path)
+    assert p.self_collision is True
+    assert ControllerParams.from_yaml(write(tmp_path, "qpdual_controller:\n  ros__parameters: {}\n"),
+                                      self_collision=True).self_collision is True
+    assert ControllerParams().check().self_collision is False  # opt-in
+    task = load_task(p.task)
+    on = controller_config(task, RunOptions(backend=p.backend, robot=p.robot, self_collision=p.self_collision))
+    assert on.self_collision is True
+    assert controller_config(task, RunOptions()).self_collision is False
 
 
 def test_core_package_and_command_line_never_import_rclpy():

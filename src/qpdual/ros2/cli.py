@@ -55,7 +55,8 @@ def _cmd_controller(args: argparse.Namespace) -> int:
         return 2
     overrides = {"task": args.task, "library": str(args.library) if args.library else None, "tick": args.tick,
                  "use_sim_time": True if args.use_sim_time else None, "autostart": True if args.autostart else None,
-                 "max_obstacles": args.max_obstacles, "robot": args.robot}
+                 "max_obstacles": args.max_obstacles, "robot": args.robot,
+                 "self_collision": True if args.self_collision else None}
     try:
         if args.params:
             params = ControllerParams.from_yaml(args.params, **overrides)
@@ -148,6 +149,8 @@ def add_parser(sub: argparse._SubParsersAction, parents: Sequence[argparse.Argum
     c.add_argument("--use-sim-time", action="store_true", help="follow /clock")
     c.add_argument("--autostart", action="store_true", help="start the task at the first joint state")
     c.add_argument("--max-obstacles", type=int, help="obstacles the avoidance skill tracks (default: the task's)")
+    c.add_argument("--self-collision", action="store_true",
+                   help="self-collision rows in the QP (the parameter self_collision; backend pinocchio)")
     c.add_argument("--rt-priority", type=int, help="run at SCHED_FIFO with this priority (1-99; root)")
     c.add_argument("--stats-out", type=Path, help="write per-tick latency and joint-state age (CSV) at exit")
     c.add_argument("--duration", type=float, help="exit after this many seconds (wall clock)")

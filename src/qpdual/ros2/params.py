@@ -51,6 +51,8 @@ class ControllerParams:
     backend: str = "pinocchio"
     #: the QP solver ("": the controller's default, goldfarb_idnani with the C kernels)
     solver: str = ""
+    #: self-collision rows in the QP (arms, hands, torso, held parcel; backend pinocchio)
+    self_collision: bool = False
     #: the command's joint order (empty: the robot description's ``joint_names``)
     joints: list[str] = field(default_factory=list)
     joint_states: str = "/joint_states"
@@ -95,6 +97,11 @@ class ControllerParams:
             raise bad("max_obstacles", "an integer in [0, 8] (0: the task's obstacle count)", self.max_obstacles)
         if not self.watchdog_wall_timeout > 0:
             raise bad("watchdog_wall_timeout", "a time > 0 s", self.watchdog_wall_timeout)
+        if self.backend not in ("pinocchio", "placo"):
+            raise bad("backend", "'pinocchio' or 'placo'", self.backend)
+        if self.self_collision and self.backend != "pinocchio":
+            raise InputError(source, "self_collision", "false with backend 'placo' (it keeps no "
+                             "self-collision rows; use backend 'pinocchio')", "true")
         unknown = [j for j in self.joints if j not in names]
         missing = [j for j in names if j not in self.joints]
         if unknown or missing or len(set(self.joints)) != len(self.joints):
@@ -153,5 +160,6 @@ def build_sequencer(params: ControllerParams):
         raise InputError("parameters", "rate", f"the task's control rate {1 / task.control_period:g} Hz "
                          f"(task {task.name})", f"{params.rate:g}")
     library = ensure_library(params.library, task_skill_names(task), parcel_width=task.parcel.size[1])
-    options = RunOptions(backend=params.backend, solver=params.solver or None, robot=params.robot)
+    options = RunOptions(backend=params.backend, solver=params.solver or None, robot=params.robot,
+                         self_collision=params.self_collision)
     return TaskSequencer(task, load_skills(task, library), options)
