@@ -77,25 +77,25 @@ def closest_pairs(sc: SelfCollisionAvoidance, model, data, q) -> dict[str, float
     return out
 
 
-@pytest.fixture(scope="module")
-def crossing_runs():
-    """The crossing motion with and without self-collision rows: the smallest distance
-    per arm-arm shape pair over the run, and the final posture."""
+@pytest.fixture(scope="module", params=[None, "daqp"], ids=["default_solver", "daqp"])
+def crossing_runs(request):
+    """The crossing motion with and without self-collision rows, on the default solver
+    (:func:`qpdual.control.config.default_solver`: the compiled goldfarb_idnani with the
+    kernels) and on DAQP: the smallest distance per arm-arm shape pair over the run, and
+    the final posture. Held at d_s from ~1.3 s on, the roll-out grows a rounding-level
+    difference ~3x per 0.1 s (a 1e-15 rad change of the start moves the final posture by
+    3e-5 rad with DAQP alone): the two solvers end in different postures, so the tests
+    compare distances and rates at each run's own posture, never the postures."""
     sc = probe()
     model = sc.model
     data = model.createData()
     runs = {}
     for on in (False, True):
-        # solver pinned: held at d_s from ~1.3 s on, the roll-out grows a rounding-level
-        # difference ~3x per 0.1 s (a 1e-15 rad change of the start moves the final posture
-        # by 3e-5 rad with DAQP alone), and the finite differences of
-        # test_pair_distance_jacobian_matches_finite_differences sit on a kink of the
-        # parallel palm pads at the final posture of the goldfarb_idnani run
-        controller = DualArmController(grasp=crossing_grasp(), config=ControllerConfig(dt=1e-3, 
-            closed_chain="off", hand_gain=5.0, self_collision=on, solver="daqp"))
+        controller = DualArmController(grasp=crossing_grasp(), config=ControllerConfig(
+            dt=1e-3, closed_chain="off", hand_gain=5.0, self_collision=on, solver=request.param))
         worst: dict[str, float] = {}
 
-        def check(k, q, command, status):
+        def check(k, q, command, status, worst=worst):
             for name, d in closest_pairs(sc, model, data, q).items():
                 worst[name] = min(worst.get(name, math.inf), d)
 
@@ -123,17 +123,45 @@ def test_checked_pairs_cross_branches_and_the_disabled_ones_are_adjacent_own_arm
     assert frozenset(("l_palm_pad", "r_palm_pad")) in checked
     assert frozenset(("chest_trunk", "l_wrist_prosup_link")) in checked
     assert not checked & set(names)  # a disabled shape pair has no capsule pair checked
-    with pytest.raises(ValueError, match="'no_such_link' is no shape"):
+    with pytest.raises(ValueError, match="'no_such_link' is no link, shape or capsule"):
         SelfCollisionPairs.from_cover(cover, sc.model, icub.nominal_configuration(),
                                       hand_joints=(10, 17), touching=SAFETY,
                                       listed=(("chest_trunk", "no_such_link"),))
+
+
+@pytest.mark.parametrize("robot", ["icub", "icub-official", "baxter"])
+def test_every_bundled_robot_builds_its_rows_and_its_listed_link_pairs_are_off(robot):
+    """``self_collision.disabled_pairs`` names links (robot.yaml): every shape on them is
+    left out. icub-official's cover names its shapes ``<link>_cap<k>``: its listed
+    [chest, l_shoulder_2] disables each chest capsule against each l_shoulder_2 one (the
+    description once crashed every self-collision controller of that robot)."""
+    from qpdual.robot.description import load_robot
+
+    description = load_robot(robot)
+    grasp = Grasp.palms_facing(list(description.demo_grasp_center), description.demo_grasp_width)
+    sc = DualArmController(grasp=grasp, config=ControllerConfig(dt=1e-3, self_collision=True),
+                           robot=description).backend.self_collision
+    cover, pairs = sc.cover, sc.pair_set
+    assert pairs.pairs
+    checked = {frozenset((cover.capsules[i].link, cover.capsules[j].link)) for i, j in pairs.pairs}
+    for a, b in description.self_collision_disabled:
+        assert frozenset((a, b)) not in checked
+        shapes_a = {s.name for s in cover.shapes if s.link == a} or {a}
+        shapes_b = {s.name for s in cover.shapes if s.link == b} or {b}
+        listed = {frozenset((d.a, d.b)) for d in pairs.disabled if d.reason == "listed"}
+        # each shape pair of the two links is disabled (as listed, or for an earlier reason)
+        off = {frozenset((d.a, d.b)) for d in pairs.disabled}
+        assert all(frozenset((x, y)) in off for x in shapes_a for y in shapes_b)
+        assert any(frozenset((x, y)) in listed for x in shapes_a for y in shapes_b)
+    if robot == "icub-official":
+        assert len([d for d in pairs.disabled if d.reason == "listed"]) >= 2 * 4 * 3  # 4 chest x 3 shoulder caps
 
 
 def test_culling_keeps_exactly_the_pairs_of_the_full_check(crossing_runs):
     """The per-pair bound drops only pairs that are beyond d_i: the rows found with it
     equal those of the exact distance over every checked capsule pair."""
     worst, q_final, *_ = crossing_runs[True]
-    sc = DualArmController(grasp=crossing_grasp(), config=ControllerConfig(dt=1e-3, 
+    sc = DualArmController(grasp=crossing_grasp(), config=ControllerConfig(dt=1e-3,
         self_collision=True, max_self_collision_rows=10_000)).backend.self_collision
     model, data = sc.model, sc.model.createData()
     rng = np.random.default_rng(17)
@@ -157,15 +185,24 @@ def test_culling_keeps_exactly_the_pairs_of_the_full_check(crossing_runs):
 def test_pair_distance_jacobian_matches_finite_differences(crossing_runs):
     """At the stopped crossing posture (hands, palms and forearms within d_i), the row of
     every candidate (closest points and end points) is the rate of its distance: central
-    differences of the same feature, the points moving with their bodies."""
+    differences of the same feature, the points moving with their bodies.
+
+    There the two palm pads lie parallel (0.001 deg on the default solver) with their ends
+    aligned to 0.3 um, so an end point's closest point on the other pad is within a micron
+    of that pad's own end: the feature (which end point a row follows) is recognised by
+    identity (``rtol=0``); with np.allclose's default ``rtol=1e-5`` (3 um at 0.28 m) the
+    test took the other pad's end and differentiated another distance (2.6e-6 apart)."""
     q0 = crossing_runs[True][1]
-    sc = DualArmController(grasp=crossing_grasp(), config=ControllerConfig(dt=1e-3, 
+    every = probe()
+    palms = closest_pairs(every, every.model, every.model.createData(), q0)["l_palm_pad|r_palm_pad"]
+    assert palms < SAFETY + 1e-3  # the palms are held at d_s
+    sc = DualArmController(grasp=crossing_grasp(), config=ControllerConfig(dt=1e-3,
         self_collision=True, max_self_collision_rows=40)).backend.self_collision
     model, data = sc.model, sc.model.createData()
     pin.computeJointJacobians(model, data, q0)
     candidates = sc.pairs_in_range(data)
-    moving = 0
-    for index, (d, i, j, p, r, distance) in enumerate(candidates[:40]):
+    moving = ends = 0
+    for index, (d, i, j, p, r, _) in enumerate(candidates[:40]):
         pin.computeJointJacobians(model, data, q0)
         d_row, row, name = sc.distance_jacobian(model, data, index)
         assert d_row == d
@@ -173,10 +210,11 @@ def test_pair_distance_jacobian_matches_finite_differences(crossing_runs):
         seg = [sc.capsule_in_world(data, k) for k in (i, j)]
         feature = None
         for side, k in ((0, 0), (0, 1), (1, 0), (1, 1)):
-            if np.allclose((p, r)[side], seg[side][k], atol=1e-12):
+            if np.allclose((p, r)[side], seg[side][k], rtol=0.0, atol=1e-12):
                 feature = (side, k)
+        ends += feature is not None
 
-        def feature_distance(q):
+        def feature_distance(q, i=i, j=j, feature=feature):
             pin.forwardKinematics(model, data, q)
             (a_i, b_i, r_i, _), (a_j, b_j, r_j, _) = (sc.capsule_in_world(data, k) for k in (i, j))
             if feature is None:
@@ -193,6 +231,7 @@ def test_pair_distance_jacobian_matches_finite_differences(crossing_runs):
         moving += np.abs(row).max() > 1e-2
     # end-point rows among them: more rows than capsule pairs (parallel palm pads)
     assert len(candidates[:40]) > len({(i, j) for _, i, j, *_ in candidates[:40]})
+    assert ends >= len(candidates[:40]) - len({(i, j) for _, i, j, *_ in candidates[:40]})
     assert moving >= 20  # (a chest-shoulder pair turns about its own axis: a zero row)
 
 
@@ -268,7 +307,7 @@ def test_rows_switching_at_the_influence_distance_add_no_chatter():
     grasp = Grasp.palms_facing([-0.25, 0.0, 0.08], 0.12)
     sc = probe()
     model, data = sc.model, sc.model.createData()
-    q_start, _, _ = roll_out(DualArmController(grasp=grasp, config=ControllerConfig(dt=1e-3, 
+    q_start, _, _ = roll_out(DualArmController(grasp=grasp, config=ControllerConfig(dt=1e-3,
         closed_chain="off", hand_gain=20.0)), 2000)
     offset = closest_pairs(sc, model, data, q_start)["l_palm_pad|r_palm_pad"] - INFLUENCE
     omega, amplitude = 2 * math.pi * 4.0, 0.015
@@ -281,14 +320,18 @@ def test_rows_switching_at_the_influence_distance_add_no_chatter():
 
     results = {}
     for variant in ("off", "smooth", "stepped"):
-        controller = DualArmController(grasp=grasp, config=ControllerConfig(dt=1e-3, 
+        controller = DualArmController(grasp=grasp, config=ControllerConfig(dt=1e-3,
             closed_chain="off", hand_gain=20.0, self_collision=variant != "off",
             kernels="python"), skills=[(GraspMaintenance(speed), 1.0)])
         if variant == "stepped":
             controller.backend.self_collision.lower_bound = stepped
         gaps = []
-        _, commands, _ = roll_out(controller, 2500, q=q_start, check=lambda k, q, c, s: gaps.append(
-            closest_pairs(sc, model, data, q)["l_palm_pad|r_palm_pad"]) if k >= 500 else None)
+
+        def hovering(k, q, c, s, gaps=gaps):
+            if k >= 500:
+                gaps.append(closest_pairs(sc, model, data, q)["l_palm_pad|r_palm_pad"])
+
+        _, commands, _ = roll_out(controller, 2500, q=q_start, check=hovering)
         second = np.abs(np.diff(commands[500:], n=2, axis=0)).max()
         results[variant] = (np.array(gaps), second)
     gaps, second = results["smooth"]
@@ -300,7 +343,10 @@ def test_rows_switching_at_the_influence_distance_add_no_chatter():
 
 def test_the_damper_bound_is_continuous_at_the_influence_distance_and_zero_at_safety():
     speed = 0.25
-    bound = lambda d: self_collision_lower_bound(d, SAFETY, INFLUENCE, speed)
+
+    def bound(d):
+        return self_collision_lower_bound(d, SAFETY, INFLUENCE, speed)
+
     assert bound(INFLUENCE) == -math.inf and bound(INFLUENCE - 1e-9) < -1e6
     assert bound(SAFETY) == 0.0 and bound(SAFETY - 0.005) == 0.0  # inside: may not get closer
     # near d_s: the classic damper -xi (d - d_s)/(d_i - d_s)
@@ -428,12 +474,15 @@ def test_the_c_and_python_paths_command_the_same_crossing():
     sc = probe()
     model, data = sc.model, sc.model.createData()
     for choice in ("c", "python"):
-        controller = DualArmController(grasp=crossing_grasp(), config=ControllerConfig(dt=1e-3, 
+        controller = DualArmController(grasp=crossing_grasp(), config=ControllerConfig(dt=1e-3,
             closed_chain="off", hand_gain=5.0, self_collision=True, kernels=choice,
             max_self_collision_rows=200))
-        used = []
-        q, commands[choice], _ = roll_out(controller, 3000, check=lambda k, q, c, s: used.append(
-            controller.backend.self_collision.rows_used), every=100)
+        used: list[int] = []
+
+        def count(k, q, c, s, used=used, controller=controller):
+            used.append(controller.backend.self_collision.rows_used)
+
+        q, commands[choice], _ = roll_out(controller, 3000, check=count, every=100)
         finals[choice] = min(closest_pairs(sc, model, data, q).values())
         rows[choice] = used
         assert max(used) < 200
@@ -450,7 +499,7 @@ def test_other_crossings_stop_at_the_safety_distance_too(lock_torso, center, rea
     (14 DoF: the rows' columns are the arms' only)."""
     sc = probe()
     model, data = sc.model, sc.model.createData()
-    controller = DualArmController(grasp=crossing_grasp(center, reach), config=ControllerConfig(dt=1e-3, 
+    controller = DualArmController(grasp=crossing_grasp(center, reach), config=ControllerConfig(dt=1e-3,
         closed_chain="off", hand_gain=5.0, self_collision=True, lock_torso=lock_torso))
     worst = [math.inf]
 

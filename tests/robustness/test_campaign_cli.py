@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 
 from qpdual.cli import main
-from qpdual.sim.campaign import RESULTS, run_campaign, run_scene, CampaignConfig
+from qpdual.sim.campaign import RESULTS, CampaignConfig, run_campaign, run_scene
 from qpdual.sim.faults import parse_fault_option
 
 TASK = "pick_and_place"

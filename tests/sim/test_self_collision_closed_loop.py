@@ -17,6 +17,7 @@ from qpdual.control.config import ControllerConfig
 from qpdual.control.controller import DualArmController, Grasp
 from qpdual.dual_arm.grasp import PALMS_FACING_ROTATION
 from qpdual.sim.scene import Scene
+from qpdual.sim.sensing import SelfDistanceMonitor
 
 SAFETY = ControllerConfig().self_collision_safety_distance
 
@@ -60,10 +61,12 @@ def smallest_distance(scene: Scene, pairs, distmax: float = 0.05) -> float:
     return best
 
 
-def run(reach: float, self_collision: bool, ticks: int = 3000) -> tuple[float, float, object]:
+def run(reach: float, self_collision: bool, ticks: int = 3000) -> tuple[float, float, object, SelfDistanceMonitor]:
     """Smallest MuJoCo distance (m) over the run of every checked pair, of the arm-arm
-    pairs, and the last status."""
+    pairs, the last status, and the closed loop's own monitor of the robot's distance to
+    itself (:class:`~qpdual.sim.sensing.SelfDistanceMonitor`, what run.json records)."""
     scene = Scene(parcel=None, table=None, gravity_compensation=True)
+    monitor = SelfDistanceMonitor(scene)  # at the nominal posture, as the closed loop builds it
     substeps = round(1e-3 / scene.model.opt.timestep)
     controller = DualArmController(grasp=crossing_grasp(reach), config=ControllerConfig(dt=1e-3, 
         closed_chain="off", hand_gain=5.0, self_collision=True))
@@ -83,14 +86,19 @@ def run(reach: float, self_collision: bool, ticks: int = 3000) -> tuple[float, f
         if k % 5 == 0:
             worst = min(worst, smallest_distance(scene, pairs))
             worst_arms = min(worst_arms, smallest_distance(scene, arms))
-    return worst, worst_arms, status
+            monitor.update()
+    return worst, worst_arms, status, monitor
 
 
 @pytest.mark.parametrize("reach", [0.12, 0.2])
 def test_forearms_driven_across_the_body_never_touch_in_mujoco(reach):
-    _, without, _ = run(reach, self_collision=False)
+    _, without, _, seen = run(reach, self_collision=False)
     assert without < -0.02  # the same motion drives the forearms through each other
-    every, arms, status = run(reach, self_collision=True)
+    # the closed loop's monitor sees it too (its arm-arm pairs include these)
+    assert seen.arms <= without + 1e-12 and seen.arm_contact_ticks > 0
+    every, arms, status, seen = run(reach, self_collision=True)
+    assert seen.arm_contact_ticks == 0 and seen.arms > 0.5 * SAFETY
+    assert seen.arms == pytest.approx(arms, abs=1e-12)  # the closest arm-arm pair is a checked one
     # The MuJoCo geoms lie inside the cover: their distance is at least the cover's,
     # which the rows keep at d_s (less the servos' lag behind the command).
     assert every > 0.5 * SAFETY and arms > 0.5 * SAFETY
