@@ -1,7 +1,7 @@
 """The ``qpdual`` command line: one subcommand per stage.
 
     qpdual learn KIND DEMO --library DIR --name NAME   teach one skill (learning)
-    qpdual run TASK.yaml [--seed N] [--out DIR] [--video] [--viewer]
+    qpdual run TASK.yaml [--seed N] [--out DIR] [--video] [--viewer] [--self-collision]
                                                     roll a task out in MuJoCo (roll-out)
     qpdual demo                                     learn the bundled skills, run the
                                                     pick-and-place with an unexpected
@@ -11,6 +11,7 @@
     qpdual teach DEMO.csv                           drag the hand in the viewer, record it
     qpdual campaign TASK.yaml --scenes N --seed S   randomized scenes in parallel, summarized
                                                     (--fault, --range, --resume, --min-success,
+                                                    --self-collision,
                                                     --backend ray --address HOST:PORT;
                                                     --scene-seed S --out DIR: one scene's report)
     qpdual figures [--out DIR]                      the paper's four figures (PNG, SVG, caption)

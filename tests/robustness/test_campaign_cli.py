@@ -394,6 +394,10 @@ def test_self_collision_is_recorded_carried_by_the_replay_commands_and_the_runs_
     (failure,) = document["failures"]
     replay = shlex.split(failure["replay"])
     assert "--self-collision" in replay
+    import html
+
+    page = (out / "campaign.html").read_text(encoding="utf-8")
+    assert "<th>self-collision rows</th><td>on</td>" in page and html.escape(failure["replay"]) in page
     assert main([*replay[1:], "--quiet"]) == 1  # the same refusal (unreachable start)
     capsys.readouterr()
     # the other settings of the campaign: resuming without the option is refused, naming it

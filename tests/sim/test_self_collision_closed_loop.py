@@ -68,12 +68,12 @@ def run(reach: float, self_collision: bool, ticks: int = 3000) -> tuple[float, f
     scene = Scene(parcel=None, table=None, gravity_compensation=True)
     monitor = SelfDistanceMonitor(scene)  # at the nominal posture, as the closed loop builds it
     substeps = round(1e-3 / scene.model.opt.timestep)
-    controller = DualArmController(grasp=crossing_grasp(reach), config=ControllerConfig(dt=1e-3, 
+    controller = DualArmController(grasp=crossing_grasp(reach), config=ControllerConfig(dt=1e-3,
         closed_chain="off", hand_gain=5.0, self_collision=True))
     pairs = checked_geom_pairs(scene, controller)  # the pairs, from a controller with rows
     arms = checked_geom_pairs(scene, controller, arms_only=True)
     if not self_collision:
-        controller = DualArmController(grasp=crossing_grasp(reach), config=ControllerConfig(dt=1e-3, 
+        controller = DualArmController(grasp=crossing_grasp(reach), config=ControllerConfig(dt=1e-3,
             closed_chain="off", hand_gain=5.0))
     worst = worst_arms = np.inf
     status = None

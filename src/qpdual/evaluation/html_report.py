@@ -194,6 +194,8 @@ def write_campaign_html(folder: str | os.PathLike[str], summary: dict[str, Any],
              ("successes", f"{f.get('successes')}/{f.get('scenes')} = {_fmt(rate, 100, ' %')} "
                            f"(Wilson 95 % CI {_fmt(ci[0], 100, ' %')} - {_fmt(ci[1], 100, ' %')})"),
              ("drops", summary.get("drops")), ("collisions", summary.get("collisions")),
+             ("arm-arm contacts (MuJoCo)", summary.get("arm_contacts", "-")),
+             ("self-collision rows", "on" if summary.get("self_collision") else "off"),
              ("force-band violations", summary.get("force_band_violations")),
              ("joint-limit violations", summary.get("joint_limit_violations")),
              ("NaN commands", summary.get("nan_commands")), ("crashes", summary.get("crashes")),
