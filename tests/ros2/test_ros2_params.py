@@ -65,6 +65,11 @@ def test_self_collision_parameter_reaches_the_controller_config(tmp_path):
     on = controller_config(task, RunOptions(backend=p.backend, robot=p.robot, self_collision=p.self_collision))
     assert on.self_collision is True
     assert controller_config(task, RunOptions()).self_collision is False
+    # the run options refuse what the backend cannot honour, naming the option
+    with pytest.raises(ValueError, match="option self_collision: backend 'placo' keeps no self-collision rows"):
+        controller_config(load_task("pick_and_place"), RunOptions(backend="placo", self_collision=True))
+    with pytest.raises(ValueError, match="option self_collision: expected True or False, got 'yes'"):
+        controller_config(task, RunOptions(self_collision="yes"))  # type: ignore[arg-type]
 
 
 def test_core_package_and_command_line_never_import_rclpy():
