@@ -10,11 +10,14 @@ writes into the output folder
   ``O_APPEND`` file, then ``fsync``) the moment the scene ends: what was sampled, the
   drawn faults, the outcome and the tick times. It is the campaign's record;
 - ``campaign.json``: what the campaign is (task file and its hash, seeds, ranges, faults,
-  back end settings), written first; ``--resume`` checks it;
+  back end settings, the solver, ``self_collision``), written first; ``--resume`` checks it;
 - ``scenes.csv``, ``summary.json``, ``summary.txt``: regenerated from ``scenes.jsonl`` at
   the end (also after an interrupt): success rate over the feasible scenes with a Wilson
-  95 % interval, drops, collisions, safe stops by reason and phase, refusals, NaN
-  commands, crashes, the ranges with their sources, the faults, ``interrupted``.
+  95 % interval, drops, collisions, the arms' contacts with each other and their closest
+  approach to each other and to the torso in MuJoCo
+  (:class:`~qpdual.sim.sensing.SelfDistanceMonitor`), safe stops by reason and phase,
+  refusals, NaN commands, crashes, the ranges with their sources, the faults,
+  ``interrupted``.
 
 Interrupts and resume. SIGINT and SIGTERM stop the campaign within a few seconds: the
 workers are terminated, the finished scenes stay in ``scenes.jsonl``, the summary is
@@ -113,6 +116,7 @@ import numpy as np
 from qpdual.control.config import default_solver
 from qpdual.sim.faults import Fault, draw_faults, faults_json
 from qpdual.sim.scene import ObstacleShape
+from qpdual.sim.sensing import SELF_DISTANCE_MAX
 from qpdual.sim.tasks import Obstacle, ObstacleEvent, Parcel, Pose, Task, load_task
 
 BACKENDS = ("process", "serial", "ray")
@@ -1109,8 +1113,6 @@ def summary_text(s: dict[str, Any]) -> str:
 
 def _fmt_mm(v: Any) -> str:
     """A self distance (m) in mm; at the monitor's cap: ``>= 30 mm``."""
-    from qpdual.sim.sensing import SELF_DISTANCE_MAX
-
     if not (isinstance(v, (int, float)) and math.isfinite(v)):
         return "-"
     return f">= {1e3 * SELF_DISTANCE_MAX:.0f} mm" if v >= SELF_DISTANCE_MAX else f"{1e3 * v:.1f} mm"
