@@ -631,7 +631,11 @@ def build_parser() -> argparse.ArgumentParser:
     kw: dict[str, Any] = {"formatter_class": HelpFormatter, "parents": [common]}
 
     demo = sub.add_parser("demo", help="learn, roll out and evaluate the paper's pick-and-place with an obstacle",
-        description=_fill("The paper's three stages in one command: learn the bundled skills missing from --library (skills already there, e.g. retaught ones, are kept and named), run the pick-and-place with an obstacle appearing during the transport, and write the report (report.html, metrics.json, plots) to --out."), **kw)
+        description=_fill("The paper's three stages in one command: learn the bundled skills "
+                          "missing from --library (skills already there, e.g. retaught ones, are "
+                          "kept and named), run the pick-and-place with an obstacle appearing "
+                          "during the transport, and write the report (report.html, metrics.json, "
+                          "plots) to --out."), **kw)
     _add_robot_argument(demo)
     demo.add_argument("--library", type=Path, default=DEFAULT_LIBRARY, help="skill library folder")
     demo.add_argument("--out", type=Path, default=Path("reports") / "demo", help="report folder")
@@ -641,7 +645,11 @@ def build_parser() -> argparse.ArgumentParser:
     demo.set_defaults(func=_cmd_demo)
 
     run = sub.add_parser("run", help="run a task file (or a bundled task's name) in MuJoCo",
-        description=_fill('Roll a task out in MuJoCo with the skills of --library (missing bundled skills are learned) and write its report to --out. Exit status 0 when the task succeeded and every judged metric passed, 1 otherwise (a failed metric, a safe stop), 2 on bad input. --json prints the metrics as JSON.'), **kw)
+        description=_fill("Roll a task out in MuJoCo with the skills of --library (missing bundled "
+                          "skills are learned) and write its report to --out. Exit status 0 when "
+                          "the task succeeded and every judged metric passed, 1 otherwise (a "
+                          "failed metric, a safe stop), 2 on bad input. --json prints the metrics "
+                          "as JSON."), **kw)
     _add_robot_argument(run)
     run.add_argument("task", help="task file (YAML) or bundled task name, e.g. pick_and_raise")
     run.add_argument("--seed", type=int, help="override the task's seed")
@@ -661,7 +669,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--solver", default=None, help="QP solver of the pinocchio backend (default: goldfarb_idnani, "
                      "the compiled solver, with the C kernels; daqp without them; `qpdual solvers` lists them)")
     run.add_argument("--lock-torso", action="store_true", help="arms only (14 DoF)")
-    run.add_argument("--self-collision", action="store_true", help="keep the robot clear of itself: self-collision rows in the QP between the arms, the hands, the torso and the held parcel (ControllerConfig.self_collision; backend pinocchio; recorded in run.json/campaign.json)")
+    run.add_argument("--self-collision", action="store_true",
+                     help="keep the robot clear of itself: self-collision rows in the QP between "
+                          "the arms, the hands, the torso and the held parcel "
+                          "(ControllerConfig.self_collision; backend pinocchio; recorded in "
+                          "run.json/campaign.json)")
     run.add_argument("--json", action="store_true", help="print the metrics as one JSON document on stdout "
                      "(the summary goes to stderr)")
     run.add_argument("--fault", action="append", metavar="'KIND: {...}'",
@@ -671,7 +683,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.set_defaults(func=_cmd_run)
 
     reteach = sub.add_parser("reteach", help='replace one skill of a library from a new demonstration',
-        description=_fill("Learn the skill NAME again, of the same kind and role, from a new demonstration; the library's other skills are untouched. A bundled demonstration to try: qpdual/data/demonstrations/ in the package."), **kw)
+        description=_fill("Learn the skill NAME again, of the same kind and role, from a new "
+                          "demonstration; the library's other skills are untouched. A bundled "
+                          "demonstration to try: qpdual/data/demonstrations/ in the package."), **kw)
     reteach.add_argument("name", help="the skill to replace (as the report names it)")
     reteach.add_argument("demonstration", help="new demonstration file (.csv or .npz)")
     reteach.add_argument("--library", type=Path, default=DEFAULT_LIBRARY, help="skill library folder")
@@ -681,7 +695,9 @@ def build_parser() -> argparse.ArgumentParser:
     reteach.set_defaults(func=_cmd_reteach)
 
     reach = sub.add_parser("reachability", help='map where the two-hand grasp of a parcel is reachable',
-        description=_fill('Run the controller kinematically toward the palms-facing grasp of a parcel at every point of a y-z grid and draw where both hands converge (o) or not (x).'), **kw)
+        description=_fill("Run the controller kinematically toward the palms-facing grasp of a "
+                          "parcel at every point of a y-z grid and draw where both hands converge "
+                          "(o) or not (x)."), **kw)
     _add_robot_argument(reach)
     reach.add_argument("--width", type=float, default=0.24, help="parcel width between the palms [m]")
     reach.add_argument("--x", type=float, default=-0.28, help="parcel centre depth in root_link [m] (forward < 0)")
@@ -694,7 +710,12 @@ def build_parser() -> argparse.ArgumentParser:
     reach.set_defaults(func=_cmd_reachability)
 
     campaign = sub.add_parser("campaign", help='run many randomized scenes of a task in parallel and summarize them',
-        description=_fill('Randomized scenes of a task (parcel, goal, timing, faults) in parallel, summarized in --out (scenes.csv, summary.json). Exit status 1 on a crash, a NaN command or a success rate below --min-success. --json prints the summary as JSON, with each failed scene\'s reason and the command that replays it. One --scene-seed replays that scene with a full report.'), **kw)
+        description=_fill("Randomized scenes of a task (parcel, goal, timing, faults) in parallel, "
+                          "summarized in --out (scenes.csv, summary.json). Exit status 1 on a "
+                          "crash, a NaN command or a success rate below --min-success. --json "
+                          "prints the summary as JSON, with each failed scene's reason and the "
+                          "command that replays it. One --scene-seed replays that scene with a "
+                          "full report."), **kw)
     _add_robot_argument(campaign)
     campaign.add_argument("task", help="pick_and_place or pick_and_raise task file (YAML) or bundled task name")
     campaign.add_argument("--scenes", type=int, default=200, help="number of scenes")
@@ -716,18 +737,26 @@ def build_parser() -> argparse.ArgumentParser:
                                "range [lo, hi] drawn per scene, e.g. 'push: {body: parcel, force: [0, 0, [-40, -20]], "
                                "start: 2.5, duration: 0.2}'")
     campaign.add_argument("--range", action="append", metavar="NAME=LO:HI",
-                          help="override one scene range (repeatable), names as in summary.json, e.g. parcel_mass=0.05:0.8")
+                          help="override one scene range (repeatable), names as in summary.json, "
+                               "e.g. parcel_mass=0.05:0.8")
     campaign.add_argument("--resume", action="store_true",
                           help="continue the interrupted campaign in --out, skipping its finished scenes")
     campaign.add_argument("--min-success", type=float, metavar="R",
                           help="exit with status 1 when the feasible success rate is below R (0-1)")
     campaign.add_argument("--address", help="Ray cluster HOST:PORT (with --backend ray; RAY_ADDRESS works too)")
     campaign.add_argument("--video", action="store_true", help="with one --scene-seed: also render the video")
-    campaign.add_argument("--self-collision", action="store_true", help="keep the robot clear of itself: self-collision rows in the QP between the arms, the hands, the torso and the held parcel (ControllerConfig.self_collision; backend pinocchio; recorded in run.json/campaign.json)")
+    campaign.add_argument("--self-collision", action="store_true",
+                          help="keep the robot clear of itself: self-collision rows in the QP "
+                               "between the arms, the hands, the torso and the held parcel "
+                               "(ControllerConfig.self_collision; backend pinocchio; recorded in "
+                               "run.json/campaign.json)")
     campaign.set_defaults(func=_cmd_campaign)
 
-    teach = sub.add_parser("teach", help='kinesthetic teaching: drag the hand in the MuJoCo viewer, record a demonstration',
-        description=_fill('Open the MuJoCo viewer (needs a display), drag the hand or the parcel with the mouse and record its path into a demonstration file for qpdual learn.'), **kw)
+    teach = sub.add_parser("teach", help="kinesthetic teaching: drag the hand in the MuJoCo viewer, "
+                           "record a demonstration",
+        description=_fill("Open the MuJoCo viewer (needs a display), drag the hand or the parcel "
+                          "with the mouse and record its path into a demonstration file for qpdual "
+                          "learn."), **kw)
     _add_robot_argument(teach)
     teach.add_argument("out", type=Path, help="demonstration file to write (.csv or .npz)")
     teach.add_argument("--frame", choices=("right_hand", "left_hand", "object", "parcel"), default="right_hand",
@@ -737,7 +766,8 @@ def build_parser() -> argparse.ArgumentParser:
     teach.set_defaults(func=_cmd_teach)
 
     figures = sub.add_parser("figures", help="regenerate the paper's four figures (PNG + SVG + caption)",
-        description=_fill("Regenerate the paper's four figures from runs of the bundled tasks, each as PNG, SVG and a caption."), **kw)
+        description=_fill("Regenerate the paper's four figures from runs of the bundled tasks, "
+                          "each as PNG, SVG and a caption."), **kw)
     _add_robot_argument(figures)
     figures.add_argument("--out", type=Path, default=Path("figures"), help="output folder (default figures/)")
     figures.add_argument("--library", type=Path, default=DEFAULT_LIBRARY,
@@ -747,7 +777,8 @@ def build_parser() -> argparse.ArgumentParser:
     figures.set_defaults(func=_cmd_figures)
 
     replay = sub.add_parser("replay", help='a finished run in 3-D in the browser (viser; http://127.0.0.1 only)',
-        description=_fill('Write an offline 3-D replay (replay.html) of a finished run and serve it on 127.0.0.1 with viser.'), **kw)
+        description=_fill("Write an offline 3-D replay (replay.html) of a finished run and serve "
+                          "it on 127.0.0.1 with viser."), **kw)
     replay.add_argument("run_dir", type=Path, help="a run's report folder (from qpdual run)")
     replay.add_argument("--port", type=int, default=8080, help="port on 127.0.0.1 (default 8080)")
     replay.add_argument("--no-serve", action="store_true", help="only write replay.html (offline) and stop")
@@ -756,13 +787,14 @@ def build_parser() -> argparse.ArgumentParser:
     replay.set_defaults(func=_cmd_replay)
 
     solvers = sub.add_parser("solvers", help="solve the QPs of a run with every installed QP solver and compare",
-        description=_fill("Roll TASK out (backend pinocchio, DAQP), record every tick's QP, and solve an evenly "
-                          "spaced sample of them with DAQP on the buffers (the reference) and every installed "
-                          "QP solver, and the PlaCo backend (row placo) solving each of those ticks again from the same "
-                          "joints and references: agreement with the reference (max |dq - dq_ref|, rad/s), time per "
-                          "solve (median, p95), failures and the largest limit violation. Ticks PlaCo cannot "
-                          "represent (obstacle rows) are counted as skipped, not compared. Exit status 1 when a "
-                          "solver failed on a QP."), **kw)
+        description=_fill("Roll TASK out (backend pinocchio, DAQP), record every tick's QP, and "
+                          "solve an evenly spaced sample of them with DAQP on the buffers (the "
+                          "reference) and every installed QP solver, and the PlaCo backend (row "
+                          "placo) solving each of those ticks again from the same joints and "
+                          "references: agreement with the reference (max |dq - dq_ref|, rad/s), "
+                          "time per solve (median, p95), failures and the largest limit violation. "
+                          "Ticks PlaCo cannot represent (obstacle rows) are counted as skipped, "
+                          "not compared. Exit status 1 when a solver failed on a QP."), **kw)
     solvers.add_argument("task", nargs="?", default="pick_and_place",
                          help="task file (YAML) or bundled task name (default: pick_and_place)")
     solvers.add_argument("--ticks", type=int, default=50, help="QPs to compare, evenly spaced over the run")
