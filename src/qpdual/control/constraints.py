@@ -324,7 +324,8 @@ class ObstacleClearance:
 
     .. math::
 
-        \\dot d = n^T J_c(q)\\,\\dot q - n^T v_o \\;\\ge\\; \\min\\left(0,\\; -\\xi\\,\\frac{d - d_s}{\\Delta t}\\right),
+        \\dot d = n^T J_c(q)\\,\\dot q - n^T v_o
+        \\;\\ge\\; \\min\\left(0,\\; -\\xi\\,\\frac{d - d_s}{\\Delta t}\\right),
         \\qquad J_c = J_v + [c - o]_\\times^T J_\\omega
 
     (:math:`J_v, J_\\omega` the ``LOCAL_WORLD_ALIGNED`` Jacobian of the body's joint frame at

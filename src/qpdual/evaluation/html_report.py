@@ -93,7 +93,8 @@ def write_html_report(folder: str | os.PathLike[str], *, log: RunLog | None = No
     for name, mime in VIDEOS:
         path = folder / name
         if path.is_file():
-            tag = (f"<video id=\"video\" controls loop muted src=\"{_data_uri(path, mime)}\"></video>" if mime.startswith("video")
+            tag = (f"<video id=\"video\" controls loop muted src=\"{_data_uri(path, mime)}\"></video>"
+                   if mime.startswith("video")
                    else f"<img id=\"video\" alt=\"video of the run\" src=\"{_data_uri(path, mime)}\">")
             parts += ["<h2>Video</h2>", tag]
             break
@@ -101,17 +102,21 @@ def write_html_report(folder: str | os.PathLike[str], *, log: RunLog | None = No
     if replay.is_file():
         parts += ["<h2>3-D replay</h2>", "<p>Drag to orbit, scroll to zoom; the playback bar at the bottom "
                   "scrubs through time.</p>",
-                  f"<iframe id=\"replay\" title=\"3-D replay\" srcdoc=\"{html.escape(replay.read_text(encoding='utf-8'), quote=True)}\"></iframe>"]
+                  "<iframe id=\"replay\" title=\"3-D replay\" srcdoc=\""
+                  f"{html.escape(replay.read_text(encoding='utf-8'), quote=True)}\"></iframe>"]
     for name, heading in PLOTS:
         path = folder / f"{name}.png"
         if path.is_file():
-            parts += [f"<h2>{html.escape(heading)}</h2>", f"<img alt=\"{name}\" src=\"{_data_uri(path, 'image/png')}\">"]
+            parts += [f"<h2>{html.escape(heading)}</h2>",
+                      f"<img alt=\"{name}\" src=\"{_data_uri(path, 'image/png')}\">"]
     if meta is not None:
         settings = {"task": meta.task, "seed": meta.seed, "goal_position_m": meta.goal_position,
                     "goal_quaternion_wxyz": meta.goal_quaternion, "desired_force_N": meta.desired_force,
                     "skills": meta.skills, "control_dt_s": meta.control_dt, "force_sensing": meta.force_sensing,
                     "obstacle_events": [ev.__dict__ for ev in meta.obstacle_events], "extra": meta.extra}
-        parts += ["<h2>Settings</h2>", f"<pre id=\"settings\">{html.escape(json.dumps(settings, indent=1, default=str))}</pre>"]
+        parts += ["<h2>Settings</h2>",
+                  "<pre id=\"settings\">"
+                  f"{html.escape(json.dumps(settings, indent=1, default=str))}</pre>"]
     parts.append(f"<p class=\"info\">Folder: <code>{html.escape(str(folder.resolve()))}</code>. Replay in 3-D: "
                  f"<code>qpdual replay {html.escape(shlex.quote(str(folder)))}</code></p>")
     path = folder / "report.html"
