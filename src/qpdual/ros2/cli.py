@@ -133,7 +133,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 def add_parser(sub: argparse._SubParsersAction, parents: Sequence[argparse.ArgumentParser] = ()) -> None:
     """Register ``qpdual ros2 ...`` on the main parser's subcommands (``parents``: the
     options every subcommand shares, ``-v``/``-q``)."""
-    ros2 = sub.add_parser("ros2", parents=list(parents), help="the controller as a ROS 2 node, the MuJoCo iCub as its robot",
+    ros2 = sub.add_parser("ros2", parents=list(parents),
+                          help="the controller as a ROS 2 node, the MuJoCo iCub as its robot",
                           description="The controller as a ROS 2 node (controller), the MuJoCo iCub as its "
                                       "robot (sim), or both running the pick-and-place over topics (demo). "
                                       "Needs the ros2 extra: pip install 'qpdual[ros2]'.",

@@ -8,21 +8,24 @@ report are exactly those of ``qpdual run``; only the controller is elsewhere.
 
 Publishes: ``/clock`` (``rosgraph_msgs/Clock``, the simulated time; lockstep only),
 ``joint_states`` (``sensor_msgs/JointState``: measured positions and velocities, stamped
-with the simulated time, or in ``realtime`` with the wall clock), ``left_palm/wrench`` and ``right_palm/wrench`` (``geometry_msgs/WrenchStamped``, frames
-``l_hand``/``r_hand``: the palm's normal contact force on ``force.z``, N),
-``/qpdual/parcel_pose`` (``geometry_msgs/PoseStamped``, root_link), ``/qpdual/obstacles``
+with the simulated time, or in ``realtime`` with the wall clock), ``left_palm/wrench`` and
+``right_palm/wrench`` (``geometry_msgs/WrenchStamped``, frames ``l_hand``/``r_hand``: the
+palm's normal contact force on ``force.z``, N), ``/qpdual/parcel_pose``
+(``geometry_msgs/PoseStamped``, root_link), ``/qpdual/obstacles``
 (``visualization_msgs/MarkerArray``: the obstacles present in the scene, as a perception
-module would report them: on a change and every 50 ticks; transient local). Consumes ``/qpdual/joint_commands`` (and
-``/qpdual/joint_velocity_commands``) ``std_msgs/Float64MultiArray`` in the robot description's ``joint_names``
-order, checked (length, finite) before they reach the servos; and, with ``inject_slots``,
+module would report them: on a change and every 50 ticks; transient local). Consumes
+``/qpdual/joint_commands`` (and ``/qpdual/joint_velocity_commands``)
+``std_msgs/Float64MultiArray`` in the robot description's ``joint_names`` order, checked
+(length, finite) before they reach the servos; and, with ``inject_slots``,
 ``/qpdual/sim/inject_obstacles`` (``visualization_msgs/MarkerArray``, spheres and cubes in
 root_link): obstacles put into the scene from outside, logged like the task's own.
 
 Pacing: ``lockstep`` (the default) waits for the command of each tick before stepping the
 physics (up to ``lockstep_timeout`` s of wall time, then the servos keep the last command
 and the tick counts as missed); ``realtime`` steps at wall-clock rate with whatever command
-arrived last. A tick without a fresh command holds the last position with zero velocity. When the controller stops commanding for good the robot holds its last
-command to the end of the task (a real servo would too).
+arrived last. A tick without a fresh command holds the last position with zero velocity.
+When the controller stops commanding for good the robot holds its last command to the end of
+the task (a real servo would too).
 """
 
 from __future__ import annotations
@@ -430,7 +433,8 @@ def run(task_name: str, library: str, out: Path | None, *, realtime: bool = Fals
         else:
             log(f"{'SUCCESS' if metrics.success else 'FAILED'}")
         log(f"over ROS 2: {remote.missed} ticks without a fresh command, round trip median "
-            f"{1e3 * run_extra['ros2_round_trip_median_s']:.2f} ms, p99 {1e3 * run_extra['ros2_round_trip_p99_s']:.2f} ms; "
+            f"{1e3 * run_extra['ros2_round_trip_median_s']:.2f} ms, "
+            f"p99 {1e3 * run_extra['ros2_round_trip_p99_s']:.2f} ms; "
             f"simulated {result.sim_time:.1f} s in {result.wall_time:.1f} s")
         code = 0 if metrics.success else 1
     except KeyboardInterrupt:
