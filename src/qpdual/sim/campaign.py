@@ -229,7 +229,8 @@ def parse_range_option(text: str) -> tuple[str, Any]:
         return name, parts[0]
     if len(parts) != 2 or not parts[0] <= parts[1] or not all(math.isfinite(p) for p in parts) or (
             low is not None and not (low <= parts[0] and parts[1] <= high)):
-        raise CampaignError(f"--range {name}: expected LO:HI with LO <= HI{where} within [{low:g}, {high:g}], got {value!r}")
+        raise CampaignError(f"--range {name}: expected LO:HI with LO <= HI{where} within "
+                            f"[{low:g}, {high:g}], got {value!r}")
     return name, (parts[0], parts[1])
 
 
@@ -296,7 +297,8 @@ def sample_scene(base: Task, seed: int, ranges: SceneRanges | RangePlan | None =
     the others do not depend on what is kept.
     """
     if base.kind not in SAMPLED_KINDS:
-        raise CampaignError(f"{base.source}: campaigns sample {' and '.join(SAMPLED_KINDS)} tasks; got kind {base.kind!r}")
+        raise CampaignError(f"{base.source}: campaigns sample {' and '.join(SAMPLED_KINDS)} tasks; "
+                            f"got kind {base.kind!r}")
     if not 0.0 <= infeasible_fraction <= 1.0:
         raise CampaignError(f"infeasible_fraction: expected a fraction in [0, 1], got {infeasible_fraction}")
     plan = plan_ranges(base) if ranges is None else ranges if isinstance(ranges, RangePlan) else RangePlan(ranges, {})
@@ -1089,8 +1091,10 @@ def summary_text(s: dict[str, Any]) -> str:
         f"  arm-arm contacts      {s.get('arm_contacts', 0)} (closest arm-arm "
         f"{_fmt_mm(s.get('self_distance_arms_min_m'))}, arm-torso {_fmt_mm(s.get('self_distance_torso_min_m'))}; "
         f"self-collision rows {'on' if s.get('self_collision') else 'off'})",
-        f"  force-band violations {s['force_band_violations']} (< {100 * FORCE_BAND_FRACTION:.0f} % of transport ticks in band)",
-        f"  joint-limit violations {s['joint_limit_violations']} (worst margin {math.degrees(s['joint_margin_min_rad']):+.2f} deg)",
+        f"  force-band violations {s['force_band_violations']} "
+        f"(< {100 * FORCE_BAND_FRACTION:.0f} % of transport ticks in band)",
+        f"  joint-limit violations {s['joint_limit_violations']} "
+        f"(worst margin {math.degrees(s['joint_margin_min_rad']):+.2f} deg)",
         f"  NaN commands          {s['nan_commands']}",
         f"  crashes               {s['crashes']}",
         f"  infeasible scenes     {inf['scenes']}: stopped safely {inf['stopped_safely']}/{inf['scenes']} "
@@ -1137,7 +1141,8 @@ def write_campaign(out: str | os.PathLike[str], rows: Sequence[dict[str, Any]], 
     files = {"scenes": folder / "scenes.csv", "summary_json": folder / "summary.json",
              "summary_text": folder / "summary.txt"}
     atomic_write_bytes(files["scenes"], buf.getvalue().encode("utf-8"))
-    atomic_write_bytes(files["summary_json"], (json.dumps(_jsonable(summary), indent=2, allow_nan=False) + "\n").encode())
+    atomic_write_bytes(files["summary_json"],
+                       (json.dumps(_jsonable(summary), indent=2, allow_nan=False) + "\n").encode())
     atomic_write_bytes(files["summary_text"], (text + "\n").encode("utf-8"))
     return files
 
