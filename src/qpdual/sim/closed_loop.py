@@ -436,7 +436,9 @@ class ClosedLoop:
             held = in_hold
             midpoint = 0.5 * (T_left[:3, 3] + T_right[:3, 3])
             if held and phase_name != "grasp":
-                gap = float(np.linalg.norm(T_parcel[:3, 3] - midpoint - (T_parcel[:3, :3] @ -np.array([self.robot.grasp_offset_x, 0, 0]))))
+                gap = float(np.linalg.norm(
+                    T_parcel[:3, 3] - midpoint
+                    - (T_parcel[:3, :3] @ -np.array([self.robot.grasp_offset_x, 0, 0]))))
                 if gap > DROP_DISTANCE:
                     dropped = True
             if T_parcel[2, 3] < parcel_start_z - DROP_DISTANCE:

@@ -189,7 +189,8 @@ class _Problem(Exception):
 
 def _number(value: Any, field: str, unit: str, *, lo: float | None = None, hi: float | None = None,
             positive: bool = False) -> float:
-    bounds = ("> 0" if positive else f">= {lo:g}" if lo is not None else "") + (f", <= {hi:g}" if hi is not None else "")
+    bounds = (("> 0" if positive else f">= {lo:g}" if lo is not None else "")
+              + (f", <= {hi:g}" if hi is not None else ""))
     expected = f"a number{(' ' + bounds) if bounds else ''}{(' in ' + unit) if unit else ''} or a range [lo, hi]"
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(float(value)):
         raise _Problem(field, expected, value)
@@ -255,7 +256,8 @@ def _parse_one(item: Any, field: str) -> Fault:
         raw = obj["N"]
         if isinstance(raw, dict):
             per = _mapping(raw, f"{f}.N", ("left", "right"), ("left", "right"))
-            return ForceBias(left=_value(per["left"], f"{f}.N.left", "N"), right=_value(per["right"], f"{f}.N.right", "N"))
+            return ForceBias(left=_value(per["left"], f"{f}.N.left", "N"),
+                             right=_value(per["right"], f"{f}.N.right", "N"))
         value = _value(raw, f"{f}.N", "N")
         return ForceBias(left=value, right=value)
     if kind == "push":

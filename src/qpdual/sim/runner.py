@@ -136,7 +136,8 @@ def run_task(task: Task | str | Path, library: str | os.PathLike[str], *,
     # (its demonstrations' stored spread: a retaught skill is judged by its own teacher)
     spread = lib.spread(task.skills.task_dynamics)
     similar_to = spread.trajectories() if spread is not None else demo
-    metrics = compute_metrics(result.log, demonstration=similar_to, similarity_goal=np.asarray(result.task.goal.position))
+    metrics = compute_metrics(result.log, demonstration=similar_to,
+                              similarity_goal=np.asarray(result.task.goal.position))
     report = None
     video_path = None
     if out is not None:
@@ -157,7 +158,11 @@ def run_task(task: Task | str | Path, library: str | os.PathLike[str], *,
     return TaskOutcome(result, metrics, report, video_path, loop.scene.model)
 
 
-def _snapshots(loop: ClosedLoop, result: RunResult, fps: float) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
+def _snapshots(
+    loop: ClosedLoop,
+    result: RunResult,
+    fps: float,
+) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
     every = max(1, int(round(1.0 / (fps * loop.dt))))
     snaps = [(q, m) for q, m in zip(result.qpos_trace[::every], result.mocap_trace[::every])]
     return result.log.t[::every], snaps
@@ -192,5 +197,6 @@ def render_video(loop: ClosedLoop, result: RunResult, stem: Path, video: VideoOp
     path = write_video(frames, stem, fps=video.fps, format=video.format)  # type: ignore[arg-type]
     if log is not None:
         log(f"video: {len(frames)} frames at {video.size[0]}x{video.size[1]} rendered at "
-            f"{len(frames) / max(rendered - start, 1e-9):.0f} frames/s, encoded in {time.perf_counter() - rendered:.1f} s")
+            f"{len(frames) / max(rendered - start, 1e-9):.0f} frames/s, "
+            f"encoded in {time.perf_counter() - rendered:.1f} s")
     return path

@@ -171,7 +171,13 @@ class SlipMonitor:
     motion of the hands; sliding in the palms does not.
     """
 
-    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, hand_sites: Mapping[str, int], parcel_body: int) -> None:
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        data: mujoco.MjData,
+        hand_sites: Mapping[str, int],
+        parcel_body: int,
+    ) -> None:
         self.model = model
         self.data = data
         self.hand_sites = [int(hand_sites[s]) for s in SIDES]

@@ -57,7 +57,13 @@ class KinestheticTeaching:
         Also record the mean palm-parcel normal force (N) of the two hands.
     """
 
-    def __init__(self, scene: Scene, frame: TeachFrame = "right_hand", rate: float = 100.0, record_force: bool = False) -> None:
+    def __init__(
+        self,
+        scene: Scene,
+        frame: TeachFrame = "right_hand",
+        rate: float = 100.0,
+        record_force: bool = False,
+    ) -> None:
         if not scene.gravity_compensation:
             raise ValueError("kinesthetic teaching needs Scene(..., gravity_compensation=True): the arms must float")
         if frame not in FRAMES:
