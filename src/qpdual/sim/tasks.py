@@ -472,7 +472,16 @@ class _Reader:
             raise self.error(_join(prefix, key), what + " (missing)", show_got=False)
         return obj[key]
 
-    def number(self, value: Any, field: str, what: str, *, positive: bool = False, nonneg: bool = False, unit: str = "") -> float:
+    def number(
+        self,
+        value: Any,
+        field: str,
+        what: str,
+        *,
+        positive: bool = False,
+        nonneg: bool = False,
+        unit: str = "",
+    ) -> float:
         unit_txt = f" in {unit}" if unit else ""
         kind = "a positive number" if positive else "a non-negative number" if nonneg else "a number"
         expected = f"{kind}{unit_txt}" + (f" ({what})" if what else "")
@@ -521,7 +530,9 @@ class _Reader:
         q = np.array(self.vector(obj["orientation"], f"{field}.orientation", 4, unit="(w, x, y, z)"))
         norm = float(np.linalg.norm(q))
         if abs(norm - 1.0) > 1e-3:
-            raise self.error(f"{field}.orientation", "a unit quaternion (w, x, y, z), |q| = 1 within 1e-3", obj["orientation"])
+            raise self.error(f"{field}.orientation",
+                             "a unit quaternion (w, x, y, z), |q| = 1 within 1e-3",
+                             obj["orientation"])
         return Pose(position, tuple(float(v) for v in q / norm))  # type: ignore[arg-type]  # (3 and 4 numbers)
 
 
@@ -562,7 +573,8 @@ def _parse_table(r: _Reader, value: Any) -> TableSpec | None:
 def _parse_parcel(r: _Reader, value: Any) -> Parcel:
     obj = r.mapping(value, "parcel", {"size", "mass", "friction", "start"})
     size = r.vector(r.require(obj, "size", "parcel", "3 positive edge lengths in m"), "parcel.size", 3, positive=True)
-    mass = r.number(r.require(obj, "mass", "parcel", "a positive number in kg"), "parcel.mass", "", positive=True, unit="kg")
+    mass = r.number(r.require(obj, "mass", "parcel", "a positive number in kg"), "parcel.mass", "",
+                    positive=True, unit="kg")
     friction = r.number(obj.get("friction", 1.0), "parcel.friction", "sliding friction coefficient", positive=True)
     start = r.pose(r.require(obj, "start", "parcel", "a pose {position: [x, y, z]}"), "parcel.start")
     return Parcel(size=size, mass=mass, friction=friction, start=start)  # type: ignore[arg-type]
@@ -580,11 +592,20 @@ def _parse_phases(r: _Reader, value: Any) -> tuple[Phase, ...]:
         name = r.choice(r.require(obj, "name", f, f"one of {list(PHASES)}"), f"{f}.name", PHASES)
         order = PHASES.index(name)
         if order <= last:
-            raise r.error(f"{f}.name", f"phases in the order {list(PHASES)}, each at most once, but '{name}' comes after '{PHASES[last]}'", name)
+            raise r.error(f"{f}.name",
+                          f"phases in the order {list(PHASES)}, each at most once, "
+                          f"but '{name}' comes after '{PHASES[last]}'",
+                          name)
         last = order
-        duration = r.number(r.require(obj, "duration", f, "a positive number in s"), f"{f}.duration", "", positive=True, unit="s")
-        w = r.mapping(r.require(obj, "weights", f, f"a mapping of merge weights {list(WEIGHT_NAMES)}"), f"{f}.weights", set(WEIGHT_NAMES))
-        weights = MergeWeights(**{k: r.number(w.get(k, 0.0), f"{f}.weights.{k}", "merge weight", nonneg=True) for k in WEIGHT_NAMES})
+        duration = r.number(r.require(obj, "duration", f, "a positive number in s"),
+                            f"{f}.duration", "", positive=True, unit="s")
+        w = r.mapping(
+            r.require(obj, "weights", f, f"a mapping of merge weights {list(WEIGHT_NAMES)}"),
+            f"{f}.weights", set(WEIGHT_NAMES))
+        weights = MergeWeights(**{
+            k: r.number(w.get(k, 0.0), f"{f}.weights.{k}", "merge weight", nonneg=True)
+            for k in WEIGHT_NAMES
+        })
         if t + duration > MAX_DURATION:
             raise r.error(f"{f}.duration", f"phases lasting at most {MAX_DURATION:g} s in all", obj["duration"])
         phases.append(Phase(name=name, duration=duration, weights=weights, start=t))
@@ -676,7 +697,8 @@ def _parse_rollouts(r: _Reader, value: Any, obstacle_names: set[str]) -> tuple[R
         name = r.text(r.require(obj, "name", f, "a roll-out name"), f"{f}.name", "roll-out name")
         start = r.vector(r.require(obj, "start", f, "a position [x, y, z] in m"), f"{f}.start", 3)
         goal = r.vector(r.require(obj, "goal", f, "a position [x, y, z] in m"), f"{f}.goal", 3)
-        duration = r.number(r.require(obj, "duration", f, "a positive number in s"), f"{f}.duration", "", positive=True, unit="s")
+        duration = r.number(r.require(obj, "duration", f, "a positive number in s"),
+                            f"{f}.duration", "", positive=True, unit="s")
         if duration > MAX_DURATION:
             raise r.error(f"{f}.duration", f"at most {MAX_DURATION:g} s", obj["duration"])
         used = obj.get("obstacles") or []
@@ -701,15 +723,20 @@ def parse_task(raw: Any, source: str = "<task>") -> Task:
     if not isinstance(description, str):
         raise r.error("description", "text", description)
     seed = r.integer(obj.get("seed", 0), "seed")
-    rate = r.number(obj.get("control_rate", 100), "control_rate", "controller ticks per second", positive=True, unit="Hz")
+    rate = r.number(obj.get("control_rate", 100), "control_rate", "controller ticks per second",
+                    positive=True, unit="Hz")
     step = r.number(obj.get("physics_step", 0.001), "physics_step", "", positive=True, unit="s")
     if step > 0.01 or step < MIN_PHYSICS_STEP:
         raise r.error("physics_step", f"between {MIN_PHYSICS_STEP} and 0.01 s", obj["physics_step"])
     if not MIN_CONTROL_RATE <= rate <= MAX_CONTROL_RATE:
-        raise r.error("control_rate", f"between {MIN_CONTROL_RATE:g} and {MAX_CONTROL_RATE:g} Hz", obj.get("control_rate", 100))
+        raise r.error("control_rate", f"between {MIN_CONTROL_RATE:g} and {MAX_CONTROL_RATE:g} Hz",
+                      obj.get("control_rate", 100))
     ratio = (1.0 / rate) / step
     if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-6:
-        raise r.error("control_rate", f"a control period (1/control_rate) that is a whole multiple of physics_step = {step} s", obj.get("control_rate", 100))
+        raise r.error("control_rate",
+                      "a control period (1/control_rate) that is a whole multiple of "
+                      f"physics_step = {step} s",
+                      obj.get("control_rate", 100))
     force_sensing = r.boolean(obj.get("force_sensing", True), "force_sensing")
     skills = _parse_skills(r, r.require(obj, "skills", "", "a mapping of skill names"))
     table = _parse_table(r, obj.get("table", {}))
@@ -725,7 +752,8 @@ def parse_task(raw: Any, source: str = "<task>") -> Task:
                               "ahead of)", "ahead_of_hand")
         if "phases" in obj:
             raise r.error("phases", "no phases for kind 'object_frame_only' (it has rollouts)", obj["phases"])
-        rollouts = _parse_rollouts(r, r.require(obj, "rollouts", "", "a list of roll-outs"), {o.name for o in obstacles})
+        rollouts = _parse_rollouts(r, r.require(obj, "rollouts", "", "a list of roll-outs"),
+                                   {o.name for o in obstacles})
     else:
         if "rollouts" in obj:
             raise r.error("rollouts", f"no rollouts for kind '{kind}' (it has phases)", obj["rollouts"])
@@ -741,8 +769,8 @@ def parse_task(raw: Any, source: str = "<task>") -> Task:
             if abs(bottom - table.top) > RESTING_TOLERANCE:
                 raise r.error(
                     "parcel.start.position",
-                    f"the parcel resting on the table: z = table.top + size_z/2 = {table.top + parcel.size[2] / 2:.4f} m "
-                    f"(within {RESTING_TOLERANCE} m)",
+                    "the parcel resting on the table: z = table.top + size_z/2 = "
+                    f"{table.top + parcel.size[2] / 2:.4f} m (within {RESTING_TOLERANCE} m)",
                     list(parcel.start.position),
                 )
             if kind == "pick_and_place":
@@ -750,7 +778,8 @@ def parse_task(raw: Any, source: str = "<task>") -> Task:
                 if abs(bottom - table.top) > RESTING_TOLERANCE:
                     raise r.error(
                         "goal.position",
-                        f"a place on the table: z = {table.top + parcel.size[2] / 2:.4f} m (within {RESTING_TOLERANCE} m)",
+                        f"a place on the table: z = {table.top + parcel.size[2] / 2:.4f} m "
+                        f"(within {RESTING_TOLERANCE} m)",
                         list(goal.position),
                     )
     from qpdual.sim.faults import parse_faults
