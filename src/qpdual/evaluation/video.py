@@ -14,14 +14,24 @@ Two ways to feed frames:
 
 :func:`write_video` picks the container: MP4 through ``imageio`` + ffmpeg when both are
 installed, otherwise an animated GIF through Pillow (always there: matplotlib needs it),
-or a folder of PNG frames on request.
+or a folder of PNG frames on request. :func:`render_video_file` renders snapshots straight
+into it, so that ffmpeg (a process of its own) encodes while MuJoCo renders.
+
+What a frame costs here is the robot's triangles (llvmpipe shades every vertex on the
+CPU): the official iCub's visual meshes have 147 000, and draw at ~25 frames/s whatever the
+frame size. Videos therefore render a copy of the model whose visual meshes are decimated
+to :data:`VIDEO_MESH_FACES` triangles in all (:func:`simplify_meshes`, quadric
+decimation by ``fast-simplification``, the ``video`` extra); the figures keep the full
+meshes (a few frames only).
 """
 
 from __future__ import annotations
 
+import copy
 import importlib.util
 import os
-from collections.abc import Callable, Sequence
+import time
+from collections.abc import Callable, Generator, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -112,6 +122,76 @@ def apply_palette(model: mujoco.MjModel) -> None:
             model.geom_rgba[i, :3] = PALETTE[key]
 
 
+#: Triangles of the visual meshes, all together, in a video's render model
+#: (:func:`simplify_meshes`). The official iCub's 147 000 become ~20 000: 640x480 frames
+#: render ~3x faster, and the silhouettes move by a pixel or two (benchmarks/bench_video.py).
+VIDEO_MESH_FACES = 20_000
+#: Meshes with fewer triangles than this are kept whole (the hands: the palms stay exact).
+_KEEP_MESH_FACES = 1_000
+#: x264 preset of the MP4s: ``veryfast`` encodes 640x480 about twice as fast as the
+#: default ``medium``, for a file of about the same size (benchmarks/bench_video.py).
+X264_PRESET = "veryfast"
+
+
+def simplification_available() -> bool:
+    """True when ``fast-simplification`` (the ``video`` extra) can decimate meshes."""
+    return importlib.util.find_spec("fast_simplification") is not None
+
+
+def simplify_meshes(model: mujoco.MjModel, max_faces: int = VIDEO_MESH_FACES) -> mujoco.MjModel:
+    r"""A copy of ``model`` to render with, whose visual meshes have about ``max_faces``
+    triangles in all; ``model`` itself when they have fewer already, or when
+    ``fast-simplification`` is not installed.
+
+    Only meshes drawn by visual geoms alone (contype = conaffinity = 0, as a URDF's visuals
+    are imported) are decimated, each with the same ratio
+    :math:`r = M / \sum_i F_i` (``max_faces`` M, mesh i's F_i triangles; quadric error
+    decimation, Garland and Heckbert 1997); meshes under 1000 triangles are kept. The copy's mesh arrays hold the
+    decimated vertices, faces and area-weighted vertex normals at the front of each mesh's
+    block, with the counts shortened: fit for drawing, not for physics (its collision data
+    are not updated). Render it with the original model's ``MjData`` (its kinematics are
+    the same). Deterministic: the same model gives the same copy.
+    """
+    if int(max_faces) < 1:
+        raise EvaluationError("simplify_meshes", "max_faces", "a positive number of triangles", str(max_faces))
+    colliding = {int(model.geom_dataid[g]) for g in range(model.ngeom)
+                 if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH
+                 and (model.geom_contype[g] or model.geom_conaffinity[g])}
+    visual = sorted({int(model.geom_dataid[g]) for g in range(model.ngeom)
+                     if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH} - colliding)
+    total = int(sum(model.mesh_facenum[i] for i in visual))
+    if total <= max_faces or not simplification_available():
+        return model
+    import fast_simplification
+
+    ratio = max_faces / total
+    out = copy.deepcopy(model)
+    for i in visual:
+        nf = int(model.mesh_facenum[i])
+        target = int(nf * ratio)
+        if nf < _KEEP_MESH_FACES or target >= nf or model.mesh_texcoordnum[i]:
+            continue
+        va, nv, fa = model.mesh_vertadr[i], model.mesh_vertnum[i], model.mesh_faceadr[i]
+        vert, face = fast_simplification.simplify(model.mesh_vert[va:va + nv].astype(np.float64),
+                                                  model.mesh_face[fa:fa + nf], target_count=max(target, 4))
+        if len(face) >= nf or len(vert) > nv or len(vert) > model.mesh_normalnum[i]:
+            continue
+        corner = vert[face]
+        area_normal = np.cross(corner[:, 1] - corner[:, 0], corner[:, 2] - corner[:, 0])
+        normal = np.zeros_like(vert)
+        for k in range(3):
+            np.add.at(normal, face[:, k], area_normal)
+        normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
+        na = model.mesh_normaladr[i]
+        out.mesh_vert[va:va + len(vert)] = vert
+        out.mesh_normal[na:na + len(vert)] = normal
+        out.mesh_face[fa:fa + len(face)] = face
+        out.mesh_facenormal[fa:fa + len(face)] = face
+        out.mesh_vertnum[i] = out.mesh_normalnum[i] = len(vert)
+        out.mesh_facenum[i] = len(face)
+    return out
+
+
 def _renderer(model: mujoco.MjModel, width: int, height: int) -> mujoco.Renderer:
     if width > MAX_SIZE[0] or height > MAX_SIZE[1]:
         raise EvaluationError("video", "width/height", f"at most {MAX_SIZE[0]}x{MAX_SIZE[1]}", f"{width}x{height}")
@@ -140,20 +220,39 @@ def render_qpos_frames(
     camera: "CameraSpec | str" = CameraSpec(),
     data: mujoco.MjData | None = None,
     palette: bool = True,
+    mesh_faces: int | None = None,
 ) -> list[np.ndarray]:
     """Render one RGB frame (height, width, 3) uint8 per snapshot.
 
     A snapshot is ``qpos`` (``model.nq``,) or ``(qpos, mocap_pos)`` with mocap_pos
     (``model.nmocap``, 3). ``data`` is used as scratch (a fresh ``MjData`` by default).
     ``camera``: a :class:`CameraSpec`, a preset of :data:`CAMERAS` or a model camera's name;
-    ``palette``: recolour the model by :data:`PALETTE` first (it changes ``model``'s colours).
+    ``palette``: recolour the model by :data:`PALETTE` first (it changes ``model``'s colours);
+    ``mesh_faces``: draw the visual meshes decimated to about that many triangles
+    (:func:`simplify_meshes`; videos use :data:`VIDEO_MESH_FACES`), ``None``: as they are.
     """
+    return list(iter_qpos_frames(model, snapshots, width=width, height=height, camera=camera, data=data,
+                                 palette=palette, mesh_faces=mesh_faces))
+
+
+def iter_qpos_frames(
+    model: mujoco.MjModel,
+    snapshots: Iterable[Any],
+    *,
+    width: int = 320,
+    height: int = 240,
+    camera: "CameraSpec | str" = CameraSpec(),
+    data: mujoco.MjData | None = None,
+    palette: bool = True,
+    mesh_faces: int | None = None,
+) -> Generator[np.ndarray, None, None]:
+    """:func:`render_qpos_frames` one frame at a time (one renderer for all of them)."""
     data = mujoco.MjData(model) if data is None else data
     cam = _camera(camera, model)
     if palette:
         apply_palette(model)
-    frames = []
-    with _renderer(model, width, height) as renderer:
+    drawn = model if mesh_faces is None else simplify_meshes(model, mesh_faces)
+    with _renderer(drawn, width, height) as renderer:
         for i, snap in enumerate(snapshots):
             qpos, mocap = (snap if isinstance(snap, tuple) else (snap, None))
             qpos = np.asarray(qpos, dtype=float)
@@ -165,10 +264,9 @@ def render_qpos_frames(
                 if mocap.shape != (model.nmocap, 3):
                     raise EvaluationError("render_qpos_frames", f"snapshots[{i}]", f"mocap_pos of shape ({model.nmocap}, 3)", f"shape {mocap.shape}")
                 data.mocap_pos[:] = mocap
-            mujoco.mj_forward(model, data)
+            mujoco.mj_forward(model, data)  # the original model: its collision data are intact
             renderer.update_scene(data, camera=cam)
-            frames.append(renderer.render().copy())
-    return frames
+            yield renderer.render()
 
 
 def render_callback_frames(
@@ -180,17 +278,20 @@ def render_callback_frames(
     width: int = 320,
     height: int = 240,
     camera: "CameraSpec | str" = CameraSpec(),
+    mesh_faces: int | None = None,
 ) -> list[np.ndarray]:
-    """Call ``advance(k)`` then render ``data``, for k = 0 .. n_frames - 1."""
+    """Call ``advance(k)`` then render ``data``, for k = 0 .. n_frames - 1 (``mesh_faces``:
+    as in :func:`render_qpos_frames`)."""
     if int(n_frames) < 1:
         raise EvaluationError("render_callback_frames", "n_frames", "at least 1", str(n_frames))
     cam = _camera(camera, model)
     frames = []
-    with _renderer(model, width, height) as renderer:
+    drawn = model if mesh_faces is None else simplify_meshes(model, mesh_faces)
+    with _renderer(drawn, width, height) as renderer:
         for k in range(int(n_frames)):
             advance(k)
             renderer.update_scene(data, camera=cam)
-            frames.append(renderer.render().copy())
+            frames.append(renderer.render())
     return frames
 
 
@@ -259,26 +360,38 @@ def mp4_available() -> bool:
 
 
 def write_video(
-    frames: Sequence[np.ndarray],
+    frames: Iterable[np.ndarray],
     path: str | os.PathLike[str],
     *,
     fps: float = 30.0,
     format: VideoFormat = "auto",
+    preset: str = X264_PRESET,
 ) -> Path:
     """Write frames; return the path written (its suffix says the format chosen).
 
-    ``auto``: MP4 when :func:`mp4_available`, else GIF. ``path``'s suffix is replaced by
-    the format's (``.mp4``, ``.gif``); ``png`` writes ``<path stem>/frame_00000.png``...
-    and returns the folder.
+    ``frames``: a sequence, or an iterator (e.g. :func:`iter_qpos_frames`) consumed as the
+    MP4 is encoded. ``auto``: MP4 when :func:`mp4_available`, else GIF. ``path``'s suffix is
+    replaced by the format's (``.mp4``, ``.gif``); ``png`` writes
+    ``<path stem>/frame_00000.png``... and returns the folder. ``preset``: x264's speed
+    preset of the MP4 (``ultrafast`` ... ``veryslow``). A frame that is not uint8 RGB of the
+    first frame's shape is refused, and a partly written file removed.
     """
-    if not frames:
-        raise EvaluationError("write_video", "frames", "at least one frame", "none")
-    first = np.asarray(frames[0])
-    for i, f in enumerate(frames):
-        if np.asarray(f).shape != first.shape or first.ndim != 3 or first.shape[2] != 3 or np.asarray(f).dtype != np.uint8:
-            raise EvaluationError("write_video", f"frames[{i}]", f"uint8 RGB of shape {first.shape} like frames[0]", f"{np.asarray(f).dtype} {np.asarray(f).shape}")
     if not fps > 0:
         raise EvaluationError("write_video", "fps", "a positive frame rate", str(fps))
+    stream = iter(frames)
+    head = next(stream, None)
+    if head is None:
+        raise EvaluationError("write_video", "frames", "at least one frame", "none")
+    first = np.asarray(head)
+
+    def checked() -> Iterator[np.ndarray]:
+        for i, f in enumerate(_chain(first, stream)):
+            f = np.asarray(f)
+            if f.shape != first.shape or first.ndim != 3 or first.shape[2] != 3 or f.dtype != np.uint8:
+                raise EvaluationError("write_video", f"frames[{i}]", f"uint8 RGB of shape {first.shape} like frames[0]",
+                                      f"{f.dtype} {f.shape}")
+            yield f
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     if format == "auto":
@@ -288,21 +401,86 @@ def write_video(
 
         out = path.with_suffix(".mp4")
         writer: Any  # imageio's stubs type it as a reader-or-writer base without append_data
-        with imageio.get_writer(out, fps=fps, codec="libx264", macro_block_size=1) as writer:
-            for f in frames:
-                writer.append_data(np.asarray(f))
+        try:
+            with imageio.get_writer(out, fps=fps, codec="libx264", macro_block_size=1,
+                                    output_params=["-preset", preset]) as writer:
+                for f in checked():
+                    writer.append_data(f)
+        except BaseException:
+            out.unlink(missing_ok=True)
+            raise
         return out
     from PIL import Image
 
     if format == "gif":
         out = path.with_suffix(".gif")
-        images = [Image.fromarray(np.asarray(f)) for f in frames]
+        images = [Image.fromarray(f) for f in checked()]
         images[0].save(out, save_all=True, append_images=images[1:], duration=int(round(1000.0 / fps)), loop=0)
         return out
     if format == "png":
         folder = path.with_suffix("")
         folder.mkdir(parents=True, exist_ok=True)
-        for k, f in enumerate(frames):
-            Image.fromarray(np.asarray(f)).save(folder / f"frame_{k:05d}.png")
+        for k, f in enumerate(checked()):
+            Image.fromarray(f).save(folder / f"frame_{k:05d}.png")
         return folder
     raise EvaluationError("write_video", "format", "'auto', 'mp4', 'gif' or 'png'", repr(format))
+
+
+def _chain(first: np.ndarray, rest: Iterator[np.ndarray]) -> Iterator[np.ndarray]:
+    yield first
+    yield from rest
+
+
+@dataclass(frozen=True)
+class VideoWritten:
+    """What :func:`render_video_file` wrote: ``path``, ``frames``, ``render_s`` [s] spent in
+    MuJoCo (kinematics, scene, drawing, reading the pixels back) and ``total_s`` [s] until
+    the file was closed (the encoding runs in ffmpeg's process meanwhile; the rest waits for it)."""
+
+    path: Path
+    frames: int
+    render_s: float
+    total_s: float
+
+    @property
+    def frames_per_second(self) -> float:
+        """Frames rendered per second of rendering."""
+        return self.frames / max(self.render_s, 1e-9)
+
+
+def render_video_file(
+    model: mujoco.MjModel,
+    snapshots: Sequence[Any],
+    path: str | os.PathLike[str],
+    *,
+    width: int = 640,
+    height: int = 480,
+    camera: "CameraSpec | str" = "front",
+    fps: float = 25.0,
+    format: VideoFormat = "auto",
+    mesh_faces: int | None = VIDEO_MESH_FACES,
+    preset: str = X264_PRESET,
+) -> VideoWritten:
+    """Render ``snapshots`` (as :func:`render_qpos_frames`) straight into a video file
+    (:func:`write_video`), one frame rendered while ffmpeg encodes the previous ones. One
+    snapshot per frame: ``fps`` is the rate they were taken at."""
+    start = time.perf_counter()
+    spent = [0.0]
+    frames = iter_qpos_frames(model, snapshots, width=width, height=height, camera=camera, mesh_faces=mesh_faces)
+    count = [0]
+
+    def timed() -> Iterator[np.ndarray]:
+        while True:
+            t0 = time.perf_counter()
+            frame = next(frames, None)
+            spent[0] += time.perf_counter() - t0
+            if frame is None:
+                return
+            count[0] += 1
+            yield frame
+
+    try:
+        out = write_video(timed(), path, fps=fps, format=format, preset=preset)
+    finally:
+        frames.close()  # the renderer, also when the writer stopped early
+    return VideoWritten(out, count[0], spent[0], time.perf_counter() - start)

@@ -177,20 +177,17 @@ def render_video(loop: ClosedLoop, result: RunResult, stem: Path, video: VideoOp
     """Render the run headless (``MUJOCO_GL=egl``) with ``video``'s size, camera and rate
     (an int: the frame rate alone, as before :class:`VideoOptions`)."""
     import dataclasses
-    import time
 
-    from qpdual.evaluation.video import render_qpos_frames, write_video
+    from qpdual.evaluation.video import render_video_file
 
     if isinstance(video, int):
         video = dataclasses.replace(VideoOptions(), fps=video)
     video = video or VideoOptions()
     _, snapshots = _snapshots(loop, result, video.fps)
-    start = time.perf_counter()
-    frames = render_qpos_frames(loop.scene.model, snapshots, width=video.size[0], height=video.size[1],
-                                camera=video.camera)
-    rendered = time.perf_counter()
-    path = write_video(frames, stem, fps=video.fps, format=video.format)  # type: ignore[arg-type]
+    written = render_video_file(loop.scene.model, snapshots, stem, width=video.size[0], height=video.size[1],
+                                camera=video.camera, fps=video.fps, format=video.format)  # type: ignore[arg-type]
     if log is not None:
-        log(f"video: {len(frames)} frames at {video.size[0]}x{video.size[1]} rendered at "
-            f"{len(frames) / max(rendered - start, 1e-9):.0f} frames/s, encoded in {time.perf_counter() - rendered:.1f} s")
-    return path
+        log(f"video: {written.frames} frames at {video.size[0]}x{video.size[1]} rendered at "
+            f"{written.frames_per_second:.0f} frames/s ({written.render_s:.1f} s), written in "
+            f"{written.total_s:.1f} s with the encoding")
+    return written.path
