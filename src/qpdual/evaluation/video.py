@@ -400,15 +400,21 @@ def write_video(
         import imageio.v2 as imageio  # optional dependency
 
         out = path.with_suffix(".mp4")
-        writer: Any  # imageio's stubs type it as a reader-or-writer base without append_data
+        # imageio's stubs type it as a reader-or-writer base without append_data
+        writer: Any = imageio.get_writer(out, fps=fps, codec="libx264", macro_block_size=1,
+                                         output_params=["-preset", preset])
         try:
-            with imageio.get_writer(out, fps=fps, codec="libx264", macro_block_size=1,
-                                    output_params=["-preset", preset]) as writer:
-                for f in checked():
-                    writer.append_data(f)
+            for f in checked():
+                writer.append_data(f)
         except BaseException:
-            out.unlink(missing_ok=True)
+            # imageio's context manager leaves the writer open on an error (ffmpeg would
+            # write the file later): close it, ffmpeg done, then remove the partial file
+            try:
+                writer.close()
+            finally:
+                out.unlink(missing_ok=True)
             raise
+        writer.close()
         return out
     from PIL import Image
 
