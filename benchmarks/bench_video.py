@@ -1,14 +1,25 @@
-"""Benchmark of the video and the figures: render rate, encoding, and ``qpdual figures``.
+"""Benchmark of the video: render rate, encoding, render time against the closed loop's.
 
-Run:  MUJOCO_GL=egl python benchmarks/bench_video.py [--size 640x480] [--frames 100]
+Run:  MUJOCO_GL=egl python benchmarks/bench_video.py [--robot icub-official] [--repeats 3]
+      [--task pick_and_place] [--figures] [--json out.json]
 
-- frames per second of :func:`qpdual.evaluation.video.render_qpos_frames` for each camera
-  preset, as qpdual renders (no shadows, no reflections, no multisampling) and with
-  MuJoCo's defaults (shadows, reflections, 4x multisampling), on the states of one
-  ``pick_and_raise_obstacle`` run;
-- the closed loop's wall time for the same run (what the render cost is compared with),
-  and the MP4 encoding time;
-- ``qpdual figures`` from an empty skill library (learning included).
+One closed-loop run of ``--task`` on ``--robot`` (run ``--repeats`` times: its wall time is
+the median), then its video at 25 frames per simulated second, as ``qpdual run --video``
+writes it, at 320x240 and 640x480, each way ``--repeats`` times, interleaved (the machine
+is shared: medians, not means):
+
+- ``before``: the full visual meshes, all frames rendered first, then encoded with x264's
+  default preset (medium): how qpdual rendered until the meshes were decimated;
+- ``after``: what ``qpdual run --video`` does now (:func:`render_video_file`): meshes
+  decimated to :data:`VIDEO_MESH_FACES` triangles, frames streamed into ffmpeg while it
+  encodes, x264 ``veryfast``;
+- ``after, 10k`` / ``after, 40k``: other mesh budgets (render rate only);
+- ``MuJoCo defaults``: shadows, reflections, 4x multisampling, full meshes (20 frames).
+
+Columns: frames/s of rendering alone; render [s] of the whole video; video [s] until the
+file is closed (render + what the encoding adds); closed loop [s]; video / closed loop.
+``--figures`` also times ``qpdual figures`` from an empty skill library (``--robot`` for
+fig:icub_results).
 """
 
 from __future__ import annotations
@@ -16,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -24,57 +36,142 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import mujoco  # noqa: E402
 
-from qpdual.evaluation.video import CAMERAS, parse_size, render_qpos_frames, write_video  # noqa: E402
-from qpdual.sim.runner import run_task  # noqa: E402
+from qpdual.evaluation.video import (  # noqa: E402
+    CAMERAS,
+    VIDEO_MESH_FACES,
+    X264_PRESET,
+    render_qpos_frames,
+    render_video_file,
+    simplification_available,
+    write_video,
+)
+from qpdual.sim.options import RunOptions  # noqa: E402
+from qpdual.sim.runner import VideoOptions, run_task  # noqa: E402
+
+SIZES = ((320, 240), (640, 480))
 
 
-def _defaults_fps(model, snaps, width, height, camera) -> float:
-    """MuJoCo's default render settings (shadows, reflections, 4x multisampling)."""
+def _before(model, snaps, width, height, path) -> tuple[float, float]:
+    """Full meshes, frames collected, then encoded with x264's default preset."""
+    start = time.perf_counter()
+    frames = render_qpos_frames(model, snaps, width=width, height=height, camera="front")
+    rendered = time.perf_counter()
+    write_video(frames, path, fps=25.0, preset="medium")
+    return rendered - start, time.perf_counter() - start
+
+
+def _after(model, snaps, width, height, path, mesh_faces=VIDEO_MESH_FACES) -> tuple[float, float]:
+    written = render_video_file(model, snaps, path, width=width, height=height, camera="front", fps=25.0,
+                                mesh_faces=mesh_faces)
+    return written.render_s, written.total_s
+
+
+def _render_only(model, snaps, width, height, mesh_faces) -> tuple[float, float]:
+    start = time.perf_counter()
+    render_qpos_frames(model, snaps, width=width, height=height, camera="front", mesh_faces=mesh_faces)
+    elapsed = time.perf_counter() - start
+    return elapsed, elapsed
+
+
+def _mujoco_defaults(model, snaps, width, height) -> tuple[float, float]:
+    """MuJoCo's default render settings (shadows, reflections, 4x multisampling), full meshes."""
+    saved = model.vis.quality.offsamples
     model.vis.quality.offsamples = 4
+    model.vis.global_.offwidth, model.vis.global_.offheight = (max(model.vis.global_.offwidth, width),
+                                                              max(model.vis.global_.offheight, height))
     data = mujoco.MjData(model)
-    cam = CAMERAS[camera].mjv_camera()
-    with mujoco.Renderer(model, height=height, width=width) as renderer:
-        start = time.perf_counter()
-        for q, m in snaps:
-            data.qpos[:], data.mocap_pos[:] = q, m
-            mujoco.mj_forward(model, data)
-            renderer.update_scene(data, camera=cam)
-            renderer.render()
-        return len(snaps) / (time.perf_counter() - start)
+    cam = CAMERAS["front"].mjv_camera()
+    try:
+        with mujoco.Renderer(model, height=height, width=width) as renderer:
+            start = time.perf_counter()
+            for q, m in snaps:
+                data.qpos[:], data.mocap_pos[:] = q, m
+                mujoco.mj_forward(model, data)
+                renderer.update_scene(data, camera=cam)
+                renderer.render()
+            elapsed = time.perf_counter() - start
+    finally:
+        model.vis.quality.offsamples = saved
+    return elapsed, elapsed
+
+
+def _visual_faces(model) -> int:
+    meshes = {int(model.geom_dataid[g]) for g in range(model.ngeom)
+              if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH and not model.geom_contype[g]}
+    return int(sum(model.mesh_facenum[i] for i in meshes))
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--size", default="640x480")
-    parser.add_argument("--frames", type=int, default=100)
+    parser.add_argument("--robot", default="icub-official")
+    parser.add_argument("--task", default="pick_and_place")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--figures", action="store_true", help="also time qpdual figures from an empty library")
+    parser.add_argument("--json", type=Path, help="also write the results as JSON")
     args = parser.parse_args()
-    width, height = parse_size(args.size)
-    results = {"size": f"{width}x{height}"}
+    results: dict = {"robot": args.robot, "task": args.task, "repeats": args.repeats,
+                     "mesh_budget": VIDEO_MESH_FACES, "x264_preset": X264_PRESET,
+                     "decimation_installed": simplification_available(), "load_average_start": os.getloadavg()}
     with tempfile.TemporaryDirectory() as tmp:
-        start = time.perf_counter()
-        outcome = run_task("pick_and_raise_obstacle", Path(tmp) / "skills", plots=False)
+        tmp_path = Path(tmp)
+        options = RunOptions(robot=args.robot)
+        walls = []
+        for _ in range(args.repeats):
+            outcome = run_task(args.task, tmp_path / "skills", plots=False, options=options)
+            walls.append(outcome.result.wall_time)
         r = outcome.result
-        results["closed_loop_wall_s"] = round(r.wall_time, 3)
+        closed_loop = statistics.median(walls)
+        results["closed_loop_wall_s"] = [round(w, 3) for w in walls]
         results["simulated_s"] = round(r.sim_time, 3)
-        every = max(1, len(r.qpos_trace) // args.frames)
-        snaps = list(zip(r.qpos_trace[::every], r.mocap_trace[::every]))[: args.frames]
-        for camera in CAMERAS:
-            t0 = time.perf_counter()
-            frames = render_qpos_frames(outcome.model, snaps, width=width, height=height, camera=camera)
-            results[f"fps_{camera}"] = round(len(frames) / (time.perf_counter() - t0), 1)
-        t0 = time.perf_counter()
-        path = write_video(frames, Path(tmp) / "run")
-        results["encode_s"] = round(time.perf_counter() - t0, 3)
-        results["container"] = path.suffix
-        results["fps_front_mujoco_defaults"] = round(_defaults_fps(outcome.model, snaps[:20], width, height, "front"), 1)
-        results["render_s_per_simulated_s_at_25fps"] = round(25.0 / results["fps_front"], 3)
-        from qpdual.evaluation.figures import write_figures
+        model = outcome.model
+        results["visual_mesh_triangles"] = _visual_faces(model)
+        dt = float(r.log.t[1] - r.log.t[0])
+        every = max(1, int(round(1.0 / (VideoOptions().fps * dt))))  # as qpdual.sim.runner picks them
+        snaps = list(zip(r.qpos_trace[::every], r.mocap_trace[::every]))
+        results["frames"] = len(snaps)
+        ways = {
+            "before (full meshes, collect, x264 medium)": lambda w, h, p: _before(model, snaps, w, h, p),
+            f"after ({VIDEO_MESH_FACES // 1000}k triangles, streamed, x264 {X264_PRESET})":
+                lambda w, h, p: _after(model, snaps, w, h, p),
+            "after, 10k triangles (render only)": lambda w, h, p: _render_only(model, snaps, w, h, 10_000),
+            "after, 40k triangles (render only)": lambda w, h, p: _render_only(model, snaps, w, h, 40_000),
+            "MuJoCo defaults (shadows, 4x MSAA; 20 frames)": lambda w, h, p: _mujoco_defaults(model, snaps[:20], w, h),
+        }
+        times: dict[tuple[str, int, int], list[tuple[float, float]]] = {}
+        for rep in range(args.repeats):
+            for width, height in SIZES:
+                for name, way in ways.items():  # interleaved: a load burst hits every way alike
+                    times.setdefault((name, width, height), []).append(way(width, height, tmp_path / f"v{rep}"))
+        rows = []
+        for (name, width, height), runs in times.items():
+            n = 20 if name.startswith("MuJoCo") else len(snaps)
+            render_s = statistics.median(t[0] for t in runs)
+            total_s = statistics.median(t[1] for t in runs)
+            rows.append({"way": name, "size": f"{width}x{height}", "frames_per_s": round(n / render_s, 1),
+                         "render_s": round(render_s, 2), "video_s": round(total_s, 2),
+                         "video_over_closed_loop": round(total_s / closed_loop, 2) if n == len(snaps) else None})
+        results["rows"] = rows
+        if args.figures:
+            from qpdual.evaluation.figures import write_figures
 
-        t0 = time.perf_counter()
-        write_figures(Path(tmp) / "figures", Path(tmp) / "fresh_skills")
-        results["figures_from_empty_library_s"] = round(time.perf_counter() - t0, 1)
-        results["total_s"] = round(time.perf_counter() - start, 1)
-    print(json.dumps(results, indent=1))
+            t0 = time.perf_counter()
+            write_figures(tmp_path / "figures", tmp_path / "fresh_skills", robot=args.robot)
+            results["figures_from_empty_library_s"] = round(time.perf_counter() - t0, 1)
+    results["load_average_end"] = os.getloadavg()
+    print(f"{args.task} on {args.robot}: {results['simulated_s']} s simulated, closed loop "
+          f"{closed_loop:.2f} s (median of {args.repeats}: {results['closed_loop_wall_s']}), "
+          f"{results['frames']} video frames at 25 fps, {results['visual_mesh_triangles']} visual mesh triangles")
+    print(f"{'way':<55} {'size':>8} {'frames/s':>9} {'render s':>9} {'video s':>8} {'video/loop':>10}")
+    for row in rows:
+        ratio = "-" if row["video_over_closed_loop"] is None else f"{row['video_over_closed_loop']:.2f}"
+        video = "-" if row["way"].startswith(("MuJoCo", "after, ")) else f"{row['video_s']:.2f}"
+        print(f"{row['way']:<55} {row['size']:>8} {row['frames_per_s']:>9.1f} {row['render_s']:>9.2f} {video:>8} "
+              f"{ratio if video != '-' else '-':>10}")
+    if "figures_from_empty_library_s" in results:
+        print(f"qpdual figures --robot {args.robot} from an empty library: {results['figures_from_empty_library_s']} s")
+    print(f"load average (1, 5, 15 min) at start {results['load_average_start']}, end {results['load_average_end']}")
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=1))
 
 
 if __name__ == "__main__":

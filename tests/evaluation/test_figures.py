@@ -73,3 +73,20 @@ def test_a_demonstration_without_a_goal_is_drawn_to_the_goal_learning_fits(libra
                               library.load("avoid_reckless"))
     # the rms includes the 10 mm of drift the skill does not follow after tau
     assert style.rms_error < 0.0045 and style.rms_error < to_last.rms_error - 0.001, (style.rms_error, to_last.rms_error)
+
+
+def test_icub_results_on_the_official_model_renders_its_meshes_and_names_it(library, tmp_path):
+    """fig:icub_results with ``robot="icub-official"`` (``qpdual figures --robot icub-official``,
+    the README's thumbnail): both closed-loop runs succeed, the caption names the model, and
+    the rendered frames (the top row) show the official iCub's red shells, which the
+    capsule model does not have."""
+    (files,) = write_figures(tmp_path, library.folder, only=["fig:icub_results"], robot="icub-official")
+    caption = files.caption.read_text(encoding="utf-8")
+    assert caption.startswith("fig:icub_results - the iCub (MuJoCo model icub-official: the official model's meshes)")
+    assert "(a) pick_and_raise: SUCCESS" in caption and "(b) pick_and_raise_obstacle: SUCCESS" in caption
+    image = np.asarray(Image.open(files.png).convert("RGB")).astype(int)
+    top = image[: int(0.35 * image.shape[0])]  # titles and the rendered frames; the plots (and their red lines) are below
+    r, g, b = top[..., 0], top[..., 1], top[..., 2]
+    shell = (r > 90) & (r > 2.5 * g) & (r > 2.5 * b)  # the meshes' red (0.64, 0.14, 0.11), shaded
+    assert shell.mean() > 0.01  # 2.7 % here; 0 with the capsule model
+    assert 50_000 < files.png.stat().st_size < 300_000  # small enough for a README thumbnail

@@ -431,8 +431,13 @@ def fig_icub_results(library: Any, folder: Path, *, width: int = 320, height: in
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="lower right")
         lines.append(f"({letter}) " + _outcome_line(task_name, outcome.metrics))
+    from qpdual.robot.description import load_robot
+
+    name = load_robot(robot).name
+    model = ("the official model's meshes" if name == "icub-official" else
+             "capsules and boxes" if name == "icub" else f"robot description {name!r}")
     caption = (
-        "fig:icub_results - the iCub (MuJoCo model) picking a parcel from the table and raising it with the "
+        f"fig:icub_results - the iCub (MuJoCo model {name}: {model}) picking a parcel from the table and raising it with the "
         "learned dynamics (red trajectory) to a goal configuration (red star), in the closed loop (QP "
         "controller, force-based grasp maintenance eq:grasp_m). (a) Following the task dynamics learned from the "
         "(synthetic) demonstration. (b) Modifying them in real time to avoid an obstacle that appears during the "
