@@ -14,6 +14,7 @@ is shared: medians, not means):
   decimated to :data:`VIDEO_MESH_FACES` triangles, frames streamed into ffmpeg while it
   encodes, x264 ``veryfast``;
 - ``after, 10k`` / ``after, 40k``: other mesh budgets (render rate only);
+- ``robot meshes not drawn``: the rest of the frame alone (the lower bound of decimation);
 - ``MuJoCo defaults``: shadows, reflections, 4x multisampling, full meshes (20 frames).
 
 Columns: frames/s of rendering alone; render [s] of the whole video; video [s] until the
@@ -95,6 +96,26 @@ def _mujoco_defaults(model, snaps, width, height) -> tuple[float, float]:
     return elapsed, elapsed
 
 
+def _meshes_hidden(model, snaps, width, height) -> tuple[float, float]:
+    """qpdual's settings with the robot's visual meshes (geom group 1) not drawn: what the
+    rest of the frame costs (table, floor, parcel, the collision-free pads; the lower bound)."""
+    from qpdual.evaluation.video import _renderer
+
+    data = mujoco.MjData(model)
+    cam = CAMERAS["front"].mjv_camera()
+    option = mujoco.MjvOption()
+    option.geomgroup[1] = 0
+    with _renderer(model, width, height) as renderer:
+        start = time.perf_counter()
+        for q, m in snaps:
+            data.qpos[:], data.mocap_pos[:] = q, m
+            mujoco.mj_forward(model, data)
+            renderer.update_scene(data, camera=cam, scene_option=option)
+            renderer.render()
+        elapsed = time.perf_counter() - start
+    return elapsed, elapsed
+
+
 def _visual_faces(model) -> int:
     meshes = {int(model.geom_dataid[g]) for g in range(model.ngeom)
               if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH and not model.geom_contype[g]}
@@ -135,6 +156,7 @@ def main() -> None:
                 lambda w, h, p: _after(model, snaps, w, h, p),
             "after, 10k triangles (render only)": lambda w, h, p: _render_only(model, snaps, w, h, 10_000),
             "after, 40k triangles (render only)": lambda w, h, p: _render_only(model, snaps, w, h, 40_000),
+            "robot meshes not drawn (render only; lower bound)": lambda w, h, p: _meshes_hidden(model, snaps, w, h),
             "MuJoCo defaults (shadows, 4x MSAA; 20 frames)": lambda w, h, p: _mujoco_defaults(model, snaps[:20], w, h),
         }
         times: dict[tuple[str, int, int], list[tuple[float, float]]] = {}
@@ -164,7 +186,7 @@ def main() -> None:
     print(f"{'way':<55} {'size':>8} {'frames/s':>9} {'render s':>9} {'video s':>8} {'video/loop':>10}")
     for row in rows:
         ratio = "-" if row["video_over_closed_loop"] is None else f"{row['video_over_closed_loop']:.2f}"
-        video = "-" if row["way"].startswith(("MuJoCo", "after, ")) else f"{row['video_s']:.2f}"
+        video = "-" if row["way"].startswith(("MuJoCo", "after, ", "robot meshes")) else f"{row['video_s']:.2f}"
         print(f"{row['way']:<55} {row['size']:>8} {row['frames_per_s']:>9.1f} {row['render_s']:>9.2f} {video:>8} "
               f"{ratio if video != '-' else '-':>10}")
     if "figures_from_empty_library_s" in results:

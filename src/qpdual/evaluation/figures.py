@@ -357,9 +357,11 @@ def _caption(folder: Path, label: str, caption: str) -> Path:
 
 
 # --------------------------------------------------------------------------- fig:icub_results
-#: Camera of fig:icub_results: from the robot's left side, slightly above, so that the
-#: raise (up and toward the robot) and the obstacle in front of it are both visible.
-ICUB_RESULTS_CAMERA: dict[str, Any] = dict(lookat=(-0.24, 0.0, 0.02), distance=0.7, azimuth=90.0, elevation=-10.0)
+#: Camera of fig:icub_results: in front of the robot, on its left (azimuth 60 deg), above
+#: the table: both palms on the parcel, the raise, the obstacle and the robot's body all in view
+#: (from the side, 90 deg, the near arm hid the parcel and the official meshes' shells were
+#: cut open by the near clipping plane).
+ICUB_RESULTS_CAMERA: dict[str, Any] = dict(lookat=(-0.26, 0.0, 0.02), distance=0.8, azimuth=60.0, elevation=-20.0)
 
 
 def _icub_run(task_name: str, library: Path, runs: Path, width: int, height: int, n_frames: int,
@@ -424,12 +426,11 @@ def fig_icub_results(library: Any, folder: Path, *, width: int = 320, height: in
             ax.annotate(f"{log.t[i]:.1f} s", (p[i, 0], p[i, 2]), fontsize=7, xytext=(4, -10), textcoords="offset points")
             ax.plot(p[i, 0], p[i, 2], "o", color="tab:red", ms=4)
         ax.set_aspect("equal", adjustable="box")
-        if col == 0:
-            ax.invert_xaxis()  # forward (x < 0) to the right, as the camera looks from the robot's left (shared)
-        ax.set_xlabel("x (backward) [m]; forward is to the right")
+        # x increasing to the right: forward (x < 0) to the left, as in the frames above
+        ax.set_xlabel("x (backward) [m]; forward is to the left")
         ax.set_ylabel("z (up) [m]")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="lower right")
+        ax.legend(fontsize=7, loc="lower left")  # the path is on the right, the obstacle top left
         lines.append(f"({letter}) " + _outcome_line(task_name, outcome.metrics))
     from qpdual.robot.description import load_robot
 
@@ -437,12 +438,12 @@ def fig_icub_results(library: Any, folder: Path, *, width: int = 320, height: in
     model = ("the official model's meshes" if name == "icub-official" else
              "capsules and boxes" if name == "icub" else f"robot description {name!r}")
     caption = (
-        f"fig:icub_results - the iCub (MuJoCo model {name}: {model}) picking a parcel from the table and raising it with the "
-        "learned dynamics (red trajectory) to a goal configuration (red star), in the closed loop (QP "
+        f"fig:icub_results - the iCub (MuJoCo model {name}: {model}) picking a parcel from the table and "
+        "raising it with the learned dynamics (red trajectory) to a goal configuration (red star), in the closed loop (QP "
         "controller, force-based grasp maintenance eq:grasp_m). (a) Following the task dynamics learned from the "
         "(synthetic) demonstration. (b) Modifying them in real time to avoid an obstacle that appears during the "
-        "raise (blue cross). Top: rendered frames (camera on the robot's left); bottom: side view of the "
-        "parcel's path in root_link.\n" + "\n".join(lines))
+        "raise (blue cross). Top: rendered frames (camera in front of the robot, on its left); bottom: side view "
+        "(from the robot's left) of the parcel's path in root_link.\n" + "\n".join(lines))
     return _save(fig, folder, "fig_icub_results", caption)
 
 
