@@ -1,25 +1,27 @@
 """Benchmark of the video: render rate, encoding, render time against the closed loop's.
 
-Run:  MUJOCO_GL=egl python benchmarks/bench_video.py [--robot icub-official] [--repeats 3]
-      [--task pick_and_place] [--figures] [--json out.json]
+Run:  MUJOCO_GL=egl python benchmarks/bench_video.py [--robot icub-official --robot icub]
+      [--repeats 3] [--task pick_and_place] [--figures] [--json out.json]
 
-One closed-loop run of ``--task`` on ``--robot`` (run ``--repeats`` times: its wall time is
-the median), then its video at 25 frames per simulated second, as ``qpdual run --video``
-writes it, at 320x240 and 640x480, each way ``--repeats`` times, interleaved (the machine
-is shared: medians, not means):
+For each ``--robot`` (default: icub-official, then icub): the closed-loop run of ``--task``
+(``--repeats`` times: its wall time is the median), then its video at 25 frames per
+simulated second, as ``qpdual run --video`` writes it, at 320x240 and 640x480, each way
+``--repeats`` times, interleaved (the machine is shared: medians, not means):
 
-- ``before``: the full visual meshes, all frames rendered first, then encoded with x264's
-  default preset (medium): how qpdual rendered until the meshes were decimated;
-- ``after``: what ``qpdual run --video`` does now (:func:`render_video_file`): meshes
-  decimated to :data:`VIDEO_MESH_FACES` triangles, frames streamed into ffmpeg while it
-  encodes, x264 ``veryfast``;
-- ``after, 10k`` / ``after, 40k``: other mesh budgets (render rate only);
-- ``robot meshes not drawn``: the rest of the frame alone (the lower bound of decimation);
-- ``MuJoCo defaults``: shadows, reflections, 4x multisampling, full meshes (20 frames).
+- ``before``: :data:`FULL_DETAIL` (the model's meshes and primitives as they are), all
+  frames rendered first, then encoded with x264's default preset (medium): how qpdual
+  rendered until this benchmark's changes;
+- ``after``: what ``qpdual run --video`` does now (:func:`render_video_file`):
+  :data:`VIDEO_DETAIL` (meshes decimated to 20 000 triangles, primitives at 16 slices by 8
+  stacks), frames streamed into ffmpeg while it encodes, x264 ``veryfast``;
+- ``after, 10k triangles``: a smaller mesh budget (render only; robots with meshes);
+- ``robot meshes not drawn``: the rest of the frame alone (render only; the lower bound of
+  decimation; robots with meshes);
+- ``MuJoCo defaults``: shadows, reflections, 4x multisampling, full detail (10 frames).
 
 Columns: frames/s of rendering alone; render [s] of the whole video; video [s] until the
-file is closed (render + what the encoding adds); closed loop [s]; video / closed loop.
-``--figures`` also times ``qpdual figures`` from an empty skill library (``--robot`` for
+file is closed (render + what the encoding adds); video / closed loop. ``--figures`` also
+times ``qpdual figures`` from an empty skill library (the first ``--robot`` for
 fig:icub_results).
 """
 
@@ -39,8 +41,10 @@ import mujoco  # noqa: E402
 
 from qpdual.evaluation.video import (  # noqa: E402
     CAMERAS,
-    VIDEO_MESH_FACES,
+    FULL_DETAIL,
+    VIDEO_DETAIL,
     X264_PRESET,
+    RenderDetail,
     render_qpos_frames,
     render_video_file,
     simplification_available,
@@ -55,21 +59,20 @@ SIZES = ((320, 240), (640, 480))
 def _before(model, snaps, width, height, path) -> tuple[float, float]:
     """Full meshes, frames collected, then encoded with x264's default preset."""
     start = time.perf_counter()
-    frames = render_qpos_frames(model, snaps, width=width, height=height, camera="front")
+    frames = render_qpos_frames(model, snaps, width=width, height=height, camera="front", detail=FULL_DETAIL)
     rendered = time.perf_counter()
     write_video(frames, path, fps=25.0, preset="medium")
     return rendered - start, time.perf_counter() - start
 
 
-def _after(model, snaps, width, height, path, mesh_faces=VIDEO_MESH_FACES) -> tuple[float, float]:
-    written = render_video_file(model, snaps, path, width=width, height=height, camera="front", fps=25.0,
-                                mesh_faces=mesh_faces)
+def _after(model, snaps, width, height, path) -> tuple[float, float]:
+    written = render_video_file(model, snaps, path, width=width, height=height, camera="front", fps=25.0)
     return written.render_s, written.total_s
 
 
-def _render_only(model, snaps, width, height, mesh_faces) -> tuple[float, float]:
+def _render_only(model, snaps, width, height, detail: RenderDetail) -> tuple[float, float]:
     start = time.perf_counter()
-    render_qpos_frames(model, snaps, width=width, height=height, camera="front", mesh_faces=mesh_faces)
+    render_qpos_frames(model, snaps, width=width, height=height, camera="front", detail=detail)
     elapsed = time.perf_counter() - start
     return elapsed, elapsed
 
@@ -122,75 +125,80 @@ def _visual_faces(model) -> int:
     return int(sum(model.mesh_facenum[i] for i in meshes))
 
 
+def _bench_robot(robot: str, task: str, repeats: int, tmp_path: Path) -> dict:
+    walls = []
+    for _ in range(repeats):
+        outcome = run_task(task, tmp_path / "skills", plots=False, options=RunOptions(robot=robot))
+        walls.append(outcome.result.wall_time)
+    r = outcome.result
+    closed_loop = statistics.median(walls)
+    model = outcome.model
+    dt = float(r.log.t[1] - r.log.t[0])
+    every = max(1, int(round(1.0 / (VideoOptions().fps * dt))))  # as qpdual.sim.runner picks them
+    snaps = list(zip(r.qpos_trace[::every], r.mocap_trace[::every]))
+    faces = _visual_faces(model)
+    ways = {
+        "before (full detail, collect, x264 medium)": lambda w, h, p: _before(model, snaps, w, h, p),
+        f"after (video detail, streamed, x264 {X264_PRESET})": lambda w, h, p: _after(model, snaps, w, h, p),
+    }
+    if faces:
+        ways["after, 10k triangles (render only)"] = lambda w, h, p: _render_only(
+            model, snaps, w, h, RenderDetail(mesh_faces=10_000, slices=16, stacks=8))
+        ways["robot meshes not drawn (render only; lower bound)"] = lambda w, h, p: _meshes_hidden(model, snaps, w, h)
+    ways["MuJoCo defaults (shadows, 4x MSAA; 10 frames)"] = lambda w, h, p: _mujoco_defaults(model, snaps[:10], w, h)
+    times: dict[tuple[str, int, int], list[tuple[float, float]]] = {}
+    for rep in range(repeats):
+        for width, height in SIZES:
+            for name, way in ways.items():  # interleaved: a load burst hits every way alike
+                times.setdefault((name, width, height), []).append(way(width, height, tmp_path / f"v{rep}"))
+    rows = []
+    for (name, width, height), runs in times.items():
+        n = 10 if name.startswith("MuJoCo") else len(snaps)
+        render_s = statistics.median(t[0] for t in runs)
+        total_s = statistics.median(t[1] for t in runs)
+        whole = name.startswith(("before", "after ("))
+        rows.append({"way": name, "size": f"{width}x{height}", "frames_per_s": round(n / render_s, 1),
+                     "render_s": round(render_s, 2), "video_s": round(total_s, 2) if whole else None,
+                     "video_over_closed_loop": round(total_s / closed_loop, 2) if whole else None})
+    return {"robot": robot, "closed_loop_wall_s": [round(w, 3) for w in walls], "closed_loop_median_s":
+            round(closed_loop, 3), "simulated_s": round(r.sim_time, 3), "frames": len(snaps),
+            "visual_mesh_triangles": faces, "rows": rows}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--robot", default="icub-official")
+    parser.add_argument("--robot", action="append", help="robot description (repeatable; default icub-official, icub)")
     parser.add_argument("--task", default="pick_and_place")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--figures", action="store_true", help="also time qpdual figures from an empty library")
     parser.add_argument("--json", type=Path, help="also write the results as JSON")
     args = parser.parse_args()
-    results: dict = {"robot": args.robot, "task": args.task, "repeats": args.repeats,
-                     "mesh_budget": VIDEO_MESH_FACES, "x264_preset": X264_PRESET,
-                     "decimation_installed": simplification_available(), "load_average_start": os.getloadavg()}
+    robots = args.robot or ["icub-official", "icub"]
+    results: dict = {"task": args.task, "repeats": args.repeats, "video_detail": VIDEO_DETAIL.__dict__,
+                     "x264_preset": X264_PRESET, "decimation_installed": simplification_available(),
+                     "load_average_start": os.getloadavg(), "robots": []}
     with tempfile.TemporaryDirectory() as tmp:
-        tmp_path = Path(tmp)
-        options = RunOptions(robot=args.robot)
-        walls = []
-        for _ in range(args.repeats):
-            outcome = run_task(args.task, tmp_path / "skills", plots=False, options=options)
-            walls.append(outcome.result.wall_time)
-        r = outcome.result
-        closed_loop = statistics.median(walls)
-        results["closed_loop_wall_s"] = [round(w, 3) for w in walls]
-        results["simulated_s"] = round(r.sim_time, 3)
-        model = outcome.model
-        results["visual_mesh_triangles"] = _visual_faces(model)
-        dt = float(r.log.t[1] - r.log.t[0])
-        every = max(1, int(round(1.0 / (VideoOptions().fps * dt))))  # as qpdual.sim.runner picks them
-        snaps = list(zip(r.qpos_trace[::every], r.mocap_trace[::every]))
-        results["frames"] = len(snaps)
-        ways = {
-            "before (full meshes, collect, x264 medium)": lambda w, h, p: _before(model, snaps, w, h, p),
-            f"after ({VIDEO_MESH_FACES // 1000}k triangles, streamed, x264 {X264_PRESET})":
-                lambda w, h, p: _after(model, snaps, w, h, p),
-            "after, 10k triangles (render only)": lambda w, h, p: _render_only(model, snaps, w, h, 10_000),
-            "after, 40k triangles (render only)": lambda w, h, p: _render_only(model, snaps, w, h, 40_000),
-            "robot meshes not drawn (render only; lower bound)": lambda w, h, p: _meshes_hidden(model, snaps, w, h),
-            "MuJoCo defaults (shadows, 4x MSAA; 20 frames)": lambda w, h, p: _mujoco_defaults(model, snaps[:20], w, h),
-        }
-        times: dict[tuple[str, int, int], list[tuple[float, float]]] = {}
-        for rep in range(args.repeats):
-            for width, height in SIZES:
-                for name, way in ways.items():  # interleaved: a load burst hits every way alike
-                    times.setdefault((name, width, height), []).append(way(width, height, tmp_path / f"v{rep}"))
-        rows = []
-        for (name, width, height), runs in times.items():
-            n = 20 if name.startswith("MuJoCo") else len(snaps)
-            render_s = statistics.median(t[0] for t in runs)
-            total_s = statistics.median(t[1] for t in runs)
-            rows.append({"way": name, "size": f"{width}x{height}", "frames_per_s": round(n / render_s, 1),
-                         "render_s": round(render_s, 2), "video_s": round(total_s, 2),
-                         "video_over_closed_loop": round(total_s / closed_loop, 2) if n == len(snaps) else None})
-        results["rows"] = rows
+        for robot in robots:
+            results["robots"].append(_bench_robot(robot, args.task, args.repeats, Path(tmp)))
         if args.figures:
             from qpdual.evaluation.figures import write_figures
 
             t0 = time.perf_counter()
-            write_figures(tmp_path / "figures", tmp_path / "fresh_skills", robot=args.robot)
+            write_figures(Path(tmp) / "figures", Path(tmp) / "fresh_skills", robot=robots[0])
             results["figures_from_empty_library_s"] = round(time.perf_counter() - t0, 1)
     results["load_average_end"] = os.getloadavg()
-    print(f"{args.task} on {args.robot}: {results['simulated_s']} s simulated, closed loop "
-          f"{closed_loop:.2f} s (median of {args.repeats}: {results['closed_loop_wall_s']}), "
-          f"{results['frames']} video frames at 25 fps, {results['visual_mesh_triangles']} visual mesh triangles")
-    print(f"{'way':<55} {'size':>8} {'frames/s':>9} {'render s':>9} {'video s':>8} {'video/loop':>10}")
-    for row in rows:
-        ratio = "-" if row["video_over_closed_loop"] is None else f"{row['video_over_closed_loop']:.2f}"
-        video = "-" if row["way"].startswith(("MuJoCo", "after, ", "robot meshes")) else f"{row['video_s']:.2f}"
-        print(f"{row['way']:<55} {row['size']:>8} {row['frames_per_s']:>9.1f} {row['render_s']:>9.2f} {video:>8} "
-              f"{ratio if video != '-' else '-':>10}")
+    for res in results["robots"]:
+        print(f"\n{args.task} on {res['robot']}: {res['simulated_s']} s simulated, closed loop "
+              f"{res['closed_loop_median_s']:.2f} s (median of {args.repeats}: {res['closed_loop_wall_s']}), "
+              f"{res['frames']} video frames at 25 fps, {res['visual_mesh_triangles']} visual mesh triangles")
+        print(f"{'way':<52} {'size':>8} {'frames/s':>9} {'render s':>9} {'video s':>8} {'video/loop':>10}")
+        for row in res["rows"]:
+            video = "-" if row["video_s"] is None else f"{row['video_s']:.2f}"
+            ratio = "-" if row["video_over_closed_loop"] is None else f"{row['video_over_closed_loop']:.2f}"
+            print(f"{row['way']:<52} {row['size']:>8} {row['frames_per_s']:>9.1f} {row['render_s']:>9.2f} "
+                  f"{video:>8} {ratio:>10}")
     if "figures_from_empty_library_s" in results:
-        print(f"qpdual figures --robot {args.robot} from an empty library: {results['figures_from_empty_library_s']} s")
+        print(f"\nqpdual figures --robot {robots[0]} from an empty library: {results['figures_from_empty_library_s']} s")
     print(f"load average (1, 5, 15 min) at start {results['load_average_start']}, end {results['load_average_end']}")
     if args.json:
         args.json.write_text(json.dumps(results, indent=1))

@@ -16,18 +16,23 @@ mujoco = pytest.importorskip("mujoco")
 from qpdual.evaluation.log import EvaluationError  # noqa: E402
 from qpdual.evaluation.video import (  # noqa: E402
     CAMERAS,
+    FULL_DETAIL,
     PALETTE,
+    VIDEO_DETAIL,
     VIDEO_MESH_FACES,
+    RenderDetail,
     mp4_available,
+    render_model,
     render_qpos_frames,
     render_video_file,
+    simplification_available,
     simplify_meshes,
     write_video,
 )
 from qpdual.sim.scene import ParcelSpec, Scene  # noqa: E402
 
 needs_simplification = pytest.mark.skipif(
-    not __import__("qpdual.evaluation.video", fromlist=["x"]).simplification_available(),
+    not simplification_available(),
     reason="the 'video' extra (fast-simplification) is not installed")
 needs_mp4 = pytest.mark.skipif(not mp4_available(), reason="the 'video' extra (imageio-ffmpeg) is not installed")
 
@@ -78,9 +83,9 @@ def test_a_decimated_frame_keeps_the_silhouette_and_parcel_table_obstacle_apart(
     snap = [_snapshot(official)]
     full, = render_qpos_frames(official.model, snap, width=320, height=240, camera="front")
     fast, = render_qpos_frames(official.model, snap, width=320, height=240, camera="front",
-                               mesh_faces=VIDEO_MESH_FACES)
+                               detail=VIDEO_DETAIL)
     again, = render_qpos_frames(official.model, snap, width=320, height=240, camera="front",
-                                mesh_faces=VIDEO_MESH_FACES)
+                                detail=VIDEO_DETAIL)
     assert np.array_equal(fast, again)  # deterministic
     # the robot's silhouette (MuJoCo's segmentation: pixels of its mesh geoms) moves by a
     # pixel or two at most
@@ -124,7 +129,7 @@ def test_a_streamed_mp4_has_the_frame_rate_and_the_frames_asked_for(official, tm
     assert len(frames) == 7 and frames[0].shape == (72, 96, 3)
     assert np.abs(frames[0].astype(int) - frames[6].astype(int)).mean() > 1.0  # the arm moved
     gif = render_video_file(official.model, snaps[:3], tmp_path / "small", width=48, height=36, fps=4.0,
-                            format="gif", mesh_faces=None)
+                            format="gif", detail=FULL_DETAIL)
     from PIL import Image
 
     with Image.open(gif.path) as image:
@@ -143,3 +148,25 @@ def test_a_bad_frame_in_the_stream_is_refused_and_leaves_no_partial_mp4(tmp_path
     assert not (tmp_path / "run.mp4").exists()
     with pytest.raises(EvaluationError, match="at least one frame"):
         write_video(iter(()), tmp_path / "run", format="mp4")
+
+
+def test_the_capsule_icub_at_video_detail_is_drawn_with_fewer_slices_and_looks_the_same():
+    scene = Scene(parcel=ParcelSpec(position=(-0.28, 0.0, -0.03)), obstacle_slots=1)
+    scene.set_obstacle(0, "sphere", 0.04, (-0.45, 0.22, 0.0))
+    mujoco.mj_forward(scene.model, scene.data)
+    model = scene.model
+    slices = model.vis.quality.numslices, model.vis.quality.numstacks
+    drawn = render_model(model, VIDEO_DETAIL)
+    assert drawn is not model and (drawn.vis.quality.numslices, drawn.vis.quality.numstacks) == (16, 8)
+    assert (model.vis.quality.numslices, model.vis.quality.numstacks) == slices  # the caller's model is kept
+    assert render_model(model, FULL_DETAIL) is model
+    snap = [_snapshot(scene)]
+    full, = render_qpos_frames(model, snap, width=320, height=240, camera="front")
+    fast, = render_qpos_frames(model, snap, width=320, height=240, camera="front", detail=VIDEO_DETAIL)
+    assert np.any(full != fast)  # drawn otherwise ...
+    assert np.mean(np.abs(full.astype(int) - fast.astype(int)).max(axis=2) > 40) < 0.005  # ... alike
+    coarse, = render_qpos_frames(model, snap, width=320, height=240, camera="front",
+                                 detail=RenderDetail(slices=4, stacks=3))  # outside the useful range: visibly cruder
+    assert np.mean(np.abs(full.astype(int) - coarse.astype(int)).max(axis=2) > 40) > 0.005
+    with pytest.raises(EvaluationError, match=r"detail\.slices.*at least 3"):
+        render_model(model, RenderDetail(slices=2))

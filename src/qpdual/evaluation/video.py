@@ -19,10 +19,12 @@ into it, so that ffmpeg (a process of its own) encodes while MuJoCo renders.
 
 What a frame costs here is the robot's triangles (llvmpipe shades every vertex on the
 CPU): the official iCub's visual meshes have 147 000, and draw at ~25 frames/s whatever the
-frame size. Videos therefore render a copy of the model whose visual meshes are decimated
-to :data:`VIDEO_MESH_FACES` triangles in all (:func:`simplify_meshes`, quadric
-decimation by ``fast-simplification``, the ``video`` extra); the figures keep the full
-meshes (a few frames only).
+frame size; the capsule iCub's primitives at MuJoCo's 28 slices by 16 stacks cost half its
+frame. Videos therefore render a copy of the model with less geometry,
+:data:`VIDEO_DETAIL` (:func:`render_model`: visual meshes decimated to 20 000 triangles
+in all by :func:`simplify_meshes`, quadric decimation by ``fast-simplification``, the
+``video`` extra; primitives at 16 by 8); the figures keep :data:`FULL_DETAIL` (a few
+frames only). benchmarks/bench_video.py measures both.
 """
 
 from __future__ import annotations
@@ -133,6 +135,48 @@ _KEEP_MESH_FACES = 1_000
 X264_PRESET = "veryfast"
 
 
+@dataclass(frozen=True)
+class RenderDetail:
+    """How much geometry a frame draws (:func:`render_model`).
+
+    ``mesh_faces``: the visual meshes decimated to about that many triangles in all
+    (:func:`simplify_meshes`); ``slices``, ``stacks``: MuJoCo's tessellation of capsules,
+    spheres, cylinders and ellipsoids around and along their axis (``vis.quality.numslices``
+    and ``numstacks``; MuJoCo's defaults 28 and 16). ``None``: as the model has it.
+    """
+
+    mesh_faces: int | None = None
+    slices: int | None = None
+    stacks: int | None = None
+
+
+#: As the model is: the figures (a few frames each).
+FULL_DETAIL = RenderDetail()
+#: Videos: 640x480 frames of the official iCub ~3x faster, of the capsule iCub ~1.4x
+#: (1.8x at 320x240); 0.1 % of the capsule robot's pixels change by more than 40/255.
+VIDEO_DETAIL = RenderDetail(mesh_faces=VIDEO_MESH_FACES, slices=16, stacks=8)
+
+
+def render_model(model: mujoco.MjModel, detail: RenderDetail = VIDEO_DETAIL) -> mujoco.MjModel:
+    """The model to draw frames of ``model`` with, at ``detail``: ``model`` itself at
+    :data:`FULL_DETAIL`, otherwise a copy (``model`` is left as it is). Render it with the
+    original model's ``MjData``; do not simulate it (see :func:`simplify_meshes`)."""
+    if detail == FULL_DETAIL:
+        return model
+    for name in ("mesh_faces", "slices", "stacks"):
+        value = getattr(detail, name)
+        if value is not None and int(value) < (1 if name == "mesh_faces" else 3):
+            raise EvaluationError("render_model", f"detail.{name}", "a positive number of triangles" if
+                                  name == "mesh_faces" else "at least 3", str(value))
+    out = model if detail.mesh_faces is None else simplify_meshes(model, detail.mesh_faces)
+    if out is model:
+        out = copy.deepcopy(model)
+    q = out.vis.quality
+    q.numslices = q.numslices if detail.slices is None else int(detail.slices)
+    q.numstacks = q.numstacks if detail.stacks is None else int(detail.stacks)
+    return out
+
+
 def simplification_available() -> bool:
     """True when ``fast-simplification`` (the ``video`` extra) can decimate meshes."""
     return importlib.util.find_spec("fast_simplification") is not None
@@ -220,7 +264,7 @@ def render_qpos_frames(
     camera: "CameraSpec | str" = CameraSpec(),
     data: mujoco.MjData | None = None,
     palette: bool = True,
-    mesh_faces: int | None = None,
+    detail: RenderDetail = FULL_DETAIL,
 ) -> list[np.ndarray]:
     """Render one RGB frame (height, width, 3) uint8 per snapshot.
 
@@ -228,11 +272,11 @@ def render_qpos_frames(
     (``model.nmocap``, 3). ``data`` is used as scratch (a fresh ``MjData`` by default).
     ``camera``: a :class:`CameraSpec`, a preset of :data:`CAMERAS` or a model camera's name;
     ``palette``: recolour the model by :data:`PALETTE` first (it changes ``model``'s colours);
-    ``mesh_faces``: draw the visual meshes decimated to about that many triangles
-    (:func:`simplify_meshes`; videos use :data:`VIDEO_MESH_FACES`), ``None``: as they are.
+    ``detail``: how much geometry to draw (:class:`RenderDetail`; videos use
+    :data:`VIDEO_DETAIL`).
     """
     return list(iter_qpos_frames(model, snapshots, width=width, height=height, camera=camera, data=data,
-                                 palette=palette, mesh_faces=mesh_faces))
+                                 palette=palette, detail=detail))
 
 
 def iter_qpos_frames(
@@ -244,15 +288,14 @@ def iter_qpos_frames(
     camera: "CameraSpec | str" = CameraSpec(),
     data: mujoco.MjData | None = None,
     palette: bool = True,
-    mesh_faces: int | None = None,
+    detail: RenderDetail = FULL_DETAIL,
 ) -> Generator[np.ndarray, None, None]:
     """:func:`render_qpos_frames` one frame at a time (one renderer for all of them)."""
     data = mujoco.MjData(model) if data is None else data
     cam = _camera(camera, model)
     if palette:
         apply_palette(model)
-    drawn = model if mesh_faces is None else simplify_meshes(model, mesh_faces)
-    with _renderer(drawn, width, height) as renderer:
+    with _renderer(render_model(model, detail), width, height) as renderer:
         for i, snap in enumerate(snapshots):
             qpos, mocap = (snap if isinstance(snap, tuple) else (snap, None))
             qpos = np.asarray(qpos, dtype=float)
@@ -278,16 +321,15 @@ def render_callback_frames(
     width: int = 320,
     height: int = 240,
     camera: "CameraSpec | str" = CameraSpec(),
-    mesh_faces: int | None = None,
+    detail: RenderDetail = FULL_DETAIL,
 ) -> list[np.ndarray]:
-    """Call ``advance(k)`` then render ``data``, for k = 0 .. n_frames - 1 (``mesh_faces``:
+    """Call ``advance(k)`` then render ``data``, for k = 0 .. n_frames - 1 (``detail``:
     as in :func:`render_qpos_frames`)."""
     if int(n_frames) < 1:
         raise EvaluationError("render_callback_frames", "n_frames", "at least 1", str(n_frames))
     cam = _camera(camera, model)
     frames = []
-    drawn = model if mesh_faces is None else simplify_meshes(model, mesh_faces)
-    with _renderer(drawn, width, height) as renderer:
+    with _renderer(render_model(model, detail), width, height) as renderer:
         for k in range(int(n_frames)):
             advance(k)
             renderer.update_scene(data, camera=cam)
@@ -464,7 +506,7 @@ def render_video_file(
     camera: "CameraSpec | str" = "front",
     fps: float = 25.0,
     format: VideoFormat = "auto",
-    mesh_faces: int | None = VIDEO_MESH_FACES,
+    detail: RenderDetail = VIDEO_DETAIL,
     preset: str = X264_PRESET,
 ) -> VideoWritten:
     """Render ``snapshots`` (as :func:`render_qpos_frames`) straight into a video file
@@ -472,7 +514,7 @@ def render_video_file(
     snapshot per frame: ``fps`` is the rate they were taken at."""
     start = time.perf_counter()
     spent = [0.0]
-    frames = iter_qpos_frames(model, snapshots, width=width, height=height, camera=camera, mesh_faces=mesh_faces)
+    frames = iter_qpos_frames(model, snapshots, width=width, height=height, camera=camera, detail=detail)
     count = [0]
 
     def timed() -> Iterator[np.ndarray]:
