@@ -125,8 +125,9 @@ def apply_palette(model: mujoco.MjModel) -> None:
 
 
 #: Triangles of the visual meshes, all together, in a video's render model
-#: (:func:`simplify_meshes`). The official iCub's 147 000 become ~20 000: 640x480 frames
-#: render ~3x faster, and the silhouettes move by a pixel or two (benchmarks/bench_video.py).
+#: (:func:`simplify_meshes`). The official iCub's 147 000 become ~20 000: its frames render
+#: 3.1x faster at 320x240 and 2.2x at 640x480 here, the silhouette's IoU stays above 0.98
+#: (10 000 would be 1.2x faster again, with visibly coarser shells; benchmarks/bench_video.py).
 VIDEO_MESH_FACES = 20_000
 #: Meshes with fewer triangles than this are kept whole (the hands: the palms stay exact).
 _KEEP_MESH_FACES = 1_000
@@ -152,8 +153,9 @@ class RenderDetail:
 
 #: As the model is: the figures (a few frames each).
 FULL_DETAIL = RenderDetail()
-#: Videos: 640x480 frames of the official iCub ~3x faster, of the capsule iCub ~1.4x
-#: (1.8x at 320x240); 0.1 % of the capsule robot's pixels change by more than 40/255.
+#: Videos: frames of the official iCub 3.1x (320x240) and 2.2x (640x480) faster, of the
+#: capsule iCub 1.6x and 1.1x; under 0.1 % of the capsule robot's pixels change by more
+#: than 40/255 (benchmarks/bench_video.py).
 VIDEO_DETAIL = RenderDetail(mesh_faces=VIDEO_MESH_FACES, slices=16, stacks=8)
 
 
@@ -190,11 +192,12 @@ def simplify_meshes(model: mujoco.MjModel, max_faces: int = VIDEO_MESH_FACES) ->
     Only meshes drawn by visual geoms alone (contype = conaffinity = 0, as a URDF's visuals
     are imported) are decimated, each with the same ratio
     :math:`r = M / \sum_i F_i` (``max_faces`` M, mesh i's F_i triangles; quadric error
-    decimation, Garland and Heckbert 1997); meshes under 1000 triangles are kept. The copy's mesh arrays hold the
-    decimated vertices, faces and area-weighted vertex normals at the front of each mesh's
-    block, with the counts shortened: fit for drawing, not for physics (its collision data
-    are not updated). Render it with the original model's ``MjData`` (its kinematics are
-    the same). Deterministic: the same model gives the same copy.
+    decimation, Garland and Heckbert 1997); meshes under 1000 triangles are kept. The
+    copy's mesh arrays hold the decimated vertices, faces and area-weighted vertex normals
+    at the front of each mesh's block, with the counts shortened: fit for drawing, not for
+    physics (its collision data are not updated). Render it with the original model's
+    ``MjData`` (its kinematics are the same). Deterministic: the same model gives the same
+    copy.
     """
     if int(max_faces) < 1:
         raise EvaluationError("simplify_meshes", "max_faces", "a positive number of triangles", str(max_faces))
