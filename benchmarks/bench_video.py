@@ -51,7 +51,7 @@ from qpdual.evaluation.video import (  # noqa: E402
     write_video,
 )
 from qpdual.sim.options import RunOptions  # noqa: E402
-from qpdual.sim.runner import VideoOptions, run_task  # noqa: E402
+from qpdual.sim.runner import VideoOptions, run_task, snapshot_stride  # noqa: E402
 
 SIZES = ((320, 240), (640, 480))
 
@@ -134,7 +134,7 @@ def _bench_robot(robot: str, task: str, repeats: int, tmp_path: Path) -> dict:
     closed_loop = statistics.median(walls)
     model = outcome.model
     dt = float(r.log.t[1] - r.log.t[0])
-    every = max(1, int(round(1.0 / (VideoOptions().fps * dt))))  # as qpdual.sim.runner picks them
+    every, _ = snapshot_stride(dt, VideoOptions().fps)  # as qpdual run --video takes them
     snaps = list(zip(r.qpos_trace[::every], r.mocap_trace[::every]))
     faces = _visual_faces(model)
     ways = {

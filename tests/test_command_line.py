@@ -124,7 +124,9 @@ def test_video_is_refused_for_an_object_frame_run_before_anything_is_written(tmp
 
 
 @pytest.mark.parametrize("args, message", [(["--video-size", "640x480"], "only with --video"),
-                                           (["--video", "--video-size", "640by480"], "--video-size")])
+                                           (["--video-fps", "12"], "only with --video"),
+                                           (["--video", "--video-size", "640by480"], "--video-size"),
+                                           (["--video", "--video-fps", "0"], "--video-fps")])
 def test_bad_video_options_exit_2_naming_the_option(args, message, tmp_path, capsys):
     assert main(["run", "pick_and_raise", "--library", str(tmp_path / "skills"), "--quiet", *args]) == 2
     assert message in capsys.readouterr().err

@@ -198,22 +198,24 @@ def _failure_reason(metrics: Any) -> str:
 
 
 def _video_options(args: argparse.Namespace) -> Any:
-    """``--video`` with ``--video-size``/``--camera``/``--video-format`` as VideoOptions, or False;
-    ``None`` after an error message (bad size or camera)."""
+    """``--video`` with ``--video-size``/``--camera``/``--video-fps``/``--video-format`` as
+    VideoOptions, or False; ``None`` after an error message (bad size, rate or camera)."""
     size, camera = getattr(args, "video_size", None), getattr(args, "camera", None)
+    fps = getattr(args, "video_fps", None)
     if not args.video:
-        if size or camera:
-            print("qpdual: error: --video-size/--camera: only with --video", file=sys.stderr)
+        if size or camera or fps is not None:
+            print("qpdual: error: --video-size/--camera/--video-fps: only with --video", file=sys.stderr)
             return None
         return False
     from qpdual.errors import InputError
     from qpdual.sim.runner import VideoOptions
 
     try:
-        from qpdual.evaluation.video import parse_size
+        from qpdual.evaluation.video import parse_fps, parse_size
 
         # a camera name that is not a preset is checked against the model before the robot moves
         opts = VideoOptions(size=parse_size(size) if size else (640, 480), camera=camera or "front",
+                            fps=parse_fps(fps) if fps is not None else VideoOptions().fps,
                             format=getattr(args, "video_format", None) or "auto")
     except InputError as exc:
         print(f"qpdual: error: {exc}", file=sys.stderr)
@@ -226,6 +228,8 @@ def _add_video_arguments(p: argparse.ArgumentParser) -> None:
                    "imageio-ffmpeg is installed, else GIF)")
     p.add_argument("--video-size", help="video frame size WxH in pixels (default 640x480)")
     p.add_argument("--camera", help="video camera: front (default), side, top, or a camera of the model by name")
+    p.add_argument("--video-fps", help="video frames per simulated second, 1 to 100 (default 25; the render "
+                   "time is proportional to it)")
     p.add_argument("--video-format", choices=("auto", "mp4", "gif"), help="container (default auto: MP4 if possible)")
 
 

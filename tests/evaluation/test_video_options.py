@@ -6,7 +6,15 @@ import numpy as np
 import pytest
 
 from qpdual.errors import InputError
-from qpdual.evaluation.video import CAMERAS, PALETTE, camera_spec, parse_size, render_qpos_frames
+from qpdual.evaluation.video import (
+    CAMERAS,
+    PALETTE,
+    camera_spec,
+    parse_fps,
+    parse_size,
+    render_qpos_frames,
+)
+from qpdual.sim.runner import snapshot_stride
 from qpdual.sim.scene import ParcelSpec, Scene
 
 
@@ -19,6 +27,25 @@ def test_a_video_size_parses_as_width_by_height(text, size):
 def test_a_bad_video_size_is_refused_naming_the_option(text):
     with pytest.raises(InputError, match="--video-size"):
         parse_size(text)
+
+
+@pytest.mark.parametrize("text, fps", [("25", 25), ("1", 1), (100, 100)])
+def test_a_video_frame_rate_parses_as_frames_per_second(text, fps):
+    assert parse_fps(text) == fps
+
+
+@pytest.mark.parametrize("text", ["0", "101", "12.5", "fast"])
+def test_a_bad_video_frame_rate_is_refused_naming_the_option(text):
+    with pytest.raises(InputError, match="--video-fps"):
+        parse_fps(text)
+
+
+@pytest.mark.parametrize("fps, every, written", [(25, 4, 25.0), (12, 8, 12.5), (5, 20, 5.0), (100, 1, 100.0),
+                                                 (1000, 1, 100.0)])
+def test_frames_are_taken_every_whole_tick_and_written_at_the_rate_that_gives(fps, every, written):
+    """At 100 Hz a frame every 4 ticks is 25 fps; 12 fps cannot be had, 12.5 fps is written
+    (so the video plays in real time); more than the tick rate is one frame a tick."""
+    assert snapshot_stride(0.01, fps) == (every, pytest.approx(written))
 
 
 def test_an_unknown_camera_is_refused_listing_the_presets():

@@ -115,6 +115,22 @@ def parse_size(text: str) -> tuple[int, int]:
     return w, h
 
 
+#: ``--video-fps`` range: frames per simulated second (the closed loop ticks at 100 Hz).
+FPS_RANGE = (1, 100)
+
+
+def parse_fps(text: "str | int") -> int:
+    """``--video-fps``: frames per simulated second, an integer in :data:`FPS_RANGE`. Each
+    frame costs the same render time, so 12 halves the cost of the default 25."""
+    try:
+        fps = int(str(text))
+    except ValueError:
+        raise EvaluationError("video", "--video-fps", "a whole number of frames per second, e.g. 25", repr(text)) from None
+    if not FPS_RANGE[0] <= fps <= FPS_RANGE[1]:
+        raise EvaluationError("video", "--video-fps", f"{FPS_RANGE[0]} to {FPS_RANGE[1]} frames per second", repr(text))
+    return fps
+
+
 def apply_palette(model: mujoco.MjModel) -> None:
     """Recolour the scene's geoms by :data:`PALETTE` (by name; alpha, hence visibility, kept)."""
     for i in range(model.ngeom):

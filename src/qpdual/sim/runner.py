@@ -157,8 +157,16 @@ def run_task(task: Task | str | Path, library: str | os.PathLike[str], *,
     return TaskOutcome(result, metrics, report, video_path, loop.scene.model)
 
 
+def snapshot_stride(dt: float, fps: float) -> tuple[int, float]:
+    """Every how many ticks of ``dt`` [s] a frame is taken for ``fps`` frames per simulated
+    second, and the rate that gives (the video is written at it, so that it plays in real
+    time: 12 fps at 100 Hz is a frame every 8 ticks, 12.5 fps)."""
+    every = max(1, int(round(1.0 / (fps * dt))))
+    return every, 1.0 / (every * dt)
+
+
 def _snapshots(loop: ClosedLoop, result: RunResult, fps: float) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
-    every = max(1, int(round(1.0 / (fps * loop.dt))))
+    every, _ = snapshot_stride(loop.dt, fps)
     snaps = [(q, m) for q, m in zip(result.qpos_trace[::every], result.mocap_trace[::every])]
     return result.log.t[::every], snaps
 
@@ -185,7 +193,8 @@ def render_video(loop: ClosedLoop, result: RunResult, stem: Path, video: VideoOp
     video = video or VideoOptions()
     _, snapshots = _snapshots(loop, result, video.fps)
     written = render_video_file(loop.scene.model, snapshots, stem, width=video.size[0], height=video.size[1],
-                                camera=video.camera, fps=video.fps, format=video.format)  # type: ignore[arg-type]
+                                camera=video.camera, fps=snapshot_stride(loop.dt, video.fps)[1],
+                                format=video.format)  # type: ignore[arg-type]
     if log is not None:
         log(f"video: {written.frames} frames at {video.size[0]}x{video.size[1]} rendered at "
             f"{written.frames_per_second:.0f} frames/s ({written.render_s:.1f} s), written in "
