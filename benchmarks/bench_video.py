@@ -23,6 +23,16 @@ Columns: frames/s of rendering alone; render [s] of the whole video; video [s] u
 file is closed (render + what the encoding adds); video / closed loop. ``--figures`` also
 times ``qpdual figures`` from an empty skill library (the first ``--robot`` for
 fig:icub_results).
+
+Tried and left out (measured with one-off scripts on this machine, icub-official, 151
+frames): rendering in a thread beside Python work does not overlap (MuJoCo's rendering
+holds the GIL: 1.6 s + 1.7 s took 3.3 s); splitting the frames over two processes renders
+1.4-1.5x faster at load average < 1 but not at all at 4.5-5.5, and each process costs
+0.6 s to start; rendering in a child process while ``qpdual run`` draws the report's plots
+took 11.2 s against 11.2 s in-process at load 5.7 (12.6 s against 11.3 s at 5.5, 640x480).
+MuJoCo's skybox, haze and fog flags, a coarser floor grid and one light less changed a
+640x480 frame by 10-15 %, within the machine's noise. 10 000 mesh triangles instead of
+20 000 render 1.2-1.3x faster, with visibly coarser shells.
 """
 
 from __future__ import annotations
