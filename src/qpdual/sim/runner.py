@@ -158,12 +158,20 @@ def run_task(task: Task | str | Path, library: str | os.PathLike[str], *,
     return TaskOutcome(result, metrics, report, video_path, loop.scene.model)
 
 
+def snapshot_stride(dt: float, fps: float) -> tuple[int, float]:
+    """Every how many ticks of ``dt`` [s] a frame is taken for ``fps`` frames per simulated
+    second, and the rate that gives (the video is written at it, so that it plays in real
+    time: 12 fps at 100 Hz is a frame every 8 ticks, 12.5 fps)."""
+    every = max(1, int(round(1.0 / (fps * dt))))
+    return every, 1.0 / (every * dt)
+
+
 def _snapshots(
     loop: ClosedLoop,
     result: RunResult,
     fps: float,
 ) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
-    every = max(1, int(round(1.0 / (fps * loop.dt))))
+    every, _ = snapshot_stride(loop.dt, fps)
     snaps = [(q, m) for q, m in zip(result.qpos_trace[::every], result.mocap_trace[::every])]
     return result.log.t[::every], snaps
 
@@ -182,21 +190,19 @@ def render_video(loop: ClosedLoop, result: RunResult, stem: Path, video: VideoOp
     """Render the run headless (``MUJOCO_GL=egl``) with ``video``'s size, camera and rate
     (an int: the frame rate alone, as before :class:`VideoOptions`)."""
     import dataclasses
-    import time
 
-    from qpdual.evaluation.video import render_qpos_frames, write_video
+    from qpdual.evaluation.video import render_video_file
 
     if isinstance(video, int):
         video = dataclasses.replace(VideoOptions(), fps=video)
     video = video or VideoOptions()
     _, snapshots = _snapshots(loop, result, video.fps)
-    start = time.perf_counter()
-    frames = render_qpos_frames(loop.scene.model, snapshots, width=video.size[0], height=video.size[1],
-                                camera=video.camera)
-    rendered = time.perf_counter()
-    path = write_video(frames, stem, fps=video.fps, format=video.format)  # type: ignore[arg-type]
+    written = render_video_file(loop.scene.model, snapshots, stem, width=video.size[0],
+                                height=video.size[1], camera=video.camera,
+                                fps=snapshot_stride(loop.dt, video.fps)[1],
+                                format=video.format)  # type: ignore[arg-type]
     if log is not None:
-        log(f"video: {len(frames)} frames at {video.size[0]}x{video.size[1]} rendered at "
-            f"{len(frames) / max(rendered - start, 1e-9):.0f} frames/s, "
-            f"encoded in {time.perf_counter() - rendered:.1f} s")
-    return path
+        log(f"video: {written.frames} frames at {video.size[0]}x{video.size[1]} rendered at "
+            f"{written.frames_per_second:.0f} frames/s ({written.render_s:.1f} s), written in "
+            f"{written.total_s:.1f} s with the encoding")
+    return written.path
