@@ -202,7 +202,8 @@ def _draw_plane(ax, s: AvoidanceStyle, title: str) -> None:
 
     ax.plot(*(s.plane_demo * 1e3).T, color="tab:red", lw=2, label="preprocessed demonstration")
     ax.plot(*(s.plane_learned * 1e3).T, color="tab:blue", lw=1.5, label="learned behaviour")
-    ax.add_patch(Circle(tuple(s.plane_obstacle * 1e3), _OBSTACLE_RADIUS * 1e3, color="red", alpha=0.7, label="obstacle (centre, projected)"))
+    ax.add_patch(Circle(tuple(s.plane_obstacle * 1e3), _OBSTACLE_RADIUS * 1e3, color="red",
+                        alpha=0.7, label="obstacle (centre, projected)"))
     ax.set_aspect("equal")
     ax.set_title(title, fontsize=9)
     ax.set_xlabel("first principal component [mm]", fontsize=8)
@@ -335,7 +336,8 @@ def fig_main_result(library: Any, folder: Path) -> tuple[Path, Path, Path]:
         err = np.linalg.norm(r.position[-1] - r.goal)
         moving = r.t <= r.duration
         near = "" if not len(r.obstacles) else (
-            f", closest to the obstacle centre while moving {1e3 * np.min(np.linalg.norm(r.position[moving] - r.obstacles[0], axis=1)):.1f} mm"
+            f", closest to the obstacle centre while moving "
+            f"{1e3 * np.min(np.linalg.norm(r.position[moving] - r.obstacles[0], axis=1)):.1f} mm"
             f" (the goal is {1e3 * np.linalg.norm(r.goal - r.obstacles[0]):.1f} mm from it)")
         lines.append(f"{r.name}: final error {err * 1e3:.2f} mm after {r.t[-1]:.1f} s{near}")
     caption = (
@@ -396,8 +398,9 @@ def fig_icub_results(library: Any, folder: Path, *, width: int = 320, height: in
     grid = fig.add_gridspec(2, 2, height_ratios=(1.0, 1.25))
     lines = []
     path_axes: list[Any] = []
-    for col, (task_name, letter, what) in enumerate((("pick_and_raise", "a", "following the learned task dynamics"),
-                                                     ("pick_and_raise_obstacle", "b", "avoiding the obstacle (blue cross)"))):
+    panels = (("pick_and_raise", "a", "following the learned task dynamics"),
+              ("pick_and_raise_obstacle", "b", "avoiding the obstacle (blue cross)"))
+    for col, (task_name, letter, what) in enumerate(panels):
         outcome, ticks, frames = _icub_run(task_name, library.folder, runs, width, height, n_frames,
                                            robot=robot)
         log = outcome.result.log
@@ -423,7 +426,8 @@ def fig_icub_results(library: Any, folder: Path, *, width: int = 320, height: in
                 ax.plot(ev.position[0], ev.position[2], "x", color="tab:blue", ms=14, mew=3,
                         label=f"obstacle (appears at {ev.t:.1f} s)")
         for i in ticks:
-            ax.annotate(f"{log.t[i]:.1f} s", (p[i, 0], p[i, 2]), fontsize=7, xytext=(4, -10), textcoords="offset points")
+            ax.annotate(f"{log.t[i]:.1f} s", (p[i, 0], p[i, 2]), fontsize=7, xytext=(4, -10),
+                        textcoords="offset points")
             ax.plot(p[i, 0], p[i, 2], "o", color="tab:red", ms=4)
         ax.set_aspect("equal", adjustable="box")
         # x increasing to the right: forward (x < 0) to the left, as in the frames above
@@ -439,7 +443,8 @@ def fig_icub_results(library: Any, folder: Path, *, width: int = 320, height: in
              "capsules and boxes" if name == "icub" else f"robot description {name!r}")
     caption = (
         f"fig:icub_results - the iCub (MuJoCo model {name}: {model}) picking a parcel from the table and "
-        "raising it with the learned dynamics (red trajectory) to a goal configuration (red star), in the closed loop (QP "
+        "raising it with the learned dynamics (red trajectory) to a goal configuration (red star), "
+        "in the closed loop (QP "
         "controller, force-based grasp maintenance eq:grasp_m). (a) Following the task dynamics learned from the "
         "(synthetic) demonstration. (b) Modifying them in real time to avoid an obstacle that appears during the "
         "raise (blue cross). Top: rendered frames (camera in front of the robot, on its left); bottom: side view "

@@ -111,7 +111,8 @@ def parse_size(text: str) -> tuple[int, int]:
     except ValueError:
         raise EvaluationError("video", "--video-size", "WIDTHxHEIGHT in pixels, e.g. 640x480", repr(text)) from None
     if not (16 <= w <= MAX_SIZE[0] and 16 <= h <= MAX_SIZE[1]) or w % 2 or h % 2:
-        raise EvaluationError("video", "--video-size", f"even sizes from 16x16 to {MAX_SIZE[0]}x{MAX_SIZE[1]}", repr(text))
+        raise EvaluationError("video", "--video-size",
+                              f"even sizes from 16x16 to {MAX_SIZE[0]}x{MAX_SIZE[1]}", repr(text))
     return w, h
 
 
@@ -125,7 +126,8 @@ def parse_fps(text: "str | int") -> int:
     try:
         fps = int(str(text))
     except ValueError:
-        raise EvaluationError("video", "--video-fps", "a whole number of frames per second, e.g. 25", repr(text)) from None
+        raise EvaluationError("video", "--video-fps", "a whole number of frames per second, e.g. 25",
+                              repr(text)) from None
     if not FPS_RANGE[0] <= fps <= FPS_RANGE[1]:
         raise EvaluationError("video", "--video-fps", f"{FPS_RANGE[0]} to {FPS_RANGE[1]} frames per second", repr(text))
     return fps
@@ -319,12 +321,15 @@ def iter_qpos_frames(
             qpos, mocap = (snap if isinstance(snap, tuple) else (snap, None))
             qpos = np.asarray(qpos, dtype=float)
             if qpos.shape != (model.nq,):
-                raise EvaluationError("render_qpos_frames", f"snapshots[{i}]", f"qpos of shape ({model.nq},)", f"shape {qpos.shape}")
+                raise EvaluationError("render_qpos_frames", f"snapshots[{i}]",
+                                      f"qpos of shape ({model.nq},)", f"shape {qpos.shape}")
             data.qpos[:] = qpos
             if mocap is not None:
                 mocap = np.asarray(mocap, dtype=float)
                 if mocap.shape != (model.nmocap, 3):
-                    raise EvaluationError("render_qpos_frames", f"snapshots[{i}]", f"mocap_pos of shape ({model.nmocap}, 3)", f"shape {mocap.shape}")
+                    raise EvaluationError("render_qpos_frames", f"snapshots[{i}]",
+                                          f"mocap_pos of shape ({model.nmocap}, 3)",
+                                          f"shape {mocap.shape}")
                 data.mocap_pos[:] = mocap
             mujoco.mj_forward(model, data)  # the original model: its collision data are intact
             renderer.update_scene(data, camera=cam)
