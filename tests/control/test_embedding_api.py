@@ -190,6 +190,33 @@ def test_dmp_skill_reads_moving_obstacle_rows_with_velocities():
     assert np.abs(with_velocity - _roll_dmp_skill({})).max() > 1e-3
 
 
+def test_dmp_skill_tabulates_the_forcing_term_when_built_not_on_its_first_tick():
+    """Building a fitted DMP's forcing table took 12 ms here (a 100 Hz period and more):
+    the roll-out skill builds it before the run, so the transport's first tick does not
+    stall (it was the one 12-17 ms tick of every ROS 2 benchmark run). The roll-out is
+    the same either way."""
+    from qpdual.dual_arm.rollout import DMPObjectSkill
+    from qpdual.skills.dmp import DMP
+
+    t = np.linspace(0.0, 1.0, 101)
+    y = np.c_[0.2 * t**2, 0.05 * np.sin(3 * t), 0.0 * t]
+
+    def fitted():
+        return DMP(n_dims=3, n_basis=20).fit(t, y)
+
+    lazy = fitted()
+    assert lazy._table is None  # a bare DMP builds it on its first step
+    skill = DMPObjectSkill(fitted())
+    assert skill.dmp._table is not None and len(skill.dmp._table) > 10_000
+    DMP(n_dims=3, n_basis=20).prepare()  # not fitted: nothing to tabulate, no error
+    skill.start(0.0, [0.0, 0.0, 0.0], [0.2, 0.0, 0.0], tau=1.0)
+    lazy.reset(np.zeros(3), np.array([0.2, 0.0, 0.0]), tau=1.0)
+    for k in range(1, 50):
+        position = skill.object_motion(k * 0.01, {}).position
+        lazy.step(k * 0.01 - (k - 1) * 0.01)  # the skill's own tick from its clock
+        np.testing.assert_allclose(position, lazy.y, rtol=0, atol=1e-15)
+
+
 def test_dmp_skill_with_explicit_obstacles_ignores_the_sensors():
     from qpdual.dual_arm.rollout import DMPObjectSkill
     from qpdual.skills.dmp import DMP

@@ -67,6 +67,8 @@ class DMPObjectSkill:
         if getattr(dmp, "n_dims", 3) != 3:
             raise ValueError(f"dmp: expected a 3-D position DMP, got {dmp.n_dims} dimensions")
         self.dmp = dmp
+        if hasattr(dmp, "prepare"):
+            dmp.prepare()  # the forcing table built now, not on the transport's first tick
         self.avoidance = avoidance
         self.coupling = None
         if avoidance is not None:

@@ -281,6 +281,7 @@ class RBFForcing:
     weights: np.ndarray
     _table: list[float] | None
     # set by the subclass (annotations only, for the type checker)
+    fitted: bool
     alpha: float
     beta: float
     _tau: float
@@ -290,6 +291,14 @@ class RBFForcing:
         """Exact forcing term ``eq:dmp_rbf`` at normalised times ``s``; shape (len(s), n)."""
         k = canonical_phase(np.atleast_1d(s), self.alpha_k)
         return rbf_design(k, self.centres, self.widths) @ self.weights
+
+    def prepare(self) -> None:
+        """Tabulate the forcing term now (a fitted skill), so that the first :meth:`step`
+        does not: the table of a 50-basis 3-D DMP took 12 ms here, more than a 100 Hz period,
+        and the first step of a run's transport is mid-run. A roll-out skill calls it when it
+        is built (:class:`~qpdual.dual_arm.rollout.DMPObjectSkill`); calling it again is free."""
+        if self.fitted:
+            self._forcing_table()
 
     def _forcing_table(self) -> list[float]:
         """The forcing term on the grid ``s = i / TABLE_STEPS_PER_UNIT``, flattened (built once)."""
