@@ -153,3 +153,31 @@ def test_a_pre_grasp_inside_the_table_is_refused_with_the_depth_and_the_link(lib
     assert refused.value.reason == "unreachable_start"
     depth = float(str(refused.value).split(" mm into")[0].rsplit(" ", 1)[1])
     assert 40.0 < depth < 55.0  # the right lower forearm, 48 mm
+
+
+def _camera_position(spec) -> np.ndarray:
+    """Where MuJoCo puts a free camera: ``distance`` back from ``lookat`` along its view."""
+    az, el = np.radians(spec.azimuth), np.radians(spec.elevation)
+    forward = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+    return np.asarray(spec.lookat) - spec.distance * forward
+
+
+@pytest.mark.parametrize("preset", ["front", "side", "top"])
+def test_camera_presets_keep_their_view_of_a_robot_that_faces_the_other_way(preset):
+    """The presets are written for the iCub (forward is -x); on Baxter (forward +x, the task
+    turned half a turn) the front camera is in front of Baxter, not behind it, at the same
+    place relative to the mapped workspace; on the iCub models nothing moves."""
+    from qpdual.evaluation.video import CAMERAS
+    from qpdual.sim.tasks import task_frame
+
+    spec = CAMERAS[preset]
+    for name in ("icub", "icub-official"):
+        assert spec.in_frame(*task_frame(name)) == spec
+    A, p = task_frame("baxter")
+    mapped = spec.in_frame(A, p)
+    np.testing.assert_allclose(_camera_position(mapped), A @ _camera_position(spec) + p,
+                               rtol=0, atol=1e-12)
+    np.testing.assert_allclose(mapped.lookat, A @ np.asarray(spec.lookat) + p, rtol=0, atol=1e-12)
+    assert (mapped.distance, mapped.elevation) == (spec.distance, spec.elevation)
+    if preset == "front":  # in front of each robot: -x of the iCub, +x of Baxter
+        assert _camera_position(spec)[0] < -0.5 and _camera_position(mapped)[0] > 0.5

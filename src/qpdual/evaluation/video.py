@@ -30,7 +30,9 @@ frames only). benchmarks/bench_video.py measures both.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import importlib.util
+import math
 import os
 import time
 from collections.abc import Callable, Generator, Iterable, Iterator, Sequence
@@ -61,6 +63,20 @@ class CameraSpec:
     distance: float = 1.3
     azimuth: float = 0.0
     elevation: float = -25.0
+
+    def in_frame(self, rotation: np.ndarray, offset: np.ndarray) -> "CameraSpec":
+        """The same view of a scene placed by a rotation about z and an offset
+        (``rotation`` (3, 3), ``offset`` (3,) m: a point ``x`` of the preset's scene is at
+        ``rotation @ x + offset``): the look-at point moved, the azimuth turned with it.
+        The presets are written for the iCub; a task mapped onto a robot that faces the
+        other way (:func:`qpdual.sim.tasks.task_frame`) keeps its view of the robot."""
+        R = np.asarray(rotation, dtype=float)
+        lookat = R @ np.asarray(self.lookat, dtype=float) + np.asarray(offset, dtype=float)
+        turn = math.degrees(math.atan2(R[1, 0], R[0, 0]))
+        azimuth = self.azimuth + turn
+        azimuth += -360.0 if azimuth > 180.0 else 360.0 if azimuth <= -180.0 else 0.0
+        x, y, z = (float(v) for v in lookat)
+        return dataclasses.replace(self, lookat=(x, y, z), azimuth=azimuth)
 
     def mjv_camera(self) -> mujoco.MjvCamera:
         cam = mujoco.MjvCamera()

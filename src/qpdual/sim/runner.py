@@ -191,14 +191,18 @@ def render_video(loop: ClosedLoop, result: RunResult, stem: Path, video: VideoOp
     (an int: the frame rate alone, as before :class:`VideoOptions`)."""
     import dataclasses
 
-    from qpdual.evaluation.video import render_video_file
+    from qpdual.evaluation.video import CAMERAS, render_video_file
+    from qpdual.sim.tasks import task_frame
 
     if isinstance(video, int):
         video = dataclasses.replace(VideoOptions(), fps=video)
     video = video or VideoOptions()
     _, snapshots = _snapshots(loop, result, video.fps)
+    camera: Any = video.camera
+    if isinstance(camera, str) and camera in CAMERAS:  # the iCub's presets, on this robot
+        camera = CAMERAS[camera].in_frame(*task_frame(loop.robot))
     written = render_video_file(loop.scene.model, snapshots, stem, width=video.size[0],
-                                height=video.size[1], camera=video.camera,
+                                height=video.size[1], camera=camera,
                                 fps=snapshot_stride(loop.dt, video.fps)[1],
                                 format=video.format)  # type: ignore[arg-type]
     if log is not None:
