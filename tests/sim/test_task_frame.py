@@ -155,6 +155,31 @@ def test_a_pre_grasp_inside_the_table_is_refused_with_the_depth_and_the_link(lib
     assert 40.0 < depth < 55.0  # the right lower forearm, 48 mm
 
 
+def test_a_few_millimetres_of_finger_in_the_table_are_not_refused(library, monkeypatch):
+    """A low parcel on icub-official (scene 2001025171 of `campaign pick_and_place_obstacle
+    --robot icub-official --seed 2`): the finger capsule sits 1.8 mm in the table at the
+    pre-grasp, which the contacts absorb; the run succeeds. The 1 mm limit the refusal first
+    had turned it (and 34 more of those 60 scenes, up to 9 mm) away."""
+    import qpdual.sim.closed_loop as closed_loop
+    from qpdual.control.phases import UnreachableStart
+    from qpdual.sim.campaign import sample_scene
+    from qpdual.sim.tasks import load_skills
+
+    scene = sample_scene(load_task("pick_and_place_obstacle"), 2001025171)
+    options = RunOptions(seed=2001025171, robot="icub-official")
+    skills = load_skills(scene.task, library)
+    with monkeypatch.context() as patch:
+        patch.setattr(closed_loop, "TABLE_PENETRATION", 0.001)
+        with pytest.raises(UnreachableStart, match=r"'l_hand_collision2' 1\.\d mm into the table"):
+            closed_loop.ClosedLoop(scene.task, skills, options)
+    from qpdual.evaluation import compute_metrics
+
+    result = closed_loop.ClosedLoop(scene.task, skills, options).run()
+    metrics = compute_metrics(result.log)
+    assert metrics.success, metrics.failed
+    assert not result.log.dropped.any()
+
+
 def _camera_position(spec) -> np.ndarray:
     """Where MuJoCo puts a free camera: ``distance`` back from ``lookat`` along its view."""
     az, el = np.radians(spec.azimuth), np.radians(spec.elevation)

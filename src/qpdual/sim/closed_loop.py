@@ -84,8 +84,12 @@ DROP_DISTANCE = 0.03
 MAX_OBSTACLE_SPEED = 0.5
 #: At most this many obstacle contacts are listed in a run's metadata (all are counted).
 MAX_RECORDED_CONTACTS = 50
-#: A pre-grasp posture with a robot geom deeper than this (m) in the table is refused.
-TABLE_PENETRATION = 0.001
+#: A pre-grasp posture with a robot geom deeper than this (m) in the table is refused. The
+#: contacts absorb a few mm: icub-official's finger capsule sits up to 9 mm in the table at
+#: the pre-grasp of low parcels, and all those scenes succeed (`qpdual campaign
+#: pick_and_place_obstacle --robot icub-official --scenes 60 --seed 2`: 60/60; at 1 mm, 35 of
+#: them were refused); Baxter's wrists, 43-48 mm in the tasks' table, drop the parcel.
+TABLE_PENETRATION = 0.015
 #: The robot's distance to itself (arm-arm, arm-torso; :class:`SelfDistanceMonitor`) is
 #: measured every this many ticks (20 ms at 100 Hz: a hand at 0.2 m/s moves 4 mm).
 SELF_DISTANCE_EVERY = 2
