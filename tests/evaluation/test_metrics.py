@@ -196,3 +196,28 @@ def test_reading_a_metrics_file_of_another_version_fails_clearly(tmp_path):
     path.write_text(json.dumps(doc))
     with pytest.raises(EvaluationError, match=r"metrics\.json: field 'version': expected 1; found 99"):
         read_metrics_json(path)
+
+
+@pytest.mark.parametrize(("ticks", "passed"), [(3, False), (0, True), (None, None)])
+def test_arm_contact_fails_success_and_is_not_blamed_on_a_skill(ticks, passed):
+    """The closed loop's self-distance monitor counts the ticks with the arms overlapping in
+    MuJoCo: one such tick fails the run (the goal was still reached) and the advice points
+    at the self-collision rows, not at a skill; a log without the record is not judged."""
+    from qpdual.evaluation.report import reteach_advice
+
+    log = make_log()
+    if ticks is not None:
+        log.metadata.extra["arm_contact_ticks"] = ticks
+        log.metadata.extra["self_distance_min_m"] = {"arms": -0.004 if ticks else 0.03,
+                                                     "arm_torso": 0.02}
+    m = compute_metrics(log, demonstration=_demo())
+    assert m["arm_contact"].passed is passed
+    assert m["goal_position_error"].passed is True
+    assert m.success is (passed is not False)
+    advice, others = reteach_advice(m)
+    if passed is False:
+        assert m["arm_contact"].note == "3 tick(s) with the arms overlapping, deepest 4.0 mm"
+        assert advice == [] and [name for name, _ in others] == ["arm_contact"]
+        assert "--self-collision" in others[0][1]
+    else:
+        assert m.all_passed and advice == [] and others == []

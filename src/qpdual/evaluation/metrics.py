@@ -11,9 +11,14 @@ Definitions (a :class:`~qpdual.evaluation.log.RunLog` with ticks :math:`i = 0..N
   or the parcel on some tick (``metadata.extra["obstacle_contact_count"]``, recorded by
   the closed loop with the first contacts in ``extra["obstacle_contacts"]``); pass if
   never. Not judged when the log does not record contacts.
+- **arm_contact**: MuJoCo found the left and the right arm overlapping on some tick
+  (``metadata.extra["arm_contact_ticks"]``, the closed loop's self-distance monitor: the
+  MJCF lets the robot's geoms pass through each other, so nothing else sees it); pass if
+  never. Not judged when the log does not record it.
 - **success** = goal_position_error, goal_angle_error and dropped all pass (issue 5:
-  "parcel at the goal within 1 cm and 5°, never dropped") and obstacle_contact does not
-  fail (issue 10: a run that touched an obstacle is not a success).
+  "parcel at the goal within 1 cm and 5°, never dropped"), and obstacle_contact and
+  arm_contact do not fail (issue 10: a run that touched an obstacle is not a success; nor
+  is one whose arms hit each other).
 - **min_clearance** :math:`\\min_i c_i` [m] (``inf`` without obstacles); pass if
   :math:`> 0` (no contact between obstacle and robot or parcel).
 - **force_*** over the *transport* ticks :math:`\\mathcal T`: per hand mean, min, max [N];
@@ -146,9 +151,9 @@ class Metrics:
 
     @property
     def success(self) -> bool:
-        contact = self.items.get("obstacle_contact")
+        contacts = (self.items.get("obstacle_contact"), self.items.get("arm_contact"))
         return (all(self.items[n].passed is True for n in ("goal_position_error", "goal_angle_error", "dropped"))
-                and (contact is None or contact.passed is not False))
+                and all(c is None or c.passed is not False for c in contacts))
 
     @property
     def failed(self) -> list[Metric]:
@@ -259,6 +264,7 @@ def compute_metrics(
     first_drop = f"first at t = {log.t[np.argmax(log.dropped)]:.3f} s" if dropped else ""
     add(Metric("dropped", dropped, "bool", "the parcel was lost at some tick", None, None, not dropped, first_drop))
     add(_contact_metric(meta.extra))
+    add(_arm_contact_metric(meta.extra))
 
     # -- clearance
     clearance = float(np.min(log.clearance))
@@ -389,6 +395,22 @@ def _contact_metric(extra: dict[str, Any]) -> Metric:
         note = (f"{int(count)} contact(s), first at t = {float(first.get('t', math.nan)):.3f} s on "
                 f"{first.get('geom', '?')} (obstacle slot {first.get('slot', '?')}), "
                 f"deepest listed {1e3 * deepest:.1f} mm")
+    return Metric(name, touched, "bool", desc, None, None, not touched, note)
+
+
+def _arm_contact_metric(extra: dict[str, Any]) -> Metric:
+    """``arm_contact`` from the closed loop's self-distance record (module docstring)."""
+    name, desc = "arm_contact", "the two arms overlapped in MuJoCo at some tick"
+    ticks = extra.get("arm_contact_ticks")
+    if ticks is None:
+        return Metric(name, None, "bool", desc, None, None, None, "arm-arm distance not recorded")
+    touched = int(ticks) > 0
+    closest = (extra.get("self_distance_min_m") or {}).get("arms")
+    note = ""
+    if touched:
+        note = f"{int(ticks)} tick(s) with the arms overlapping"
+        if closest is not None and math.isfinite(float(closest)):
+            note += f", deepest {-1e3 * float(closest):.1f} mm"
     return Metric(name, touched, "bool", desc, None, None, not touched, note)
 
 

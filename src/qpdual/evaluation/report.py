@@ -66,6 +66,8 @@ NOT_A_SKILL: dict[str, str] = {
     "tick_time_p99": "controller speed: the tick exceeds the control period",
     "obstacle_contact": "safety: an obstacle touched the robot or the parcel (the QP's clearance rows, "
                         "not a learned skill, keep the collision cover clear; see the contacts in run.json)",
+    "arm_contact": "safety: the arms hit each other (the QP's self-collision rows, not a learned skill, "
+                   "keep them apart: run with --self-collision)",
 }
 _ROLE_ORDER = ("grasp_maintenance", "obstacle_avoidance", "task_dynamics")
 _ROLE_WHY = {
@@ -75,7 +77,8 @@ _ROLE_WHY = {
 }
 #: Rows of the summary table, in order.
 SUMMARY_METRICS: tuple[str, ...] = (
-    "safe_stop", "goal_position_error", "goal_angle_error", "dropped", "obstacle_contact", "min_clearance",
+    "safe_stop", "goal_position_error", "goal_angle_error", "dropped", "obstacle_contact", "arm_contact",
+    "min_clearance",
     "force_in_band_fraction",
     "force_time_outside_band", "chain_position_error_max", "chain_angle_error_max", "joint_margin_min",
     "tick_time_p99", "slip_max", "slip_rate_mean", "similarity_kl", "tracking_degraded_fraction",
