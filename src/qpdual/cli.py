@@ -125,9 +125,10 @@ def _run(task: str, library: Path, out: Path, *, seed: int | None, video: Any, v
               file=sys.stderr)
         return 2
     if self_collision and backend != "pinocchio":
-        print(f"qpdual: error: --self-collision: --backend {backend} keeps no self-collision rows (PlaCo's own "
-              "constraint checks the URDF meshes, not the collision cover and the held parcel); "
-              "use --backend pinocchio", file=sys.stderr)
+        from qpdual.sim.options import NO_PLACO_SELF_COLLISION
+
+        print(f"qpdual: error: --self-collision: --backend {backend} keeps no self-collision rows "
+              f"{NO_PLACO_SELF_COLLISION}; use --backend pinocchio", file=sys.stderr)
         return 2
     if viewer and not _has_display():
         print("qpdual: error: --viewer: the MuJoCo viewer needs a display (DISPLAY is not set); "

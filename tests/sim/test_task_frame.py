@@ -90,6 +90,11 @@ def test_the_framed_dmp_is_the_task_frame_roll_out_mapped_to_the_robot(library):
     A, p = task_frame(baxter)
     framed = skills_for_robot({"task_dynamics": library.load("pick_and_place")}, baxter)["task_dynamics"]
     assert isinstance(framed, FramedDMP)
+    from qpdual.dual_arm.rollout import DMPObjectSkill
+
+    assert framed.dmp._table is None
+    DMPObjectSkill(framed)  # the roll-out skill tabulates the wrapped DMP before the run
+    assert framed.dmp._table is not None
     inner = library.load("pick_and_place")
     inner = getattr(inner, "position", inner)
     start_task, goal_task = np.array([-0.28, -0.07, -0.03]), np.array([-0.28, 0.07, -0.03])

@@ -45,7 +45,8 @@ OBSTACLES_KEY = "obstacles"
 class DMPObjectSkill:
     """Absolute skill: a position DMP (3-D) rolled out on the object frame's position.
 
-    ``dmp``: a fitted :class:`qpdual.skills.dmp.DMP` with 3 dimensions; ``avoidance``: an
+    ``dmp``: a fitted :class:`qpdual.skills.dmp.DMP` with 3 dimensions (or an object with
+    its ``prepare``, ``reset``, ``set_goal``, ``step``, ``y``, ``yd``); ``avoidance``: an
     :class:`qpdual.skills.obstacle_avoidance.ObstacleAvoidance` or ``None``;
     ``max_obstacles``: obstacle slots (positions updated in place, no allocation);
     ``rotation``: the object's constant orientation (3x3) while this skill runs.
@@ -67,8 +68,7 @@ class DMPObjectSkill:
         if getattr(dmp, "n_dims", 3) != 3:
             raise ValueError(f"dmp: expected a 3-D position DMP, got {dmp.n_dims} dimensions")
         self.dmp = dmp
-        if hasattr(dmp, "prepare"):
-            dmp.prepare()  # the forcing table built now, not on the transport's first tick
+        dmp.prepare()  # the forcing table built now, not on the transport's first tick
         self.avoidance = avoidance
         self.coupling = None
         if avoidance is not None:

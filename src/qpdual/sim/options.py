@@ -69,6 +69,11 @@ class RunOptions:
     stop_on_controller_stop: float = 0.1
 
 
+#: Why backend "placo" takes no self-collision rows (the refusals of every layer say it).
+NO_PLACO_SELF_COLLISION = ("(PlaCo's own constraint checks the URDF meshes, not the collision cover "
+                           "and the held parcel)")
+
+
 def controller_config(task: Task, options: RunOptions) -> ControllerConfig:
     """The controller's settings for ``task`` run with ``options``.
 
@@ -82,8 +87,7 @@ def controller_config(task: Task, options: RunOptions) -> ControllerConfig:
         raise ValueError(f"option self_collision: expected True or False, got {options.self_collision!r}")
     if options.self_collision and options.backend != "pinocchio":
         raise ValueError(f"option self_collision: backend {options.backend!r} keeps no self-collision rows "
-                         "(PlaCo's own constraint checks the URDF meshes, not the collision cover and the held "
-                         "parcel); run it with backend 'pinocchio'")
+                         f"{NO_PLACO_SELF_COLLISION}; run it with backend 'pinocchio'")
     if options.backend == "pinocchio":
         backend_options: dict[str, Any] = {"solver": options.solver, "max_obstacle_rows": 32}
     else:

@@ -388,8 +388,8 @@ class FramedDMP:
     are mapped in with :math:`A^\top (x - p)`, the coupling acceleration with
     :math:`A^\top`, and position and velocity out with :math:`A y + p`, :math:`A \dot y`.
     The interface is the one :class:`qpdual.dual_arm.rollout.DMPObjectSkill` uses
-    (``reset``, ``set_goal``, ``step``, ``y``, ``yd`` and the float lists ``_y``, ``_yd``
-    its obstacle coupling reads, all in the robot frame)."""
+    (``prepare``, ``reset``, ``set_goal``, ``step``, ``y``, ``yd`` and the float lists ``_y``,
+    ``_yd`` its obstacle coupling reads, all in the robot frame)."""
 
     def __init__(self, dmp: Any, rotation: np.ndarray, offset: np.ndarray) -> None:
         self.dmp = dmp
@@ -401,6 +401,10 @@ class FramedDMP:
         self._y = [0.0, 0.0, 0.0]
         self._yd = [0.0, 0.0, 0.0]
         self._acc = np.zeros(3)
+
+    def prepare(self) -> None:
+        """The wrapped DMP's :meth:`~qpdual.skills.dmp.DMP.prepare` (its forcing table)."""
+        self.dmp.prepare()
 
     def _inward(self, x) -> np.ndarray:
         return self._A.T @ (np.asarray(x, dtype=float) - self._p)
